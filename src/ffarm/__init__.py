@@ -1,0 +1,15 @@
+"""ffarm: a benchmark for controlling a free-floating space manipulator with DC-motor joints.
+
+Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``envs/``.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from ffarm.scenarios import register_all
+
+try:
+    __version__ = version("ffarm")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0"
+
+register_all()

@@ -1,0 +1,38 @@
+"""The ``ffarm`` command: ``ffarm score | reproduce | train | bench``.
+
+Each subcommand lives in its own module, which defines ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS = {
+    "score": ("ffarm.scoring", "evaluate policies on scenarios and print a leaderboard"),
+    "reproduce": ("ffarm.reproduce", "reproduce the paper's Section 5 (figures and report)"),
+    "train": ("ffarm.training", "train a residual RL policy with Stable-Baselines3"),
+    "bench": ("ffarm.bench", "measure speed against peer environments"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ffarm import __version__
+
+    parser = argparse.ArgumentParser(prog="ffarm", description="Free-floating space manipulator benchmark.")
+    parser.add_argument("--version", action="version", version=f"ffarm {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    argv = sys.argv[1:] if argv is None else argv
+    for name, (module, help_text) in COMMANDS.items():
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        # Import a module only to build the parser of the subcommand being run (or for --help).
+        if name in argv[:1] or not argv or argv[0] in ("-h", "--help"):
+            importlib.import_module(module).add_arguments(sub_parser)
+    args = parser.parse_args(argv)
+    return importlib.import_module(COMMANDS[args.command][0]).run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

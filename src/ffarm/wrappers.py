@@ -1,0 +1,59 @@
+"""Wrappers: the flat, RL-friendly observation view."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+# (feature, size, scale): feature = scale * quantity, so that typical values are O(1).
+FLAT_FEATURES = (
+    ("ee_error", 2, 1.0),  # x - x_d (m)
+    ("ee_vel_error", 2, 1.0),  # dx - dx_d (m/s)
+    ("target_pos", 2, 1.0),  # x_d (m)
+    ("target_vel", 2, 1.0),  # dx_d (m/s)
+    ("sin_angles", 3, 1.0),  # sin(th0, q1, q2)
+    ("cos_angles", 3, 1.0),  # cos(th0, q1, q2)
+    ("base_vel", 3, 1.0),  # (m/s, m/s, rad/s)
+    ("joint_vel", 2, 0.5),  # (rad/s)
+    ("joint_acc", 2, 0.05),  # (rad/s^2)
+    ("torque", 2, 0.05),  # (N m)
+    ("torque_rate", 2, 0.005),  # (N m/s)
+)
+FLAT_SIZE = sum(n for _, n, _ in FLAT_FEATURES)
+
+
+def flatten_observation(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """The features of :data:`FLAT_FEATURES` from a ``FreeFloatingArm`` observation (batched or not)."""
+    angles = np.concatenate([obs["base_pose"][..., 2:3], obs["joint_pos"]], axis=-1)
+    raw = {
+        "ee_error": obs["ee_pos"] - obs["target_pos"],
+        "ee_vel_error": obs["ee_vel"] - obs["target_vel"],
+        "target_pos": obs["target_pos"],
+        "target_vel": obs["target_vel"],
+        "sin_angles": np.sin(angles),
+        "cos_angles": np.cos(angles),
+        "base_vel": obs["base_vel"],
+        "joint_vel": obs["joint_vel"],
+        "joint_acc": obs["joint_acc"],
+        "torque": obs["torque"],
+        "torque_rate": obs["torque_rate"],
+    }
+    return np.concatenate([scale * raw[name] for name, _, scale in FLAT_FEATURES], axis=-1).astype(np.float32)
+
+
+class FlatObservation(gym.ObservationWrapper):
+    """A flat ``float32`` observation that SB3's ``MlpPolicy`` trains on directly.
+
+    Features, in order (each scaled to be of order one; see :data:`FLAT_FEATURES`): tracking
+    error, velocity error, target position and velocity, sin and cos of ``(th0, q1, q2)``, base
+    velocity, joint rates, joint accelerations, torques, torque rates: 26 numbers. The Dict
+    observation stays available to wrappers below this one.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(FLAT_SIZE,), dtype=np.float32)
+
+    def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
+        return flatten_observation(observation)
