@@ -38,7 +38,7 @@ class Renderer:
         pygame = self.pygame
         surf = pygame.Surface((SIZE, SIZE))
         surf.fill((255, 255, 255))
-        pygame.draw.aalines(surf, (120, 170, 230), True, [_px(p) for p in desired])
+        pygame.draw.aalines(surf, (120, 170, 230), False, [_px(p) for p in desired])
         if len(trace) > 1:
             pygame.draw.aalines(surf, (230, 120, 60), False, [_px(p) for p in trace])
         # Base: a square of side 2 b0 centred on its centre of mass, turned by th0.

@@ -45,10 +45,12 @@ class Scenario:
     path: Path | None = None
 
     def make(self, **overrides: Any) -> gym.Env:
-        """``gym.make`` this scenario; ``overrides`` replace spec arguments."""
-        if self.id in gym.registry:
-            return gym.make(self.id, **overrides)
-        return gym.make(ENTRY_POINT, **{**self.kwargs, **overrides})
+        """``gym.make`` this scenario (with Gymnasium's default wrappers); ``overrides`` replace
+        spec arguments. Works for unregistered user specs too."""
+        return gym.make(self.env_spec(), **overrides)
+
+    def env_spec(self) -> gym.envs.registration.EnvSpec:
+        return gym.envs.registration.EnvSpec(id=self.id or f"ffarm-{self.name}-v0", entry_point=ENTRY_POINT, kwargs=self.kwargs)
 
 
 def _parse(path: Path) -> Scenario:

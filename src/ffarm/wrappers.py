@@ -42,7 +42,7 @@ def flatten_observation(obs: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([scale * raw[name] for name, _, scale in FLAT_FEATURES], axis=-1).astype(np.float32)
 
 
-class FlatObservation(gym.ObservationWrapper):
+class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """A flat ``float32`` observation that SB3's ``MlpPolicy`` trains on directly.
 
     Features, in order (each scaled to be of order one; see :data:`FLAT_FEATURES`): tracking
@@ -52,7 +52,8 @@ class FlatObservation(gym.ObservationWrapper):
     """
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(FLAT_SIZE,), dtype=np.float32)
 
     def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:

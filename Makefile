@@ -1,0 +1,30 @@
+# Quick start: `make score` (score the baselines, print the leaderboard) and `make test`.
+# Each target builds .venv from this repository's own files on first use.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+EXTRAS ?= rl,render,test
+
+.PHONY: score test reproduce bench clean-venv
+
+$(BIN)/.installed: pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[$(EXTRAS)]"
+	touch $@
+
+score: $(BIN)/.installed  ## score every baseline on the suite, print the leaderboard
+	$(BIN)/ffarm score $(ARGS)
+
+test: $(BIN)/.installed  ## the whole test suite
+	$(BIN)/python -m pytest -n 2 $(ARGS)
+
+reproduce: $(BIN)/.installed  ## the paper's Section 5: figures and report
+	$(BIN)/ffarm reproduce $(ARGS)
+
+bench: $(BIN)/.installed  ## speed against Pendulum, Reacher (MuJoCo) and CartPole
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[$(EXTRAS),bench]"
+	$(BIN)/ffarm bench $(ARGS)
+
+clean-venv:
+	rm -rf $(VENV)
