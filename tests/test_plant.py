@@ -245,9 +245,33 @@ def test_rk4_default_accuracy_against_scipy(held_reference):
     substeps = FreeFloatingArmEnv().substeps  # the environment's default accuracy
     s = plant.initial_state(PAPER_G)
     for u in voltages:
-        s = plant.rk4_step(P, s, u, 0.01, substeps)
+        s = plant.step(P, s, u, 0.01, substeps)
     assert np.abs(reference[3:5] - PAPER_G[3:5]).max() > 4 * np.pi  # the arm turns several times
     assert np.linalg.norm(plant.ee_position(P.robot, s[:5]) - plant.ee_position(P.robot, reference[:5])) < 1e-6
+
+
+def test_default_step_keeps_momentum_and_centre_of_mass_exactly():
+    """The environment's integrator (RK4 + projection) under random held voltages up to 100 V."""
+    from ffarm.env import FreeFloatingArmEnv
+
+    substeps = FreeFloatingArmEnv().substeps
+    rng = np.random.default_rng(8)
+    s = plant.initial_state(np.array([0.1, -0.2, 0.3, -2.0, 2.0]), np.array([0.01, 0.02, 0.1, 0.5, -0.3]))
+    m0, c0 = plant.momentum(P.robot, s[:5], s[5:10]), plant.center_of_mass(P.robot, s[:5])
+    total_mass = P.robot.m0 + P.robot.m1 + P.robot.m2
+    for k in range(1, 3001):
+        s = plant.step(P, s, rng.uniform(-100.0, 100.0, size=2), 0.01, substeps)
+        if k % 100 == 0:
+            assert np.abs(plant.momentum(P.robot, s[:5], s[5:10]) - m0).max() < 1e-9
+            assert np.abs(plant.center_of_mass(P.robot, s[:5]) - (c0 + 0.01 * k * m0[:2] / total_mass)).max() < 1e-9
+
+
+def test_projection_only_removes_drift():
+    """Projecting an exact state onto its own invariants changes nothing."""
+    g, dg = random_states(10, seed=9)
+    s = plant.initial_state(g, dg, np.ones((10, 2)))
+    projected = plant.project_invariants(P.robot, s, plant.momentum(P.robot, g, dg), plant.center_of_mass(P.robot, g))
+    np.testing.assert_allclose(projected, s, atol=1e-12)
 
 
 def test_rk4_converges_at_fourth_order():
