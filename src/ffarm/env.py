@@ -1,4 +1,9 @@
-"""``FreeFloatingArm-v0``: the Gymnasium environment, a thin shell around :mod:`ffarm.plant`."""
+"""``FreeFloatingArm-v0``: the Gymnasium environment.
+
+A thin shell around :class:`ffarm.batch.ArmBatch` with one row: the simulation itself
+(compiled kernels of :mod:`ffarm.kernels`, which agree with :mod:`ffarm.plant`) is shared with
+the vector environment of :mod:`ffarm.vector_env`.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +14,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm import plant
+from ffarm import kernels, plant
+from ffarm.batch import REASONS, ArmBatch, obs_slices
 from ffarm.model import NominalModel
-from ffarm.plant import NOMINAL_PARAMS, TRUE_PARAMS, PlantParams
+from ffarm.plant import PlantParams
 from ffarm.trajectories import Trajectory, make_trajectory
 
 PAPER_INITIAL_G = (0.0, 0.0, 0.0, -2.0, 2.0)
@@ -24,11 +30,14 @@ OBSERVATION_KEYS = {
 }  # fmt: skip
 # Keys that come from sensors and so receive observation noise (the target and the clock do not).
 MEASURED_KEYS = ("ee_pos", "ee_vel", "base_pose", "base_vel", "joint_pos", "joint_vel", "joint_acc", "torque", "torque_rate")
+# Where each key sits in the kernel's flat observation row.
+OBS_SLICES = obs_slices(OBSERVATION_KEYS)
 
 
-def paper_disturbance(t: float) -> np.ndarray:
-    """The additive voltage disturbance of Figure 5: ``d(t) = (1.5 e^{-2t}, 0.3 cos t)`` (V)."""
-    return np.array([1.5 * math.exp(-2.0 * t), 0.3 * math.cos(t)])
+def paper_disturbance(t: float | np.ndarray) -> np.ndarray:
+    """The additive voltage disturbance of Figure 5: ``d(t) = (1.5 e^{-2t}, 0.3 cos t)`` (V), shape ``(..., 2)``."""
+    t = np.asarray(t, dtype=float)
+    return np.stack([1.5 * np.exp(-2.0 * t), 0.3 * np.cos(t)], axis=-1)
 
 
 DISTURBANCES = {"none": None, "paper": paper_disturbance}
@@ -66,6 +75,12 @@ class FreeFloatingArmEnv(gym.Env):
     voltages. The simulated plant is the *true* one; a controller gets only the *nominal* model,
     ``env.unwrapped.nominal_model`` (kinematic, dynamic and actuator uncertainty, as in the
     paper). Defaults reproduce the paper's Section 5.
+
+    Each control period integrates (1) and (3) with ``substeps`` RK4 steps under the held
+    voltage, then projects the state onto the conserved momentum and centre-of-mass motion
+    (:func:`ffarm.plant.step`), in compiled kernels (:mod:`ffarm.kernels`). ``gym.make_vec(id,
+    num_envs=N)`` gives the native vector environment (:mod:`ffarm.vector_env`), which
+    reproduces N of these seeded alike.
 
     ## Action Space
 
@@ -208,128 +223,66 @@ class FreeFloatingArmEnv(gym.Env):
         self.observation_space = spaces.Dict(
             {k: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64) for k, n in OBSERVATION_KEYS.items()}
         )
-        self.plant_params = self.true_params  # this episode's plant (randomized at reset)
-        self.state = plant.initial_state(self.initial_config)
-        self.steps = 0
-        self._last_voltage = np.zeros(2)
+        self._sim = ArmBatch(self, 1)  # this episode's plant (randomized at reset), state, clock
         self._trace: list[np.ndarray] = []
         self._renderer = None
 
     # ------------------------------------------------------------------------------------------
+    @property
+    def plant_params(self) -> PlantParams:
+        """The true parameters of this episode (randomized at reset if ``param_spread``)."""
+        return self._sim.params[0]
+
+    @property
+    def state(self) -> np.ndarray:
+        """A copy of the full state ``s = (g, dg, i)`` (12)."""
+        return self._sim.S[0].copy()
+
+    @property
+    def steps(self) -> int:
+        """Control periods since reset."""
+        return int(self._sim.steps[0])
+
     @property
     def time(self) -> float:
         return self.steps * self.dt
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = {} if options is None else dict(options)
+        state = self.check_reset_options(options)
+        obs, aux = self._sim.reset_rows(np.zeros(1, dtype=np.int64), [self.np_random], [state])
+        self._trace = []
+        if self.render_mode == "human":
+            self.render()
+        return observation_dict(obs[0]), reset_info(aux[0])
+
+    @staticmethod
+    def check_reset_options(options: dict | None) -> np.ndarray | None:
+        """The validated start state of ``reset(options=...)``, or None for the configured start."""
+        options = {} if options is None else options
         unknown = set(options) - {"state"}
         if unknown:
             raise ValueError(f"reset options take only 'state' (a 12-vector g, dg, i), got {sorted(unknown)}")
-        rng = self.np_random
-        self.plant_params = self.true_params.perturbed(self.param_spread, rng) if self.param_spread else self.true_params
-        if "state" in options:
-            state = np.array(options["state"], dtype=float)
-            if state.shape != (plant.N_STATE,) or not np.all(np.isfinite(state)):
-                raise ValueError(f"options['state'] must be 12 finite numbers (g, dg, i), got {options['state']!r}")
-        else:
-            g = self.initial_config.copy()
-            g[3:5] += rng.uniform(-self.joint_angle_noise, self.joint_angle_noise, size=2)
-            dg = np.zeros(5)
-            if self.base_spin:
-                dg[2] = self.base_spin
-                m = plant.mass_matrix(self.plant_params.robot, g)
-                dg[0:2] = -np.linalg.solve(m[:2, :2], m[:2, 2:] @ dg[2:])  # zero linear momentum
-            state = plant.initial_state(g, dg)
-        self.state = state
-        self.steps = 0
-        self._last_voltage = np.zeros(2)
-        self._trace = []
-        obs = self._observation()
-        info = {"time": 0.0, "tracking_error": float(np.linalg.norm(obs["ee_pos"] - obs["target_pos"])),
-                "momentum": plant.momentum(self.plant_params.robot, state[:5], state[5:10])}
-        if self.render_mode == "human":
-            self.render()
-        return obs, info
+        if "state" not in options:
+            return None
+        state = np.array(options["state"], dtype=float)
+        if state.shape != (plant.N_STATE,) or not np.all(np.isfinite(state)):
+            raise ValueError(f"options['state'] must be 12 finite numbers (g, dg, i), got {options['state']!r}")
+        return state
 
     def step(self, action):
-        action = np.asarray(action, dtype=float)
+        action = np.asarray(action, dtype=np.float64)
         if action.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        clipped = np.clip(action, -1.0, 1.0)
-        voltage = clipped * self.max_voltage
-        disturbance = np.zeros(2) if self._disturbance_fn is None else self._disturbance_fn(self.time)
-        previous = self.state
-        self.state = plant.rk4_step(self.plant_params, previous, voltage + disturbance, self.dt, self.substeps)
-        self._last_voltage = voltage + disturbance
-        self.steps += 1
-
-        reason = self._termination_reason()
-        if reason == "non-finite state":
-            self.state = previous  # keep the observation finite; the episode ends here
-        obs = self._observation()
-        error = float(np.linalg.norm(obs["ee_pos"] - obs["target_pos"]))
-        reward_tracking = -self.error_weight * min(error, self.max_tracking_error)
-        reward_voltage = -self.voltage_weight * float(clipped @ clipped)
+        obs, aux, codes = self._sim.step(action.reshape(1, 2), (self.np_random,))
+        obs, aux = obs[0], aux[0]
+        reason = REASONS[int(codes[0])]
         terminated = reason is not None
         truncated = not terminated and self.steps >= self.max_steps
-        info = {
-            "time": self.time,
-            "voltage": voltage,
-            "disturbance": disturbance,
-            "saturated": np.abs(action) >= 1.0,
-            "action_clipped": bool(np.any(np.abs(action) > 1.0)),
-            "tracking_error": error,
-            "momentum": plant.momentum(self.plant_params.robot, self.state[:5], self.state[5:10]),
-            "reward_tracking": reward_tracking,
-            "reward_voltage": reward_voltage,
-            "termination_reason": reason,
-        }
+        info = step_info(aux, reason)
         if self.render_mode == "human":
             self.render()
-        return obs, reward_tracking + reward_voltage, terminated, truncated, info
-
-    # ------------------------------------------------------------------------------------------
-    def _termination_reason(self) -> str | None:
-        s = self.state
-        if not np.all(np.isfinite(s)):
-            return "non-finite state"
-        if np.any(np.abs(s[7:10]) > self.max_rate) or np.any(np.abs(s[10:12]) > self.max_current):
-            return "runaway state"
-        x = plant.ee_position(self.plant_params.robot, s[:5])
-        if np.linalg.norm(x - self.trajectory(self.time)[0]) > self.max_tracking_error:
-            return "tracking error bound"
-        return None
-
-    def _observation(self) -> dict[str, np.ndarray]:
-        p, s, t = self.plant_params, self.state, self.time
-        g, dg, current = s[:5], s[5:10], s[10:12]
-        ddg = plant.accelerations(p, g, dg, current)
-        target = self.trajectory(t)
-        obs = {
-            "ee_pos": plant.ee_position(p.robot, g),
-            "ee_vel": plant.ee_velocity(p.robot, g, dg),
-            "target_pos": target[0],
-            "target_vel": target[1],
-            "target_acc": target[2],
-            "base_pose": g[:3].copy(),
-            "base_vel": dg[:3].copy(),
-            "joint_pos": g[3:5].copy(),
-            "joint_vel": dg[3:5].copy(),
-            "joint_acc": ddg[3:5],
-            "torque": plant.torque(p.motor, current),
-            # Torque rate under the voltage held over the last period, just before the next one (MODEL.md note 3).
-            "torque_rate": p.motor.k_tau * plant.current_rate(p.motor, current, dg[3:5], self._last_voltage)
-            if self.steps
-            else np.zeros(2),
-            "time": np.array([t]),
-        }
-        if self.obs_noise:
-            for key in MEASURED_KEYS:
-                obs[key] = obs[key] + self.obs_noise * self.np_random.standard_normal(obs[key].shape)
-        return obs
+        return observation_dict(obs), info["reward_tracking"] + info["reward_voltage"], terminated, truncated, info
 
     # ------------------------------------------------------------------------------------------
     def render(self):
@@ -340,7 +293,7 @@ class FreeFloatingArmEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.metadata["render_fps"])
-        g = self.state[:5]
+        g = self._sim.S[0, :5]
         self._trace.append(plant.ee_position(self.plant_params.robot, g))
         return self._renderer.draw(
             base_pose=g[:3],
@@ -355,3 +308,65 @@ class FreeFloatingArmEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+# ----------------------------------------------------------------------------------------------
+# From the kernel's flat rows to Gymnasium's observation and info; batched rows work too.
+
+
+def observation_dict(obs: np.ndarray) -> dict[str, np.ndarray]:
+    """The Dict observation of flat observation rows ``(..., 27)``: views, one per key."""
+    return {key: obs[..., sl] for key, sl in OBS_SLICES}
+
+
+# Where each numeric info quantity sits in the kernel's aux row, and its kind: a float, a
+# bool, an array, or a boolean array (flags are stored as 0.0 / 1.0).
+INFO_LAYOUT: tuple[tuple[str, int | slice, str], ...] = (
+    ("time", kernels.AUX_TIME, "float"),
+    ("voltage", slice(kernels.AUX_VOLTAGE, kernels.AUX_VOLTAGE + 2), "array"),
+    ("disturbance", slice(kernels.AUX_DISTURBANCE, kernels.AUX_DISTURBANCE + 2), "array"),
+    ("saturated", slice(kernels.AUX_SATURATED, kernels.AUX_SATURATED + 2), "bool array"),
+    ("action_clipped", kernels.AUX_CLIPPED, "bool"),
+    ("tracking_error", kernels.AUX_ERROR, "float"),
+    ("momentum", slice(kernels.AUX_MOMENTUM, kernels.AUX_MOMENTUM + 3), "array"),
+    ("reward_tracking", kernels.AUX_REWARD_TRACKING, "float"),
+    ("reward_voltage", kernels.AUX_REWARD_VOLTAGE, "float"),
+)
+# Info keys a reset returns too (the others exist only after a step).
+RESET_INFO_KEYS = ("time", "tracking_error", "momentum")
+_RESET_LAYOUT = tuple(entry for entry in INFO_LAYOUT if entry[0] in RESET_INFO_KEYS)
+
+
+def info_values(aux: np.ndarray) -> dict[str, np.ndarray]:
+    """Every numeric ``info`` quantity of a step from aux rows ``(n, 14)``, batched (views where possible).
+
+    In the order of the docstring's Info section; ``termination_reason`` comes from the
+    kernel's codes instead.
+    """
+    return {key: aux[:, where] > 0.5 if kind.startswith("bool") else aux[:, where] for key, where, kind in INFO_LAYOUT}
+
+
+def _single_info(aux: np.ndarray, layout: tuple[tuple[str, int | slice, str], ...]) -> dict[str, Any]:
+    """The :data:`INFO_LAYOUT` quantities of one environment's aux row, as Python scalars and arrays."""
+    values = aux.tolist()
+    info: dict[str, Any] = {}
+    for key, where, kind in layout:
+        if kind == "float":
+            info[key] = values[where]
+        elif kind == "bool":
+            info[key] = values[where] > 0.5
+        else:
+            info[key] = aux[where] > 0.5 if kind == "bool array" else aux[where]
+    return info
+
+
+def reset_info(aux: np.ndarray) -> dict[str, Any]:
+    """``info`` of ``reset`` for one environment's aux row."""
+    return _single_info(aux, _RESET_LAYOUT)
+
+
+def step_info(aux: np.ndarray, reason: str | None) -> dict[str, Any]:
+    """``info`` of ``step`` for one environment's aux row and termination reason."""
+    info = _single_info(aux, INFO_LAYOUT)
+    info["termination_reason"] = reason
+    return info

@@ -17,6 +17,7 @@ from typing import Any
 import gymnasium as gym
 
 ENTRY_POINT = "ffarm.env:FreeFloatingArmEnv"
+VECTOR_ENTRY_POINT = "ffarm.vector_env:FreeFloatingArmVectorEnv"
 
 
 def data_dir(name: str) -> Path:
@@ -85,8 +86,12 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 
 def register_all() -> None:
-    """Register every shipped scenario's id with Gymnasium (idempotent)."""
+    """Register every shipped scenario's id with Gymnasium (idempotent), with its native vector env.
+
+    ``gym.make_vec(id, num_envs=N)`` then builds :class:`ffarm.vector_env.FreeFloatingArmVectorEnv`.
+    """
     for name in scenario_names():
         scenario = load_scenario(name)
         if scenario.id and scenario.id not in gym.registry:
-            gym.register(id=scenario.id, entry_point=ENTRY_POINT, kwargs=scenario.kwargs)
+            gym.register(id=scenario.id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
+                         kwargs=scenario.kwargs)

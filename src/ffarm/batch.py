@@ -1,0 +1,205 @@
+"""The simulation core shared by the single and the vector environment.
+
+:class:`ArmBatch` holds the arrays of ``n`` copies of one environment configuration (true
+parameters per copy, states, held voltages, step counters) and advances them all with one
+call of the compiled kernel (:mod:`ffarm.kernels`): dynamics, observation, reward and
+termination exist once, for batches. :class:`ffarm.env.FreeFloatingArmEnv` is a batch of one;
+:class:`ffarm.vector_env.FreeFloatingArmVectorEnv` a batch of ``num_envs``.
+
+Randomness stays per copy: every copy draws from its own ``numpy.random.Generator`` in the
+order a single environment does (parameter factors, initial joint offsets, then observation
+noise), so copy ``i`` seeded with ``s_i`` reproduces a single environment seeded with ``s_i``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numba
+import numpy as np
+
+from ffarm import kernels, plant
+
+if TYPE_CHECKING:
+    from ffarm.env import FreeFloatingArmEnv
+
+REASONS = {kernels.NOT_DONE: None, kernels.NON_FINITE: "non-finite state", kernels.RUNAWAY: "runaway state",
+           kernels.TRACKING_BOUND: "tracking error bound"}  # fmt: skip
+# Batches at least this large may use the multithreaded kernel; below it a parallel launch costs more than it saves.
+PARALLEL_MIN = 64
+
+
+class FastestOf:
+    """Calls whichever of several equivalent functions has lately been the fastest.
+
+    The serial and the multithreaded step kernels compute bit-identical results, but which is
+    faster depends on the machine's load at the moment: two threads finish a batch in about
+    half the time on idle cores, yet take longer than one when other processes keep a core
+    busy (each parallel step waits for its slower thread). So both are timed: each is tried
+    first, then the faster one runs and the other is re-timed every :attr:`probe_every` calls.
+    """
+
+    probe_every = 64
+
+    def __init__(self, *functions: Callable[..., Any]) -> None:
+        self.functions = functions
+        self.cost = [math.inf] * len(functions)  # moving average of seconds per call
+        self.calls = [0] * len(functions)
+
+    def __call__(self, *args: Any) -> Any:
+        if len(self.functions) == 1:
+            return self.functions[0](*args)
+        untimed = [k for k, n in enumerate(self.calls) if n < 2]  # the first call of each is a warm-up
+        best = min(range(len(self.cost)), key=self.cost.__getitem__)
+        if untimed:
+            k = untimed[0]
+        elif sum(self.calls) % self.probe_every == 0:
+            k = min((k for k in range(len(self.cost)) if k != best), key=self.cost.__getitem__)
+        else:
+            k = best
+        start = time.perf_counter()
+        out = self.functions[k](*args)
+        elapsed = time.perf_counter() - start
+        if self.calls[k]:
+            self.cost[k] = elapsed if math.isinf(self.cost[k]) else 0.7 * self.cost[k] + 0.3 * elapsed
+        self.calls[k] += 1
+        return out
+
+
+def obs_slices(keys: dict[str, int]) -> tuple[tuple[str, slice], ...]:
+    """``(key, slice)`` pairs of the flat observation row, for keys with the given sizes, in order."""
+    out, start = [], 0
+    for key, size in keys.items():
+        out.append((key, slice(start, start + size)))
+        start += size
+    if start != kernels.OBS_SIZE:
+        raise AssertionError(f"observation keys cover {start} numbers, the kernel writes {kernels.OBS_SIZE}")
+    return tuple(out)
+
+
+class ArmBatch:
+    """``n`` copies of the environment configured as ``env`` (an unwrapped ``FreeFloatingArmEnv``).
+
+    Public arrays (row ``i`` is copy ``i``): ``P`` (n, 15) true parameters of the episode
+    (:data:`ffarm.kernels.PARAM_NAMES`), ``S`` (n, 12) states ``(g, dg, i)``, ``U`` (n, 2)
+    voltage applied over the last period including the disturbance (V), ``steps`` (n,) control
+    periods since reset. ``params`` is the list of the episode's :class:`PlantParams`.
+    """
+
+    def __init__(self, env: FreeFloatingArmEnv, n: int) -> None:
+        self.env = env
+        self.n = n
+        self.P = np.tile(kernels.pack_params(env.true_params), (n, 1))
+        self.params: list[plant.PlantParams] = [env.true_params] * n
+        self.S = np.tile(plant.initial_state(env.initial_config), (n, 1))
+        self.U = np.zeros((n, 2))
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.cfg = np.zeros(kernels.N_CONFIG)
+        self.cfg[kernels.CFG_DT] = env.dt
+        self.cfg[kernels.CFG_SUBSTEPS] = env.substeps
+        self.cfg[kernels.CFG_MAX_VOLTAGE] = env.max_voltage
+        self.cfg[kernels.CFG_OBS_NOISE] = env.obs_noise
+        self.cfg[kernels.CFG_ERROR_WEIGHT] = env.error_weight
+        self.cfg[kernels.CFG_VOLTAGE_WEIGHT] = env.voltage_weight
+        self.cfg[kernels.CFG_MAX_ERROR] = env.max_tracking_error
+        self.cfg[kernels.CFG_MAX_RATE] = env.max_rate
+        self.cfg[kernels.CFG_MAX_CURRENT] = env.max_current
+        self.noise = np.zeros((n, kernels.NOISE_SIZE))
+        self._all = np.ones(n, dtype=np.bool_)
+        self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
+        self._step_kernel = FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
+        self._tabulate(env.max_steps + 2)
+
+    def _tabulate(self, length: int) -> None:
+        """Tabulate ``x_d``, its derivatives and the disturbance at ``t = k dt``, ``k < length``.
+
+        The clock is discrete, so the kernel looks these up instead of calling Python per step.
+        """
+        t = np.arange(length) * self.env.dt
+        pos, vel, acc = self.env.trajectory(t)
+        self.targets = np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1), dtype=np.float64)
+        fn = self.env._disturbance_fn
+        self.disturbances = np.zeros((length, 2)) if fn is None else np.ascontiguousarray(fn(t), dtype=np.float64)
+
+    def _draw_noise(self, rows: Sequence[int] | np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        # One draw of 20 numbers gives the same stream as the former per-key draws, in key order.
+        if self.env.obs_noise:
+            for i, rng in zip(rows, rngs):
+                rng.standard_normal(out=self.noise[i])
+
+    # ------------------------------------------------------------------------------------------
+    def reset_rows(self, rows: np.ndarray, rngs: Sequence[np.random.Generator],
+                   states: Sequence[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Start new episodes in ``rows``, drawing from ``rngs`` (one generator per row).
+
+        ``states[j]``, if given and not None, is a validated 12-vector start for ``rows[j]``.
+        Returns the observation rows ``(len(rows), 27)`` and auxiliary rows ``(len(rows), 14)``
+        (tracking error, momentum and time filled, the rest zero).
+        """
+        env = self.env
+        rows = np.asarray(rows, dtype=np.int64)
+        spin = []
+        for j, (i, rng) in enumerate(zip(rows, rngs)):
+            params = env.true_params.perturbed(env.param_spread, rng) if env.param_spread else env.true_params
+            self.params[i] = params
+            self.P[i] = kernels.pack_params(params)
+            state = None if states is None else states[j]
+            if state is None:
+                state = plant.initial_state(env.initial_config)
+                state[3:5] += rng.uniform(-env.joint_angle_noise, env.joint_angle_noise, size=2)
+                if env.base_spin:
+                    state[7] = env.base_spin
+                    spin.append(i)
+            self.S[i] = state
+        if spin:
+            self._zero_linear_momentum(np.array(spin))
+        self.U[rows] = 0.0
+        self.steps[rows] = 0
+        self._draw_noise(rows, rngs)
+        obs = np.empty((len(rows), kernels.OBS_SIZE))
+        aux = np.zeros((len(rows), kernels.AUX_SIZE))
+        kernels.observe(self.P, self.S, self.U, self.steps, rows, self.targets, self.cfg, self.noise, obs, aux)
+        return obs, aux
+
+    def _zero_linear_momentum(self, rows: np.ndarray) -> None:
+        """Choose the base's linear velocity of ``rows`` so that the total linear momentum is zero."""
+        for i in rows:  # at reset only: the numpy reference is fast enough
+            g, dg = self.S[i, :5], self.S[i, 5:10]
+            m = plant.mass_matrix(self.params[i].robot, g)
+            dg[0:2] = -np.linalg.solve(m[:2, :2], m[:2, 2:] @ dg[2:])
+
+    def _refuse(self, actions: np.ndarray) -> None:
+        raise ValueError(f"action must be finite, got {actions if self.n > 1 else actions[0]!r}")
+
+    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator],
+             active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance the ``active`` rows (all by default) by one control period under normalized ``actions`` (n, 2).
+
+        Returns fresh arrays ``obs`` (n, 27), ``aux`` (n, 14) and termination codes (n,)
+        (:data:`REASONS`); rows not active are left uninitialized in ``obs`` and ``aux`` (the
+        caller fills them) and their random generators untouched. Raises ``ValueError``,
+        changing nothing, on a NaN or infinite action of an active row.
+        """
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        if actions.shape != (self.n, 2):
+            raise ValueError(f"actions must have shape {(self.n, 2)}, got {actions.shape}")
+        active = self._all if active is None else active
+        if self.env.obs_noise:
+            if not np.all(np.isfinite(actions[active])):  # before drawing: a refused step changes nothing
+                self._refuse(actions)
+            rows = np.flatnonzero(active)
+            self._draw_noise(rows, [rngs[i] for i in rows])
+        obs = np.empty((self.n, kernels.OBS_SIZE))
+        aux = np.empty((self.n, kernels.AUX_SIZE))
+        codes = np.empty(self.n, dtype=np.int8)
+        while True:
+            status = self._step_kernel(self.P, self.S, self.U, self.steps, actions, active, self.targets, self.disturbances,
+                                       self.cfg, self.noise, obs, aux, codes, self._threads)
+            if status == kernels.STEP_OK:
+                return obs, aux, codes
+            if status == kernels.STEP_BAD_ACTION:
+                self._refuse(actions)
+            self._tabulate(2 * len(self.targets))  # stepping past the tables (beyond truncation)

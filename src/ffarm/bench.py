@@ -1,0 +1,318 @@
+"""``ffarm bench``: ffarm's speed against peer environments, measured in one run.
+
+::
+
+    ffarm bench                      # about a minute; prints the table
+    ffarm bench --out docs/bench.md  # also writes it as Markdown
+    ffarm bench --num-envs 1024 --seconds 2
+
+What is measured (every rate is the best of ``--repeats`` rounds, rows measured round-robin,
+so that a noisy neighbour on the machine slows all rows alike rather than one):
+
+* Single environments from ``gym.make`` with their default wrappers, stepped with random
+  actions drawn beforehand from the action space (the sampler is not timed), resetting when
+  an episode ends: ``FreeFloatingArm-v0`` at its default accuracy (8 RK4 substeps) against
+  Gymnasium's ``Pendulum-v1`` and MuJoCo's ``Reacher-v5`` (needs ``mujoco``: ``pip install
+  ffarm[bench]``). Also ``substeps=4``, a documented faster, less accurate option.
+* The native vector environment (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
+  at ``N = --num-envs`` against Gymnasium's ``CartPoleVectorEnv`` at the same ``N``, in
+  environment steps per second, with autoreset.
+* Stable-Baselines3 (if installed): the ``VecEnv`` adapter of :mod:`ffarm.sb3` over the
+  native vector env against SB3's ``DummyVecEnv`` of single ``FlatObservation`` envs, both
+  at ``min(N, 64)`` environments, what ``ffarm train`` would step.
+* The closed loop of the paper's controller: the batched DSC (``make_baseline("dsc", model,
+  n_envs=N)``) and the plant, in simulated seconds per wall-clock second (all environments
+  together), for one environment and for ``N``.
+* The kernels' compile time: importing and first stepping with an empty numba cache
+  (the first use on a machine), then with the cache filled (every later process).
+
+Speed claims about ffarm come from this command only, as ratios against peers measured in the
+same run; the README's table is its ``--out`` file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import importlib.util
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+DEFAULT_ID = "FreeFloatingArm-v0"
+SB3_ENVS = 64  # environments of the SB3 rows: a typical n_envs for training
+
+
+@dataclass
+class Row:
+    """One measurement: ``rate`` (``unit``), the best over rounds; ``peers`` name the rows it is compared with."""
+
+    name: str
+    unit: str
+    measure: Callable[[float], float] | None
+    peers: tuple[str, ...] = ()
+    note: str = ""
+    rate: float = 0.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Measurements: each takes the seconds it may run and returns a rate.
+
+
+def _single_env_rate(make: Callable[[], gym.Env]) -> Callable[[float], float]:
+    env = make()
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(256)]
+    for k in range(100):  # warm up: first-call costs (compilation, checker wrappers)
+        if any(env.step(actions[k])[2:4]):
+            env.reset()
+
+    def measure(seconds: float) -> float:
+        steps, start = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                _, _, terminated, truncated, _ = env.step(a)
+                if terminated or truncated:
+                    env.reset()
+            steps += len(actions)
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return steps / elapsed
+
+    return measure
+
+
+def _vector_env_rate(make: Callable[[], Any]) -> Callable[[float], float]:
+    env = make()
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(8)]
+    for a in actions[:3]:
+        env.step(a)
+
+    def measure(seconds: float) -> float:
+        steps, start = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                env.step(a)
+            steps += len(actions)
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return steps * env.num_envs / elapsed
+
+    return measure
+
+
+def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
+    """Environment steps per second of an SB3 ``VecEnv`` under random actions."""
+    venv = make()
+    venv.seed(0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    actions = [rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32) for _ in range(8)]
+
+    def measure(seconds: float) -> float:
+        steps, start = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                venv.step(a)
+            steps += len(actions)
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return steps * venv.num_envs / elapsed
+
+    return measure
+
+
+def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
+    """Simulated seconds per wall second of the DSC and ``n`` plants (a single env when ``n == 1``)."""
+    from ffarm.controllers import make_baseline
+
+    env = gym.make(env_id) if n == 1 else gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
+    model = env.unwrapped.nominal_model
+    policy = make_baseline("dsc", model, n_envs=n)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        obs = env.step(policy.predict(obs)[0])[0]
+
+    def measure(seconds: float) -> float:
+        nonlocal obs
+        steps, start = 0, time.perf_counter()
+        while True:
+            for _ in range(16):
+                obs, _, terminated, truncated, _ = env.step(policy.predict(obs)[0])
+                if n == 1 and (terminated or truncated):
+                    obs, _ = env.reset()
+            steps += 16
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return steps * n * model.dt / elapsed
+
+    return measure
+
+
+def compile_times(num_envs: int = 64) -> tuple[float, float]:
+    """Seconds to import ffarm and step a single and a vector env: with an empty numba cache, then a filled one."""
+    code = (
+        "import time; t = time.perf_counter(); import numpy as np, gymnasium as gym, ffarm; "
+        f"e = gym.make({DEFAULT_ID!r}); e.reset(seed=0); e.step(np.zeros(2)); "
+        f"v = gym.make_vec({DEFAULT_ID!r}, num_envs={num_envs}, vectorization_mode='vector_entry_point'); "
+        f"v.reset(seed=0); v.step(np.zeros(({num_envs}, 2))); print(time.perf_counter() - t)"
+    )
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        cold, warm = (
+            float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout)
+            for _ in range(2)
+        )
+    return cold, warm
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def machine_info() -> dict[str, str]:
+    """CPU model and cores, OS, and the versions that matter for speed."""
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    versions = []
+    for package in ("ffarm", "numpy", "numba", "gymnasium", "mujoco"):
+        try:
+            versions.append(f"{package} {importlib.metadata.version(package)}")
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    import numba
+
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
+    return {
+        "CPU": f"{cpu}, {os.cpu_count()} logical cores ({usable} usable)",
+        "Load average (1, 5, 15 min) at the start": load,
+        "System": f"{platform.system()} {platform.release()}, Python {platform.python_version()}",
+        "Versions": ", ".join(versions),
+        "Numba threads": f"{numba.get_num_threads()} ({numba.config.THREADING_LAYER} threading layer requested)",
+    }
+
+
+def build_rows(n: int) -> list[Row]:
+    """Every row of the benchmark; rows whose peer is not installed get no ``measure``."""
+
+    def make_vec(**kwargs: Any) -> Callable[[], Any]:
+        return lambda: gym.make_vec(DEFAULT_ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+
+    has_mujoco = importlib.util.find_spec("mujoco") is not None
+    reacher = _single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
+    n_sb3 = min(n, SB3_ENVS)
+    sb3_rows = []
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        from ffarm.sb3 import make_sb3_vec_env
+        from ffarm.wrappers import FlatObservation
+
+        dummy = f"SB3 DummyVecEnv of single envs, N={n_sb3}"
+        sb3_rows = [
+            Row(f"SB3 VecEnv adapter over the vector env, N={n_sb3}", "env-steps/s",
+                _sb3_rate(lambda: make_sb3_vec_env(DEFAULT_ID, n_sb3)), peers=(dummy,), note="flat observations"),
+            Row(dummy, "env-steps/s",
+                _sb3_rate(lambda: DummyVecEnv([lambda: FlatObservation(gym.make(DEFAULT_ID))] * n_sb3)), note="flat observations"),
+        ]
+    return [
+        Row(f"{DEFAULT_ID} (single, default accuracy)", "steps/s", _single_env_rate(lambda: gym.make(DEFAULT_ID)),
+            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)")),
+        Row(f"{DEFAULT_ID} (single, substeps=4)", "steps/s", _single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=4)),
+            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"), note="faster option, less accurate"),
+        Row("Pendulum-v1 (single)", "steps/s", _single_env_rate(lambda: gym.make("Pendulum-v1"))),
+        Row("Reacher-v5 (MuJoCo, single)", "steps/s", reacher,
+            note="" if reacher else "mujoco not installed: pip install ffarm[bench]"),
+        Row(f"{DEFAULT_ID} vector, N={n}", "env-steps/s", _vector_env_rate(make_vec()),
+            peers=(f"CartPoleVectorEnv, N={n}",)),
+        Row(f"{DEFAULT_ID} vector, N={n}, substeps=4", "env-steps/s", _vector_env_rate(make_vec(substeps=4)),
+            peers=(f"CartPoleVectorEnv, N={n}",), note="faster option, less accurate"),
+        Row(f"CartPoleVectorEnv, N={n}", "env-steps/s",
+            _vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point"))),
+        *sb3_rows,
+        Row("Closed loop: DSC + plant, 1 env", "sim s / wall s", _closed_loop_rate(DEFAULT_ID, 1)),
+        Row(f"Closed loop: batched DSC + plant, N={n}", "sim s / wall s", _closed_loop_rate(DEFAULT_ID, n)),
+    ]
+
+
+def _format(rate: float) -> str:
+    return f"{rate:,.0f}" if rate >= 100 else f"{rate:,.1f}"
+
+
+def report(rows: list[Row], info: dict[str, str], compile_s: tuple[float, float] | None, settings: str) -> str:
+    """The Markdown report: machine, the table of rates, the ratios to peers, compile time."""
+    by_name = {row.name: row for row in rows}
+    rates = ["| Measurement | Rate | Unit | Note |", "|---|---:|---|---|"]
+    rates += [f"| {row.name} | {_format(row.rate) if row.measure else '-'} | {row.unit} | {row.note} |" for row in rows]
+    ratios = ["| ffarm | Peer (same run) | Ratio |", "|---|---|---:|"]
+    for row in rows:
+        for name in row.peers:
+            peer = by_name[name]
+            ratio = f"{row.rate / peer.rate:.2f}x" if row.measure and peer.measure and peer.rate else "not measured"
+            ratios.append(f"| {row.name} | {name} | {ratio} |")
+    machine = [f"- {key}: {value}" for key, value in info.items()]
+    lines = ["Measured on:", *machine, f"- Settings: {settings}", "", *rates, "", *ratios]
+    if compile_s:
+        lines += ["", f"Kernel compile time (import, then the first step of a single and a vector env): "
+                      f"{compile_s[0]:.1f} s with an empty numba cache (first use on a machine), {compile_s[1]:.1f} s cached."]
+    return "\n".join(lines) + "\n"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--num-envs", type=int, default=4096, help="N of the vector and batched rows (default 4096)")
+    parser.add_argument("--seconds", type=float, default=1.0, help="seconds per measurement and round (default 1)")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; each rate is the best (default 3)")
+    parser.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)")
+    parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
+        print("ffarm bench: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
+        return 2
+    import ffarm  # noqa: F401  (registers the environments)
+
+    info = machine_info()
+    compile_s = None if args.no_compile else compile_times()
+    rows = build_rows(args.num_envs)
+    for _ in range(args.repeats):
+        for row in rows:
+            if row.measure:
+                row.rate = max(row.rate, row.measure(args.seconds))
+    settings = f"best of {args.repeats} rounds of {args.seconds:g} s per row, N = {args.num_envs}"
+    text = report(rows, info, compile_s, settings)
+    print(text)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+        print(f"written to {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ffarm bench", description=__doc__.split("\n\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,200 @@
+"""The native vector environment: ``num_envs`` copies of ``FreeFloatingArm`` in one batch.
+
+``gym.make_vec("FreeFloatingArm-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+(every scenario of ``envs/`` registers this class as its ``vector_entry_point``) advances all
+sub-environments with one call of the compiled kernel, over numba's threads for large ``N``:
+no Python loop over environments on the step path.
+
+Equivalence with single environments: sub-environment ``i`` reset with seed ``s_i`` (``reset(seed=s)``
+gives ``s_i = s + i``, or pass a list) has its own ``numpy.random.Generator``, seeded exactly as
+``FreeFloatingArmEnv.reset(seed=s_i)`` seeds ``np_random``, and draws from it in the same order
+(parameter factors, initial joint offsets, observation noise): its observations, rewards,
+terminations and infos are those of a single environment with the same seed and actions
+(``tests/test_vector_env.py`` checks it over full episodes).
+
+Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata["autoreset_mode"]``:
+
+* ``NEXT_STEP`` (default, as ``SyncVectorEnv``): the step after a sub-environment terminated
+  or truncated resets it instead of stepping it; its action is ignored and it returns the
+  reset observation, reward 0, ``terminated = truncated = False`` and the reset info.
+* ``SAME_STEP``: a finished sub-environment is reset within the step that finished it; the
+  step returns the reset observation, ``info["final_obs"]`` (object array, the last
+  observation where ``info["_final_obs"]``) and ``info["final_info"]``.
+* ``DISABLED``: nothing is reset automatically; call ``reset(options={"reset_mask": mask})``.
+
+Infos have Gymnasium's vector layout: an array per key with a boolean mask ``info["_key"]``
+(the same arrays and masks ``SyncVectorEnv`` builds from the single environments' infos).
+
+Limitation: with ``obs_noise > 0`` each sub-environment's noise is drawn from its own generator
+(20 numbers per step, as a single environment draws them), a Python loop over environments
+that costs about a microsecond per environment and step (measured at N = 4096: 0.5 M instead of
+1.3 M environment steps per second). The shipped scenarios have no observation noise.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from ffarm import kernels
+from ffarm.batch import REASONS, ArmBatch
+from ffarm.env import RESET_INFO_KEYS, FreeFloatingArmEnv, info_values, observation_dict
+
+_REASONS = np.array([REASONS[code] for code in sorted(REASONS)], dtype=object)
+
+
+def _autoreset_mode(value: AutoresetMode | str) -> AutoresetMode:
+    """An :class:`AutoresetMode` from itself, its value (``"NextStep"``) or its name (``"next_step"``)."""
+    for mode in AutoresetMode:
+        if value is mode or value == mode.value or (isinstance(value, str) and value.upper() == mode.name):
+            return mode
+    raise ValueError(f"autoreset_mode must be one of {[m.name.lower() for m in AutoresetMode]}, got {value!r}")
+
+
+class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` sub-environments configured by the keyword arguments of :class:`FreeFloatingArmEnv`.
+
+    Observations are the single environment's Dict with a leading batch axis (``float64``
+    arrays ``(num_envs, size)``); actions ``(num_envs, 2)`` in ``[-1, 1]``. ``nominal_model``
+    is the single environment's. ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
+    ``max_episode_steps`` (from a spec, optional) truncates earlier than ``duration``.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 max_episode_steps: int | None = None, **kwargs: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("the vector environment does not render; make a single environment to render")
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.single_env = FreeFloatingArmEnv(**kwargs)  # validates the arguments; the batch's configuration
+        self.num_envs = int(num_envs)
+        self.max_steps = self.single_env.max_steps
+        if max_episode_steps is not None:
+            self.max_steps = min(self.max_steps, int(max_episode_steps))
+        self.nominal_model = self.single_env.nominal_model
+        self.single_observation_space = self.single_env.observation_space
+        self.single_action_space = self.single_env.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.sim = ArmBatch(self.single_env, self.num_envs)
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._obs = np.zeros((self.num_envs, kernels.OBS_SIZE))
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+
+    @property
+    def dt(self) -> float:
+        """Control period (s)."""
+        return self.single_env.dt
+
+    def sub_rng(self, i: int) -> np.random.Generator:
+        """Sub-environment ``i``'s generator (created unseeded on first use, as ``gym.Env.np_random``)."""
+        if self._rngs[i] is None:
+            self._rngs[i], _ = seeding.np_random()
+        return self._rngs[i]
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
+        """Reset all sub-environments, or those of ``options["reset_mask"]``.
+
+        ``seed``: an int ``s`` seeds sub-environment ``i`` with ``s + i``; a list gives each
+        its seed (None: keep drawing from its generator). ``options["state"]``: start states,
+        ``(12,)`` for all or ``(num_envs, 12)``.
+        """
+        super().reset(seed=seed if isinstance(seed, int) else None)
+        n = self.num_envs
+        seeds = [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+        if len(seeds) != n:
+            raise ValueError(f"reset takes {n} seeds (one per sub-environment), got {len(seeds)}")
+        options = {} if options is None else dict(options)
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(n, dtype=np.bool_)
+        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+            raise ValueError(f"options['reset_mask'] must be a boolean array of shape ({n},) with a True, got {mask!r}")
+        states: list[np.ndarray | None] = [None] * n
+        if "state" in options:
+            given = np.asarray(options.pop("state"), dtype=float)
+            given = np.broadcast_to(given, (n, *given.shape[-1:])) if given.ndim == 1 else given
+            if given.ndim != 2 or given.shape[0] != n:
+                raise ValueError(f"options['state'] must be a 12-vector or ({n}, 12), got shape {given.shape}")
+            states = [FreeFloatingArmEnv.check_reset_options({"state": s}) for s in given]
+        FreeFloatingArmEnv.check_reset_options(options)  # anything left is unknown
+        rows = np.flatnonzero(mask)
+        for i in rows:
+            if seeds[i] is not None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+        obs, aux = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows], [states[i] for i in rows])
+        self._obs[rows] = obs
+        self._autoreset[rows] = False
+        full_aux = np.zeros((n, kernels.AUX_SIZE))
+        full_aux[rows] = aux
+        return observation_dict(self._obs.copy()), self._info(full_aux, None, None, mask)
+
+    def step(self, actions: np.ndarray):
+        """Advance every sub-environment by one control period (see the module's autoreset notes)."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
+        resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
+        stepping = ~resetting
+        rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self.single_env.obs_noise else ()
+        obs, aux, codes = self.sim.step(actions, rngs, stepping)
+        terminated = codes != kernels.NOT_DONE
+        truncated = stepping & ~terminated & (self.sim.steps >= self.max_steps)
+        done = terminated | truncated
+        rewards = aux[:, kernels.AUX_REWARD_TRACKING] + aux[:, kernels.AUX_REWARD_VOLTAGE]
+        rewards[resetting] = 0.0
+        reasons = _REASONS[codes]
+        extra: dict[str, Any] = {}
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            if done.any():
+                extra["final_obs"] = np.full(self.num_envs, None, dtype=object)
+                for i in np.flatnonzero(done):
+                    extra["final_obs"][i] = observation_dict(obs[i].copy())
+                extra["_final_obs"] = done.copy()
+                extra["final_info"] = self._info(aux.copy(), reasons, done, None)  # before the resets overwrite rows
+                extra["_final_info"] = done.copy()
+            resetting, stepping = done, ~done
+        rows = np.flatnonzero(resetting)
+        if len(rows):
+            obs[rows], aux[rows] = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows])
+        self._autoreset = done if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
+        self._obs = obs
+        info = self._info(aux, reasons, stepping, resetting)
+        info.update(extra)
+        return observation_dict(obs), rewards, terminated, truncated, info
+
+    def _info(self, aux: np.ndarray, reasons: np.ndarray | None,
+              step_mask: np.ndarray | None, reset_mask: np.ndarray | None) -> dict[str, Any]:
+        """Gymnasium's vector info from the kernel's aux rows.
+
+        Step keys (all of a single step's info) where ``step_mask``; the keys a reset also
+        returns (time, tracking error, momentum) where ``step_mask | reset_mask``. Rows without
+        a key hold zeros (None for ``termination_reason``), as ``SyncVectorEnv`` leaves them.
+        """
+        n = self.num_envs
+        none = np.zeros(n, dtype=np.bool_)
+        step_mask = none if step_mask is None else step_mask
+        reset_mask = none if reset_mask is None else reset_mask
+        values: dict[str, np.ndarray] = info_values(aux)
+        if step_mask.any():
+            values["termination_reason"] = reasons
+        else:  # a reset only
+            values = {key: values[key] for key in RESET_INFO_KEYS}
+        info: dict[str, Any] = {}
+        for key, value in values.items():
+            mask = step_mask | reset_mask if key in RESET_INFO_KEYS else step_mask
+            if not mask.all():  # blank the rows that do not have this key
+                blank = None if value.dtype == object else np.zeros((), value.dtype)
+                value = np.where(mask.reshape((n,) + (1,) * (value.ndim - 1)), value, blank)
+            info[key], info[f"_{key}"] = value, mask
+        return info
