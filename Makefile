@@ -17,7 +17,7 @@ score: $(BIN)/.installed  ## score every baseline on the suite, print the leader
 	$(BIN)/ffarm score $(ARGS)
 
 test: $(BIN)/.installed  ## the whole test suite
-	$(BIN)/python -m pytest -n 2 $(ARGS)
+	$(BIN)/python -m pytest -n 2 --dist loadgroup $(ARGS)
 
 reproduce: $(BIN)/.installed  ## the paper's Section 5: figures and report
 	$(BIN)/ffarm reproduce $(ARGS)
