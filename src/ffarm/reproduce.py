@@ -23,8 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.atomic import atomic_write
 from ffarm.controllers import DSCController, make_baseline
 from ffarm.scenarios import load_scenario
 
@@ -300,25 +299,10 @@ def summarize(episodes: dict[str, Episode], duration: float, window: float) -> d
 # Figures
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same folder, then rename over ``path``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _save(fig: Any, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
     plt.close(fig)
 
 
@@ -583,7 +567,7 @@ def report_markdown(numbers: dict[str, Any], experiments: dict[str, Experiment])
             "",
             f"![Fig. {fig}](fig{fig}_{name}.png)",
             "",
-            f"| window (s) | improved | conventional | improved / conventional |",
+            "| window (s) | improved | conventional | improved / conventional |",
             "|---|---|---|---|",
         ]
         for (a, b, vi), (_, _, vc) in zip(rows["improved"], rows["conventional"]):
@@ -629,8 +613,8 @@ def reproduce(out: Path, duration: float = 30.0, long_duration: float = 120.0, w
         bar.close()
     numbers = summarize(episodes, duration, window)
     write_figures(episodes, numbers, out, duration)
-    _atomic_write(out / "results.json", lambda tmp: tmp.write_text(json.dumps(numbers, indent=2) + "\n"))
-    _atomic_write(out / "report.md", lambda tmp: tmp.write_text(report_markdown(numbers, experiments)))
+    atomic_write(out / "results.json", lambda tmp: tmp.write_text(json.dumps(numbers, indent=2) + "\n"))
+    atomic_write(out / "report.md", lambda tmp: tmp.write_text(report_markdown(numbers, experiments)))
     return numbers
 
 

@@ -95,6 +95,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm import metrics, plant
+from ffarm.atomic import atomic_write
 from ffarm.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
 AUTO_SEEDS = 20  # seeds of a randomized scenario in the default run (deterministic ones run seed 0)
@@ -601,12 +602,6 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "_"
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def _json_safe(value: Any) -> Any:
     """NaN and infinities as ``None`` (strict JSON), numpy scalars as Python numbers."""
     if isinstance(value, dict):
@@ -711,8 +706,8 @@ def execute(task: EpisodeTask) -> dict[str, Any]:
     }  # fmt: skip
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **outcome.series)
-    _atomic_write(task.series_path, buffer.getvalue())
-    _atomic_write(task.record_path, _dumps(record))
+    atomic_write(task.series_path, buffer.getvalue())
+    atomic_write(task.record_path, _dumps(record))
     return json.loads(_dumps(record))  # exactly what a resumed run reads back
 
 
@@ -925,7 +920,7 @@ def write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
         values = [r["metrics"][k] for k in metrics.METRIC_KEYS]
         writer.writerow([r["policy"], r["scenario"], r["seed"], r["termination_reason"] or "", r["duration"],
                          *("" if v is None else repr(v) if isinstance(v, float) else v for v in values)])  # fmt: skip
-    _atomic_write(path, buffer.getvalue().encode())
+    atomic_write(path, buffer.getvalue().encode())
 
 
 def write_plots(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask]) -> list[Path]:
@@ -1066,9 +1061,9 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
     aggregates, leaderboard = aggregate_results(records, names, list(scenario_records))
     result = ScoreResult(__version__, command, [p.describe() for p in policies], scenario_records, seed_map,
                          records, aggregates, leaderboard)  # fmt: skip
-    _atomic_write(out / "results.json", _dumps(result.to_json()))
+    atomic_write(out / "results.json", _dumps(result.to_json()))
     write_csv(out / "results.csv", records)
-    _atomic_write(out / "leaderboard.md", leaderboard_markdown(result).encode())
+    atomic_write(out / "leaderboard.md", leaderboard_markdown(result).encode())
     if plots:
         try:
             write_plots(result, out, tasks)
