@@ -1,0 +1,199 @@
+"""``ffarm train``: zero-initialized residual, safe exploration, determinism, resume, errors, scoring."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from ffarm import cli, training  # noqa: E402
+from ffarm.controllers import make_baseline  # noqa: E402
+from ffarm.scenarios import data_dir, load_scenario  # noqa: E402
+
+SHIPPED = ("residual-sac", "sac-scratch")
+# Small and fast: a 1-s scenario, a short warm-up, no evaluation besides the first and last.
+TINY = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
+        "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "n_steps=64", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def short_scenario(tmp_path_factory) -> str:
+    """The uncertain scenario with a 1-s horizon (evaluations use the scenario's horizon)."""
+    text = (data_dir("envs") / "uncertain.toml").read_text()
+    assert "duration = 30.0" in text
+    path = tmp_path_factory.mktemp("scenario") / "uncertain-short.toml"
+    path.write_text(text.replace("duration = 30.0", "duration = 1.0").replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""'))
+    return str(path)
+
+
+def tiny_config(out: Path, scenario: str, algo: str = "sac", timesteps: int = 300, seed: int = 0, **kwargs) -> training.TrainConfig:
+    overrides = [o for o in TINY if algo == "ppo" or not o.startswith("n_steps")]
+    if algo == "ppo":
+        overrides = [o for o in overrides if not o.startswith(("learning_starts", "buffer_size", "actor_burn_in"))]
+    return training.TrainConfig(algo=algo, scenario=scenario, timesteps=timesteps, seed=seed, out=str(out),
+                                overrides=overrides + kwargs.pop("extra", []), progress=False, **kwargs)  # fmt: skip
+
+
+def quiet(message: str) -> None:
+    pass
+
+
+def parameters(path: Path, algo: str = "SAC") -> dict[str, np.ndarray]:
+    import stable_baselines3
+
+    model = getattr(stable_baselines3, algo).load(path, device="cpu")
+    return {k: v.detach().numpy().copy() for k, v in model.policy.state_dict().items()}
+
+
+@pytest.mark.parametrize("algo", training.ALGORITHMS)
+def test_untrained_residual_is_exactly_zero(algo: str, short_scenario: str, tmp_path: Path) -> None:
+    plan = training.make_plan(tiny_config(tmp_path, short_scenario, algo))
+    env = training.plan_vec(plan, plan.train_env_kwargs, 1)
+    model = training.build_model(plan, env)
+    obs = np.random.default_rng(0).normal(size=(16, *env.observation_space.shape)).astype(np.float32) * 3
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(action, 0.0)
+    env.close()
+
+
+def episode(env, act) -> tuple[float, float]:
+    """``(p_pos, energy)`` of one episode of ``env`` (seeded 12_345) under ``act(obs)``."""
+    obs, _ = env.reset(seed=12_345)
+    p_pos = energy = 0.0
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        p_pos += env.unwrapped.dt * info["tracking_error"]
+        energy += env.unwrapped.dt * float(np.sum(info["voltage"] ** 2))
+        done = terminated or truncated
+    return p_pos, energy
+
+
+def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> None:
+    """The shipped SAC hyperparameters: sampling the untrained policy (what the warm-up phase
+    does) changes a 3-s episode's p_pos by under 2% and its energy by under 15% (the DSC's
+    torque loop amplifies voltage noise into energy more than into tracking error)."""
+    plan = training.make_plan(training.TrainConfig(out=str(tmp_path), progress=False))
+    env = training.plan_vec(plan, {"duration": 3.0}, 1)
+    model = training.build_model(plan, env)
+    env.close()
+    single = training.build_env(plan.scenario, {"duration": 3.0}, "dsc", plan.residual_scale, plan.include_base_action)
+    base_p, base_e = episode(single, lambda obs: np.zeros(2))
+    explore_p, explore_e = episode(single, lambda obs: model.predict(obs, deterministic=False)[0])
+    assert abs(explore_p / base_p - 1) < 0.02
+    assert abs(explore_e / base_e - 1) < 0.15
+    # ... while SB3's default uniform warm-up over [-scale, scale] would be far more disruptive.
+    rng = np.random.default_rng(0)
+    uniform_p, _ = episode(single, lambda obs: rng.uniform(-1, 1, size=2))
+    assert abs(uniform_p / base_p - 1) > abs(explore_p / base_p - 1)
+
+
+def test_same_seed_same_model(short_scenario: str, tmp_path: Path) -> None:
+    runs = [training.train(tiny_config(tmp_path / name, short_scenario, seed=seed), log=quiet)
+            for name, seed in (("a", 3), ("b", 3), ("c", 4))]  # fmt: skip
+    a, b, c = (parameters(r.model_path) for r in runs)
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert any(not np.array_equal(a[k], c[k]) for k in a)
+    meta = runs[0].metadata
+    assert meta["seeds"]["training_envs"] == [10_300, 10_301] and meta["timesteps"] == 300
+    assert min(meta["seeds"]["training_envs"]) >= 10_000 and meta["wall_time_s"] > 0
+
+
+def test_actor_burn_in_trains_only_the_critic(short_scenario: str, tmp_path: Path) -> None:
+    frozen = training.train(tiny_config(tmp_path / "frozen", short_scenario, extra=["actor_burn_in=1000"]), log=quiet)
+    free = training.train(tiny_config(tmp_path / "free", short_scenario), log=quiet)
+    start = {k: v for k, v in parameters(frozen.model_path).items()}
+    for key, value in start.items():
+        if key.startswith("actor.mu"):
+            np.testing.assert_array_equal(value, 0.0, err_msg=key)  # still the zeroed mean head
+    learned = parameters(free.model_path)
+    assert any(np.any(learned[k] != 0.0) for k in learned if k.startswith("actor.mu"))
+    assert any(not np.array_equal(start[k], learned[k]) for k in start if k.startswith("critic"))
+
+
+def test_resume_continues_from_the_last_checkpoint(short_scenario: str, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    messages: list[str] = []
+    first = training.train(tiny_config(out, short_scenario, timesteps=200), log=messages.append)
+    assert first.timesteps == 200
+    checkpoints = out / "work" / "checkpoints"
+    assert (checkpoints / "model_200_steps.zip").is_file() and (checkpoints / "model_replay_buffer_200_steps.pkl").is_file()
+    assert not (checkpoints / "model_replay_buffer_100_steps.pkl").exists()  # only the newest buffer is kept
+    second = training.train(tiny_config(out, short_scenario, timesteps=400, resume=True), log=messages.append)
+    assert any("resuming from model_200_steps.zip at timestep 200" in m for m in messages)
+    assert second.timesteps == 400
+    segments = second.metadata["segments"]
+    assert [(s["from_timestep"], s["to_timestep"]) for s in segments] == [(0, 200), (200, 400)]
+    history = json.loads((out / "evaluations.json").read_text())["evaluations"]
+    assert [h["timesteps"] for h in history] == [0, 200, 400]
+
+
+def test_outputs_and_scoring_loads_the_model(short_scenario: str, tmp_path: Path) -> None:
+    from ffarm import scoring
+
+    out = tmp_path / "run"
+    assert cli.main(["train", "--scenario", short_scenario, "--timesteps", "200", "--out", str(out), "--no-progress",
+                     *(x for o in TINY if not o.startswith("n_steps") for x in ("--set", o))]) == 0  # fmt: skip
+    for name in ("model.zip", "policy.toml", "metadata.json", "training_curve.png", "evaluations.json"):
+        assert (out / name).is_file(), name
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["command"].startswith("ffarm train --algo sac --scenario") and "--set env.duration=1.0" in meta["command"]
+    history = json.loads((out / "evaluations.json").read_text())
+    assert history["reference"]["p_pos"] == history["evaluations"][0]["p_pos"]  # residual 0 = the DSC alone
+    source = scoring.resolve_policy(str(out))
+    outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+    assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])
+
+
+def test_scratch_mode_and_reference(short_scenario: str, tmp_path: Path) -> None:
+    result = training.train(tiny_config(tmp_path, short_scenario, timesteps=200, base=None), log=quiet)
+    meta = result.metadata
+    assert meta["mode"] == "scratch" and meta["reference"]["policy"] == "dsc"
+    assert "FlatObservation" in (tmp_path / "policy.toml").read_text()
+
+
+def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
+    with pytest.raises(training.TrainingError, match="unknown --algo 'a2c'; allowed: sac, td3, ppo"):
+        training.TrainConfig(algo="a2c")
+    assert cli.main(["train", "--algo", "ddpg", "--out", str(tmp_path)]) == 2
+    assert "allowed: sac, td3, ppo" in capsys.readouterr().err
+    cases = {
+        ("--base", "pid"): "unknown --base 'pid'",
+        ("--scenario", "moon"): "--scenario: unknown scenario 'moon'",
+        ("--timesteps", "0"): "--timesteps must be an integer >= 1",
+        ("--set", "not_a_key=3"): "['not_a_key'] are neither ffarm keys",
+        ("--set", "learning_rate"): "--set takes KEY=VALUE",
+        ("--set", "residual_scale=-1"): "residual_scale must be a positive number of volts",
+        ("--set", "env.duration=-1"): "hyperparameter env (training environment): duration must be",
+        ("--hyperparams", str(tmp_path / "missing.toml")): "--hyperparams: cannot read",
+    }
+    for argv, message in cases.items():
+        assert cli.main(["train", *argv, "--out", str(tmp_path)]) == 2, argv
+        assert message in capsys.readouterr().err, argv
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policies_load_and_run(name: str) -> None:
+    from ffarm import scoring
+
+    folder = data_dir("baselines") / name
+    if not (folder / "model.zip").is_file():
+        pytest.skip(f"baselines/{name} not trained yet")
+    meta = json.loads((folder / "metadata.json").read_text())
+    assert meta["status"] == "finished" and min(meta["seeds"]["training_envs"]) >= 10_000
+    source = scoring.resolve_policy(name)
+    outcome = scoring.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
+    assert outcome.steps == 50 and outcome.termination_reason is None
+
+
+@pytest.mark.parametrize("algo", ["td3", "ppo"])
+def test_td3_and_ppo_train_and_write_a_scorable_folder(algo: str, short_scenario: str, tmp_path: Path) -> None:
+    result = training.train(tiny_config(tmp_path, short_scenario, algo, timesteps=256), log=quiet)
+    assert result.timesteps >= 256 and result.metadata["algorithm"] == algo.upper()
+    assert f'algorithm = "{algo.upper()}"' in (tmp_path / "policy.toml").read_text()
