@@ -75,13 +75,14 @@ import sys
 import time
 import tomllib
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from ffarm.atomic import atomic_write
 from ffarm.scenarios import Scenario, data_dir, load_scenario
 
 ALGORITHMS = ("sac", "td3", "ppo")
@@ -498,20 +499,9 @@ def build_model(plan: Plan, env: Any, tensorboard_log: str | None = None) -> Any
 
 # ----------------------------------------------------------------------------------------------
 # Files
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write through a temporary file and an atomic rename: readers never see a partial file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def save_model(model: Any, path: Path) -> None:
     """``model.save`` to ``path`` (a ``.zip``) atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.zip")
-    model.save(tmp)
-    os.replace(tmp, path)
+    atomic_write(path, model.save)
 
 
 def _json_bytes(data: Any) -> bytes:
