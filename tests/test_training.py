@@ -197,3 +197,16 @@ def test_td3_and_ppo_train_and_write_a_scorable_folder(algo: str, short_scenario
     result = training.train(tiny_config(tmp_path, short_scenario, algo, timesteps=256), log=quiet)
     assert result.timesteps >= 256 and result.metadata["algorithm"] == algo.upper()
     assert f'algorithm = "{algo.upper()}"' in (tmp_path / "policy.toml").read_text()
+
+
+def test_scratch_training_on_the_native_vector_env(short_scenario: str, tmp_path: Path) -> None:
+    """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.sb3), deterministically."""
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        training.train(tiny_config(out, short_scenario, timesteps=200, base=None, extra=["vec_env=native", "n_envs=4"]),
+                       log=quiet)
+        runs.append(parameters(out / "model.zip"))
+    assert all(np.array_equal(runs[0][k], runs[1][k]) for k in runs[0])
+    with pytest.raises(training.TrainingError, match="vec_env 'native' .* serves --base none only"):
+        training.train(tiny_config(tmp_path / "c", short_scenario, extra=["vec_env=native"]), log=quiet)

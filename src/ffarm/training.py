@@ -98,7 +98,7 @@ HYPERPARAMS_FILE = "hyperparams.toml"
 FFARM_KEYS = {
     "n_timesteps": "default --timesteps (environment steps, all environments together)",
     "n_envs": "number of training environments",
-    "vec_env": "'dummy' (one process) or 'subproc' (one process per environment)",
+    "vec_env": "'dummy' (one process), 'subproc' (one process per environment) or 'native' (--base none: one compiled batch)",
     "residual_scale": "residual authority (V): a unit action adds this many volts (residual mode)",
     "include_base_action": "append the base's normalized voltage to the observation (residual mode)",
     "residual_penalty": "training reward weight of ||a||^2 per step (residual mode; not used in scoring)",
@@ -286,8 +286,11 @@ def make_plan(config: TrainConfig) -> Plan:
     if n_envs > SEED_STRIDE:
         raise TrainingError(f"hyperparameter n_envs must be at most {SEED_STRIDE}, got {n_envs}")
     vec_env = ffarm_keys.get("vec_env", "dummy")
-    if vec_env not in ("dummy", "subproc"):
-        raise TrainingError(f"hyperparameter vec_env must be 'dummy' or 'subproc', got {vec_env!r}")
+    if vec_env not in ("dummy", "subproc", "native"):
+        raise TrainingError(f"hyperparameter vec_env must be 'dummy', 'subproc' or 'native', got {vec_env!r}")
+    if vec_env == "native" and config.residual:
+        raise TrainingError("vec_env 'native' (the batched vector env, ffarm.sb3) serves --base none only: "
+                            "the residual wrapper runs its base controller one environment at a time")
     warmup = ffarm_keys.get("warmup", "policy" if config.residual else "uniform")
     if warmup not in ("policy", "uniform"):
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
@@ -360,9 +363,17 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, base: 
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    thunk = functools.partial(build_env, scenario, env_kwargs, base, scale, include_base_action, reward_terms)
     if monitor_dir is not None:
         monitor_dir.mkdir(parents=True, exist_ok=True)
+    if vec_env == "native":  # all training envs as rows of one compiled batch (ffarm.sb3)
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from ffarm.sb3 import FreeFloatingArmSB3VecEnv
+        from ffarm.vector_env import FreeFloatingArmVectorEnv
+
+        batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
+        return VecMonitor(FreeFloatingArmSB3VecEnv(batch), None if monitor_dir is None else str(monitor_dir / "native"))
+    thunk = functools.partial(build_env, scenario, env_kwargs, base, scale, include_base_action, reward_terms)
     return make_vec_env(thunk, n_envs=n_envs, monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         vec_env_cls=SubprocVecEnv if vec_env == "subproc" else DummyVecEnv)  # fmt: skip
 
