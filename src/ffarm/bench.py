@@ -93,6 +93,22 @@ def _single_env_rate(make: Callable[[], gym.Env]) -> Callable[[float], float]:
     return measure
 
 
+def _batched_rate(step: Callable[[Any], Any], actions: list[Any], num_envs: int) -> Callable[[float], float]:
+    """A measurement of env-steps per second: ``step`` cycles through ``actions`` for ``seconds``."""
+
+    def measure(seconds: float) -> float:
+        steps, start = 0, time.perf_counter()
+        while True:
+            for a in actions:
+                step(a)
+            steps += len(actions)
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                return steps * num_envs / elapsed
+
+    return measure
+
+
 def _vector_env_rate(make: Callable[[], Any]) -> Callable[[float], float]:
     env = make()
     env.reset(seed=0)
@@ -100,18 +116,7 @@ def _vector_env_rate(make: Callable[[], Any]) -> Callable[[float], float]:
     actions = [env.action_space.sample() for _ in range(8)]
     for a in actions[:3]:
         env.step(a)
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                env.step(a)
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps * env.num_envs / elapsed
-
-    return measure
+    return _batched_rate(env.step, actions, env.num_envs)
 
 
 def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
@@ -121,18 +126,7 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
     venv.reset()
     rng = np.random.default_rng(0)
     actions = [rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32) for _ in range(8)]
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                venv.step(a)
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps * venv.num_envs / elapsed
-
-    return measure
+    return _batched_rate(venv.step, actions, venv.num_envs)
 
 
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
