@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ffarm.controllers import make_baseline
-from ffarm.residual import ResidualWrapper
+from ffarm.residual import ResidualWrapper, fade
 from ffarm.scenarios import load_scenario
-from ffarm.wrappers import FLAT_SIZE, FlatObservation, flatten_observation
+from ffarm.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
 
 
 def make(duration: float = 1.0, **kwargs) -> ResidualWrapper:
@@ -31,17 +31,18 @@ class ConstantPolicy:
         self.resets += 1
 
 
-@pytest.mark.parametrize("include_base_action", [True, False])
-def test_passes_gymnasium_and_sb3_env_checkers(include_base_action: bool) -> None:
+@pytest.mark.parametrize("include_base_action, include_time, repeat", [(True, False, 1), (False, False, 1), (True, True, 5)])
+def test_passes_gymnasium_and_sb3_env_checkers(include_base_action: bool, include_time: bool, repeat: int) -> None:
     from gymnasium.utils.env_checker import check_env as gymnasium_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
-    env = make(include_base_action=include_base_action)
+    env = ActionRepeat(make(include_base_action=include_base_action, include_time=include_time,
+                            fade_out=(0.2, 0.6) if include_time else None), repeat)  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "is wrapped" and "infinite Box bounds" notes only
         gymnasium_check(env, skip_render_check=True)
         sb3_check(env, warn=False)
-    assert env.observation_space.shape == (FLAT_SIZE + 2 * include_base_action,)
+    assert env.observation_space.shape == (FLAT_SIZE + 2 * include_base_action + include_time,)
 
 
 def test_zero_residual_reproduces_the_base_controller_exactly() -> None:
@@ -154,3 +155,117 @@ def test_training_reward_terms() -> None:
             make(**{name: -1.0})
     with pytest.raises(ValueError, match="log_error_scale"):
         make(log_error_scale=0.0)
+
+
+def test_time_feature_and_fade_out_of_the_authority() -> None:
+    env = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=ConstantPolicy([0.1, -0.1]), scale=40.0,
+                          include_time=True, fade_out=(0.2, 0.6))  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (FLAT_SIZE + 3,) and obs[-1] == pytest.approx(1.0)
+    dt = env.unwrapped.dt
+    for k in range(100):
+        t = k * dt  # the time of the observation the action answers
+        obs, _, _, truncated, info = env.step(np.array([1.0, -0.5]))
+        expected = 40.0 * min(1.0, max(0.0, (0.6 - t) / 0.4)) * np.array([1.0, -0.5])
+        np.testing.assert_allclose(info["residual_voltage"], expected, atol=1e-9)
+        np.testing.assert_allclose(info["voltage"], 250.0 * np.array([0.1, -0.1]) + expected, rtol=1e-6, atol=1e-9)
+        assert obs[-1] == pytest.approx(np.exp(-(k + 1) * dt), rel=1e-6)
+    assert truncated
+    assert fade(0.0, (0.2, 0.6)) == 1.0 and fade(0.4, (0.2, 0.6)) == pytest.approx(0.5) and fade(0.7, (0.2, 0.6)) == 0.0
+    assert fade(100.0, None) == 1.0
+    for bad in ((0.6, 0.2), (-1.0, 2.0), (1.0, float("inf")), "soon", (1.0,)):
+        with pytest.raises(ValueError, match="fade_out"):
+            make(fade_out=bad)
+    with pytest.raises(ValueError, match="include_time"):
+        make(include_time=1)
+
+
+def test_action_repeat_holds_the_action_and_sums_the_rewards() -> None:
+    duration, repeat = 0.23, 5  # 23 control periods: the last agent step is cut to 3 by the horizon
+    single = make(duration)
+    held = ActionRepeat(make(duration), repeat)
+    single.reset(seed=4)
+    held.reset(seed=4)
+    rng = np.random.default_rng(0)
+    steps = 0
+    while True:
+        a = rng.uniform(-1, 1, size=2)
+        obs, reward, terminated, truncated, info = held.step(a)
+        expected = []
+        for _ in range(len(info["step_infos"])):
+            single_obs, r, _, single_truncated, single_info = single.step(a)
+            expected.append(r)
+        steps += 1
+        np.testing.assert_array_equal(obs, single_obs)
+        assert reward == pytest.approx(sum(expected), rel=1e-12)
+        np.testing.assert_array_equal(info["voltage"], single_info["voltage"])
+        assert len(info["step_infos"]) == (repeat if not truncated else 3)
+        if truncated or terminated:
+            break
+    assert steps == 5 and single_truncated
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="repeat"):
+            ActionRepeat(make(duration), bad)
+
+
+class RecordingPolicy(ConstantPolicy):
+    """A constant base that keeps every observation it was shown."""
+
+    def __init__(self, action) -> None:
+        super().__init__(action)
+        self.seen: list[dict] = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        self.seen.append({k: np.array(v) for k, v in observation.items()})
+        return super().predict(observation)
+
+
+def test_velocity_residual_shifts_the_reference_the_base_sees() -> None:
+    base = RecordingPolicy([0.2, -0.1])
+    env = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=base, target="velocity", scale=0.4,
+                          include_time=True, fade_out=(0.02, 0.06))  # fmt: skip
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (FLAT_SIZE + 1,) and not env.include_base_action
+    assert base.seen == []  # queried only once the agent's action is known
+    for k in range(8):
+        _, _, _, _, info = env.step(np.array([1.0, -0.5]))
+        expected = 0.4 * min(1.0, max(0.0, (0.06 - k * 0.01) / 0.04)) * np.array([1.0, -0.5])
+        np.testing.assert_allclose(info["residual_velocity"], expected, atol=1e-12)
+        np.testing.assert_allclose(info["voltage"], [50.0, -25.0], rtol=1e-6)  # the base's command, applied as is
+        assert "residual_voltage" not in info
+    # What the base saw: the env's own observation except for the shifted velocity reference.
+    direct = load_scenario("paper").make(duration=1.0)
+    direct_obs, _ = direct.reset(seed=0)
+    for k in range(8):
+        seen = base.seen[k]
+        shift = 0.4 * min(1.0, max(0.0, (0.06 - k * 0.01) / 0.04)) * np.array([1.0, -0.5])
+        np.testing.assert_allclose(seen["target_vel"], direct_obs["target_vel"] + shift, atol=1e-12)
+        for key in direct_obs:
+            if key != "target_vel":
+                np.testing.assert_array_equal(seen[key], direct_obs[key], err_msg=key)
+        direct_obs, *_ = direct.step(np.float32([0.2, -0.1]).astype(np.float64))  # what the base returns
+
+
+def test_zero_velocity_residual_reproduces_the_dsc_exactly() -> None:
+    seed, duration = 5, 1.0
+    direct = load_scenario("uncertain").make(duration=duration)
+    dsc = make_baseline("dsc", direct.unwrapped.nominal_model)
+    obs, _ = direct.reset(seed=seed)
+    expected = []
+    for _ in range(100):
+        obs, *_, info = direct.step(dsc.predict(obs)[0])
+        expected.append(info["voltage"].copy())
+    env = make(duration, target="velocity")
+    env.reset(seed=seed)
+    got = [env.step(np.zeros(2))[4]["voltage"].copy() for _ in range(100)]
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_velocity_residual_arguments() -> None:
+    with pytest.raises(ValueError, match="include_base_action needs target='voltage'"):
+        make(target="velocity", include_base_action=True)
+    with pytest.raises(ValueError, match="target must be one of"):
+        make(target="torque")
+    with pytest.raises(ValueError, match=r"scale must be a positive finite number \(m/s\)"):
+        make(target="velocity", scale=-0.1)
+    assert make(target="velocity").scale == 0.5 and make().scale == 20.0

@@ -14,7 +14,7 @@ from ffarm import cli, training  # noqa: E402
 from ffarm.controllers import make_baseline  # noqa: E402
 from ffarm.scenarios import data_dir, load_scenario  # noqa: E402
 
-SHIPPED = ("residual-sac", "sac-scratch")
+SHIPPED = ("residual-sac", "residual-sac-voltage", "sac-scratch")
 # Small and fast: a 1-s scenario, a short warm-up, no evaluation besides the first and last.
 TINY = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
         "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "n_steps=64", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
@@ -63,33 +63,33 @@ def test_untrained_residual_is_exactly_zero(algo: str, short_scenario: str, tmp_
 def episode(env, act) -> tuple[float, float]:
     """``(p_pos, energy)`` of one episode of ``env`` (seeded 12_345) under ``act(obs)``."""
     obs, _ = env.reset(seed=12_345)
-    p_pos = energy = 0.0
+    running = {"p_pos": 0.0, "energy": 0.0}
     done = False
     while not done:
         obs, _, terminated, truncated, info = env.step(act(obs))
-        p_pos += env.unwrapped.dt * info["tracking_error"]
-        energy += env.unwrapped.dt * float(np.sum(info["voltage"] ** 2))
+        training.accumulate(running, info, env.unwrapped.dt)
         done = terminated or truncated
-    return p_pos, energy
+    return running["p_pos"], running["energy"]
 
 
 def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> None:
     """The shipped SAC hyperparameters: sampling the untrained policy (what the warm-up phase
-    does) changes a 3-s episode's p_pos by under 2% and its energy by under 15% (the DSC's
-    torque loop amplifies voltage noise into energy more than into tracking error)."""
+    does: velocity-reference noise of about 0.18 m/s, held for 50 ms) changes a 3-s episode's
+    p_pos by under 10%, and disturbs both p_pos and energy at most half as much as SB3's
+    uniform warm-up would. (The DSC differentiates its reference, so the noise costs energy:
+    about 4x on this episode, against 8x for uniform actions.)"""
     plan = training.make_plan(training.TrainConfig(out=str(tmp_path), progress=False))
     env = training.plan_vec(plan, {"duration": 3.0}, 1)
     model = training.build_model(plan, env)
     env.close()
-    single = training.build_env(plan.scenario, {"duration": 3.0}, "dsc", plan.residual_scale, plan.include_base_action)
+    single = training.build_env(plan.scenario, {"duration": 3.0}, training.policy_wrappers(plan))
     base_p, base_e = episode(single, lambda obs: np.zeros(2))
     explore_p, explore_e = episode(single, lambda obs: model.predict(obs, deterministic=False)[0])
-    assert abs(explore_p / base_p - 1) < 0.02
-    assert abs(explore_e / base_e - 1) < 0.15
-    # ... while SB3's default uniform warm-up over [-scale, scale] would be far more disruptive.
     rng = np.random.default_rng(0)
-    uniform_p, _ = episode(single, lambda obs: rng.uniform(-1, 1, size=2))
-    assert abs(uniform_p / base_p - 1) > abs(explore_p / base_p - 1)
+    uniform_p, uniform_e = episode(single, lambda obs: rng.uniform(-1, 1, size=2))
+    assert abs(explore_p / base_p - 1) < 0.10
+    assert abs(uniform_p / base_p - 1) > 2 * abs(explore_p / base_p - 1)
+    assert uniform_e / base_e - 1 > 1.5 * (explore_e / base_e - 1) > 0
 
 
 def test_same_seed_same_model(short_scenario: str, tmp_path: Path) -> None:
@@ -101,7 +101,7 @@ def test_same_seed_same_model(short_scenario: str, tmp_path: Path) -> None:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     assert any(not np.array_equal(a[k], c[k]) for k in a)
     meta = runs[0].metadata
-    assert meta["seeds"]["training_envs"] == [10_300, 10_301] and meta["timesteps"] == 300
+    assert meta["seeds"]["training_envs"] == [10_300 + i for i in range(meta["n_envs"])] and meta["timesteps"] == 300
     assert min(meta["seeds"]["training_envs"]) >= 10_000 and meta["wall_time_s"] > 0
 
 
@@ -169,8 +169,11 @@ def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
         ("--timesteps", "0"): "--timesteps must be an integer >= 1",
         ("--set", "not_a_key=3"): "['not_a_key'] are neither ffarm keys",
         ("--set", "learning_rate"): "--set takes KEY=VALUE",
-        ("--set", "residual_scale=-1"): "residual_scale must be a positive number of volts",
+        ("--set", "residual_scale=-1"): "hyperparameter residual_scale: scale must be a positive",
+        ("--set", "residual_target=torque"): "hyperparameter residual_target: target must be one of",
+        ("--set", "fade_out=[5, 3]"): "hyperparameter fade_out: fade_out must satisfy",
         ("--set", "env.duration=-1"): "hyperparameter env (training environment): duration must be",
+        ("--base", "none", "--set", "vec_env=native"): "action_repeat > 1 needs vec_env 'dummy' or 'subproc'",
         ("--hyperparams", str(tmp_path / "missing.toml")): "--hyperparams: cannot read",
     }
     for argv, message in cases.items():
@@ -189,7 +192,10 @@ def test_shipped_policies_load_and_run(name: str) -> None:
     assert meta["status"] == "finished" and min(meta["seeds"]["training_envs"]) >= 10_000
     source = scoring.resolve_policy(name)
     outcome = scoring.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
-    assert outcome.steps == 50 and outcome.termination_reason is None
+    if name == "sac-scratch":  # its README: every episode runs past the error bound within about 0.3 s
+        assert 10 < outcome.steps < 50 and outcome.termination_reason == "tracking error bound"
+    else:
+        assert outcome.steps == 50 and outcome.termination_reason is None
 
 
 @pytest.mark.parametrize("algo", ["td3", "ppo"])
@@ -199,14 +205,24 @@ def test_td3_and_ppo_train_and_write_a_scorable_folder(algo: str, short_scenario
     assert f'algorithm = "{algo.upper()}"' in (tmp_path / "policy.toml").read_text()
 
 
-def test_scratch_training_on_the_native_vector_env(short_scenario: str, tmp_path: Path) -> None:
-    """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.sb3), deterministically."""
+@pytest.mark.parametrize("base", [None, "dsc"])
+def test_training_on_the_native_vector_env(base: str | None, short_scenario: str, tmp_path: Path) -> None:
+    """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.sb3) -- from scratch,
+    or residual with the base controller batched and a held action -- deterministically, and
+    the folder scores with the single-env wrappers of its policy.toml."""
+    extra = ["vec_env=native", "n_envs=4"] + (["action_repeat=1"] if base is None else ["action_repeat=2", "include_time=true",
+                                                                          "fade_out=[0.2, 0.6]"])  # fmt: skip
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
-        training.train(tiny_config(out, short_scenario, timesteps=200, base=None, extra=["vec_env=native", "n_envs=4"]),
-                       log=quiet)
+        training.train(tiny_config(out, short_scenario, timesteps=200, base=base, extra=extra), log=quiet)
         runs.append(parameters(out / "model.zip"))
     assert all(np.array_equal(runs[0][k], runs[1][k]) for k in runs[0])
-    with pytest.raises(training.TrainingError, match="vec_env 'native' .* serves --base none only"):
-        training.train(tiny_config(tmp_path / "c", short_scenario, extra=["vec_env=native"]), log=quiet)
+    if base is not None:
+        text = (tmp_path / "a" / "policy.toml").read_text()
+        assert 'target = "ffarm.wrappers:ActionRepeat"' in text and "fade_out = [0.2, 0.6]" in text
+        from ffarm import scoring
+
+        source = scoring.resolve_policy(str(tmp_path / "a"))
+        outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+        assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])

@@ -247,3 +247,68 @@ def test_sb3_adapter_refuses_other_autoreset_modes():
 
     with pytest.raises(ValueError, match="SAME_STEP"):
         FreeFloatingArmSB3VecEnv(make_vec("FreeFloatingArm-v0", 2).unwrapped)
+
+
+RESIDUAL_KWARGS = {
+    "voltage": {"scale": 20.0, "include_base_action": True, "include_time": True, "fade_out": (0.3, 0.6),
+                "residual_penalty": 0.1, "log_error_weight": 0.2},
+    "velocity": {"target": "velocity", "scale": 0.5, "include_time": True, "residual_penalty": 0.1},
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("target", ["voltage", "velocity"])
+def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
+    """The batched residual VecEnv (base controller batched, action held 5 periods) reproduces
+    SB3's DummyVecEnv of ``ActionRepeat(ResidualWrapper(env))`` exactly over two episodes, up to
+    the base's command in the terminal observation (documented)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from ffarm.residual import ResidualWrapper
+    from ffarm.sb3 import ResidualSB3VecEnv
+    from ffarm.scenarios import load_scenario
+    from ffarm.wrappers import FLAT_SIZE, ActionRepeat
+
+    scenario, n, repeat, duration = load_scenario("uncertain"), 3, 5, 0.5
+    kwargs = RESIDUAL_KWARGS[target]
+    batched = ResidualSB3VecEnv(FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **{**scenario.kwargs, "duration": duration}),
+                                repeat=repeat, **kwargs)  # fmt: skip
+    dummy = DummyVecEnv([lambda: ActionRepeat(ResidualWrapper(scenario.make(duration=duration), **kwargs), repeat)] * n)
+    assert batched.observation_space == dummy.observation_space and batched.action_space == dummy.action_space
+    batched.seed(7)
+    dummy.seed(7)
+    np.testing.assert_array_equal(batched.reset(), dummy.reset())
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(2 * round(duration / 0.01) // repeat):
+        actions = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+        obs_b, rew_b, done_b, info_b = batched.step(actions)
+        obs_d, rew_d, done_d, info_d = dummy.step(actions)
+        np.testing.assert_array_equal(obs_b, obs_d)
+        np.testing.assert_allclose(rew_b, rew_d, rtol=1e-6)
+        np.testing.assert_array_equal(done_b, done_d)
+        for b, d in zip(info_b, info_d):
+            if "terminal_observation" in d:
+                ends += 1
+                assert b["TimeLimit.truncated"] == d["TimeLimit.truncated"]
+                keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2] if target == "voltage" else slice(None)  # all but the base's command
+                np.testing.assert_array_equal(b["terminal_observation"][keep], d["terminal_observation"][keep])
+    assert ends == 2 * n
+
+
+def test_residual_vec_env_refuses_bad_arguments():
+    from ffarm.sb3 import ResidualSB3VecEnv
+
+    single = make_vec("FreeFloatingArm-v0", 2).unwrapped
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        ResidualSB3VecEnv(single)
+    venv = make_vec("FreeFloatingArm-v0", 2, autoreset_mode="same_step").unwrapped
+    with pytest.raises(ValueError, match="base must be the name"):
+        ResidualSB3VecEnv(venv, base=object())
+    with pytest.raises(ValueError, match="repeat"):
+        ResidualSB3VecEnv(venv, repeat=0)
+    with pytest.raises(ValueError, match="fade_out"):
+        ResidualSB3VecEnv(venv, fade_out=(2.0, 1.0))
+    env = ResidualSB3VecEnv(venv)
+    env.reset()
+    with pytest.raises(ValueError, match="actions must be finite"):
+        env.step(np.full((2, 2), np.nan))

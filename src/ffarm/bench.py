@@ -19,7 +19,9 @@ so that a noisy neighbour on the machine slows all rows alike rather than one):
   environment steps per second, with autoreset.
 * Stable-Baselines3 (if installed): the ``VecEnv`` adapter of :mod:`ffarm.sb3` over the
   native vector env against SB3's ``DummyVecEnv`` of single ``FlatObservation`` envs, both
-  at ``min(N, 64)`` environments, what ``ffarm train`` would step.
+  at ``min(N, 64)`` environments, what ``ffarm train`` would step; likewise the batched
+  residual ``VecEnv`` (:class:`ffarm.sb3.ResidualSB3VecEnv`: plant and DSC batched) against a
+  ``DummyVecEnv`` of :class:`ffarm.residual.ResidualWrapper` envs (one DSC each).
 * The closed loop of the paper's controller: the batched DSC (``make_baseline("dsc", model,
   n_envs=N)``) and the plant, in simulated seconds per wall-clock second (all environments
   together), for one environment and for ``N``.
@@ -218,15 +220,25 @@ def build_rows(n: int) -> list[Row]:
     if importlib.util.find_spec("stable_baselines3") is not None:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
-        from ffarm.sb3 import make_sb3_vec_env
+        from ffarm.residual import ResidualWrapper
+        from ffarm.sb3 import ResidualSB3VecEnv, make_sb3_vec_env
         from ffarm.wrappers import FlatObservation
 
+        def residual_batch() -> ResidualSB3VecEnv:
+            batch = gym.make_vec(DEFAULT_ID, num_envs=n_sb3, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
+            return ResidualSB3VecEnv(batch.unwrapped)
+
         dummy = f"SB3 DummyVecEnv of single envs, N={n_sb3}"
+        dummy_residual = f"SB3 DummyVecEnv of ResidualWrapper envs, N={n_sb3}"
         sb3_rows = [
             Row(f"SB3 VecEnv adapter over the vector env, N={n_sb3}", "env-steps/s",
                 _sb3_rate(lambda: make_sb3_vec_env(DEFAULT_ID, n_sb3)), peers=(dummy,), note="flat observations"),
             Row(dummy, "env-steps/s",
                 _sb3_rate(lambda: DummyVecEnv([lambda: FlatObservation(gym.make(DEFAULT_ID))] * n_sb3)), note="flat observations"),
+            Row(f"SB3 residual VecEnv (env and DSC batched), N={n_sb3}", "env-steps/s", _sb3_rate(residual_batch),
+                peers=(dummy_residual,), note="voltage residual on the dsc"),
+            Row(dummy_residual, "env-steps/s", _sb3_rate(lambda: DummyVecEnv([lambda: ResidualWrapper(gym.make(DEFAULT_ID))] * n_sb3)),
+                note="voltage residual on the dsc"),
         ]
     return [
         Row(f"{DEFAULT_ID} (single, default accuracy)", "steps/s", _single_env_rate(lambda: gym.make(DEFAULT_ID)),

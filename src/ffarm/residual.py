@@ -1,23 +1,44 @@
 """Residual reinforcement learning on top of a model-based controller.
 
 :class:`ResidualWrapper` runs a *base* policy (by default the paper's adaptive DSC,
-``make_baseline("dsc", ...)``) inside a ``FreeFloatingArm`` environment and lets an agent add a
-bounded voltage to the base's::
+``make_baseline("dsc", ...)``) inside a ``FreeFloatingArm`` environment and lets an agent
+correct it with an action ``a`` in ``[-1, 1]^2``, in one of two places (``target``):
 
-    u = clip(u_base + scale * a, -max_voltage, max_voltage)      (V)
+* ``"voltage"`` (the default): a bounded voltage on top of the base's command::
 
-with ``a`` in ``[-1, 1]^2`` the agent's action and ``scale`` the residual's authority (V). The
-agent's observation is the RL-friendly flat view of :func:`ffarm.wrappers.flatten_observation`
-(26 numbers), optionally followed by the base's normalized voltage ``clip(u_base /
-max_voltage, -1, 1)`` (2 numbers). With ``a = 0`` the environment sees exactly the actions the
-base policy would have sent on its own, so its episode is the base controller's, bit for bit.
+      u = clip(u_base(obs) + scale * a, -max_voltage, max_voltage)      (V)
+
+* ``"velocity"``: a shift of the task-space velocity reference the base controller sees::
+
+      u = u_base(obs with x_d' -> x_d' + scale * a)                      (scale in m/s)
+
+  The position reference ``x_d`` (hence the tracking error and every metric) is untouched.
+  The base then tracks the shifted reference as part of its own command. An adaptive base
+  does not fight this kind of residual, whereas it fights a voltage that drives the arm
+  faster than its own command: the DSC's network 1 learns that extra speed as a kinematic
+  uncertainty and cancels it (``baselines/residual-sac/README.md`` has the measurements).
+
+With ``a = 0`` the environment sees exactly the actions the base policy would have sent on its
+own, so its episode is the base controller's, bit for bit.
+
+The agent's observation is the RL-friendly flat view of
+:func:`ffarm.wrappers.flatten_observation` (25 numbers), optionally followed by the base's
+normalized voltage ``clip(u_base / max_voltage, -1, 1)`` (2 numbers; voltage residual only,
+since a velocity residual changes the base's command) and by the time feature ``exp(-t / 1 s)``
+(1 number).
+
+``fade_out = (t_full, t_zero)`` (s) makes the authority a function of the episode's time:
+``scale`` until ``t_full``, falling linearly to 0 at ``t_zero`` and 0 after. The residual then
+shapes the first transient and leaves the steady state to the base controller. The time
+feature tells the agent where it is in that window.
 
 The base policy is reset with the environment and sees every Dict observation once, in order,
 as when it drives the environment alone; it keeps its own (adaptive) state.
 
 ``info`` of ``step`` adds ``base_voltage`` (V, the base's command before clipping) and
-``residual_voltage`` (V, ``scale * clip(a, -1, 1)``); the environment's ``voltage`` remains the
-voltage actually applied (after the clip). ``reset``'s info is the environment's.
+``residual_voltage`` (V) or ``residual_velocity`` (m/s), ``scale * fade(t) * clip(a, -1, 1)``;
+the environment's ``voltage`` remains the voltage actually applied (after the clip).
+``reset``'s info is the environment's.
 
 The reward is the environment's plus two optional training-only terms (both 0 by default;
 scoring uses the episode's metrics, never the reward):
@@ -26,14 +47,13 @@ scoring uses the episode's metrics, never the reward):
   at zero wherever it does not clearly help;
 * ``-log_error_weight * log(1 + ||x - x_d|| / log_error_scale)`` (``info["reward_log_error"]``)
   makes millimetre errors in steady state visible to the critic next to the metre-sized
-  errors of the first transient: without it, a residual that spoils the steady-state tracking
-  costs less reward than the critic's approximation error, and a learned residual drifts.
+  errors of the first transient.
 
 Scoring a trained residual policy only needs this wrapper in its ``policy.toml``::
 
     [[wrappers]]
     target = "ffarm.residual:ResidualWrapper"
-    kwargs = { base = "dsc", scale = 10.0, include_base_action = true }
+    kwargs = { base = "dsc", target = "velocity", scale = 0.5, include_time = true }
 """
 
 from __future__ import annotations
@@ -48,6 +68,10 @@ from gymnasium import spaces
 from ffarm.wrappers import FLAT_SIZE, flatten_observation
 
 BASE_ACTION_SIZE = 2
+TARGETS = ("voltage", "velocity")
+DEFAULT_SCALE = {"voltage": 20.0, "velocity": 0.5}  # V, m/s
+UNITS = {"voltage": "V", "velocity": "m/s"}
+TIME_FEATURE_SCALE = 1.0  # s: the time feature is exp(-t / TIME_FEATURE_SCALE)
 
 
 class BasePolicy(Protocol):
@@ -65,16 +89,62 @@ def _check_weight(name: str, value: Any) -> float:
     return float(value)
 
 
-def _check_scale(scale: Any) -> float:
-    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)):
-        raise ValueError(f"scale must be a number of volts, got {scale!r}")
-    if not (math.isfinite(scale) and scale > 0.0):
-        raise ValueError(f"scale must be a positive finite number of volts, got {scale!r}")
+def _check_scale(scale: Any, unit: str) -> float:
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)) \
+            or not (math.isfinite(scale) and scale > 0.0):
+        raise ValueError(f"scale must be a positive finite number ({unit}), got {scale!r}")
     return float(scale)
 
 
+def _check_fade_out(fade_out: Any) -> tuple[float, float] | None:
+    if fade_out is None:
+        return None
+    try:
+        t_full, t_zero = (float(t) for t in fade_out)
+    except (TypeError, ValueError):
+        raise ValueError(f"fade_out must be None or two times (t_full, t_zero) in s, got {fade_out!r}") from None
+    if not (math.isfinite(t_zero) and 0.0 <= t_full < t_zero):
+        raise ValueError(f"fade_out must satisfy 0 <= t_full < t_zero < inf (s), got {fade_out!r}")
+    return t_full, t_zero
+
+
+def fade(t: float | np.ndarray, fade_out: tuple[float, float] | None) -> float | np.ndarray:
+    """The residual's authority at time(s) ``t`` (s) as a fraction of ``scale`` (see the module docstring)."""
+    if fade_out is None:
+        return np.ones_like(t) if isinstance(t, np.ndarray) else 1.0
+    t_full, t_zero = fade_out
+    value = np.clip((t_zero - np.asarray(t, dtype=float)) / (t_zero - t_full), 0.0, 1.0)
+    return value if isinstance(t, np.ndarray) else float(value)
+
+
+def agent_observation(obs: dict[str, np.ndarray], base_action: np.ndarray, include_base_action: bool,
+                      include_time: bool) -> np.ndarray:  # fmt: skip
+    """The agent's ``float32`` observation (see the module docstring) from the env's Dict
+    observation and the base's normalized command, single ``(2,)`` or batched ``(n, 2)``."""
+    parts = [flatten_observation(obs)]
+    if include_base_action:
+        parts.append(np.clip(base_action, -1.0, 1.0).astype(np.float32))
+    if include_time:
+        parts.append(np.exp(-np.asarray(obs["time"], dtype=float) / TIME_FEATURE_SCALE).astype(np.float32))
+    return np.concatenate(parts, axis=-1)
+
+
+def shifted_reference(obs: dict[str, np.ndarray], shift: np.ndarray) -> dict[str, np.ndarray]:
+    """``obs`` with the task-space velocity reference moved by ``shift`` (m/s): what the base sees
+    under a velocity residual."""
+    return {**obs, "target_vel": obs["target_vel"] + shift}
+
+
+def shaping_terms(a: np.ndarray, tracking_error: float | np.ndarray, residual_penalty: float,
+                  log_error_weight: float, log_error_scale: float) -> tuple[Any, Any]:  # fmt: skip
+    """The training-only reward terms ``(residual_penalty ||a||^2, log_error_weight log(1 + e /
+    log_error_scale))`` (both subtracted from the reward), single or batched."""
+    return (residual_penalty * np.sum(a * a, axis=-1),
+            log_error_weight * np.log1p(np.asarray(tracking_error) / log_error_scale))
+
+
 class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """An agent's residual voltage on top of a base policy (see the module docstring).
+    """An agent's residual on top of a base policy: a voltage or a velocity-reference shift (see the module docstring).
 
     Arguments:
         env: a ``FreeFloatingArm`` environment with the ``Dict`` observation (possibly wrapped;
@@ -82,32 +152,42 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         base: the name of a shipped baseline (:data:`ffarm.controllers.BASELINE_NAMES`, default
             ``"dsc"``), built on ``env.unwrapped.nominal_model``; or any object with SB3's
             ``predict`` returning normalized actions (and optionally ``reset()``).
-        scale: the residual's authority (V): a unit action adds ``scale`` volts. Default 20 V.
-        include_base_action: append the base's clipped normalized voltage to the observation.
+        target: ``"voltage"`` (default) or ``"velocity"``: where the residual acts.
+        scale: the residual's authority: a unit action adds ``scale`` V (voltage; default 20)
+            or ``scale`` m/s to the velocity reference (velocity; default 0.5).
+        include_base_action: append the base's clipped normalized voltage to the observation
+            (default: True for a voltage residual; a velocity residual cannot).
+        include_time: append the time feature ``exp(-t / 1 s)`` to the observation.
+        fade_out: ``(t_full, t_zero)`` (s): the authority fades linearly from ``scale`` at
+            ``t_full`` to 0 at ``t_zero`` (default None: ``scale`` throughout).
         base_kwargs: overrides of the named baseline's gains or options (``make_baseline``).
         residual_penalty: reward weight of ``||a||^2`` (per step, dimensionless; default 0).
         log_error_weight: reward weight of ``log(1 + ||x - x_d|| / log_error_scale)`` (per step; default 0).
         log_error_scale: the error (m) where the logarithmic term bends (default 0.01 m).
 
     Spaces: actions ``Box(-1, 1, (2,), float32)`` (clipped; NaN or infinite raise
-    ``ValueError``); observations ``Box(-inf, inf, (26 or 28,), float32)``.
+    ``ValueError``); observations ``Box(-inf, inf, (25 + 2 include_base_action + include_time,), float32)``.
     """
 
     def __init__(
         self,
         env: gym.Env,
         base: str | BasePolicy = "dsc",
-        scale: float = 20.0,
-        include_base_action: bool = True,
+        target: str = "voltage",
+        scale: float | None = None,
+        include_base_action: bool | None = None,
+        include_time: bool = False,
+        fade_out: tuple[float, float] | None = None,
         base_kwargs: dict[str, Any] | None = None,
         residual_penalty: float = 0.0,
         log_error_weight: float = 0.0,
         log_error_scale: float = 0.01,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, base=base, scale=scale, include_base_action=include_base_action, base_kwargs=base_kwargs,
-            residual_penalty=residual_penalty, log_error_weight=log_error_weight, log_error_scale=log_error_scale,
-        )
+            self, base=base, target=target, scale=scale, include_base_action=include_base_action,
+            include_time=include_time, fade_out=fade_out, base_kwargs=base_kwargs, residual_penalty=residual_penalty,
+            log_error_weight=log_error_weight, log_error_scale=log_error_scale,
+        )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         core = env.unwrapped
         if not isinstance(env.observation_space, spaces.Dict) or not hasattr(core, "nominal_model"):
@@ -115,9 +195,19 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "env must be a FreeFloatingArm environment with its Dict observation (not FlatObservation-wrapped), "
                 f"got {env!r} with observation space {env.observation_space}"
             )
-        if not isinstance(include_base_action, (bool, np.bool_)):
-            raise ValueError(f"include_base_action must be true or false, got {include_base_action!r}")
-        self.scale = _check_scale(scale)
+        if target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+        self.target = target
+        if include_base_action is None:
+            include_base_action = target == "voltage"
+        for name, flag in (("include_base_action", include_base_action), ("include_time", include_time)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {flag!r}")
+        if include_base_action and target == "velocity":
+            raise ValueError("include_base_action needs target='voltage': under a velocity residual the base's "
+                             "command depends on the agent's action")  # fmt: skip
+        self.scale = _check_scale(DEFAULT_SCALE[target] if scale is None else scale, UNITS[target])
+        self.fade_out = _check_fade_out(fade_out)
         self.residual_penalty = _check_weight("residual_penalty", residual_penalty)
         self.log_error_weight = _check_weight("log_error_weight", log_error_weight)
         self.log_error_scale = _check_weight("log_error_scale", log_error_scale)
@@ -125,6 +215,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError("log_error_scale must be a positive length (m), got 0")
         self.max_voltage = float(core.max_voltage)
         self.include_base_action = bool(include_base_action)
+        self.include_time = bool(include_time)
         if isinstance(base, str):
             from ffarm.controllers import make_baseline
 
@@ -137,26 +228,31 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.base_name = type(base).__name__
         else:
             raise ValueError(f"base must be a baseline name or an object with predict(), got {base!r}")
-        size = FLAT_SIZE + (BASE_ACTION_SIZE if self.include_base_action else 0)
+        size = FLAT_SIZE + (BASE_ACTION_SIZE if self.include_base_action else 0) + self.include_time
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self._base_action = np.zeros(2)  # normalized base command for the current observation
+        self._obs: dict[str, np.ndarray] = {}  # the current Dict observation
+        self._start = True  # the current observation begins an episode
+        self._base_action = np.zeros(2)  # voltage residual: the base's normalized command for it
 
     # ------------------------------------------------------------------------------------------
     @property
     def base_action(self) -> np.ndarray:
-        """The base policy's normalized command ``u_base / max_voltage`` for the current observation (unclipped)."""
+        """Voltage residual: the base policy's normalized command ``u_base / max_voltage`` for the
+        current observation (unclipped); velocity residual: its last command."""
         return self._base_action.copy()
 
-    def _observe(self, obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
-        """Query the base policy on ``obs`` (once per observation) and build the flat observation."""
-        action, _ = self.base.predict(obs, episode_start=np.array([start]), deterministic=True)
+    def _query_base(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        action, _ = self.base.predict(obs, episode_start=np.array([self._start]), deterministic=True)
         # float64 of the base's own output: with a zero residual the env gets exactly this action.
-        self._base_action = np.asarray(action, dtype=np.float64).reshape(2)
-        flat = flatten_observation(obs)
-        if not self.include_base_action:
-            return flat
-        return np.concatenate([flat, np.clip(self._base_action, -1.0, 1.0).astype(np.float32)])
+        return np.asarray(action, dtype=np.float64).reshape(2)
+
+    def _observe(self, obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
+        """Keep ``obs``; a voltage residual queries the base on it now (once per observation)."""
+        self._obs, self._start = obs, start
+        if self.target == "voltage":
+            self._base_action = self._query_base(obs)
+        return agent_observation(obs, self._base_action, self.include_base_action, self.include_time)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
@@ -171,13 +267,18 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {action!r}")
         a = np.clip(a, -1.0, 1.0)
-        residual = self.scale * a  # V
+        residual = self.scale * fade(float(self._obs["time"][0]), self.fade_out) * a  # V or m/s
+        if self.target == "voltage":
+            # Normalized units throughout: a zero residual leaves the base's action untouched. The
+            # environment applies the clip to [-1, 1] (and reports it in info["action_clipped"]).
+            command = self._base_action + residual / self.max_voltage
+        else:
+            self._base_action = self._query_base(shifted_reference(self._obs, residual))
+            command = self._base_action
         base_voltage = self._base_action * self.max_voltage
-        # Normalized units throughout: a zero residual leaves the base's action untouched. The
-        # environment applies the clip to [-1, 1] (and reports it in info["action_clipped"]).
-        obs, reward, terminated, truncated, info = self.env.step(self._base_action + residual / self.max_voltage)
-        penalty = self.residual_penalty * float(a @ a)
-        log_error = self.log_error_weight * math.log1p(info["tracking_error"] / self.log_error_scale)
-        info = {**info, "base_voltage": base_voltage, "residual_voltage": residual,
+        obs, reward, terminated, truncated, info = self.env.step(command)
+        penalty, log_error = (float(v) for v in shaping_terms(a, info["tracking_error"], self.residual_penalty,
+                                                              self.log_error_weight, self.log_error_scale))  # fmt: skip
+        info = {**info, "base_voltage": base_voltage, f"residual_{self.target}": residual,
                 "reward_residual": -penalty, "reward_log_error": -log_error}  # fmt: skip
         return self._observe(obs, start=False), float(reward) - penalty - log_error, terminated, truncated, info

@@ -14,7 +14,7 @@ It follows SB3's ``VecEnv`` contract as ``DummyVecEnv`` implements it for single
 environments:
 
 * observations are the flat ``float32`` view of :func:`ffarm.wrappers.flatten_observation`
-  (``FlatObservation``'s 26 features), rewards ``float32``, ``dones = terminated | truncated``;
+  (``FlatObservation``'s 25 features), rewards ``float32``, ``dones = terminated | truncated``;
 * a finished environment is reset within the same step (the vector env runs in Gymnasium's
   ``SAME_STEP`` autoreset mode): the returned observation is the new episode's first, and
   its info holds ``"terminal_observation"`` (the flat last observation of the episode) and
@@ -119,3 +119,127 @@ def make_sb3_vec_env(env_id: str = "FreeFloatingArm-v0", n_envs: int = 1, info_k
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point",
                         autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
     return FreeFloatingArmSB3VecEnv(venv.unwrapped, info_keys)
+
+
+class ResidualSB3VecEnv(VecEnv):
+    """SB3 ``VecEnv`` of residual agents on one batch: ``DummyVecEnv`` of
+    ``ActionRepeat(ResidualWrapper(env, base, ...), repeat)`` environments (voltage or
+    velocity residual), without the Python loop over them.
+
+    ``venv`` is a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode; the base
+    policy is one batched ``make_baseline(base, venv.nominal_model, n_envs=num_envs)``;
+    ``wrapper_kwargs`` are :class:`ffarm.residual.ResidualWrapper`'s (checked by it) and
+    ``repeat`` is :class:`ffarm.wrappers.ActionRepeat`'s. Observations, rewards and dones are
+    those of the ``DummyVecEnv`` (``tests/test_vector_env.py``), with two differences, both at
+    the end of an episode:
+
+    * an episode that ends within a held action (a termination, or a horizon that is not a
+      multiple of ``repeat``) starts its next episode at once, and that episode's first
+      periods until the agent step ends run the base controller alone;
+    * ``terminal_observation`` carries the base's command of the period before the last
+      (the batched base cannot be queried for one row without advancing all the others).
+    """
+
+    def __init__(self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
+        from ffarm.controllers import make_baseline
+        from ffarm.residual import ResidualWrapper
+        from ffarm.wrappers import ActionRepeat
+
+        if not isinstance(venv, FreeFloatingArmVectorEnv):
+            raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
+        if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
+            raise ValueError(f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}")
+        if not isinstance(base, str):
+            raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
+        self.repeat = ActionRepeat(venv.single_env, repeat).repeat  # validated by the wrappers themselves
+        self.wrapper = ResidualWrapper(venv.single_env, base=base, **wrapper_kwargs)
+        self.venv = venv
+        self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
+                                  **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip
+        super().__init__(venv.num_envs, self.wrapper.observation_space, self.wrapper.action_space)
+        self._actions = np.zeros((venv.num_envs, 2))
+        self._base_action = np.zeros((venv.num_envs, 2))
+        self._obs: dict[str, np.ndarray] = {}
+        self._start = np.ones(venv.num_envs, dtype=bool)
+
+    def _query_base(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        action, _ = self.base.predict(obs, episode_start=self._start, deterministic=True)
+        return np.asarray(action, dtype=np.float64)
+
+    def _observe(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
+        from ffarm.residual import agent_observation
+
+        self._obs, self._start = obs, start
+        if self.wrapper.target == "voltage":
+            self._base_action = self._query_base(obs)
+        return agent_observation(obs, self._base_action, self.wrapper.include_base_action, self.wrapper.include_time)
+
+    # ------------------------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        if any(self._options):
+            raise ValueError("ResidualSB3VecEnv does not take reset options")
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.venv.reset(seed=seeds)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        self.base.reset()
+        return self._observe(obs, np.ones(self.num_envs, dtype=bool))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float64)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        from ffarm.residual import agent_observation, fade, shaping_terms, shifted_reference
+
+        w, n = self.wrapper, self.num_envs
+        if self._actions.shape != (n, 2) or not np.all(np.isfinite(self._actions)):
+            raise ValueError(f"actions must be finite, of shape ({n}, 2), got {self._actions!r}")
+        a = np.clip(self._actions, -1.0, 1.0)
+        acting = np.ones(n, dtype=bool)  # rows still in the episode this agent step began in
+        rewards = np.zeros(n)
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        for _ in range(self.repeat):
+            residual = np.where(acting[:, None], w.scale * fade(self._obs["time"][:, 0], w.fade_out)[:, None] * a, 0.0)
+            last_base = self._base_action
+            if w.target == "voltage":
+                command = last_base + residual / w.max_voltage
+            else:
+                self._base_action = command = self._query_base(shifted_reference(self._obs, residual))
+            obs, reward, terminated, truncated, info = self.venv.step(command)
+            done = terminated | truncated
+            # A finished row's info holds its next episode's reset values; its last step's are in final_info.
+            error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() \
+                else info["tracking_error"]
+            penalty, log_error = shaping_terms(a, error, w.residual_penalty, w.log_error_weight, w.log_error_scale)
+            rewards += np.where(acting, reward - penalty - log_error, 0.0)
+            for i in np.flatnonzero(done & acting):
+                final = {key: value[None] for key, value in info["final_obs"][i].items()}
+                infos[i]["terminal_observation"] = agent_observation(final, last_base[i:i + 1], w.include_base_action,
+                                                                     w.include_time)[0]  # fmt: skip
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            acting &= ~done
+            observation = self._observe(obs, done)
+            if not acting.any():
+                break
+        dones = np.array(["terminal_observation" in info for info in infos])
+        return observation, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # Attribute access: every sub-environment shares the single environment's configuration.
+    def _count(self, indices: VecEnvIndices) -> int:
+        return len(self._get_indices(indices))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.wrapper, attr_name)] * self._count(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * self._count(indices)

@@ -2,10 +2,11 @@
 
 ::
 
-    ffarm train --algo sac --scenario uncertain --timesteps 150000 --seed 0 --out runs/residual-sac
+    ffarm train --algo sac --scenario uncertain --timesteps 60000 --seed 0 --out runs/residual-sac
 
-trains a residual policy (:class:`ffarm.residual.ResidualWrapper`: ``u = clip(u_base + scale
-* a)``, base ``dsc``) and writes to ``--out``:
+trains a residual policy (:class:`ffarm.residual.ResidualWrapper` on the ``dsc`` base; the
+shipped table shifts the DSC's velocity reference, ``residual_target = "voltage"`` adds a
+voltage instead) and writes to ``--out``:
 
 * ``model.zip``: the final SB3 model; ``policy.toml``: how ``ffarm score`` loads it (the
   folder is a scorable policy: ``ffarm score --policies DIR``);
@@ -31,21 +32,25 @@ algorithm's constructor.
 ## Exploration that does not wreck the base controller
 
 The residual starts at exactly zero: the final layer of the actor's mean is zeroed, so the
-deterministic residual of an untrained agent is 0 V and its episodes are the DSC's. The
-sampling noise is bounded by the residual scale and ``log_std_init``: without gSDE, SAC's
-log-std head gets zero weights and bias ``log_std_init`` (std ``exp(log_std_init)`` in
-pre-tanh units); with gSDE (the shipped ``[residual.sac]``) its ``log_std`` matrix is set to
-it, which gives about 0.3 V of smooth noise at -3 and 10 V. The warm-up steps before
+deterministic residual of an untrained agent is 0 and its episodes are the DSC's. The sampling
+noise is bounded by the residual scale and ``log_std_init``: without gSDE, SAC's log-std head
+gets zero weights and bias ``log_std_init`` (a state-independent std of ``exp(log_std_init)``
+in pre-tanh units); with gSDE its ``log_std`` matrix is set to it. The warm-up steps before
 ``learning_starts`` sample this policy instead of SB3's uniform actions over the whole
-``[-scale, scale]`` box (``warmup = "policy"``), and ``actor_burn_in`` keeps the actor's
+``[-scale, scale]`` box (``warmup = "policy"``), and ``actor_burn_in`` can keep the actor's
 learning rate at 0 while the critic learns the value of the base controller. TD3 uses a
-small Gaussian action noise, PPO ``log_std_init``. ``tests/test_training.py`` checks that an
-untrained agent's exploring episode stays within 2% of the DSC's ``p_pos``.
+small Gaussian action noise, PPO ``log_std_init``. ``tests/test_training.py`` checks how much
+an untrained agent's exploring episode departs from the DSC's, against uniform actions.
 
 The residual wrapper's training-only reward terms (``residual_penalty``,
 ``log_error_weight``) and the training horizon (``env.duration``) are hyperparameters too;
 the periodic evaluations use the scenario's full horizon and the environment's reward
 (with the training ``error_weight`` and ``voltage_weight``), and report ``p_pos`` and energy.
+
+``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.sb3`): the vector
+environment, and for a residual agent the base controller batched as well
+(:class:`ffarm.sb3.ResidualSB3VecEnv`), which steps about 39x faster than SB3's
+``DummyVecEnv`` of residual wrappers at 64 environments (``ffarm bench``).
 
 ## Seeds
 
@@ -96,23 +101,27 @@ DEFAULT_SCENARIO = "uncertain"
 HYPERPARAMS_FILE = "hyperparams.toml"
 # Keys of a hyperparameter table that ffarm reads (the others go to the SB3 constructor).
 FFARM_KEYS = {
-    "n_timesteps": "default --timesteps (environment steps, all environments together)",
+    "n_timesteps": "default --timesteps (agent steps, all environments together; with action_repeat k, k control periods each)",
     "n_envs": "number of training environments",
-    "vec_env": "'dummy' (one process), 'subproc' (one process per environment) or 'native' (--base none: one compiled batch)",
-    "residual_scale": "residual authority (V): a unit action adds this many volts (residual mode)",
+    "vec_env": "'dummy' (one process), 'subproc' (one process per environment) or 'native' (one compiled batch, ffarm.sb3)",
+    "residual_target": "'voltage' (u = u_base + scale a) or 'velocity' (the base's velocity reference + scale a) (residual mode)",
+    "residual_scale": "residual authority (V, or m/s for a velocity residual): a unit action adds this much (residual mode)",
     "include_base_action": "append the base's normalized voltage to the observation (residual mode)",
+    "include_time": "append the time feature exp(-t / 1 s) to the observation (residual mode)",
+    "fade_out": "[t_full, t_zero] (s): the residual's authority fades linearly to 0 over this window (residual mode)",
+    "action_repeat": "hold each agent action for this many control periods (ffarm.wrappers.ActionRepeat); timesteps count agent steps",
     "residual_penalty": "training reward weight of ||a||^2 per step (residual mode; not used in scoring)",
     "log_error_weight": "training reward weight of log(1 + ||x - x_d|| / log_error_scale) (residual mode)",
     "log_error_scale": "m: where that logarithmic term bends (default 0.01)",
     "zero_init": "zero the actor's final layer, so that the initial policy is the base controller",
     "log_std_init": "SAC: initial log std of the policy (bias of the zeroed log-std head)",
     "warmup": "'policy' (warm-up steps sample the policy) or 'uniform' (SB3's uniform random actions)",
-    "actor_burn_in": "off-policy: environment steps during which only the critic learns (actor learning rate 0)",
+    "actor_burn_in": "off-policy: agent steps during which only the critic learns (actor learning rate 0)",
     "action_noise": "TD3: { kind = 'normal', sigma = ... } in normalized action units",
     "env": "training environment arguments (e.g. duration, voltage_weight) over the scenario's",
-    "eval_freq": "evaluate every this many environment steps",
+    "eval_freq": "evaluate every this many agent steps",
     "n_eval_episodes": "episodes per evaluation (the scenario's full horizon)",
-    "checkpoint_freq": "checkpoint every this many environment steps",
+    "checkpoint_freq": "checkpoint every this many agent steps",
 }  # fmt: skip
 EPISODE_LOG = "evaluations.json"
 
@@ -223,8 +232,8 @@ class Plan:
     timesteps: int
     n_envs: int
     vec_env: str
-    residual_scale: float | None
-    include_base_action: bool
+    residual_kwargs: dict[str, Any] | None  # the ResidualWrapper's arguments besides the base (None: from scratch)
+    action_repeat: int
     reward_terms: dict[str, float]
     zero_init: bool
     log_std_init: float | None
@@ -238,6 +247,10 @@ class Plan:
     checkpoint_freq: int
     algo_kwargs: dict[str, Any]
     hyperparams: dict[str, Any]
+
+    @property
+    def residual_scale(self) -> float | None:
+        return None if self.residual_kwargs is None else self.residual_kwargs["scale"]
 
     @property
     def sb3_seed(self) -> int:
@@ -288,18 +301,31 @@ def make_plan(config: TrainConfig) -> Plan:
     vec_env = ffarm_keys.get("vec_env", "dummy")
     if vec_env not in ("dummy", "subproc", "native"):
         raise TrainingError(f"hyperparameter vec_env must be 'dummy', 'subproc' or 'native', got {vec_env!r}")
-    if vec_env == "native" and config.residual:
-        raise TrainingError("vec_env 'native' (the batched vector env, ffarm.sb3) serves --base none only: "
-                            "the residual wrapper runs its base controller one environment at a time")
     warmup = ffarm_keys.get("warmup", "policy" if config.residual else "uniform")
     if warmup not in ("policy", "uniform"):
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
-    scale = None
+    residual_kwargs = None
     if config.residual:
-        scale = ffarm_keys.get("residual_scale", 20.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
-            raise TrainingError(f"hyperparameter residual_scale must be a positive number of volts, got {scale!r}")
-        scale = float(scale)
+        from ffarm.residual import ResidualWrapper
+
+        given = {"target": "residual_target", "scale": "residual_scale", "include_base_action": "include_base_action",
+                 "include_time": "include_time", "fade_out": "fade_out"}  # wrapper argument: hyperparameter
+        present = {arg: key for arg, key in given.items() if key in ffarm_keys}
+        try:  # the wrapper's own checks and defaults (None has no TOML spelling: a key is given or absent)
+            probe = ResidualWrapper(scenario.make(), base="zero", **{arg: ffarm_keys[key] for arg, key in present.items()})
+        except (TypeError, ValueError) as err:
+            # The wrapper's messages start with its argument's name: say which hyperparameter that is.
+            key = next((key for arg, key in present.items() if str(err).startswith(arg)), "of the residual wrapper")
+            raise TrainingError(f"hyperparameter {key}: {err}") from None
+        residual_kwargs = {"target": probe.target, "scale": probe.scale, "include_base_action": probe.include_base_action,
+                           "include_time": probe.include_time}  # fmt: skip
+        if probe.fade_out is not None:
+            residual_kwargs["fade_out"] = list(probe.fade_out)
+        probe.close()
+    action_repeat = _positive_int(ffarm_keys, "action_repeat", 1)
+    if action_repeat > 1 and vec_env == "native" and not config.residual:
+        raise TrainingError("hyperparameter action_repeat > 1 needs vec_env 'dummy' or 'subproc' with --base none "
+                            "(the native scratch VecEnv steps one control period at a time)")
     log_std_init = ffarm_keys.get("log_std_init")
     if log_std_init is not None and (isinstance(log_std_init, bool) or not isinstance(log_std_init, (int, float))):
         raise TrainingError(f"hyperparameter log_std_init must be a number, got {log_std_init!r}")
@@ -318,8 +344,8 @@ def make_plan(config: TrainConfig) -> Plan:
                                   and isinstance(noise.get("sigma"), (int, float))):  # fmt: skip
         raise TrainingError(f"hyperparameter action_noise must be {{ kind = 'normal', sigma = number }}, got {noise!r}")
     return Plan(
-        config=config, scenario=scenario, timesteps=timesteps, n_envs=n_envs, vec_env=vec_env, residual_scale=scale,
-        include_base_action=bool(ffarm_keys.get("include_base_action", True)),
+        config=config, scenario=scenario, timesteps=timesteps, n_envs=n_envs, vec_env=vec_env,
+        residual_kwargs=residual_kwargs, action_repeat=action_repeat,
         reward_terms={key: _nonnegative_number(ffarm_keys, key, default) for key, default in
                       (("residual_penalty", 0.0), ("log_error_weight", 0.0), ("log_error_scale", 0.01))},
         zero_init=bool(ffarm_keys.get("zero_init", config.residual)), log_std_init=log_std_init, warmup=warmup,
@@ -334,55 +360,70 @@ def make_plan(config: TrainConfig) -> Plan:
 
 # ----------------------------------------------------------------------------------------------
 # Environments
-def build_env(scenario: Scenario, env_kwargs: dict[str, Any], base: str | None, scale: float | None,
-              include_base_action: bool = True, reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
-    """One training or evaluation environment: the residual wrapper (or the flat view) on the scenario;
-    ``reward_terms`` are the wrapper's training-only reward terms (residual mode)."""
-    env = scenario.make(**env_kwargs)
-    if base is None:
-        from ffarm.wrappers import FlatObservation
+def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None,
+                  action_repeat: int = 1) -> list[tuple[str, dict[str, Any]]]:  # fmt: skip
+    """The wrappers, innermost first, between the scenario's env and the agent: the residual
+    wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1. The
+    same list is written to ``policy.toml``'s ``[[wrappers]]``, so ``ffarm score`` rebuilds it."""
+    chain = [("ffarm.wrappers:FlatObservation", {})] if base is None else \
+        [("ffarm.residual:ResidualWrapper", {"base": base, **(residual_kwargs or {})})]
+    if action_repeat > 1:
+        chain.append(("ffarm.wrappers:ActionRepeat", {"repeat": action_repeat}))
+    return chain
 
-        return FlatObservation(env)
+
+def build_env(scenario: Scenario, env_kwargs: dict[str, Any], chain: Sequence[tuple[str, dict[str, Any]]],
+              reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
+    """One training or evaluation environment: the scenario's env inside the wrappers of
+    :func:`wrapper_chain`; ``reward_terms`` are the residual wrapper's training-only reward terms."""
     from ffarm.residual import ResidualWrapper
+    from ffarm.wrappers import ActionRepeat, FlatObservation
 
-    return ResidualWrapper(env, base=base, scale=scale, include_base_action=include_base_action, **(reward_terms or {}))
+    classes = {"ffarm.wrappers:FlatObservation": FlatObservation, "ffarm.residual:ResidualWrapper": ResidualWrapper,
+               "ffarm.wrappers:ActionRepeat": ActionRepeat}  # fmt: skip
+    env = scenario.make(**env_kwargs)
+    for target, kwargs in chain:
+        extra = (reward_terms or {}) if target == "ffarm.residual:ResidualWrapper" else {}
+        env = classes[target](env, **kwargs, **extra)
+    return env
 
 
 def policy_wrappers(plan: Plan) -> list[tuple[str, dict[str, Any]]]:
     """The ``[[wrappers]]`` of ``policy.toml``: what ``ffarm score`` puts around the scenario's env."""
-    if plan.config.residual:
-        return [("ffarm.residual:ResidualWrapper", {"base": plan.config.base, "scale": plan.residual_scale,
-                                                    "include_base_action": plan.include_base_action})]  # fmt: skip
-    return [("ffarm.wrappers:FlatObservation", {})]
+    return wrapper_chain(plan.config.base, plan.residual_kwargs, plan.action_repeat)
 
 
-def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, base: str | None, scale: float | None,
-             include_base_action: bool = True, monitor_dir: Path | None = None, vec_env: str = "dummy",
-             reward_terms: dict[str, float] | None = None):  # fmt: skip
+def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain: Sequence[tuple[str, dict[str, Any]]],
+             monitor_dir: Path | None = None, vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
     """An SB3 ``VecEnv`` of ``n_envs`` Monitor-wrapped :func:`build_env` environments (unseeded: the algorithm seeds it)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if monitor_dir is not None:
         monitor_dir.mkdir(parents=True, exist_ok=True)
-    if vec_env == "native":  # all training envs as rows of one compiled batch (ffarm.sb3)
+    if vec_env == "native":  # all training envs as rows of one compiled batch, the base controller batched too (ffarm.sb3)
         from stable_baselines3.common.vec_env import VecMonitor
 
-        from ffarm.sb3 import FreeFloatingArmSB3VecEnv
+        from ffarm.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
         from ffarm.vector_env import FreeFloatingArmVectorEnv
 
         batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
-        return VecMonitor(FreeFloatingArmSB3VecEnv(batch), None if monitor_dir is None else str(monitor_dir / "native"))
-    thunk = functools.partial(build_env, scenario, env_kwargs, base, scale, include_base_action, reward_terms)
+        kwargs = dict(chain)
+        if "ffarm.residual:ResidualWrapper" in kwargs:
+            repeat = kwargs.get("ffarm.wrappers:ActionRepeat", {}).get("repeat", 1)
+            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs["ffarm.residual:ResidualWrapper"], **(reward_terms or {}))
+        else:
+            venv = FreeFloatingArmSB3VecEnv(batch)
+        return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
+    thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)
     return make_vec_env(thunk, n_envs=n_envs, monitor_dir=None if monitor_dir is None else str(monitor_dir),
                         vec_env_cls=SubprocVecEnv if vec_env == "subproc" else DummyVecEnv)  # fmt: skip
 
 
 def plan_vec(plan: Plan, env_kwargs: dict[str, Any], n_envs: int, monitor_dir: Path | None = None,
              vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
-    """:func:`make_vec` with the plan's scenario and residual settings."""
-    return make_vec(plan.scenario, env_kwargs, n_envs, plan.config.base, plan.residual_scale, plan.include_base_action,
-                    monitor_dir, vec_env, reward_terms)  # fmt: skip
+    """:func:`make_vec` with the plan's scenario and wrappers."""
+    return make_vec(plan.scenario, env_kwargs, n_envs, policy_wrappers(plan), monitor_dir, vec_env, reward_terms)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -584,6 +625,14 @@ def latest_checkpoint(directory: Path, off_policy: bool) -> tuple[Path, Path | N
 
 # ----------------------------------------------------------------------------------------------
 # Callbacks
+def accumulate(running: dict[str, float], info: dict[str, Any], dt: float) -> None:
+    """Add one agent step's ``p_pos`` (m s) and energy (V^2 s) to ``running``: every control
+    period's, from ``info["step_infos"]`` under :class:`ffarm.wrappers.ActionRepeat`."""
+    for period in info.get("step_infos", (info,)):
+        running["p_pos"] += dt * float(period["tracking_error"])
+        running["energy"] += dt * float(np.sum(np.square(period["voltage"])))
+
+
 def _callbacks():
     """The callback classes (defined lazily: SB3 is an optional dependency of ffarm)."""
     from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
@@ -612,8 +661,7 @@ def _callbacks():
         def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
             super()._log_success_callback(locals_, globals_)
             info = locals_["info"]
-            self._running["p_pos"] += self.dt * float(info["tracking_error"])
-            self._running["energy"] += self.dt * float(np.sum(np.square(info["voltage"])))
+            accumulate(self._running, info, self.dt)
             if locals_["done"]:
                 failed = not info.get("TimeLimit.truncated", False)
                 self._episodes.append({**self._running, "failed": failed})
@@ -697,7 +745,7 @@ def reference_evaluation(plan: Plan) -> dict[str, Any] | None:
     from stable_baselines3.common.evaluation import evaluate_policy
 
     base = plan.config.base or "dsc"
-    env = make_vec(plan.scenario, plan.eval_env_kwargs, 1, base, plan.residual_scale or 1.0)
+    env = make_vec(plan.scenario, plan.eval_env_kwargs, 1, wrapper_chain(base, {"scale": 1.0}))
     env.seed(EVAL_SEED)
     dt = env.get_attr("unwrapped")[0].dt
     totals: list[dict[str, float]] = []
@@ -705,8 +753,7 @@ def reference_evaluation(plan: Plan) -> dict[str, Any] | None:
 
     def collect(locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
         info = locals_["info"]
-        running["p_pos"] += dt * float(info["tracking_error"])
-        running["energy"] += dt * float(np.sum(np.square(info["voltage"])))
+        accumulate(running, info, dt)
         if locals_["done"]:
             totals.append(dict(running, failed=not info.get("TimeLimit.truncated", False)))
             running.update(p_pos=0.0, energy=0.0)
@@ -819,7 +866,11 @@ def train(config: TrainConfig, log: Callable[[str], None] = print) -> TrainResul
         if not eval_cb.history or eval_cb.history[-1]["timesteps"] != model.num_timesteps:
             eval_cb.evaluate_now()  # the final model's evaluation
         save_model(model, out / "model.zip")
-        description = (f"{config.algo.upper()} residual on the '{config.base}' baseline, scale {plan.residual_scale:g} V"
+        from ffarm.residual import UNITS
+
+        target = plan.residual_kwargs["target"] if plan.residual_kwargs else ""
+        description = (f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
+                       f"{plan.residual_scale:g} {UNITS.get(target, '')}"
                        if config.residual else f"{config.algo.upper()} from scratch (no base controller)")  # fmt: skip
         atomic_write(out / "policy.toml", policy_toml(plan, f"{description}; trained on '{plan.scenario.name}' "
                                                            f"with ffarm train (see metadata.json)").encode())  # fmt: skip
@@ -847,7 +898,8 @@ def train(config: TrainConfig, log: Callable[[str], None] = print) -> TrainResul
         "threads": config.threads,
         "n_envs": plan.n_envs,
         "vec_env": plan.vec_env,
-        "residual_scale_V": plan.residual_scale,
+        "residual_wrapper": plan.residual_kwargs,
+        "action_repeat": plan.action_repeat,
         "train_env_kwargs": plan.train_env_kwargs,
         "eval_env_kwargs": plan.eval_env_kwargs,
         "hyperparams": plan.hyperparams,
@@ -908,7 +960,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Train a residual RL policy on top of the DSC (or from scratch) with Stable-Baselines3 (see ffarm.training)."
     parser.add_argument("--algo", default="sac", help=f"algorithm: {', '.join(ALGORITHMS)} (default: sac)")
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"scenario name or .toml spec (default: {DEFAULT_SCENARIO})")
-    parser.add_argument("--timesteps", type=int, default=None, metavar="N", help="environment steps (default: the table's n_timesteps)")
+    parser.add_argument("--timesteps", type=int, default=None, metavar="N", help="agent steps, over all environments (default: the table's n_timesteps)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed (training envs use 10000 + 100 S + i; default 0)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder: model.zip, policy.toml, metadata.json, training_curve.png")
     parser.add_argument("--work-dir", default=None, metavar="DIR", help="checkpoints, best model, logs (default: OUT/work)")

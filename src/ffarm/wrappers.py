@@ -47,7 +47,7 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     Features, in order (each scaled to be of order one; see :data:`FLAT_FEATURES`): tracking
     error, velocity error, target position and velocity, sin and cos of ``(th0, q1, q2)``, base
-    velocity, joint rates, joint accelerations, torques, torque rates: 26 numbers. The Dict
+    velocity, joint rates, joint accelerations, torques, torque rates: 25 numbers. The Dict
     observation stays available to wrappers below this one.
     """
 
@@ -58,3 +58,33 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return flatten_observation(observation)
+
+
+class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Hold the agent's action for ``repeat`` steps of the wrapped environment (frame skip).
+
+    One ``step`` advances ``repeat`` control periods (fewer if the episode ends first) and
+    returns the last observation, the *sum* of the rewards and the last info, to which
+    ``step_infos`` adds the info of every period (for per-period metrics such as ``p_pos``). Wrapped around
+    :class:`ffarm.residual.ResidualWrapper`, the base controller still runs every period while
+    the agent decides at ``1 / (repeat dt)``: credit for a residual spreads over fewer, longer
+    decisions. Gymnasium's own frame skip (``MaxAndSkipObservation``) is Atari's (a max over
+    frames), hence this wrapper.
+    """
+
+    def __init__(self, env: gym.Env, repeat: int = 1) -> None:
+        if isinstance(repeat, bool) or not isinstance(repeat, (int, np.integer)) or repeat < 1:
+            raise ValueError(f"repeat must be a positive integer number of steps, got {repeat!r}")
+        gym.utils.RecordConstructorArgs.__init__(self, repeat=repeat)
+        gym.Wrapper.__init__(self, env)
+        self.repeat = int(repeat)
+
+    def step(self, action):
+        total, infos = 0.0, []
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            infos.append(info)
+            if terminated or truncated:
+                break
+        return obs, total, terminated, truncated, {**info, "step_infos": infos}
