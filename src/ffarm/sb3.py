@@ -64,15 +64,19 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
         self._actions = np.zeros((venv.num_envs, 2))
 
     # ------------------------------------------------------------------------------------------
-    def reset(self) -> np.ndarray:
+    def _reset_venv(self) -> dict[str, np.ndarray]:
+        """Reset the vector env with the seeds given to ``seed()``; its Dict observation."""
         if any(self._options):
-            raise ValueError("FreeFloatingArmSB3VecEnv does not take reset options")
+            raise ValueError(f"{type(self).__name__} does not take reset options")
         seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
         obs, _ = self.venv.reset(seed=seeds)
         self.reset_infos = [{} for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
-        return flatten_observation(obs)
+        return obs
+
+    def reset(self) -> np.ndarray:
+        return flatten_observation(self._reset_venv())
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -121,7 +125,7 @@ def make_sb3_vec_env(env_id: str = "FreeFloatingArm-v0", n_envs: int = 1, info_k
     return FreeFloatingArmSB3VecEnv(venv.unwrapped, info_keys)
 
 
-class ResidualSB3VecEnv(VecEnv):
+class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
     """SB3 ``VecEnv`` of residual agents on one batch: ``DummyVecEnv`` of
     ``ActionRepeat(ResidualWrapper(env, base, ...), repeat)`` environments (voltage or
     velocity residual), without the Python loop over them.
@@ -145,19 +149,14 @@ class ResidualSB3VecEnv(VecEnv):
         from ffarm.residual import ResidualWrapper
         from ffarm.wrappers import ActionRepeat
 
-        if not isinstance(venv, FreeFloatingArmVectorEnv):
-            raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
-        if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
-            raise ValueError(f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}")
+        super().__init__(venv)
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
         self.repeat = ActionRepeat(venv.single_env, repeat).repeat  # validated by the wrappers themselves
         self.wrapper = ResidualWrapper(venv.single_env, base=base, **wrapper_kwargs)
-        self.venv = venv
+        self.observation_space = self.wrapper.observation_space
         self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
                                   **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip
-        super().__init__(venv.num_envs, self.wrapper.observation_space, self.wrapper.action_space)
-        self._actions = np.zeros((venv.num_envs, 2))
         self._base_action = np.zeros((venv.num_envs, 2))
         self._obs: dict[str, np.ndarray] = {}
         self._start = np.ones(venv.num_envs, dtype=bool)
@@ -176,26 +175,18 @@ class ResidualSB3VecEnv(VecEnv):
 
     # ------------------------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
-        if any(self._options):
-            raise ValueError("ResidualSB3VecEnv does not take reset options")
-        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
-        self.reset_infos = [{} for _ in range(self.num_envs)]
-        self._reset_seeds()
-        self._reset_options()
+        obs = self._reset_venv()
         self.base.reset()
         return self._observe(obs, np.ones(self.num_envs, dtype=bool))
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float64)
 
     def step_wait(self) -> VecEnvStepReturn:
         from ffarm.residual import agent_observation, fade, shaping_terms, shifted_reference
 
         w, n = self.wrapper, self.num_envs
-        if self._actions.shape != (n, 2) or not np.all(np.isfinite(self._actions)):
-            raise ValueError(f"actions must be finite, of shape ({n}, 2), got {self._actions!r}")
-        a = np.clip(self._actions, -1.0, 1.0)
+        actions = np.asarray(self._actions, dtype=np.float64)  # as the single wrapper takes them
+        if actions.shape != (n, 2) or not np.all(np.isfinite(actions)):
+            raise ValueError(f"actions must be finite, of shape ({n}, 2), got {actions!r}")
+        a = np.clip(actions, -1.0, 1.0)
         acting = np.ones(n, dtype=bool)  # rows still in the episode this agent step began in
         rewards = np.zeros(n)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
@@ -225,21 +216,5 @@ class ResidualSB3VecEnv(VecEnv):
         dones = np.array(["terminal_observation" in info for info in infos])
         return observation, rewards.astype(np.float32), dones, infos
 
-    def close(self) -> None:
-        self.venv.close()
-
-    # Attribute access: every sub-environment shares the single environment's configuration.
-    def _count(self, indices: VecEnvIndices) -> int:
-        return len(self._get_indices(indices))
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self.wrapper, attr_name)] * self._count(indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
-
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
-        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * self._count(indices)
