@@ -11,7 +11,6 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from ffarm import cli, training  # noqa: E402
-from ffarm.controllers import make_baseline  # noqa: E402
 from ffarm.scenarios import data_dir, load_scenario  # noqa: E402
 
 SHIPPED = ("residual-sac", "residual-sac-voltage", "sac-scratch")
