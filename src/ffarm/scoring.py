@@ -22,7 +22,7 @@ rename.
   :func:`load_policy_file`); any folder or ``policy.toml`` path works the same way;
 * a Stable-Baselines3 model file, ``path.zip`` (algorithm read from the file) or
   ``ALGO:path.zip`` (e.g. ``SAC:runs/model.zip``); a model whose observation space is the flat
-  26-vector gets :class:`ffarm.wrappers.FlatObservation`, a ``Dict`` model the raw observation;
+  25-vector gets :class:`ffarm.wrappers.FlatObservation`, a ``Dict`` model the raw observation;
 * ``module:attribute``: an object with SB3's ``predict``, or a callable (class or factory)
   that takes the environment and returns one. It sees the ``Dict`` observation (or the flat
   one if it has a flat ``observation_space``); a ``reset()`` method is called before each
@@ -210,6 +210,14 @@ def _import_object(target: str) -> Any:
     return obj
 
 
+def apply_wrappers(env: gym.Env, wrappers: Sequence[tuple[str, dict[str, Any]]]) -> gym.Env:
+    """``env`` inside ``wrappers``, innermost first: ``(module:attribute, kwargs)`` pairs, as in
+    ``policy.toml``'s ``[[wrappers]]``."""
+    for target, kwargs in wrappers:
+        env = _import_object(target)(env, **kwargs)
+    return env
+
+
 def builtin_baselines() -> tuple[tuple[str, ...], str | None]:
     """``(names, problem)``: ``ffarm.controllers.BASELINE_NAMES``, or ``()`` and why not."""
     try:
@@ -377,8 +385,7 @@ class PolicySource:
                 raise UsageError(f"policy {self.name!r}: {self.target} has no predict method and does not return an object with one")
             return policy, _observation_adapter(env, getattr(policy, "observation_space", None), self.name)
         spec = load_policy_file(self.target)
-        for target, kwargs in spec.wrappers or ():
-            env = _import_object(target)(env, **kwargs)
+        env = apply_wrappers(env, spec.wrappers or ())
         if spec.loader == "sb3":
             algorithm = spec.algorithm or detect_algorithm(spec.model)
             model = _load_sb3(str(spec.model), algorithm, self.fingerprint)

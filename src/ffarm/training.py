@@ -376,16 +376,11 @@ def build_env(scenario: Scenario, env_kwargs: dict[str, Any], chain: Sequence[tu
               reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
     """One training or evaluation environment: the scenario's env inside the wrappers of
     :func:`wrapper_chain`; ``reward_terms`` are the residual wrapper's training-only reward terms."""
-    from ffarm.residual import ResidualWrapper
-    from ffarm.wrappers import ActionRepeat, FlatObservation
+    from ffarm.scoring import apply_wrappers
 
-    classes = {"ffarm.wrappers:FlatObservation": FlatObservation, "ffarm.residual:ResidualWrapper": ResidualWrapper,
-               "ffarm.wrappers:ActionRepeat": ActionRepeat}  # fmt: skip
-    env = scenario.make(**env_kwargs)
-    for target, kwargs in chain:
-        extra = (reward_terms or {}) if target == "ffarm.residual:ResidualWrapper" else {}
-        env = classes[target](env, **kwargs, **extra)
-    return env
+    chain = [(target, {**kwargs, **(reward_terms or {})} if target == "ffarm.residual:ResidualWrapper" else kwargs)
+             for target, kwargs in chain]  # fmt: skip
+    return apply_wrappers(scenario.make(**env_kwargs), chain)
 
 
 def policy_wrappers(plan: Plan) -> list[tuple[str, dict[str, Any]]]:
