@@ -2,7 +2,7 @@
 
 import pytest
 
-from ffarm.atomic import atomic_write
+from ffarm.files import atomic_write
 
 
 def test_writes_bytes_text_and_through_a_writer(tmp_path):

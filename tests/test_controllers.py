@@ -1,4 +1,4 @@
-"""The baselines of :mod:`ffarm.controllers`: configuration, the policy interface, vectorization,
+"""The baselines of :mod:`ffarm.control.controllers`: configuration, the policy interface, vectorization,
 per-environment state, use of the nominal model only, and numerical safety on every scenario.
 
 The paper's claims (convergence, Figures 3-10) are in ``test_paper_claims.py``.
@@ -12,7 +12,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from ffarm.controllers import (
+from ffarm.control.controllers import (
     BASELINE_NAMES,
     ComputedTorqueController,
     ComputedTorqueGains,
@@ -28,9 +28,9 @@ from ffarm.controllers import (
     rbf,
     smallest_singular_value,
 )
-from ffarm.env import FreeFloatingArmEnv
-from ffarm.plant import TRUE_PARAMS
-from ffarm.scenarios import data_dir, load_scenario, scenario_names
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.physics.plant import TRUE_PARAMS
+from ffarm.tasks.scenarios import data_dir, load_scenario, scenario_names
 
 
 def stack(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

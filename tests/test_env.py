@@ -12,11 +12,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import ffarm
-from ffarm import plant
-from ffarm.env import OBSERVATION_KEYS, FreeFloatingArmEnv
-from ffarm.plant import NOMINAL_PARAMS, TRUE_PARAMS
-from ffarm.scenarios import load_scenario, scenario_names
-from ffarm.wrappers import FLAT_SIZE, FlatObservation
+from ffarm.physics import plant
+from ffarm.environments.arm import OBSERVATION_KEYS, FreeFloatingArmEnv
+from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
+from ffarm.tasks.scenarios import load_scenario, scenario_names
+from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 
 SCENARIO_IDS = {
     "paper": "FreeFloatingArm-v0",

@@ -1,12 +1,13 @@
-"""The compiled kernels (ffarm.kernels) against the numpy reference (ffarm.plant)."""
+"""The compiled kernels (ffarm.physics.kernels) against the numpy reference (ffarm.physics.plant)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ffarm import kernels, plant
-from ffarm.plant import PlantParams
+from ffarm.physics import kernels
+from ffarm.physics import plant
+from ffarm.physics.plant import PlantParams
 
 N = 64
 TOL = 1e-12  # relative to the size of each quantity

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ffarm import metrics
-from ffarm.metrics import EpisodeSignals, episode_metrics
+from ffarm.evaluation import metrics
+from ffarm.evaluation.metrics import EpisodeSignals, episode_metrics
 
 DT = 0.01
 

@@ -12,7 +12,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 CHECK = """
 import json, gymnasium as gym, ffarm
-from ffarm.scenarios import data_dir, scenario_names
+from ffarm.tasks.scenarios import data_dir, scenario_names
 env = gym.make("FreeFloatingArm-v0")
 obs, _ = env.reset(seed=0)
 print(json.dumps({"file": ffarm.__file__, "envs": str(data_dir("envs")), "names": scenario_names(),

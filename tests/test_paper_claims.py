@@ -1,6 +1,6 @@
 """Section 5's claims, each a test with a measured threshold, and ``ffarm reproduce`` itself.
 
-The runs are those of ``ffarm reproduce`` (:func:`ffarm.reproduce.paper_experiments`), shared
+The runs are those of ``ffarm reproduce`` (:func:`ffarm.paper.reproduce.paper_experiments`), shared
 by a module fixture: the improved DSC for 120 s (its first 30 s serve Figures 4-8, all of it
 Remark 4), the conventional DSC for 60 s, and 30 s runs without compensators, with the
 disturbance and with k1 = 0.5 and 3. The measured values quoted in the comments are for the
@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from ffarm import cli
-from ffarm.controllers import DSCOptions, smallest_singular_value
-from ffarm.reproduce import (
+from ffarm.control.controllers import DSCOptions, smallest_singular_value
+from ffarm.paper.reproduce import (
     FIGURES,
     Episode,
     p_pos,
@@ -30,7 +30,7 @@ from ffarm.reproduce import (
     settling_time,
     windowed,
 )
-from ffarm.scenarios import load_scenario
+from ffarm.tasks.scenarios import load_scenario
 
 # One worker simulates the shared runs once when pytest-xdist runs with --dist loadgroup.
 pytestmark = pytest.mark.xdist_group("paper_claims")

@@ -8,8 +8,8 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from ffarm import plant
-from ffarm.plant import NOMINAL_PARAMS, TRUE_PARAMS, MotorParams, PlantParams, RobotParams
+from ffarm.physics import plant
+from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS, MotorParams, PlantParams, RobotParams
 
 P = TRUE_PARAMS
 PAPER_G = np.array([0.0, 0.0, 0.0, -2.0, 2.0])
@@ -239,7 +239,7 @@ def held_reference():
 
 
 def test_rk4_default_accuracy_against_scipy(held_reference):
-    from ffarm.env import FreeFloatingArmEnv
+    from ffarm.environments.arm import FreeFloatingArmEnv
 
     voltages, reference = held_reference
     substeps = FreeFloatingArmEnv().substeps  # the environment's default accuracy
@@ -252,7 +252,7 @@ def test_rk4_default_accuracy_against_scipy(held_reference):
 
 def test_default_step_keeps_momentum_and_centre_of_mass_exactly():
     """The environment's integrator (RK4 + projection) under random held voltages up to 100 V."""
-    from ffarm.env import FreeFloatingArmEnv
+    from ffarm.environments.arm import FreeFloatingArmEnv
 
     substeps = FreeFloatingArmEnv().substeps
     rng = np.random.default_rng(8)

@@ -7,10 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from ffarm.controllers import make_baseline
-from ffarm.residual import ResidualWrapper, fade
-from ffarm.scenarios import load_scenario
-from ffarm.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
+from ffarm.control.controllers import make_baseline
+from ffarm.learning.residual import ResidualWrapper, fade
+from ffarm.tasks.scenarios import load_scenario
+from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
 
 
 def make(duration: float = 1.0, **kwargs) -> ResidualWrapper:

@@ -17,9 +17,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffarm import cli, scoring
-from ffarm.scenarios import load_scenario, scenario_names
-from ffarm.scoring import UsageError
+from ffarm import cli
+from ffarm.evaluation import scoring
+from ffarm.tasks.scenarios import load_scenario, scenario_names
+from ffarm.evaluation.scoring import UsageError
 
 HERE = __name__  # the module name the fake policies are imported under
 
@@ -306,7 +307,7 @@ def sac_zip(tmp_path_factory) -> Path:
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import SAC
 
-    from ffarm.wrappers import FlatObservation
+    from ffarm.environments.wrappers import FlatObservation
 
     env = FlatObservation(scoring.make_env({"duration": 0.1}))
     path = tmp_path_factory.mktemp("sb3") / "sac.zip"
@@ -330,7 +331,7 @@ def test_registered_policy_folders(tmp_path, sac_zip, monkeypatch, capsys):
     folder.mkdir(parents=True)
     shutil.copy(sac_zip, folder / "model.zip")
     (folder / "policy.toml").write_text(
-        'description = "test"\nmodel = "model.zip"\n[[wrappers]]\ntarget = "ffarm.wrappers:FlatObservation"\n'
+        'description = "test"\nmodel = "model.zip"\n[[wrappers]]\ntarget = "ffarm.environments.wrappers:FlatObservation"\n'
     )
     missing = tmp_path / "baselines" / "not-trained"
     missing.mkdir()
@@ -362,11 +363,11 @@ def zero_factory(env, directory: Path) -> ConstantPolicy:
 
 
 def test_a_policy_file_with_the_residual_wrapper(tmp_path):
-    # A zero residual on the DSC must score exactly as the DSC alone (ffarm.residual's contract).
+    # A zero residual on the DSC must score exactly as the DSC alone (ffarm.learning.residual's contract).
     folder = tmp_path / "residual-zero"
     folder.mkdir()
     (folder / "policy.toml").write_text(
-        f'loader = "{HERE}:zero_factory"\n[[wrappers]]\ntarget = "ffarm.residual:ResidualWrapper"\n'
+        f'loader = "{HERE}:zero_factory"\n[[wrappers]]\ntarget = "ffarm.learning.residual:ResidualWrapper"\n'
         'kwargs = { base = "dsc", scale = 20.0, include_base_action = true }\n'
     )
     assert score(tmp_path, "--policies", f"dsc,{folder}", "--scenarios", "paper-disturbed", "--duration", "0.5") == 0

@@ -1,4 +1,4 @@
-"""Theorem 1's conditions (14), (16), Lemma 1 and the eta's of its proof (:mod:`ffarm.theory`)."""
+"""Theorem 1's conditions (14), (16), Lemma 1 and the eta's of its proof (:mod:`ffarm.control.theory`)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ffarm.controllers import DSCGains, DSCOptions
-from ffarm.env import FreeFloatingArmEnv
-from ffarm.theory import NominalBounds, check_theorem1, nominal_bounds
+from ffarm.control.controllers import DSCGains, DSCOptions
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.control.theory import NominalBounds, check_theorem1, nominal_bounds
 
 
 @pytest.fixture(scope="module")

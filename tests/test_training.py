@@ -10,8 +10,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm import cli, training  # noqa: E402
-from ffarm.scenarios import data_dir, load_scenario  # noqa: E402
+from ffarm import cli  # noqa: E402
+from ffarm.learning import training  # noqa: E402
+from ffarm.tasks.scenarios import data_dir, load_scenario  # noqa: E402
 
 SHIPPED = ("residual-sac", "residual-sac-voltage", "sac-scratch")
 # Small and fast: a 1-s scenario, a short warm-up, no evaluation besides the first and last.
@@ -134,7 +135,7 @@ def test_resume_continues_from_the_last_checkpoint(short_scenario: str, tmp_path
 
 
 def test_outputs_and_scoring_loads_the_model(short_scenario: str, tmp_path: Path) -> None:
-    from ffarm import scoring
+    from ffarm.evaluation import scoring
 
     out = tmp_path / "run"
     assert cli.main(["train", "--scenario", short_scenario, "--timesteps", "200", "--out", str(out), "--no-progress",
@@ -182,7 +183,7 @@ def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_policies_load_and_run(name: str) -> None:
-    from ffarm import scoring
+    from ffarm.evaluation import scoring
 
     folder = data_dir("baselines") / name
     if not (folder / "model.zip").is_file():
@@ -206,7 +207,7 @@ def test_td3_and_ppo_train_and_write_a_scorable_folder(algo: str, short_scenario
 
 @pytest.mark.parametrize("base", [None, "dsc"])
 def test_training_on_the_native_vector_env(base: str | None, short_scenario: str, tmp_path: Path) -> None:
-    """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.sb3) -- from scratch,
+    """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.learning.sb3) -- from scratch,
     or residual with the base controller batched and a held action -- deterministically, and
     the folder scores with the single-env wrappers of its policy.toml."""
     extra = ["vec_env=native", "n_envs=4"] + (["action_repeat=1"] if base is None else ["action_repeat=2", "include_time=true",
@@ -219,8 +220,8 @@ def test_training_on_the_native_vector_env(base: str | None, short_scenario: str
     assert all(np.array_equal(runs[0][k], runs[1][k]) for k in runs[0])
     if base is not None:
         text = (tmp_path / "a" / "policy.toml").read_text()
-        assert 'target = "ffarm.wrappers:ActionRepeat"' in text and "fade_out = [0.2, 0.6]" in text
-        from ffarm import scoring
+        assert 'target = "ffarm.environments.wrappers:ActionRepeat"' in text and "fade_out = [0.2, 0.6]" in text
+        from ffarm.evaluation import scoring
 
         source = scoring.resolve_policy(str(tmp_path / "a"))
         outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)

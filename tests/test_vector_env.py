@@ -8,8 +8,8 @@ import pytest
 from gymnasium.vector import AutoresetMode
 
 import ffarm  # noqa: F401  (registers the scenarios)
-from ffarm.batch import PARALLEL_MIN
-from ffarm.vector_env import FreeFloatingArmVectorEnv
+from ffarm.environments.batch import PARALLEL_MIN
+from ffarm.environments.vector import FreeFloatingArmVectorEnv
 
 TOL = 1e-9
 
@@ -196,8 +196,8 @@ def test_sb3_adapter_matches_dummy_vec_env():
     """Step for step as DummyVecEnv of FlatObservation single envs: obs, rewards, dones, terminal obs, truncation."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from ffarm.sb3 import make_sb3_vec_env
-    from ffarm.wrappers import FlatObservation
+    from ffarm.learning.sb3 import make_sb3_vec_env
+    from ffarm.environments.wrappers import FlatObservation
 
     env_id, n, kwargs = "FreeFloatingArmUncertain-v0", 4, {"duration": 0.3, "max_tracking_error": 1.3}
     native = make_sb3_vec_env(env_id, n, info_keys=("tracking_error",), **kwargs)
@@ -232,7 +232,7 @@ def test_sb3_algorithms_learn_on_the_adapter(algo):
     import stable_baselines3
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from ffarm.sb3 import make_sb3_vec_env
+    from ffarm.learning.sb3 import make_sb3_vec_env
 
     venv = VecMonitor(make_sb3_vec_env("FreeFloatingArm-v0", 8, duration=0.2))
     kwargs = {"n_steps": 32, "batch_size": 64} if algo == "PPO" else {"learning_starts": 64, "batch_size": 32}
@@ -243,7 +243,7 @@ def test_sb3_algorithms_learn_on_the_adapter(algo):
 
 
 def test_sb3_adapter_refuses_other_autoreset_modes():
-    from ffarm.sb3 import FreeFloatingArmSB3VecEnv
+    from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv
 
     with pytest.raises(ValueError, match="SAME_STEP"):
         FreeFloatingArmSB3VecEnv(make_vec("FreeFloatingArm-v0", 2).unwrapped)
@@ -263,10 +263,10 @@ def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
     the base's command in the terminal observation (documented)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from ffarm.residual import ResidualWrapper
-    from ffarm.sb3 import ResidualSB3VecEnv
-    from ffarm.scenarios import load_scenario
-    from ffarm.wrappers import FLAT_SIZE, ActionRepeat
+    from ffarm.learning.residual import ResidualWrapper
+    from ffarm.learning.sb3 import ResidualSB3VecEnv
+    from ffarm.tasks.scenarios import load_scenario
+    from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat
 
     scenario, n, repeat, duration = load_scenario("uncertain"), 3, 5, 0.5
     kwargs = RESIDUAL_KWARGS[target]
@@ -296,7 +296,7 @@ def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
 
 
 def test_residual_vec_env_refuses_bad_arguments():
-    from ffarm.sb3 import ResidualSB3VecEnv
+    from ffarm.learning.sb3 import ResidualSB3VecEnv
 
     single = make_vec("FreeFloatingArm-v0", 2).unwrapped
     with pytest.raises(ValueError, match="SAME_STEP"):

@@ -5,7 +5,7 @@ Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``en
 
 from importlib.metadata import PackageNotFoundError, version
 
-from ffarm.scenarios import register_all
+from ffarm.tasks.scenarios import register_all
 
 try:
     __version__ = version("ffarm")

@@ -1,11 +1,11 @@
 """Stable-Baselines3 on the native vector environment: :class:`FreeFloatingArmSB3VecEnv`.
 
 SB3 algorithms take a ``stable_baselines3.common.vec_env.VecEnv``. This adapter presents a
-:class:`ffarm.vector_env.FreeFloatingArmVectorEnv` as one, so SB3 trains on batches of
+:class:`ffarm.environments.vector.FreeFloatingArmVectorEnv` as one, so SB3 trains on batches of
 thousands of environments without a Python loop over them::
 
     from stable_baselines3 import PPO
-    from ffarm.sb3 import make_sb3_vec_env
+    from ffarm.learning.sb3 import make_sb3_vec_env
 
     venv = make_sb3_vec_env("FreeFloatingArm-v0", n_envs=64)
     PPO("MlpPolicy", venv).learn(100_000)
@@ -13,7 +13,7 @@ thousands of environments without a Python loop over them::
 It follows SB3's ``VecEnv`` contract as ``DummyVecEnv`` implements it for single Gymnasium
 environments:
 
-* observations are the flat ``float32`` view of :func:`ffarm.wrappers.flatten_observation`
+* observations are the flat ``float32`` view of :func:`ffarm.environments.wrappers.flatten_observation`
   (``FlatObservation``'s 25 features), rewards ``float32``, ``dones = terminated | truncated``;
 * a finished environment is reset within the same step (the vector env runs in Gymnasium's
   ``SAME_STEP`` autoreset mode): the returned observation is the new episode's first, and
@@ -41,8 +41,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from ffarm.vector_env import FreeFloatingArmVectorEnv
-from ffarm.wrappers import FLAT_SIZE, flatten_observation
+from ffarm.environments.vector import FreeFloatingArmVectorEnv
+from ffarm.environments.wrappers import FLAT_SIZE, flatten_observation
 
 
 class FreeFloatingArmSB3VecEnv(VecEnv):
@@ -132,8 +132,8 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
 
     ``venv`` is a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode; the base
     policy is one batched ``make_baseline(base, venv.nominal_model, n_envs=num_envs)``;
-    ``wrapper_kwargs`` are :class:`ffarm.residual.ResidualWrapper`'s (checked by it) and
-    ``repeat`` is :class:`ffarm.wrappers.ActionRepeat`'s. Observations, rewards and dones are
+    ``wrapper_kwargs`` are :class:`ffarm.learning.residual.ResidualWrapper`'s (checked by it) and
+    ``repeat`` is :class:`ffarm.environments.wrappers.ActionRepeat`'s. Observations, rewards and dones are
     those of the ``DummyVecEnv`` (``tests/test_vector_env.py``), with two differences, both at
     the end of an episode:
 
@@ -145,9 +145,9 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
     """
 
     def __init__(self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
-        from ffarm.controllers import make_baseline
-        from ffarm.residual import ResidualWrapper
-        from ffarm.wrappers import ActionRepeat
+        from ffarm.control.controllers import make_baseline
+        from ffarm.learning.residual import ResidualWrapper
+        from ffarm.environments.wrappers import ActionRepeat
 
         super().__init__(venv)
         if not isinstance(base, str):
@@ -166,7 +166,7 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         return np.asarray(action, dtype=np.float64)
 
     def _observe(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
-        from ffarm.residual import agent_observation
+        from ffarm.learning.residual import agent_observation
 
         self._obs, self._start = obs, start
         if self.wrapper.target == "voltage":
@@ -180,7 +180,7 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         return self._observe(obs, np.ones(self.num_envs, dtype=bool))
 
     def step_wait(self) -> VecEnvStepReturn:
-        from ffarm.residual import agent_observation, fade, shaping_terms, shifted_reference
+        from ffarm.learning.residual import agent_observation, fade, shaping_terms, shifted_reference
 
         w, n = self.wrapper, self.num_envs
         actions = np.asarray(self._actions, dtype=np.float64)  # as the single wrapper takes them

@@ -1,6 +1,6 @@
 """``ffarm reproduce``: the paper's Section 5 (Figures 3-10) in one command.
 
-Runs the paper's controllers (:mod:`ffarm.controllers`) on the paper's scenarios and writes,
+Runs the paper's controllers (:mod:`ffarm.control.controllers`) on the paper's scenarios and writes,
 into ``--out``, the analogues of Figures 3-10 as PNG files, a Markdown report with the numbers
 behind them (``report.md``) and the same numbers as JSON (``results.json``). Every file is
 written atomically (a temporary file, then ``os.replace``).
@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from ffarm.atomic import atomic_write
-from ffarm.controllers import DSCController, make_baseline
-from ffarm.scenarios import load_scenario
+from ffarm.files import atomic_write
+from ffarm.control.controllers import DSCController, make_baseline
+from ffarm.tasks.scenarios import load_scenario
 
 UNCLIPPED_VOLTAGE = 1.0e4  # V: a voltage limit no run reaches ("raise the limit so nothing clips")
 SETTLING_TOLERANCE = 0.01  # m: an error "has converged" once it stays below this

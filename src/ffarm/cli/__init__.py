@@ -11,10 +11,10 @@ import importlib
 import sys
 
 COMMANDS = {
-    "score": ("ffarm.scoring", "evaluate policies on scenarios and print a leaderboard"),
-    "reproduce": ("ffarm.reproduce", "reproduce the paper's Section 5 (figures and report)"),
-    "train": ("ffarm.training", "train a residual RL policy with Stable-Baselines3"),
-    "bench": ("ffarm.bench", "measure speed against peer environments"),
+    "score": ("ffarm.evaluation.scoring", "evaluate policies on scenarios and print a leaderboard"),
+    "reproduce": ("ffarm.paper.reproduce", "reproduce the paper's Section 5 (figures and report)"),
+    "train": ("ffarm.learning.training", "train a residual RL policy with Stable-Baselines3"),
+    "bench": ("ffarm.speed.bench", "measure speed against peer environments"),
 }
 
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffarm import plant
-from ffarm.plant import MotorParams, PlantParams, RobotParams
+from ffarm.physics import plant
+from ffarm.physics.plant import MotorParams, PlantParams, RobotParams
 
 
 @dataclass(frozen=True)
@@ -21,7 +21,7 @@ class NominalModel:
 
     Attributes: ``params`` (the nominal :class:`PlantParams`), ``dt`` (s, control period),
     ``max_voltage`` (V, the action's full scale: normalized action 1 means ``max_voltage``).
-    All methods take a leading batch axis like the functions of :mod:`ffarm.plant`.
+    All methods take a leading batch axis like the functions of :mod:`ffarm.physics.plant`.
     """
 
     params: PlantParams

@@ -4,7 +4,7 @@
 
     ffarm train --algo sac --scenario uncertain --timesteps 60000 --seed 0 --out runs/residual-sac
 
-trains a residual policy (:class:`ffarm.residual.ResidualWrapper` on the ``dsc`` base; the
+trains a residual policy (:class:`ffarm.learning.residual.ResidualWrapper` on the ``dsc`` base; the
 shipped table shifts the DSC's velocity reference, ``residual_target = "voltage"`` adds a
 voltage instead) and writes to ``--out``:
 
@@ -19,7 +19,7 @@ buffers (``--resume`` restarts from the newest), the best model of the periodic
 evaluations, Monitor logs and, when ``tensorboard`` is installed, TensorBoard logs.
 
 ``--base none`` trains from scratch: the agent's action is the whole normalized voltage and
-its observation the flat view of :class:`ffarm.wrappers.FlatObservation`.
+its observation the flat view of :class:`ffarm.environments.wrappers.FlatObservation`.
 
 ## Hyperparameters
 
@@ -47,9 +47,9 @@ The residual wrapper's training-only reward terms (``residual_penalty``,
 the periodic evaluations use the scenario's full horizon and the environment's reward
 (with the training ``error_weight`` and ``voltage_weight``), and report ``p_pos`` and energy.
 
-``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.sb3`): the vector
+``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.learning.sb3`): the vector
 environment, and for a residual agent the base controller batched as well
-(:class:`ffarm.sb3.ResidualSB3VecEnv`), which steps about 39x faster than SB3's
+(:class:`ffarm.learning.sb3.ResidualSB3VecEnv`), which steps about 39x faster than SB3's
 ``DummyVecEnv`` of residual wrappers at 64 environments (``ffarm bench``).
 
 ## Seeds
@@ -87,8 +87,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.atomic import atomic_write
-from ffarm.scenarios import Scenario, data_dir, load_scenario
+from ffarm.files import atomic_write
+from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 
 ALGORITHMS = ("sac", "td3", "ppo")
 OFF_POLICY = ("sac", "td3")
@@ -103,13 +103,13 @@ HYPERPARAMS_FILE = "hyperparams.toml"
 FFARM_KEYS = {
     "n_timesteps": "default --timesteps (agent steps, all environments together; with action_repeat k, k control periods each)",
     "n_envs": "number of training environments",
-    "vec_env": "'dummy' (one process), 'subproc' (one process per environment) or 'native' (one compiled batch, ffarm.sb3)",
+    "vec_env": "'dummy' (one process), 'subproc' (one process per environment) or 'native' (one compiled batch, ffarm.learning.sb3)",
     "residual_target": "'voltage' (u = u_base + scale a) or 'velocity' (the base's velocity reference + scale a) (residual mode)",
     "residual_scale": "residual authority (V, or m/s for a velocity residual): a unit action adds this much (residual mode)",
     "include_base_action": "append the base's normalized voltage to the observation (residual mode)",
     "include_time": "append the time feature exp(-t / 1 s) to the observation (residual mode)",
     "fade_out": "[t_full, t_zero] (s): the residual's authority fades linearly to 0 over this window (residual mode)",
-    "action_repeat": "hold each agent action for this many control periods (ffarm.wrappers.ActionRepeat); timesteps count agent steps",
+    "action_repeat": "hold each agent action for this many control periods (ffarm.environments.wrappers.ActionRepeat); timesteps count agent steps",
     "residual_penalty": "training reward weight of ||a||^2 per step (residual mode; not used in scoring)",
     "log_error_weight": "training reward weight of log(1 + ||x - x_d|| / log_error_scale) (residual mode)",
     "log_error_scale": "m: where that logarithmic term bends (default 0.01)",
@@ -209,7 +209,7 @@ class TrainConfig:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise TrainingError(f"--{name} must be an integer >= {low}, got {value!r}")
         if self.base is not None:
-            from ffarm.controllers import BASELINE_NAMES
+            from ffarm.control.controllers import BASELINE_NAMES
 
             if self.base not in BASELINE_NAMES:
                 raise TrainingError(f"unknown --base {self.base!r}; allowed: {', '.join(BASELINE_NAMES)} or none")
@@ -306,7 +306,7 @@ def make_plan(config: TrainConfig) -> Plan:
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
     residual_kwargs = None
     if config.residual:
-        from ffarm.residual import ResidualWrapper
+        from ffarm.learning.residual import ResidualWrapper
 
         given = {"target": "residual_target", "scale": "residual_scale", "include_base_action": "include_base_action",
                  "include_time": "include_time", "fade_out": "fade_out"}  # wrapper argument: hyperparameter
@@ -365,10 +365,10 @@ def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None,
     """The wrappers, innermost first, between the scenario's env and the agent: the residual
     wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1. The
     same list is written to ``policy.toml``'s ``[[wrappers]]``, so ``ffarm score`` rebuilds it."""
-    chain = [("ffarm.wrappers:FlatObservation", {})] if base is None else \
-        [("ffarm.residual:ResidualWrapper", {"base": base, **(residual_kwargs or {})})]
+    chain = [("ffarm.environments.wrappers:FlatObservation", {})] if base is None else \
+        [("ffarm.learning.residual:ResidualWrapper", {"base": base, **(residual_kwargs or {})})]
     if action_repeat > 1:
-        chain.append(("ffarm.wrappers:ActionRepeat", {"repeat": action_repeat}))
+        chain.append(("ffarm.environments.wrappers:ActionRepeat", {"repeat": action_repeat}))
     return chain
 
 
@@ -376,9 +376,9 @@ def build_env(scenario: Scenario, env_kwargs: dict[str, Any], chain: Sequence[tu
               reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
     """One training or evaluation environment: the scenario's env inside the wrappers of
     :func:`wrapper_chain`; ``reward_terms`` are the residual wrapper's training-only reward terms."""
-    from ffarm.scoring import apply_wrappers
+    from ffarm.evaluation.scoring import apply_wrappers
 
-    chain = [(target, {**kwargs, **(reward_terms or {})} if target == "ffarm.residual:ResidualWrapper" else kwargs)
+    chain = [(target, {**kwargs, **(reward_terms or {})} if target == "ffarm.learning.residual:ResidualWrapper" else kwargs)
              for target, kwargs in chain]  # fmt: skip
     return apply_wrappers(scenario.make(**env_kwargs), chain)
 
@@ -396,17 +396,17 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain:
 
     if monitor_dir is not None:
         monitor_dir.mkdir(parents=True, exist_ok=True)
-    if vec_env == "native":  # all training envs as rows of one compiled batch, the base controller batched too (ffarm.sb3)
+    if vec_env == "native":  # all training envs as rows of one compiled batch, the base controller batched too (ffarm.learning.sb3)
         from stable_baselines3.common.vec_env import VecMonitor
 
-        from ffarm.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
-        from ffarm.vector_env import FreeFloatingArmVectorEnv
+        from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
+        from ffarm.environments.vector import FreeFloatingArmVectorEnv
 
         batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
-        if "ffarm.residual:ResidualWrapper" in kwargs:
-            repeat = kwargs.get("ffarm.wrappers:ActionRepeat", {}).get("repeat", 1)
-            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs["ffarm.residual:ResidualWrapper"], **(reward_terms or {}))
+        if "ffarm.learning.residual:ResidualWrapper" in kwargs:
+            repeat = kwargs.get("ffarm.environments.wrappers:ActionRepeat", {}).get("repeat", 1)
+            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs["ffarm.learning.residual:ResidualWrapper"], **(reward_terms or {}))
         else:
             venv = FreeFloatingArmSB3VecEnv(batch)
         return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
@@ -591,9 +591,9 @@ def base_fingerprint(base: str | None) -> str | None:
     """Hash of the base controller's code and configuration (to tell whether it changed since training)."""
     if base is None:
         return None
-    import ffarm.controllers
+    import ffarm.control.controllers
 
-    digest = hashlib.sha256(Path(ffarm.controllers.__file__).read_bytes())
+    digest = hashlib.sha256(Path(ffarm.control.controllers.__file__).read_bytes())
     config = data_dir("baselines") / f"{base}.toml"
     if config.is_file():
         digest.update(config.read_bytes())
@@ -622,7 +622,7 @@ def latest_checkpoint(directory: Path, off_policy: bool) -> tuple[Path, Path | N
 # Callbacks
 def accumulate(running: dict[str, float], info: dict[str, Any], dt: float) -> None:
     """Add one agent step's ``p_pos`` (m s) and energy (V^2 s) to ``running``: every control
-    period's, from ``info["step_infos"]`` under :class:`ffarm.wrappers.ActionRepeat`."""
+    period's, from ``info["step_infos"]`` under :class:`ffarm.environments.wrappers.ActionRepeat`."""
     for period in info.get("step_infos", (info,)):
         running["p_pos"] += dt * float(period["tracking_error"])
         running["energy"] += dt * float(np.sum(np.square(period["voltage"])))
@@ -861,7 +861,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print) -> TrainResul
         if not eval_cb.history or eval_cb.history[-1]["timesteps"] != model.num_timesteps:
             eval_cb.evaluate_now()  # the final model's evaluation
         save_model(model, out / "model.zip")
-        from ffarm.residual import UNITS
+        from ffarm.learning.residual import UNITS
 
         target = plan.residual_kwargs["target"] if plan.residual_kwargs else ""
         description = (f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
@@ -952,7 +952,7 @@ def plot_training_curve(history_file: Path, png: Path, title: str = "") -> None:
 # ----------------------------------------------------------------------------------------------
 # Command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = "Train a residual RL policy on top of the DSC (or from scratch) with Stable-Baselines3 (see ffarm.training)."
+    parser.description = "Train a residual RL policy on top of the DSC (or from scratch) with Stable-Baselines3 (see ffarm.learning.training)."
     parser.add_argument("--algo", default="sac", help=f"algorithm: {', '.join(ALGORITHMS)} (default: sac)")
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help=f"scenario name or .toml spec (default: {DEFAULT_SCENARIO})")
     parser.add_argument("--timesteps", type=int, default=None, metavar="N", help="agent steps, over all environments (default: the table's n_timesteps)")

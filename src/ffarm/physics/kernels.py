@@ -1,14 +1,14 @@
 """Compiled kernels of the plant: the environment's hot path, in numba.
 
-:mod:`ffarm.plant` is the readable, batched numpy reference (controllers and tests use it);
+:mod:`ffarm.physics.plant` is the readable, batched numpy reference (controllers and tests use it);
 this module computes the same quantities with scalar code compiled by numba, so that one
 control period of one environment (8 RK4 substeps, 32 evaluations of the state derivative,
 the projection onto the invariants, the observation) costs about a microsecond instead of a
 millisecond of numpy calls on tiny arrays. ``tests/test_kernels.py`` checks every kernel
-against :mod:`ffarm.plant` to 1e-12.
+against :mod:`ffarm.physics.plant` to 1e-12.
 
 How the derivative is solved (no 5x5 factorization). In the segment angles
-``psi = (th0 + pi/2, phi1, phi2)`` (see :mod:`ffarm.plant`) the base's translational rows of
+``psi = (th0 + pi/2, phi1, phi2)`` (see :mod:`ffarm.physics.plant`) the base's translational rows of
 (1) read ``m_tot ddr0 + sum_k D_k (e'(psi_k) ddpsi_k - dpsi_k^2 e(psi_k)) = 0``: no external
 force, so the centre of mass does not accelerate. Eliminating ``ddr0`` from the rotational
 rows leaves a 3x3 symmetric positive definite system with the *barycentric* constants
@@ -22,7 +22,7 @@ its outer body and reacts on the inner one). ``A`` depends only on the joint ang
 solved in closed form with its adjugate (Cramer's rule, fine for a well-conditioned 3x3), then
 ``ddth = S^-1 ddpsi`` and ``ddr0`` follows from the translational rows. This is the same
 elimination as the Schur complement ``H*`` of MODEL.md, carried out in the coordinates where
-the coefficients are constant. A control period is :func:`ffarm.plant.step`: RK4 under the
+the coefficients are constant. A control period is :func:`ffarm.physics.plant.step`: RK4 under the
 held voltage, then the projection onto the conserved momentum and centre-of-mass motion.
 
 How it is made fast: environments are processed in *lanes* of :data:`LANES`, every quantity
@@ -50,7 +50,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ffarm.plant import N_STATE, MotorParams, PlantParams, RobotParams
+from ffarm.physics.plant import N_STATE, MotorParams, PlantParams, RobotParams
 
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(RobotParams)) + tuple(
     f.name for f in dataclasses.fields(MotorParams)
@@ -58,7 +58,7 @@ PARAM_NAMES = tuple(f.name for f in dataclasses.fields(RobotParams)) + tuple(
 N_PARAMS = len(PARAM_NAMES)
 (_B0, _A1, _B1, _A2, _B2, _M0, _M1, _M2, _I0, _I1, _I2, _KTAU, _L, _R, _KE) = range(N_PARAMS)
 
-# Layout of the flat observation row: the keys of ffarm.env.OBSERVATION_KEYS, in order.
+# Layout of the flat observation row: the keys of ffarm.environments.arm.OBSERVATION_KEYS, in order.
 OBS_SIZE = 27
 # Sensor entries that receive noise, in the order their noise is drawn: ee_pos, ee_vel (0:4)
 # and base_pose ... torque_rate (10:26). Target and time (4:10, 26) are noise free.
@@ -67,7 +67,7 @@ NOISE_SIZE = 20
 (AUX_REWARD_TRACKING, AUX_REWARD_VOLTAGE, AUX_ERROR, AUX_MOMENTUM, AUX_VOLTAGE, AUX_DISTURBANCE,
  AUX_SATURATED, AUX_CLIPPED, AUX_TIME) = (0, 1, 2, 3, 6, 8, 10, 12, 13)  # fmt: skip
 AUX_SIZE = 14
-# Termination codes written by the step kernels; ffarm.batch maps them to info["termination_reason"].
+# Termination codes written by the step kernels; ffarm.environments.batch maps them to info["termination_reason"].
 NOT_DONE, NON_FINITE, RUNAWAY, TRACKING_BOUND = 0, 1, 2, 3
 # Return values of step_serial / step_parallel.
 STEP_OK, STEP_BAD_ACTION, STEP_SHORT_TABLE = 0, 1, 2
@@ -259,7 +259,7 @@ def _kinematics(b: np.ndarray, momentum: bool) -> None:
 def _project(b: np.ndarray, dt: float) -> None:
     """Put the state rows back on the invariants of the momentum and centre-of-mass rows, ``dt`` later.
 
-    The kernel's form of :func:`ffarm.plant.project_invariants`: with no external force the
+    The kernel's form of :func:`ffarm.physics.plant.project_invariants`: with no external force the
     momentum ``p`` is constant and the centre of mass moves by ``dt p / m_tot``. Shift the base
     so the centre of mass ``r0 + sum_k D_k e_k / m_tot`` is there, then choose the base
     velocity so the momentum is exact. Eliminating ``dr0`` from the base rows of
@@ -301,7 +301,7 @@ def _project(b: np.ndarray, dt: float) -> None:
 
 @njit(cache=True, error_model="numpy")
 def _advance(b: np.ndarray, dt: float, substeps: int) -> None:
-    """One control period of the lanes (:func:`ffarm.plant.step`), reverting any lane whose state
+    """One control period of the lanes (:func:`ffarm.physics.plant.step`), reverting any lane whose state
     stops being finite to its state before the period (flag row ``_R_BAD`` set to 1)."""
     W = LANES
     n = N_STATE * W
@@ -573,10 +573,10 @@ def state_derivative(P: np.ndarray, S: np.ndarray, voltage: np.ndarray) -> np.nd
 
 
 def rk4_step(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-    """States (N, 12) after ``dt`` (s) of ``substeps`` RK4 steps under held voltages (N, 2) (V): :func:`ffarm.plant.rk4_step`."""
+    """States (N, 12) after ``dt`` (s) of ``substeps`` RK4 steps under held voltages (N, 2) (V): :func:`ffarm.physics.plant.rk4_step`."""
     return _states(P, S, voltage, dt, substeps, 1)
 
 
 def step_states(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int) -> np.ndarray:
-    """The environment's integrator on states (N, 12): :func:`ffarm.plant.step` (RK4 + projection)."""
+    """The environment's integrator on states (N, 12): :func:`ffarm.physics.plant.step` (RK4 + projection)."""
     return _states(P, S, voltage, dt, substeps, 2)

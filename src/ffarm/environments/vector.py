@@ -41,9 +41,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from ffarm import kernels
-from ffarm.batch import REASONS, ArmBatch
-from ffarm.env import RESET_INFO_KEYS, FreeFloatingArmEnv, info_values, observation_dict
+from ffarm.physics import kernels
+from ffarm.environments.batch import REASONS, ArmBatch
+from ffarm.environments.arm import RESET_INFO_KEYS, FreeFloatingArmEnv, info_values, observation_dict
 
 _REASONS = np.array([REASONS[code] for code in sorted(REASONS)], dtype=object)
 

@@ -13,7 +13,7 @@ observation, unbatched (each value of shape ``(k,)``, action ``(2,)``) or batche
 ``(n_envs, k)``, action ``(n_envs, 2)``), and returns the *normalized* action ``u /
 max_voltage`` as ``float32``, not clipped (the environment clips). One object serves
 ``n_envs`` environments, vectorized with numpy. A controller uses only the observation and the
-:class:`~ffarm.model.NominalModel` (``env.unwrapped.nominal_model``), never the true plant.
+:class:`~ffarm.physics.nominal.NominalModel` (``env.unwrapped.nominal_model``), never the true plant.
 
 The named configurations of :data:`BASELINE_NAMES` live in the repository's ``baselines/``
 folder (one TOML file each); :func:`make_baseline` builds one.
@@ -41,13 +41,13 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ffarm.model import NominalModel
-from ffarm.scenarios import data_dir
+from ffarm.physics.nominal import NominalModel
+from ffarm.tasks.scenarios import data_dir
 
 BASELINE_NAMES: tuple[str, ...] = ("dsc", "dsc-conventional", "dsc-no-nn", "computed-torque", "zero")
 CONTROLLER_KINDS = ("dsc", "computed-torque", "zero")
 
-# Observation keys each controller reads (a subset of ffarm.env.OBSERVATION_KEYS).
+# Observation keys each controller reads (a subset of ffarm.environments.arm.OBSERVATION_KEYS).
 _DSC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "base_pose", "base_vel",
              "joint_pos", "joint_vel", "joint_acc", "torque", "torque_rate", "time")  # fmt: skip
 _CT_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "target_acc", "base_pose", "base_vel",

@@ -22,7 +22,7 @@ With ``a = 0`` the environment sees exactly the actions the base policy would ha
 own, so its episode is the base controller's, bit for bit.
 
 The agent's observation is the RL-friendly flat view of
-:func:`ffarm.wrappers.flatten_observation` (25 numbers), optionally followed by the base's
+:func:`ffarm.environments.wrappers.flatten_observation` (25 numbers), optionally followed by the base's
 normalized voltage ``clip(u_base / max_voltage, -1, 1)`` (2 numbers; voltage residual only,
 since a velocity residual changes the base's command) and by the time feature ``exp(-t / 1 s)``
 (1 number).
@@ -52,7 +52,7 @@ scoring uses the episode's metrics, never the reward):
 Scoring a trained residual policy only needs this wrapper in its ``policy.toml``::
 
     [[wrappers]]
-    target = "ffarm.residual:ResidualWrapper"
+    target = "ffarm.learning.residual:ResidualWrapper"
     kwargs = { base = "dsc", target = "velocity", scale = 0.5, include_time = true }
 """
 
@@ -65,7 +65,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm.wrappers import FLAT_SIZE, flatten_observation
+from ffarm.environments.wrappers import FLAT_SIZE, flatten_observation
 
 BASE_ACTION_SIZE = 2
 TARGETS = ("voltage", "velocity")
@@ -76,7 +76,7 @@ TIME_FEATURE_SCALE = 1.0  # s: the time feature is exp(-t / TIME_FEATURE_SCALE)
 
 class BasePolicy(Protocol):
     """What a base policy must offer: SB3's ``predict`` on the Dict observation, returning the
-    normalized action ``u / max_voltage`` (like :func:`ffarm.controllers.make_baseline`'s)."""
+    normalized action ``u / max_voltage`` (like :func:`ffarm.control.controllers.make_baseline`'s)."""
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]: ...  # fmt: skip
@@ -149,7 +149,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Arguments:
         env: a ``FreeFloatingArm`` environment with the ``Dict`` observation (possibly wrapped;
             ``env.unwrapped`` must offer ``nominal_model`` and ``max_voltage``).
-        base: the name of a shipped baseline (:data:`ffarm.controllers.BASELINE_NAMES`, default
+        base: the name of a shipped baseline (:data:`ffarm.control.controllers.BASELINE_NAMES`, default
             ``"dsc"``), built on ``env.unwrapped.nominal_model``; or any object with SB3's
             ``predict`` returning normalized actions (and optionally ``reset()``).
         target: ``"voltage"`` (default) or ``"velocity"``: where the residual acts.
@@ -217,7 +217,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.include_base_action = bool(include_base_action)
         self.include_time = bool(include_time)
         if isinstance(base, str):
-            from ffarm.controllers import make_baseline
+            from ffarm.control.controllers import make_baseline
 
             self.base = make_baseline(base, core.nominal_model, **(base_kwargs or {}))
             self.base_name = base

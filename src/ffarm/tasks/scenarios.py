@@ -1,7 +1,7 @@
 """Scenario specs: one TOML file per registered environment id, in the repository's ``envs/``.
 
 A spec names the environment id it registers, a short description, and the keyword
-arguments of :class:`ffarm.env.FreeFloatingArmEnv` (plant, nominal model, trajectory, initial
+arguments of :class:`ffarm.environments.arm.FreeFloatingArmEnv` (plant, nominal model, trajectory, initial
 state, disturbance, horizon, ...). ``load_scenario`` accepts a shipped scenario's name
 (``"paper"``) or the path of a user's own spec file.
 """
@@ -16,8 +16,8 @@ from typing import Any
 
 import gymnasium as gym
 
-ENTRY_POINT = "ffarm.env:FreeFloatingArmEnv"
-VECTOR_ENTRY_POINT = "ffarm.vector_env:FreeFloatingArmVectorEnv"
+ENTRY_POINT = "ffarm.environments.arm:FreeFloatingArmEnv"
+VECTOR_ENTRY_POINT = "ffarm.environments.vector:FreeFloatingArmVectorEnv"
 
 
 def data_dir(name: str) -> Path:
@@ -29,7 +29,7 @@ def data_dir(name: str) -> Path:
     packaged = Path(str(resources.files("ffarm"))) / "_data" / name
     if packaged.is_dir():
         return packaged
-    checkout = Path(__file__).resolve().parents[2] / name
+    checkout = Path(__file__).resolve().parents[3] / name
     if checkout.is_dir():
         return checkout
     raise FileNotFoundError(f"ffarm's {name}/ folder is missing: looked in {packaged} and {checkout}")
@@ -88,7 +88,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 def register_all() -> None:
     """Register every shipped scenario's id with Gymnasium (idempotent), with its native vector env.
 
-    ``gym.make_vec(id, num_envs=N)`` then builds :class:`ffarm.vector_env.FreeFloatingArmVectorEnv`.
+    ``gym.make_vec(id, num_envs=N)`` then builds :class:`ffarm.environments.vector.FreeFloatingArmVectorEnv`.
     """
     for name in scenario_names():
         scenario = load_scenario(name)

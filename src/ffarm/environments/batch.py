@@ -2,9 +2,9 @@
 
 :class:`ArmBatch` holds the arrays of ``n`` copies of one environment configuration (true
 parameters per copy, states, held voltages, step counters) and advances them all with one
-call of the compiled kernel (:mod:`ffarm.kernels`): dynamics, observation, reward and
-termination exist once, for batches. :class:`ffarm.env.FreeFloatingArmEnv` is a batch of one;
-:class:`ffarm.vector_env.FreeFloatingArmVectorEnv` a batch of ``num_envs``.
+call of the compiled kernel (:mod:`ffarm.physics.kernels`): dynamics, observation, reward and
+termination exist once, for batches. :class:`ffarm.environments.arm.FreeFloatingArmEnv` is a batch of one;
+:class:`ffarm.environments.vector.FreeFloatingArmVectorEnv` a batch of ``num_envs``.
 
 Randomness stays per copy: every copy draws from its own ``numpy.random.Generator`` in the
 order a single environment does (parameter factors, initial joint offsets, then observation
@@ -21,10 +21,11 @@ from typing import TYPE_CHECKING, Any
 import numba
 import numpy as np
 
-from ffarm import kernels, plant
+from ffarm.physics import kernels
+from ffarm.physics import plant
 
 if TYPE_CHECKING:
-    from ffarm.env import FreeFloatingArmEnv
+    from ffarm.environments.arm import FreeFloatingArmEnv
 
 REASONS = {kernels.NOT_DONE: None, kernels.NON_FINITE: "non-finite state", kernels.RUNAWAY: "runaway state",
            kernels.TRACKING_BOUND: "tracking error bound"}  # fmt: skip
@@ -84,7 +85,7 @@ class ArmBatch:
     """``n`` copies of the environment configured as ``env`` (an unwrapped ``FreeFloatingArmEnv``).
 
     Public arrays (row ``i`` is copy ``i``): ``P`` (n, 15) true parameters of the episode
-    (:data:`ffarm.kernels.PARAM_NAMES`), ``S`` (n, 12) states ``(g, dg, i)``, ``U`` (n, 2)
+    (:data:`ffarm.physics.kernels.PARAM_NAMES`), ``S`` (n, 12) states ``(g, dg, i)``, ``U`` (n, 2)
     voltage applied over the last period including the disturbance (V), ``steps`` (n,) control
     periods since reset. ``params`` is the list of the episode's :class:`PlantParams`.
     """

@@ -17,11 +17,11 @@ so that a noisy neighbour on the machine slows all rows alike rather than one):
 * The native vector environment (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
   at ``N = --num-envs`` against Gymnasium's ``CartPoleVectorEnv`` at the same ``N``, in
   environment steps per second, with autoreset.
-* Stable-Baselines3 (if installed): the ``VecEnv`` adapter of :mod:`ffarm.sb3` over the
+* Stable-Baselines3 (if installed): the ``VecEnv`` adapter of :mod:`ffarm.learning.sb3` over the
   native vector env against SB3's ``DummyVecEnv`` of single ``FlatObservation`` envs, both
   at ``min(N, 64)`` environments, what ``ffarm train`` would step; likewise the batched
-  residual ``VecEnv`` (:class:`ffarm.sb3.ResidualSB3VecEnv`: plant and DSC batched) against a
-  ``DummyVecEnv`` of :class:`ffarm.residual.ResidualWrapper` envs (one DSC each).
+  residual ``VecEnv`` (:class:`ffarm.learning.sb3.ResidualSB3VecEnv`: plant and DSC batched) against a
+  ``DummyVecEnv`` of :class:`ffarm.learning.residual.ResidualWrapper` envs (one DSC each).
 * The closed loop of the paper's controller: the batched DSC (``make_baseline("dsc", model,
   n_envs=N)``) and the plant, in simulated seconds per wall-clock second (all environments
   together), for one environment and for ``N``.
@@ -133,7 +133,7 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
 
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
     """Simulated seconds per wall second of the DSC and ``n`` plants (a single env when ``n == 1``)."""
-    from ffarm.controllers import make_baseline
+    from ffarm.control.controllers import make_baseline
 
     env = gym.make(env_id) if n == 1 else gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     model = env.unwrapped.nominal_model
@@ -220,9 +220,9 @@ def build_rows(n: int) -> list[Row]:
     if importlib.util.find_spec("stable_baselines3") is not None:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
-        from ffarm.residual import ResidualWrapper
-        from ffarm.sb3 import ResidualSB3VecEnv, make_sb3_vec_env
-        from ffarm.wrappers import FlatObservation
+        from ffarm.learning.residual import ResidualWrapper
+        from ffarm.learning.sb3 import ResidualSB3VecEnv, make_sb3_vec_env
+        from ffarm.environments.wrappers import FlatObservation
 
         def residual_batch() -> ResidualSB3VecEnv:
             batch = gym.make_vec(DEFAULT_ID, num_envs=n_sb3, vectorization_mode="vector_entry_point", autoreset_mode="same_step")

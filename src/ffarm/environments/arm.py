@@ -1,8 +1,8 @@
 """``FreeFloatingArm-v0``: the Gymnasium environment.
 
-A thin shell around :class:`ffarm.batch.ArmBatch` with one row: the simulation itself
-(compiled kernels of :mod:`ffarm.kernels`, which agree with :mod:`ffarm.plant`) is shared with
-the vector environment of :mod:`ffarm.vector_env`.
+A thin shell around :class:`ffarm.environments.batch.ArmBatch` with one row: the simulation itself
+(compiled kernels of :mod:`ffarm.physics.kernels`, which agree with :mod:`ffarm.physics.plant`) is shared with
+the vector environment of :mod:`ffarm.environments.vector`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm import kernels, plant
-from ffarm.batch import REASONS, ArmBatch, obs_slices
-from ffarm.model import NominalModel
-from ffarm.plant import PlantParams
-from ffarm.trajectories import Trajectory, make_trajectory
+from ffarm.physics import kernels
+from ffarm.physics import plant
+from ffarm.environments.batch import REASONS, ArmBatch, obs_slices
+from ffarm.physics.nominal import NominalModel
+from ffarm.physics.plant import PlantParams
+from ffarm.tasks.trajectories import Trajectory, make_trajectory
 
 PAPER_INITIAL_G = (0.0, 0.0, 0.0, -2.0, 2.0)
 
@@ -78,8 +79,8 @@ class FreeFloatingArmEnv(gym.Env):
 
     Each control period integrates (1) and (3) with ``substeps`` RK4 steps under the held
     voltage, then projects the state onto the conserved momentum and centre-of-mass motion
-    (:func:`ffarm.plant.step`), in compiled kernels (:mod:`ffarm.kernels`). ``gym.make_vec(id,
-    num_envs=N)`` gives the native vector environment (:mod:`ffarm.vector_env`), which
+    (:func:`ffarm.physics.plant.step`), in compiled kernels (:mod:`ffarm.physics.kernels`). ``gym.make_vec(id,
+    num_envs=N)`` gives the native vector environment (:mod:`ffarm.environments.vector`), which
     reproduces N of these seeded alike.
 
     ## Action Space
@@ -97,7 +98,7 @@ class FreeFloatingArmEnv(gym.Env):
 
     A ``Dict`` of ``float64`` boxes with everything the paper's controller measures (Remark 2).
     Sensor keys get Gaussian noise of standard deviation ``obs_noise`` (in their own unit).
-    ``ffarm.wrappers.FlatObservation`` gives a flat ``float32`` view for RL.
+    ``ffarm.environments.wrappers.FlatObservation`` gives a flat ``float32`` view for RL.
 
     | Key | Size | Unit | Meaning |
     |-----|------|------|---------|
@@ -289,7 +290,7 @@ class FreeFloatingArmEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make.")
             return None
-        from ffarm.render import Renderer
+        from ffarm.environments.render import Renderer
 
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.metadata["render_fps"])

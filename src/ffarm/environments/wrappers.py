@@ -66,7 +66,7 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
     One ``step`` advances ``repeat`` control periods (fewer if the episode ends first) and
     returns the last observation, the *sum* of the rewards and the last info, to which
     ``step_infos`` adds the info of every period (for per-period metrics such as ``p_pos``). Wrapped around
-    :class:`ffarm.residual.ResidualWrapper`, the base controller still runs every period while
+    :class:`ffarm.learning.residual.ResidualWrapper`, the base controller still runs every period while
     the agent decides at ``1 / (repeat dt)``: credit for a residual spreads over fewer, longer
     decisions. Gymnasium's own frame skip (``MaxAndSkipObservation``) is Atari's (a max over
     frames), hence this wrapper.

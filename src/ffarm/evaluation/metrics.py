@@ -36,7 +36,7 @@ episode if it is shorter).
 
 A failed episode keeps the metrics of the part that was run (``T`` is then the time of
 termination, shorter than the scenario's horizon) and is flagged ``failed``; rankings put
-failures first (see :func:`ffarm.scoring.rank`), so a shorter horizon never pays.
+failures first (see :func:`ffarm.evaluation.scoring.rank`), so a shorter horizon never pays.
 
 ## Aggregates
 

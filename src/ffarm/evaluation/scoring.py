@@ -6,7 +6,7 @@
 
 Every (policy, scenario, seed) triple is one episode: a fresh environment built from the
 scenario's spec, ``env.reset(seed=seed)``, the policy reset, then ``policy.predict`` (with
-``deterministic=True``) until the episode ends. The metrics of :mod:`ffarm.metrics` are
+``deterministic=True``) until the episode ends. The metrics of :mod:`ffarm.evaluation.metrics` are
 computed from the simulator's true state (not the possibly noisy observation) and written to
 ``DIR/episodes/<policy>__<scenario>__<seed>.json`` (and the time series for the plots to a
 ``.npz`` beside it) as soon as the episode ends, through a temporary file and an atomic
@@ -16,13 +16,13 @@ rename.
 
 ``--policies`` takes a comma-separated list of
 
-* a shipped baseline (``ffarm.controllers.BASELINE_NAMES``), built per episode with
+* a shipped baseline (``ffarm.control.controllers.BASELINE_NAMES``), built per episode with
   ``make_baseline(name, env.unwrapped.nominal_model)``;
 * a registered policy: a folder ``baselines/<name>/`` holding a ``policy.toml`` (see
   :func:`load_policy_file`); any folder or ``policy.toml`` path works the same way;
 * a Stable-Baselines3 model file, ``path.zip`` (algorithm read from the file) or
   ``ALGO:path.zip`` (e.g. ``SAC:runs/model.zip``); a model whose observation space is the flat
-  25-vector gets :class:`ffarm.wrappers.FlatObservation`, a ``Dict`` model the raw observation;
+  25-vector gets :class:`ffarm.environments.wrappers.FlatObservation`, a ``Dict`` model the raw observation;
 * ``module:attribute``: an object with SB3's ``predict``, or a callable (class or factory)
   that takes the environment and returns one. It sees the ``Dict`` observation (or the flat
   one if it has a flat ``observation_space``); a ``reset()`` method is called before each
@@ -94,9 +94,10 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from ffarm import metrics, plant
-from ffarm.atomic import atomic_write
-from ffarm.scenarios import Scenario, data_dir, load_scenario, scenario_names
+from ffarm.evaluation import metrics
+from ffarm.physics import plant
+from ffarm.files import atomic_write
+from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
 AUTO_SEEDS = 20  # seeds of a randomized scenario in the default run (deterministic ones run seed 0)
 STOCHASTIC_KEYS = ("param_spread", "joint_angle_noise", "obs_noise")  # env arguments that make reset(seed) matter
@@ -219,11 +220,11 @@ def apply_wrappers(env: gym.Env, wrappers: Sequence[tuple[str, dict[str, Any]]])
 
 
 def builtin_baselines() -> tuple[tuple[str, ...], str | None]:
-    """``(names, problem)``: ``ffarm.controllers.BASELINE_NAMES``, or ``()`` and why not."""
+    """``(names, problem)``: ``ffarm.control.controllers.BASELINE_NAMES``, or ``()`` and why not."""
     try:
-        from ffarm import controllers
+        from ffarm.control import controllers
     except ImportError as err:
-        return (), f"ffarm.controllers cannot be imported ({err})"
+        return (), f"ffarm.control.controllers cannot be imported ({err})"
     return tuple(controllers.BASELINE_NAMES), None
 
 
@@ -247,7 +248,7 @@ class PolicyFile:
         model = "model.zip"         # relative to the folder; the sb3 loader needs it
         algorithm = "SAC"           # sb3 only; read from the model file when left out
         [[wrappers]]                # applied to the env in order (the first is innermost)
-        target = "ffarm.wrappers:FlatObservation"
+        target = "ffarm.environments.wrappers:FlatObservation"
         kwargs = {}
         [options]                   # keyword arguments of a factory loader
 
@@ -340,14 +341,14 @@ def _observation_adapter(env: gym.Env, space: gym.Space | None, what: str) -> gy
     """Wrap ``env`` so that its observations live in ``space`` (the Dict view or the flat one)."""
     from gymnasium import spaces
 
-    from ffarm.wrappers import FLAT_SIZE, FlatObservation
+    from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 
     if space is None or isinstance(space, spaces.Dict):
         return env
     if isinstance(space, spaces.Box) and space.shape == (FLAT_SIZE,):
         return FlatObservation(env)
     raise UsageError(f"{what}: observation space {space} is neither the Dict observation nor the flat "
-                     f"{FLAT_SIZE}-vector of ffarm.wrappers.FlatObservation; give a policy.toml with its wrappers")  # fmt: skip
+                     f"{FLAT_SIZE}-vector of ffarm.environments.wrappers.FlatObservation; give a policy.toml with its wrappers")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -372,7 +373,7 @@ class PolicySource:
     def build(self, env: gym.Env) -> tuple[Policy, gym.Env]:
         """The policy for this episode and the env (possibly wrapped) it acts on."""
         if self.kind == "baseline":
-            from ffarm import controllers
+            from ffarm.control import controllers
 
             return controllers.make_baseline(self.target, env.unwrapped.nominal_model), env
         if self.kind == "sb3":
@@ -560,7 +561,7 @@ class _Recorder(gym.Wrapper):
 def make_env(env_kwargs: dict[str, Any]) -> gym.Env:
     """The scenario's environment, built from exactly its spec arguments (not from the registry,
     where a user's spec may share a shipped scenario's id)."""
-    from ffarm.env import FreeFloatingArmEnv
+    from ffarm.environments.arm import FreeFloatingArmEnv
 
     return FreeFloatingArmEnv(**env_kwargs)
 
@@ -1082,7 +1083,7 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
 # ----------------------------------------------------------------------------------------------
 # Command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = "Evaluate policies on a suite of scenarios and write a leaderboard (see ffarm.scoring)."
+    parser.description = "Evaluate policies on a suite of scenarios and write a leaderboard (see ffarm.evaluation.scoring)."
     parser.add_argument("--policies", metavar="LIST", help="comma-separated: baseline names, registered policies, "
                         "SB3 model files (path.zip, ALGO:path.zip), policy folders or module:attribute "
                         "(default: every shipped baseline and registered policy)")  # fmt: skip

@@ -3,14 +3,14 @@
 Theorem 1 guarantees asymptotic tracking if the gains satisfy (14) and the filter gains (15)
 satisfy (16), with ``delta(t)`` as in Lemma 1. The conditions involve bounds on the nominal
 model, ``||J0|| <= Delta_J0`` and ``||B0^-1|| <= Delta_B0^-1`` (computed here over a joint-space
-workspace from the :class:`~ffarm.model.NominalModel`), and bounds on the ideal network
+workspace from the :class:`~ffarm.physics.nominal.NominalModel`), and bounds on the ideal network
 weights and residuals, ``||W_i||_F <= Delta_W_i`` and ``||eps_i|| <= Delta_eps_i`` (unknowable
 in practice: the user supplies them). :func:`check_theorem1` reports which condition holds,
 by how much, and the ``eta_1..eta_6`` of the proof, (21)-(22).
 
 Example::
 
-    from ffarm.theory import nominal_bounds, check_theorem1
+    from ffarm.control.theory import nominal_bounds, check_theorem1
     report = check_theorem1(DSCGains(), nominal_bounds(env.unwrapped.nominal_model), delta_w=0.3)
     print(report)             # a table of every condition
     report.failures           # the conditions that fail
@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffarm.controllers import DSCGains, DSCOptions
-from ffarm.model import NominalModel
+from ffarm.control.controllers import DSCGains, DSCOptions
+from ffarm.physics.nominal import NominalModel
 
 
 @dataclass(frozen=True)
