@@ -58,7 +58,7 @@ def test_make_with_module_prefix():
 def test_defaults_are_the_papers_scenario():
     env = gym.make("FreeFloatingArm-v0").unwrapped
     assert env.true_params == TRUE_PARAMS and env.nominal_model.params == NOMINAL_PARAMS
-    assert env.dt == 0.01 and env.max_steps == 3000 and env.disturbance == "none"
+    assert env.dt == 0.01 and env.max_steps == 3000 and env.config.disturbance == "none"
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs["joint_pos"], [-2.0, 2.0])
     np.testing.assert_allclose(obs["target_pos"], [0.0, 1.9])  # x_d(0) = (0.3 sin 0, 1.6 + 0.3 cos 0)

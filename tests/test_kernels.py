@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ffarm.physics import kernels
+from ffarm.physics import kernels, layout
 from ffarm.physics import plant
 from ffarm.physics.plant import PlantParams
 
@@ -76,9 +76,9 @@ def _tables(length: int = 8) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _cfg(obs_noise: float = 0.0) -> np.ndarray:
-    cfg = np.zeros(kernels.N_CONFIG)
-    cfg[[kernels.CFG_DT, kernels.CFG_SUBSTEPS, kernels.CFG_MAX_VOLTAGE, kernels.CFG_OBS_NOISE, kernels.CFG_ERROR_WEIGHT,
-         kernels.CFG_VOLTAGE_WEIGHT, kernels.CFG_MAX_ERROR, kernels.CFG_MAX_RATE, kernels.CFG_MAX_CURRENT]] = (
+    cfg = np.zeros(layout.N_CONFIG)
+    cfg[[layout.CFG_DT, layout.CFG_SUBSTEPS, layout.CFG_MAX_VOLTAGE, layout.CFG_OBS_NOISE, layout.CFG_ERROR_WEIGHT,
+         layout.CFG_VOLTAGE_WEIGHT, layout.CFG_MAX_ERROR, layout.CFG_MAX_RATE, layout.CFG_MAX_CURRENT]] = (
         0.01, 8, 250.0, obs_noise, 1.0, 0.01, 100.0, 1e6, 1e6)  # fmt: skip
     return cfg
 
@@ -90,7 +90,7 @@ def test_observation_matches_plant(batch):
     targets, _ = _tables()
     steps = np.full(N, 3, dtype=np.int64)
     rows = np.arange(N)[::-3].copy()
-    obs, aux = np.empty((len(rows), kernels.OBS_SIZE)), np.empty((len(rows), kernels.AUX_SIZE))
+    obs, aux = np.empty((len(rows), layout.OBS_SIZE)), np.empty((len(rows), layout.AUX_SIZE))
     kernels.observe(P, S, U, steps, rows, targets, _cfg(), np.zeros((N, 20)), obs, aux)
     for e, o, a in zip(rows, obs, aux):
         p, s, u = params[e], S[e], U[e]
@@ -101,19 +101,19 @@ def test_observation_matches_plant(batch):
             ds[8:10], plant.torque(p.motor, i), p.motor.k_tau * ds[10:12], [0.03],
         ])  # fmt: skip
         assert close(o, expected)
-        assert close(a[kernels.AUX_MOMENTUM : kernels.AUX_MOMENTUM + 3], plant.momentum(p.robot, g, dg))
-        assert a[kernels.AUX_ERROR] == pytest.approx(np.linalg.norm(expected[0:2] - expected[4:6]), rel=1e-14)
-        assert a[kernels.AUX_TIME] == 0.03
+        assert close(a[layout.AUX_MOMENTUM : layout.AUX_MOMENTUM + 3], plant.momentum(p.robot, g, dg))
+        assert a[layout.AUX_ERROR] == pytest.approx(np.linalg.norm(expected[0:2] - expected[4:6]), rel=1e-14)
+        assert a[layout.AUX_TIME] == 0.03
 
 
 def test_observation_noise_goes_to_sensor_entries_only(batch):
     P, _, S, U = batch
     targets, _ = _tables()
     steps = np.full(N, 3, dtype=np.int64)
-    noise = np.random.default_rng(0).standard_normal((N, kernels.NOISE_SIZE))
+    noise = np.random.default_rng(0).standard_normal((N, layout.NOISE_SIZE))
     out = []
     for sigma in (0.0, 0.5):
-        obs, aux = np.empty((N, kernels.OBS_SIZE)), np.empty((N, kernels.AUX_SIZE))
+        obs, aux = np.empty((N, layout.OBS_SIZE)), np.empty((N, layout.AUX_SIZE))
         kernels.observe(P, S, U, steps, np.arange(N), targets, _cfg(sigma), noise, obs, aux)
         out.append(obs)
     sensors = np.r_[0:4, 10:26]
@@ -127,7 +127,7 @@ def _step(kernel, P, S, actions, cfg, steps=None):
     targets, disturbances = _tables()
     S, U = S.copy(), np.zeros((n, 2))
     steps = np.zeros(n, dtype=np.int64) if steps is None else steps
-    obs, aux, codes = np.empty((n, kernels.OBS_SIZE)), np.empty((n, kernels.AUX_SIZE)), np.empty(n, dtype=np.int8)
+    obs, aux, codes = np.empty((n, layout.OBS_SIZE)), np.empty((n, layout.AUX_SIZE)), np.empty(n, dtype=np.int8)
     status = kernel(P, S, U, steps, actions, np.ones(n, dtype=np.bool_), targets, disturbances, cfg, np.zeros((n, 20)), obs, aux, codes, 2)
     return status, S, obs, aux, codes
 
@@ -142,9 +142,9 @@ def test_step_serial_and_parallel_agree_with_plant_step(batch):
     assert status == kernels.STEP_OK
     voltage = np.clip(actions, -1, 1) * 250.0
     assert close(S1, np.array([plant.step(p, s, u, 0.01, 8) for p, s, u in zip(params, S, voltage)]))
-    np.testing.assert_array_equal(aux[:, kernels.AUX_VOLTAGE : kernels.AUX_VOLTAGE + 2], voltage)
-    np.testing.assert_array_equal(aux[:, kernels.AUX_CLIPPED], np.any(np.abs(actions) > 1, axis=1))
-    np.testing.assert_allclose(aux[:, kernels.AUX_REWARD_VOLTAGE], -0.01 * (np.clip(actions, -1, 1) ** 2).sum(1), rtol=1e-14)
+    np.testing.assert_array_equal(aux[:, layout.AUX_VOLTAGE : layout.AUX_VOLTAGE + 2], voltage)
+    np.testing.assert_array_equal(aux[:, layout.AUX_CLIPPED], np.any(np.abs(actions) > 1, axis=1))
+    np.testing.assert_allclose(aux[:, layout.AUX_REWARD_VOLTAGE], -0.01 * (np.clip(actions, -1, 1) ** 2).sum(1), rtol=1e-14)
 
 
 def test_step_termination_codes():
@@ -153,13 +153,13 @@ def test_step_termination_codes():
     S[1, 8] = 50.0  # a fast joint
     S[2, 0] = 10.0  # base far from the target
     cfg = _cfg()
-    cfg[kernels.CFG_MAX_RATE] = 40.0
-    cfg[kernels.CFG_MAX_ERROR] = 3.0
+    cfg[layout.CFG_MAX_RATE] = 40.0
+    cfg[layout.CFG_MAX_ERROR] = 3.0
     _, _, _, _, codes = _step(kernels.step_serial, P, S, np.zeros((3, 2)), cfg)
-    assert codes.tolist() == [kernels.NOT_DONE, kernels.RUNAWAY, kernels.TRACKING_BOUND]
+    assert codes.tolist() == [layout.NOT_DONE, layout.RUNAWAY, layout.TRACKING_BOUND]
     S[0, 10] = 1e150  # finite, but overflows within the step: the state is restored
     _, S1, obs, _, codes = _step(kernels.step_serial, P[:1], S[:1], np.zeros((1, 2)), cfg)
-    assert codes[0] == kernels.NON_FINITE
+    assert codes[0] == layout.NON_FINITE
     np.testing.assert_array_equal(S1, S[:1])
     assert np.all(np.isfinite(obs))
 

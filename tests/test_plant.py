@@ -239,10 +239,10 @@ def held_reference():
 
 
 def test_rk4_default_accuracy_against_scipy(held_reference):
-    from ffarm.environments.arm import FreeFloatingArmEnv
+    from ffarm.environments.config import EnvConfig
 
     voltages, reference = held_reference
-    substeps = FreeFloatingArmEnv().substeps  # the environment's default accuracy
+    substeps = EnvConfig().substeps  # the environment's default accuracy
     s = plant.initial_state(PAPER_G)
     for u in voltages:
         s = plant.step(P, s, u, 0.01, substeps)
@@ -252,9 +252,9 @@ def test_rk4_default_accuracy_against_scipy(held_reference):
 
 def test_default_step_keeps_momentum_and_centre_of_mass_exactly():
     """The environment's integrator (RK4 + projection) under random held voltages up to 100 V."""
-    from ffarm.environments.arm import FreeFloatingArmEnv
+    from ffarm.environments.config import EnvConfig
 
-    substeps = FreeFloatingArmEnv().substeps
+    substeps = EnvConfig().substeps
     rng = np.random.default_rng(8)
     s = plant.initial_state(np.array([0.1, -0.2, 0.3, -2.0, 2.0]), np.array([0.01, 0.02, 0.1, 0.5, -0.3]))
     m0, c0 = plant.momentum(P.robot, s[:5], s[5:10]), plant.center_of_mass(P.robot, s[:5])

@@ -1,11 +1,17 @@
-"""Atomic file writes: a reader (or a resumed run) never sees a half-written file."""
+"""Result files: atomic writes (a reader, or a resumed run, never sees a half-written file) and
+the one JSON encoding every result file of ffarm uses (strict JSON: NaN and infinities as ``null``)."""
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 
 def atomic_write(path: str | Path, data: bytes | str | Callable[[Path], None]) -> None:
@@ -33,3 +39,29 @@ def atomic_write(path: str | Path, data: bytes | str | Callable[[Path], None]) -
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as Python numbers and lists, paths as strings,
+    and NaN or infinite floats as ``None`` (strict JSON has no NaN). Other types raise
+    ``TypeError``: a result file never holds a ``repr``."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, str):
+        return value
+    raise TypeError(f"cannot write {type(value).__name__} {value!r} to a JSON result file")
+
+
+def json_bytes(data: Any, sort_keys: bool = False) -> bytes:
+    """``data`` as strict, indented JSON (see :func:`jsonable`), UTF-8, with a final newline."""
+    return (json.dumps(jsonable(data), indent=1, allow_nan=False, sort_keys=sort_keys) + "\n").encode()

@@ -7,66 +7,44 @@ the vector environment of :mod:`ffarm.environments.vector`.
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm.physics import kernels
-from ffarm.physics import plant
-from ffarm.environments.batch import REASONS, ArmBatch, obs_slices
+from ffarm.environments.batch import ArmBatch
+from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
+from ffarm.physics import layout, plant
+from ffarm.physics.layout import INFO_KEYS, OBS_SLICES, OBSERVATION_KEYS, REASONS, RESET_INFO_KEYS
 from ffarm.physics.nominal import NominalModel
 from ffarm.physics.plant import PlantParams
-from ffarm.tasks.trajectories import Trajectory, make_trajectory
-
-PAPER_INITIAL_G = (0.0, 0.0, 0.0, -2.0, 2.0)
-
-# Measured keys of the observation, with their sizes, in the order of the docstring's table.
-OBSERVATION_KEYS = {
-    "ee_pos": 2, "ee_vel": 2, "target_pos": 2, "target_vel": 2, "target_acc": 2,
-    "base_pose": 3, "base_vel": 3, "joint_pos": 2, "joint_vel": 2, "joint_acc": 2,
-    "torque": 2, "torque_rate": 2, "time": 1,
-}  # fmt: skip
-# Keys that come from sensors and so receive observation noise (the target and the clock do not).
-MEASURED_KEYS = ("ee_pos", "ee_vel", "base_pose", "base_vel", "joint_pos", "joint_vel", "joint_acc", "torque", "torque_rate")
-# Where each key sits in the kernel's flat observation row.
-OBS_SLICES = obs_slices(OBSERVATION_KEYS)
+from ffarm.tasks.trajectories import Trajectory
 
 
-def paper_disturbance(t: float | np.ndarray) -> np.ndarray:
-    """The additive voltage disturbance of Figure 5: ``d(t) = (1.5 e^{-2t}, 0.3 cos t)`` (V), shape ``(..., 2)``."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([1.5 * np.exp(-2.0 * t), 0.3 * np.cos(t)], axis=-1)
+def action_space() -> spaces.Box:
+    """Normalized armature voltages ``u / max_voltage``, two motors."""
+    return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
 
-DISTURBANCES = {"none": None, "paper": paper_disturbance}
+def observation_space() -> spaces.Dict:
+    """The Dict observation of :data:`ffarm.physics.layout.OBSERVATION_KEYS`, unbounded ``float64`` boxes."""
+    return spaces.Dict({k: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64) for k, n in OBSERVATION_KEYS.items()})
 
 
-def _number(name: str, value: Any, *, low: float = -math.inf, high: float = math.inf,
-            low_open: bool = False, integer: bool = False) -> float:
-    """Validate a scalar argument; the error names the argument and the allowed range."""
-    kind = "an integer" if integer else "a number"
-    ok_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
-        raise ValueError(f"{name} must be {kind}, got {value!r}")
-    if value < low or value > high or (low_open and value == low):
-        bracket = "(" if low_open else "["
-        raise ValueError(f"{name} must be in {bracket}{low}, {high}], got {value!r}")
-    return int(value) if integer else float(value)
-
-
-def _params(name: str, value: PlantParams | str | dict) -> PlantParams:
-    if isinstance(value, PlantParams):
-        return value
-    if isinstance(value, str):
-        if value not in plant.PRESETS:
-            raise ValueError(f"{name} must be one of the presets {sorted(plant.PRESETS)} or a PlantParams, got {value!r}")
-        return plant.PRESETS[value]
-    if isinstance(value, dict):
-        return PlantParams.from_dict(value)
-    raise ValueError(f"{name} must be a PlantParams, a preset name or a dict, got {type(value).__name__}")
+def check_reset_options(options: dict | None) -> np.ndarray | None:
+    """The validated start state of ``reset(options=...)``, or None for the configured start."""
+    options = {} if options is None else options
+    unknown = set(options) - {"state"}
+    if unknown:
+        raise ValueError(f"reset options take only 'state' (a 12-vector g, dg, i), got {sorted(unknown)}")
+    if "state" not in options:
+        return None
+    state = np.array(options["state"], dtype=float)
+    if state.shape != (plant.N_STATE,) or not np.all(np.isfinite(state)):
+        raise ValueError(f"options['state'] must be 12 finite numbers (g, dg, i), got {options['state']!r}")
+    return state
 
 
 class FreeFloatingArmEnv(gym.Env):
@@ -194,41 +172,62 @@ class FreeFloatingArmEnv(gym.Env):
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if disturbance not in DISTURBANCES:
-            raise ValueError(f"disturbance must be one of {sorted(DISTURBANCES)}, got {disturbance!r}")
         self.render_mode = render_mode
-        self.true_params = _params("true_params", true_params)
-        self.trajectory = make_trajectory(trajectory)
-        self.initial_config = np.array(initial_config, dtype=float)
-        if self.initial_config.shape != (5,) or not np.all(np.isfinite(self.initial_config)):
-            raise ValueError(f"initial_config must be 5 finite numbers (x0, y0, th0, q1, q2), got {initial_config!r}")
-        self.disturbance = disturbance
-        self.param_spread = _number("param_spread", param_spread, low=0.0, high=0.5)
-        self.joint_angle_noise = _number("joint_angle_noise", joint_angle_noise, low=0.0, high=math.pi)
-        self.base_spin = _number("base_spin", base_spin, low=-10.0, high=10.0)
-        self.obs_noise = _number("obs_noise", obs_noise, low=0.0)
-        self.dt = _number("dt", dt, low=0.0, high=1.0, low_open=True)
-        self.substeps = _number("substeps", substeps, low=1, high=1000, integer=True)
-        self.max_voltage = _number("max_voltage", max_voltage, low=0.0, low_open=True)
-        self.duration = _number("duration", duration, low=self.dt)
-        self.error_weight = _number("error_weight", error_weight, low=0.0)
-        self.voltage_weight = _number("voltage_weight", voltage_weight, low=0.0)
-        self.max_tracking_error = _number("max_tracking_error", max_tracking_error, low=0.0, low_open=True)
-        self.max_rate = _number("max_rate", max_rate, low=0.0, low_open=True)
-        self.max_current = _number("max_current", max_current, low=0.0, low_open=True)
-        self.nominal_model = NominalModel(_params("nominal_params", nominal_params), self.dt, self.max_voltage)
-        self._disturbance_fn = DISTURBANCES[disturbance]
-        self.max_steps = int(round(self.duration / self.dt))
-
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = spaces.Dict(
-            {k: spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64) for k, n in OBSERVATION_KEYS.items()}
-        )
-        self._sim = ArmBatch(self, 1)  # this episode's plant (randomized at reset), state, clock
+        self.config = EnvConfig(
+            true_params=true_params, nominal_params=nominal_params, trajectory=trajectory, initial_config=initial_config,
+            disturbance=disturbance, param_spread=param_spread, joint_angle_noise=joint_angle_noise, base_spin=base_spin,
+            obs_noise=obs_noise, dt=dt, substeps=substeps, max_voltage=max_voltage, duration=duration,
+            error_weight=error_weight, voltage_weight=voltage_weight, max_tracking_error=max_tracking_error,
+            max_rate=max_rate, max_current=max_current,
+        )  # fmt: skip
+        self.action_space = action_space()
+        self.observation_space = observation_space()
+        self._sim = ArmBatch(self.config, 1)  # this episode's plant (randomized at reset), state, clock
         self._trace: list[np.ndarray] = []
         self._renderer = None
 
+    @classmethod
+    def from_config(cls, config: EnvConfig, render_mode: str | None = None) -> FreeFloatingArmEnv:
+        """The environment of an existing configuration (e.g. a vector environment's ``config``)."""
+        return cls(render_mode, **{f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init})
+
     # ------------------------------------------------------------------------------------------
+    # The settings users read most, from the config (all of them: ``env.unwrapped.config``).
+    @property
+    def nominal_model(self) -> NominalModel:
+        """All a controller may know: the nominal parameters, ``dt`` and ``max_voltage``."""
+        return self.config.nominal_model
+
+    @property
+    def dt(self) -> float:
+        """Control period (s)."""
+        return self.config.dt
+
+    @property
+    def duration(self) -> float:
+        """Episode length before truncation (s)."""
+        return self.config.duration
+
+    @property
+    def max_steps(self) -> int:
+        """Control periods before truncation."""
+        return self.config.max_steps
+
+    @property
+    def max_voltage(self) -> float:
+        """Voltage of a unit action (V)."""
+        return self.config.max_voltage
+
+    @property
+    def trajectory(self) -> Trajectory:
+        """The desired end-effector trajectory ``x_d(t)``."""
+        return self.config.trajectory
+
+    @property
+    def true_params(self) -> PlantParams:
+        """The configured true plant (before any per-episode randomization)."""
+        return self.config.true_params
+
     @property
     def plant_params(self) -> PlantParams:
         """The true parameters of this episode (randomized at reset if ``param_spread``)."""
@@ -250,26 +249,12 @@ class FreeFloatingArmEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        state = self.check_reset_options(options)
+        state = check_reset_options(options)
         obs, aux = self._sim.reset_rows(np.zeros(1, dtype=np.int64), [self.np_random], [state])
         self._trace = []
         if self.render_mode == "human":
             self.render()
         return observation_dict(obs[0]), reset_info(aux[0])
-
-    @staticmethod
-    def check_reset_options(options: dict | None) -> np.ndarray | None:
-        """The validated start state of ``reset(options=...)``, or None for the configured start."""
-        options = {} if options is None else options
-        unknown = set(options) - {"state"}
-        if unknown:
-            raise ValueError(f"reset options take only 'state' (a 12-vector g, dg, i), got {sorted(unknown)}")
-        if "state" not in options:
-            return None
-        state = np.array(options["state"], dtype=float)
-        if state.shape != (plant.N_STATE,) or not np.all(np.isfinite(state)):
-            raise ValueError(f"options['state'] must be 12 finite numbers (g, dg, i), got {options['state']!r}")
-        return state
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
@@ -317,24 +302,17 @@ class FreeFloatingArmEnv(gym.Env):
 
 def observation_dict(obs: np.ndarray) -> dict[str, np.ndarray]:
     """The Dict observation of flat observation rows ``(..., 27)``: views, one per key."""
-    return {key: obs[..., sl] for key, sl in OBS_SLICES}
+    return {key: obs[..., sl] for key, sl in OBS_SLICES.items()}
 
 
-# Where each numeric info quantity sits in the kernel's aux row, and its kind: a float, a
-# bool, an array, or a boolean array (flags are stored as 0.0 / 1.0).
-INFO_LAYOUT: tuple[tuple[str, int | slice, str], ...] = (
-    ("time", kernels.AUX_TIME, "float"),
-    ("voltage", slice(kernels.AUX_VOLTAGE, kernels.AUX_VOLTAGE + 2), "array"),
-    ("disturbance", slice(kernels.AUX_DISTURBANCE, kernels.AUX_DISTURBANCE + 2), "array"),
-    ("saturated", slice(kernels.AUX_SATURATED, kernels.AUX_SATURATED + 2), "bool array"),
-    ("action_clipped", kernels.AUX_CLIPPED, "bool"),
-    ("tracking_error", kernels.AUX_ERROR, "float"),
-    ("momentum", slice(kernels.AUX_MOMENTUM, kernels.AUX_MOMENTUM + 3), "array"),
-    ("reward_tracking", kernels.AUX_REWARD_TRACKING, "float"),
-    ("reward_voltage", kernels.AUX_REWARD_VOLTAGE, "float"),
+# The info quantities of a step in the order of the docstring's Info section: (key, where in the
+# aux row, kind) from ffarm.physics.layout.
+_INFO_ORDER = ("time", "voltage", "disturbance", "saturated", "action_clipped", "tracking_error", "momentum",
+               "reward_tracking", "reward_voltage")  # fmt: skip
+INFO_LAYOUT: tuple[tuple[str, int | slice, str], ...] = tuple(
+    (key, layout.AUX_SLICES[key].start if INFO_KEYS[key][1] in ("float", "bool") else layout.AUX_SLICES[key], INFO_KEYS[key][1])
+    for key in _INFO_ORDER
 )
-# Info keys a reset returns too (the others exist only after a step).
-RESET_INFO_KEYS = ("time", "tracking_error", "momentum")
 _RESET_LAYOUT = tuple(entry for entry in INFO_LAYOUT if entry[0] in RESET_INFO_KEYS)
 
 

@@ -1,6 +1,6 @@
 """The simulation core shared by the single and the vector environment.
 
-:class:`ArmBatch` holds the arrays of ``n`` copies of one environment configuration (true
+:class:`ArmBatch` holds the arrays of ``n`` copies of one :class:`~ffarm.environments.config.EnvConfig` (true
 parameters per copy, states, held voltages, step counters) and advances them all with one
 call of the compiled kernel (:mod:`ffarm.physics.kernels`): dynamics, observation, reward and
 termination exist once, for batches. :class:`ffarm.environments.arm.FreeFloatingArmEnv` is a batch of one;
@@ -16,19 +16,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numba
 import numpy as np
 
-from ffarm.physics import kernels
-from ffarm.physics import plant
+from ffarm.environments.config import EnvConfig
+from ffarm.physics import kernels, layout, plant
 
-if TYPE_CHECKING:
-    from ffarm.environments.arm import FreeFloatingArmEnv
-
-REASONS = {kernels.NOT_DONE: None, kernels.NON_FINITE: "non-finite state", kernels.RUNAWAY: "runaway state",
-           kernels.TRACKING_BOUND: "tracking error bound"}  # fmt: skip
 # Batches at least this large may use the multithreaded kernel; below it a parallel launch costs more than it saves.
 PARALLEL_MIN = 64
 
@@ -70,19 +65,8 @@ class FastestOf:
         return out
 
 
-def obs_slices(keys: dict[str, int]) -> tuple[tuple[str, slice], ...]:
-    """``(key, slice)`` pairs of the flat observation row, for keys with the given sizes, in order."""
-    out, start = [], 0
-    for key, size in keys.items():
-        out.append((key, slice(start, start + size)))
-        start += size
-    if start != kernels.OBS_SIZE:
-        raise AssertionError(f"observation keys cover {start} numbers, the kernel writes {kernels.OBS_SIZE}")
-    return tuple(out)
-
-
 class ArmBatch:
-    """``n`` copies of the environment configured as ``env`` (an unwrapped ``FreeFloatingArmEnv``).
+    """``n`` copies of the environment configured by ``config``.
 
     Public arrays (row ``i`` is copy ``i``): ``P`` (n, 15) true parameters of the episode
     (:data:`ffarm.physics.kernels.PARAM_NAMES`), ``S`` (n, 12) states ``(g, dg, i)``, ``U`` (n, 2)
@@ -90,44 +74,35 @@ class ArmBatch:
     periods since reset. ``params`` is the list of the episode's :class:`PlantParams`.
     """
 
-    def __init__(self, env: FreeFloatingArmEnv, n: int) -> None:
-        self.env = env
+    def __init__(self, config: EnvConfig, n: int) -> None:
+        self.config = config
         self.n = n
-        self.P = np.tile(kernels.pack_params(env.true_params), (n, 1))
-        self.params: list[plant.PlantParams] = [env.true_params] * n
-        self.S = np.tile(plant.initial_state(env.initial_config), (n, 1))
+        self.P = np.tile(kernels.pack_params(config.true_params), (n, 1))
+        self.params: list[plant.PlantParams] = [config.true_params] * n
+        self.S = np.tile(plant.initial_state(np.array(config.initial_config)), (n, 1))
         self.U = np.zeros((n, 2))
         self.steps = np.zeros(n, dtype=np.int64)
-        self.cfg = np.zeros(kernels.N_CONFIG)
-        self.cfg[kernels.CFG_DT] = env.dt
-        self.cfg[kernels.CFG_SUBSTEPS] = env.substeps
-        self.cfg[kernels.CFG_MAX_VOLTAGE] = env.max_voltage
-        self.cfg[kernels.CFG_OBS_NOISE] = env.obs_noise
-        self.cfg[kernels.CFG_ERROR_WEIGHT] = env.error_weight
-        self.cfg[kernels.CFG_VOLTAGE_WEIGHT] = env.voltage_weight
-        self.cfg[kernels.CFG_MAX_ERROR] = env.max_tracking_error
-        self.cfg[kernels.CFG_MAX_RATE] = env.max_rate
-        self.cfg[kernels.CFG_MAX_CURRENT] = env.max_current
-        self.noise = np.zeros((n, kernels.NOISE_SIZE))
+        self.cfg = np.array([float(getattr(config, key)) for key in layout.CONFIG_KEYS])
+        self.noise = np.zeros((n, layout.NOISE_SIZE))
         self._all = np.ones(n, dtype=np.bool_)
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
         self._step_kernel = FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
-        self._tabulate(env.max_steps + 2)
+        self._tabulate(config.max_steps + 2)
 
     def _tabulate(self, length: int) -> None:
         """Tabulate ``x_d``, its derivatives and the disturbance at ``t = k dt``, ``k < length``.
 
         The clock is discrete, so the kernel looks these up instead of calling Python per step.
         """
-        t = np.arange(length) * self.env.dt
-        pos, vel, acc = self.env.trajectory(t)
+        t = np.arange(length) * self.config.dt
+        pos, vel, acc = self.config.trajectory(t)
         self.targets = np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1), dtype=np.float64)
-        fn = self.env._disturbance_fn
+        fn = self.config.disturbance_fn
         self.disturbances = np.zeros((length, 2)) if fn is None else np.ascontiguousarray(fn(t), dtype=np.float64)
 
     def _draw_noise(self, rows: Sequence[int] | np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
         # One draw of 20 numbers gives the same stream as the former per-key draws, in key order.
-        if self.env.obs_noise:
+        if self.config.obs_noise:
             for i, rng in zip(rows, rngs):
                 rng.standard_normal(out=self.noise[i])
 
@@ -140,19 +115,19 @@ class ArmBatch:
         Returns the observation rows ``(len(rows), 27)`` and auxiliary rows ``(len(rows), 14)``
         (tracking error, momentum and time filled, the rest zero).
         """
-        env = self.env
+        config = self.config
         rows = np.asarray(rows, dtype=np.int64)
         spin = []
         for j, (i, rng) in enumerate(zip(rows, rngs)):
-            params = env.true_params.perturbed(env.param_spread, rng) if env.param_spread else env.true_params
+            params = config.true_params.perturbed(config.param_spread, rng) if config.param_spread else config.true_params
             self.params[i] = params
             self.P[i] = kernels.pack_params(params)
             state = None if states is None else states[j]
             if state is None:
-                state = plant.initial_state(env.initial_config)
-                state[3:5] += rng.uniform(-env.joint_angle_noise, env.joint_angle_noise, size=2)
-                if env.base_spin:
-                    state[7] = env.base_spin
+                state = plant.initial_state(np.array(config.initial_config))
+                state[3:5] += rng.uniform(-config.joint_angle_noise, config.joint_angle_noise, size=2)
+                if config.base_spin:
+                    state[7] = config.base_spin
                     spin.append(i)
             self.S[i] = state
         if spin:
@@ -160,8 +135,8 @@ class ArmBatch:
         self.U[rows] = 0.0
         self.steps[rows] = 0
         self._draw_noise(rows, rngs)
-        obs = np.empty((len(rows), kernels.OBS_SIZE))
-        aux = np.zeros((len(rows), kernels.AUX_SIZE))
+        obs = np.empty((len(rows), layout.OBS_SIZE))
+        aux = np.zeros((len(rows), layout.AUX_SIZE))
         kernels.observe(self.P, self.S, self.U, self.steps, rows, self.targets, self.cfg, self.noise, obs, aux)
         return obs, aux
 
@@ -180,7 +155,7 @@ class ArmBatch:
         """Advance the ``active`` rows (all by default) by one control period under normalized ``actions`` (n, 2).
 
         Returns fresh arrays ``obs`` (n, 27), ``aux`` (n, 14) and termination codes (n,)
-        (:data:`REASONS`); rows not active are left uninitialized in ``obs`` and ``aux`` (the
+        (:data:`ffarm.physics.layout.REASONS`); rows not active are left uninitialized in ``obs`` and ``aux`` (the
         caller fills them) and their random generators untouched. Raises ``ValueError``,
         changing nothing, on a NaN or infinite action of an active row.
         """
@@ -188,13 +163,13 @@ class ArmBatch:
         if actions.shape != (self.n, 2):
             raise ValueError(f"actions must have shape {(self.n, 2)}, got {actions.shape}")
         active = self._all if active is None else active
-        if self.env.obs_noise:
+        if self.config.obs_noise:
             if not np.all(np.isfinite(actions[active])):  # before drawing: a refused step changes nothing
                 self._refuse(actions)
             rows = np.flatnonzero(active)
             self._draw_noise(rows, [rngs[i] for i in rows])
-        obs = np.empty((self.n, kernels.OBS_SIZE))
-        aux = np.empty((self.n, kernels.AUX_SIZE))
+        obs = np.empty((self.n, layout.OBS_SIZE))
+        aux = np.empty((self.n, layout.AUX_SIZE))
         codes = np.empty(self.n, dtype=np.int8)
         while True:
             status = self._step_kernel(self.P, self.S, self.U, self.steps, actions, active, self.targets, self.disturbances,

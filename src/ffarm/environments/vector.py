@@ -41,9 +41,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from ffarm.physics import kernels
-from ffarm.environments.batch import REASONS, ArmBatch
-from ffarm.environments.arm import RESET_INFO_KEYS, FreeFloatingArmEnv, info_values, observation_dict
+from ffarm.environments.arm import action_space, check_reset_options, info_values, observation_dict, observation_space
+from ffarm.environments.batch import ArmBatch
+from ffarm.environments.config import EnvConfig
+from ffarm.physics import layout
+from ffarm.physics.layout import REASONS, RESET_INFO_KEYS
 
 _REASONS = np.array([REASONS[code] for code in sorted(REASONS)], dtype=object)
 
@@ -57,11 +59,12 @@ def _autoreset_mode(value: AutoresetMode | str) -> AutoresetMode:
 
 
 class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
-    """``num_envs`` sub-environments configured by the keyword arguments of :class:`FreeFloatingArmEnv`.
+    """``num_envs`` sub-environments configured by the keyword arguments of
+    :class:`~ffarm.environments.arm.FreeFloatingArmEnv` (an :class:`EnvConfig`, ``self.config``).
 
     Observations are the single environment's Dict with a leading batch axis (``float64``
     arrays ``(num_envs, size)``); actions ``(num_envs, 2)`` in ``[-1, 1]``. ``nominal_model``
-    is the single environment's. ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
+    is the configuration's. ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
     ``max_episode_steps`` (from a spec, optional) truncates earlier than ``duration``.
     """
 
@@ -75,25 +78,26 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             raise ValueError("the vector environment does not render; make a single environment to render")
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_env = FreeFloatingArmEnv(**kwargs)  # validates the arguments; the batch's configuration
+        kwargs.pop("render_mode", None)
+        self.config = EnvConfig(**kwargs)
         self.num_envs = int(num_envs)
-        self.max_steps = self.single_env.max_steps
+        self.max_steps = self.config.max_steps
         if max_episode_steps is not None:
             self.max_steps = min(self.max_steps, int(max_episode_steps))
-        self.nominal_model = self.single_env.nominal_model
-        self.single_observation_space = self.single_env.observation_space
-        self.single_action_space = self.single_env.action_space
+        self.nominal_model = self.config.nominal_model
+        self.single_observation_space = observation_space()
+        self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.sim = ArmBatch(self.single_env, self.num_envs)
+        self.sim = ArmBatch(self.config, self.num_envs)
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
-        self._obs = np.zeros((self.num_envs, kernels.OBS_SIZE))
+        self._obs = np.zeros((self.num_envs, layout.OBS_SIZE))
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
 
     @property
     def dt(self) -> float:
         """Control period (s)."""
-        return self.single_env.dt
+        return self.config.dt
 
     def sub_rng(self, i: int) -> np.random.Generator:
         """Sub-environment ``i``'s generator (created unseeded on first use, as ``gym.Env.np_random``)."""
@@ -126,8 +130,8 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             given = np.broadcast_to(given, (n, *given.shape[-1:])) if given.ndim == 1 else given
             if given.ndim != 2 or given.shape[0] != n:
                 raise ValueError(f"options['state'] must be a 12-vector or ({n}, 12), got shape {given.shape}")
-            states = [FreeFloatingArmEnv.check_reset_options({"state": s}) for s in given]
-        FreeFloatingArmEnv.check_reset_options(options)  # anything left is unknown
+            states = [check_reset_options({"state": s}) for s in given]
+        check_reset_options(options)  # anything left is unknown
         rows = np.flatnonzero(mask)
         for i in rows:
             if seeds[i] is not None:
@@ -135,7 +139,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         obs, aux = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows], [states[i] for i in rows])
         self._obs[rows] = obs
         self._autoreset[rows] = False
-        full_aux = np.zeros((n, kernels.AUX_SIZE))
+        full_aux = np.zeros((n, layout.AUX_SIZE))
         full_aux[rows] = aux
         return observation_dict(self._obs.copy()), self._info(full_aux, None, None, mask)
 
@@ -146,12 +150,12 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {actions.shape}")
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         stepping = ~resetting
-        rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self.single_env.obs_noise else ()
+        rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self.config.obs_noise else ()
         obs, aux, codes = self.sim.step(actions, rngs, stepping)
-        terminated = codes != kernels.NOT_DONE
+        terminated = codes != layout.NOT_DONE
         truncated = stepping & ~terminated & (self.sim.steps >= self.max_steps)
         done = terminated | truncated
-        rewards = aux[:, kernels.AUX_REWARD_TRACKING] + aux[:, kernels.AUX_REWARD_VOLTAGE]
+        rewards = aux[:, layout.AUX_REWARD_TRACKING] + aux[:, layout.AUX_REWARD_VOLTAGE]
         rewards[resetting] = 0.0
         reasons = _REASONS[codes]
         extra: dict[str, Any] = {}

@@ -100,12 +100,12 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
         self.venv.close()
 
     # ------------------------------------------------------------------------------------------
-    # Attribute access: every sub-environment shares the single environment's configuration.
+    # Attribute access: every sub-environment shares the vector environment's configuration.
     def _count(self, indices: VecEnvIndices) -> int:
         return len(self._get_indices(indices))
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self.venv.single_env, attr_name)] * self._count(indices)
+        return [getattr(self.venv, attr_name)] * self._count(indices)
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
@@ -147,13 +147,17 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
     def __init__(self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
         from ffarm.control.controllers import make_baseline
         from ffarm.learning.residual import ResidualWrapper
+        from ffarm.environments.arm import FreeFloatingArmEnv
         from ffarm.environments.wrappers import ActionRepeat
 
         super().__init__(venv)
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
-        self.repeat = ActionRepeat(venv.single_env, repeat).repeat  # validated by the wrappers themselves
-        self.wrapper = ResidualWrapper(venv.single_env, base=base, **wrapper_kwargs)
+        # One env of the batch's configuration, wrapped as a DummyVecEnv's would be: the wrappers
+        # validate their arguments and define the agent's spaces (it is never stepped).
+        env = FreeFloatingArmEnv.from_config(venv.config)
+        self.repeat = ActionRepeat(env, repeat).repeat
+        self.wrapper = ResidualWrapper(env, base=base, **wrapper_kwargs)
         self.observation_space = self.wrapper.observation_space
         self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
                                   **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip

@@ -21,7 +21,7 @@ where ``Q_psi = S^-T (0, tau1, tau2) = (-tau1, tau1 - tau2, tau2)`` (each joint 
 its outer body and reacts on the inner one). ``A`` depends only on the joint angles. It is
 solved in closed form with its adjugate (Cramer's rule, fine for a well-conditioned 3x3), then
 ``ddth = S^-1 ddpsi`` and ``ddr0`` follows from the translational rows. This is the same
-elimination as the Schur complement ``H*`` of MODEL.md, carried out in the coordinates where
+elimination as the Schur complement ``H*`` of docs/model.md, carried out in the coordinates where
 the coefficients are constant. A control period is :func:`ffarm.physics.plant.step`: RK4 under the
 held voltage, then the projection onto the conserved momentum and centre-of-mass motion.
 
@@ -50,6 +50,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ffarm.physics.layout import (AUX_CLIPPED, AUX_DISTURBANCE, AUX_ERROR, AUX_MOMENTUM, AUX_REWARD_TRACKING,
+                                  AUX_REWARD_VOLTAGE, AUX_SATURATED, AUX_TIME, AUX_VOLTAGE, CFG_DT, CFG_ERROR_WEIGHT,
+                                  CFG_MAX_CURRENT, CFG_MAX_ERROR, CFG_MAX_RATE, CFG_MAX_VOLTAGE, CFG_OBS_NOISE,
+                                  CFG_SUBSTEPS, CFG_VOLTAGE_WEIGHT, NON_FINITE, NOT_DONE, OBS_BASE_POSE, OBS_BASE_VEL,
+                                  OBS_EE_POS, OBS_JOINT_ACC, OBS_JOINT_POS, OBS_JOINT_VEL, OBS_TARGET, OBS_TIME,
+                                  OBS_TORQUE, OBS_TORQUE_RATE, RUNAWAY, TRACKING_BOUND)
 from ffarm.physics.plant import N_STATE, MotorParams, PlantParams, RobotParams
 
 PARAM_NAMES = tuple(f.name for f in dataclasses.fields(RobotParams)) + tuple(
@@ -58,23 +64,9 @@ PARAM_NAMES = tuple(f.name for f in dataclasses.fields(RobotParams)) + tuple(
 N_PARAMS = len(PARAM_NAMES)
 (_B0, _A1, _B1, _A2, _B2, _M0, _M1, _M2, _I0, _I1, _I2, _KTAU, _L, _R, _KE) = range(N_PARAMS)
 
-# Layout of the flat observation row: the keys of ffarm.environments.arm.OBSERVATION_KEYS, in order.
-OBS_SIZE = 27
-# Sensor entries that receive noise, in the order their noise is drawn: ee_pos, ee_vel (0:4)
-# and base_pose ... torque_rate (10:26). Target and time (4:10, 26) are noise free.
-NOISE_SIZE = 20
-# Layout of the per-step auxiliary row (info quantities).
-(AUX_REWARD_TRACKING, AUX_REWARD_VOLTAGE, AUX_ERROR, AUX_MOMENTUM, AUX_VOLTAGE, AUX_DISTURBANCE,
- AUX_SATURATED, AUX_CLIPPED, AUX_TIME) = (0, 1, 2, 3, 6, 8, 10, 12, 13)  # fmt: skip
-AUX_SIZE = 14
-# Termination codes written by the step kernels; ffarm.environments.batch maps them to info["termination_reason"].
-NOT_DONE, NON_FINITE, RUNAWAY, TRACKING_BOUND = 0, 1, 2, 3
+# Row layouts (observation, info, configuration) and termination codes: ffarm.physics.layout.
 # Return values of step_serial / step_parallel.
 STEP_OK, STEP_BAD_ACTION, STEP_SHORT_TABLE = 0, 1, 2
-# Layout of the configuration vector of the step kernels.
-(CFG_DT, CFG_SUBSTEPS, CFG_MAX_VOLTAGE, CFG_OBS_NOISE, CFG_ERROR_WEIGHT, CFG_VOLTAGE_WEIGHT,
- CFG_MAX_ERROR, CFG_MAX_RATE, CFG_MAX_CURRENT) = range(9)  # fmt: skip
-N_CONFIG = 9
 
 # Environments per lane group: four float64 lanes fill one 256-bit SIMD register.
 LANES = 4
@@ -375,32 +367,32 @@ def _write_observation(b: np.ndarray, j: int, k: int, targets: np.ndarray, dt: f
     """Lane ``j`` (after :func:`_observe`), environment ``e`` at step ``k``, into rows ``obs[i]`` and ``aux[i]``.
 
     The joint accelerations and the torque rate are those of the state derivative under the
-    voltage held over the last period (MODEL.md note 3); the torque rate is zero at ``k = 0``.
+    voltage held over the last period (docs/model.md, sampling note 3); the torque rate is zero at ``k = 0``.
     ``sigma * noise[e]`` (20 numbers) is added to the sensor entries. Writes and returns the
     (noisy, as measured) tracking error ``||x - x_d||`` (m), and the momentum and time.
     """
     W = LANES
     for r in range(4):
-        obs[i, r] = b[(_R_EE + r) * W + j]  # ee_pos, ee_vel
+        obs[i, OBS_EE_POS + r] = b[(_R_EE + r) * W + j]  # ee_pos, ee_vel
     for r in range(6):
-        obs[i, 4 + r] = targets[k, r]
+        obs[i, OBS_TARGET + r] = targets[k, r]  # target_pos, target_vel, target_acc
     for r in range(3):
-        obs[i, 10 + r] = b[(_R_S + r) * W + j]  # base_pose
-        obs[i, 13 + r] = b[(_R_S + 5 + r) * W + j]  # base_vel
+        obs[i, OBS_BASE_POSE + r] = b[(_R_S + r) * W + j]
+        obs[i, OBS_BASE_VEL + r] = b[(_R_S + 5 + r) * W + j]
     for r in range(2):
-        obs[i, 16 + r] = b[(_R_S + 3 + r) * W + j]  # joint_pos
-        obs[i, 18 + r] = b[(_R_S + 8 + r) * W + j]  # joint_vel
-        obs[i, 20 + r] = b[(_R_K1 + 8 + r) * W + j]  # joint_acc
-        obs[i, 22 + r] = b[_KTAU * W + j] * b[(_R_S + 10 + r) * W + j]  # torque
-        obs[i, 24 + r] = b[_KTAU * W + j] * b[(_R_K1 + 10 + r) * W + j] if k > 0 else 0.0  # torque_rate
-    obs[i, 26] = k * dt
+        obs[i, OBS_JOINT_POS + r] = b[(_R_S + 3 + r) * W + j]
+        obs[i, OBS_JOINT_VEL + r] = b[(_R_S + 8 + r) * W + j]
+        obs[i, OBS_JOINT_ACC + r] = b[(_R_K1 + 8 + r) * W + j]
+        obs[i, OBS_TORQUE + r] = b[_KTAU * W + j] * b[(_R_S + 10 + r) * W + j]
+        obs[i, OBS_TORQUE_RATE + r] = b[_KTAU * W + j] * b[(_R_K1 + 10 + r) * W + j] if k > 0 else 0.0
+    obs[i, OBS_TIME] = k * dt
     aux[i, AUX_TIME] = k * dt
     if sigma > 0.0:
-        for r in range(4):
-            obs[i, r] += sigma * noise[e, r]
-        for r in range(16):
-            obs[i, 10 + r] += sigma * noise[e, 4 + r]
-    ex, ey = obs[i, 0] - obs[i, 4], obs[i, 1] - obs[i, 5]
+        for r in range(4):  # the noise order of layout.MEASURED_KEYS
+            obs[i, OBS_EE_POS + r] += sigma * noise[e, r]
+        for r in range(OBS_TIME - OBS_BASE_POSE):
+            obs[i, OBS_BASE_POSE + r] += sigma * noise[e, 4 + r]
+    ex, ey = obs[i, OBS_EE_POS] - obs[i, OBS_TARGET], obs[i, OBS_EE_POS + 1] - obs[i, OBS_TARGET + 1]
     error = math.sqrt(ex * ex + ey * ey)
     aux[i, AUX_ERROR] = error
     for r in range(3):

@@ -1,0 +1,52 @@
+"""Argument checks shared by every layer: one wording for "``name`` must be ..., got ...".
+
+Hand-written on purpose: the checks are a dozen scalar range tests whose messages name the
+argument, its allowed range and the value given, in one line. A validated-config library
+(pydantic v2, msgspec) was considered; it would add a compiled dependency and a multi-line
+error format to every env constructor for checks this module does in 60 lines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+
+def number(name: str, value: Any, *, low: float = -math.inf, high: float = math.inf,
+           low_open: bool = False, integer: bool = False) -> float | int:
+    """``value`` as a float (an int with ``integer=True``) if it is a finite number in the range,
+    else ``ValueError`` naming ``name``, the allowed range and the value."""
+    kind = "an integer" if integer else "a number"
+    ok_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
+    if isinstance(value, (bool, np.bool_)) or not ok_type or isinstance(value, complex | np.complexfloating) \
+            or not math.isfinite(value):
+        raise ValueError(f"{name} must be {kind}, got {value!r}")
+    if value < low or value > high or (low_open and value == low):
+        raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}], got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def dataclass_numbers(obj: object, *, positive: Iterable[str] = (), nonnegative: Iterable[str] = ()) -> None:
+    """Coerce the named fields of a (frozen) dataclass to float, checking their sign; the error
+    names ``Class.field``. Meant for ``__post_init__``."""
+    cls = type(obj).__name__
+    for names, low, low_open in ((positive, 0.0, True), (nonnegative, 0.0, False)):
+        for field in names:
+            object.__setattr__(obj, field, number(f"{cls}.{field}", getattr(obj, field), low=low, low_open=low_open))
+
+
+def all_positive(obj: object) -> None:
+    """Every field of dataclass ``obj`` must be a positive finite number (coerced to float)."""
+    dataclass_numbers(obj, positive=[f.name for f in dataclasses.fields(obj)])  # type: ignore[arg-type]
+
+
+def known_keys(where: str, table: Mapping[str, Any], allowed: Iterable[str]) -> None:
+    """``ValueError`` naming ``where`` and listing the allowed keys if ``table`` has any other."""
+    allowed = set(allowed)
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
