@@ -1,9 +1,9 @@
 #!/usr/bin/env python
-"""Speed against peer environments; the same as ``ffarm bench`` (see ``ffarm.speed.bench``)."""
+"""Speed against peer environments; the same as ``ffarm bench`` (see ``ffarm.cli.bench``)."""
 
 import sys
 
-from ffarm.speed.bench import main
+from ffarm.cli.bench import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,4 +1,4 @@
-"""The baselines of :mod:`ffarm.control.controllers`: configuration, the policy interface, vectorization,
+"""The baselines of :mod:`ffarm.control`: configuration, the policy interface, vectorization,
 per-environment state, use of the nominal model only, and numerical safety on every scenario.
 
 The paper's claims (convergence, Figures 3-10) are in ``test_paper_claims.py``.
@@ -12,7 +12,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from ffarm.control.controllers import (
+from ffarm.control import (
     BASELINE_NAMES,
     ComputedTorqueController,
     ComputedTorqueGains,
@@ -22,12 +22,11 @@ from ffarm.control.controllers import (
     Policy,
     ZeroPolicy,
     build_policy,
-    damped_solve,
     load_baseline_config,
     make_baseline,
-    rbf,
-    smallest_singular_value,
 )
+from ffarm.control.dsc import rbf
+from ffarm.control.linalg import damped_solve, smallest_singular_value
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.physics.plant import TRUE_PARAMS
 from ffarm.tasks.scenarios import data_dir, load_scenario, scenario_names

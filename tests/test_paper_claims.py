@@ -1,6 +1,6 @@
 """Section 5's claims, each a test with a measured threshold, and ``ffarm reproduce`` itself.
 
-The runs are those of ``ffarm reproduce`` (:func:`ffarm.paper.reproduce.paper_experiments`), shared
+The runs are those of ``ffarm reproduce`` (:func:`ffarm.paper.experiments.paper_experiments`), shared
 by a module fixture: the improved DSC for 120 s (its first 30 s serve Figures 4-8, all of it
 Remark 4), the conventional DSC for 60 s, and 30 s runs without compensators, with the
 disturbance and with k1 = 0.5 and 3. The measured values quoted in the comments are for the
@@ -19,17 +19,12 @@ import numpy as np
 import pytest
 
 from ffarm import cli
-from ffarm.control.controllers import DSCOptions, smallest_singular_value
-from ffarm.paper.reproduce import (
-    FIGURES,
-    Episode,
-    p_pos,
-    p_velo,
-    paper_experiments,
-    run_experiment,
-    settling_time,
-    windowed,
-)
+from ffarm.control import DSCOptions
+from ffarm.control.linalg import smallest_singular_value
+from ffarm.evaluation.metrics import p_pos, p_velo, settling_time
+from ffarm.paper.experiments import ExperimentRun, paper_experiments, run_experiment
+from ffarm.paper.figures import FIGURES
+from ffarm.paper.report import windowed
 from ffarm.tasks.scenarios import load_scenario
 
 # One worker simulates the shared runs once when pytest-xdist runs with --dist loadgroup.
@@ -40,24 +35,28 @@ WINDOW = 10.0  # s, the windows of Figures 9-10
 
 
 @pytest.fixture(scope="module")
-def runs() -> dict[str, Episode]:
+def runs() -> dict[str, ExperimentRun]:
     exps = paper_experiments(duration=30.0, long_duration=120.0)
     exps["conventional"] = dataclasses.replace(exps["conventional"], duration=60.0)
     return {key: run_experiment(exp) for key, exp in exps.items() if key != "k1=1"}
 
 
 @pytest.fixture(scope="module")
-def dsc30(runs) -> Episode:
+def dsc30(runs) -> ExperimentRun:
     return runs["dsc"].prefix(30.0)
 
 
-def tail(ep: Episode, t0: float) -> np.ndarray:
+def tail(ep: ExperimentRun, t0: float) -> np.ndarray:
     return ep.error_norm[ep.t >= t0 - 1e-9]
 
 
-def windows(ep: Episode, which: str, t0: float, tf: float) -> np.ndarray:
+def settle(ep: ExperimentRun) -> float | None:
+    return settling_time(ep.error_norm, ep.signals.dt)
+
+
+def windows(ep: ExperimentRun, which: str, t0: float, tf: float) -> np.ndarray:
     signal = ep.error_norm if which == "pos" else ep.velocity_error_norm
-    return np.array([v for a, b, v in windowed(ep.t, signal, WINDOW) if a >= t0 - 1e-9 and b <= tf + 1e-9])
+    return np.array([v for a, b, v in windowed(signal, ep.signals.dt, WINDOW) if a >= t0 - 1e-9 and b <= tf + 1e-9])
 
 
 def test_every_run_completes_with_finite_actions(runs):
@@ -76,7 +75,7 @@ def test_the_damped_inverse_is_exact_on_the_paper_run(runs):
 
 
 def test_paper_dsc_stays_far_inside_the_default_voltage_limit(dsc30):
-    # MODEL.md: roughly 150 V with gains (30); the env's default limit is 250 V.
+    # docs/model.md: about 100-150 V with gains (30); the env's default limit is 250 V.
     peak = np.abs(dsc30.voltage).max()
     assert 90.0 < peak < 200.0  # measured 119.8 V, on joint 1 during the first second
     assert not dsc30.clipped
@@ -85,7 +84,7 @@ def test_paper_dsc_stays_far_inside_the_default_voltage_limit(dsc30):
 def test_with_the_compensators_the_error_converges(dsc30):
     """Fig. 4: from 1.2 m at the start to millimetres."""
     assert dsc30.error_norm[0] > 1.2
-    assert settling_time(dsc30) < 7.0  # below 1 cm for good from 4.6 s
+    assert settle(dsc30) < 7.0  # below 1 cm for good from 4.6 s
     assert tail(dsc30, 20.0).max() < 0.008  # measured 5.1 mm
     assert np.sqrt(np.mean(tail(dsc30, 20.0) ** 2)) < 0.004  # measured 2.3 mm
 
@@ -94,11 +93,11 @@ def test_without_the_compensators_the_error_does_not_converge(runs, dsc30):
     """Fig. 3: the nominal model alone leaves errors of tenths of a metre, even with unlimited voltage."""
     no_nn = runs["no-nn"]
     assert not no_nn.clipped and no_nn.experiment.env["max_voltage"] > 250.0
-    assert settling_time(no_nn) is None
+    assert settle(no_nn) is None
     assert tail(no_nn, 20.0).max() > 0.3  # measured 0.89 m
     assert tail(no_nn, 20.0).mean() > 0.1  # measured 0.38 m
-    assert p_pos(no_nn, 10.0, 30.0) > 20 * p_pos(dsc30, 10.0, 30.0)  # measured ~150x
-    assert np.abs(no_nn.voltage).max() > 5 * np.abs(dsc30.voltage).max()  # MODEL.md: "far more"; 1985 V
+    assert p_pos(no_nn.signals, 10.0, 30.0) > 20 * p_pos(dsc30.signals, 10.0, 30.0)  # measured ~150x
+    assert np.abs(no_nn.voltage).max() > 5 * np.abs(dsc30.voltage).max()  # docs/model.md: "far more"; 1985 V
 
 
 def test_the_voltage_disturbance_does_not_degrade_tracking_significantly(runs, dsc30):
@@ -106,11 +105,11 @@ def test_the_voltage_disturbance_does_not_degrade_tracking_significantly(runs, d
     steady error within the same millimetres."""
     disturbed = runs["disturbed"]
     assert np.any(disturbed.t > 0)
-    assert abs(p_pos(disturbed) / p_pos(dsc30) - 1.0) < 0.05  # measured +2.0 %
-    assert settling_time(disturbed) < 9.0  # measured 6.3 s (4.6 s undisturbed)
+    assert abs(p_pos(disturbed.signals) / p_pos(dsc30.signals) - 1.0) < 0.05  # measured +2.0 %
+    assert settle(disturbed) < 9.0  # measured 6.3 s (4.6 s undisturbed)
     assert tail(disturbed, 10.0).max() < 1.5 * tail(dsc30, 10.0).max()  # measured 8.2 vs 6.3 mm
     assert tail(disturbed, 10.0).max() < 0.012
-    assert p_pos(disturbed, 10.0, 30.0) < 2.0 * p_pos(dsc30, 10.0, 30.0)  # measured 1.44x
+    assert p_pos(disturbed.signals, 10.0, 30.0) < 2.0 * p_pos(dsc30.signals, 10.0, 30.0)  # measured 1.44x
 
 
 def test_signals_stay_bounded(runs):
@@ -127,13 +126,13 @@ def test_signals_stay_bounded(runs):
 def test_larger_k1_converges_faster(runs, dsc30):
     """Fig. 8: k1 = 0.5, 1, 3 (k2 = 3)."""
     eps = [runs["k1=0.5"], dsc30, runs["k1=3"]]
-    settle = [settling_time(ep) for ep in eps]
-    assert settle[0] > 1.4 * settle[1] and settle[1] > 1.4 * settle[2]  # measured 9.0, 4.6, 1.9 s
+    settled = [settle(ep) for ep in eps]
+    assert settled[0] > 1.4 * settled[1] and settled[1] > 1.4 * settled[2]  # measured 9.0, 4.6, 1.9 s
     at_2s = [float(np.interp(2.0, ep.t, ep.error_norm)) for ep in eps]
     assert at_2s[0] > 2 * at_2s[1] and at_2s[1] > 5 * at_2s[2]  # measured 0.40, 0.15, 0.007 m
-    early = [p_pos(ep, 0.0, 5.0) for ep in eps]
+    early = [p_pos(ep.signals, 0.0, 5.0) for ep in eps]
     assert early[0] > 1.3 * early[1] and early[1] > 1.3 * early[2]  # measured 2.06, 1.14, 0.45 m s
-    # The price: voltage. MODEL.md expects a few hundred volts with k1 = 3; nothing clips.
+    # The price: voltage. docs/model.md expects a few hundred volts with k1 = 3; nothing clips.
     assert 200.0 < np.abs(runs["k1=3"].voltage).max() < 600.0  # measured 365 V
     assert not any(ep.clipped for ep in eps)
 
@@ -165,7 +164,7 @@ def test_eps_far_below_the_control_period_stays_sound(runs):
     reference = windows(ep, "pos", 50.0, 60.0)[0]
     assert late.max() < 1.5 * reference  # measured 1.2x: the plateau of the improved DSC
     assert late.max() < 0.45 * windows(runs["conventional"], "pos", 10.0, 60.0).mean()
-    assert p_velo(ep, 60.0, 120.0) < 0.2  # measured 0.135 m
+    assert p_velo(ep.signals, 60.0, 120.0) < 0.2  # measured 0.135 m
 
 
 # ----------------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ffarm.control.controllers import DSCGains, DSCOptions
+from ffarm.control import DSCGains, DSCOptions
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.control.theory import NominalBounds, check_theorem1, nominal_bounds
 

@@ -34,9 +34,14 @@ def dataclass_numbers(obj: object, *, positive: Iterable[str] = (), nonnegative:
     """Coerce the named fields of a (frozen) dataclass to float, checking their sign; the error
     names ``Class.field``. Meant for ``__post_init__``."""
     cls = type(obj).__name__
-    for names, low, low_open in ((positive, 0.0, True), (nonnegative, 0.0, False)):
+    for names, kind in ((positive, "positive"), (nonnegative, "non-negative")):
         for field in names:
-            object.__setattr__(obj, field, number(f"{cls}.{field}", getattr(obj, field), low=low, low_open=low_open))
+            value = getattr(obj, field)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{cls}.{field} must be a number, got {value!r}")
+            if not math.isfinite(value) or (value <= 0.0 if kind == "positive" else value < 0.0):
+                raise ValueError(f"{cls}.{field} must be a {kind} finite number, got {value!r}")
+            object.__setattr__(obj, field, float(value))
 
 
 def all_positive(obj: object) -> None:
@@ -49,4 +54,4 @@ def known_keys(where: str, table: Mapping[str, Any], allowed: Iterable[str]) -> 
     allowed = set(allowed)
     unknown = sorted(set(table) - allowed)
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise ValueError(f"{where}: unknown keys {unknown}; allowed: {', '.join(sorted(allowed))}")

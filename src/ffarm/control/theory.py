@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ffarm.control.controllers import DSCGains, DSCOptions
+from ffarm.control import DSCGains, DSCOptions
 from ffarm.physics.nominal import NominalModel
 
 

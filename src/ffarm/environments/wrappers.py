@@ -88,3 +88,5 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if terminated or truncated:
                 break
         return obs, total, terminated, truncated, {**info, "step_infos": infos}
+
+__all__ = ["FLAT_FEATURES", "FLAT_SIZE", "ActionRepeat", "FlatObservation", "flatten_observation"]

@@ -1,0 +1,1 @@
+"""Speed measured against peer environments in the same run (``ffarm bench``)."""

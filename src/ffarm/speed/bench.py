@@ -34,7 +34,6 @@ same run; the README's table is its ``--out`` file.
 
 from __future__ import annotations
 
-import argparse
 import importlib.metadata
 import importlib.util
 import os
@@ -133,7 +132,7 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
 
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
     """Simulated seconds per wall second of the DSC and ``n`` plants (a single env when ``n == 1``)."""
-    from ffarm.control.controllers import make_baseline
+    from ffarm.control import make_baseline
 
     env = gym.make(env_id) if n == 1 else gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
     model = env.unwrapped.nominal_model
@@ -283,42 +282,16 @@ def report(rows: list[Row], info: dict[str, str], compile_s: tuple[float, float]
     return "\n".join(lines) + "\n"
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--num-envs", type=int, default=4096, help="N of the vector and batched rows (default 4096)")
-    parser.add_argument("--seconds", type=float, default=1.0, help="seconds per measurement and round (default 1)")
-    parser.add_argument("--repeats", type=int, default=3, help="rounds; each rate is the best (default 3)")
-    parser.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)")
-    parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
-        print("ffarm bench: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
-        return 2
+def run_bench(num_envs: int = 4096, seconds: float = 1.0, repeats: int = 3, measure_compile: bool = True) -> str:
+    """Measure every row (best of ``repeats`` rounds of ``seconds`` each) and return the Markdown report."""
     import ffarm  # noqa: F401  (registers the environments)
 
     info = machine_info()
-    compile_s = None if args.no_compile else compile_times()
-    rows = build_rows(args.num_envs)
-    for _ in range(args.repeats):
+    compile_s = compile_times() if measure_compile else None
+    rows = build_rows(num_envs)
+    for _ in range(repeats):
         for row in rows:
             if row.measure:
-                row.rate = max(row.rate, row.measure(args.seconds))
-    settings = f"best of {args.repeats} rounds of {args.seconds:g} s per row, N = {args.num_envs}"
-    text = report(rows, info, compile_s, settings)
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
-        print(f"written to {args.out}")
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="ffarm bench", description=__doc__.split("\n\n")[0])
-    add_arguments(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+                row.rate = max(row.rate, row.measure(seconds))
+    settings = f"best of {repeats} rounds of {seconds:g} s per row, N = {num_envs}"
+    return report(rows, info, compile_s, settings)

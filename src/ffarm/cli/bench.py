@@ -1,0 +1,41 @@
+"""``ffarm bench``: the argument parsing of the speed benchmark (:mod:`ffarm.speed.bench` measures)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ffarm.files import atomic_write
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--num-envs", type=int, default=4096, help="N of the vector and batched rows (default 4096)")
+    parser.add_argument("--seconds", type=float, default=1.0, help="seconds per measurement and round (default 1)")
+    parser.add_argument("--repeats", type=int, default=3, help="rounds; each rate is the best (default 3)")
+    parser.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)")
+    parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
+        print("ffarm bench: error: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
+        return 2
+    from ffarm.speed.bench import run_bench
+
+    text = run_bench(args.num_envs, args.seconds, args.repeats, measure_compile=not args.no_compile)
+    print(text)
+    if args.out:
+        atomic_write(args.out, text)
+        print(f"written to {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ffarm bench", description="ffarm's speed against peer environments.")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

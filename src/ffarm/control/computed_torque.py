@@ -1,0 +1,69 @@
+"""Nominal-model computed torque through the generalized Jacobian: the textbook reference, no adaptation."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from ffarm.checks import dataclass_numbers
+from ffarm.control.linalg import damped_solve, mtv, mv, spd_solve
+from ffarm.control.policy import Policy, coordinates
+from ffarm.physics.nominal import NominalModel
+
+# Observation keys the controller reads (a subset of ffarm.physics.layout.OBSERVATION_KEYS).
+_CT_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "target_acc", "base_pose", "base_vel",
+            "joint_pos", "joint_vel", "torque", "time")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ComputedTorqueGains:
+    """Gains of :class:`ComputedTorqueController`.
+
+    ``kp`` (1/s^2) and ``kd`` (1/s): task-space PD on the end-effector error; ``k_torque``
+    (1/s): proportional torque loop closed through the motor's inductance.
+    ``singular_threshold`` and ``max_damping`` (m/rad): the damped inverse of ``J0``.
+    """
+
+    kp: float = 16.0
+    kd: float = 8.0
+    k_torque: float = 20.0
+    singular_threshold: float = 0.05
+    max_damping: float = 0.05
+
+    def __post_init__(self) -> None:
+        dataclass_numbers(self, positive=[f.name for f in dataclasses.fields(self)])
+
+
+
+class ComputedTorqueController(Policy):
+    """Nominal-model computed torque with a Jacobian inverse, no adaptation (a reference).
+
+    ``ddq_d = J0^-1 (ddx_d - kd (dx - dx_d) - kp (x - x_d) - dJ0 dq)``, ``tau_d = B0 ddq_d +
+    V0``, and a torque loop through the nominal motor,
+    ``u = R0/k_tau0 tau_d + k_e0 dq + L0/k_tau0 k_torque (tau_d - tau)`` (V). ``dJ0 dq`` is a
+    directional finite difference of the nominal ``J0`` along the measured velocity.
+    Everything nominal is wrong on the true plant, so it tracks with a residual error.
+    """
+
+    observation_keys = _CT_KEYS
+
+    def __init__(self, model: NominalModel, n_envs: int = 1, gains: ComputedTorqueGains | None = None) -> None:
+        self.gains = ComputedTorqueGains() if gains is None else gains
+        if not isinstance(self.gains, ComputedTorqueGains):
+            raise TypeError(f"gains must be ComputedTorqueGains, got {type(self.gains).__name__}")
+        super().__init__(model, n_envs)
+
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
+        k, m = self.gains, self.model.motor
+        g, dg = coordinates(obs)
+        b0, j0, v0 = self.model.generalized(g, dg)
+        h = 1e-6  # s: step of the directional derivative dJ0/dt = (J0(g + h dg) - J0(g)) / h
+        _, j0_ahead, _ = self.model.generalized(g + h * dg, dg)
+        dq = obs["joint_vel"]
+        dj0_dq = mv((j0_ahead - j0) / h, dq)
+        e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
+        ddq_d = damped_solve(j0, obs["target_acc"] - k.kd * de - k.kp * e - dj0_dq, k.singular_threshold, k.max_damping)
+        tau_d = mv(b0, ddq_d) + v0
+        return m.R / m.k_tau * tau_d + m.k_e * dq + m.L / m.k_tau * k.k_torque * (tau_d - obs["torque"])

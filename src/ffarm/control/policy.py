@@ -1,0 +1,136 @@
+"""The policy protocol every controller follows: SB3's ``predict`` over a batch of environments.
+
+Every policy acts like a Stable-Baselines3 model: ``predict(observation, state=None,
+episode_start=None, deterministic=True) -> (action, None)`` takes the environment's ``Dict``
+observation, unbatched (each value of shape ``(k,)``, action ``(2,)``) or batched (each value
+``(n_envs, k)``, action ``(n_envs, 2)``), and returns the *normalized* action ``u /
+max_voltage`` as ``float32``, not clipped (the environment clips). One object serves
+``n_envs`` environments, vectorized with numpy. A controller uses only the observation and the
+:class:`~ffarm.physics.nominal.NominalModel` (``env.unwrapped.nominal_model``), never the true plant.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ffarm.physics.nominal import NominalModel
+
+
+class Policy:
+    """Base class: SB3-style ``predict`` over a batch of ``n_envs`` environments.
+
+    Subclasses implement ``_voltage(obs, start) -> volts (n, 2)`` on batched float64 arrays,
+    where ``start`` marks the environments whose episode begins at this observation (their
+    internal state must be re-initialized), and ``_reset_envs(mask)``.
+
+    An environment's episode is taken to (re)start when ``episode_start`` is true for it, at
+    the first call after :meth:`reset` or construction, or when its observed ``time`` is
+    smaller than at the previous call (a new episode that nobody announced).
+    """
+
+    observation_keys: tuple[str, ...] = ("time",)
+
+    def __init__(self, model: NominalModel, n_envs: int = 1) -> None:
+        if not isinstance(model, NominalModel):
+            raise TypeError(f"model must be a NominalModel (env.unwrapped.nominal_model), got {type(model).__name__}")
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+        self.model = model
+        self.dt = float(model.dt)
+        self.n_envs = int(n_envs)
+        # Count of actions replaced because they came out non-finite (never expected; see predict).
+        self.nonfinite_actions = 0
+        self._allocate(self.n_envs)
+
+    # -- state management --------------------------------------------------------------------
+    def _allocate(self, n: int) -> None:
+        self.n_envs = n
+        self._started = np.zeros(n, dtype=bool)
+        self._last_time = np.full(n, -np.inf)
+
+    def _reset_envs(self, mask: np.ndarray) -> None:
+        """Re-initialize the internal state of the environments in ``mask`` (subclasses extend)."""
+
+    def reset(self) -> None:
+        """Forget every environment's episode (call before a new episode in a plain loop)."""
+        self._started[:] = False
+        self._last_time[:] = -np.inf
+
+    # -- the SB3 interface -------------------------------------------------------------------
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """The normalized action for ``observation`` (see the module docstring); ``state`` is unused."""
+        obs, batched = self._batch(observation)
+        n = obs["time"].shape[0]
+        if n != self.n_envs:
+            # A batch of another size is only acceptable when every environment starts afresh.
+            fresh = not self._started.any() or (episode_start is not None and np.all(episode_start))
+            if not fresh:
+                raise ValueError(
+                    f"observation holds {n} environments but this policy tracks {self.n_envs} "
+                    "mid-episode; build it with n_envs={n} or reset() it first"
+                )
+            self._allocate(n)
+        t = obs["time"][:, 0]
+        start = ~self._started | (t < self._last_time)
+        if episode_start is not None:
+            episode_start = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if episode_start.shape != (n,):
+                raise ValueError(f"episode_start must have {n} entries, got shape {episode_start.shape}")
+            start |= episode_start
+        if start.any():
+            self._reset_envs(start)
+        volts = self._voltage(obs, start)
+        self._started[:] = True
+        self._last_time[:] = t
+        action = volts / self.model.max_voltage
+        if not np.all(np.isfinite(action)):
+            # Defensive only: the damped inverse and the implicit updates keep every signal
+            # finite on the shipped scenarios (tests check this counter stays 0). An env
+            # rejects non-finite actions, so fall back to zero volts rather than crash a sweep.
+            bad = ~np.isfinite(action)
+            self.nonfinite_actions += int(bad.any(axis=-1).sum())
+            action = np.where(bad, 0.0, action)
+        action = action.astype(np.float32)
+        return (action if batched else action[0]), None
+
+    def _batch(self, observation: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], bool]:
+        if not isinstance(observation, dict):
+            raise TypeError(
+                f"observation must be the env's Dict observation, got {type(observation).__name__}; "
+                "a FlatObservation-wrapped env cannot drive this controller"
+            )
+        missing = [k for k in self.observation_keys if k not in observation]
+        if missing:
+            raise KeyError(f"observation lacks the key(s) {missing}")
+        batched = np.ndim(observation["time"]) == 2
+        obs = {}
+        for key in self.observation_keys:
+            value = np.asarray(observation[key], dtype=float)
+            obs[key] = value if batched else value[None]
+        return obs, batched
+
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+
+class ZeroPolicy(Policy):
+    """No voltage: the arm coasts (a floor every controller should beat)."""
+
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
+        return np.zeros((obs["time"].shape[0], 2))
+
+
+
+def coordinates(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Measured ``g = (base pose, q)`` and ``dg`` from the observation."""
+    g = np.concatenate([obs["base_pose"], obs["joint_pos"]], axis=-1)
+    dg = np.concatenate([obs["base_vel"], obs["joint_vel"]], axis=-1)
+    return g, dg
