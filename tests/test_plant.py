@@ -1,4 +1,4 @@
-"""The plant against physics: MODEL.md's check values, an independent symbolic Lagrangian,
+"""The plant against physics: docs/model.md's check values, an independent symbolic Lagrangian,
 conservation laws, the energy balance, and the integrator's accuracy and convergence."""
 
 import dataclasses
@@ -28,7 +28,7 @@ def smooth_voltage(t: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# MODEL.md check values
+# docs/model.md check values
 
 
 def test_check_values_of_model_md():
@@ -45,7 +45,7 @@ def test_arm_points_up_the_base_y_axis_at_zero_angles():
 
 
 # ---------------------------------------------------------------------------------------------
-# An independent formulation: the Lagrangian of MODEL.md's bodies, derived symbolically.
+# An independent formulation: the Lagrangian of docs/model.md's bodies, derived symbolically.
 
 
 @pytest.fixture(scope="module")

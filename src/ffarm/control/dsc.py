@@ -130,7 +130,7 @@ class DSCController(Policy):
     """The paper's adaptive neural dynamic-surface controller, (4)-(9) with (12)-(13) and (15).
 
     Uses only the observation and the nominal model: ``B0, J0, V0`` from
-    ``model.generalized`` (the zero-momentum quantities of ``shared/MODEL.md``), and the
+    ``model.generalized`` (the zero-momentum quantities of docs/model.md), and the
     nominal motor constants ``k_tau0, L0, R0, k_e0``.
 
     Internal signals, per environment, for plots (Figure 7) and diagnostics, refreshed at

@@ -1,6 +1,6 @@
 """The plant: a planar free-floating robot (base + 2-link arm) driven by two DC motors.
 
-Conventions are those of ``shared/MODEL.md`` (the project's contract with the paper):
+Conventions are those of docs/model.md (the project's contract with the paper):
 
 * generalized coordinates ``g = (x0, y0, th0, q1, q2)``: base centre of mass (m), base
   attitude (rad), joint angles (rad); velocities ``dg``; motor currents ``i`` (A);
