@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from ffarm.control.controllers import make_baseline
+from ffarm.control import make_baseline
 from ffarm.learning.residual import ResidualWrapper, fade
 from ffarm.tasks.scenarios import load_scenario
 from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation

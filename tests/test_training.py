@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import shlex
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +14,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm import cli  # noqa: E402
-from ffarm.learning import training  # noqa: E402
+from ffarm import cli, evaluation  # noqa: E402
+from ffarm.evaluation import apply_wrappers, episode_metrics, rollout  # noqa: E402
+from ffarm.learning import algorithms, envs, hyperparams, training  # noqa: E402
 from ffarm.tasks.scenarios import data_dir, load_scenario  # noqa: E402
 
 SHIPPED = ("residual-sac", "residual-sac-voltage", "sac-scratch")
@@ -30,12 +35,12 @@ def short_scenario(tmp_path_factory) -> str:
     return str(path)
 
 
-def tiny_config(out: Path, scenario: str, algo: str = "sac", timesteps: int = 300, seed: int = 0, **kwargs) -> training.TrainConfig:
+def tiny_config(out: Path, scenario: str, algo: str = "sac", timesteps: int = 300, seed: int = 0, **kwargs) -> hyperparams.TrainConfig:
     overrides = [o for o in TINY if algo == "ppo" or not o.startswith("n_steps")]
     if algo == "ppo":
         overrides = [o for o in overrides if not o.startswith(("learning_starts", "buffer_size", "actor_burn_in"))]
-    return training.TrainConfig(algo=algo, scenario=scenario, timesteps=timesteps, seed=seed, out=str(out),
-                                overrides=overrides + kwargs.pop("extra", []), progress=False, **kwargs)  # fmt: skip
+    return hyperparams.TrainConfig(algo=algo, scenario=scenario, timesteps=timesteps, seed=seed, out=str(out),
+                                   overrides=overrides + kwargs.pop("extra", []), progress=False, **kwargs)  # fmt: skip
 
 
 def quiet(message: str) -> None:
@@ -49,27 +54,33 @@ def parameters(path: Path, algo: str = "SAC") -> dict[str, np.ndarray]:
     return {k: v.detach().numpy().copy() for k, v in model.policy.state_dict().items()}
 
 
-@pytest.mark.parametrize("algo", training.ALGORITHMS)
+@pytest.mark.parametrize("algo", hyperparams.ALGORITHMS)
 def test_untrained_residual_is_exactly_zero(algo: str, short_scenario: str, tmp_path: Path) -> None:
-    plan = training.make_plan(tiny_config(tmp_path, short_scenario, algo))
-    env = training.plan_vec(plan, plan.train_env_kwargs, 1)
-    model = training.build_model(plan, env)
+    plan = hyperparams.make_plan(tiny_config(tmp_path, short_scenario, algo))
+    env = envs.plan_vec(plan, plan.train_env_kwargs, 1)
+    model = algorithms.build_model(plan, env)
     obs = np.random.default_rng(0).normal(size=(16, *env.observation_space.shape)).astype(np.float32) * 3
     action, _ = model.predict(obs, deterministic=True)
     np.testing.assert_array_equal(action, 0.0)
     env.close()
 
 
-def episode(env, act) -> tuple[float, float]:
-    """``(p_pos, energy)`` of one episode of ``env`` (seeded 12_345) under ``act(obs)``."""
-    obs, _ = env.reset(seed=12_345)
-    running = {"p_pos": 0.0, "energy": 0.0}
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(act(obs))
-        training.accumulate(running, info, env.unwrapped.dt)
-        done = terminated or truncated
-    return running["p_pos"], running["energy"]
+class Act:
+    """A policy whose action is ``act(obs)``."""
+
+    def __init__(self, act) -> None:
+        self.act = act
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return self.act(obs), None
+
+
+def episode(plan, env_kwargs: dict, policy, deterministic: bool = True) -> tuple[float, float]:
+    """``(p_pos, energy)`` of the episode from seed 12_345 of ``policy`` acting through the plan's wrappers."""
+    chain = envs.policy_wrappers(plan)
+    signals = rollout(lambda env: (policy, apply_wrappers(env, chain)), env_kwargs, 12_345, deterministic=deterministic).signals
+    metrics = episode_metrics(signals)
+    return metrics["p_pos"], metrics["energy"]
 
 
 def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> None:
@@ -78,15 +89,15 @@ def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> Non
     p_pos by under 10%, and disturbs both p_pos and energy at most half as much as SB3's
     uniform warm-up would. (The DSC differentiates its reference, so the noise costs energy:
     about 4x on this episode, against 8x for uniform actions.)"""
-    plan = training.make_plan(training.TrainConfig(out=str(tmp_path), progress=False))
-    env = training.plan_vec(plan, {"duration": 3.0}, 1)
-    model = training.build_model(plan, env)
+    plan = hyperparams.make_plan(hyperparams.TrainConfig(out=str(tmp_path), progress=False))
+    env = envs.plan_vec(plan, {"duration": 3.0}, 1)
+    model = algorithms.build_model(plan, env)
     env.close()
-    single = training.build_env(plan.scenario, {"duration": 3.0}, training.policy_wrappers(plan))
-    base_p, base_e = episode(single, lambda obs: np.zeros(2))
-    explore_p, explore_e = episode(single, lambda obs: model.predict(obs, deterministic=False)[0])
+    env_kwargs = {**plan.scenario.kwargs, "duration": 3.0}
+    base_p, base_e = episode(plan, env_kwargs, Act(lambda obs: np.zeros(2)))
+    explore_p, explore_e = episode(plan, env_kwargs, model, deterministic=False)
     rng = np.random.default_rng(0)
-    uniform_p, uniform_e = episode(single, lambda obs: rng.uniform(-1, 1, size=2))
+    uniform_p, uniform_e = episode(plan, env_kwargs, Act(lambda obs: rng.uniform(-1, 1, size=2)))
     assert abs(explore_p / base_p - 1) < 0.10
     assert abs(uniform_p / base_p - 1) > 2 * abs(explore_p / base_p - 1)
     assert uniform_e / base_e - 1 > 1.5 * (explore_e / base_e - 1) > 0
@@ -135,19 +146,28 @@ def test_resume_continues_from_the_last_checkpoint(short_scenario: str, tmp_path
 
 
 def test_outputs_and_scoring_loads_the_model(short_scenario: str, tmp_path: Path) -> None:
-    from ffarm.evaluation import scoring
+    from ffarm.cli import train as train_cli
 
     out = tmp_path / "run"
-    assert cli.main(["train", "--scenario", short_scenario, "--timesteps", "200", "--out", str(out), "--no-progress",
-                     *(x for o in TINY if not o.startswith("n_steps") for x in ("--set", o))]) == 0  # fmt: skip
+    sets = [o for o in TINY if not o.startswith("n_steps")]
+    argv = ["--scenario", short_scenario, "--timesteps", "200", "--out", str(out), "--no-progress",
+            *(x for o in sets for x in ("--set", o))]  # fmt: skip
+    assert cli.main(["train", *argv]) == 0
     for name in ("model.zip", "policy.toml", "metadata.json", "training_curve.png", "evaluations.json"):
         assert (out / name).is_file(), name
     meta = json.loads((out / "metadata.json").read_text())
-    assert meta["command"].startswith("ffarm train --algo sac --scenario") and "--set env.duration=1.0" in meta["command"]
+    # The recorded command is exact: it parses to the options that were typed.
+    recorded = shlex.split(meta["command"])
+    assert recorded[:2] == ["ffarm", "train"]
+    parser = argparse.ArgumentParser()
+    train_cli.add_arguments(parser)
+    assert vars(parser.parse_args(recorded[2:])) == vars(parser.parse_args(argv))
+    # A zero residual through the training wrappers is the DSC alone, episode for episode.
     history = json.loads((out / "evaluations.json").read_text())
-    assert history["reference"]["p_pos"] == history["evaluations"][0]["p_pos"]  # residual 0 = the DSC alone
-    source = scoring.resolve_policy(str(out))
-    outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+    plan = hyperparams.make_plan(hyperparams.TrainConfig(scenario=short_scenario, out=str(out), overrides=sets))
+    assert training.reference_evaluation(plan)["p_pos"] == history["evaluations"][0]["p_pos"] == history["reference"]["p_pos"]
+    source = evaluation.resolve_policy(str(out))
+    outcome = evaluation.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
     assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])
 
 
@@ -159,8 +179,8 @@ def test_scratch_mode_and_reference(short_scenario: str, tmp_path: Path) -> None
 
 
 def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
-    with pytest.raises(training.TrainingError, match="unknown --algo 'a2c'; allowed: sac, td3, ppo"):
-        training.TrainConfig(algo="a2c")
+    with pytest.raises(hyperparams.TrainingError, match="unknown --algo 'a2c'; allowed: sac, td3, ppo"):
+        hyperparams.TrainConfig(algo="a2c")
     assert cli.main(["train", "--algo", "ddpg", "--out", str(tmp_path)]) == 2
     assert "allowed: sac, td3, ppo" in capsys.readouterr().err
     cases = {
@@ -183,15 +203,13 @@ def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_policies_load_and_run(name: str) -> None:
-    from ffarm.evaluation import scoring
-
     folder = data_dir("baselines") / name
     if not (folder / "model.zip").is_file():
         pytest.skip(f"baselines/{name} not trained yet")
     meta = json.loads((folder / "metadata.json").read_text())
     assert meta["status"] == "finished" and min(meta["seeds"]["training_envs"]) >= 10_000
-    source = scoring.resolve_policy(name)
-    outcome = scoring.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
+    source = evaluation.resolve_policy(name)
+    outcome = evaluation.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
     if name == "sac-scratch":  # its README: every episode runs past the error bound within about 0.3 s
         assert 10 < outcome.steps < 50 and outcome.termination_reason == "tracking error bound"
     else:
@@ -221,8 +239,15 @@ def test_training_on_the_native_vector_env(base: str | None, short_scenario: str
     if base is not None:
         text = (tmp_path / "a" / "policy.toml").read_text()
         assert 'target = "ffarm.environments.wrappers:ActionRepeat"' in text and "fade_out = [0.2, 0.6]" in text
-        from ffarm.evaluation import scoring
-
-        source = scoring.resolve_policy(str(tmp_path / "a"))
-        outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+        source = evaluation.resolve_policy(str(tmp_path / "a"))
+        outcome = evaluation.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
         assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])
+
+
+def test_the_api_and_the_parser_load_neither_torch_nor_sb3() -> None:
+    """SB3 and torch are the optional extra ``rl``: ``import ffarm.learning``, its configuration
+    names and ``ffarm train``'s parser do without them."""
+    code = ("import argparse, sys, ffarm.learning as learning; from ffarm.cli import train; "
+            "learning.TrainConfig, learning.make_plan, train.add_arguments(argparse.ArgumentParser()); "
+            "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")  # fmt: skip
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"

@@ -76,7 +76,7 @@ TIME_FEATURE_SCALE = 1.0  # s: the time feature is exp(-t / TIME_FEATURE_SCALE)
 
 class BasePolicy(Protocol):
     """What a base policy must offer: SB3's ``predict`` on the Dict observation, returning the
-    normalized action ``u / max_voltage`` (like :func:`ffarm.control.controllers.make_baseline`'s)."""
+    normalized action ``u / max_voltage`` (like :func:`ffarm.control.make_baseline`'s)."""
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]: ...  # fmt: skip
@@ -149,7 +149,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Arguments:
         env: a ``FreeFloatingArm`` environment with the ``Dict`` observation (possibly wrapped;
             ``env.unwrapped`` must offer ``nominal_model`` and ``max_voltage``).
-        base: the name of a shipped baseline (:data:`ffarm.control.controllers.BASELINE_NAMES`, default
+        base: the name of a shipped baseline (:data:`ffarm.control.BASELINE_NAMES`, default
             ``"dsc"``), built on ``env.unwrapped.nominal_model``; or any object with SB3's
             ``predict`` returning normalized actions (and optionally ``reset()``).
         target: ``"voltage"`` (default) or ``"velocity"``: where the residual acts.
@@ -217,7 +217,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.include_base_action = bool(include_base_action)
         self.include_time = bool(include_time)
         if isinstance(base, str):
-            from ffarm.control.controllers import make_baseline
+            from ffarm.control import make_baseline
 
             self.base = make_baseline(base, core.nominal_model, **(base_kwargs or {}))
             self.base_name = base

@@ -45,6 +45,13 @@ from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FLAT_SIZE, flatten_observation
 
 
+def _check_batch(venv: Any) -> None:
+    if not isinstance(venv, FreeFloatingArmVectorEnv):
+        raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
+    if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
+        raise ValueError(f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}")
+
+
 class FreeFloatingArmSB3VecEnv(VecEnv):
     """An SB3 ``VecEnv`` over ``venv``, a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode.
 
@@ -53,10 +60,7 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
     """
 
     def __init__(self, venv: FreeFloatingArmVectorEnv, info_keys: Sequence[str] = ()) -> None:
-        if not isinstance(venv, FreeFloatingArmVectorEnv):
-            raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
-        if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
-            raise ValueError(f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}")
+        _check_batch(venv)
         self.venv = venv
         self.info_keys = tuple(info_keys)
         observation_space = spaces.Box(-np.inf, np.inf, shape=(FLAT_SIZE,), dtype=np.float32)
@@ -145,19 +149,21 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
     """
 
     def __init__(self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
-        from ffarm.control.controllers import make_baseline
+        from ffarm.control import make_baseline
         from ffarm.learning.residual import ResidualWrapper
         from ffarm.environments.arm import FreeFloatingArmEnv
         from ffarm.environments.wrappers import ActionRepeat
 
-        super().__init__(venv)
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
+        _check_batch(venv)
         # One env of the batch's configuration, wrapped as a DummyVecEnv's would be: the wrappers
-        # validate their arguments and define the agent's spaces (it is never stepped).
+        # validate their arguments and define the agent's spaces (it is never stepped). Built
+        # before VecEnv.__init__, which reads render_mode through get_attr, i.e. the wrapper.
         env = FreeFloatingArmEnv.from_config(venv.config)
         self.repeat = ActionRepeat(env, repeat).repeat
         self.wrapper = ResidualWrapper(env, base=base, **wrapper_kwargs)
+        super().__init__(venv)
         self.observation_space = self.wrapper.observation_space
         self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
                                   **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip
@@ -222,3 +228,6 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self.wrapper, attr_name)] * self._count(indices)
+
+
+__all__ = ["FreeFloatingArmSB3VecEnv", "ResidualSB3VecEnv", "make_sb3_vec_env"]

@@ -1,0 +1,132 @@
+"""The periodic evaluations and the checkpoints of a training run (SB3 callbacks).
+
+An evaluation runs the agent deterministically on the same held-out episodes every time
+(seeds ``EVAL_SEED + j``, the scenario's full horizon, the training reward weights) through
+the one episode loop of ffarm, :func:`ffarm.evaluation.rollout.rollout`, with the training
+wrappers around the environment, and records per episode what :mod:`ffarm.evaluation.metrics`
+computes for ``ffarm score``: the return, ``p_pos`` (m s), the energy (V^2 s) and whether it
+failed. The callbacks subclass SB3's public ``BaseCallback`` and use only its hooks
+(``_on_training_start``, ``_on_step``) and attributes (``model``, ``n_calls``, ``logger``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from ffarm.evaluation import apply_wrappers, episode_metrics, rollout
+from ffarm.evaluation.rollout import Build
+from ffarm.files import atomic_write, json_bytes
+
+
+def save_model(model: Any, path: Path) -> None:
+    """``model.save`` to ``path`` (a ``.zip``) atomically."""
+    atomic_write(path, model.save)
+
+
+def evaluate(build: Build, env_kwargs: dict[str, Any], seeds: Sequence[int]) -> dict[str, Any]:
+    """One episode of ``build``'s policy per seed: the mean return and, per episode, ``p_pos``
+    (m s), energy (V^2 s) and failure."""
+    episodes = [episode_metrics(rollout(build, env_kwargs, seed).signals) for seed in seeds]
+    return {"mean_reward": float(np.mean([e["return"] for e in episodes])), "p_pos": [e["p_pos"] for e in episodes],
+            "energy": [e["energy"] for e in episodes], "failed": [e["failed"] for e in episodes]}  # fmt: skip
+
+
+def model_build(model: Any, chain: Sequence[tuple[str, dict[str, Any]]]) -> Build:
+    """The ``build`` of :func:`ffarm.evaluation.rollout.rollout` for an SB3 model acting through ``chain``."""
+    return lambda env: (model, apply_wrappers(env, chain))
+
+
+def base_build(base: str) -> Build:
+    """The ``build`` of the shipped baseline ``base`` alone, on the raw observation."""
+    from ffarm.control import make_baseline
+
+    return lambda env: (make_baseline(base, env.unwrapped.nominal_model), env)
+
+
+class Evaluations:
+    """The evaluation history of a run: ``evaluate(model)`` adds one entry (``timesteps``,
+    ``mean_reward``, per-episode ``p_pos``, ``energy``, ``failed``, ``wall_time``), saves the
+    model to ``best_path`` when its mean return is the best so far, and rewrites ``log_file``
+    atomically. ``reference`` is the base controller alone on the same episodes; when it is not
+    given, the evaluation at timestep 0 becomes it (a zero-initialized residual agent is the
+    base alone)."""
+
+    def __init__(self, episodes: Callable[[Any], dict[str, Any]], log_file: Path, best_path: Path,
+                 history: Sequence[dict[str, Any]] = (), reference: dict[str, Any] | None = None,
+                 base_name: str = "base") -> None:  # fmt: skip
+        self.episodes, self.log_file, self.best_path = episodes, log_file, best_path
+        self.history = list(history)
+        self.reference, self.base_name = reference, base_name
+        self.best_mean_reward = max((h["mean_reward"] for h in self.history), default=-math.inf)
+
+    def evaluate(self, model: Any) -> dict[str, Any]:
+        start = time.perf_counter()
+        results = self.episodes(model)
+        entry = {"timesteps": int(model.num_timesteps), **results, "wall_time": time.perf_counter() - start}
+        self.history = [h for h in self.history if h["timesteps"] != entry["timesteps"]] + [entry]
+        if self.reference is None and entry["timesteps"] == 0:
+            self.reference = {"policy": self.base_name, **{k: entry[k] for k in ("mean_reward", "p_pos", "energy", "failed")}}
+        if entry["mean_reward"] > self.best_mean_reward:
+            self.best_mean_reward = entry["mean_reward"]
+            save_model(model, self.best_path)
+        atomic_write(self.log_file, json_bytes({"reference": self.reference, "evaluations": self.history}))
+        return entry
+
+
+class EvaluationCallback(BaseCallback):
+    """Runs :meth:`Evaluations.evaluate` every ``eval_freq`` calls (``eval_freq * n_envs`` agent
+    steps), and once before the first step of a fresh run, and logs the means to SB3's logger."""
+
+    def __init__(self, evaluations: Evaluations, eval_freq: int) -> None:
+        super().__init__(verbose=0)
+        self.evaluations, self.eval_freq = evaluations, eval_freq
+
+    def _evaluate(self) -> None:
+        entry = self.evaluations.evaluate(self.model)
+        self.logger.record("eval/mean_reward", entry["mean_reward"])
+        for key in ("p_pos", "energy"):
+            self.logger.record(f"eval/{key}", float(np.mean(entry[key])))
+        self.logger.record("eval/failure_rate", float(np.mean(entry["failed"])))
+
+    def _on_training_start(self) -> None:
+        if self.model.num_timesteps == 0 and not self.evaluations.history:
+            self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0:
+            self._evaluate()
+        return True
+
+
+class AtomicCheckpointCallback(BaseCallback):
+    """Saves ``DIR/model_<steps>_steps.zip`` every ``save_freq`` calls (``save_freq * n_envs``
+    agent steps) and, off-policy, the replay buffer ``DIR/model_replay_buffer_<steps>_steps.pkl``
+    before it: each file through a temporary one, the model last, so that a listed model marks a
+    complete checkpoint. Only the newest replay buffer is kept (each holds the whole
+    preallocated buffer). :func:`ffarm.learning.training.latest_checkpoint` reads them back."""
+
+    def __init__(self, save_freq: int, directory: Path, save_replay_buffer: bool) -> None:
+        super().__init__(verbose=0)
+        self.save_freq, self.directory, self.save_replay_buffer = save_freq, Path(directory), save_replay_buffer
+
+    def save_now(self, model: Any) -> None:
+        steps = int(model.num_timesteps)
+        buffer = self.directory / f"model_replay_buffer_{steps}_steps.pkl"
+        if self.save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
+            atomic_write(buffer, model.save_replay_buffer)
+        save_model(model, self.directory / f"model_{steps}_steps.zip")
+        for old in self.directory.glob("model_replay_buffer_*_steps.pkl"):
+            if old != buffer:
+                old.unlink()
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            self.save_now(self.model)
+        return True

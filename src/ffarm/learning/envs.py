@@ -1,0 +1,84 @@
+"""The environments of a training run: the wrapper chain between the scenario's environment and
+the agent, and the SB3 ``VecEnv`` the agent trains on.
+
+The chain is written to the trained folder's ``policy.toml`` (``[[wrappers]]``), so
+``ffarm score`` and the periodic evaluations put exactly the training wrappers around the
+scenario's environment (:func:`ffarm.evaluation.policies.apply_wrappers`).
+
+``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.learning.sb3`): the vector
+environment and, for a residual agent, the base controller batched as well
+(:class:`ffarm.learning.sb3.ResidualSB3VecEnv`), which steps about 39x faster than SB3's
+``DummyVecEnv`` of residual wrappers at 64 environments (``ffarm bench``).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from ffarm.evaluation import apply_wrappers
+from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
+from ffarm.tasks.scenarios import Scenario
+
+ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
+FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"
+Chain = list[tuple[str, dict[str, Any]]]  # (module:attribute, kwargs) pairs, innermost first
+
+
+def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None, action_repeat: int = 1) -> Chain:
+    """The wrappers, innermost first, between the scenario's env and the agent: the residual
+    wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1."""
+    chain = [(FLAT_OBSERVATION, {})] if base is None else [(RESIDUAL_WRAPPER, {"base": base, **(residual_kwargs or {})})]
+    if action_repeat > 1:
+        chain.append((ACTION_REPEAT, {"repeat": action_repeat}))
+    return chain
+
+
+def policy_wrappers(plan: Plan) -> Chain:
+    """The plan's :func:`wrapper_chain`: ``policy.toml``'s ``[[wrappers]]`` and the evaluations' wrappers."""
+    return wrapper_chain(plan.config.base, plan.residual_kwargs, plan.action_repeat)
+
+
+def build_env(scenario: Scenario, env_kwargs: dict[str, Any], chain: Sequence[tuple[str, dict[str, Any]]],
+              reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
+    """One training environment: the scenario's env inside ``chain``; ``reward_terms`` are the
+    residual wrapper's training-only reward terms."""
+    chain = [(target, {**kwargs, **(reward_terms or {})} if target == RESIDUAL_WRAPPER else kwargs)
+             for target, kwargs in chain]  # fmt: skip
+    return apply_wrappers(scenario.make(**env_kwargs), chain)
+
+
+def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain: Sequence[tuple[str, dict[str, Any]]],
+             monitor_dir: Path | None = None, vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
+    """An SB3 ``VecEnv`` of ``n_envs`` Monitor-wrapped :func:`build_env` environments (unseeded:
+    the algorithm seeds it), or with ``vec_env = "native"`` the same as one compiled batch."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    if monitor_dir is not None:
+        monitor_dir.mkdir(parents=True, exist_ok=True)
+    if vec_env == "native":  # all training envs as rows of one batch, the base controller batched too
+        from ffarm.environments.vector import FreeFloatingArmVectorEnv
+        from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
+
+        batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
+        kwargs = dict(chain)
+        if RESIDUAL_WRAPPER in kwargs:
+            repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
+            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **(reward_terms or {}))
+        else:
+            venv = FreeFloatingArmSB3VecEnv(batch)
+        return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
+    thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)
+    return make_vec_env(thunk, n_envs=n_envs, monitor_dir=None if monitor_dir is None else str(monitor_dir),
+                        vec_env_cls=SubprocVecEnv if vec_env == "subproc" else DummyVecEnv)  # fmt: skip
+
+
+def plan_vec(plan: Plan, env_kwargs: dict[str, Any], n_envs: int, monitor_dir: Path | None = None,
+             vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
+    """:func:`make_vec` with the plan's scenario and wrappers."""
+    return make_vec(plan.scenario, env_kwargs, n_envs, policy_wrappers(plan), monitor_dir, vec_env, reward_terms)
