@@ -51,17 +51,30 @@ def test_constant_error_integrates_exactly():
     assert m["failed"] is False
 
 
-def test_left_rectangle_rule_on_a_ramp():
-    # e(t_k) = t_k: the left rule gives dt^2 N (N - 1) / 2, within dt T / 2 of T^2 / 2.
+def test_trapezoid_rule_is_exact_on_a_ramp_and_has_the_known_error_on_a_parabola():
     n = 1000
     t = np.arange(n + 1) * DT
-    m = episode_metrics(signals(t))
-    assert m["p_pos"] == pytest.approx(DT * DT * n * (n - 1) / 2, rel=1e-12)
-    assert abs(m["p_pos"] - (n * DT) ** 2 / 2) <= DT * n * DT / 2 + 1e-12
-    # The last 5 s: t from 5 to 10 (left samples 5.00 .. 9.99).
-    last = t[n - 500 : n]
-    assert m["p_pos_last5"] == pytest.approx(DT * last.sum(), rel=1e-12)
-    assert m["final_error"] == pytest.approx(10.0)  # the last sample enters only here
+    T = n * DT
+    m = episode_metrics(signals(t))  # e(t) = t: piecewise linear, integrated exactly
+    assert m["p_pos"] == pytest.approx(T**2 / 2, rel=1e-12)
+    assert m["p_pos_last5"] == pytest.approx((T**2 - (T - 5.0) ** 2) / 2, rel=1e-12)  # samples 5.00 .. 10.00
+    assert m["final_error"] == pytest.approx(T)
+    # e(t) = t^2: the trapezoid rule overestimates int_0^T t^2 dt = T^3 / 3 by exactly T dt^2 / 6.
+    assert metrics.integral(t**2, DT) == pytest.approx(T**3 / 3 + T * DT**2 / 6, rel=1e-12)
+    assert m["l2_error"] == pytest.approx(math.sqrt(T**3 / 3 + T * DT**2 / 6), rel=1e-12)
+
+
+def test_integral_and_window_edges():
+    assert metrics.integral(np.array([3.0]), DT) == 0.0 and metrics.integral(np.array([]), DT) == 0.0
+    assert metrics.integral(np.array([1.0, 3.0]), 0.5) == 1.0
+    t = np.arange(1001) * DT
+    s = signals(t, velocity_error=2 * t)
+    # Edges on samples (up to rounding: 0.29 / 0.01 is not an integer in floating point) are included.
+    assert len(metrics.window(t, DT, 0.29, 0.31)) == 3
+    assert metrics.p_pos(s, 2.0, 4.0) == pytest.approx((16.0 - 4.0) / 2, rel=1e-12)
+    assert metrics.p_velo(s, 2.0, 4.0) == pytest.approx(16.0 - 4.0, rel=1e-12)
+    assert metrics.p_pos(s) == episode_metrics(s)["p_pos"]
+    assert metrics.p_pos(s, 20.0, 30.0) == 0.0  # no sample in the window
 
 
 def test_last_window_of_a_short_episode_is_the_whole_episode():
@@ -108,6 +121,8 @@ def test_shapes_are_checked():
         EpisodeSignals(DT, np.ones(11), np.ones(11), np.zeros((10, 3)), np.zeros((10, 2)), np.zeros(10))
     with pytest.raises(ValueError, match="dt"):
         EpisodeSignals(0.0, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10))
+    with pytest.raises(ValueError, match="horizon_steps"):  # an episode cannot run longer than its horizon
+        EpisodeSignals(DT, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10), horizon_steps=9)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -18,9 +18,14 @@ import numpy as np
 import pytest
 
 from ffarm import cli
-from ffarm.evaluation import scoring
+from ffarm.control import BASELINE_NAMES
+from ffarm.evaluation import metrics, policies, store
+from ffarm.evaluation.errors import UsageError
+from ffarm.evaluation.policies import available_policies, default_policies, resolve_policy
+from ffarm.evaluation.ranking import aggregate_results
+from ffarm.evaluation.rollout import make_env
+from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, seeds_for
 from ffarm.tasks.scenarios import load_scenario, scenario_names
-from ffarm.evaluation.scoring import UsageError
 
 HERE = __name__  # the module name the fake policies are imported under
 
@@ -101,21 +106,21 @@ def results(tmp_path: Path, out: str = "out") -> dict:
 # ----------------------------------------------------------------------------------------------
 # Arguments
 def test_parse_seeds():
-    assert scoring.parse_seeds("5") == [0, 1, 2, 3, 4]
-    assert scoring.parse_seeds("3,7,9001-9010") == [3, 7, *range(9001, 9011)]
-    assert scoring.parse_seeds("7-7") == [7]
-    assert scoring.parse_seeds("auto") is None
+    assert parse_seeds("5") == [0, 1, 2, 3, 4]
+    assert parse_seeds("3,7,9001-9010") == [3, 7, *range(9001, 9011)]
+    assert parse_seeds("7-7") == [7]
+    assert parse_seeds("auto") is None
     for bad, message in [("0", "at least 1"), ("x", "not a seed"), ("5-3", "empty"), ("1,2,1", "more than once"),
                          ("-3", "not a seed"), ("1.5", "not a seed"), ("", "not a seed")]:  # fmt: skip
         with pytest.raises(UsageError, match=message):
-            scoring.parse_seeds(bad)
+            parse_seeds(bad)
 
 
 def test_auto_seeds_run_deterministic_scenarios_once():
-    assert scoring.seeds_for(load_scenario("paper").kwargs, None) == [0]
-    assert scoring.seeds_for(load_scenario("tumbling").kwargs, None) == [0]
-    assert scoring.seeds_for(load_scenario("uncertain").kwargs, None) == list(range(scoring.AUTO_SEEDS))
-    assert scoring.seeds_for(load_scenario("paper").kwargs, [4, 9]) == [4, 9]
+    assert seeds_for(load_scenario("paper").kwargs, None) == [0]
+    assert seeds_for(load_scenario("tumbling").kwargs, None) == [0]
+    assert seeds_for(load_scenario("uncertain").kwargs, None) == list(range(AUTO_SEEDS))
+    assert seeds_for(load_scenario("paper").kwargs, [4, 9]) == [4, 9]
 
 
 @pytest.mark.parametrize(
@@ -151,8 +156,8 @@ def test_list(capsys):
 # Episodes and metrics
 def test_metrics_match_the_environment_and_the_integration_rule():
     kwargs = {**load_scenario("paper").kwargs, "duration": 1.0}
-    outcome = scoring.run_episode(scoring.resolve_policy(f"{HERE}:ZERO"), kwargs, seed=0)
-    env = scoring.make_env(kwargs)
+    outcome = store.run_episode(resolve_policy(f"{HERE}:ZERO"), kwargs, seed=0)
+    env = make_env(kwargs)
     obs, info = env.reset(seed=0)
     errors, velocity_errors, done = [info["tracking_error"]], [np.linalg.norm(obs["ee_vel"] - obs["target_vel"])], False
     while not done:
@@ -162,8 +167,9 @@ def test_metrics_match_the_environment_and_the_integration_rule():
         done = terminated or truncated
     m = outcome.metrics
     assert outcome.steps == 100 and outcome.duration == pytest.approx(1.0)
-    assert m["p_pos"] == pytest.approx(0.01 * sum(errors[:-1]), rel=1e-12)  # left rectangle rule
-    assert m["p_velo"] == pytest.approx(0.01 * sum(velocity_errors[:-1]), rel=1e-12)
+    trapezoid = lambda e: 0.01 * (sum(e) - (e[0] + e[-1]) / 2)  # noqa: E731
+    assert m["p_pos"] == pytest.approx(trapezoid(errors), rel=1e-12)
+    assert m["p_velo"] == pytest.approx(trapezoid(velocity_errors), rel=1e-12)
     assert m["final_error"] == pytest.approx(errors[-1], rel=1e-12)
     assert m["max_voltage"] == 0.0 and m["energy"] == 0.0 and m["failed"] is False
     assert outcome.termination_reason is None
@@ -171,9 +177,9 @@ def test_metrics_match_the_environment_and_the_integration_rule():
 
 def test_metrics_measure_the_true_state_not_the_noisy_sensors():
     kwargs = {**load_scenario("paper").kwargs, "duration": 0.5}
-    zero = scoring.resolve_policy(f"{HERE}:ZERO")  # its actions ignore the observation
-    clean = scoring.run_episode(zero, kwargs, seed=3).metrics
-    noisy = scoring.run_episode(zero, {**kwargs, "obs_noise": 0.05}, seed=3).metrics
+    zero = resolve_policy(f"{HERE}:ZERO")  # its actions ignore the observation
+    clean = store.run_episode(zero, kwargs, seed=3).metrics
+    noisy = store.run_episode(zero, {**kwargs, "obs_noise": 0.05}, seed=3).metrics
     for key in ("p_pos", "p_velo", "l2_error", "final_error"):
         assert noisy[key] == pytest.approx(clean[key], rel=1e-9)
 
@@ -199,7 +205,7 @@ def test_ranking_rule():
         record("c", "s1", 0.1, failed=True), record("c", "s1", 0.1), record("c", "s2", 0.5), record("c", "s2", 0.5),
         record("d", "s1", 2.0), record("d", "s1", 2.0), record("d", "s2", 9.0), record("d", "s2", 9.0),
     ]  # fmt: skip
-    aggregates, board = scoring.aggregate_results(records, ["a", "b", "c", "d"], ["s1", "s2"])
+    aggregates, board = aggregate_results(records, ["a", "b", "c", "d"], ["s1", "s2"])
     rank = {(a["policy"], a["scenario"]): a["rank"] for a in aggregates}
     assert [rank[p, "s1"] for p in "abcd"] == [1, 2, 4, 2]  # c failed once: last despite the smallest p_pos; b, d tie
     assert [rank[p, "s2"] for p in "abcd"] == [3, 2, 1, 4]
@@ -207,7 +213,7 @@ def test_ranking_rule():
     assert [(row["policy"], row["rank"], row["mean_rank"]) for row in board] == [
         ("b", 1, 2.0), ("a", 2, 2.0), ("c", 3, 2.5), ("d", 4, 3.0)]  # fmt: skip
     assert [row["mean_relative_p_pos"] for row in board[:2]] == [2.0, 5.5]
-    _, tied = scoring.aggregate_results([record("x", "s", 1.0), record("y", "s", 1.0)], ["x", "y"], ["s"])
+    _, tied = aggregate_results([record("x", "s", 1.0), record("y", "s", 1.0)], ["x", "y"], ["s"])
     assert [row["rank"] for row in tied] == [1, 1]  # equal keys share a rank
     ci = next(a for a in aggregates if a["policy"] == "a" and a["scenario"] == "s1")["metrics"]["p_pos"]["ci95"]
     assert ci == 0.0  # identical values
@@ -254,6 +260,19 @@ def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys
     assert not list(episodes.glob(".*tmp"))  # atomic writes leave no temporary file
 
 
+def test_the_code_fingerprint_covers_the_library_not_the_commands(monkeypatch):
+    files = {path.relative_to(store.PACKAGE_ROOT).as_posix() for path in store.fingerprint_files()}
+    for module in ("physics/kernels.py", "control/dsc.py", "environments/arm.py", "learning/residual.py",
+                   "evaluation/rollout.py", "evaluation/metrics.py", "files.py"):  # fmt: skip
+        assert module in files
+    assert not [name for name in files if name.split("/")[0] in ("cli", "paper", "speed")]
+    before = store.code_fingerprint.__wrapped__()
+    kernels = store.PACKAGE_ROOT / "physics" / "kernels.py"
+    read = Path.read_bytes
+    monkeypatch.setattr(Path, "read_bytes", lambda self: read(self) + (b"# changed" if self == kernels else b""))
+    assert store.code_fingerprint.__wrapped__() != before  # a change in the simulator invalidates stored episodes
+
+
 def test_results_do_not_depend_on_the_worker_count(tmp_path):
     args = ["--policies", f"dsc,{HERE}:JointPD", "--scenarios", "uncertain,paper-disturbed", "--seeds", "2", "--duration", "1"]
     assert score(tmp_path, *args, out="one") == 0
@@ -282,7 +301,7 @@ def test_outputs(tmp_path, capsys):
     assert len(data["episodes"]) == 8
     for episode in data["episodes"]:
         assert {"policy", "scenario", "seed", "metrics"} <= set(episode)
-        assert tuple(episode["metrics"]) == scoring.metrics.METRIC_KEYS
+        assert tuple(episode["metrics"]) == metrics.METRIC_KEYS
     assert len(data["aggregates"]) == 4
     agg = data["aggregates"][0]
     assert {"policy", "scenario", "rank", "failure_rate", "metrics"} <= set(agg)
@@ -309,21 +328,21 @@ def sac_zip(tmp_path_factory) -> Path:
 
     from ffarm.environments.wrappers import FlatObservation
 
-    env = FlatObservation(scoring.make_env({"duration": 0.1}))
+    env = FlatObservation(make_env({"duration": 0.1}))
     path = tmp_path_factory.mktemp("sb3") / "sac.zip"
     SAC("MlpPolicy", env, buffer_size=10, learning_starts=0, seed=0, device="cpu").save(path)
     return path
 
 
 def test_sb3_model_files(tmp_path, sac_zip):
-    source = scoring.resolve_policy(str(sac_zip))
+    source = resolve_policy(str(sac_zip))
     assert (source.kind, source.algorithm) == ("sb3", "SAC")  # detected from the file
-    assert scoring.resolve_policy(f"sac:{sac_zip}").algorithm == "SAC"
+    assert resolve_policy(f"sac:{sac_zip}").algorithm == "SAC"
     assert score(tmp_path, "--policies", f"{sac_zip},SAC:{sac_zip}", "--scenarios", "paper", "--duration", "0.3") == 0
     first, second = results(tmp_path)["episodes"]
     assert first["metrics"] == second["metrics"]  # deterministic; the flat view was chosen from the model
     with pytest.raises(UsageError, match="unknown Stable-Baselines3 algorithm"):
-        scoring.resolve_policy(f"NOPE:{sac_zip}")
+        resolve_policy(f"NOPE:{sac_zip}")
 
 
 def test_registered_policy_folders(tmp_path, sac_zip, monkeypatch, capsys):
@@ -341,20 +360,20 @@ def test_registered_policy_folders(tmp_path, sac_zip, monkeypatch, capsys):
     (factory / "policy.toml").write_text(f'loader = "{HERE}:pd_factory"\n[options]\ngain = 30.0\n')
 
     # Any folder path works; a missing model asked for explicitly is an error.
-    assert scoring.resolve_policy(str(folder)).kind == "registered"
+    assert resolve_policy(str(folder)).kind == "registered"
     assert score(tmp_path, "--policies", str(missing)) == 2
     assert "model file" in capsys.readouterr().err
 
     # Registered in baselines/: by name, and by default, where a missing model is skipped with a warning.
-    monkeypatch.setattr(scoring, "registered_policies", lambda: {p.parent.name: p for p in sorted((tmp_path / "baselines").glob("*/policy.toml"))})
-    assert "my-sac" in scoring.available_policies()
+    monkeypatch.setattr(policies, "registered_policies", lambda: {p.parent.name: p for p in sorted((tmp_path / "baselines").glob("*/policy.toml"))})
+    assert "my-sac" in available_policies()
     assert score(tmp_path, "--policies", "not-trained") == 2
-    defaults = [s.name for s in scoring.default_policies(warn=lambda message: print(message))]
-    assert defaults == [*scoring.builtin_baselines()[0], "my-sac", "pd"]
+    defaults = [s.name for s in default_policies(warn=lambda message: print(message))]
+    assert defaults == [*BASELINE_NAMES, "my-sac", "pd"]
     assert "skipping" in capsys.readouterr().out
     assert score(tmp_path, "--policies", "my-sac,pd", "--scenarios", "paper", "--duration", "0.3") == 0
     assert [e["policy"] for e in results(tmp_path)["episodes"]] == ["my-sac", "pd"]
-    policy, _ = scoring.resolve_policy("pd").build(scoring.make_env({"duration": 0.1}))
+    policy, _ = resolve_policy("pd").build(make_env({"duration": 0.1}))
     assert policy.gain == 30.0
 
 
@@ -384,9 +403,9 @@ def test_the_script(tmp_path):
 
 
 def test_module_attribute_policies():
-    assert scoring.resolve_policy(f"{HERE}:ZERO").kind == "object"
-    env = scoring.make_env({"duration": 0.1})
-    policy, wrapped = scoring.resolve_policy(f"{HERE}:JointPD").build(env)  # a class: called with the env
+    assert resolve_policy(f"{HERE}:ZERO").kind == "object"
+    env = make_env({"duration": 0.1})
+    policy, wrapped = resolve_policy(f"{HERE}:JointPD").build(env)  # a class: called with the env
     assert isinstance(policy, JointPD) and wrapped is env
     with pytest.raises(UsageError, match="unknown policy"):
-        scoring.resolve_policy("nope")
+        resolve_policy("nope")

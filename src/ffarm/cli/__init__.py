@@ -11,10 +11,10 @@ import importlib
 import sys
 
 COMMANDS = {
-    "score": ("ffarm.evaluation.scoring", "evaluate policies on scenarios and print a leaderboard"),
-    "reproduce": ("ffarm.paper.reproduce", "reproduce the paper's Section 5 (figures and report)"),
-    "train": ("ffarm.learning.training", "train a residual RL policy with Stable-Baselines3"),
-    "bench": ("ffarm.speed.bench", "measure speed against peer environments"),
+    "score": ("ffarm.cli.score", "evaluate policies on scenarios and print a leaderboard"),
+    "reproduce": ("ffarm.cli.reproduce", "reproduce the paper's Section 5 (figures and report)"),
+    "train": ("ffarm.cli.train", "train a residual RL policy with Stable-Baselines3"),
+    "bench": ("ffarm.cli.bench", "measure speed against peer environments"),
 }
 
 

@@ -4,16 +4,16 @@
 
 An episode of ``N`` control periods of length ``dt`` gives ``N + 1`` samples of the state, at
 ``t_k = k dt`` for ``k = 0 .. N`` (``k = 0`` is the reset, ``k = N`` the last step), and ``N``
-voltages: ``u_k`` is held over ``[t_k, t_{k+1})``. Every integral over the horizon
-``[0, T]``, ``T = N dt``, is the *left rectangle rule*: the value at the start of each control
-period times ``dt``,
+voltages: ``u_k`` is held over ``[t_k, t_{k+1})``. Every integral of a sampled signal (the
+errors) is the *trapezoid rule* of :func:`integral` over the samples in its window,
 
-    int_0^T f dt  ~=  dt * sum_{k=0}^{N-1} f(t_k),
+    int_0^T f dt  ~=  dt * (f(t_0) / 2 + f(t_1) + ... + f(t_{N-1}) + f(t_N) / 2),
 
-so a constant error ``e`` gives ``p_pos = e T`` exactly, and the voltage integral is exact for
-the held (zero-order-hold) voltage. The last sample, ``t_N = T``, enters only ``final_error``
-and ``settling_time``. The "last 5 s" window is the last ``round(5 / dt)`` periods (the whole
-episode if it is shorter).
+exact for piecewise linear signals, with an error of ``T dt^2 max|f''| / 12`` otherwise. The
+applied voltage is not a sample of a continuous signal but piecewise constant (zero-order
+hold), so its integral ``energy`` is exact: ``dt * sum_k ||u_k||^2``. A window ``[t0, tf]``
+(:func:`window`) takes the samples with ``t0 <= t_k <= tf``; the "last 5 s" window is
+``[max(0, T - 5), T]`` (the whole episode if it is shorter).
 
 ## Per-episode metrics (:data:`METRIC_KEYS`)
 
@@ -31,12 +31,13 @@ episode if it is shorter).
 | max_voltage | V | largest ``|u|`` over both motors and the horizon |
 | energy | V^2 s | ``int ||u||^2 dt`` (both motors) |
 | saturation_fraction | - | fraction of control periods in which at least one motor is at its voltage limit |
-| failed | - | the episode terminated early (diverged, ran away or lost the target) |
+| failed | - | the episode terminated early (diverged, ran away, lost the target, non-finite action) |
 | return | - | undiscounted sum of the environment's rewards |
 
 A failed episode keeps the metrics of the part that was run (``T`` is then the time of
 termination, shorter than the scenario's horizon) and is flagged ``failed``; rankings put
-failures first (see :func:`ffarm.evaluation.scoring.rank`), so a shorter horizon never pays.
+failures first (:func:`ffarm.evaluation.ranking.aggregate_results`), so a shorter horizon
+never pays.
 
 ## Aggregates
 
@@ -55,7 +56,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
+from scipy import integrate, stats
 
 METRIC_KEYS = (
     "rms_error", "l2_error", "l2_velocity_error", "p_pos", "p_velo", "p_pos_last5", "p_velo_last5",
@@ -67,6 +68,7 @@ SETTLING_TOLERANCE = 0.01  # m
 LAST_WINDOW = 5.0  # s
 CVAR_FRACTION = 0.1
 CONFIDENCE = 0.95
+TIME_TOLERANCE = 1e-9  # s: a sample at t_k = k dt is inside a window edge up to rounding
 
 
 @dataclass(frozen=True)
@@ -74,10 +76,12 @@ class EpisodeSignals:
     """The sampled signals of one episode (see the module docstring for the sampling).
 
     ``position_error`` and ``velocity_error``: ``||x - x_d||`` (m) and ``||dx - dx_d||`` (m/s)
-    at ``t_k = k dt``, ``k = 0 .. N``, shape ``(N + 1,)``. ``voltage``: applied voltages (V),
-    ``u_k`` held over ``[t_k, t_{k+1})``, shape ``(N, 2)``. ``saturated``: per motor, whether
-    ``u_k`` is at its limit, ``(N, 2)``. ``rewards``: ``(N,)``. ``dt``: control period (s).
-    ``failed``: the episode terminated early.
+    of the true state at ``t_k = k dt``, ``k = 0 .. N``, shape ``(N + 1,)``. ``voltage``:
+    applied voltages (V), ``u_k`` held over ``[t_k, t_{k+1})``, shape ``(N, 2)``. ``saturated``:
+    per motor, whether ``u_k`` is at its limit, ``(N, 2)``. ``rewards``: ``(N,)``. ``dt``:
+    control period (s). ``failed``: the episode terminated early; ``termination_reason``: why
+    (``None`` when it was not terminated). ``horizon_steps``: the configured episode length in
+    control periods (``duration / dt``; at least ``N``), ``None`` if unknown.
     """
 
     dt: float
@@ -87,6 +91,8 @@ class EpisodeSignals:
     saturated: np.ndarray
     rewards: np.ndarray
     failed: bool = False
+    termination_reason: str | None = None
+    horizon_steps: int | None = None
 
     def __post_init__(self) -> None:
         n = len(self.voltage)
@@ -98,6 +104,8 @@ class EpisodeSignals:
             got = np.shape(getattr(self, name))
             if got != shape:
                 raise ValueError(f"{name} must have shape {shape} for {n} control periods, got {got}")
+        if self.horizon_steps is not None and not (isinstance(self.horizon_steps, (int, np.integer)) and self.horizon_steps >= n):
+            raise ValueError(f"horizon_steps must be None or an integer of at least the {n} periods run, got {self.horizon_steps!r}")
 
     @property
     def steps(self) -> int:
@@ -110,8 +118,26 @@ class EpisodeSignals:
 
 
 def integral(samples: np.ndarray, dt: float) -> float:
-    """Left rectangle rule: ``dt * sum(samples)``, each sample standing for one period."""
-    return float(dt * np.sum(samples))
+    """The trapezoid rule over samples equally spaced by ``dt`` (s), ``t_0 .. t_N``; 0.0 for fewer than 2 samples."""
+    samples = np.asarray(samples, dtype=float)
+    return float(integrate.trapezoid(samples, dx=dt)) if samples.size >= 2 else 0.0
+
+
+def window(samples: np.ndarray, dt: float, t0: float, tf: float) -> np.ndarray:
+    """The samples at ``t_k = k dt`` with ``t0 <= t_k <= tf`` (up to :data:`TIME_TOLERANCE`)."""
+    samples = np.asarray(samples)
+    t = np.arange(len(samples)) * dt
+    return samples[(t >= t0 - TIME_TOLERANCE) & (t <= tf + TIME_TOLERANCE)]
+
+
+def p_pos(signals: EpisodeSignals, t0: float = 0.0, tf: float = math.inf) -> float:
+    """Position index ``int_{t0}^{tf} ||x - x_d|| dt`` (m s), Figure 9."""
+    return integral(window(signals.position_error, signals.dt, t0, tf), signals.dt)
+
+
+def p_velo(signals: EpisodeSignals, t0: float = 0.0, tf: float = math.inf) -> float:
+    """Velocity index ``int_{t0}^{tf} ||dx - dx_d|| dt`` (m), Figure 10."""
+    return integral(window(signals.velocity_error, signals.dt, t0, tf), signals.dt)
 
 
 def settling_time(error: np.ndarray, dt: float, tolerance: float = SETTLING_TOLERANCE) -> float | None:
@@ -125,25 +151,24 @@ def settling_time(error: np.ndarray, dt: float, tolerance: float = SETTLING_TOLE
 
 def episode_metrics(signals: EpisodeSignals, last_window: float = LAST_WINDOW) -> dict[str, Any]:
     """The metrics of :data:`METRIC_KEYS` for one episode (floats, ``None`` or bool)."""
-    dt, n = signals.dt, signals.steps
+    dt, n, T = signals.dt, signals.steps, signals.duration
     e = np.asarray(signals.position_error, dtype=float)
     de = np.asarray(signals.velocity_error, dtype=float)
     u = np.asarray(signals.voltage, dtype=float)
-    held_e, held_de = e[:n], de[:n]  # the value at the start of each period
-    last = slice(max(0, n - int(round(last_window / dt))), n)
-    l2 = math.sqrt(integral(held_e**2, dt))
+    last = max(0.0, T - last_window)
+    square_error = integral(e**2, dt)
     return {
-        "rms_error": float(math.sqrt(np.mean(held_e**2))) if n else float(e[0]),
-        "l2_error": l2,
-        "l2_velocity_error": math.sqrt(integral(held_de**2, dt)),
-        "p_pos": integral(held_e, dt),
-        "p_velo": integral(held_de, dt),
-        "p_pos_last5": integral(held_e[last], dt),
-        "p_velo_last5": integral(held_de[last], dt),
+        "rms_error": math.sqrt(square_error / T) if n else float(e[0]),
+        "l2_error": math.sqrt(square_error),
+        "l2_velocity_error": math.sqrt(integral(de**2, dt)),
+        "p_pos": p_pos(signals),
+        "p_velo": p_velo(signals),
+        "p_pos_last5": p_pos(signals, last, T),
+        "p_velo_last5": p_velo(signals, last, T),
         "final_error": float(e[-1]),
         "settling_time": None if signals.failed else settling_time(e, dt),
         "max_voltage": float(np.max(np.abs(u))) if n else 0.0,
-        "energy": integral(np.sum(u**2, axis=1), dt),
+        "energy": float(dt * np.sum(np.sum(u**2, axis=1))),  # exact for the held voltage (module docstring)
         "saturation_fraction": float(np.mean(np.any(signals.saturated, axis=1))) if n else 0.0,
         "failed": bool(signals.failed),
         "return": float(np.sum(signals.rewards)),

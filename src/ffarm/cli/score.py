@@ -1,0 +1,110 @@
+"""``ffarm score``: the command line of :func:`ffarm.evaluation.scoring.score` (argument parsing only).
+
+::
+
+    ffarm score --policies dsc,dsc-conventional --scenarios paper,uncertain --seeds 5 --out DIR
+
+What ``--policies`` accepts: :mod:`ffarm.evaluation.policies`; ``--seeds``:
+:mod:`ffarm.evaluation.seeds`; how a rerun with the same ``--out`` resumes:
+:mod:`ffarm.evaluation.store`; the ranking: :mod:`ffarm.evaluation.ranking`. ``--workers``
+changes the wall time only, never a number.
+
+## Exit status
+
+0 on success; 2 on a bad argument (unknown policy or scenario, bad seeds, missing model file),
+with a message listing what is available; 1 when an episode raises (the finished episodes are
+kept, so the rerun resumes); 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from ffarm.control import BASELINE_NAMES
+from ffarm.evaluation.errors import EvaluationError, UsageError
+from ffarm.evaluation.policies import registered_policies, resolve_policies
+from ffarm.evaluation.ranking import RANKING_METRIC
+from ffarm.evaluation.report import format_table, leaderboard_rows
+from ffarm.evaluation.scoring import DEFAULT_OUT, resolve_scenarios, score
+from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds
+from ffarm.tasks.scenarios import scenario_names
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = "Evaluate policies on a suite of scenarios and write a leaderboard (see ffarm.cli.score)."
+    parser.add_argument("--policies", metavar="LIST", help="comma-separated: baseline names, registered policies, "
+                        "SB3 model files (path.zip, ALGO:path.zip), policy folders or module:attribute "
+                        "(default: every shipped baseline and registered policy)")  # fmt: skip
+    parser.add_argument("--scenarios", metavar="LIST", help="comma-separated scenario names or .toml spec files (default: the whole suite)")
+    parser.add_argument("--seeds", default="auto", metavar="SEEDS",
+                        help=f"a count (5 = seeds 0-4), a list with ranges (3,7,9001-9010), or auto (default: seed 0 on "
+                        f"deterministic scenarios, {AUTO_SEEDS} seeds on randomized ones)")  # fmt: skip
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder; a rerun resumes it (default: {DEFAULT_OUT})")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="parallel processes (default: the number of CPUs); results do not depend on it")  # fmt: skip
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)")  # fmt: skip
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--list", action="store_true", help="list the available policies and scenarios and exit")
+
+
+def _warn(message: str) -> None:
+    print(f"ffarm score: {message}", file=sys.stderr)
+
+
+def _split(text: str | None) -> list[str] | None:
+    """A comma-separated option as a list, ``None`` when not given (the default applies)."""
+    return [item.strip() for item in text.split(",") if item.strip()] if text else None
+
+
+def _command_text(args: argparse.Namespace) -> str:
+    parts = ["ffarm score"]
+    for option in ("policies", "scenarios", "seeds", "duration"):
+        value = getattr(args, option)
+        if value is not None and not (option == "seeds" and value == "auto"):
+            parts.append(f"--{option} {value}")
+    return " ".join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.list:
+            print("baselines:", ", ".join(BASELINE_NAMES))
+            print("registered:", ", ".join(f"{n} ({p})" for n, p in registered_policies().items()) or "none")
+            print("scenarios:", ", ".join(scenario_names()))
+            return 0
+        seeds = parse_seeds(args.seeds)
+        workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+        if workers < 1:
+            raise UsageError(f"--workers must be at least 1, got {workers}")
+        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+            raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+        scenarios = resolve_scenarios(_split(args.scenarios))
+        policies = resolve_policies(_split(args.policies), _warn)
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out {out} exists and is not a folder")
+        start = time.perf_counter()
+        result = score(policies, scenarios, seeds, out, workers=workers, duration=args.duration,
+                       progress=not args.no_progress, plots=not args.no_plots, command=_command_text(args), log=_warn)  # fmt: skip
+    except UsageError as err:
+        _warn(f"error: {err}")
+        return 2
+    except EvaluationError as err:
+        _warn(f"evaluation failed: {err}\nfinished episodes are kept in {args.out}/episodes; rerun to resume")
+        return 1
+    except KeyboardInterrupt:
+        _warn(f"interrupted; finished episodes are kept in {args.out}/episodes; rerun to resume")
+        return 130
+    header, rows = leaderboard_rows(result)
+    print(f"\nmean {RANKING_METRIC} (m s) ± 95% CI per scenario; {len(result.episodes)} episodes, "
+          f"{time.perf_counter() - start:.0f} s\n")  # fmt: skip
+    print(format_table(header, rows))
+    print(f"\nwrote {out}/results.json, results.csv, leaderboard.md{'' if args.no_plots else ', error_vs_time.png, trajectories.png'}")
+    return 0

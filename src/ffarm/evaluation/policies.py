@@ -1,0 +1,331 @@
+"""Where the policies of a scoring run come from: names, ``policy.toml`` files, SB3 models, import paths.
+
+``--policies`` takes a comma-separated list of
+
+* a shipped baseline (``ffarm.control.BASELINE_NAMES``), built per episode with
+  ``make_baseline(name, env.unwrapped.nominal_model)``;
+* a registered policy: a folder ``baselines/<name>/`` holding a ``policy.toml`` (see
+  :class:`PolicyFile`); any folder or ``policy.toml`` path works the same way;
+* a Stable-Baselines3 model file, ``path.zip`` (algorithm read from the file) or
+  ``ALGO:path.zip`` (e.g. ``SAC:runs/model.zip``); a model whose observation space is the flat
+  25-vector gets :class:`ffarm.environments.wrappers.FlatObservation`, a ``Dict`` model the raw observation;
+* ``module:attribute``: an object with SB3's ``predict``, or a callable (class or factory)
+  that takes the environment and returns one. It sees the ``Dict`` observation (or the flat
+  one if it has a flat ``observation_space``); a ``reset()`` method is called before each
+  episode.
+
+By default every shipped baseline and every registered policy whose model file exists (the
+others are skipped with a warning; asked for by name, a missing model is an error).
+
+A :class:`PolicySource` is what a worker process needs to build its own copy of the policy,
+and carries a fingerprint of the policy's configuration, model file or module, so that a
+resumed run recomputes the episodes of a changed policy.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import json
+import pkgutil
+import re
+import tomllib
+import zipfile
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from ffarm.control import BASELINE_NAMES, make_baseline
+from ffarm.evaluation.errors import UsageError, check_unique
+from ffarm.evaluation.rollout import SupportsPredict
+from ffarm.tasks.scenarios import data_dir
+
+POLICY_FILE = "policy.toml"
+
+
+def import_object(target: str) -> Any:
+    """``"package.module:attr.sub"`` -> the object (:func:`pkgutil.resolve_name`), or a :class:`UsageError` saying why not."""
+    module_name, _, attr = target.partition(":")
+    if not module_name or not attr:
+        raise UsageError(f"{target!r} is not of the form module:attribute")
+    try:
+        return pkgutil.resolve_name(target)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise UsageError(f"cannot import {target!r}: {type(err).__name__}: {err}") from None
+
+
+def apply_wrappers(env: gym.Env, wrappers: Sequence[tuple[str, dict[str, Any]]]) -> gym.Env:
+    """``env`` inside ``wrappers``, innermost first: ``(module:attribute, kwargs)`` pairs, as in
+    ``policy.toml``'s ``[[wrappers]]``."""
+    for target, kwargs in wrappers:
+        env = import_object(target)(env, **kwargs)
+    return env
+
+
+def _file_digest(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _module_digest(module_name: str) -> str:
+    source = getattr(importlib.import_module(module_name), "__file__", None)
+    return _file_digest(source) if source and Path(source).is_file() else "no-source"
+
+
+def registered_policies() -> dict[str, Path]:
+    """Policies registered in the shipped ``baselines/<name>/policy.toml`` files."""
+    try:
+        root = data_dir("baselines")
+    except FileNotFoundError:
+        return {}
+    return {p.parent.name: p for p in sorted(root.glob(f"*/{POLICY_FILE}"))}
+
+
+# ----------------------------------------------------------------------------------------------
+# policy.toml and SB3 model files
+@dataclass(frozen=True)
+class PolicyFile:
+    """A parsed ``policy.toml``.
+
+    ::
+
+        description = "SAC residual on the paper's DSC"
+        loader = "sb3"              # "sb3" (default), or "module:attribute" of a factory
+        model = "model.zip"         # relative to the folder; the sb3 loader needs it
+        algorithm = "SAC"           # sb3 only; read from the model file when left out
+        [[wrappers]]                # applied to the env in order (the first is innermost)
+        target = "ffarm.environments.wrappers:FlatObservation"
+        kwargs = {}
+        [options]                   # keyword arguments of a factory loader
+
+    A factory is called as ``factory(env, directory=folder, **options)`` on the wrapped env and
+    returns a policy. With the sb3 loader and no ``wrappers`` key, the observation wrapper is
+    chosen from the model's observation space, as for a bare ``.zip``.
+    """
+
+    path: Path
+    description: str = ""
+    loader: str = "sb3"
+    model: Path | None = None
+    algorithm: str | None = None
+    wrappers: tuple[tuple[str, dict[str, Any]], ...] | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def directory(self) -> Path:
+        return self.path.parent
+
+
+def load_policy_file(path: str | Path) -> PolicyFile:
+    """Parse and check a ``policy.toml`` (see :class:`PolicyFile`)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise UsageError(f"cannot read policy file {path}: {err}") from None
+    allowed = {"description", "loader", "model", "algorithm", "wrappers", "options"}
+    if set(data) - allowed:
+        raise UsageError(f"policy file {path}: unknown keys {sorted(set(data) - allowed)}; allowed: {sorted(allowed)}")
+    loader = data.get("loader", "sb3")
+    if loader != "sb3" and ":" not in loader:
+        raise UsageError(f"policy file {path}: loader must be 'sb3' or 'module:attribute', got {loader!r}")
+    if loader == "sb3" and "model" not in data:
+        raise UsageError(f"policy file {path}: the sb3 loader needs model = \"file.zip\"")
+    wrappers = None
+    if "wrappers" in data:
+        items = data["wrappers"]
+        if not isinstance(items, list) or not all(isinstance(w, dict) and "target" in w for w in items):
+            raise UsageError(f"policy file {path}: wrappers must be [[wrappers]] tables with a target")
+        wrappers = tuple((w["target"], dict(w.get("kwargs", {}))) for w in items)
+    return PolicyFile(
+        path=path,
+        description=data.get("description", ""),
+        loader=loader,
+        model=path.parent / data["model"] if "model" in data else None,
+        algorithm=data.get("algorithm"),
+        wrappers=wrappers,
+        options=dict(data.get("options", {})),
+    )
+
+
+def _sb3_class(algorithm: str) -> type:
+    """An SB3 (or sb3-contrib) algorithm class by case-insensitive name."""
+    for package in ("stable_baselines3", "sb3_contrib"):
+        try:
+            module = importlib.import_module(package)
+        except ImportError:
+            continue
+        for name in dir(module):
+            if name.lower() == algorithm.lower() and isinstance(getattr(module, name), type):
+                return getattr(module, name)
+    raise UsageError(f"unknown Stable-Baselines3 algorithm {algorithm!r} (is stable-baselines3 installed?)")
+
+
+def detect_algorithm(path: str | Path) -> str:
+    """The algorithm of an SB3 model file, from the module of its saved policy class."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+        module = data["policy_class"]["__module__"]  # e.g. "stable_baselines3.sac.policies"
+        return module.split(".")[-2].upper()
+    except (OSError, KeyError, IndexError, ValueError, zipfile.BadZipFile, AttributeError, TypeError) as err:
+        raise UsageError(f"cannot detect the algorithm of {path} ({type(err).__name__}: {err}); "
+                         f"name it, e.g. SAC:{path}") from None  # fmt: skip
+
+
+@functools.lru_cache(maxsize=8)
+def _load_sb3(path: str, algorithm: str, digest: str) -> Any:
+    """Load (once per process and file content) an SB3 model on the CPU; single-threaded torch,
+    so that results do not depend on the number of worker processes."""
+    import torch
+
+    torch.set_num_threads(1)
+    return _sb3_class(algorithm).load(path, device="cpu")
+
+
+def _observation_adapter(env: gym.Env, space: gym.Space | None, what: str) -> gym.Env:
+    """Wrap ``env`` so that its observations live in ``space`` (the Dict view or the flat one)."""
+    from gymnasium import spaces
+
+    from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
+
+    if space is None or isinstance(space, spaces.Dict):
+        return env
+    if isinstance(space, spaces.Box) and space.shape == (FLAT_SIZE,):
+        return FlatObservation(env)
+    raise UsageError(f"{what}: observation space {space} is neither the Dict observation nor the flat "
+                     f"{FLAT_SIZE}-vector of ffarm.environments.wrappers.FlatObservation; give a policy.toml with its wrappers")  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------
+# Policy sources
+@dataclass(frozen=True)
+class PolicySource:
+    """Where a policy comes from; picklable, so that worker processes build their own copy.
+
+    ``name``: the label in results (what the user typed); ``kind``: ``"baseline"``,
+    ``"registered"`` (a ``policy.toml``), ``"sb3"`` (a model file) or ``"object"``
+    (``module:attribute``); ``target``: baseline name, file path or import path;
+    ``algorithm``: SB3 class name (sb3 kind); ``fingerprint``: hash of the configuration, model file or module.
+    """
+
+    name: str
+    kind: str
+    target: str
+    algorithm: str | None = None
+    fingerprint: str = ""
+
+    def describe(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def build(self, env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
+        """The policy for this episode and the env (possibly wrapped) it acts on: the ``build`` of
+        :func:`ffarm.evaluation.rollout.rollout`."""
+        if self.kind == "baseline":
+            from ffarm import control as controllers
+
+            return controllers.make_baseline(self.target, env.unwrapped.nominal_model), env
+        if self.kind == "sb3":
+            model = _load_sb3(self.target, self.algorithm, self.fingerprint)
+            return model, _observation_adapter(env, model.observation_space, self.name)
+        if self.kind == "object":
+            obj = import_object(self.target)
+            policy = obj if hasattr(obj, "predict") and not isinstance(obj, type) else obj(env)
+            if not hasattr(policy, "predict"):
+                raise UsageError(f"policy {self.name!r}: {self.target} has no predict method and does not return an object with one")
+            return policy, _observation_adapter(env, getattr(policy, "observation_space", None), self.name)
+        spec = load_policy_file(self.target)
+        env = apply_wrappers(env, spec.wrappers or ())
+        if spec.loader == "sb3":
+            algorithm = spec.algorithm or detect_algorithm(spec.model)
+            model = _load_sb3(str(spec.model), algorithm, self.fingerprint)
+            return model, env if spec.wrappers is not None else _observation_adapter(env, model.observation_space, self.name)
+        return import_object(spec.loader)(env, directory=spec.directory, **spec.options), env
+
+
+def _registered_source(name: str, path: Path) -> PolicySource:
+    spec = load_policy_file(path)
+    if spec.model is not None and not spec.model.is_file():
+        raise FileNotFoundError(f"policy {name!r}: model file {spec.model} is missing")
+    digest = hashlib.sha256(path.read_bytes())
+    if spec.model is not None:
+        digest.update(_file_digest(spec.model).encode())
+    for target in [spec.loader if spec.loader != "sb3" else None, *(t for t, _ in spec.wrappers or ())]:
+        if target:
+            digest.update(_module_digest(target.partition(":")[0]).encode())
+    return PolicySource(name, "registered", str(path), spec.algorithm, digest.hexdigest())
+
+
+def _baseline_digest(name: str) -> str:
+    """Hash of the baseline's configuration file ``baselines/<name>.toml``, if any (its code is
+    ffarm's own, in :func:`ffarm.evaluation.store.code_fingerprint`)."""
+    try:
+        config = data_dir("baselines") / f"{name}.toml"
+    except FileNotFoundError:
+        return "no-config"
+    return _file_digest(config) if config.is_file() else "no-config"
+
+
+def available_policies() -> list[str]:
+    """Names ``--policies`` accepts besides files and import paths."""
+    return [*BASELINE_NAMES, *(n for n in registered_policies() if n not in BASELINE_NAMES)]
+
+
+def _unknown_policy(spec: str) -> UsageError:
+    return UsageError(f"unknown policy {spec!r}; available: {', '.join(available_policies())}; or an SB3 model file "
+                      "(path.zip or ALGO:path.zip), a folder with a policy.toml, or module:attribute")  # fmt: skip
+
+
+def resolve_policy(spec: str) -> PolicySource:
+    """A :class:`PolicySource` from a ``--policies`` item (see the module docstring)."""
+    if spec in BASELINE_NAMES:
+        return PolicySource(spec, "baseline", spec, None, _baseline_digest(spec))
+    registered = registered_policies()
+    if spec in registered:
+        try:
+            return _registered_source(spec, registered[spec])
+        except FileNotFoundError as err:
+            raise UsageError(str(err)) from None
+    zipped = re.fullmatch(r"(?:([A-Za-z][A-Za-z0-9_]*):)?(.+\.zip)", spec)
+    if zipped:
+        path = Path(zipped[2])
+        if not path.is_file():
+            raise UsageError(f"policy {spec!r}: model file {path} does not exist")
+        algorithm = zipped[1] or detect_algorithm(path)
+        _sb3_class(algorithm)  # a clear error now rather than in a worker
+        return PolicySource(spec, "sb3", str(path), algorithm.upper(), _file_digest(path))
+    path = Path(spec)
+    if path.is_dir() and (path / POLICY_FILE).is_file():
+        path = path / POLICY_FILE
+    if path.name == POLICY_FILE and path.is_file():
+        try:
+            return _registered_source(spec, path)
+        except FileNotFoundError as err:
+            raise UsageError(str(err)) from None
+    if ":" in spec and not path.exists():
+        import_object(spec)
+        return PolicySource(spec, "object", spec, None, _module_digest(spec.partition(":")[0]))
+    raise _unknown_policy(spec)
+
+
+def default_policies(warn: Callable[[str], None]) -> list[PolicySource]:
+    """Every shipped baseline and every registered policy whose model file exists."""
+    sources = [resolve_policy(name) for name in BASELINE_NAMES]
+    for name, path in registered_policies().items():
+        if name in BASELINE_NAMES:
+            continue
+        try:
+            sources.append(_registered_source(name, path))
+        except FileNotFoundError as err:
+            warn(f"skipping {err}")
+    return sources
+
+
+def resolve_policies(specs: Sequence[str] | None, warn: Callable[[str], None]) -> list[PolicySource]:
+    """Policies from ``--policies`` items, or :func:`default_policies`."""
+    sources = [resolve_policy(s) for s in specs] if specs else default_policies(warn)
+    check_unique("policy", [s.name for s in sources])
+    return sources

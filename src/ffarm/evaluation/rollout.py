@@ -1,0 +1,179 @@
+"""The one episode loop: run a policy on a fresh environment and record what the metrics need.
+
+:func:`rollout` is used by ``ffarm score``, by the paper reproduction and by the training
+evaluations, so that every number of ffarm comes from the same loop and the same signals
+(:class:`ffarm.evaluation.metrics.EpisodeSignals`). A recording wrapper sits innermost, right
+on :class:`ffarm.environments.arm.FreeFloatingArmEnv`, and samples every control period even
+when the policy acts through further wrappers (a residual, an action repeat, the flat view).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.evaluation.metrics import EpisodeSignals
+from ffarm.physics import plant
+
+NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
+
+
+class SupportsPredict(Protocol):
+    """What a policy needs: Stable-Baselines3's ``predict`` (a ``reset()`` is called before each episode if it has one)."""
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]: ...  # fmt: skip
+
+
+Build = Callable[[gym.Env], tuple[SupportsPredict, gym.Env]]
+Probe = Callable[[Any], Mapping[str, Any]]
+
+
+@dataclass
+class Episode:
+    """One episode's record.
+
+    ``signals``: the metrics' input. ``observed``: per key of ``record``, the raw ``Dict``
+    observation of the innermost env at ``t_0 .. t_N``, ``(N + 1, size)`` (noisy if the scenario
+    has sensor noise). ``probed``: per key returned by ``probe``, one row per control period,
+    ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
+    desired positions (m), ``(N + 1, 2)``.
+    """
+
+    signals: EpisodeSignals
+    observed: dict[str, np.ndarray]
+    probed: dict[str, np.ndarray]
+    ee_pos: np.ndarray
+    target_pos: np.ndarray
+
+    @property
+    def time(self) -> np.ndarray:
+        """The sample times ``t_k = k dt`` (s), ``(N + 1,)``."""
+        return np.arange(self.signals.steps + 1) * self.signals.dt
+
+
+class _Recorder(gym.Wrapper):
+    """Innermost wrapper: samples the kinematics, the applied voltages, the rewards and the
+    observation keys of ``record`` at every control period, and calls ``on_period`` after each.
+
+    The kinematics are the observation's ``ee_pos``, ``ee_vel``, ``target_pos``, ``target_vel``
+    when the scenario has no sensor noise, and are recomputed from the true state otherwise:
+    metrics measure the robot, not its sensors. A non-finite action ends the episode as a
+    failure (:data:`NON_FINITE_ACTION`) instead of raising, so that a controller that blows up
+    numerically is scored like one that diverges.
+    """
+
+    def __init__(self, env: gym.Env, record: Sequence[str]) -> None:
+        super().__init__(env)
+        keys = list(env.observation_space.spaces)
+        unknown = [key for key in record if key not in keys]
+        if unknown:
+            raise ValueError(f"record: unknown observation key(s) {unknown}; allowed: {keys}")
+        self.record = tuple(record)
+        self.on_period: Callable[[], None] | None = None
+
+    def _sample(self, obs: dict[str, np.ndarray]) -> None:
+        base = self.env.unwrapped
+        if base.config.obs_noise:
+            state, robot = base.state, base.plant_params.robot
+            target_pos, target_vel, _ = base.trajectory(base.time)
+            row = (plant.ee_position(robot, state[:5]), plant.ee_velocity(robot, state[:5], state[5:10]), target_pos, target_vel)
+        else:
+            row = (obs["ee_pos"], obs["ee_vel"], obs["target_pos"], obs["target_vel"])
+        self.kinematics.append(np.concatenate(row))  # copies: the env may reuse its buffers
+        for key in self.record:
+            self.observed[key].append(np.array(obs[key], dtype=float))
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self.kinematics: list[np.ndarray] = []  # per sample: x, dx, x_d, dx_d (8)
+        self.observed: dict[str, list[np.ndarray]] = {key: [] for key in self.record}
+        self.voltage: list[np.ndarray] = []
+        self.saturated: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.termination_reason: str | None = None
+        self._last_obs = obs
+        self._sample(obs)
+        return obs, info
+
+    def step(self, action):
+        if not np.all(np.isfinite(action)):
+            self.termination_reason = NON_FINITE_ACTION
+            return self._last_obs, 0.0, True, False, {"termination_reason": self.termination_reason}
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._last_obs = obs
+        self.voltage.append(np.array(info["voltage"], dtype=float))
+        self.saturated.append(np.array(info["saturated"], dtype=bool))
+        self.rewards.append(float(reward))
+        self.termination_reason = info["termination_reason"]
+        self._sample(obs)
+        if self.on_period is not None:
+            self.on_period()
+        return obs, reward, terminated, truncated, info
+
+    def episode(self, terminated: bool, probed: dict[str, list[np.ndarray]]) -> Episode:
+        base = self.env.unwrapped
+        n, k = len(self.voltage), np.array(self.kinematics)
+        signals = EpisodeSignals(
+            dt=base.dt,
+            position_error=np.linalg.norm(k[:, 0:2] - k[:, 4:6], axis=1),
+            velocity_error=np.linalg.norm(k[:, 2:4] - k[:, 6:8], axis=1),
+            voltage=np.array(self.voltage, dtype=float).reshape(n, 2),
+            saturated=np.array(self.saturated, dtype=bool).reshape(n, 2),
+            rewards=np.array(self.rewards, dtype=float),
+            failed=terminated,
+            termination_reason=self.termination_reason if terminated else None,
+            horizon_steps=base.max_steps,
+        )
+        stack = lambda rows: {key: np.array(values) for key, values in rows.items()}  # noqa: E731
+        return Episode(signals, stack(self.observed), stack(probed), ee_pos=k[:, 0:2], target_pos=k[:, 4:6])
+
+
+def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
+    """The scenario's environment, built from exactly its spec arguments (not from the registry,
+    where a user's spec may share a shipped scenario's id, and without Gymnasium's default wrappers)."""
+    return FreeFloatingArmEnv(**env_kwargs)
+
+
+def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: Sequence[str] = (),
+            probe: Probe | None = None, deterministic: bool = True) -> Episode:  # fmt: skip
+    """Run one episode on ``FreeFloatingArmEnv(**env_kwargs)`` from ``reset(seed=seed)``.
+
+    ``build(env)`` gets the innermost (recording) env and returns ``(policy, env_the_policy_acts_on)``:
+    that env wrapped further, or the env itself. The policy is reset (if it has ``reset()``),
+    then ``policy.predict(obs, state=..., episode_start=..., deterministic=deterministic)``
+    acts until the episode is terminated or truncated. ``record``: observation keys to keep
+    (:attr:`Episode.observed`). ``probe(policy)``, if given, is called after every control
+    period of the innermost env (once per period also under an action repeat) and returns
+    arrays to stack into :attr:`Episode.probed` (e.g. the DSC's ``w_norms``).
+    """
+    recorder = _Recorder(make_env(env_kwargs), record)
+    policy, env = build(recorder)
+    probed: dict[str, list[np.ndarray]] = {}
+    if probe is not None:
+        def on_period() -> None:
+            values = probe(policy)
+            if probed and set(values) != set(probed):
+                raise ValueError(f"probe returned keys {sorted(values)}, earlier {sorted(probed)}")
+            for key, value in values.items():
+                probed.setdefault(key, []).append(np.array(value))  # a copy: policies update their arrays in place
+
+        recorder.on_period = on_period
+    try:
+        if callable(getattr(policy, "reset", None)):  # the controllers' internal state (SB3 models have none)
+            policy.reset()
+        obs, _ = env.reset(seed=seed)
+        state, first, terminated, truncated = None, True, False, False
+        shape = env.action_space.shape
+        while not (terminated or truncated):
+            action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=deterministic)
+            obs, _, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float64).reshape(shape))
+            first = False
+    finally:
+        env.close()
+    return recorder.episode(bool(terminated), probed)

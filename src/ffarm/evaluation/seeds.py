@@ -1,0 +1,69 @@
+"""The seeds of a scoring run: ``--seeds`` parsing and which scenarios need more than one seed.
+
+``--seeds 5`` means seeds 0-4; ``--seeds 3,7,9001-9010`` lists seeds and ranges (one seed:
+``7-7``). The default, ``auto``, runs seed 0 alone on scenarios that draw nothing at random
+(no ``param_spread``, ``joint_angle_noise`` or ``obs_noise``: every seed would give the same
+episode) and seeds ``0 .. AUTO_SEEDS - 1`` on the others.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from typing import Any
+
+from ffarm.environments.config import EnvConfig
+from ffarm.evaluation.errors import UsageError
+
+AUTO_SEEDS = 20  # seeds of a randomized scenario in the default run (deterministic ones run seed 0)
+
+
+def parse_seeds(text: str) -> list[int] | None:
+    """``"5"`` -> ``[0..4]``; ``"3,7,9001-9010"`` -> those seeds; ``"auto"`` -> ``None``."""
+    text = text.strip()
+    if text == "auto":
+        return None
+    if re.fullmatch(r"\d+", text):
+        count = int(text)
+        if count < 1:
+            raise UsageError("--seeds: a seed count must be at least 1")
+        return list(range(count))
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        match = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if not match:
+            raise UsageError(f"--seeds: {part!r} is not a seed or a range; expected a count (5), "
+                             "a list of seeds and ranges (3,7,9001-9010) or 'auto'")  # fmt: skip
+        low, high = int(match[1]), int(match[2] or match[1])
+        if high < low:
+            raise UsageError(f"--seeds: the range {part!r} is empty (write low-high)")
+        seeds.extend(range(low, high + 1))
+    duplicates = sorted({s for s in seeds if seeds.count(s) > 1})
+    if duplicates:
+        raise UsageError(f"--seeds: seed(s) {', '.join(map(str, duplicates))} given more than once")
+    return seeds
+
+
+def is_stochastic(env_kwargs: Mapping[str, Any]) -> bool:
+    """Whether ``reset(seed)`` changes anything (:attr:`ffarm.environments.config.EnvConfig.stochastic`:
+    parameter spread, initial-angle or sensor noise)."""
+    return EnvConfig(**env_kwargs).stochastic
+
+
+def seeds_for(env_kwargs: Mapping[str, Any], seeds: list[int] | None) -> list[int]:
+    """The seeds to run on a scenario: ``seeds``, or the ``auto`` rule when ``None``."""
+    if seeds is not None:
+        return list(seeds)
+    return list(range(AUTO_SEEDS)) if is_stochastic(env_kwargs) else [0]
+
+
+def seed_text(seeds: list[int]) -> str:
+    """Compact seed list for the reports: ``[0, 1, 2, 7]`` -> ``"0-2,7"``."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ",".join(str(low) if low == high else f"{low}-{high}" for low, high in runs)
