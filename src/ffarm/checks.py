@@ -8,7 +8,6 @@ error format to every env constructor for checks this module does in 60 lines.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -42,11 +41,6 @@ def dataclass_numbers(obj: object, *, positive: Iterable[str] = (), nonnegative:
             if not math.isfinite(value) or (value <= 0.0 if kind == "positive" else value < 0.0):
                 raise ValueError(f"{cls}.{field} must be a {kind} finite number, got {value!r}")
             object.__setattr__(obj, field, float(value))
-
-
-def all_positive(obj: object) -> None:
-    """Every field of dataclass ``obj`` must be a positive finite number (coerced to float)."""
-    dataclass_numbers(obj, positive=[f.name for f in dataclasses.fields(obj)])  # type: ignore[arg-type]
 
 
 def known_keys(where: str, table: Mapping[str, Any], allowed: Iterable[str]) -> None:

@@ -43,8 +43,6 @@ OBS_TIME = OBS_SLICES["time"].start
 # ee_pos, ee_vel, then those of base_pose .. torque_rate.
 MEASURED_KEYS = ("ee_pos", "ee_vel", "base_pose", "base_vel", "joint_pos", "joint_vel", "joint_acc", "torque", "torque_rate")
 NOISE_SIZE = sum(OBSERVATION_KEYS[k] for k in MEASURED_KEYS)
-# The measured keys form two contiguous runs of the observation row: (start, length) of each.
-NOISE_RUNS = ((OBS_EE_POS, 4), (OBS_BASE_POSE, OBS_TIME - OBS_BASE_POSE))
 
 # ----------------------------------------------------------------------------------------------
 # Auxiliary row: the numeric info quantities of a step, with their sizes and kinds
