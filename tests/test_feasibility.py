@@ -74,13 +74,10 @@ def test_rotating_target_derivatives_and_frame():
 
 
 @pytest.mark.parametrize("name", scenario_names())
-def test_every_suite_scenario_is_feasible(name, request):
-    if name == "uncertain":
-        # Found by this check (issue 14): +-20% on the geometry makes the reach as short as 1.6 m, while
-        # the paper's run takes the target to 1.77 m from the shoulder. Computed torque's seed 0 goes 1 mm
-        # past 95% of the reach; seeds 19, 25, 28, 29 of 0-49 are beyond the reach itself. The lead decides
-        # the fix of envs/uncertain.toml; strict, so this fails once it is feasible.
-        request.applymarker(pytest.mark.xfail(strict=True, reason="uncertain: targets beyond the drawn reach"))
+def test_every_suite_scenario_is_feasible(name):
+    # uncertain (and no-velocity, realistic) was not, before issue 14 moved its circle to centre (0, 1.35), radius
+    # 0.25: +-20% on the geometry made the reach as short as 1.6 m while the paper's circle took the target to
+    # 1.77 m from the shoulder (seeds 19, 25, 28, 29 of 0-49 beyond the reach itself).
     checks = check_scenario(load_scenario(name))
     # 2 policies x 5 seeds on a randomized scenario; on positions only, dsc-observer stands in for both.
     assert len(checks) == {"uncertain": 10, "payload": 10, "realistic": 10, "no-velocity": 5}.get(name, 2)

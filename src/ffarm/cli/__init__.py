@@ -1,4 +1,4 @@
-"""The ``ffarm`` command: ``ffarm score | reproduce | train | tune | bench | check-task``.
+"""The ``ffarm`` command: ``ffarm score | reproduce | train | seeds | tune | bench | check-task``.
 
 Each subcommand lives in its own module, which defines ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs.
@@ -14,6 +14,7 @@ COMMANDS = {
     "score": ("ffarm.cli.score", "evaluate policies on scenarios and print a leaderboard"),
     "reproduce": ("ffarm.cli.reproduce", "reproduce the paper's Section 5 (figures and report)"),
     "train": ("ffarm.cli.train", "train a residual RL policy with Stable-Baselines3"),
+    "seeds": ("ffarm.cli.seeds", "select a training sweep's run on validation seeds, report every run on test seeds"),
     "tune": ("ffarm.cli.tune", "tune a baseline's gains or RL hyperparameters with Optuna on training seeds"),
     "bench": ("ffarm.cli.bench", "measure speed against peer environments"),
     "check-task": ("ffarm.cli.check", "check that a scenario's target stays within the arm's reach"),

@@ -1,0 +1,60 @@
+"""``ffarm seeds``: the runs of a training sweep, selected on validation seeds and reported on test seeds.
+
+::
+
+    ffarm train --seeds 0-4 --scenario envs/train-mix.toml --out runs/mix   # five training seeds
+    ffarm seeds runs/mix --select train-mix --out runs/mix/report           # pick one, report all
+
+Scores every finished run ``SWEEP/seed-S`` on the validation seeds of ``--select`` (default
+20000-20049), picks the best, then scores every run on the test seeds of ``--scenarios`` (default:
+the suite, with the leaderboard's seeds) and writes ``OUT/seeds.json`` and ``OUT/seeds.md``: per
+scenario and aggregated, each seed's ``p_pos / dsc``, their interquartile mean over training seeds
+and its 95% bootstrap interval (:mod:`ffarm.learning.seed_report`). A rerun resumes the scoring.
+
+Exit status 0 on success, 2 on a bad argument (no such sweep, unfinished runs, seeds of the wrong split).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = "Select a sweep's run on validation seeds, report every run on test seeds (see ffarm.cli.seeds)."
+    parser.add_argument("sweep", metavar="SWEEP", help="the --out folder of an `ffarm train --seeds` sweep")
+    parser.add_argument("--select", default="uncertain", metavar="LIST",
+                        help="comma-separated scenarios (names or .toml specs) the selection scores on (default: uncertain)")
+    parser.add_argument("--validation-seeds", default="20000-20049", metavar="SEEDS",
+                        help="validation seeds of the selection (default: 20000-20049)")
+    parser.add_argument("--scenarios", default=None, metavar="LIST", help="scenarios of the test report (default: the suite)")
+    parser.add_argument("--seeds", default="auto", metavar="SEEDS",
+                        help="test seeds of the report, or auto (the leaderboard's: seed 0 on deterministic scenarios, 0-49 on randomized ones)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default: SWEEP/report)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="scoring processes (default: all CPUs)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ffarm.evaluation.errors import UsageError
+    from ffarm.evaluation.scoring import resolve_scenarios
+    from ffarm.evaluation.seeds import parse_seeds
+    from ffarm.learning.seed_report import markdown, report
+
+    def split(text: str | None) -> list[str] | None:
+        return None if text is None else [item.strip() for item in text.split(",") if item.strip()]
+
+    try:
+        validation = parse_seeds(args.validation_seeds)
+        if validation is None:
+            raise UsageError("--validation-seeds: give seeds, not auto")
+        content = report(Path(args.sweep), Path(args.out or Path(args.sweep) / "report"),
+                         select=resolve_scenarios(split(args.select)), scenarios=resolve_scenarios(split(args.scenarios)),
+                         validation_seeds=validation, test_seeds=parse_seeds(args.seeds), workers=args.workers,
+                         progress=not args.no_progress, log=lambda message: print(message, file=sys.stderr))  # fmt: skip
+    except (UsageError, ValueError, FileNotFoundError) as err:
+        print(f"ffarm seeds: error: {err}", file=sys.stderr)
+        return 2
+    print(markdown(content))
+    return 0

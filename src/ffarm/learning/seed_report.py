@@ -1,0 +1,184 @@
+"""A learned policy over its training seeds: pick one on validation seeds, report all on test seeds.
+
+Training is random, so one trained model says little about a method (Henderson et al. 2018,
+"Deep RL that matters"; Agarwal et al. 2021, "Deep RL at the edge of the statistical
+precipice"). ``ffarm seeds SWEEP`` takes the folder of an ``ffarm train --seeds`` sweep (its
+runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
+
+1. **selects** the seed to ship on validation seeds: every run is scored (``ffarm score``) on
+   the validation seeds of the ``select`` scenarios; the lowest leaderboard score
+   (``p_pos / dsc``) wins, then fewer failures, then the lower training seed;
+2. **reports** every run on the test seeds of the ``scenarios`` (the suite by default): per
+   scenario and training seed the leaderboard's cell (IQM over the test seeds of ``p_pos`` over
+   the DSC's on the same seed), the failures and the median energy over the DSC's; then, over
+   the training seeds, their IQM and its 95% percentile bootstrap interval (the training seeds
+   resampled with replacement, :data:`N_RESAMPLES` times). The aggregate is the leaderboard's:
+   per training seed, the mean over scenarios.
+
+The selection never sees a test seed, and the test numbers never choose anything.
+``OUT/seeds.json`` and ``OUT/seeds.md`` are written atomically; the two scoring runs keep their
+episode stores in ``OUT/validation`` and ``OUT/test``, so an interrupted report resumes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ffarm.evaluation.errors import UsageError
+from ffarm.evaluation.policies import resolve_policy
+from ffarm.evaluation.ranking import DEFAULT_REFERENCE
+from ffarm.evaluation.report import ScoreResult
+from ffarm.evaluation.scoring import score
+from ffarm.evaluation.seeds import check_split, seed_text
+from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
+from ffarm.files import atomic_write, json_bytes
+from ffarm.tasks.scenarios import Scenario
+
+N_RESAMPLES = 10_000  # over a handful of training seeds the resamples are cheap
+FINISHED = "finished"
+
+
+@dataclass(frozen=True)
+class Run:
+    """One finished run of the sweep: its training seed and folder (with ``policy.toml``)."""
+
+    seed: int
+    path: Path
+
+
+def find_runs(sweep: Path) -> list[Run]:
+    """The finished runs ``sweep/seed-S`` (their ``metadata.json`` says so), by seed."""
+    sweep = Path(sweep)
+    if not sweep.is_dir():
+        raise UsageError(f"SWEEP {sweep} is not a folder (give the --out folder of an `ffarm train --seeds` sweep)")
+    runs, unfinished = [], []
+    for folder in sorted(sweep.glob("seed-*")):
+        suffix = folder.name.removeprefix("seed-")
+        if not (suffix.isdigit() and (folder / "policy.toml").is_file()):
+            continue
+        meta = folder / "metadata.json"
+        status = json.loads(meta.read_text()).get("status") if meta.is_file() else None
+        (runs if status == FINISHED else unfinished).append(Run(int(suffix), folder))
+    if unfinished:
+        raise UsageError(f"runs not finished in {sweep}: {', '.join(r.path.name for r in unfinished)} "
+                         "(rerun the sweep's command: it resumes them)")  # fmt: skip
+    if len(runs) < 2:
+        raise UsageError(f"SWEEP {sweep} holds {len(runs)} finished run(s) seed-S with a policy.toml; "
+                         "a report over training seeds needs at least 2")  # fmt: skip
+    return sorted(runs, key=lambda r: r.seed)
+
+
+def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
+    """``{"iqm", "ci95", "values"}`` of one number per training seed: the IQM and its percentile
+    bootstrap interval (training seeds resampled with replacement)."""
+    x = np.asarray(values, dtype=float)
+    samples = iqm(x[resample_indices(len(x), 0, n_resamples, seed)])
+    return {"iqm": iqm(x), "ci95": list(percentile_interval(samples, CONFIDENCE)), "values": x.tolist()}
+
+
+def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, dict[str, Any]]]:
+    """Per training seed and scenario: the normalised score, failures and median energy over the reference's."""
+    energy: dict[tuple[str, str], list[float]] = {}
+    for record in result.episodes:
+        energy.setdefault((record["policy"], record["scenario"]), []).append(record["metrics"]["energy"])
+    out: dict[int, dict[str, dict[str, Any]]] = {}
+    for cell in result.aggregates:
+        if cell["policy"] not in names:
+            continue
+        reference = result.ranking.reference_for(cell["scenario"])
+        ref_energy = float(np.median(energy[reference, cell["scenario"]]))
+        out.setdefault(names[cell["policy"]], {})[cell["scenario"]] = {
+            "normalized_p_pos": cell["normalized_p_pos"]["value"],
+            "p_pos": cell["metrics"]["p_pos"]["mean"],
+            "n_failed": cell["n_failed"], "n_episodes": cell["n_episodes"],
+            "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy if ref_energy else None,
+        }  # fmt: skip
+    return out
+
+
+def _score_runs(runs: Sequence[Run], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path,
+                progress: bool, workers: int | None, log: Callable[[str], None]) -> tuple[ScoreResult, dict[str, int]]:  # fmt: skip
+    sources = [resolve_policy(str(run.path)) for run in runs]
+    names = {source.name: run.seed for source, run in zip(sources, runs)}
+    result = score(sources, scenarios, seeds, out, workers=workers, progress=progress, plots=False, log=log,
+                   command=f"ffarm seeds ({out.name})")  # fmt: skip
+    return result, names
+
+
+def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Sequence[Scenario],
+           validation_seeds: list[int], test_seeds: list[int] | None = None, workers: int | None = 1,
+           progress: bool = False, log: Callable[[str], None] = lambda message: None) -> dict[str, Any]:  # fmt: skip
+    """Select on ``validation_seeds`` of ``select``, report on ``test_seeds`` (None: the
+    leaderboard's auto rule) of ``scenarios``; write ``OUT/seeds.json`` and ``OUT/seeds.md`` and
+    return the content of the json (module docstring)."""
+    check_split(validation_seeds, "validation", "validation seeds")
+    if test_seeds is not None:
+        check_split(test_seeds, "test", "test seeds")
+    runs = find_runs(sweep)
+    out = Path(out)
+    log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
+    chosen, names = _score_runs(runs, select, validation_seeds, out / "validation", progress, workers, log)
+    board = {row["policy"]: row for row in chosen.leaderboard}
+    ranked = sorted(names, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
+    selected = names[ranked[0]]
+    log(f"selected seed {selected}; scoring every seed on the test seeds of {', '.join(s.name for s in scenarios)}")
+    tested, _ = _score_runs(runs, scenarios, test_seeds, out / "test", progress, workers, log)
+    cells = _cells(tested, names)
+    scenario_names = list(tested.scenario_names)
+    per_seed_aggregate = [float(np.mean([cells[r.seed][s]["normalized_p_pos"] for s in scenario_names])) for r in runs]
+    content = {
+        "sweep": str(sweep), "training_seeds": [r.seed for r in runs], "selected_seed": selected,
+        "selection": {"scenarios": [s.name for s in select], "seeds": chosen.seeds,
+                      "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names}},
+        "test": {"seeds": tested.seeds, "reference": DEFAULT_REFERENCE,
+                 "scenario_references": dict(tested.ranking.scenario_references),
+                 "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
+                 "scenarios": {s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs]) for s in scenario_names},
+                 "aggregate": across_seeds(per_seed_aggregate)},  # fmt: skip
+        "interval": f"{CONFIDENCE:.0%} percentile bootstrap over training seeds, {N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}",
+    }
+    atomic_write(out / "seeds.json", json_bytes(content))
+    atomic_write(out / "seeds.md", markdown(content).encode())
+    return content
+
+
+def _interval(estimate: dict[str, Any]) -> str:
+    low, high = estimate["ci95"]
+    return f"{estimate['iqm']:.3g} [{low:.3g}, {high:.3g}]"
+
+
+def markdown(content: dict[str, Any]) -> str:
+    """The report as Markdown: the selection, then one row per training seed and the IQM row."""
+    test = content["test"]
+    scenarios = list(test["scenarios"])
+    selection = content["selection"]
+    lines = [
+        f"# Training seeds of {content['sweep']}", "",
+        f"Selected on validation seeds ({', '.join(selection['scenarios'])}; seeds {_seed_span(selection['seeds'])}): "
+        f"**seed {content['selected_seed']}** (lowest p_pos / dsc: "
+        + ", ".join(f"seed {s} {v:.3f}" for s, v in selection["scores"].items()) + ").", "",
+        f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / dsc (IQM over the test seeds); "
+        "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
+        f"[{content['interval']}].", "",
+        "| Training seed | " + " | ".join(scenarios) + " | Aggregate |",
+        "|---" * (len(scenarios) + 2) + "|",
+    ]  # fmt: skip
+    for i, seed in enumerate(content["training_seeds"]):
+        cells = test["per_seed"][str(seed)]
+        mark = " (shipped)" if seed == content["selected_seed"] else ""
+        row = [f"{c['normalized_p_pos']:.3f} ({c['n_failed']} failed, E {c['energy_ratio']:.2f}x)" for c in
+               (cells[s] for s in scenarios)]  # fmt: skip
+        lines.append(f"| {seed}{mark} | " + " | ".join(row) + f" | {test['aggregate']['values'][i]:.3f} |")
+    lines.append("| IQM [95% CI] | " + " | ".join(_interval(test["scenarios"][s]) for s in scenarios)
+                 + f" | {_interval(test['aggregate'])} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _seed_span(seeds: dict[str, list[int]]) -> str:
+    return "; ".join(f"{name}: {seed_text(values)}" for name, values in seeds.items())

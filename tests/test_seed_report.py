@@ -1,0 +1,113 @@
+"""``ffarm seeds``: a sweep's runs selected on validation seeds and reported over training seeds on test seeds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ffarm import cli
+from ffarm.evaluation.statistics import iqm
+from ffarm.learning.seed_report import across_seeds
+from ffarm.tasks.scenarios import data_dir
+
+pytest.importorskip("stable_baselines3")
+
+TINY = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
+        "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
+
+
+def short(tmp: Path, name: str) -> str:
+    """A shipped scenario with a 1-s horizon."""
+    text = (data_dir("envs") / f"{name}.toml").read_text()
+    path = tmp / f"{name}-short.toml"
+    path.write_text(text.replace("duration = 30.0", "duration = 1.0").replace(f'id = "{_id(text)}"', 'id = ""'))
+    return str(path)
+
+
+def _id(text: str) -> str:
+    return next(line.split('"')[1] for line in text.splitlines() if line.startswith("id = "))
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory) -> tuple[Path, str, str]:
+    tmp = tmp_path_factory.mktemp("seeds")
+    uncertain, paper = short(tmp, "uncertain"), short(tmp, "paper")
+    argv = ["train", "--scenario", uncertain, "--timesteps", "200", "--out", str(tmp / "sweep"), "--no-progress",
+            "--seeds", "0-2", *(word for item in TINY for word in ("--set", item))]  # fmt: skip
+    assert cli.main(argv) == 0
+    return tmp / "sweep", uncertain, paper
+
+
+def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsys):
+    folder, uncertain, paper = sweep
+    out = tmp_path / "report"
+    argv = ["seeds", str(folder), "--select", uncertain, "--validation-seeds", "20000-20003", "--scenarios",
+            f"{uncertain},{paper}", "--seeds", "0-3", "--out", str(out), "--workers", "1", "--no-progress"]  # fmt: skip
+    assert cli.main(argv) == 0
+    content = json.loads((out / "seeds.json").read_text())
+    assert content["training_seeds"] == [0, 1, 2] and (out / "seeds.md").read_text() in capsys.readouterr().out
+
+    # The selection is the best leaderboard score of `ffarm score` on the validation seeds, and only those ran there.
+    validation = json.loads((out / "validation" / "results.json").read_text())
+    assert {e["seed"] for e in validation["episodes"]} == {20000, 20001, 20002, 20003}
+    board = {row["policy"]: row["normalized_p_pos"]["value"] for row in validation["leaderboard"]}
+    scores = {int(seed): value for seed, value in content["selection"]["scores"].items()}
+    assert scores == {s: board[str(folder / f"seed-{s}")] for s in (0, 1, 2)}
+    assert content["selected_seed"] == min(scores, key=scores.get)
+
+    # Per training seed, the test cells are the leaderboard's; the summary is the IQM over training seeds.
+    test = json.loads((out / "test" / "results.json").read_text())
+    assert {e["seed"] for e in test["episodes"] if e["scenario"] == "uncertain-short"} == {0, 1, 2, 3}
+    for cell in test["aggregates"]:
+        if cell["policy"] == "dsc":
+            continue
+        seed = int(cell["policy"].rsplit("seed-", 1)[1])
+        assert content["test"]["per_seed"][str(seed)][cell["scenario"]]["normalized_p_pos"] == cell["normalized_p_pos"]["value"]
+    for scenario, summary in content["test"]["scenarios"].items():
+        values = [content["test"]["per_seed"][str(s)][scenario]["normalized_p_pos"] for s in (0, 1, 2)]
+        assert summary["values"] == values and summary["iqm"] == pytest.approx(iqm(values))
+        assert min(values) <= summary["ci95"][0] <= summary["iqm"] <= summary["ci95"][1] <= max(values)
+    aggregate = content["test"]["aggregate"]
+    per_seed = [np.mean([content["test"]["per_seed"][str(s)][sc]["normalized_p_pos"] for sc in content["test"]["scenarios"]])
+                for s in (0, 1, 2)]  # fmt: skip
+    np.testing.assert_allclose(aggregate["values"], per_seed, rtol=1e-12)
+
+    # A rerun resumes: no episode runs again.
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")}
+    assert cli.main(argv) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")} == stamps
+
+
+def test_bad_arguments(sweep, tmp_path, capsys):
+    folder, uncertain, _ = sweep
+    base = ["seeds", str(folder), "--select", uncertain, "--out", str(tmp_path / "r"), "--no-progress"]
+    assert cli.main([*base, "--validation-seeds", "0-3"]) == 2
+    assert "validation seeds: seed 0 is a test seed" in capsys.readouterr().err
+    assert cli.main([*base, "--seeds", "20000-20003"]) == 2
+    assert "test seeds: seed 20000 is a validation seed" in capsys.readouterr().err
+    assert cli.main(["seeds", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    lonely = tmp_path / "lonely"
+    (lonely / "seed-0").mkdir(parents=True)
+    for name in ("policy.toml", "metadata.json"):
+        (lonely / "seed-0" / name).write_bytes((folder / "seed-0" / name).read_bytes())
+    assert cli.main(["seeds", str(lonely), "--out", str(tmp_path / "r")]) == 2
+    assert "needs at least 2" in capsys.readouterr().err
+    (lonely / "seed-1").mkdir()
+    (lonely / "seed-1" / "policy.toml").write_text("")
+    (lonely / "seed-1" / "metadata.json").write_text(json.dumps({"status": "interrupted"}))
+    assert cli.main(["seeds", str(lonely), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "runs not finished" in err and "seed-1" in err
+
+
+def test_across_seeds_interval():
+    constant = across_seeds([0.7] * 5)
+    assert constant["iqm"] == 0.7 and constant["ci95"] == [0.7, 0.7]
+    spread = across_seeds([0.1, 0.5, 0.6, 0.7, 3.0])
+    assert spread["iqm"] == pytest.approx(iqm([0.1, 0.5, 0.6, 0.7, 3.0]))
+    assert 0.1 <= spread["ci95"][0] < spread["iqm"] < spread["ci95"][1] <= 3.0
+    assert across_seeds([0.1, 0.5, 0.6, 0.7, 3.0]) == spread  # the resamples are seeded
