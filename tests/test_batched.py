@@ -17,7 +17,7 @@ from ffarm.evaluation.batched import batched_policy, build_batched, rollout_batc
 from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import NON_FINITE_ACTION, PROGRESS_PERIODS, make_env
 from ffarm.evaluation.store import EpisodeTask, code_fingerprint, execute, execute_batch
-from ffarm.tasks.scenarios import load_scenario
+from ffarm.tasks.scenarios import data_dir, load_scenario
 
 TOLERANCE = 1e-9
 HERE = __name__
@@ -64,8 +64,10 @@ def compare(build, kwargs: dict, seeds: list[int], record: tuple[str, ...] = ("j
 # ----------------------------------------------------------------------------------------------
 # Baselines and failures
 def test_a_baseline_batch_equals_rollout_also_for_the_rows_that_fail():
-    # dsc-no-nn leaves the 3 m bound on some seeds of 'uncertain' (43 after ~7 s, 20 after ~13 s).
-    episodes = compare(resolve_policy("dsc-no-nn").build, uncertain(14.0), [42, 43, 44, 20])
+    # dsc-no-nn leaves the 3 m bound on some seeds of 'uncertain' with the paper's circle, which takes the
+    # target nearer the edge of the reach (43 after ~7 s, 20 after ~13 s); on the shipped circle it does not.
+    paper_circle = {"kind": "circle", "center": [0.0, 1.6], "radius": 0.3, "omega": 1.0}
+    episodes = compare(resolve_policy("dsc-no-nn").build, {**uncertain(14.0), "trajectory": paper_circle}, [42, 43, 44, 20])
     reasons = [e.signals.termination_reason for e in episodes]
     assert None in reasons and "tracking error bound" in reasons, reasons  # both kinds of row in one batch
     assert len({e.signals.steps for e in episodes}) >= 3  # rows ended at different periods
@@ -139,7 +141,9 @@ def test_with_noisy_sensors_the_batch_measures_the_true_state_as_rollout_does():
 
 
 # ----------------------------------------------------------------------------------------------
-# Shipped SB3 policies: through ResidualWrapper, ActionRepeat and FlatObservation
+# Shipped SB3 policies: through ResidualWrapper, ActionRepeat and FlatObservation (the archived
+# single-seed models of ffarm 0.2 cover the wrapper chains the leaderboard's rows do not)
+ARCHIVE = data_dir("baselines") / "archive"
 @pytest.mark.parametrize(("name", "duration", "seeds"), [
     ("residual-sac", 8.0, [0, 1, 2, 7]),  # velocity residual, fade-out over 3-5 s, time feature, repeat 5
     ("residual-sac-voltage", 2.0, [0, 3, 5]),  # voltage residual with the base's action in the observation
@@ -147,7 +151,7 @@ def test_with_noisy_sensors_the_batch_measures_the_true_state_as_rollout_does():
 ])  # fmt: skip
 def test_shipped_sb3_policies_batched_equal_rollout(name, duration, seeds):
     pytest.importorskip("stable_baselines3")
-    episodes = compare(resolve_policy(name).build, uncertain(duration), seeds)
+    episodes = compare(resolve_policy(str(ARCHIVE / name)).build, uncertain(duration), seeds)
     if name == "sac-scratch":
         assert all(e.signals.failed for e in episodes) and len({e.signals.steps for e in episodes}) > 1
 
@@ -158,8 +162,8 @@ def test_sb3_models_batched_actions_are_their_one_row_actions_bit_for_bit():
     from ffarm.evaluation.rowexact import row_exact
 
     rng = np.random.default_rng(7)
-    for name in ("residual-sac", "residual-sac-voltage", "sac-scratch", "residual-ppo"):
-        source = resolve_policy(name)
+    for folder in (ARCHIVE / "residual-sac", ARCHIVE / "residual-sac-voltage", ARCHIVE / "sac-scratch", ARCHIVE / "residual-ppo"):
+        source = resolve_policy(str(folder))
         spec = load_policy_file(source.target)
         model = _load_sb3(str(spec.model), spec.algorithm or "SAC", source.fingerprint)
         wrapped = row_exact(model)

@@ -299,11 +299,11 @@ def test_shipped_ppo_and_sac_model_files_are_detected(capsys, tmp_path):
     pytest.importorskip("stable_baselines3")
     from ffarm.evaluation.policies import detect_algorithm, resolve_policy
 
-    assert detect_algorithm(ROOT / "baselines" / "residual-ppo" / "model.zip") == "PPO"  # its policy class is SB3's common one
-    assert detect_algorithm(ROOT / "baselines" / "residual-sac" / "model.zip") == "SAC"
-    assert resolve_policy(str(ROOT / "baselines" / "residual-ppo" / "model.zip")).algorithm == "PPO"
+    assert detect_algorithm(ROOT / "baselines" / "residual-mix" / "model.zip") == "PPO"  # its policy class is SB3's common one
+    assert detect_algorithm(ROOT / "baselines" / "archive" / "residual-sac" / "model.zip") == "SAC"
+    assert resolve_policy(str(ROOT / "baselines" / "residual-mix" / "model.zip")).algorithm == "PPO"
     # Alone, the zip lacks its residual wrappers: a clear error saying so, not an unknown algorithm.
-    assert score(tmp_path, "--policies", str(ROOT / "baselines" / "residual-ppo" / "model.zip"), "--scenarios", "paper",
+    assert score(tmp_path, "--policies", str(ROOT / "baselines" / "residual-mix" / "model.zip"), "--scenarios", "paper",
                  "--duration", "0.2") == 2  # fmt: skip
     err = capsys.readouterr().err
     assert "give a policy.toml with its wrappers" in err and "COMMON" not in err

@@ -69,11 +69,18 @@ def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsy
     for scenario, summary in content["test"]["scenarios"].items():
         values = [content["test"]["per_seed"][str(s)][scenario]["normalized_p_pos"] for s in (0, 1, 2)]
         assert summary["values"] == values and summary["iqm"] == pytest.approx(iqm(values))
-        assert min(values) <= summary["ci95"][0] <= summary["iqm"] <= summary["ci95"][1] <= max(values)
+        low, high = summary["ci95"]  # inside the values' range (to rounding: the IQM divides by the weight kept)
+        assert min(values) - 1e-12 <= low <= summary["iqm"] <= high <= max(values) + 1e-12
     aggregate = content["test"]["aggregate"]
     per_seed = [np.mean([content["test"]["per_seed"][str(s)][sc]["normalized_p_pos"] for sc in content["test"]["scenarios"]])
                 for s in (0, 1, 2)]  # fmt: skip
     np.testing.assert_allclose(aggregate["values"], per_seed, rtol=1e-12)
+
+    # An energy limit leaves out the runs above it: at the lowest run's ratio, that run is the only one eligible.
+    energy = {int(s): v for s, v in content["selection"]["energy_ratios"].items()}
+    assert cli.main([*argv, "--max-energy", repr(min(energy.values()))]) == 0
+    limited = json.loads((out / "seeds.json").read_text())
+    assert limited["selected_seed"] == min(energy, key=energy.get) and limited["selection"]["eligible"] == [limited["selected_seed"]]
 
     # A rerun resumes: no episode runs again.
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")}
@@ -88,6 +95,8 @@ def test_bad_arguments(sweep, tmp_path, capsys):
     assert "validation seeds: seed 0 is a test seed" in capsys.readouterr().err
     assert cli.main([*base, "--seeds", "20000-20003"]) == 2
     assert "test seeds: seed 20000 is a validation seed" in capsys.readouterr().err
+    assert cli.main([*base, "--validation-seeds", "20000", "--max-energy", "0"]) == 2
+    assert "--max-energy must be a positive factor" in capsys.readouterr().err
     assert cli.main(["seeds", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
     assert "is not a folder" in capsys.readouterr().err
     lonely = tmp_path / "lonely"

@@ -15,6 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="rounds; each rate is the best (default 3)")
     parser.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)")
     parser.add_argument("--no-score", action="store_true", help="skip timing the default leaderboard (ffarm score, about 25 s)")
+    parser.add_argument("--training", action="store_true",
+                        help="measure training throughput instead (PPO updates included: ppo-scratch's configuration "
+                             "against SB3's default PPO on Pendulum-v1; ffarm.speed.train_bench; a few minutes)")
+    parser.add_argument("--train-envs", default="64,256,1024",
+                        help="with --training: the n_envs of the ppo-scratch rows, comma-separated (default 64,256,1024)")
     parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
 
 
@@ -22,10 +27,23 @@ def run(args: argparse.Namespace) -> int:
     if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
         print("ffarm bench: error: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
         return 2
-    from ffarm.speed.bench import run_bench
+    if args.training:
+        try:
+            train_envs = tuple(int(n) for n in args.train_envs.split(","))
+        except ValueError:
+            train_envs = ()
+        if not train_envs or min(train_envs) < 1:
+            print(f"ffarm bench: error: --train-envs takes positive integers, e.g. 64,256, got {args.train_envs!r}",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        from ffarm.speed.train_bench import training_report
 
-    text = run_bench(args.num_envs, args.seconds, args.repeats, measure_compile=not args.no_compile,
-                     measure_score=not args.no_score)
+        text = training_report(train_envs)
+    else:
+        from ffarm.speed.bench import run_bench
+
+        text = run_bench(args.num_envs, args.seconds, args.repeats, measure_compile=not args.no_compile,
+                         measure_score=not args.no_score)
     print(text)
     if args.out:
         atomic_write(args.out, text)

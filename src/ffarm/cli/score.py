@@ -45,7 +45,7 @@ from ffarm.evaluation.report import format_table, leaderboard_rows, summary_rows
 from ffarm.evaluation.scoring import DEFAULT_OUT, check_backend, resolve_scenarios, score
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
-from ffarm.tasks.scenarios import scenario_names
+from ffarm.tasks.scenarios import scenario_names, spec_names
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -99,6 +99,8 @@ def run(args: argparse.Namespace) -> int:
             print("baselines:", ", ".join(BASELINE_NAMES))
             print("registered:", ", ".join(f"{n} ({p})" for n, p in registered_policies().items()) or "none")
             print("scenarios:", ", ".join(scenario_names()))
+            print("training distributions (not in the default suite):",
+                  ", ".join(sorted(set(spec_names()) - set(scenario_names()))) or "none")  # fmt: skip
             return 0
         seeds = parse_seeds(args.seeds)
         check_backend(args.backend, args.address)

@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated scenarios (names or .toml specs) the selection scores on (default: uncertain)")
     parser.add_argument("--validation-seeds", default="20000-20049", metavar="SEEDS",
                         help="validation seeds of the selection (default: 20000-20049)")
+    parser.add_argument("--max-energy", type=float, default=None, metavar="FACTOR",
+                        help="select only among runs whose median energy is at most FACTOR x the DSC's on every selection scenario")
     parser.add_argument("--scenarios", default=None, metavar="LIST", help="scenarios of the test report (default: the suite)")
     parser.add_argument("--seeds", default="auto", metavar="SEEDS",
                         help="test seeds of the report, or auto (the leaderboard's: seed 0 on deterministic scenarios, 0-49 on randomized ones)")
@@ -51,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--validation-seeds: give seeds, not auto")
         content = report(Path(args.sweep), Path(args.out or Path(args.sweep) / "report"),
                          select=resolve_scenarios(split(args.select)), scenarios=resolve_scenarios(split(args.scenarios)),
-                         validation_seeds=validation, test_seeds=parse_seeds(args.seeds), workers=args.workers,
+                         validation_seeds=validation, test_seeds=parse_seeds(args.seeds), max_energy=args.max_energy,
+                         workers=args.workers,
                          progress=not args.no_progress, log=lambda message: print(message, file=sys.stderr))  # fmt: skip
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"ffarm seeds: error: {err}", file=sys.stderr)

@@ -58,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
         parser.add_argument("--timesteps", type=int, default=d["timesteps"], metavar="N",
                             help="agent steps, over all environments (default: the table's n_timesteps)"),
         seeds.add_argument("--seed", type=int, default=d["seed"], metavar="S",
-                            help="seed (training envs use training seeds 10000 + 100 S + i; default: %(default)s)"),
+                            help="seed (training envs use training seeds 10000 + 100 S + i up to 100 envs, "
+                                 "ffarm.learning.hyperparams.training_seed beyond; default: %(default)s)"),
         parser.add_argument("--eval-seeds", default=d["eval_seeds"], metavar="SEEDS",
                             help="validation seeds (20000-29999) of the evaluations that pick the best checkpoint, "
                             "e.g. 20000-20009 (default: 20000 + j for the table's n_eval_episodes)"),

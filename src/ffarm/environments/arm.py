@@ -8,14 +8,16 @@ the vector environment of :mod:`ffarm.environments.vector`.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm.environments.batch import ArmBatch, actions_array
+from ffarm.environments.batch import actions_array
 from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
+from ffarm.environments.mixture import make_batch
 from ffarm.physics import layout, plant
 from ffarm.physics.layout import INFO_KEYS, OBS_SLICES, OBSERVATION_KEYS, REASONS, RESET_INFO_KEYS
 from ffarm.physics.nominal import NominalModel
@@ -67,6 +69,12 @@ class FreeFloatingArmEnv(gym.Env):
     ``env.unwrapped.payload`` is the episode's), and ``current_limit`` puts a current-limiting
     drive between the action's voltage and the armature (:func:`ffarm.physics.plant.drive_voltage`;
     ``info["voltage"]`` stays the commanded voltage).
+
+    ``mixture`` makes the environment a distribution of tasks: each reset draws a member
+    (weighted; its arguments over the others) and runs its episode
+    (:mod:`ffarm.environments.config`, :mod:`ffarm.environments.mixture`); ``info["scenario"]``
+    names it, and ``trajectory``, ``true_params``, ``plant_params``, ``payload`` and
+    ``episode_config`` are the current member's.
 
     ## Action Space
 
@@ -160,7 +168,8 @@ class FreeFloatingArmEnv(gym.Env):
     ``voltage`` (applied, after clipping, V; what a current-limiting drive receives),
     ``disturbance`` (V), ``saturated`` (per channel), ``action_clipped``, ``tracking_error`` (m),
     ``momentum`` (linear kg m/s, angular kg m^2/s; of robot + payload once grasped),
-    ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_reason``.
+    ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_reason``;
+    on a mixture, ``scenario`` (the episode's member's name) at reset and at every step.
 
     ## Arguments
 
@@ -190,9 +199,12 @@ class FreeFloatingArmEnv(gym.Env):
     | max_tracking_error | 3.0 | termination bound on the tracking error (m) |
     | max_rate | 100.0 | termination bound on joint and base rates (rad/s) |
     | max_current | 1000.0 | termination bound on motor currents (A) |
+    | mixture | None | a distribution of tasks: members {"weight": w, "name": ..., **arguments}, one drawn per episode |
 
     ## Version History
 
+    * v0, after ffarm 0.2.0: ``mixture`` (a distribution of tasks, ``FreeFloatingArmTrainMix-v0``);
+      without it every episode is unchanged.
     * v0, after ffarm 0.2.0: the sensor arguments ``observation``, ``encoder_resolution`` and
       ``measurement_delay``, the drive's ``current_limit`` and the ``payload`` grasp, with the
       ids ``FreeFloatingArmPayload-v0``,
@@ -236,6 +248,7 @@ class FreeFloatingArmEnv(gym.Env):
         max_tracking_error: float = 3.0,
         max_rate: float = 100.0,
         max_current: float = 1000.0,
+        mixture: Sequence[Mapping[str, Any]] | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
@@ -246,11 +259,11 @@ class FreeFloatingArmEnv(gym.Env):
             obs_noise=obs_noise, observation=observation, encoder_resolution=encoder_resolution,
             measurement_delay=measurement_delay, dt=dt, substeps=substeps, max_voltage=max_voltage, duration=duration,
             error_weight=error_weight, voltage_weight=voltage_weight, max_tracking_error=max_tracking_error,
-            max_rate=max_rate, max_current=max_current, payload=payload, current_limit=current_limit,
+            max_rate=max_rate, max_current=max_current, payload=payload, current_limit=current_limit, mixture=mixture,
         )  # fmt: skip
         self.action_space = action_space()
         self.observation_space = observation_space(self.config.observation_keys)
-        self._sim = ArmBatch(self.config, 1)  # this episode's plant (randomized at reset), state, clock
+        self._sim = make_batch(self.config, 1)  # this episode's member and plant (drawn at reset), state, clock
         self._trace: list[np.ndarray] = []
         self._renderer = None
 
@@ -287,14 +300,24 @@ class FreeFloatingArmEnv(gym.Env):
         return self.config.max_voltage
 
     @property
+    def episode_config(self) -> EnvConfig:
+        """The configuration of this episode: ``config``, or on a mixture the member drawn at reset."""
+        return self._sim.config_of(0)
+
+    @property
+    def scenario(self) -> str | None:
+        """The name of this episode's member on a mixture (``info["scenario"]``), else None."""
+        return None if self.config.mixture is None else self._sim.names[self._sim.member[0]]
+
+    @property
     def trajectory(self) -> Trajectory:
-        """The desired end-effector trajectory ``x_d(t)``."""
-        return self.config.trajectory
+        """The desired end-effector trajectory ``x_d(t)`` (of this episode's member on a mixture)."""
+        return self.episode_config.trajectory
 
     @property
     def true_params(self) -> PlantParams:
-        """The configured true plant (before any per-episode randomization)."""
-        return self.config.true_params
+        """The configured true plant (before any per-episode randomization; of this episode's member on a mixture)."""
+        return self.episode_config.true_params
 
     @property
     def payload(self) -> Payload | None:
@@ -327,7 +350,10 @@ class FreeFloatingArmEnv(gym.Env):
         self._trace = []
         if self.render_mode == "human":
             self.render()
-        return observation_dict(obs[0], self.config.observation_keys), reset_info(aux[0])
+        info = reset_info(aux[0])
+        if self.config.mixture is not None:
+            info["scenario"] = self.scenario
+        return observation_dict(obs[0], self.config.observation_keys), info
 
     def step(self, action):
         action = actions_array(action, (2,), "action")
@@ -337,6 +363,8 @@ class FreeFloatingArmEnv(gym.Env):
         terminated = reason is not None
         truncated = not terminated and self.steps >= self.max_steps
         info = step_info(aux, reason)
+        if self.config.mixture is not None:
+            info["scenario"] = self.scenario
         if self.render_mode == "human":
             self.render()
         reward = info["reward_tracking"] + info["reward_voltage"] + info["reward_termination"]

@@ -120,9 +120,14 @@ class ArmBatch:
     voltage applied over the last period including the disturbance (V), ``steps`` (n,) control
     periods since reset. ``params`` is the list of the episode's :class:`PlantParams` (the
     combined plant once the payload is grasped), ``payloads`` that of its payloads (None: none).
+
+    ``share``: another batch of ``n`` rows whose row arrays (``P``, ``S``, ``U``, ``steps``,
+    ``params``, ``payloads``) this one uses instead of its own: the members of a mixture
+    (:class:`ffarm.environments.mixture.MixtureBatch`) each write only the rows they run, so
+    the shared arrays always hold every row's values.
     """
 
-    def __init__(self, config: EnvConfig, n: int) -> None:
+    def __init__(self, config: EnvConfig, n: int, share: ArmBatch | None = None) -> None:
         self.config = config
         self.n = n
         self._packed = kernels.pack_params(config.true_params)  # the configured plant, unperturbed
@@ -143,6 +148,18 @@ class ArmBatch:
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
         self._step_kernel = FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
         self._tabulate(config.max_steps + 2)
+        if share is not None:
+            self.P, self.S, self.U, self.steps = share.P, share.S, share.U, share.steps
+            self.params, self.payloads = share.params, share.payloads
+            self._step_kernel = share._step_kernel  # one timing of the two kernels for all
+
+    def config_of(self, i: int) -> EnvConfig:
+        """The configuration row ``i`` runs (a mixture's batch answers with the row's member)."""
+        return self.config
+
+    def set_max_steps(self, max_steps: int) -> None:
+        """Charge a termination up to ``max_steps`` periods (a vector env's ``max_episode_steps``)."""
+        self.cfg[layout.CFG_MAX_STEPS] = max_steps
 
     def _tabulate(self, length: int) -> None:
         """Tabulate ``x_d``, its derivatives and the disturbance at ``t = k dt``, ``k < length``.
@@ -240,13 +257,31 @@ class ArmBatch:
     def _refuse(self, actions: np.ndarray) -> None:
         raise ValueError(f"action must be finite, got {actions if self.n > 1 else actions[0]!r}")
 
-    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator],
-             active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _step_rows(self, rows: np.ndarray, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray) -> int:
+        """The step kernel on ``rows`` only, gathered into a compact batch and scattered back (each
+        row's numbers are those of a whole-batch step: the kernel computes every row alike)."""
+        P, S, U, steps, m = self.P[rows], self.S[rows], self.U[rows], self.steps[rows], len(rows)
+        o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
+        kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
+        noise = self.noise[rows] if self.config.obs_noise else self.noise[:m]  # read only with noise
+        status = kernel(P, S, U, steps, actions[rows], np.ones(m, dtype=np.bool_), self.targets, self.disturbances,
+                        self.cfg, noise, o, a, c, self._threads)  # fmt: skip
+        if status == kernels.STEP_OK:
+            self.S[rows], self.U[rows], self.steps[rows] = S, U, steps
+            obs[rows], aux[rows] = o, a
+            codes[:] = layout.NOT_DONE
+            codes[rows] = c
+        return status
+
+    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray | None = None,
+             out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the ``active`` rows (all by default) by one control period under normalized ``actions`` (n, 2).
 
         Returns fresh arrays ``obs`` (n, 27), ``aux`` (n, 14) and termination codes (n,)
         (:data:`ffarm.physics.layout.REASONS`); rows not active are left uninitialized in ``obs`` and ``aux`` (the
-        caller fills them) and their random generators untouched. Raises, changing nothing,
+        caller fills them; ``out``: arrays ``(obs, aux)`` to write the active rows into instead,
+        the others left as they are), their codes :data:`~ffarm.physics.layout.NOT_DONE` and their
+        random generators untouched. Raises, changing nothing,
         ``ValueError`` on a NaN or infinite action of an active row and the errors of
         :func:`actions_array` on anything but real numbers of shape ``(n, 2)``.
         """
@@ -259,12 +294,17 @@ class ArmBatch:
             self._draw_noise(rows, [rngs[i] for i in rows])
         if self._grasp_step >= 0 and self._grasp.any():
             self._capture(actions, active)
-        obs = np.empty((self.n, layout.OBS_SIZE))
-        aux = np.empty((self.n, layout.AUX_SIZE))
+        obs, aux = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE))) if out is None else out
         codes = np.empty(self.n, dtype=np.int8)
+        # The kernel computes every row and keeps the active ones; when most rows rest (a mixture's
+        # member batch runs only its own rows), it runs on those rows alone, gathered.
+        few = np.flatnonzero(active) if active is not self._all and 2 * np.count_nonzero(active) < self.n else None
         while True:
-            status = self._step_kernel(self.P, self.S, self.U, self.steps, actions, active, self.targets, self.disturbances,
-                                       self.cfg, self.noise, obs, aux, codes, self._threads)
+            if few is None:
+                status = self._step_kernel(self.P, self.S, self.U, self.steps, actions, active, self.targets,
+                                           self.disturbances, self.cfg, self.noise, obs, aux, codes, self._threads)  # fmt: skip
+            else:
+                status = self._step_rows(few, actions, obs, aux, codes)
             if status == kernels.STEP_OK:
                 if self.sensors is not None:
                     self.sensors.observe(obs, np.flatnonzero(active), self.steps)

@@ -6,12 +6,27 @@ to trajectory objects). The single environment, the vector environment and the s
 batch are all built from it (as gymnax passes an ``EnvParams`` to a pure step), so no layer
 reads its settings off another's live object. Changing a setting means building a new config
 (``dataclasses.replace(config, dt=0.005)``, which validates again).
+
+## Mixtures
+
+``mixture`` makes the configuration a distribution of tasks: a sequence of members, each a
+mapping ``{"weight": w, "name": "...", **arguments}`` (``name`` optional: the member's index;
+``weight`` positive and finite, the probability of the member is its share of the total). A
+member's configuration is the top-level arguments overridden by its own (``config.members[k]``,
+an :class:`EnvConfig`; ``config.mixture[k]`` is the :class:`MixtureMember`). Each episode draws
+its member (:mod:`ffarm.environments.mixture`). The members must agree on what the agent, the
+shells and the metrics take as fixed, :data:`SHARED_KEYS` (the control period, the horizon, the
+observation keys, the nominal model, the action scale, the failure bound and the reward weights,
+so that returns and scores share one scale): the mixture's own values of these are the members'
+common ones. On a mixture, the other top-level fields are only the defaults the members start
+from; the episode's values are its member's. Nested mixtures are refused.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -34,6 +49,10 @@ START_BOUND = 1e6  # |position| (m), |angle| (rad), |base velocity| (m/s) of a s
 MAX_SETTING = 1e6  # the largest voltage, noise, bound or weight (in its unit): observations and rewards stay finite
 STATE_NAMES = ("x0", "y0", "th0", "q1", "q2", "dx0", "dy0", "dth0", "dq1", "dq2", "i1", "i2")
 _STATE_UNITS = ("m", "m", "rad", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "A", "A")
+# What every member of a mixture shares (module docstring): fixed for the agent (spaces, time
+# step, horizon, action scale, nominal model) and for the metrics and returns (bounds, weights).
+SHARED_KEYS = ("dt", "duration", "observation", "nominal_params", "max_voltage", "max_tracking_error", "error_weight",
+               "voltage_weight")  # fmt: skip
 
 
 def _params(name: str, value: PlantParams | str | dict) -> PlantParams:
@@ -65,7 +84,8 @@ class EnvConfig:
     ``obs_noise``, the weights and the termination bounds at most :data:`MAX_SETTING` = 1e6 (in
     their units), so that no observation or reward overflows; ``encoder_resolution`` at most
     2^32 counts, ``measurement_delay`` at most 100 periods (:mod:`ffarm.environments.sensors`).
-    Start states given to ``reset`` are checked by :meth:`start_state`.
+    Start states given to ``reset`` are checked by :meth:`start_state`. ``mixture``: a
+    distribution of tasks (the module's Mixtures section).
     """
 
     true_params: PlantParams | str | dict = "true"
@@ -91,6 +111,7 @@ class EnvConfig:
     max_tracking_error: float = 3.0
     max_rate: float = 100.0
     max_current: float = 1000.0
+    mixture: Sequence[Mapping[str, Any] | MixtureMember] | None = None
     nominal_model: NominalModel = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -133,7 +154,33 @@ class EnvConfig:
         put("current_limit", math.inf if limit is None or limit == math.inf else
             number("current_limit (A)", limit, low=0.0, high=MAX_SETTING, low_open=True))
         self._check_payload()
+        self._check_mixture()
         put("nominal_model", NominalModel(self.nominal_params, self.dt, self.max_voltage))
+
+    def _check_mixture(self) -> None:
+        """``mixture`` as a tuple of :class:`MixtureMember` (or None), each member's configuration
+        built from the top-level arguments and its own, agreeing on :data:`SHARED_KEYS`."""
+        value = self.mixture
+        if value is None:
+            return
+        allowed = 'a non-empty sequence of members {"weight": w, "name": ..., **environment arguments}'
+        if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence) or not value:
+            raise ValueError(f"mixture must be {allowed}, got {value!r}")
+        top = {f.name: getattr(self, f.name) for f in fields(self) if f.init and f.name != "mixture"}
+        members = tuple(MixtureMember.of(k, item, top) for k, item in enumerate(value))
+        names = [m.name for m in members]
+        for k, member in enumerate(members):
+            if names.index(member.name) != k:
+                raise ValueError(f"mixture[{k}]: name {member.name!r} is mixture[{names.index(member.name)}]'s too; "
+                                 "members need distinct names")  # fmt: skip
+            for key in SHARED_KEYS:
+                mine, first = getattr(member.config, key), getattr(members[0].config, key)
+                if mine != first:
+                    raise ValueError(f"mixture[{k}] ({member.name}): {key} = {mine!r} differs from mixture[0]'s {first!r}; "
+                                     f"the members of a mixture must agree on {', '.join(SHARED_KEYS)}")  # fmt: skip
+        object.__setattr__(self, "mixture", members)
+        for key in SHARED_KEYS:
+            object.__setattr__(self, key, getattr(members[0].config, key))
 
     def _check_payload(self) -> None:
         """``payload`` as a :class:`PayloadSpec` (or None), grasped within the episode, and light
@@ -149,6 +196,11 @@ class EnvConfig:
         if not spec.largest_moment() < robot.m2 * robot.b2 * low:
             raise ValueError(f"payload mass * offset must stay below m2 b2 = {robot.m2 * robot.b2 * low:.4g} kg m "
                              f"(with param_spread), got up to {spec.largest_moment():.4g} kg m")  # fmt: skip
+
+    @property
+    def members(self) -> tuple[EnvConfig, ...]:
+        """The configurations an episode may run: the mixture's members', or this one alone."""
+        return (self,) if self.mixture is None else tuple(m.config for m in self.mixture)
 
     @property
     def max_steps(self) -> int:
@@ -190,6 +242,8 @@ class EnvConfig:
 
         When not, the metrics sample the true state instead (:mod:`ffarm.evaluation.rollout`).
         """
+        if self.mixture is not None:
+            return all(c.true_kinematics_observed for c in self.members)
         return "ee_vel" in self.observation_keys and not (self.obs_noise or self.measurement_delay)
 
     @property
@@ -210,8 +264,47 @@ class EnvConfig:
 
     @property
     def stochastic(self) -> bool:
-        """Whether ``reset(seed)`` matters: the configuration draws something at random."""
+        """Whether ``reset(seed)`` matters: the configuration draws something at random (a mixture of
+        several members draws its member)."""
+        if self.mixture is not None:
+            return len(self.mixture) > 1 or self.members[0].stochastic
         return bool(self.param_spread or self.joint_angle_noise or self.obs_noise or (self.payload and self.payload.random))
+
+
+@dataclass(frozen=True)
+class MixtureMember:
+    """One member of a mixture: its ``weight`` (> 0), ``name``, its own ``arguments`` (those it
+    sets over the top-level ones; not compared) and the resulting ``config``."""
+
+    weight: float
+    name: str
+    arguments: Mapping[str, Any] = field(compare=False)
+    config: EnvConfig
+
+    @classmethod
+    def of(cls, k: int, item: Mapping[str, Any] | MixtureMember, top: Mapping[str, Any]) -> MixtureMember:
+        """Member ``k`` of a mixture from its mapping (or an existing member, rebuilt on ``top``:
+        ``dataclasses.replace`` of the mixture's configuration reaches its members)."""
+        if isinstance(item, MixtureMember):
+            item = {"weight": item.weight, "name": item.name, **item.arguments}
+        if not isinstance(item, Mapping):
+            raise ValueError(f'mixture[{k}] must be a mapping {{"weight": w, **environment arguments}}, got {item!r}')
+        arguments = dict(item)
+        weight = number(f"mixture[{k}] weight", arguments.pop("weight", None), low=0.0, low_open=True)
+        name = arguments.pop("name", str(k))
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"mixture[{k}] name must be a non-empty string, got {name!r}")
+        if "mixture" in arguments:
+            raise ValueError(f"mixture[{k}] ({name}): a member cannot be a mixture itself (nested mixtures are refused)")
+        allowed = set(top) | {"weight", "name"}
+        unknown = sorted(set(arguments) - allowed)
+        if unknown:
+            raise ValueError(f"mixture[{k}] ({name}): unknown keys {unknown}; allowed: {', '.join(sorted(allowed))}")
+        try:
+            config = EnvConfig(**{**top, **arguments})
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"mixture[{k}] ({name}): {err}") from None
+        return cls(weight, name, arguments, config)
 
 
 def _is_numeric_sequence(value: Any) -> bool:
@@ -228,4 +321,5 @@ def _within(name: str, k: int, value: float, bound: float, what: str) -> None:
         raise ValueError(f"{name} ({STATE_NAMES[k]}, {_STATE_UNITS[k]}) must be within +-{what} = {bound:g}, got {float(value)!r}")
 
 
-__all__ = ["EnvConfig", "MAX_SETTING", "MAX_STEPS", "MIN_DT", "PAPER_INITIAL_G", "START_BOUND", "STATE_NAMES", "Trajectory"]
+__all__ = ["EnvConfig", "MAX_SETTING", "MAX_STEPS", "MIN_DT", "MixtureMember", "PAPER_INITIAL_G", "SHARED_KEYS", "START_BOUND",
+           "STATE_NAMES", "Trajectory"]

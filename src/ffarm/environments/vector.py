@@ -10,7 +10,9 @@ gives ``s_i = s + i``, or pass a list) has its own ``numpy.random.Generator``, s
 ``FreeFloatingArmEnv.reset(seed=s_i)`` seeds ``np_random``, and draws from it in the same order
 (parameter factors, initial joint offsets, observation noise): its observations, rewards,
 terminations and infos are those of a single environment with the same seed and actions
-(``tests/test_vector_env.py`` checks it over full episodes).
+(``tests/test_vector_env.py`` checks it over full episodes). On a mixture
+(:mod:`ffarm.environments.mixture`) each row draws its member from its generator at each of its
+resets, first, and ``info["scenario"]`` names every row's member.
 
 Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata["autoreset_mode"]``:
 
@@ -43,8 +45,9 @@ from gymnasium.vector.utils import batch_space
 
 from ffarm.checks import number
 from ffarm.environments.arm import action_space, check_reset_options, info_values, observation_dict, observation_space
-from ffarm.environments.batch import ArmBatch, actions_array
+from ffarm.environments.batch import actions_array
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.mixture import make_batch
 from ffarm.physics import layout
 from ffarm.physics.layout import REASONS, RESET_INFO_KEYS
 
@@ -95,8 +98,9 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.sim = ArmBatch(self.config, self.num_envs)
-        self.sim.cfg[layout.CFG_MAX_STEPS] = self.max_steps  # the termination charge runs to this horizon
+        self.sim = make_batch(self.config, self.num_envs)
+        self.sim.set_max_steps(self.max_steps)  # the termination charge runs to this horizon
+        self._noisy = any(c.obs_noise for c in self.config.members)  # steps draw from the generators
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._obs = np.zeros((self.num_envs, layout.OBS_SIZE))
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
@@ -161,7 +165,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         actions = actions_array(actions, (self.num_envs, 2), "actions")
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         stepping = ~resetting
-        rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self.config.obs_noise else ()
+        rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self._noisy else ()
         obs, aux, codes = self.sim.step(actions, rngs, stepping)
         terminated = codes != layout.NOT_DONE
         truncated = stepping & ~terminated & (self.sim.steps >= self.max_steps)
@@ -217,4 +221,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         for key, value in values.items():
             mask = any_mask if key in RESET_INFO_KEYS else step_mask
             info[key], info[f"_{key}"] = value, mask
+        if self.config.mixture is not None:  # each row's member, read before a same-step reset draws the next
+            info["scenario"] = np.where(any_mask, np.array(self.sim.names, dtype=object)[self.sim.member], None)
+            info["_scenario"] = any_mask
         return info

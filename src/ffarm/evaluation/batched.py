@@ -120,7 +120,7 @@ class _Samples:
         if not venv.config.true_kinematics_observed:
             sim = venv.sim
             for i in np.arange(venv.num_envs)[rows]:
-                self.kinematics[k, i] = true_kinematics(sim.params[i].robot, sim.S[i], venv.config.trajectory,
+                self.kinematics[k, i] = true_kinematics(sim.params[i].robot, sim.S[i], sim.config_of(i).trajectory,
                                                         int(sim.steps[i]) * venv.dt)  # fmt: skip
         else:
             self.kinematics[k, rows] = np.concatenate([obs[key][rows] for key in KINEMATIC_KEYS], axis=-1)

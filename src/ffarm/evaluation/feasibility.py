@@ -7,11 +7,13 @@ scenario is called feasible when the target stays within the arm's reach, with t
 on :data:`CHECK_SEEDS` seeds of a randomized one; where a policy cannot act on the scenario's
 observation (the DSC on positions only), :data:`OUTPUT_FEEDBACK` runs in its place. Each run is
 :func:`ffarm.evaluation.rollout.rollout` (the loop of every number of ffarm), whose episode holds
-the target; a wrapper samples the true state.
+the target; a wrapper samples the true state. A mixture is feasible when every member is: each
+member is checked as a scenario of its own (:meth:`ffarm.tasks.scenarios.Scenario.members`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -50,17 +52,18 @@ class _StateTap(gym.Wrapper):
 @dataclass(frozen=True)
 class RunCheck:
     """One (policy, seed) run's check; ``failed``: the episode terminated early (the check covers
-    only the periods it ran, which :meth:`describe` says)."""
+    only the periods it ran, which :meth:`describe` says); ``member``: the mixture member run ("": none)."""
 
     policy: str
     seed: int
     result: Feasibility
     failed: bool
     horizon: float  # s
+    member: str = ""
 
     def describe(self) -> str:
         ran = "" if not self.failed else f" (episode failed at t = {self.result.time[-1]:.2f} of {self.horizon:.2f} s)"
-        return f"{self.policy}, seed {self.seed}: {self.result.summary()}{ran}"
+        return f"{self.member + ': ' if self.member else ''}{self.policy}, seed {self.seed}: {self.result.summary()}{ran}"
 
     @property
     def feasible(self) -> bool:
@@ -90,15 +93,21 @@ def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = Non
 
 def check_scenario(scenario: Scenario, policies: Sequence[str] = CHECK_POLICIES,
                    seeds: Sequence[int] | None = None) -> list[RunCheck]:  # fmt: skip
-    """The reach check of every (policy, seed) run on ``scenario`` (:func:`check_seeds`); a policy
-    that cannot act on the scenario's observation is replaced by :data:`OUTPUT_FEEDBACK`."""
-    sources: list[PolicySource] = []
-    for name in policies:
-        source = resolve_policy(name)
-        try:
-            source.build(make_env(scenario.kwargs))
-        except MissingObservation:
-            source = resolve_policy(OUTPUT_FEEDBACK)
-        if source.name not in [s.name for s in sources]:
-            sources.append(source)
-    return [check_run(source, scenario.kwargs, seed) for source in sources for seed in check_seeds(scenario.kwargs, seeds)]
+    """The reach check of every (policy, seed) run on ``scenario`` (:func:`check_seeds`), of every
+    member of a mixture; a policy that cannot act on the scenario's observation is replaced by
+    :data:`OUTPUT_FEEDBACK`."""
+    members = scenario.members()
+    checks = []
+    for part in members or [scenario]:
+        sources: list[PolicySource] = []
+        for name in policies:
+            source = resolve_policy(name)
+            try:
+                source.build(make_env(part.kwargs))
+            except MissingObservation:
+                source = resolve_policy(OUTPUT_FEEDBACK)
+            if source.name not in [s.name for s in sources]:
+                sources.append(source)
+        checks += [dataclasses.replace(check_run(source, part.kwargs, seed), member=part.name if members else "")
+                   for source in sources for seed in check_seeds(part.kwargs, seeds)]  # fmt: skip
+    return checks

@@ -64,7 +64,9 @@ def base_build(base: str) -> Build:
 
 class Evaluations:
     """The evaluation history of a run: ``evaluate(model)`` adds one entry (``timesteps``,
-    ``mean_reward``, per-episode ``p_pos``, ``energy``, ``failed``, ``wall_time``), saves the
+    ``mean_reward``, per-episode ``p_pos``, ``energy``, ``failed``, ``wall_time``: the
+    evaluation's s, ``elapsed``: s since this object was made, i.e. since the run (or its
+    resumed segment) started, for learning curves against wall time), saves the
     model to ``best_path`` when its mean return is the best so far, and rewrites ``log_file``
     atomically. ``reference`` is the base controller alone on the same episodes; when it is not
     given, the evaluation at timestep 0 becomes it (a zero-initialized residual agent is the
@@ -77,11 +79,13 @@ class Evaluations:
         self.history = list(history)
         self.reference, self.base_name = reference, base_name
         self.best_mean_reward = max((h["mean_reward"] for h in self.history), default=-math.inf)
+        self.started = time.perf_counter()
 
     def evaluate(self, model: Any) -> dict[str, Any]:
         start = time.perf_counter()
         results = self.episodes(model)
-        entry = {"timesteps": int(model.num_timesteps), **results, "wall_time": time.perf_counter() - start}
+        entry = {"timesteps": int(model.num_timesteps), **results, "wall_time": time.perf_counter() - start,
+                 "elapsed": time.perf_counter() - self.started}
         self.history = [h for h in self.history if h["timesteps"] != entry["timesteps"]] + [entry]
         if self.reference is None and entry["timesteps"] == 0:
             self.reference = {"policy": self.base_name, **{k: entry[k] for k in ("mean_reward", "p_pos", "energy", "failed")}}

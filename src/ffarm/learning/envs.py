@@ -67,11 +67,12 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain:
 
         batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
+        repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
         if RESIDUAL_WRAPPER in kwargs:
-            repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
             venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **(reward_terms or {}))
         else:
-            venv = FreeFloatingArmSB3VecEnv(batch)
+            log_terms = {k: v for k, v in (reward_terms or {}).items() if k.startswith("log_error")}
+            venv = FreeFloatingArmSB3VecEnv(batch, repeat=repeat, **log_terms)
         return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
     thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)
     return make_vec_env(thunk, n_envs=n_envs, monitor_dir=None if monitor_dir is None else str(monitor_dir),
@@ -82,3 +83,17 @@ def plan_vec(plan: Plan, env_kwargs: dict[str, Any], n_envs: int, monitor_dir: P
              vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
     """:func:`make_vec` with the plan's scenario and wrappers."""
     return make_vec(plan.scenario, env_kwargs, n_envs, policy_wrappers(plan), monitor_dir, vec_env, reward_terms)
+
+
+def training_vec(plan: Plan, monitor_dir: Path | None = None):
+    """The training ``VecEnv`` of ``plan``: :func:`plan_vec` of its training environments, inside SB3's
+    ``VecNormalize`` (rewards only) with ``normalize_reward``. Training only: the policy never sees
+    rewards, so the saved model needs no statistics to be scored. (Its running statistics are not
+    checkpointed: a resumed run starts them afresh.)"""
+    venv = plan_vec(plan, plan.train_env_kwargs, plan.n_envs, monitor_dir, plan.vec_env,
+                    plan.reward_terms if plan.config.residual or plan.vec_env == "native" else None)  # fmt: skip
+    if plan.normalize_reward:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=plan.algo_kwargs.get("gamma", 0.99))
+    return venv

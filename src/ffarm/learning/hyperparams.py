@@ -24,7 +24,12 @@ The protocol's splits (:mod:`ffarm.evaluation.seeds`, docs/protocol.md): trainin
 training, validation seeds for choosing, test seeds (0-9999) for scoring only. ``--seed S``
 seeds SB3 (torch, numpy, the action space) and the training environments with
 ``10_000 + 100 S + i`` (environment ``i``; ``30_000 + 100 (S - 100) + i`` from ``S = 100`` on,
-so always training seeds), which then continue their own random streams. The periodic
+so always training seeds), which then continue their own random streams. With more than 100
+environments a seed's block grows to ``B = 100 ceil(n_envs / 100)`` seeds: ``10_000 + B S``
+while the block fits below 20_000, then ``30_000 + B (S - 10_000 // B)`` (:func:`training_seed`),
+so every environment seed is a training seed, the seeds of two ``--seed`` values with the same
+``n_envs`` are disjoint, and a run of at most 100 environments keeps the seeds it always had
+(SB3 needs them below 2^32: a larger ``--seed`` is refused). The periodic
 evaluations, which choose the best checkpoint, replay the same validation episodes: seeds
 ``20_000 + j`` for episode ``j``, or ``--eval-seeds``, which refuses any seed outside the
 validation split. No scored episode is ever a training or validation episode. A resumed run
@@ -49,14 +54,15 @@ from typing import Any
 import numpy as np
 
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.seeds import TRAINING_FROM, check_split, parse_seeds
+from ffarm.evaluation.seeds import TRAINING_FROM, TRAINING_SEEDS, check_split, parse_seeds
 from ffarm.learning.domains import DomainError, check_domains
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 
 ALGORITHMS = ("sac", "td3", "ppo")
 OFF_POLICY = ("sac", "td3")
-TRAIN_SEED_BASE = 10_000  # training environments: TRAIN_SEED_BASE + SEED_STRIDE * seed + i
-SEED_STRIDE = 100  # so at most SEED_STRIDE training environments
+TRAIN_SEED_BASE = 10_000  # training environments: TRAIN_SEED_BASE + block * seed + i (training_seed)
+SEED_STRIDE = 100  # a seed's block of environment seeds: the smallest multiple of this that holds n_envs
+MAX_ENV_SEED = 2**32 - 1  # numpy.random.seed (SB3's set_random_seed) takes seeds below 2^32
 EVAL_SEED = 20_000  # evaluation episode j is reset with seed EVAL_SEED + j
 RESUME_SEED_FLOOR = 100_000  # a resumed run's seeds are drawn at or above this
 REWARD_KEYS = ("error_weight", "voltage_weight")  # training env arguments the evaluation env shares
@@ -74,9 +80,10 @@ FFARM_KEYS = {
     "include_base_action": "append the base's normalized voltage to the observation (residual mode)",
     "include_time": "append the time feature exp(-t / 1 s) to the observation (residual mode)",
     "fade_out": "[t_full, t_zero] (s): the residual's authority fades linearly to 0 over this window (residual mode)",
+    "normalize_reward": "scale the training rewards by a running std of the discounted return (SB3 VecNormalize, norm_obs off)",
     "action_repeat": "hold each agent action for this many control periods (ffarm.environments.wrappers.ActionRepeat); timesteps count agent steps",
     "residual_penalty": "training reward weight of ||a||^2 per step (residual mode; not used in scoring)",
-    "log_error_weight": "training reward weight of log(1 + ||x - x_d|| / log_error_scale) (residual mode)",
+    "log_error_weight": "training reward weight of log(1 + ||x - x_d|| / log_error_scale) (residual mode, or scratch on vec_env 'native')",
     "log_error_scale": "m: where that logarithmic term bends (default 0.01)",
     "zero_init": "zero the actor's final layer, so that the initial policy is the base controller",
     "log_std_init": "SAC: initial log std of the policy (bias of the zeroed log-std head)",
@@ -209,6 +216,7 @@ class Plan:
     vec_env: str
     residual_kwargs: dict[str, Any] | None  # the ResidualWrapper's arguments besides the base (None: from scratch)
     action_repeat: int
+    normalize_reward: bool
     reward_terms: dict[str, float]
     zero_init: bool
     log_std_init: float | None
@@ -231,13 +239,24 @@ class Plan:
 
     @property
     def sb3_seed(self) -> int:
-        return training_seed(self.config.seed)
+        return training_seed(self.config.seed, self.n_envs)
 
 
-def training_seed(seed: int) -> int:
-    """The first training-environment seed of ``--seed``: ``10_000 + 100 S``, or ``30_000 + 100 (S - 100)``
-    from ``S = 100`` on, so that environments ``+ i`` (``i < 100``) stay in the training split."""
-    return TRAIN_SEED_BASE + SEED_STRIDE * seed if seed < SEED_STRIDE else TRAINING_FROM + SEED_STRIDE * (seed - SEED_STRIDE)
+def training_seed(seed: int, n_envs: int = SEED_STRIDE) -> int:
+    """The first training-environment seed of ``--seed`` ``seed`` with ``n_envs`` environments
+    (environment ``i`` gets this ``+ i``), in blocks of ``B = 100 ceil(n_envs / 100)`` seeds:
+    ``10_000 + B S`` while the block fits below 20_000, then ``30_000 + B (S - 10_000 // B)``.
+    With ``B = 100`` (``n_envs <= 100``) this is the mapping of every earlier run."""
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise TrainingError(f"n_envs must be a positive integer, got {n_envs!r}")
+    block = SEED_STRIDE * -(-n_envs // SEED_STRIDE)
+    low_blocks = (TRAINING_SEEDS.stop - TRAIN_SEED_BASE) // block  # whole blocks in 10_000-19_999
+    first = TRAIN_SEED_BASE + block * seed if seed < low_blocks else TRAINING_FROM + block * (seed - low_blocks)
+    if first + n_envs - 1 > MAX_ENV_SEED:
+        raise TrainingError(f"--seed {seed} with n_envs = {n_envs} would seed the training environments up to "
+                            f"{first + n_envs - 1}, above {MAX_ENV_SEED} (numpy's largest seed): give a smaller "
+                            "--seed or fewer environments")  # fmt: skip
+    return first
 
 
 def _eval_seeds(config: TrainConfig, n_episodes: int) -> list[int]:
@@ -326,8 +345,7 @@ def make_plan(config: TrainConfig) -> Plan:
     algo_kwargs.setdefault("policy", "MlpPolicy")
     timesteps = config.timesteps if config.timesteps is not None else _positive_int(ffarm_keys, "n_timesteps", 100_000)
     n_envs = _positive_int(ffarm_keys, "n_envs", 1)
-    if n_envs > SEED_STRIDE:
-        raise TrainingError(f"hyperparameter n_envs must be at most {SEED_STRIDE}, got {n_envs}")
+    training_seed(config.seed, n_envs)  # refuses a --seed beyond numpy's seeds now
     vec_env = ffarm_keys.get("vec_env", "dummy")
     if vec_env not in ("dummy", "subproc", "native"):
         raise TrainingError(f"hyperparameter vec_env must be 'dummy', 'subproc' or 'native', got {vec_env!r}")
@@ -336,9 +354,11 @@ def make_plan(config: TrainConfig) -> Plan:
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
     residual_kwargs = _residual_kwargs(scenario, ffarm_keys) if config.residual else None
     action_repeat = _positive_int(ffarm_keys, "action_repeat", 1)
-    if action_repeat > 1 and vec_env == "native" and not config.residual:
-        raise TrainingError("hyperparameter action_repeat > 1 needs vec_env 'dummy' or 'subproc' with --base none "
-                            "(the native scratch VecEnv steps one control period at a time)")
+    if not config.residual and vec_env != "native" and ffarm_keys.get("log_error_weight"):
+        raise TrainingError("hyperparameter log_error_weight needs a base controller or vec_env 'native' with --base none")
+    normalize_reward = ffarm_keys.get("normalize_reward", False)
+    if not isinstance(normalize_reward, bool):
+        raise TrainingError(f"hyperparameter normalize_reward must be true or false, got {normalize_reward!r}")
     log_std_init = ffarm_keys.get("log_std_init")
     if log_std_init is not None and (isinstance(log_std_init, bool) or not isinstance(log_std_init, (int, float))):
         raise TrainingError(f"hyperparameter log_std_init must be a number, got {log_std_init!r}")
@@ -359,7 +379,7 @@ def make_plan(config: TrainConfig) -> Plan:
     eval_seeds = _eval_seeds(config, _positive_int(ffarm_keys, "n_eval_episodes", 4))
     return Plan(
         config=config, scenario=scenario, timesteps=timesteps, n_envs=n_envs, vec_env=vec_env,
-        residual_kwargs=residual_kwargs, action_repeat=action_repeat,
+        residual_kwargs=residual_kwargs, action_repeat=action_repeat, normalize_reward=normalize_reward,
         reward_terms={key: _nonnegative_number(ffarm_keys, key, default) for key, default in
                       (("residual_penalty", 0.0), ("log_error_weight", 0.0), ("log_error_scale", 0.01))},
         zero_init=bool(ffarm_keys.get("zero_init", config.residual)), log_std_init=log_std_init, warmup=warmup,

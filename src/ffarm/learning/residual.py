@@ -16,7 +16,7 @@ correct it with an action ``a`` in ``[-1, 1]^2``, in one of two places (``target
   The base then tracks the shifted reference as part of its own command. An adaptive base
   does not fight this kind of residual, whereas it fights a voltage that drives the arm
   faster than its own command: the DSC's network 1 learns that extra speed as a kinematic
-  uncertainty and cancels it (``baselines/residual-sac/README.md`` has the measurements).
+  uncertainty and cancels it (``baselines/archive/residual-sac/README.md`` has the measurements).
 
 With ``a = 0`` the environment sees exactly the actions the base policy would have sent on its
 own, so its episode is the base controller's, bit for bit.

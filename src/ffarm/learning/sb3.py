@@ -25,6 +25,13 @@ environments:
   ``s + i``, exactly as for ``DummyVecEnv``: the adapter then reproduces ``DummyVecEnv`` of
   ``FlatObservation(gym.make(env_id))`` environments step for step (``tests/test_vector_env.py``).
 
+``repeat > 1`` holds each action for ``repeat`` control periods, as
+``ActionRepeat(FlatObservation(env), repeat)`` does (rewards summed over the periods), except
+that an episode which ends within a held action starts its next episode at once and runs zero
+voltage until the agent step ends (a batch steps all its rows together). ``log_error_weight``
+subtracts the training-only term ``w log(1 + ||x - x_d|| / log_error_scale)`` per period, as the
+residual wrapper's does (:func:`ffarm.learning.residual.shaping_terms`).
+
 Per-environment infos are otherwise empty dicts, since building a full info dict per
 environment and step would be the Python loop the adapter exists to avoid; ``info_keys``
 copies chosen keys of the single environment's info (e.g. ``("tracking_error",)``) into every
@@ -57,13 +64,24 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
     """An SB3 ``VecEnv`` over ``venv``, a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode.
 
     ``info_keys``: keys of the single environment's step info to copy into each
-    environment's info dict (costs a Python loop over environments per step).
+    environment's info dict (costs a Python loop over environments per step). ``repeat``:
+    control periods per agent step; ``log_error_weight``, ``log_error_scale`` (m): the
+    training-only reward term (module docstring).
     """
 
-    def __init__(self, venv: FreeFloatingArmVectorEnv, info_keys: Sequence[str] = ()) -> None:
+    def __init__(self, venv: FreeFloatingArmVectorEnv, info_keys: Sequence[str] = (), repeat: int = 1,
+                 log_error_weight: float = 0.0, log_error_scale: float = 0.01) -> None:  # fmt: skip
+        from ffarm.environments.arm import FreeFloatingArmEnv
+        from ffarm.environments.wrappers import ActionRepeat
+
         _check_batch(venv)
         self.venv = venv
         self.info_keys = tuple(info_keys)
+        self.repeat = ActionRepeat(FreeFloatingArmEnv.from_config(venv.config), repeat).repeat  # its checks
+        if not (log_error_weight >= 0 and log_error_scale > 0):
+            raise ValueError(f"log_error_weight must be >= 0 and log_error_scale > 0 (m), got {log_error_weight!r}, "
+                             f"{log_error_scale!r}")  # fmt: skip
+        self.log_error_weight, self.log_error_scale = float(log_error_weight), float(log_error_scale)
         observation_space = spaces.Box(-np.inf, np.inf, shape=(flat_size(venv.single_observation_space),), dtype=np.float32)
         super().__init__(venv.num_envs, observation_space, venv.single_action_space)
         self._actions = np.zeros((venv.num_envs, 2))
@@ -87,19 +105,43 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
-        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
-        dones = terminated | truncated
+        actions = np.asarray(self._actions, dtype=np.float64)
+        acting = np.ones(self.num_envs, dtype=bool)  # rows still in the episode this agent step began in
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated, info = self.venv.step(np.where(acting[:, None], actions, 0.0))
+            ended = (terminated | truncated) & acting
+            if self.log_error_weight:
+                from ffarm.learning.residual import shaping_terms
+
+                done = terminated | truncated  # a finished row's last step is in final_info
+                error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() \
+                    else info["tracking_error"]
+                reward = reward - shaping_terms(actions, error, 0.0, self.log_error_weight, self.log_error_scale)[1]
+            rewards += np.where(acting, reward, 0.0)
+            infos = [row if act else kept for row, act, kept in
+                     zip(self._infos(terminated, truncated, info, ended), acting, infos)]  # fmt: skip
+            acting &= ~ended
+            if not acting.any():
+                break
+        return flatten_observation(obs), rewards, ~acting, infos
+
+    def _infos(self, terminated: np.ndarray, truncated: np.ndarray, info: dict[str, Any],
+               ended: np.ndarray) -> list[dict[str, Any]]:  # fmt: skip
+        """One period's SB3 info dicts: ``info_keys``, and for the ``ended`` rows the terminal
+        observation and whether the time limit (not a termination) ended the episode."""
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for key in self.info_keys:
             if key in info:
                 for i in np.flatnonzero(info[f"_{key}"]):
                     infos[i][key] = info[key][i]
-        for i in np.flatnonzero(dones):
+        for i in np.flatnonzero(ended):
             infos[i]["terminal_observation"] = flatten_observation(info["final_obs"][i])
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             for key in self.info_keys:  # the finished episode's last step, not the new one's reset
                 infos[i][key] = info["final_info"][key][i]
-        return flatten_observation(obs), rewards.astype(np.float32), dones, infos
+        return infos
 
     def close(self) -> None:
         self.venv.close()
@@ -164,7 +206,7 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         env = FreeFloatingArmEnv.from_config(venv.config)
         self.repeat = ActionRepeat(env, repeat).repeat
         self.wrapper = ResidualWrapper(env, base=base, **wrapper_kwargs)
-        super().__init__(venv)
+        super().__init__(venv, repeat=self.repeat)
         self.observation_space = self.wrapper.observation_space
         self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
                                   **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip

@@ -7,7 +7,10 @@ runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
 
 1. **selects** the seed to ship on validation seeds: every run is scored (``ffarm score``) on
    the validation seeds of the ``select`` scenarios; the lowest leaderboard score
-   (``p_pos / dsc``) wins, then fewer failures, then the lower training seed;
+   (``p_pos / dsc``) wins, then fewer failures, then the lower training seed. With
+   ``max_energy`` only runs whose median energy is at most that factor of the DSC's on every
+   selection scenario compete (if none is, the one of the lowest such factor is chosen, and the
+   report says so);
 2. **reports** every run on the test seeds of the ``scenarios`` (the suite by default): per
    scenario and training seed the leaderboard's cell (IQM over the test seeds of ``p_pos`` over
    the DSC's on the same seed), the failures and the median energy over the DSC's; then, over
@@ -112,12 +115,15 @@ def _score_runs(runs: Sequence[Run], scenarios: Sequence[Scenario], seeds: list[
 
 
 def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Sequence[Scenario],
-           validation_seeds: list[int], test_seeds: list[int] | None = None, workers: int | None = 1,
+           validation_seeds: list[int], test_seeds: list[int] | None = None, max_energy: float | None = None,
+           workers: int | None = 1,
            progress: bool = False, log: Callable[[str], None] = lambda message: None) -> dict[str, Any]:  # fmt: skip
     """Select on ``validation_seeds`` of ``select``, report on ``test_seeds`` (None: the
     leaderboard's auto rule) of ``scenarios``; write ``OUT/seeds.json`` and ``OUT/seeds.md`` and
     return the content of the json (module docstring)."""
     check_split(validation_seeds, "validation", "validation seeds")
+    if max_energy is not None and not (np.isfinite(max_energy) and max_energy > 0):
+        raise UsageError(f"--max-energy must be a positive factor of the DSC's median energy, got {max_energy}")
     if test_seeds is not None:
         check_split(test_seeds, "test", "test seeds")
     runs = find_runs(sweep)
@@ -125,7 +131,12 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen, names = _score_runs(runs, select, validation_seeds, out / "validation", progress, workers, log)
     board = {row["policy"]: row for row in chosen.leaderboard}
-    ranked = sorted(names, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
+    energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
+    eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
+    if not eligible:
+        eligible = [min(names, key=lambda n: energy[names[n]])]
+        log(f"no run has a median energy within {max_energy}x the DSC's on every selection scenario: taking the lowest")
+    ranked = sorted(eligible, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
     selected = names[ranked[0]]
     log(f"selected seed {selected}; scoring every seed on the test seeds of {', '.join(s.name for s in scenarios)}")
     tested, _ = _score_runs(runs, scenarios, test_seeds, out / "test", progress, workers, log)
@@ -135,6 +146,8 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     content = {
         "sweep": str(sweep), "training_seeds": [r.seed for r in runs], "selected_seed": selected,
         "selection": {"scenarios": [s.name for s in select], "seeds": chosen.seeds,
+                      "max_energy": max_energy, "energy_ratios": {str(seed): value for seed, value in energy.items()},
+                      "eligible": sorted(names[n] for n in eligible),
                       "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names}},
         "test": {"seeds": tested.seeds, "reference": DEFAULT_REFERENCE,
                  "scenario_references": dict(tested.ranking.scenario_references),
@@ -161,8 +174,10 @@ def markdown(content: dict[str, Any]) -> str:
     lines = [
         f"# Training seeds of {content['sweep']}", "",
         f"Selected on validation seeds ({', '.join(selection['scenarios'])}; seeds {_seed_span(selection['seeds'])}): "
-        f"**seed {content['selected_seed']}** (lowest p_pos / dsc: "
-        + ", ".join(f"seed {s} {v:.3f}" for s, v in selection["scores"].items()) + ").", "",
+        f"**seed {content['selected_seed']}** (lowest p_pos / dsc"
+        + (f" of the runs whose median energy is within {selection['max_energy']}x the DSC's on each" if selection["max_energy"] else "")
+        + ": " + ", ".join(f"seed {s} {v:.3f} (E {selection['energy_ratios'][s]:.2f}x)" for s, v in selection["scores"].items())
+        + ").", "",
         f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / dsc (IQM over the test seeds); "
         "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
         f"[{content['interval']}].", "",

@@ -54,7 +54,7 @@ from ffarm.files import atomic_write, json_bytes, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (AtomicCheckpointCallback, EvaluationCallback, Evaluations, base_build, evaluate,
                                       model_build, save_model)  # fmt: skip
-from ffarm.learning.envs import plan_vec, policy_wrappers
+from ffarm.learning.envs import policy_wrappers, training_vec
 from ffarm.learning.hyperparams import (EVAL_SEED, HYPERPARAMS_FILE, OFF_POLICY, RESUME_SEED_FLOOR, Plan, TrainConfig,
                                         TrainingError, make_plan)  # fmt: skip
 from ffarm.tasks.scenarios import data_dir
@@ -248,8 +248,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print,
     previous = json.loads(meta_path.read_text()) if config.resume and meta_path.is_file() else {}
     history = json.loads(history_path.read_text()) if config.resume and history_path.is_file() else {}
 
-    train_env = plan_vec(plan, plan.train_env_kwargs, plan.n_envs, work / "monitor", plan.vec_env,
-                         plan.reward_terms if config.residual else None)  # fmt: skip
+    train_env = training_vec(plan, work / "monitor")
     tb = _tensorboard_dir(work)
     try:
         loaded = load_checkpoint(plan, work / "checkpoints", train_env, tb, log) if config.resume else None

@@ -7,6 +7,30 @@ state, disturbance, horizon, ...). ``load_scenario`` accepts a shipped scenario'
 TOML, known keys, and ``[env]`` arguments the environment accepts (its limits:
 :class:`ffarm.environments.config.EnvConfig`), each error naming the file and the key.
 Every shipped scenario is registered with ``max_episode_steps = round(duration / dt)``.
+
+## Mixtures
+
+A spec with a ``[mixture]`` table is a distribution of tasks (the environment's ``mixture``
+argument, :mod:`ffarm.environments.config`)::
+
+    description = "..."
+    training = true            # a training distribution: not in the default suite
+    [env]                      # arguments common to every member (optional)
+    joint_angle_noise = 0.1
+    [[mixture.member]]
+    scenario = "uncertain"     # a shipped scenario's name, or a spec path (relative to this file)
+    weight = 2.0               # > 0; the member's probability is its share of the total
+    name = "uncertain"         # optional: the scenario's name, else the member's index
+    env = { base_spin = 0.1 }  # optional
+
+A member's arguments are its scenario's ``[env]``, overridden by this spec's ``[env]``, overridden
+by its own ``env``. :func:`load_scenario` resolves them into the environment's arguments, with
+the settings every member shares (:data:`ffarm.environments.config.SHARED_KEYS`: ``dt``,
+``duration``, ...) moved to the top level, so that an override of them at ``gym.make`` or on the
+command line (``--duration``, ``--set env.duration=...``) reaches every member. Being resolved, a
+mixture's arguments hold every member's in full (a scoring run's fingerprint covers them).
+``training = true`` keeps a spec out of :func:`scenario_names` (the default suite, the test
+scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs wherever a scenario does.
 """
 
 from __future__ import annotations
@@ -27,6 +51,9 @@ ENTRY_POINT = "ffarm.environments.arm:FreeFloatingArmEnv"
 VECTOR_ENTRY_POINT = "ffarm.environments.vector:FreeFloatingArmVectorEnv"
 # The environment's validated configuration, by name: the tasks layer sits below the environments.
 CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
+SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
+TOP_KEYS = ("id", "description", "reference", "training", "env", "mixture")
+MEMBER_KEYS = ("scenario", "weight", "name", "env")
 
 
 def env_config(kwargs: dict[str, Any]) -> Any:
@@ -51,9 +78,10 @@ def data_dir(name: str) -> Path:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A parsed spec: ``name`` (file stem), ``id`` (Gymnasium id), ``description``, ``kwargs``, and
+    """A parsed spec: ``name`` (file stem), ``id`` (Gymnasium id), ``description``, ``kwargs``,
     ``reference``: the policy the leaderboard normalises this scenario's scores by, when not the
-    default ``dsc`` (a scenario the DSC cannot run, e.g. without velocity sensors, names another)."""
+    default ``dsc`` (a scenario the DSC cannot run, e.g. without velocity sensors, names another),
+    and ``training``: a training distribution, outside the default suite."""
 
     name: str
     id: str
@@ -61,6 +89,7 @@ class Scenario:
     kwargs: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
     reference: str | None = None
+    training: bool = False
 
     @property
     def max_episode_steps(self) -> int:
@@ -76,6 +105,15 @@ class Scenario:
         if max_episode_steps is None:
             max_episode_steps = env_config({**self.kwargs, **overrides}).max_steps
         return gym.make(self.env_spec(), max_episode_steps=max_episode_steps, **overrides)
+
+    def members(self) -> list[Scenario]:
+        """A mixture's members as scenarios of their own (the common arguments under each member's),
+        or ``[]`` when this is not a mixture."""
+        common = {k: v for k, v in self.kwargs.items() if k != "mixture"}
+        return [Scenario(str(m.get("name", k)), "", f"member {k} of {self.name} (weight {m['weight']:g})",
+                         {**common, **{key: v for key, v in m.items() if key not in ("weight", "name")}}, self.path,
+                         self.reference)
+                for k, m in enumerate(self.kwargs.get("mixture") or ())]  # fmt: skip
 
     def env_spec(self) -> gym.envs.registration.EnvSpec:
         return gym.envs.registration.EnvSpec(id=self.id or f"ffarm-{self.name}-v0", entry_point=ENTRY_POINT,
@@ -93,9 +131,9 @@ def _parse(path: Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ValueError(f"scenario spec {path} is not valid TOML: {err}") from err
-    unknown = set(data) - {"id", "description", "reference", "env"}
+    unknown = set(data) - set(TOP_KEYS)
     if unknown:
-        raise ValueError(f"scenario spec {path}: unknown top-level keys {sorted(unknown)}; allowed: id, description, reference, env")
+        raise ValueError(f"scenario spec {path}: unknown top-level keys {sorted(unknown)}; allowed: {', '.join(TOP_KEYS)}")
     for key in ("id", "description", "reference"):
         if not isinstance(data.get(key, ""), str):
             raise ValueError(f"scenario spec {path}: {key} must be a string, got {data[key]!r}")
@@ -105,18 +143,81 @@ def _parse(path: Path) -> Scenario:
     if "render_mode" in env:
         raise ValueError(f"scenario spec {path}: [env] render_mode is not a scenario setting; "
                          "pass it when making the env (gym.make(id, render_mode='human'))")  # fmt: skip
+    if "mixture" in env:
+        raise ValueError(f"scenario spec {path}: [env] mixture: write a mixture as [[mixture.member]] tables")
+    training = data.get("training", False)
+    if not isinstance(training, bool):
+        raise ValueError(f"scenario spec {path}: training must be true or false, got {training!r}")
     config_class = pkgutil.resolve_name(CONFIG_CLASS)
     known_keys(f"scenario spec {path}: [env]", env, (f.name for f in dataclasses.fields(config_class) if f.init))
     try:
         config_class(**env)  # the environment's own checks and limits, before anything is allocated
     except (TypeError, ValueError) as err:
         raise ValueError(f"scenario spec {path}: [env] {err}") from None
-    return Scenario(path.stem, data.get("id", ""), data.get("description", ""), env, path, data.get("reference") or None)
+    if "mixture" in data:
+        env = _mixture_kwargs(path, data["mixture"], env)
+    return Scenario(path.stem, data.get("id", ""), data.get("description", ""), env, path, data.get("reference") or None,
+                    training)  # fmt: skip
+
+
+def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, Any]:
+    """The environment arguments of a ``[mixture]`` table (module docstring): ``env`` with
+    ``mixture``, one resolved member per ``[[mixture.member]]``, their shared settings hoisted."""
+    if not isinstance(table, dict) or not isinstance(table.get("member"), list) or not table["member"]:
+        raise ValueError(f"scenario spec {path}: [mixture] must hold at least one [[mixture.member]] table")
+    known_keys(f"scenario spec {path}: [mixture]", table, ("member",))
+    members = []
+    for k, member in enumerate(table["member"]):
+        where = f"scenario spec {path}: [[mixture.member]] {k}"
+        if not isinstance(member, dict):
+            raise ValueError(f"{where} must be a table of {', '.join(MEMBER_KEYS)}")
+        known_keys(where, member, MEMBER_KEYS)
+        if "weight" not in member:
+            raise ValueError(f"{where}: weight is missing (a positive number: the member's share of the draws)")
+        own = member.get("env", {})
+        if not isinstance(own, dict):
+            raise ValueError(f"{where}: env must be a table of environment arguments, got {own!r}")
+        base, name = {}, member.get("name")
+        if "scenario" in member:
+            ref = member["scenario"]
+            if not isinstance(ref, str):
+                raise ValueError(f"{where}: scenario must be a scenario's name or a spec path, got {ref!r}")
+            spec = path.parent / ref if ref.endswith(".toml") and not Path(ref).is_absolute() else ref
+            try:
+                scenario = load_scenario(spec)
+            except (ValueError, FileNotFoundError) as err:
+                raise ValueError(f"{where}: {err}") from None
+            if "mixture" in scenario.kwargs:
+                raise ValueError(f"{where}: scenario {ref!r} is a mixture itself; nested mixtures are refused")
+            base, name = scenario.kwargs, name or scenario.name
+        members.append({"weight": member["weight"], "name": str(k) if name is None else name, **base, **env, **own})
+    try:  # before the shared settings are hoisted: the error names the member that disagrees
+        env_config({**env, "mixture": members})
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"scenario spec {path}: [mixture] {err}") from None
+    for key in pkgutil.resolve_name(SHARED_KEYS):  # every member agrees on them: state them once
+        given = [m.pop(key) for m in members if key in m]
+        if given:
+            env = {**env, key: given[0]}
+    return {**env, "mixture": members}
+
+
+def spec_names() -> list[str]:
+    """Names of every shipped spec: the scenarios and the training distributions."""
+    return sorted(p.stem for p in data_dir("envs").glob("*.toml"))
 
 
 def scenario_names() -> list[str]:
-    """Names of the shipped scenarios."""
-    return sorted(p.stem for p in data_dir("envs").glob("*.toml"))
+    """Names of the shipped scenarios, the default suite (the specs without ``training = true``)."""
+    return [name for name in spec_names() if not _is_training(data_dir("envs") / f"{name}.toml")]
+
+
+def _is_training(path: Path) -> bool:
+    """Whether a spec says ``training = true`` (an unreadable spec is not: loading it reports why)."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8")).get("training") is True
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -128,7 +229,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return _parse(path)
     shipped = data_dir("envs") / f"{name_or_path}.toml"
     if not shipped.is_file():
-        raise ValueError(f"unknown scenario {str(name_or_path)!r}; available: {', '.join(scenario_names())} or a .toml path")
+        raise ValueError(f"unknown scenario {str(name_or_path)!r}; available: {', '.join(spec_names())} or a .toml path")
     return _parse(shipped)
 
 
@@ -142,7 +243,7 @@ def register_all() -> None:
     needs ``max_episode_steps=round(duration / dt)`` with it for a longer episode
     (:meth:`Scenario.make` passes it).
     """
-    for name in scenario_names():
+    for name in spec_names():
         scenario = load_scenario(name)
         if scenario.id and scenario.id not in gym.registry:
             gym.register(id=scenario.id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,

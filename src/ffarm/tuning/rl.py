@@ -217,7 +217,8 @@ class RLSubject(Subject):
                 "train_seed": spec.seed, "threads": spec.threads, "trial_overrides": list(TRIAL_OVERRIDES)}  # fmt: skip
 
     def describe(self, task: EvalTask) -> dict[str, Any]:
-        spec, first, envs = self.spec, training_seed(self.spec.seed), self.n_envs
+        spec, envs = self.spec, self.n_envs
+        first = training_seed(spec.seed, envs)
         return {"name": self.name, "kind": "rl", "algorithm": spec.algo.upper(), "base": spec.base,
                 "scenario": spec.scenario, "hyperparams": spec.hyperparams or "baselines/hyperparams.toml",
                 "overrides": list(spec.overrides), "trial_overrides": list(TRIAL_OVERRIDES), "timesteps": spec.timesteps,

@@ -1,0 +1,103 @@
+"""A mixture of scenarios as one simulation batch: every episode runs a member drawn at its reset.
+
+:class:`MixtureBatch` has :class:`~ffarm.environments.batch.ArmBatch`'s interface for a
+configuration with a ``mixture`` (:class:`ffarm.environments.config.EnvConfig`: members, their
+weights, the settings they share). It holds one ``ArmBatch`` of ``n`` rows per member and
+``member[i]``, the member row ``i`` runs this episode. The member batches share their row
+arrays (``P``, ``S``, ``U``, ``steps``, ``params``, ``payloads``: the ``share`` argument of
+``ArmBatch``), and each writes only the rows it runs, so these arrays hold every row's values
+of its own member, whatever reads them (the shells, the wrappers, the evaluation loops).
+:func:`make_batch` builds the batch a configuration needs; the single and the vector
+environment use it.
+
+## Draws
+
+At each reset of row ``i``, from row ``i``'s generator: first its member, one draw of
+``Generator.choice(len(members), p=weights / sum(weights))``; then the member's own draws, in
+the member's order (:mod:`ffarm.environments.batch`: parameter factors, payload, initial joint
+offsets, then observation noise at every step). A mixture of one member draws no member, so it
+runs exactly its member's episodes (``tests/test_mixture.py``). Row ``i`` seeded with ``s``
+thus reproduces a single environment seeded with ``s`` (the vector environment's equivalence).
+
+A step runs each member's batch on its own rows (``active & (member == k)``) and merges the
+observations, auxiliary rows and termination codes: one kernel call per member present.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ffarm.environments.batch import ArmBatch, actions_array
+from ffarm.environments.config import EnvConfig
+from ffarm.physics import layout
+
+
+class MixtureBatch:
+    """``n`` rows of the mixture configured by ``config`` (module docstring).
+
+    ``member`` (n,): the member index of each row's episode (0 before the first reset);
+    ``names``: the members' names; ``probabilities``: their weights over the total.
+    """
+
+    def __init__(self, config: EnvConfig, n: int) -> None:
+        if config.mixture is None:
+            raise ValueError("MixtureBatch needs a configuration with a mixture; ArmBatch runs one without")
+        self.config = config
+        self.n = n
+        first = ArmBatch(config.members[0], n)
+        self.batches = [first] + [ArmBatch(member, n, share=first) for member in config.members[1:]]
+        self.P, self.S, self.U, self.steps = first.P, first.S, first.U, first.steps
+        self.params, self.payloads = first.params, first.payloads
+        self.member = np.zeros(n, dtype=np.int64)
+        self.names = tuple(m.name for m in config.mixture)
+        weights = np.array([m.weight for m in config.mixture])
+        self.probabilities = weights / weights.sum()
+
+    def config_of(self, i: int) -> EnvConfig:
+        """The configuration of row ``i``'s member this episode."""
+        return self.batches[self.member[i]].config
+
+    def set_max_steps(self, max_steps: int) -> None:
+        """Charge a termination up to ``max_steps`` periods, in every member."""
+        for batch in self.batches:
+            batch.set_max_steps(max_steps)
+
+    def reset_rows(self, rows: np.ndarray, rngs: Sequence[np.random.Generator],
+                   states: Sequence[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Draw each row's member, then start its episode in that member's batch (:meth:`ArmBatch.reset_rows`)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if len(self.batches) > 1:
+            self.member[rows] = [rng.choice(len(self.batches), p=self.probabilities) for rng in rngs]
+        obs = np.empty((len(rows), layout.OBS_SIZE))
+        aux = np.empty((len(rows), layout.AUX_SIZE))
+        for k, batch in enumerate(self.batches):
+            mine = np.flatnonzero(self.member[rows] == k)
+            if mine.size:
+                obs[mine], aux[mine] = batch.reset_rows(rows[mine], [rngs[j] for j in mine],
+                                                        None if states is None else [states[j] for j in mine])  # fmt: skip
+        return obs, aux
+
+    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator],
+             active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance the ``active`` rows (all by default), each in its member's batch (:meth:`ArmBatch.step`)."""
+        actions = actions_array(actions, (self.n, 2), "actions")
+        active = np.ones(self.n, dtype=np.bool_) if active is None else active
+        if not np.all(np.isfinite(actions[active])):  # before any member steps: a refused step changes nothing
+            self.batches[0]._refuse(actions)  # ArmBatch's own message
+        out = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE)))  # each member writes its rows
+        codes = np.full(self.n, layout.NOT_DONE, dtype=np.int8)  # as ArmBatch leaves rows not stepped
+        for k, batch in enumerate(self.batches):
+            mine = active & (self.member == k)
+            if mine.any():
+                codes[mine] = batch.step(actions, rngs, mine, out)[2][mine]
+        return *out, codes
+
+
+def make_batch(config: EnvConfig, n: int) -> ArmBatch | MixtureBatch:
+    """The simulation batch of ``n`` rows of ``config``: a :class:`MixtureBatch` for a mixture."""
+    return ArmBatch(config, n) if config.mixture is None else MixtureBatch(config, n)
+
+
+__all__ = ["MixtureBatch", "make_batch"]
