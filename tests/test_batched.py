@@ -172,7 +172,7 @@ def test_sb3_models_batched_actions_are_their_one_row_actions_bit_for_bit():
             obs = (2.0 * rng.standard_normal((n, *model.observation_space.shape))).astype(np.float32)
             batch, _ = wrapped.predict(obs, deterministic=True)
             rows = np.stack([model.predict(o, deterministic=True)[0] for o in obs])
-            np.testing.assert_array_equal(batch, rows, err_msg=f"{name}, {n} rows")
+            np.testing.assert_array_equal(batch, rows, err_msg=f"{folder}, {n} rows")
         # The wrapper restores the layers: the model's own batched predict runs as before.
         assert all("forward" not in layer.__dict__ for layer in model.policy.modules())
 

@@ -28,7 +28,7 @@ from ffarm.tuning.study import STUDY_FILE, STUDY_NAME, TuneSettings, best_trial,
 
 UNCERTAIN = load_scenario("uncertain")
 SEEDS, VALIDATION = (10_000, 10_001, 10_002, 10_003), (20_000, 20_001)
-CRASH = {"k1": 10.0, "rho2": 0.5, "rho3": 0.5}  # dsc gains at the top of the [search] ranges: fails within 1 s
+CRASH = {"k1": 10.0, "k2": 10.0, "rho2": 0.5, "rho3": 0.5}  # dsc gains high in the [search] ranges: fail within 0.8 s
 
 
 def short(duration: float = 1.0, seeds=SEEDS) -> EvalTask:

@@ -37,7 +37,8 @@ def test_the_zoo_file_has_every_scenario_and_ffarm_trains_values(algo: str) -> N
         assert entry["policy"] == "MultiInputPolicy"
         for key in set(entry) & set(scratch) - {"policy", "policy_kwargs"}:
             assert entry[key] == scratch[key], (name, key)
-        assert entry["policy_kwargs"] == f"dict(net_arch={scratch['policy_kwargs']['net_arch']})"
+        kwargs = ", ".join(f"{k}={v}" for k, v in scratch["policy_kwargs"].items())
+        assert entry["policy_kwargs"] == f"dict({kwargs})"
 
 
 @pytest.mark.parametrize("algo", ALGOS)

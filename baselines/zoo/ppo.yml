@@ -8,16 +8,25 @@
 # --base none`'s ([scratch.ppo] of baselines/hyperparams.toml): the agent commands the whole
 # normalized voltage from the raw observation. `default` covers every other scenario id
 # (FreeFloatingArmUncertain-v0, FreeFloatingArmTumbling-v0, ...). The residual agents are
-# ffarm train's (the DSC base needs ffarm's wrapper chain).
+# ffarm train's (the DSC base needs ffarm's wrapper chain). ppo-scratch's action repeat (5) and
+# reward normalisation carry over (env_wrapper, normalize); its log-error reward term
+# (log_error_weight) is ffarm train's own, and 256 environments in the zoo's DummyVecEnv run
+# about 20x slower than on ffarm's native batch (README, Training throughput).
 FreeFloatingArm-v0: &from-scratch
-  n_envs: 4
-  n_timesteps: !!float 2e5
+  n_envs: 256
+  n_timesteps: !!float 1e6
   policy: 'MultiInputPolicy'
-  learning_rate: !!float 3e-4
-  n_steps: 1024
-  batch_size: 256
-  n_epochs: 10
-  gamma: 0.98
+  env_wrapper:
+    - ffarm.environments.wrappers.ActionRepeat:
+        repeat: 5
+  normalize: "{'norm_obs': False, 'norm_reward': True}"
+  learning_rate: !!float 1e-3
+  n_steps: 32
+  batch_size: 2048
+  n_epochs: 5
+  gamma: 0.99
   gae_lambda: 0.95
-  policy_kwargs: "dict(net_arch=[128, 128])"
+  clip_range: 0.2
+  ent_coef: 0.0
+  policy_kwargs: "dict(net_arch=[256, 256], log_std_init=-2.0)"
 default: *from-scratch

@@ -203,14 +203,19 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Version History
 
-    * v0, after ffarm 0.2.0: ``mixture`` (a distribution of tasks, ``FreeFloatingArmTrainMix-v0``);
+    * v0, ffarm 0.3: ``FreeFloatingArmUncertain-v0``, ``FreeFloatingArmNoVelocity-v0`` and
+      ``FreeFloatingArmRealistic-v0`` track a smaller, nearer circle (centre (0, 1.35) m, radius
+      0.25 m): with the paper's, a +-20% shorter arm could not reach the target on some seeds.
+      Their episodes changed (scores of earlier releases on them are not comparable); the
+      other ids' did not.
+    * v0, ffarm 0.3: ``mixture`` (a distribution of tasks, ``FreeFloatingArmTrainMix-v0``);
       without it every episode is unchanged.
-    * v0, after ffarm 0.2.0: the sensor arguments ``observation``, ``encoder_resolution`` and
+    * v0, ffarm 0.3: the sensor arguments ``observation``, ``encoder_resolution`` and
       ``measurement_delay``, the drive's ``current_limit`` and the ``payload`` grasp, with the
       ids ``FreeFloatingArmPayload-v0``,
       ``FreeFloatingArmNoVelocity-v0`` and ``FreeFloatingArmRealistic-v0``; their
       defaults leave every episode unchanged.
-    * v0, after ffarm 0.2.0: ids registered with ``max_episode_steps``; ``reset`` start states
+    * v0, ffarm 0.3: ids registered with ``max_episode_steps``; ``reset`` start states
       checked against the start bounds; actions other than real numbers refused. Episodes of
       valid inputs are unchanged.
     * v0, ffarm 0.2: the reward charges the rest of the horizon on termination
