@@ -21,6 +21,11 @@ COMMANDS = {
 }
 
 
+def comma_list(text: str | None) -> list[str] | None:
+    """A comma-separated option as a list of its non-blank items; ``None`` when not given or empty (the default applies)."""
+    return [item.strip() for item in text.split(",") if item.strip()] if text else None
+
+
 def main(argv: list[str] | None = None) -> int:
     from ffarm import __version__
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ffarm.cli import comma_list
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.feasibility import CHECK_POLICIES, CHECK_SEEDS, check_scenario
 from ffarm.evaluation.seeds import parse_seeds
@@ -45,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
         seeds = parse_seeds(args.seeds)
-        policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+        policies = comma_list(args.policies)
         if not policies:
             raise UsageError("--policies: give at least one policy")
         checks = check_scenario(scenario, policies, seeds)

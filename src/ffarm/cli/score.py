@@ -36,6 +36,7 @@ import textwrap
 import time
 from pathlib import Path
 
+from ffarm.cli import comma_list
 from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
 from ffarm.evaluation.errors import EvaluationError, UsageError
@@ -79,11 +80,6 @@ def _warn(message: str) -> None:
     print(f"ffarm score: {message}", file=sys.stderr)
 
 
-def _split(text: str | None) -> list[str] | None:
-    """A comma-separated option as a list, ``None`` when not given (the default applies)."""
-    return [item.strip() for item in text.split(",") if item.strip()] if text else None
-
-
 def _command_text(args: argparse.Namespace) -> str:
     parts = ["ffarm score"]
     for option in ("policies", "scenarios", "seeds", "duration"):
@@ -110,8 +106,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--workers must be at least 1, got {workers}")
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
-        scenarios = resolve_scenarios(_split(args.scenarios))
-        policies = resolve_policies(_split(args.policies), _warn)
+        scenarios = resolve_scenarios(comma_list(args.scenarios))
+        policies = resolve_policies(comma_list(args.policies), _warn)
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out {out} exists and is not a folder")

@@ -11,7 +11,8 @@ the suite, with the leaderboard's seeds) and writes ``OUT/seeds.json`` and ``OUT
 scenario and aggregated, each seed's ``p_pos / dsc``, their interquartile mean over training seeds
 and its 95% bootstrap interval (:mod:`ffarm.learning.seed_report`). A rerun resumes the scoring.
 
-Exit status 0 on success, 2 on a bad argument (no such sweep, unfinished runs, seeds of the wrong split).
+Exit status 0 on success, 2 on a bad argument (no such sweep, unfinished runs, seeds of the wrong split), 1
+when an episode or a file write fails and 130 when interrupted (the finished episodes are kept: rerun to resume).
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from ffarm.cli import comma_list
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,25 +42,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ffarm.evaluation.errors import UsageError
+    from ffarm.evaluation.errors import EvaluationError, UsageError
     from ffarm.evaluation.scoring import resolve_scenarios
     from ffarm.evaluation.seeds import parse_seeds
+    from ffarm.files import WriteError
     from ffarm.learning.seed_report import markdown, report
 
-    def split(text: str | None) -> list[str] | None:
-        return None if text is None else [item.strip() for item in text.split(",") if item.strip()]
-
+    out = Path(args.out or Path(args.sweep) / "report")
     try:
         validation = parse_seeds(args.validation_seeds)
         if validation is None:
             raise UsageError("--validation-seeds: give seeds, not auto")
-        content = report(Path(args.sweep), Path(args.out or Path(args.sweep) / "report"),
-                         select=resolve_scenarios(split(args.select)), scenarios=resolve_scenarios(split(args.scenarios)),
+        content = report(Path(args.sweep), out,
+                         select=resolve_scenarios(comma_list(args.select)), scenarios=resolve_scenarios(comma_list(args.scenarios)),
                          validation_seeds=validation, test_seeds=parse_seeds(args.seeds), max_energy=args.max_energy,
-                         workers=args.workers,
-                         progress=not args.no_progress, log=lambda message: print(message, file=sys.stderr))  # fmt: skip
+                         workers=args.workers, progress=not args.no_progress, log=lambda message: print(message, file=sys.stderr))  # fmt: skip
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"ffarm seeds: error: {err}", file=sys.stderr)
         return 2
+    except (EvaluationError, WriteError) as err:  # as ffarm score: the finished episodes are kept
+        print(f"ffarm seeds: error: {err}\nfinished episodes are kept under {out}; rerun to resume", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"ffarm seeds: interrupted; finished episodes are kept under {out}; rerun to resume", file=sys.stderr)
+        return 130
     print(markdown(content))
     return 0

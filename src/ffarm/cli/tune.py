@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ffarm.cli import comma_list
 from ffarm.control import BASELINE_NAMES, BaselineConfig, load_baseline_config
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import RL_EXTRA
@@ -155,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
                                     args.duration)  # fmt: skip
         except ValueError as err:
             raise UsageError(str(err)) from None
-        scenarios = resolve_scenarios([s.strip() for s in args.scenario.split(",") if s.strip()])
+        scenarios = resolve_scenarios(comma_list(args.scenario))
         subject = _rl_subject(args, scenarios) if rl else _baseline(args)
         args.out = args.out or f"{DEFAULT_OUT}/{subject.name}"
         out = Path(args.out)

@@ -36,7 +36,7 @@ import numpy as np
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.ranking import DEFAULT_REFERENCE
-from ffarm.evaluation.report import ScoreResult
+from ffarm.evaluation.report import ScoreResult, markdown_table
 from ffarm.evaluation.scoring import score
 from ffarm.evaluation.seeds import check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
@@ -105,15 +105,6 @@ def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, di
     return out
 
 
-def _score_runs(runs: Sequence[Run], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path,
-                progress: bool, workers: int | None, log: Callable[[str], None]) -> tuple[ScoreResult, dict[str, int]]:  # fmt: skip
-    sources = [resolve_policy(str(run.path)) for run in runs]
-    names = {source.name: run.seed for source, run in zip(sources, runs)}
-    result = score(sources, scenarios, seeds, out, workers=workers, progress=progress, plots=False, log=log,
-                   command=f"ffarm seeds ({out.name})")  # fmt: skip
-    return result, names
-
-
 def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Sequence[Scenario],
            validation_seeds: list[int], test_seeds: list[int] | None = None, max_energy: float | None = None,
            workers: int | None = 1,
@@ -127,9 +118,16 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     if test_seeds is not None:
         check_split(test_seeds, "test", "test seeds")
     runs = find_runs(sweep)
+    sources = [resolve_policy(str(run.path)) for run in runs]
+    names = {source.name: run.seed for source, run in zip(sources, runs)}  # policy name in the scores -> training seed
     out = Path(out)
+
+    def score_runs(scenarios: Sequence[Scenario], seeds: list[int] | None, folder: str) -> ScoreResult:
+        return score(sources, scenarios, seeds, out / folder, workers=workers, progress=progress, plots=False, log=log,
+                     command=f"ffarm seeds ({folder})")  # fmt: skip
+
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
-    chosen, names = _score_runs(runs, select, validation_seeds, out / "validation", progress, workers, log)
+    chosen = score_runs(select, validation_seeds, "validation")
     board = {row["policy"]: row for row in chosen.leaderboard}
     energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
@@ -139,10 +137,10 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     ranked = sorted(eligible, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
     selected = names[ranked[0]]
     log(f"selected seed {selected}; scoring every seed on the test seeds of {', '.join(s.name for s in scenarios)}")
-    tested, _ = _score_runs(runs, scenarios, test_seeds, out / "test", progress, workers, log)
+    tested = score_runs(scenarios, test_seeds, "test")
     cells = _cells(tested, names)
     scenario_names = list(tested.scenario_names)
-    per_seed_aggregate = [float(np.mean([cells[r.seed][s]["normalized_p_pos"] for s in scenario_names])) for r in runs]
+    aggregate = {names[row["policy"]]: row["normalized_p_pos"]["value"] for row in tested.leaderboard if row["policy"] in names}
     content = {
         "sweep": str(sweep), "training_seeds": [r.seed for r in runs], "selected_seed": selected,
         "selection": {"scenarios": [s.name for s in select], "seeds": chosen.seeds,
@@ -153,7 +151,7 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
                  "scenario_references": dict(tested.ranking.scenario_references),
                  "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
                  "scenarios": {s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs]) for s in scenario_names},
-                 "aggregate": across_seeds(per_seed_aggregate)},  # fmt: skip
+                 "aggregate": across_seeds([aggregate[r.seed] for r in runs])},  # fmt: skip
         "interval": f"{CONFIDENCE:.0%} percentile bootstrap over training seeds, {N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}",
     }
     atomic_write(out / "seeds.json", json_bytes(content))
@@ -181,17 +179,15 @@ def markdown(content: dict[str, Any]) -> str:
         f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / dsc (IQM over the test seeds); "
         "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
         f"[{content['interval']}].", "",
-        "| Training seed | " + " | ".join(scenarios) + " | Aggregate |",
-        "|---" * (len(scenarios) + 2) + "|",
     ]  # fmt: skip
+    rows = []
     for i, seed in enumerate(content["training_seeds"]):
         cells = test["per_seed"][str(seed)]
         mark = " (shipped)" if seed == content["selected_seed"] else ""
-        row = [f"{c['normalized_p_pos']:.3f} ({c['n_failed']} failed, E {c['energy_ratio']:.2f}x)" for c in
-               (cells[s] for s in scenarios)]  # fmt: skip
-        lines.append(f"| {seed}{mark} | " + " | ".join(row) + f" | {test['aggregate']['values'][i]:.3f} |")
-    lines.append("| IQM [95% CI] | " + " | ".join(_interval(test["scenarios"][s]) for s in scenarios)
-                 + f" | {_interval(test['aggregate'])} |")  # fmt: skip
+        rows.append([f"{seed}{mark}", *(f"{c['normalized_p_pos']:.3f} ({c['n_failed']} failed, E {c['energy_ratio']:.2f}x)"
+                                        for c in (cells[s] for s in scenarios)), f"{test['aggregate']['values'][i]:.3f}"])  # fmt: skip
+    rows.append(["IQM [95% CI]", *(_interval(test["scenarios"][s]) for s in scenarios), _interval(test["aggregate"])])
+    lines.append(markdown_table(["Training seed", *scenarios, "Aggregate"], rows))
     return "\n".join(lines) + "\n"
 
 
