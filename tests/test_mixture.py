@@ -24,6 +24,7 @@ from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FlatObservation
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
+from lockstep import run_in_lockstep
 from test_vector_env import assert_same
 
 TRAIN_MIX = ("paper", "paper-disturbed", "uncertain", "tumbling", "figure8", "payload")
@@ -245,21 +246,8 @@ def test_residual_vec_env_on_a_mixture_equals_dummy_vec_env(short_mix):
     batched.seed(10_000)
     dummy.seed(10_000)
     np.testing.assert_array_equal(batched.reset(), dummy.reset())
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(3 * 50 // repeat):
-        actions = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
-        obs_b, rew_b, done_b, info_b = batched.step(actions)
-        obs_d, rew_d, done_d, info_d = dummy.step(actions)
-        np.testing.assert_array_equal(obs_b, obs_d)
-        np.testing.assert_allclose(rew_b, rew_d, rtol=1e-6)
-        np.testing.assert_array_equal(done_b, done_d)
-        for b, d in zip(info_b, info_d):
-            if "terminal_observation" in d:
-                ends += 1
-                keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2]  # all but the base's command
-                np.testing.assert_array_equal(b["terminal_observation"][keep], d["terminal_observation"][keep])
-    assert ends == 3 * n
+    keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2]  # all but the base's command
+    assert run_in_lockstep(batched, dummy, 3 * 50 // repeat, keep=keep) == 3 * n
 
 
 BAD_MIXTURES = [

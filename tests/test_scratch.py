@@ -11,6 +11,7 @@ pytest.importorskip("stable_baselines3")
 
 from ffarm.evaluation.seeds import split_of  # noqa: E402
 from ffarm.learning.hyperparams import MAX_ENV_SEED, TrainConfig, TrainingError, make_plan, training_seed  # noqa: E402
+from lockstep import run_in_lockstep  # noqa: E402
 
 
 def env_seeds(seed: int, n_envs: int) -> range:
@@ -74,23 +75,12 @@ def test_native_scratch_action_repeat_equals_dummy_vec_env_of_action_repeat(repe
     native.seed(7)
     dummy.seed(7)
     np.testing.assert_allclose(native.reset(), dummy.reset(), atol=1e-6)
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(2 * 30 // repeat):  # two whole episodes
-        actions = rng.uniform(-0.2, 0.2, size=(n, 2)).astype(np.float32)
-        obs, rewards, dones, infos = native.step(actions)
-        obs_d, rewards_d, dones_d, infos_d = dummy.step(actions)
-        np.testing.assert_array_equal(obs, obs_d)
-        np.testing.assert_allclose(rewards, rewards_d, rtol=1e-5)
-        np.testing.assert_array_equal(dones, dones_d)
-        for info, info_d in zip(infos, infos_d):
-            assert info["tracking_error"] == pytest.approx(info_d["tracking_error"], abs=1e-12)
-            assert ("terminal_observation" in info) == ("terminal_observation" in info_d)
-            if "terminal_observation" in info_d:
-                np.testing.assert_array_equal(info["terminal_observation"], info_d["terminal_observation"])
-                assert info["TimeLimit.truncated"] and info_d["TimeLimit.truncated"]
-                ends += 1
-    assert ends == 2 * n
+    def same_info(info: dict, info_d: dict) -> None:
+        assert info["tracking_error"] == pytest.approx(info_d["tracking_error"], abs=1e-12)
+        if "terminal_observation" in info_d:
+            assert info["TimeLimit.truncated"] and info_d["TimeLimit.truncated"]
+
+    assert run_in_lockstep(native, dummy, 2 * 30 // repeat, action_bound=0.2, rtol=1e-5, check_info=same_info) == 2 * n  # two whole episodes
 
 
 def test_native_scratch_action_repeat_ends_a_terminated_episode_at_once():

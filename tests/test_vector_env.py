@@ -10,6 +10,7 @@ from gymnasium.vector import AutoresetMode
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm.environments.batch import PARALLEL_MIN
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
+from lockstep import run_in_lockstep
 
 TOL = 1e-9
 
@@ -278,22 +279,12 @@ def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
     batched.seed(7)
     dummy.seed(7)
     np.testing.assert_array_equal(batched.reset(), dummy.reset())
-    rng = np.random.default_rng(0)
-    ends = 0
-    for _ in range(2 * round(duration / 0.01) // repeat):
-        actions = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
-        obs_b, rew_b, done_b, info_b = batched.step(actions)
-        obs_d, rew_d, done_d, info_d = dummy.step(actions)
-        np.testing.assert_array_equal(obs_b, obs_d)
-        np.testing.assert_allclose(rew_b, rew_d, rtol=1e-6)
-        np.testing.assert_array_equal(done_b, done_d)
-        for b, d in zip(info_b, info_d):
-            if "terminal_observation" in d:
-                ends += 1
-                assert b["TimeLimit.truncated"] == d["TimeLimit.truncated"]
-                keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2] if target == "voltage" else slice(None)  # all but the base's command
-                np.testing.assert_array_equal(b["terminal_observation"][keep], d["terminal_observation"][keep])
-    assert ends == 2 * n
+    def same_truncation(b: dict, d: dict) -> None:
+        if "terminal_observation" in d:
+            assert b["TimeLimit.truncated"] == d["TimeLimit.truncated"]
+
+    keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2] if target == "voltage" else slice(None)  # all but the base's command
+    assert run_in_lockstep(batched, dummy, 2 * round(duration / 0.01) // repeat, keep=keep, check_info=same_truncation) == 2 * n
 
 
 def test_residual_vec_env_refuses_bad_arguments():
