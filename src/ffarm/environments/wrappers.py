@@ -90,6 +90,13 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         return FlattenedAgent(agent, self.action_space.shape)
 
 
+def check_repeat(repeat: Any) -> int:
+    """``repeat`` as an int: a positive integer number of control periods per agent step, else ``ValueError``."""
+    if isinstance(repeat, bool) or not isinstance(repeat, (int, np.integer)) or repeat < 1:
+        raise ValueError(f"repeat must be a positive integer number of steps, got {repeat!r}")
+    return int(repeat)
+
+
 class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Hold the agent's action for ``repeat`` steps of the wrapped environment (frame skip).
 
@@ -103,11 +110,9 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, repeat: int = 1) -> None:
-        if isinstance(repeat, bool) or not isinstance(repeat, (int, np.integer)) or repeat < 1:
-            raise ValueError(f"repeat must be a positive integer number of steps, got {repeat!r}")
+        self.repeat = check_repeat(repeat)
         gym.utils.RecordConstructorArgs.__init__(self, repeat=repeat)
         gym.Wrapper.__init__(self, env)
-        self.repeat = int(repeat)
 
     def step(self, action):
         total, infos = 0.0, []

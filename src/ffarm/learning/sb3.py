@@ -50,7 +50,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
-from ffarm.environments.wrappers import flat_size, flatten_observation
+from ffarm.environments.wrappers import check_repeat, flat_size, flatten_observation
 
 
 def _check_batch(venv: Any) -> None:
@@ -71,13 +71,10 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
 
     def __init__(self, venv: FreeFloatingArmVectorEnv, info_keys: Sequence[str] = (), repeat: int = 1,
                  log_error_weight: float = 0.0, log_error_scale: float = 0.01) -> None:  # fmt: skip
-        from ffarm.environments.arm import FreeFloatingArmEnv
-        from ffarm.environments.wrappers import ActionRepeat
-
         _check_batch(venv)
         self.venv = venv
         self.info_keys = tuple(info_keys)
-        self.repeat = ActionRepeat(FreeFloatingArmEnv.from_config(venv.config), repeat).repeat  # its checks
+        self.repeat = check_repeat(repeat)  # ActionRepeat's check
         if not (log_error_weight >= 0 and log_error_scale > 0):
             raise ValueError(f"log_error_weight must be >= 0 and log_error_scale > 0 (m), got {log_error_weight!r}, "
                              f"{log_error_scale!r}")  # fmt: skip
@@ -195,7 +192,6 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         from ffarm.control import make_baseline
         from ffarm.learning.residual import ResidualWrapper
         from ffarm.environments.arm import FreeFloatingArmEnv
-        from ffarm.environments.wrappers import ActionRepeat
 
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
@@ -204,9 +200,8 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         # validate their arguments and define the agent's spaces (it is never stepped). Built
         # before VecEnv.__init__, which reads render_mode through get_attr, i.e. the wrapper.
         env = FreeFloatingArmEnv.from_config(venv.config)
-        self.repeat = ActionRepeat(env, repeat).repeat
         self.wrapper = ResidualWrapper(env, base=base, **wrapper_kwargs)
-        super().__init__(venv, repeat=self.repeat)
+        super().__init__(venv, repeat=repeat)  # checks repeat
         self.observation_space = self.wrapper.observation_space
         self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
                                   **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip
