@@ -60,8 +60,9 @@ def alive(processes: dict[int, int]) -> list[int]:
     return [pid for pid, start in processes.items() if (s := _stat(pid)) is not None and s[2] == start and s[1] != "Z"]
 
 
-def kill_and_check(run: subprocess.Popen, grace: float = 10.0) -> None:
-    """SIGKILL ``run`` and assert that no process it started survives ``grace`` seconds."""
+def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
+    """SIGKILL ``run`` and assert that no process it started survives ``grace`` seconds (generous: a
+    leaked process never ends, a slow one under a loaded machine does)."""
     below = descendants(run.pid)
     run.kill()
     run.wait()
@@ -89,7 +90,7 @@ def test_the_workers_of_a_killed_run_die_with_it(tmp_path):
             time.sleep(0.1)
         time.sleep(2.0)  # the workers import ffarm and start their batches
         assert run.poll() is None and len(descendants(run.pid)) >= 2
-        kill_and_check(run, grace=5.0)
+        kill_and_check(run)
     finally:
         if run.poll() is None:
             run.kill()

@@ -10,8 +10,9 @@ import pytest
 
 from ffarm import cli
 from ffarm.evaluation.statistics import iqm
-from ffarm.learning.seed_report import across_seeds
-from ffarm.tasks.scenarios import data_dir
+from ffarm.evaluation.scoring import _scenario_record
+from ffarm.learning.seed_report import across_seeds, selection_scenarios
+from ffarm.tasks.scenarios import data_dir, load_scenario
 
 pytest.importorskip("stable_baselines3")
 
@@ -86,6 +87,39 @@ def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsy
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")}
     assert cli.main(argv) == 0
     assert {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")} == stamps
+
+
+def test_a_mixture_selects_member_by_member(sweep, tmp_path):
+    """Each member of a mixture is a selection scenario of its own, and the energy bound holds on each."""
+    folder, uncertain, paper = sweep
+    mix = tmp_path / "mix.toml"
+    mix.write_text("training = true\n" + "".join(
+        f'[[mixture.member]]\nscenario = "{Path(spec).name}"\nweight = 1.0\n' for spec in (uncertain, paper)))
+    for spec in (uncertain, paper):
+        (tmp_path / Path(spec).name).write_bytes(Path(spec).read_bytes())
+    out = tmp_path / "report"
+    assert cli.main(["seeds", str(folder), "--select", str(mix), "--validation-seeds", "20000-20003", "--scenarios", paper,
+                     "--seeds", "0", "--out", str(out), "--workers", "1", "--no-progress"]) == 0  # fmt: skip
+    content = json.loads((out / "seeds.json").read_text())
+    members = ["mix.uncertain-short", "mix.paper-short"]
+    assert content["selection"]["scenarios"] == members
+    validation = json.loads((out / "validation" / "results.json").read_text())
+    assert list(validation["scenarios"]) == members
+    assert all(record["path"] == str(mix) for record in validation["scenarios"].values())
+
+    def median_energy(policy: str, scenario: str) -> float:
+        return float(np.median([e["metrics"]["energy"] for e in validation["episodes"]
+                                if (e["policy"], e["scenario"]) == (policy, scenario)]))  # fmt: skip
+
+    for seed in (0, 1, 2):  # the selection's energy ratio is the worst member's
+        ratios = [median_energy(str(folder / f"seed-{seed}"), m) / median_energy("dsc", m) for m in members]
+        assert content["selection"]["energy_ratios"][str(seed)] == pytest.approx(max(ratios), rel=1e-12)
+
+
+def test_a_shipped_mixtures_members_record_its_spec():
+    members = selection_scenarios([load_scenario("train-mix")])
+    assert [m.name for m in members][:2] == ["train-mix.paper", "train-mix.paper-disturbed"]
+    assert {_scenario_record(m, {})["path"] for m in members} == {"envs/train-mix.toml"}
 
 
 def test_bad_arguments(sweep, tmp_path, capsys):

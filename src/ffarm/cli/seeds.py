@@ -6,10 +6,11 @@
     ffarm seeds runs/mix --select train-mix --out runs/mix/report           # pick one, report all
 
 Scores every finished run ``SWEEP/seed-S`` on the validation seeds of ``--select`` (default
-20000-20049), picks the best, then scores every run on the test seeds of ``--scenarios`` (default:
-the suite, with the leaderboard's seeds) and writes ``OUT/seeds.json`` and ``OUT/seeds.md``: per
-scenario and aggregated, each seed's ``p_pos / dsc``, their interquartile mean over training seeds
-and its 95% bootstrap interval (:mod:`ffarm.learning.seed_report`). A rerun resumes the scoring.
+20000-20049; a mixture member by member), picks the best, then scores every run on the test
+seeds of ``--scenarios`` (default: the suite, with the leaderboard's seeds) and writes
+``OUT/seeds.json`` and ``OUT/seeds.md``: per scenario and aggregated, each seed's ``p_pos / dsc``,
+their interquartile mean over training seeds and its 95% bootstrap interval
+(:mod:`ffarm.learning.seed_report`). A rerun resumes the scoring.
 
 Exit status 0 on success, 2 on a bad argument (no such sweep, unfinished runs, seeds of the wrong split), 1
 when an episode or a file write fails and 130 when interrupted (the finished episodes are kept: rerun to resume).
@@ -28,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Select a sweep's run on validation seeds, report every run on test seeds (see ffarm.cli.seeds)."
     parser.add_argument("sweep", metavar="SWEEP", help="the --out folder of an `ffarm train --seeds` sweep")
     parser.add_argument("--select", default="uncertain", metavar="LIST",
-                        help="comma-separated scenarios (names or .toml specs) the selection scores on (default: uncertain)")
+                        help="comma-separated scenarios (names or .toml specs) the selection scores on, a mixture member by member "
+                             "(default: uncertain)")
     parser.add_argument("--validation-seeds", default="20000-20049", metavar="SEEDS",
                         help="validation seeds of the selection (default: 20000-20049)")
     parser.add_argument("--max-energy", type=float, default=None, metavar="FACTOR",

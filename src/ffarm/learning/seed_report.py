@@ -10,7 +10,10 @@ runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
    (``p_pos / dsc``) wins, then fewer failures, then the lower training seed. With
    ``max_energy`` only runs whose median energy is at most that factor of the DSC's on every
    selection scenario compete (if none is, the one of the lowest such factor is chosen, and the
-   report says so);
+   report says so). A mixture among them is scored member by member, as scenarios
+   ``MIXTURE.MEMBER`` (:meth:`~ffarm.tasks.scenarios.Scenario.members`): a target per test
+   scenario, such as an energy bound, must hold on each member's validation episodes, which
+   the mixture's pooled episodes can hide (one member above the bound, the others below);
 2. **reports** every run on the test seeds of the ``scenarios`` (the suite by default): per
    scenario and training seed the leaderboard's cell (IQM over the test seeds of ``p_pos`` over
    the DSC's on the same seed), the failures and the median energy over the DSC's; then, over
@@ -27,7 +30,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +88,15 @@ def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: 
     return {"iqm": iqm(x), "ci95": list(percentile_interval(samples, CONFIDENCE)), "values": x.tolist()}
 
 
+def selection_scenarios(scenarios: Sequence[Scenario]) -> list[Scenario]:
+    """The scenarios the selection scores: each mixture replaced by its members, named ``MIXTURE.MEMBER``."""
+    out: list[Scenario] = []
+    for scenario in scenarios:
+        members = scenario.members()
+        out += [replace(m, name=f"{scenario.name}.{m.name}") for m in members] if members else [scenario]
+    return out
+
+
 def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, dict[str, Any]]]:
     """Per training seed and scenario: the normalised score, failures and median energy over the reference's."""
     energy: dict[tuple[str, str], list[float]] = {}
@@ -118,6 +130,7 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     if test_seeds is not None:
         check_split(test_seeds, "test", "test seeds")
     runs = find_runs(sweep)
+    select = selection_scenarios(select)
     sources = [resolve_policy(str(run.path)) for run in runs]
     names = {source.name: run.seed for source, run in zip(sources, runs)}  # policy name in the scores -> training seed
     out = Path(out)
