@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import tomllib
 from pathlib import Path
 
 import optuna
@@ -18,7 +19,7 @@ from ffarm.control import BaselineConfig, load_baseline_config
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.scoring import score
-from ffarm.tasks.scenarios import load_scenario
+from ffarm.tasks.scenarios import data_dir, load_scenario
 from ffarm.tuning import study as study_module
 from ffarm.tuning import subject as subject_module
 from ffarm.tuning.backends import RayBackend, run_all
@@ -146,6 +147,60 @@ def test_the_tuned_folder_scores_with_ffarm_score_as_its_objective_said(tmp_path
     assert cli.main([*args[:5], "10000-10002", *args[6:]]) == 2
     assert "differ from this command's" in capsys.readouterr().err
     assert cli.main([*args[:5], "10000-10002", *args[6:], "--overwrite", "--trials", "1", "--no-plots"]) == 0
+
+
+# ----------------------------------------------------------------------------------------------
+# Each scenario's own reference
+def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(tmp_path, capsys):
+    """no-velocity names dsc-observer (the DSC has no velocities there and fails every episode): the study's
+    references are dsc-observer's episodes, and its scores are those of ffarm score's leaderboard."""
+    out, scenario = tmp_path / "obs", load_scenario("no-velocity")
+    config = tmp_path / "obs.toml"  # dsc-observer from another observer time constant: trial 0 is not the reference
+    text = (data_dir("baselines") / "dsc-observer.toml").read_text()
+    assert "\nobserver_eps = 0.003\n" in text
+    config.write_text(text.replace("\nobserver_eps = 0.003\n", "\nobserver_eps = 0.01\n"))
+    args = ["tune", str(config), "--scenario", "no-velocity", "--trials", "3", "--seeds", "10000-10003",
+            "--validation-seeds", "20000-20001", "--duration", "1", "--out", str(out), "--no-progress", "--no-plots"]  # fmt: skip
+    assert cli.main(args) == 0
+    summary = json.loads((out / "tune.json").read_text())
+    assert summary["objective"]["references"] == {"no-velocity": "dsc-observer"}
+    assert "`p_pos` / the `dsc-observer` reference's" in (out / "README.md").read_text()
+    stored = json.loads((out / "reference.json").read_text())
+    policy = resolve_policy(str(out))
+    for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
+        assert summary["reference"][which]["no-velocity"]["policy"] == "dsc-observer"
+        result = score([policy], [scenario], seeds, tmp_path / f"score-{which}", duration=1.0, plots=False)
+        row = next(r for r in result.leaderboard if r["policy"] == str(out))
+        assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
+        assert row["normalized_p_pos"]["value"] != pytest.approx(1.0, abs=1e-6)
+        p_pos = {name: {r["seed"]: r["metrics"]["p_pos"] for r in result.episodes if r["policy"] == name}
+                 for name in ("dsc-observer", "dsc")}  # fmt: skip
+        assert {r["policy"] for r in stored[which]["records"]} == {"dsc-observer"}
+        assert {r["seed"]: r["metrics"]["p_pos"] for r in stored[which]["records"]} == pytest.approx(p_pos["dsc-observer"], rel=1e-12)
+        assert all(p_pos["dsc-observer"][seed] < p_pos["dsc"][seed] for seed in seeds)  # the DSC fails there: not the same
+    # The same scenario normalised by dsc is another objective: refused, and with --overwrite its references recomputed.
+    spec = tmp_path / "by-dsc" / "no-velocity.toml"
+    spec.parent.mkdir()
+    text = (scenario.path.read_text().replace('reference = "dsc-observer"\n', "")
+            .replace('id = "FreeFloatingArmNoVelocity-v0"', 'id = ""'))  # fmt: skip
+    assert "reference" not in tomllib.loads(text)
+    spec.write_text(text)
+    again = [args[0], args[1], "--scenario", str(spec), *args[4:]]
+    capsys.readouterr()
+    assert cli.main(again) == 2
+    assert "references differ from this command's" in capsys.readouterr().err
+    assert cli.main([*again, "--overwrite", "--trials", "1"]) == 0
+    records = json.loads((out / "reference.json").read_text())["training"]["records"]
+    assert {r["policy"] for r in records} == {"dsc"} and all(r["metrics"]["failed"] for r in records)
+
+
+def test_the_references_are_run_each_on_the_scenarios_it_normalises():
+    task = EvalTask({"uncertain": short().scenarios["uncertain"], "no-velocity": {**load_scenario("no-velocity").kwargs,
+                     "duration": 1.0}}, SEEDS[:2], {"no-velocity": "dsc-observer"})  # fmt: skip
+    assert task.reference_map() == {"uncertain": "dsc", "no-velocity": "dsc-observer"}
+    assert {(r["policy"], r["scenario"]) for r in reference_records(task)} == {("dsc", "uncertain"), ("dsc-observer", "no-velocity")}
+    with pytest.raises(ValueError, match="references must map scenarios of the task"):
+        EvalTask(task.scenarios, SEEDS, {"paper": "dsc-observer"})
 
 
 # ----------------------------------------------------------------------------------------------

@@ -9,10 +9,13 @@ score`` writes: a failed episode is scored at the bounds (the whole horizon at t
 bound, :meth:`~ffarm.evaluation.metrics.EpisodeSignals.scored`), worse than any survivor.
 
 Its value is the leaderboard's aggregate, computed by the leaderboard's own function
-(:func:`ffarm.evaluation.ranking.aggregate_results`): per episode ``p_pos`` over the reference
-``dsc``'s ``p_pos`` on the same scenario and seed, the IQM over each scenario's seeds, the mean
-over scenarios (lower is better). The reference's episodes (:func:`reference_records`) are run
-once per study and passed to every trial. Beside the value, a trial reports its failed
+(:func:`ffarm.evaluation.ranking.aggregate_results`): per episode ``p_pos`` over the scenario's
+reference's ``p_pos`` on the same scenario and seed, the IQM over each scenario's seeds, the mean
+over scenarios (lower is better). Each scenario's reference is the one ``ffarm score`` normalises
+it by: the policy its spec names (``reference``, e.g. ``dsc-observer`` on ``no-velocity``, where
+the DSC has no velocities to run on), else ``dsc`` (:attr:`EvalTask.references`). The references'
+episodes (:func:`reference_records`: each reference on the scenarios it normalises) are run once
+per study and passed to every trial. Beside the value, a trial reports its failed
 episodes: the study makes "no failed episode" a constraint (:mod:`ffarm.tuning.study` says why).
 
 Every function here is a top-level function of picklable arguments, so that a Ray worker runs
@@ -24,7 +27,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -37,21 +40,42 @@ from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RankingSettings, aggrega
 from ffarm.evaluation.rollout import Build, SupportsPredict
 
 TUNED = "tuned"  # the policy name of a trial's episodes in its records
-# The point value of the aggregate does not depend on the bootstrap; one resample keeps it cheap.
-SETTINGS = RankingSettings(reference=DEFAULT_REFERENCE, n_resamples=1)
 
 
 @dataclass(frozen=True)
 class EvalTask:
     """What one evaluation runs: ``scenarios`` (name -> environment arguments, ``duration`` override
-    applied) and ``seeds`` (every seed on every scenario)."""
+    applied), ``seeds`` (every seed on every scenario) and ``references`` (scenario -> the policy
+    that normalises its scores, as its spec names it; a scenario left out: ``dsc``)."""
 
     scenarios: Mapping[str, Mapping[str, Any]]
     seeds: tuple[int, ...]
+    references: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not set(self.references) <= set(self.scenarios) or not all(self.references.values()):
+            raise ValueError(f"references must map scenarios of the task ({', '.join(self.scenarios)}) to policy names, "
+                             f"got {dict(self.references)!r}")  # fmt: skip
 
     @property
     def episodes(self) -> int:
         return len(self.scenarios) * len(self.seeds)
+
+    def reference_for(self, scenario: str) -> str:
+        return self.references.get(scenario, DEFAULT_REFERENCE)
+
+    def reference_map(self) -> dict[str, str]:
+        """Every scenario's reference policy, in the scenarios' order."""
+        return {scenario: self.reference_for(scenario) for scenario in self.scenarios}
+
+    def reference_policies(self) -> list[str]:
+        """The distinct reference policies, in the order of the scenarios they first normalise."""
+        return list(dict.fromkeys(self.reference_map().values()))
+
+    def ranking(self) -> RankingSettings:
+        """``ffarm score``'s ranking of these scenarios; the point value of the aggregate does not depend on
+        the bootstrap, so one resample keeps it cheap."""
+        return RankingSettings(scenario_references=self.reference_map(), n_resamples=1)
 
 
 def _configured(controller: str, parameters: Mapping[str, Any], env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
@@ -73,17 +97,25 @@ def episode_records(build: Build, name: str, task: EvalTask) -> list[dict[str, A
     return records
 
 
-def reference_records(task: EvalTask) -> list[dict[str, Any]]:
-    """The reference policy's (``dsc``, as ``ffarm score`` runs it) episode records on ``task``."""
-    return episode_records(resolve_policy(SETTINGS.reference).build, SETTINGS.reference, task)
+def reference_records(task: EvalTask, policy: str | None = None) -> list[dict[str, Any]]:
+    """The episode records of each reference policy of ``task`` (only ``policy``, when given), built as
+    ``ffarm score`` builds it, on the scenarios it normalises."""
+    records = []
+    for name in task.reference_policies() if policy is None else [policy]:
+        scenarios = {s: kwargs for s, kwargs in task.scenarios.items() if task.reference_for(s) == name}
+        if not scenarios:
+            raise ValueError(f"{name!r} is the reference of no scenario of the task ({task.reference_map()})")
+        records += episode_records(resolve_policy(name).build, name, EvalTask(scenarios, task.seeds))
+    return records
 
 
-def summarize(records: list[dict[str, Any]], reference: list[dict[str, Any]], scenarios: list[str]) -> dict[str, Any]:
-    """The leaderboard's numbers for ``records`` (policy :data:`TUNED`) against ``reference``:
-    ``score`` (the aggregate normalised ``p_pos``), ``per_scenario`` (its IQM per scenario), ``n_failed``,
-    ``n_episodes`` and ``mean_p_pos`` (m s, per scenario)."""
-    aggregates, board = aggregate_results([*records, *reference], [TUNED, SETTINGS.reference], scenarios, SETTINGS)
-    row = next(r for r in board if r["policy"] == TUNED)
+def summarize(records: list[dict[str, Any]], reference: list[dict[str, Any]], task: EvalTask) -> dict[str, Any]:
+    """The leaderboard's numbers for ``records`` (policy :data:`TUNED`) against ``reference`` (the records of
+    each scenario's reference on ``task``): ``score`` (the aggregate normalised ``p_pos``), ``per_scenario``
+    (its IQM per scenario), ``n_failed``, ``n_episodes`` and ``mean_p_pos`` (m s, per scenario)."""
+    # Only the tuned policy is ranked: a reference ran only the scenarios it normalises, and a
+    # policy's score depends on its own episodes and its references' alone, not on the others ranked.
+    aggregates, (row,) = aggregate_results([*records, *reference], [TUNED], list(task.scenarios), task.ranking())
     mine = [a for a in aggregates if a["policy"] == TUNED]
     return {"score": row["normalized_p_pos"]["value"], "n_failed": row["n_failed"], "n_episodes": row["n_episodes"],
             "per_scenario": {a["scenario"]: a["normalized_p_pos"]["value"] for a in mine},
@@ -106,4 +138,4 @@ def evaluate_policy(spec: str, task: EvalTask, reference: list[dict[str, Any]]) 
 def _evaluate(build: Callable[[], Build], task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
     start = time.perf_counter()  # the policy's loading counts too
     records = episode_records(build(), TUNED, task)
-    return {**summarize(records, reference, list(task.scenarios)), "wall_seconds": time.perf_counter() - start}
+    return {**summarize(records, reference, task), "wall_seconds": time.perf_counter() - start}

@@ -8,7 +8,7 @@
 * ``tune.json``: the command, baseline, scenarios (environment arguments), training and
   validation seeds, sampler, search space, objective, budget (trials x environment steps, the
   simulated seconds of the objective's episodes, wall time), the best trial (parameters, training and validation scores) and the
-  untuned config's scores on the same seeds, the reference's ``p_pos`` per split,
+  untuned config's scores on the same seeds, each scenario's reference and its ``p_pos`` per split,
   ``confirmed`` (the best trial is no worse than the untuned config on the validation seeds,
   without failures) and ``parameters`` (all of them, as in ``policy.toml``).
 * ``history.png`` and ``importances.png``: Optuna's matplotlib plots of the optimisation
@@ -52,6 +52,14 @@ def value_text(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
 
 
+def reference_text(references: dict[str, str]) -> str:
+    """Whose ``p_pos`` divides the score: ``the `dsc` reference's``, or per scenario when they differ."""
+    names = set(references.values())
+    if len(names) == 1:
+        return f"the `{names.pop()}` reference's"
+    return "the scenario's reference's (" + ", ".join(f"`{ref}` on {scenario}" for scenario, ref in references.items()) + ")"
+
+
 def _score(result: dict[str, Any]) -> str:
     return f"{result['score']:.4g}" + (f" ({result['n_failed']} failed)" if result.get("n_failed") else "")
 
@@ -69,7 +77,8 @@ def readme(summary: dict[str, Any], notes: list[str]) -> str:
         f"each trial {baseline['trial']} on training seeds {seed_text(summary['seeds'])} of "
         f"{', '.join(summary['scenarios'])}. Budget: {budget['trials']} trials, {budget['env_steps']:,} environment "
         f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time.", "",
-        "Objective: the leaderboard's score, `p_pos` / the `dsc` reference's on the same seed, IQM over the seeds, "
+        f"Objective: the leaderboard's score, `p_pos` / {reference_text(summary['objective']['references'])} on the "
+        "same seed, IQM over the seeds, "
         "mean over the scenarios (lower is better), among trials without a failed episode. Trial 0 is the untuned "
         "config, so the result is never worse than it on the training seeds (unless the untuned config fails episodes).", "",
         *([baseline["note"], ""] if baseline.get("note") else []),
@@ -82,7 +91,7 @@ def readme(summary: dict[str, Any], notes: list[str]) -> str:
         "", "Score it on test seeds with `ffarm score --policies <this folder>`. Files: "
         f"{' and '.join(f'`{name}`' for name in summary['policy_files'])} (the tuned policy), `tune.json` (everything "
         "above), `history.png`, `importances.png`; the command's `--out` folder also keeps `study.db` (the Optuna study: "
-        "rerun the command to resume or extend it), `reference.json` (the reference's episodes)"
+        "rerun the command to resume or extend it), `reference.json` (the references' episodes)"
         f"{trials}.",
     ]  # fmt: skip
     return "\n".join(text + ([""] + notes if notes else [])) + "\n"
@@ -104,15 +113,18 @@ def _plot(path: Path, draw: Callable[[], Any]) -> None:
     plt.close(fig)
 
 
-def write_plots(out: Path, study: optuna.Study, notes: list[str]) -> list[Path]:
-    """``history.png`` and, when the study allows it, ``importances.png`` (module docstring); ``notes`` gets why not."""
+def write_plots(out: Path, study: optuna.Study, notes: list[str], references: dict[str, str]) -> list[Path]:
+    """``history.png`` and, when the study allows it, ``importances.png`` (module docstring); ``notes`` gets why not.
+    ``references``: each scenario's reference policy, for the score's axis label."""
     from optuna.visualization import matplotlib as vis
 
+    names = set(references.values())
+    label = f"score: p_pos / {next(iter(names)) if len(names) == 1 else 'the reference'}'s, IQM over seeds"
     written = [out / HISTORY_PLOT]
     def history() -> Any:
         ax = vis.plot_optimization_history(study)
         ax.set_yscale("log")  # a trial with failures scores tens of times the others
-        ax.set_ylabel("score: p_pos / dsc's, IQM over seeds")
+        ax.set_ylabel(label)
         return ax
 
     _plot(written[0], history)
@@ -136,7 +148,7 @@ def write_outputs(out: Path, summary: dict[str, Any], study: optuna.Study, polic
     notes: list[str] = []
     written = [*(out / name for name in policy), out / SUMMARY_FILE]
     if plots:
-        written += write_plots(out, study, notes)
+        written += write_plots(out, study, notes, summary["objective"]["references"])
     for note in notes:
         log(note)
     atomic_write(out / README_FILE, readme(summary, notes))

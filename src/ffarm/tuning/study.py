@@ -37,8 +37,8 @@ the same evaluation of its final model); everything below holds for both. Test s
   raised) is marked FAIL and its parameters are asked again first, from scratch: no trial
   counts twice, none is lost. A folder whose study has another search space, objective
   (baseline and its parameters, or algorithm, hyperparameters, steps and seed; scenarios,
-  seeds, duration, reference, rule) or sampler is refused; a change of ffarm's code since the
-  study began only warns. A lock file keeps two runs off one folder.
+  seeds, duration, each scenario's reference, rule) or sampler is refused; a change of ffarm's
+  code since the study began only warns. A lock file keeps two runs off one folder.
 * **Progress**: one bar over the trials, with the time left; on the local backend an RL trial
   advances it as it trains (``ffarm train``'s own bar is off).
 """
@@ -66,14 +66,14 @@ from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.ranking import RANKING_RULE
+from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RANKING_RULE
 from ffarm.evaluation.seeds import check_split, is_stochastic
 from ffarm.evaluation.store import code_fingerprint
 from ffarm.files import atomic_write, json_bytes
 from ffarm.tasks.scenarios import Scenario
 from ffarm.tuning import DEFAULT_SEEDS, DEFAULT_TRIALS, DEFAULT_VALIDATION_SEEDS, SAMPLERS, report
 from ffarm.tuning.backends import LocalBackend, RayBackend, open_backend, run_all
-from ffarm.tuning.objective import SETTINGS, EvalTask, reference_records
+from ffarm.tuning.objective import EvalTask, reference_records
 from ffarm.tuning.space import SearchSpaceError
 from ffarm.tuning.subject import ControllerSubject, Report, Subject
 
@@ -135,27 +135,33 @@ def trial_seed(sampler_seed: int, k: int) -> int:
 
 
 def eval_task(scenarios: Sequence[Scenario], seeds: Sequence[int], duration: float | None) -> EvalTask:
-    """The :class:`EvalTask` of ``scenarios`` (randomized ones only) on ``seeds``."""
-    kwargs = {}
+    """The :class:`EvalTask` of ``scenarios`` (randomized ones only) on ``seeds``, each normalised by the
+    reference ``ffarm score`` uses for it: the one its spec names, else ``dsc``."""
+    kwargs, references = {}, {}
     for scenario in scenarios:
         env = {**scenario.kwargs, **({} if duration is None else {"duration": duration})}
         if not is_stochastic(env):
             raise UsageError(f"scenario {scenario.name!r} draws nothing at random: every seed gives the same episode, "
                              "its test episode; tune on a randomized scenario (e.g. uncertain) (docs/protocol.md)")  # fmt: skip
-        kwargs[scenario.name] = env
-    return EvalTask(kwargs, tuple(seeds))
+        kwargs[scenario.name], references[scenario.name] = env, scenario.reference or DEFAULT_REFERENCE
+    return EvalTask(kwargs, tuple(seeds), references)
 
 
 def _normal(data: Any) -> Any:
     return json.loads(json_bytes(data))  # as a JSON round trip gives it back (tuples as lists, numpy as numbers)
 
 
+def reference_identity(task: EvalTask) -> dict[str, Any]:
+    """Each scenario's reference policy, as ``ffarm score`` describes it (name, kind, fingerprint)."""
+    described = {name: resolve_policy(name).describe() for name in task.reference_policies()}
+    return {scenario: described[name] for scenario, name in task.reference_map().items()}
+
+
 def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[str, Any]:
     """What a study's trial values depend on, besides ffarm's code: a resumed study must match it."""
-    reference = resolve_policy(SETTINGS.reference)
-    return _normal({**subject.identity(), "scenarios": task.scenarios, "seeds": task.seeds, "reference": reference.describe(),
-                    "rule": RANKING_RULE, "constraint": CONSTRAINT, "sampler": settings.sampler,
-                    "sampler_seed": settings.sampler_seed})  # fmt: skip
+    return _normal({**subject.identity(), "scenarios": task.scenarios, "seeds": task.seeds,
+                    "references": reference_identity(task), "rule": RANKING_RULE, "constraint": CONSTRAINT,
+                    "sampler": settings.sampler, "sampler_seed": settings.sampler_seed})  # fmt: skip
 
 
 @contextmanager
@@ -225,20 +231,25 @@ def best_trial(study: optuna.Study, log: Callable[[str], None] = lambda message:
 
 
 def references(out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | RayBackend) -> dict[str, list[dict[str, Any]]]:
-    """The reference's episode records per split of ``tasks``, from ``out/reference.json`` when it holds
-    them for the same reference, scenarios, seeds and code; the others are run (side by side) and stored."""
+    """The references' episode records per split of ``tasks`` (each scenario's reference on it), from
+    ``out/reference.json`` when it holds them for the same references, scenarios, seeds and code; the
+    others are run (each reference of each split side by side) and stored."""
     path = out / REFERENCE_FILE
     try:
         stored = json.loads(path.read_text())
     except (OSError, ValueError):
         stored = {}
-    keys = {split: hashlib.sha256(json_bytes({"reference": resolve_policy(SETTINGS.reference).describe(), "scenarios": task.scenarios,
+    keys = {split: hashlib.sha256(json_bytes({"references": reference_identity(task), "scenarios": task.scenarios,
                                               "seeds": task.seeds, "code": code_fingerprint()}, sort_keys=True)).hexdigest()
             for split, task in tasks.items()}  # fmt: skip
     missing = [split for split in tasks if not (isinstance(stored.get(split), dict) and stored[split].get("key") == keys[split])]
     if missing:
-        for split, records in zip(missing, run_all(backend, [(reference_records, (tasks[split],)) for split in missing])):
-            stored[split] = {"key": keys[split], "policy": SETTINGS.reference, "seeds": tasks[split].seeds, "records": records}
+        calls = [(split, name) for split in missing for name in tasks[split].reference_policies()]
+        results = run_all(backend, [(reference_records, (tasks[split], name)) for split, name in calls])
+        for split in missing:
+            records = [r for (of, _), part in zip(calls, results) if of == split for r in part]
+            stored[split] = {"key": keys[split], "references": tasks[split].reference_map(), "seeds": tasks[split].seeds,
+                             "records": records}  # fmt: skip
         atomic_write(path, json_bytes(stored))
     return {split: stored[split]["records"] for split in tasks}
 
@@ -312,7 +323,7 @@ def _budget(study: optuna.Study, subject: Subject, task: EvalTask, validation: E
             "env_steps": sum(subject.env_steps(task, t) for t in trials), "wall_seconds": _busy_seconds(trials),
             "evaluation_seconds": sum(t.user_attrs["result"]["wall_seconds"] for t in trials),
             "unfinished_trials": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
-            "not_counted": "the reference's episodes (once per split) and the two validation runs "
+            "not_counted": "the references' episodes (once per split) and the two validation runs "
                            f"({2 * validation.episodes} episodes)"}  # fmt: skip
 
 
@@ -350,7 +361,7 @@ def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: 
         "ffarm_version": __version__, "command": command, "baseline": subject.describe(task),
         "scenarios": task.scenarios, "seeds": list(task.seeds), "validation_seeds": list(validation.seeds),
         "sampler": {"kind": settings.sampler, "seed": settings.sampler_seed, "backend": backend},
-        "search_space": subject.search, "objective": {"rule": RANKING_RULE, "reference": SETTINGS.reference,
+        "search_space": subject.search, "objective": {"rule": RANKING_RULE, "references": task.reference_map(),
                                                       "constraint": f"{CONSTRAINT} = 0 on the training seeds"},
         "budget": _budget(study, subject, task, validation),
         "best": {"trial": best.number, "parameters": best.params, "training": _trial_json(best), "validation": tuned_validation},
@@ -382,10 +393,10 @@ def _trial_json(trial: FrozenTrial) -> dict[str, Any]:
 
 
 def _reference_json(records: list[dict[str, Any]]) -> dict[str, Any]:
-    """The reference's mean ``p_pos`` (m s) and failures per scenario."""
-    scenarios: dict[str, list[dict[str, Any]]] = {}
+    """Per scenario, its reference (``policy``), the reference's mean ``p_pos`` (m s) and failures."""
+    scenarios: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for record in records:
-        scenarios.setdefault(record["scenario"], []).append(record["metrics"])
-    return {"policy": SETTINGS.reference, **{name: {"mean_p_pos": float(np.mean([m["p_pos"] for m in ms])),
-                                                    "n_failed": sum(bool(m["failed"]) for m in ms)}
-                                             for name, ms in scenarios.items()}}  # fmt: skip
+        scenarios.setdefault((record["scenario"], record["policy"]), []).append(record["metrics"])
+    return {name: {"policy": policy, "mean_p_pos": float(np.mean([m["p_pos"] for m in ms])),
+                   "n_failed": sum(bool(m["failed"]) for m in ms)}
+            for (name, policy), ms in scenarios.items()}  # fmt: skip

@@ -50,7 +50,7 @@ class Subject:
         raise NotImplementedError
 
     def identity(self) -> dict[str, Any]:
-        """What the trials' values depend on besides the scenarios, seeds, reference and sampler (JSON)."""
+        """What the trials' values depend on besides the scenarios, seeds, references and sampler (JSON)."""
         raise NotImplementedError
 
     def describe(self, task: EvalTask) -> dict[str, Any]:
