@@ -2,7 +2,7 @@
 gives the uninterrupted run's numbers), damaged episode files, unwritable output folders, broken
 policies and missing optional packages; and a printed leaderboard that fits the terminal.
 
-Processes are found through ``/proc`` (Linux; psutil is not a dependency).
+Processes are found through ``/proc`` (tests/processes.py).
 """
 
 from __future__ import annotations
@@ -21,44 +21,11 @@ import pytest
 
 from ffarm import cli
 from ffarm.evaluation import store
+from processes import assert_all_gone, descendants, needs_proc
 
 HERE = __name__
 ROOT = Path(__file__).resolve().parents[1]
 SCORE = [sys.executable, "-c", "import sys; from ffarm.cli import main; sys.exit(main())", "score", "--no-progress", "--no-plots"]
-
-needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="finds processes through /proc (Linux)")
-
-
-def _stat(pid: int) -> tuple[int, str, int] | None:
-    """``(parent pid, state, start time)`` of a process, or ``None`` when it is gone."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(")") + 2:].split()  # after "pid (comm) "
-    return int(fields[1]), fields[0], int(fields[19])
-
-
-def descendants(pid: int) -> dict[int, int]:
-    """The processes below ``pid`` (children, theirs, ...) with their start times."""
-    table = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit() and (stat := _stat(int(entry.name))) is not None:
-            table[int(entry.name)] = stat
-    found, frontier = {}, [pid]
-    while frontier:
-        parent = frontier.pop()
-        for child, (ppid, _, start) in table.items():
-            if ppid == parent and child not in found:
-                found[child] = start
-                frontier.append(child)
-    return found
-
-
-def alive(processes: dict[int, int]) -> list[int]:
-    """Those of ``processes`` still running (the same start time: not a reused pid; zombies count as gone)."""
-    return [pid for pid, start in processes.items() if (s := _stat(pid)) is not None and s[2] == start and s[1] != "Z"]
-
 
 def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
     """SIGKILL ``run`` and assert that no process it started survives ``grace`` seconds (generous: a
@@ -66,10 +33,7 @@ def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
     below = descendants(run.pid)
     run.kill()
     run.wait()
-    deadline = time.monotonic() + grace
-    while alive(below) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not alive(below), f"processes left behind by the killed run: {alive(below)}"
+    assert_all_gone(below, grace)
 
 
 def episode_metrics(out: Path) -> list[tuple]:

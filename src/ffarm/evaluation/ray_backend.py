@@ -12,9 +12,10 @@ the driver writes before raising it, as the local backend keeps them.
 Progress: every task reports ``(batch number, episodes)`` to a :class:`ray.util.queue.Queue`
 (an actor) every :data:`~ffarm.evaluation.rollout.PROGRESS_PERIODS` control periods; the
 driver drains it into the same progress bar as the local pool. An exception or Ctrl-C in the
-driver cancels the tasks not finished (``ray.cancel``); the finished batches are on disk, and a
-rerun resumes them (:mod:`ffarm.evaluation.store`). ``max_in_flight`` (``--workers``) caps
-the batches submitted at once (default: all, and Ray runs as many as the cluster has CPUs).
+driver kills the tasks not finished (:meth:`ffarm.cluster.RayTasks.cancel`, no grace: a
+batch returns nothing until it ends); the finished batches are on disk, and a rerun resumes
+them (:mod:`ffarm.evaluation.store`). ``max_in_flight`` (``--workers``) caps the batches
+submitted at once (default: all, and Ray runs as many as the cluster has CPUs).
 
 A task first checks that its node runs the driver's ffarm source
 (:func:`~ffarm.evaluation.store.code_fingerprint`): a node with another ffarm would write
@@ -30,7 +31,7 @@ from collections.abc import Sequence
 from contextlib import ExitStack
 from typing import Any, Protocol
 
-from ffarm.cluster import ray_session
+from ffarm.cluster import RayTasks, ray_session
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.store import EpisodeTask, Finished, code_fingerprint, compute_batch, write_episode
 
@@ -82,34 +83,27 @@ def _run(ray: Any, tasks: Sequence[EpisodeTask], jobs: list[list[int]], records:
 
     queue = Queue(actor_options={"num_cpus": 0})
     remote = ray.remote(num_cpus=1)(compute_remote)
-    waiting = list(range(len(jobs)))[::-1]  # popped from the end: longest first, as sorted by the caller
-    running: dict[Any, int] = {}
+    running: RayTasks[int] = RayTasks(ray, max_in_flight)
+
+    def submit(number: int) -> Any:
+        return remote.remote(number, [tasks[i] for i in jobs[number]], queue)
 
     def drain() -> None:
         for number, episodes in queue.get_nowait_batch(queue.qsize()):
             bar.advance(number, episodes)
 
-    try:
-        while waiting or running:
-            while waiting and (max_in_flight is None or len(running) < max_in_flight):
-                number = waiting.pop()
-                running[remote.remote(number, [tasks[i] for i in jobs[number]], queue)] = number
-            ready, _ = ray.wait(list(running), num_returns=1, timeout=PROGRESS_INTERVAL)
-            drain()
-            for ref in ready:
-                number = running.pop(ref)
-                try:
-                    finished, error = ray.get(ref)
-                except ray.exceptions.RayError as err:
-                    raise EvaluationError(f"a Ray task died ({type(err).__name__}: {err}); is the same ffarm "
-                                          "installed on every node?") from None  # fmt: skip
-                records.update((jobs[number][k], write_episode(*item)) for k, item in enumerate(finished))
-                if error is not None:
-                    raise error
-                bar.finish(number, len(jobs[number]))
+    try:  # the batches in order: longest first, as sorted by the caller
+        for number, result, died in running.as_completed(range(len(jobs)), submit, PROGRESS_INTERVAL, drain):
+            if died is not None:
+                raise EvaluationError(f"a Ray task died ({type(died).__name__}: {died}); is the same ffarm "
+                                      "installed on every node?") from None  # fmt: skip
+            finished, error = result
+            records.update((jobs[number][k], write_episode(*item)) for k, item in enumerate(finished))
+            if error is not None:
+                raise error
+            bar.finish(number, len(jobs[number]))
     except BaseException:
-        for ref in running:
-            ray.cancel(ref)
+        running.cancel()  # no grace: a batch's episodes come back only with its result
         raise
     finally:
         queue.shutdown()

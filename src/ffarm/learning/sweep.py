@@ -30,7 +30,9 @@ its checkpoints are the driver's; on a node that does not, it trains in a scratc
 that node (:func:`scratch_dir`), and an interrupted run resumes from its checkpoint only when
 its rerun lands on the same node (else it restarts). ``OUT/sweep.json`` lists the runs, their
 status and final evaluation. A run that fails is reported and the others go on (exit status 1);
-Ctrl-C cancels the tasks (a running one saves a checkpoint first, as ``ffarm train`` does).
+Ctrl-C cancels the tasks: a running one saves a checkpoint first, as ``ffarm train`` does,
+within :data:`CANCEL_GRACE`, after which its worker is killed (:meth:`ffarm.cluster.RayTasks.cancel`;
+the run then resumes from its previous checkpoint, every checkpoint being written atomically).
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from ffarm.cluster import check_backend, ray_session
+from ffarm.cluster import Done, RayTasks, check_backend, ray_session
 from ffarm.evaluation.store import code_fingerprint
 from ffarm.files import atomic_write, json_bytes, toml_value
 from ffarm.learning.hyperparams import TrainConfig, TrainingError, _parse_value, make_plan
@@ -62,7 +64,7 @@ from ffarm.learning.training import OUT_FILES, train
 
 SWEEP_FILE = "sweep.json"
 REPORT_INTERVAL = 0.5  # s between two progress reports of a run (and two looks at them)
-CANCEL_GRACE = 20.0  # s the cancelled tasks get to save their checkpoint
+CANCEL_GRACE = 5.0  # s the cancelled tasks get to save their checkpoint before their workers are killed
 
 
 class SweepError(RuntimeError):
@@ -335,28 +337,32 @@ def _run_ray(sweep: _Sweep, todo: Sequence[int], address: str | None) -> None:
         queue = Queue(actor_options={"num_cpus": 0})
         stack.callback(queue.shutdown)
         remote, code, sweep_file = ray.remote(_ray_task), code_fingerprint(), str(sweep.file.resolve())
-        running = {}
-        for i in todo:  # one task per run, of --threads CPUs
-            config = _absolute(sweep.runs[i].config)
-            running[remote.options(num_cpus=config.threads).remote(i, config, queue, sweep_file, sweep.token, code)] = i
+        running: RayTasks[int] = RayTasks(ray)  # all at once: Ray starts those for which it has --threads CPUs free
+
+        def submit(index: int) -> Any:
+            config = _absolute(sweep.runs[index].config)
+            return remote.options(num_cpus=config.threads).remote(index, config, queue, sweep_file, sweep.token, code)
+
+        def report() -> None:
+            for index, steps in queue.get_nowait_batch(queue.qsize()):
+                sweep.advance(index, steps)
+
         try:
-            while running:
-                ready, _ = ray.wait(list(running), num_returns=1, timeout=REPORT_INTERVAL)
-                for index, steps in queue.get_nowait_batch(queue.qsize()):
-                    sweep.advance(index, steps)
-                for ref in ready:
-                    index = running.pop(ref)
-                    try:
-                        outcome = ray.get(ref)
-                    except ray.exceptions.RayError as err:
-                        cause = getattr(err, "cause", None) or err
-                        sweep.done(index, None, f"{type(cause).__name__}: {cause}")
-                        continue
-                    _store(sweep.runs[index], outcome)
-                    sweep.done(index, outcome)
+            for done in running.as_completed(todo, submit, REPORT_INTERVAL, report):
+                _finish(sweep, done)
         except BaseException:
-            for ref in running:
-                ray.cancel(ref)  # a running task's train() saves a checkpoint, as on Ctrl-C
-            if running:
-                ray.wait(list(running), num_returns=len(running), timeout=CANCEL_GRACE)
+            for done in running.cancel(CANCEL_GRACE):  # a running train() saves a checkpoint, as on Ctrl-C
+                if done.error is None:
+                    _finish(sweep, done)
+            sweep.write()  # the statuses the interrupted runs wrote in place
             raise
+
+
+def _finish(sweep: _Sweep, done: Done[int]) -> None:
+    """Store a finished task's run (its files, ``sweep.json``), or record its failure."""
+    if done.error is not None:
+        cause = getattr(done.error, "cause", None) or done.error
+        sweep.done(done.key, None, f"{type(cause).__name__}: {cause}")
+    else:
+        _store(sweep.runs[done.key], done.value)
+        sweep.done(done.key, done.value)

@@ -32,9 +32,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from ffarm.cluster import check_backend, ray_session
+from ffarm.cluster import RayTasks, check_backend, ray_session
 from ffarm.evaluation.errors import UsageError
-
 
 
 class LocalBackend:
@@ -64,12 +63,17 @@ class LocalBackend:
 
 
 class RayBackend:
-    """Ray tasks of one CPU each; ``slots`` in flight (default: the cluster's CPUs)."""
+    """Ray tasks of one CPU each; ``slots`` in flight (default: the cluster's CPUs).
+
+    The ``handles`` that :meth:`wait` and :meth:`cancel` are given are always all those in
+    flight (:func:`run_all`, :func:`ffarm.tuning.study.run_trials`), which
+    :class:`ffarm.cluster.RayTasks` tracks."""
 
     def __init__(self, ray: Any, slots: int | None = None) -> None:
         self.ray = ray
         self.slots = slots if slots is not None else max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote: dict[Callable[..., Any], Any] = {}
+        self._tasks: RayTasks[Any] = RayTasks(ray)
 
     def put(self, value: Any) -> Any:
         return self.ray.put(value)
@@ -77,16 +81,19 @@ class RayBackend:
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         if fn not in self._remote:
             self._remote[fn] = self.ray.remote(num_cpus=1, max_retries=0)(fn)  # a deterministic failure would fail again
-        return self._remote[fn].remote(*args)
+        ref = self._remote[fn].remote(*args)
+        self._tasks.add(ref, ref)
+        return ref
 
     def wait(self, handles: list[Any]) -> tuple[Any, Any]:
-        """``(handle, result)`` of the first of ``handles`` to finish."""
-        (done,), _ = self.ray.wait(handles, num_returns=1)
-        return done, self.ray.get(done)
+        """``(handle, result)`` of the first of ``handles`` to finish; its error (a ``RayError``) if it failed."""
+        (done,) = self._tasks.wait()
+        if done.error is not None:
+            raise done.error
+        return done.key, done.value
 
     def cancel(self, handles: list[Any]) -> None:
-        for handle in handles:
-            self.ray.cancel(handle, force=True)
+        self._tasks.cancel()  # no grace: a trial's evaluation keeps nothing when interrupted
 
 
 def run_all(backend: LocalBackend | RayBackend, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> list[Any]:
