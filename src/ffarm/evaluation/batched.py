@@ -5,7 +5,8 @@
 seeded ``seeds[i]``, which reproduces ``FreeFloatingArmEnv.reset(seed=seeds[i])`` bit for bit)
 and records per row exactly what :func:`ffarm.evaluation.rollout.rollout` records: the same
 :class:`~ffarm.evaluation.rollout.Episode` (built by the same
-:func:`~ffarm.evaluation.rollout.make_episode`), the same failure handling (a row whose action
+:func:`~ffarm.evaluation.rollout.make_episode`; on a mixture, each row's member from the
+reset's ``info["scenario"]``), the same failure handling (a row whose action
 is NaN or infinite ends as a failure with :data:`~ffarm.evaluation.rollout.NON_FINITE_ACTION`
 while the others go on; an action that is not numbers of the right shape, e.g. ``None``, ends
 every running row with ``rollout``'s "invalid action: ..." reason, see
@@ -161,7 +162,8 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
         samples = _Samples(venv, record)
         if callable(getattr(policy, "reset", None)):
             policy.reset()
-        obs, _ = venv.reset(seed=seeds)
+        obs, info = venv.reset(seed=seeds)
+        members = info.get("scenario", [None] * n)  # each row's member on a mixture (rollout's Episode.member)
         seen = obs  # what the policy sees: the rows' observations, a finished row's last one
         samples.sample(0, slice(None), seen)
         steps = np.zeros(n, dtype=np.int64)  # periods run per row
@@ -214,7 +216,7 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
     return [make_episode(venv.config, horizon, samples.kinematics[:m + 1, i], samples.voltage[:m, i],
                          samples.saturated[:m, i], samples.rewards[:m, i],
                          {key: value[:m + 1, i] for key, value in samples.observed.items()}, {},
-                         bool(terminated[i]), reasons[i])
+                         bool(terminated[i]), reasons[i], members[i])
             for i, m in enumerate(steps)]  # fmt: skip
 
 

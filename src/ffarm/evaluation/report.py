@@ -9,8 +9,9 @@
 - ``ranking``: how the ranking was made, :meth:`ffarm.evaluation.ranking.RankingSettings.to_json`:
   ``rule``, ``reference`` (the policy the scores are normalised by), ``statistic``, ``interval``,
   ``n_resamples``, ``bootstrap_seed``.
-- ``episodes``: per episode, ``policy``, ``scenario``, ``seed``, ``metrics``, ``steps``,
-  ``duration`` (s), ``termination_reason``.
+- ``episodes``: per episode, ``policy``, ``scenario``, on a mixture ``member`` (the member the
+  episode drew; no such key on other scenarios), ``seed``, ``metrics``, ``steps``, ``duration``
+  (s), ``termination_reason``.
 - ``aggregates``: per (policy, scenario), ``policy``, ``scenario``, ``n_episodes``, ``n_failed``,
   ``failure_rate``, ``metrics`` (per metric ``mean``, ``ci95`` (the Student-t half width), ``n``,
   and ``cvar10`` for the errors), ``rank`` (in the scenario), ``normalized_p_pos``,
@@ -25,6 +26,14 @@ aggregate, the IQM over the scenario's seeds of ``p_pos`` over the reference's `
 same seed, and the probability that an episode beats one of the reference; in the
 leaderboard, their means over the scenarios (:mod:`ffarm.evaluation.ranking`). Unknown values
 (a settling time never reached) are ``null``.
+
+## ``results.csv``
+
+One row per episode: ``policy``, ``scenario``, ``member`` (empty off a mixture), ``seed``,
+``termination_reason`` (empty for a survivor), ``duration`` (s), then the metrics of
+:data:`ffarm.evaluation.metrics.METRIC_KEYS` (empty when unknown). The ``member`` column is
+always there, so that every run's file has the same columns (two runs' files concatenate, and
+a script reading ``member`` works on any run).
 """
 
 from __future__ import annotations
@@ -71,12 +80,12 @@ class ScoreResult:
         return list(self.scenarios)
 
     def to_json(self) -> dict[str, Any]:
-        keep = ("policy", "scenario", "seed", "metrics", "steps", "duration", "termination_reason")
+        keep = ("policy", "scenario", "member", "seed", "metrics", "steps", "duration", "termination_reason")
         return {
             "ffarm_version": self.version, "command": self.command, "policies": self.policies,
             "scenarios": self.scenarios, "seeds": self.seeds, "metric_keys": list(metrics.METRIC_KEYS),
             "ranking": self.ranking.to_json(),
-            "episodes": [{k: r[k] for k in keep} for r in self.episodes],
+            "episodes": [{k: r[k] for k in keep if k in r} for r in self.episodes],  # every key but member is in every record
             "aggregates": self.aggregates, "leaderboard": self.leaderboard,
         }  # fmt: skip
 
@@ -234,11 +243,11 @@ def leaderboard_markdown(result: ScoreResult) -> str:
 def write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["policy", "scenario", "seed", "termination_reason", "duration", *metrics.METRIC_KEYS])
+    writer.writerow(["policy", "scenario", "member", "seed", "termination_reason", "duration", *metrics.METRIC_KEYS])
     for r in records:
         values = [r["metrics"][k] for k in metrics.METRIC_KEYS]
-        writer.writerow([r["policy"], r["scenario"], r["seed"], r["termination_reason"] or "", r["duration"],
-                         *("" if v is None else repr(v) if isinstance(v, float) else v for v in values)])  # fmt: skip
+        cells = [r["policy"], r["scenario"], r.get("member", ""), r["seed"], r["termination_reason"] or "", r["duration"]]
+        writer.writerow([*cells, *("" if v is None else repr(v) if isinstance(v, float) else v for v in values)])
     atomic_write(path, buffer.getvalue())
 
 

@@ -70,7 +70,8 @@ class Episode:
     observation of the innermost env at ``t_0 .. t_N``, ``(N + 1, size)`` (noisy if the scenario
     has sensor noise). ``probed``: per key returned by ``probe``, one row per control period,
     ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
-    desired positions (m), ``(N + 1, 2)``.
+    desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the member the episode
+    drew (the reset's ``info["scenario"]``); ``None`` on any other scenario.
     """
 
     signals: EpisodeSignals
@@ -78,6 +79,7 @@ class Episode:
     probed: dict[str, np.ndarray]
     ee_pos: np.ndarray
     target_pos: np.ndarray
+    member: str | None = None
 
     @property
     def time(self) -> np.ndarray:
@@ -119,6 +121,7 @@ class _Recorder(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
+        self.member: str | None = info.get("scenario")  # only a mixture's info has it
         self.kinematics: list[np.ndarray] = []  # per sample: x, dx, x_d, dx_d (8)
         self.observed: dict[str, list[np.ndarray]] = {key: [] for key in self.record}
         self.voltage: list[np.ndarray] = []
@@ -147,7 +150,7 @@ class _Recorder(gym.Wrapper):
     def episode(self, terminated: bool, probed: dict[str, list[np.ndarray]]) -> Episode:
         base = self.env.unwrapped
         return make_episode(base.config, base.max_steps, self.kinematics, self.voltage, self.saturated, self.rewards,
-                            self.observed, probed, terminated, self.termination_reason)  # fmt: skip
+                            self.observed, probed, terminated, self.termination_reason, self.member)  # fmt: skip
 
 
 def true_kinematics(robot: Any, state: np.ndarray, trajectory: Any, time: float) -> np.ndarray:
@@ -162,13 +165,14 @@ def make_episode(config: EnvConfig, horizon_steps: int, kinematics: Sequence[np.
                  voltage: Sequence[np.ndarray] | np.ndarray, saturated: Sequence[np.ndarray] | np.ndarray,
                  rewards: Sequence[float] | np.ndarray, observed: Mapping[str, Sequence[np.ndarray] | np.ndarray],
                  probed: Mapping[str, Sequence[np.ndarray]], terminated: bool,
-                 termination_reason: str | None) -> Episode:  # fmt: skip
+                 termination_reason: str | None, member: str | None = None) -> Episode:  # fmt: skip
     """The :class:`Episode` of one run's samples (the per-episode and the batched loops share it).
 
     ``kinematics``: per sample ``t_0 .. t_N``, ``(x, dx, x_d, dx_d)`` (8); ``voltage`` (V) and
     ``saturated``: per period, ``(N, 2)``; ``rewards`` ``(N,)``; ``observed``, ``probed``: per
     key, the rows of :attr:`Episode.observed` and :attr:`Episode.probed`; ``horizon_steps``:
-    the configured episode length in periods; ``termination_reason`` counts only if ``terminated``.
+    the configured episode length in periods; ``termination_reason`` counts only if ``terminated``;
+    ``member``: :attr:`Episode.member`.
     """
     n, k = len(voltage), np.array(kinematics, dtype=float).reshape(-1, 8)
     signals = EpisodeSignals(
@@ -185,7 +189,7 @@ def make_episode(config: EnvConfig, horizon_steps: int, kinematics: Sequence[np.
         voltage_bound=config.max_voltage,
     )
     stack = lambda rows: {key: np.array(values) for key, values in rows.items()}  # noqa: E731
-    return Episode(signals, stack(observed), stack(probed), ee_pos=k[:, 0:2], target_pos=k[:, 4:6])
+    return Episode(signals, stack(observed), stack(probed), ee_pos=k[:, 0:2], target_pos=k[:, 4:6], member=member)
 
 
 def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:

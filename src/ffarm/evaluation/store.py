@@ -5,11 +5,13 @@ tasks of one policy on one scenario together: as one batch of the native vector 
 (:func:`ffarm.evaluation.batched.rollout_batch`) when the policy can run batched
 (:func:`ffarm.evaluation.batched.batched_policy`), else one by one (:func:`execute`, through
 :func:`ffarm.evaluation.rollout.rollout`); the numbers are the same either way. Every episode is
-written to ``DIR/episodes/<policy>__<scenario>__<seed>.json`` (metrics, how the episode ended)
-with the time series for the plots in a ``.npz`` beside it, atomically, as soon as it (or its
-batch) ends. Computing and writing are two steps (:func:`compute_batch`, :func:`write_episode`):
-a local worker process does both (it shares the disk); a Ray task only computes, and the
-driver writes what it returns (:mod:`ffarm.evaluation.ray_backend`).
+written to ``DIR/episodes/<policy>__<scenario>__<seed>.json`` (metrics, how the episode
+ended; on a mixture, ``member``: the member the episode drew, its reset's ``info["scenario"]``,
+a key that records of other scenarios do not have) with the time series for the plots in a
+``.npz`` beside it, atomically, as soon as it (or its batch) ends. Computing and writing are
+two steps (:func:`compute_batch`, :func:`write_episode`): a local worker process does both (it
+shares the disk); a Ray task only computes, and the driver writes what it returns
+(:mod:`ffarm.evaluation.ray_backend`).
 
 ## Resuming
 
@@ -102,6 +104,7 @@ class EpisodeOutcome:
     duration: float
     termination_reason: str | None
     series: dict[str, np.ndarray]
+    member: str | None = None  # the mixture member drawn (Episode.member)
 
 
 def run_episode(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int, stride: int = 1,
@@ -117,7 +120,8 @@ def outcome(episode: Episode, stride: int = 1) -> EpisodeOutcome:
     series = {"time": episode.time, "position_error": signals.position_error,
               "ee_pos": episode.ee_pos, "target_pos": episode.target_pos}  # fmt: skip
     return EpisodeOutcome(metrics.episode_metrics(signals), signals.steps, signals.duration, signals.termination_reason,
-                          {key: value[::stride].astype(np.float32) for key, value in series.items()})  # fmt: skip
+                          {key: value[::stride].astype(np.float32) for key, value in series.items()},
+                          episode.member)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -185,12 +189,15 @@ class EpisodeTask:
 
 RECORD_FIELDS = {"policy": str, "scenario": str, "seed": int, "metrics": dict, "steps": int, "duration": (int, float),
                  "termination_reason": (str, type(None)), "config_hash": str}  # what a run reads back  # fmt: skip
+OPTIONAL_FIELDS = {"member": str}  # only on some records (a mixture's), of this type when present
 SERIES_KEYS = ("time", "position_error", "ee_pos", "target_pos")
 
 
 def _whole_record(record: Any) -> bool:
-    """Whether an episode record has every field of :data:`RECORD_FIELDS` and every metric."""
+    """Whether an episode record has every field of :data:`RECORD_FIELDS` and every metric, and
+    the fields of :data:`OPTIONAL_FIELDS` it has are of their type."""
     return (isinstance(record, dict) and all(isinstance(record.get(k), t) for k, t in RECORD_FIELDS.items())
+            and all(isinstance(record[k], t) for k, t in OPTIONAL_FIELDS.items() if k in record)
             and set(metrics.METRIC_KEYS) <= set(record["metrics"]))  # fmt: skip
 
 
@@ -214,8 +221,9 @@ def _failure(tasks: Sequence[EpisodeTask], err: Exception) -> EvaluationError:
 
 def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, batch_size: int) -> dict[str, Any]:
     """Write a finished task's files (series first, record last: the record marks it done); its record."""
+    member = {} if result.member is None else {"member": result.member}  # no key off a mixture: records as before
     record = {
-        "policy": task.policy.name, "scenario": task.scenario, "seed": task.seed, "metrics": result.metrics,
+        "policy": task.policy.name, "scenario": task.scenario, **member, "seed": task.seed, "metrics": result.metrics,
         "steps": result.steps, "duration": result.duration, "termination_reason": result.termination_reason,
         "config_hash": task.config_hash, "config": task.config, "wall_time": wall_time, "batch_size": batch_size,
     }  # fmt: skip
