@@ -52,22 +52,20 @@ class LocalBackend:
         self._calls[handle] = (fn, args)
         return handle
 
-    def wait(self, handles: list[Any]) -> tuple[Any, Any]:
-        """``(handle, result)`` of the first of ``handles`` (run now)."""
-        fn, args = self._calls.pop(handles[0])
-        return handles[0], fn(*args)
+    def wait(self) -> tuple[Any, Any]:
+        """``(handle, result)`` of the first call submitted and not yet waited for (run now)."""
+        handle = next(iter(self._calls))
+        fn, args = self._calls.pop(handle)
+        return handle, fn(*args)
 
-    def cancel(self, handles: list[Any]) -> None:
-        for handle in handles:
-            self._calls.pop(handle, None)
+    def cancel(self) -> None:
+        """Drop every call not yet waited for."""
+        self._calls.clear()
 
 
 class RayBackend:
-    """Ray tasks of one CPU each; ``slots`` in flight (default: the cluster's CPUs).
-
-    The ``handles`` that :meth:`wait` and :meth:`cancel` are given are always all those in
-    flight (:func:`run_all`, :func:`ffarm.tuning.study.run_trials`), which
-    :class:`ffarm.cluster.RayTasks` tracks."""
+    """Ray tasks of one CPU each; ``slots`` in flight (default: the cluster's CPUs), tracked by
+    :class:`ffarm.cluster.RayTasks`."""
 
     def __init__(self, ray: Any, slots: int | None = None) -> None:
         self.ray = ray
@@ -85,29 +83,29 @@ class RayBackend:
         self._tasks.add(ref, ref)
         return ref
 
-    def wait(self, handles: list[Any]) -> tuple[Any, Any]:
-        """``(handle, result)`` of the first of ``handles`` to finish; its error (a ``RayError``) if it failed."""
+    def wait(self) -> tuple[Any, Any]:
+        """``(handle, result)`` of the first task in flight to finish; its error (a ``RayError``) if it failed."""
         (done,) = self._tasks.wait()
         if done.error is not None:
             raise done.error
         return done.key, done.value
 
-    def cancel(self, handles: list[Any]) -> None:
+    def cancel(self) -> None:
+        """Kill every task in flight."""
         self._tasks.cancel()  # no grace: a trial's evaluation keeps nothing when interrupted
 
 
 def run_all(backend: LocalBackend | RayBackend, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> list[Any]:
-    """The results of ``calls`` (``(fn, args)``), in order, run side by side on ``backend``."""
+    """The results of ``calls`` (``(fn, args)``), in order, run side by side on ``backend`` (with
+    nothing else in flight: its waits and cancel cover every call submitted to it)."""
     handles = [backend.submit(fn, *args) for fn, args in calls]
     results: dict[Any, Any] = {}
-    pending = list(handles)
     try:
-        while pending:
-            handle, result = backend.wait(pending)
+        while len(results) < len(handles):
+            handle, result = backend.wait()
             results[handle] = result
-            pending.remove(handle)
     finally:
-        backend.cancel(pending)
+        backend.cancel()
     return [results[h] for h in handles]
 
 

@@ -52,11 +52,16 @@ def value_text(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
 
 
+def single_reference(references: dict[str, str]) -> str | None:
+    """The one reference policy of every scenario, or None when the scenarios' references differ."""
+    names = set(references.values())
+    return names.pop() if len(names) == 1 else None
+
+
 def reference_text(references: dict[str, str]) -> str:
     """Whose ``p_pos`` divides the score: ``the `dsc` reference's``, or per scenario when they differ."""
-    names = set(references.values())
-    if len(names) == 1:
-        return f"the `{names.pop()}` reference's"
+    if (name := single_reference(references)) is not None:
+        return f"the `{name}` reference's"
     return "the scenario's reference's (" + ", ".join(f"`{ref}` on {scenario}" for scenario, ref in references.items()) + ")"
 
 
@@ -118,8 +123,7 @@ def write_plots(out: Path, study: optuna.Study, notes: list[str], references: di
     ``references``: each scenario's reference policy, for the score's axis label."""
     from optuna.visualization import matplotlib as vis
 
-    names = set(references.values())
-    label = f"score: p_pos / {next(iter(names)) if len(names) == 1 else 'the reference'}'s, IQM over seeds"
+    label = f"score: p_pos / {single_reference(references) or 'the reference'}'s, IQM over seeds"
     written = [out / HISTORY_PLOT]
     def history() -> Any:
         ax = vis.plot_optimization_history(study)

@@ -298,7 +298,7 @@ def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject:
                 fn, args = subject.trial_call(out, trial.number, trial.params, task, reference_ref, reporter(trial.number))
                 pending[backend.submit(fn, *args)] = trial
             try:
-                handle, result = backend.wait(list(pending))
+                handle, result = backend.wait()
             except Exception as err:  # noqa: BLE001 - reported with the trial; it stays RUNNING and is asked again
                 numbers = ", ".join(str(t.number) for t in pending.values())
                 raise EvaluationError(f"trial(s) {numbers} raised {type(err).__name__}: {err}") from err
@@ -309,7 +309,7 @@ def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject:
             bar.set_postfix_str(_postfix(study), refresh=False)
             show()
     finally:
-        backend.cancel(list(pending))  # their trials stay RUNNING: the next run fails them and asks them again
+        backend.cancel()  # the pending trials stay RUNNING: the next run fails them and asks them again
         bar.close()
 
 
