@@ -13,8 +13,10 @@ from ffarm.evaluation import statistics
 from ffarm.evaluation.metrics import EpisodeSignals, episode_metrics
 from ffarm.evaluation.plots import pareto_points, write_pareto
 from ffarm.evaluation.ranking import RankingSettings, aggregate_results
-from ffarm.evaluation.report import ScoreResult, leaderboard_markdown, leaderboard_rows
-from ffarm.evaluation.statistics import (bootstrap_strata, improvement_probability, iqm, pareto_front, percentile_interval,
+from ffarm.evaluation.leaderboard import rank_tracks
+from ffarm.evaluation.report import ScoreResult, leaderboard_markdown, track_rows, unconstrained_rows
+from ffarm.evaluation.tracks import Track
+from ffarm.evaluation.statistics import (TIE_TOLERANCE, bootstrap_strata, iqm, paired_improvement, pareto_front, percentile_interval,
                                          pooled_iqm, stratum_weights)  # fmt: skip
 
 RNG = np.random.default_rng(20211001)
@@ -71,18 +73,21 @@ def test_weighted_iqm_properties():
 
 # ----------------------------------------------------------------------------------------------
 # Probability of improvement
-def test_improvement_probability_counts_the_pairs_a_policy_wins():
-    x, y = RNG.normal(size=7), RNG.normal(size=5)
-    x[2] = y[1]  # a tie counts one half
-    pairs = np.mean((x[:, None] < y[None, :]) + 0.5 * (x[:, None] == y[None, :]))
-    assert improvement_probability(x, y) == pytest.approx(pairs, rel=1e-12)
-    u_y = stats.mannwhitneyu(y, x, alternative="two-sided").statistic  # pairs with y > x, ties 1/2
-    assert improvement_probability(x, y) == pytest.approx(u_y / (7 * 5), rel=1e-12)
-    assert improvement_probability(x, x) == 0.5  # against itself
-    assert improvement_probability(y + 10.0, y) == 0.0  # dominated: every score is worse
-    assert improvement_probability(y - 10.0, y) == 1.0
-    np.testing.assert_allclose(improvement_probability(np.stack([x, x]), np.stack([y, x[:5]])),
-                               [pairs, improvement_probability(x, x[:5])])  # fmt: skip
+def test_paired_improvement_counts_the_seeds_a_policy_wins_and_ties_within_the_tolerance():
+    y = RNG.uniform(1.0, 2.0, size=12)
+    x = y * RNG.choice([0.5, 2.0], size=12)  # a clear win or loss on each seed
+    wins = np.mean(x < y)
+    assert paired_improvement(x, y) == pytest.approx(wins, rel=1e-12)
+    assert paired_improvement(y, y) == 0.5  # against itself: every seed a tie
+    # Within a relative 1e-3 of the reference's score a seed is a tie, counted one half, whichever side it is on.
+    assert paired_improvement(y * (1 - 0.9 * TIE_TOLERANCE), y) == 0.5
+    assert paired_improvement(y * (1 + 0.9 * TIE_TOLERANCE), y) == 0.5
+    assert paired_improvement(y * (1 - 1.1 * TIE_TOLERANCE), y) == 1.0
+    assert paired_improvement(y * (1 + 1.1 * TIE_TOLERANCE), y) == 0.0
+    np.testing.assert_allclose(paired_improvement(np.stack([x, y]), np.stack([y, y])), [wins, 0.5])
+    for bad in ((x, y[:5]), (x, -y)):
+        with pytest.raises(ValueError, match="paired"):
+            paired_improvement(*bad)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -140,13 +145,14 @@ def run(table: dict[str, dict[str, list[float]]], reference: dict[str, list[floa
     return [record(p, s, k, v) for p, cells in {"dsc": ref, **table}.items() for s, vs in cells.items() for k, v in enumerate(vs)]
 
 
-def test_the_reference_scores_one_and_wins_half_its_comparisons():
+def test_the_reference_scores_one_and_is_not_compared_with_itself():
     ref = {"s": list(RNG.uniform(1, 2, size=10)), "d": [1.7]}
     records = run({"a": {"s": [2 * v for v in ref["s"]], "d": [3.4]}}, reference=ref)
     aggregates, board = aggregate_results(records, ["dsc", "a"], ["s", "d"])
     dsc = next(row for row in board if row["policy"] == "dsc")
     assert dsc["normalized_p_pos"] == {"value": 1.0, "ci95": [1.0, 1.0]}
-    assert dsc["improvement_probability"] == {"value": 0.5, "ci95": [0.5, 0.5]}
+    assert dsc["improvement_probability"] is None  # no comparison with itself, in the row and in its cells
+    assert all(c["improvement_probability"] is None for c in aggregates if c["policy"] == "dsc")
     a = next(row for row in board if row["policy"] == "a")
     assert a["normalized_p_pos"]["value"] == pytest.approx(2.0, rel=1e-12)  # paired: twice dsc's on every seed
     assert a["improvement_probability"]["value"] < 0.5
@@ -243,7 +249,8 @@ def synthetic_result() -> ScoreResult:
         r["metrics"]["energy"] = {"dsc": 10.0, "cheap": 0.0, "costly": 100.0}[r["policy"]] + r["seed"]
     records[-1]["metrics"]["failed"] = True  # costly fails on d
     policies, scenarios = ["dsc", "cheap", "costly"], ["s", "d"]
-    aggregates, board = aggregate_results(records, policies, scenarios)
+    aggregates, _ = aggregate_results(records, policies, scenarios)
+    board = rank_tracks(records, policies, [Track("state", ("s", "d"), (), "dsc")], RankingSettings())
     return ScoreResult("test", "ffarm score", [{"name": p} for p in policies],
                        {s: {"description": f"scenario {s}"} for s in scenarios}, {"s": [0, 1, 2], "d": [0]},
                        [{**r, "steps": 1, "duration": 0.01, "termination_reason": None} for r in records], aggregates, board)  # fmt: skip
@@ -259,14 +266,21 @@ def test_pareto_points_and_plot_of_a_result(tmp_path):
     assert write_pareto(result, tmp_path / "pareto.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_tables_show_the_score_its_interval_and_the_failures():
+def test_tables_show_the_score_its_interval_the_budget_and_the_failures():
     result = synthetic_result()
-    header, rows = leaderboard_rows(result)
-    assert header == ["Rank", "Policy", "s", "d", "Failure rate", "p_pos / dsc [95% CI]", "P(better than dsc) [95% CI]"]
-    assert [r[1] for r in rows] == ["costly", "dsc", "cheap"]
-    assert rows[0][3] == "0.400 (1/1 failed)" and rows[0][4] == "50%"  # one of two scenarios entirely failed
-    assert rows[1][5:] == ["1.00 [1.00, 1.00]", "0.50 [0.50, 0.50]"]
-    board = leaderboard_markdown(result)
-    assert "| Rank | Policy | s | d |" in board and "## d" in board and "pareto.png" in board
+    board = result.leaderboard.board("state")
+    header, rows = track_rows(result, board)
+    assert header == ["Rank", "Policy", "s", "d (1 episode)", "Energy / dsc (max)", "Failure rate", "p_pos / dsc [95% CI]",
+                      "P(better than dsc) [95% CI]"]  # fmt: skip
+    # costly tracks best but spends 10x dsc's energy: over the 2x budget, listed below every ranked policy.
+    assert [r[:2] for r in rows] == [["1", "dsc"], ["2", "cheap"], ["over budget", "costly"]]
+    assert rows[2][3] == "0.400 (1/1 failed)" and rows[2][4] == "10x (d)" and rows[2][5] == "50%"
+    assert rows[0][6:] == ["1.00 [1.00, 1.00]", "-"]  # the reference: no comparison with itself
+    assert board.best.policy == "dsc" and board.row("costly").energy_ratio == {"s": 101.0 / 11.0, "d": 10.0}
+    _, free = unconstrained_rows(board)  # by score alone
+    assert [r[:2] for r in free] == [["1", "costly"], ["2", "dsc"], ["3", "cheap"]] and free[0][-1] == "no"
+    text = leaderboard_markdown(result)
+    assert "## Track state" in text and "| Rank | Policy | s | d (1 episode) |" in text and "## d" in text and "pareto.png" in text
     data = json.loads(json.dumps(result.to_json()))
     assert data["ranking"]["reference"] == "dsc" and data["ranking"]["n_resamples"] == statistics.N_RESAMPLES
+    assert [row["policy"] for row in data["tracks"]["state"]["ranking"]] == ["dsc", "cheap", "costly"]

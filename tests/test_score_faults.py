@@ -228,7 +228,8 @@ RETURNS_COMPLEX = BadAfter(np.array([0.5 + 1j, 0.0]))
 def test_invalid_actions_fail_their_episodes_and_the_run_goes_on(tmp_path):
     bad = ["RETURNS_NONE", "RETURNS_TEXT", "WRONG_SHAPE", "RETURNS_COMPLEX"]
     names = ",".join(f"{HERE}:{name}" for name in bad)
-    assert score(tmp_path, "--policies", f"{names},zero", "--scenarios", "paper", "--duration", "0.5", "--no-plots") == 0
+    assert score(tmp_path, "--policies", f"{names},zero", "--scenarios", "paper-spread", "--seeds", "0", "--duration", "0.5",
+                 "--no-plots") == 0  # fmt: skip
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     episodes = {e["policy"].split(":")[-1]: e for e in data["episodes"]}
     reasons = {name: episodes[name]["termination_reason"] for name in bad}
@@ -241,7 +242,8 @@ def test_invalid_actions_fail_their_episodes_and_the_run_goes_on(tmp_path):
     for name in bad:  # scored as a failure at the 10th period, like a NaN action
         assert episodes[name]["steps"] == 10 and episodes[name]["metrics"]["failed"] is True
         assert episodes[name]["metrics"]["p_pos"] > episodes["zero"]["metrics"]["p_pos"]
-    assert {row["policy"].split(":")[-1] for row in data["leaderboard"][-4:]} == set(bad)  # they rank last
+    ranking = data["tracks"]["state"]["unconstrained"]
+    assert {row["policy"].split(":")[-1] for row in ranking[-4:]} == set(bad)  # they rank last
 
 
 # ----------------------------------------------------------------------------------------------

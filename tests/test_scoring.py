@@ -118,11 +118,12 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-def test_auto_seeds_run_deterministic_scenarios_once():
+def test_deterministic_scenarios_run_once_and_every_ranked_one_on_the_auto_seeds():
     assert seeds_for(load_scenario("paper").kwargs, None) == [0]
-    assert seeds_for(load_scenario("tumbling").kwargs, None) == [0]
-    assert seeds_for(load_scenario("uncertain").kwargs, None) == list(range(AUTO_SEEDS))
-    assert seeds_for(load_scenario("paper").kwargs, [4, 9]) == [4, 9]
+    assert seeds_for(load_scenario("paper").kwargs, [4, 9]) == [4]  # every seed gives the same episode: once
+    for name in ("paper-spread", "paper-disturbed", "uncertain", "tumbling", "figure8", "payload"):
+        assert seeds_for(load_scenario(name).kwargs, None) == list(range(AUTO_SEEDS)), name
+    assert seeds_for(load_scenario("uncertain").kwargs, [4, 9]) == [4, 9]
 
 
 @pytest.mark.parametrize(
@@ -187,7 +188,8 @@ def test_metrics_measure_the_true_state_not_the_noisy_sensors():
 
 
 def test_a_non_finite_action_fails_the_episode_and_failures_rank_last(tmp_path):
-    assert score(tmp_path, "--policies", f"{HERE}:ZERO,{HERE}:NAN_AFTER_10", "--scenarios", "paper", "--duration", "1") == 0
+    assert score(tmp_path, "--policies", f"{HERE}:ZERO,{HERE}:NAN_AFTER_10", "--scenarios", "paper-spread", "--seeds", "0",
+                 "--duration", "1") == 0  # fmt: skip
     data = results(tmp_path)
     nan = next(e for e in data["episodes"] if e["policy"].endswith("NAN_AFTER_10"))
     zero = next(e for e in data["episodes"] if e["policy"].endswith("ZERO"))
@@ -195,7 +197,8 @@ def test_a_non_finite_action_fails_the_episode_and_failures_rank_last(tmp_path):
     assert nan["steps"] == 10 and nan["duration"] == pytest.approx(0.1)
     # Its error continues at the 3 m bound over the 0.9 s it did not run (metrics.EpisodeSignals.scored).
     assert nan["metrics"]["p_pos"] > 3.0 * 0.9 > zero["metrics"]["p_pos"]
-    assert data["leaderboard"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"  # it ranks last
+    assert data["tracks"]["state"]["ranking"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"  # it ranks last
+    assert data["tracks"]["state"]["unconstrained"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"  # with or without the budget
 
 
 def test_an_episode_that_raises_exits_1_and_keeps_finished_episodes(tmp_path, capsys):
@@ -271,19 +274,19 @@ def test_results_do_not_depend_on_the_worker_count(tmp_path):
 def test_outputs(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "200")  # wide enough for the whole table (tests/test_score_faults.py: a narrow one)
     spec = tmp_path / "slow-circle.toml"
-    spec.write_text((load_scenario("paper").path.read_text()).replace("omega = 1.0", "omega = 0.5"))
+    spec.write_text((load_scenario("paper-spread").path.read_text()).replace("omega = 1.0", "omega = 0.5"))
     assert cli.main(["score", "--out", str(tmp_path / "out"), "--no-progress", "--workers", "1", "--duration", "0.5",
                      "--policies", f"zero,{HERE}:JointPD", "--scenarios", f"paper,{spec}", "--seeds", "0,5"]) == 0  # fmt: skip
     table = capsys.readouterr().out
     assert "Rank" in table and "slow-circle" in table and "zero" in table
     out = tmp_path / "out"
     data = results(tmp_path)
-    assert data["ffarm_version"] and data["seeds"] == {"paper": [0, 5], "slow-circle": [0, 5]}
+    assert data["ffarm_version"] and data["seeds"] == {"paper": [0], "slow-circle": [0, 5]}  # paper: once
     assert data["scenarios"]["paper"]["path"] == "envs/paper.toml"
     assert data["scenarios"]["slow-circle"]["env"]["trajectory"]["omega"] == 0.5
     assert data["scenarios"]["slow-circle"]["env"]["duration"] == 0.5
     assert [p["name"] for p in data["policies"]] == ["zero", f"{HERE}:JointPD", "dsc"]  # dsc: the ranking's reference
-    assert len(data["episodes"]) == 12
+    assert len(data["episodes"]) == 9
     for episode in data["episodes"]:
         assert {"policy", "scenario", "seed", "metrics"} <= set(episode)
         assert tuple(episode["metrics"]) == metrics.METRIC_KEYS
@@ -291,12 +294,14 @@ def test_outputs(tmp_path, capsys, monkeypatch):
     agg = data["aggregates"][0]
     assert {"policy", "scenario", "rank", "failure_rate", "metrics"} <= set(agg)
     assert set(agg["metrics"]["p_pos"]) == {"mean", "ci95", "cvar10", "n"}
-    assert sorted(row["rank"] for row in data["leaderboard"]) == [1, 2, 3]
+    assert sorted(row["rank"] for row in data["tracks"]["state"]["unconstrained"]) == [1, 2, 3]
+    assert data["tracks"]["state"]["scenarios"] == ["slow-circle"] and data["tracks"]["state"]["unranked_scenarios"] == ["paper"]
+    assert json.loads((out / "leaderboard.json").read_text())["tracks"] == data["tracks"]
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 12 and float(rows[0]["p_pos"]) == data["episodes"][0]["metrics"]["p_pos"]
+    assert len(rows) == 9 and float(rows[0]["p_pos"]) == data["episodes"][0]["metrics"]["p_pos"]
     board = (out / "leaderboard.md").read_text()
-    assert "| Rank | Policy | paper | slow-circle |" in board and "## slow-circle" in board
+    assert "| Rank | Policy | slow-circle | paper case (unranked) |" in board and "## slow-circle" in board
     for png in ("error_vs_time.png", "trajectories.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
     with np.load(out / "episodes" / "zero__paper__0.npz") as series:

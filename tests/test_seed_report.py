@@ -54,7 +54,7 @@ def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsy
     # The selection is the best leaderboard score of `ffarm score` on the validation seeds, and only those ran there.
     validation = json.loads((out / "validation" / "results.json").read_text())
     assert {e["seed"] for e in validation["episodes"]} == {20000, 20001, 20002, 20003}
-    board = {row["policy"]: row["normalized_p_pos"]["value"] for row in validation["leaderboard"]}
+    board = {row["policy"]: row["score"] for row in validation["tracks"]["state"]["unconstrained"]}
     scores = {int(seed): value for seed, value in content["selection"]["scores"].items()}
     assert scores == {s: board[str(folder / f"seed-{s}")] for s in (0, 1, 2)}
     assert content["selected_seed"] == min(scores, key=scores.get)
@@ -72,7 +72,7 @@ def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsy
         assert summary["values"] == values and summary["iqm"] == pytest.approx(iqm(values))
         low, high = summary["ci95"]  # inside the values' range (to rounding: the IQM divides by the weight kept)
         assert min(values) - 1e-12 <= low <= summary["iqm"] <= high <= max(values) + 1e-12
-    aggregate = content["test"]["aggregate"]
+    aggregate = content["test"]["tracks"]["state"]
     per_seed = [np.mean([content["test"]["per_seed"][str(s)][sc]["normalized_p_pos"] for sc in content["test"]["scenarios"]])
                 for s in (0, 1, 2)]  # fmt: skip
     np.testing.assert_allclose(aggregate["values"], per_seed, rtol=1e-12)

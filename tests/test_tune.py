@@ -139,7 +139,7 @@ def test_the_tuned_folder_scores_with_ffarm_score_as_its_objective_said(tmp_path
     policy = resolve_policy(str(out))
     for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
         result = score([policy], [UNCERTAIN], seeds, tmp_path / f"score-{which}", duration=1.0, plots=False)
-        row = next(r for r in result.leaderboard if r["policy"] == str(out))
+        row = next(r for r in result.aggregate() if r["policy"] == str(out))
         assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
     assert summary["untuned"]["training"]["score"] >= summary["best"]["training"]["score"]
     # Another objective in the same folder is refused; --overwrite starts afresh.
@@ -170,7 +170,7 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
     for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
         assert summary["reference"][which]["no-velocity"]["policy"] == "dsc-observer"
         result = score([policy], [scenario], seeds, tmp_path / f"score-{which}", duration=1.0, plots=False)
-        row = next(r for r in result.leaderboard if r["policy"] == str(out))
+        row = next(r for r in result.aggregate() if r["policy"] == str(out))
         assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
         assert row["normalized_p_pos"]["value"] != pytest.approx(1.0, abs=1e-6)
         p_pos = {name: {r["seed"]: r["metrics"]["p_pos"] for r in result.episodes if r["policy"] == name}

@@ -20,9 +20,11 @@ disk; the finished episodes are kept, so the rerun resumes); 130 when interrupte
 whose action is not numbers of the right shape (``None``, a string, the wrong size) or not
 finite fails its episodes, which are scored as failures; the run goes on.
 
-The printed leaderboard fits the terminal: the whole overall table when it fits, else its
-summary (rank, policy, normalised score, probability of improvement, failures) with the
-per-scenario columns left to ``leaderboard.md``, which always has every table.
+The output starts with one line per track: the best policy within the track's energy budget,
+its score and interval (:mod:`ffarm.evaluation.leaderboard`). Then each track's table fits the
+terminal: the whole table when it fits, else its summary (rank, policy, normalised score,
+probability of improvement, energy, failures) with the per-scenario columns left to
+``leaderboard.md``, which always has every table, and ``leaderboard.json``.
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ from ffarm.control import BASELINE_NAMES
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import registered_policies, resolve_policies
 from ffarm.evaluation.ranking import RANKING_METRIC
-from ffarm.evaluation.report import format_table, leaderboard_rows, summary_rows
+from ffarm.evaluation.leaderboard import headline
+from ffarm.evaluation.report import format_table, summary_rows, track_rows
 from ffarm.evaluation.scoring import DEFAULT_OUT, check_backend, resolve_scenarios, score
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
@@ -131,13 +134,22 @@ def run(args: argparse.Namespace) -> int:
         return 130
     width = shutil.get_terminal_size().columns
     fill = lambda text: textwrap.fill(text, width, break_long_words=False, break_on_hyphens=False)  # noqa: E731
-    ref = result.ranking.reference
-    table = format_table(*leaderboard_rows(result))
-    wide = max(map(len, table.splitlines())) <= width
-    cells = f"scenario cells: mean {RANKING_METRIC} (m s)" if wide else "per-scenario columns in leaderboard.md"
-    print("\n" + fill(f"ranked by {RANKING_METRIC} / {ref} (IQM over seeds, mean over scenarios; 95% stratified bootstrap); "
-                      f"{cells}; {len(result.episodes)} episodes, {time.perf_counter() - start:.0f} s") + "\n")  # fmt: skip
-    print(table if wide else format_table(*summary_rows(result), width=width))
+    boards = result.leaderboard.boards
+    print("\n" + "\n".join(fill(headline(board)) for board in boards) + "\n")
+    print(fill(f"{len(result.episodes)} episodes, {time.perf_counter() - start:.0f} s. Per track: ranked within its energy "
+               f"budget by {RANKING_METRIC} / its reference (IQM over seeds, mean over scenarios; 95% stratified "
+               "bootstrap); over budget and cannot-run policies below. Tables with every scenario and the "
+               "unconstrained ranking: leaderboard.md; machine-readable: leaderboard.json."))  # fmt: skip
+    for board in boards:
+        table = format_table(*track_rows(result, board))
+        if max(map(len, table.splitlines())) > width:
+            table = format_table(*summary_rows(board), width=width)
+        print(f"\n{board.track.name} track ({board.track.description}):\n{table}")
+    ranked = {s for board in boards for s in (*board.track.scenarios, *board.track.unranked)}
+    for scenario in (s for s in result.scenario_names if s not in ranked):  # unranked, with no ranked scenario beside it
+        cells = ", ".join(f"{a['policy']} {a['metrics'][RANKING_METRIC]['mean']:.3g}" for a in result.aggregates
+                          if a["scenario"] == scenario)  # fmt: skip
+        print(fill(f"\n{scenario} (unranked): mean {RANKING_METRIC} (m s) {cells}"))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]
     print("\n" + fill(f"wrote {', '.join(names)}"))
     return 0

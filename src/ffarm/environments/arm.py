@@ -203,6 +203,15 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Version History
 
+    * ffarm 0.5: ``FreeFloatingArmDisturbed-v1``, ``FreeFloatingArmTumbling-v1`` and
+      ``FreeFloatingArmFigure8-v1`` replace their ``-v0``: every episode draws every true
+      parameter x U(0.95, 1.05) and the initial joint angles +- 0.1 rad (``param_spread = 0.05``,
+      ``joint_angle_noise = 0.1``), so that the leaderboard ranks them on 50 test seeds, not one
+      episode; ``gym.make`` of a ``-v0`` among them says to use ``-v1``. The new
+      ``FreeFloatingArmSpread-v0`` (scenario ``paper-spread``) is the paper's task with that
+      spread. ``FreeFloatingArm-v0`` (``paper``) is unchanged: the paper's exact case, scored
+      once, outside the ranking. Scores of earlier releases on the changed ids are not
+      comparable; the environment's dynamics, reward and arguments did not change.
     * v0, ffarm 0.3: ``FreeFloatingArmUncertain-v0``, ``FreeFloatingArmNoVelocity-v0`` and
       ``FreeFloatingArmRealistic-v0`` track a smaller, nearer circle (centre (0, 1.35) m, radius
       0.25 m): with the paper's, a +-20% shorter arm could not reach the target on some seeds.

@@ -44,8 +44,9 @@ import numpy as np
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.evaluation.rollout import (NON_FINITE_ACTION, PROGRESS_PERIODS, Build, Episode, InvalidAction, Progress,
-                                      SupportsPredict, action_array, make_env, make_episode, rollout,
+                                      SupportsPredict, action_array, make_env, make_episode, rollout, target_rows,
                                       true_kinematics)  # fmt: skip
+from ffarm.physics import plant
 from ffarm.evaluation.rowexact import is_sb3, row_exact
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
@@ -114,15 +115,23 @@ class _Samples:
         self.voltage = np.empty((horizon, n, 2))
         self.saturated = np.empty((horizon, n, 2), dtype=bool)
         self.rewards = np.empty((horizon, n))
+        self._levers: dict[int, tuple[Any, np.ndarray]] = {}  # id(robot) -> (robot, its end-effector levers)
+
+    def _lever(self, robot: Any) -> np.ndarray:
+        """The end-effector levers of a row's true robot (a new robot object after a payload's grasp)."""
+        cached = self._levers.get(id(robot))
+        if cached is None or cached[0] is not robot:
+            cached = self._levers[id(robot)] = (robot, plant.ee_lever(robot))
+        return cached[1]
 
     def sample(self, k: int, rows: np.ndarray | slice, obs: dict[str, np.ndarray]) -> None:
         """Sample ``t_k`` of ``rows`` (true kinematics unless observed, as ``rollout``)."""
         venv = self.venv
         if not venv.config.true_kinematics_observed:
-            sim = venv.sim
-            for i in np.arange(venv.num_envs)[rows]:
-                self.kinematics[k, i] = true_kinematics(sim.params[i].robot, sim.S[i], sim.config_of(i).trajectory,
-                                                        int(sim.steps[i]) * venv.dt)  # fmt: skip
+            sim, index = venv.sim, np.arange(venv.num_envs)[rows]
+            levers = np.array([self._lever(sim.params[i].robot) for i in index]).reshape(-1, 3)
+            targets = target_rows([sim.config_of(i).trajectory for i in index], sim.steps[index] * venv.dt)
+            self.kinematics[k, index] = true_kinematics(levers, sim.S[index], targets)
         else:
             self.kinematics[k, rows] = np.concatenate([obs[key][rows] for key in KINEMATIC_KEYS], axis=-1)
         for key in self.record:

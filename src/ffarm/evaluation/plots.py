@@ -1,9 +1,11 @@
 """The plots of a scoring run: ``error_vs_time.png``, ``trajectories.png`` and ``pareto.png`` (matplotlib, Agg).
 
-``pareto.png`` shows what a policy pays for its tracking: per scenario, mean energy
-``int ||u||^2 dt`` (V^2 s) against mean ``p_pos`` (m s), one marker per policy (hollow with a
-cross for a policy with failed episodes), and the Pareto front (the policies no other beats on
-both, :func:`ffarm.evaluation.statistics.pareto_front`) joined by a line. Energy is on a
+``pareto.png`` shows what a policy pays for its tracking: per scenario, median energy
+``int ||u||^2 dt`` (V^2 s) over the seeds against mean ``p_pos`` (m s), one marker per policy
+(hollow with a cross for a policy with failed episodes), the Pareto front (the policies no
+other beats on both, :func:`ffarm.evaluation.statistics.pareto_front`) joined by a line, and on
+a ranked scenario the track's energy budget (its reference's median energy times the budget,
+:mod:`ffarm.evaluation.tracks`) as a dashed vertical line: a policy right of it is over budget. Energy is on a
 symmetric-log axis, linear from 0 to a decade below the smallest positive energy (so the
 zero policy's 0 V^2 s shows beside the others), ``p_pos`` on a log axis.
 """
@@ -89,12 +91,26 @@ def _draw_paths(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> No
     ax.set_ylabel("y (m)")
 
 
+def median_energy(result: ScoreResult, policy: str, scenario: str) -> float:
+    """A policy's median energy (V^2 s) over its episodes of ``scenario``."""
+    return float(np.median([r["metrics"]["energy"] for r in result.episodes if r["policy"] == policy and r["scenario"] == scenario]))
+
+
 def pareto_points(result: ScoreResult, scenario: str) -> tuple[list[str], np.ndarray, np.ndarray]:
     """``(policies, points, failed)`` of one scenario: the policies with episodes there, their
-    ``(mean energy (V^2 s), mean p_pos (m s))`` and whether any of their episodes failed."""
+    ``(median energy (V^2 s), mean p_pos (m s))`` and whether any of their episodes failed."""
     cells = [a for a in result.aggregates if a["scenario"] == scenario]
-    points = np.array([[a["metrics"]["energy"]["mean"], a["metrics"]["p_pos"]["mean"]] for a in cells], dtype=float)
+    points = np.array([[median_energy(result, a["policy"], scenario), a["metrics"]["p_pos"]["mean"]] for a in cells],
+                      dtype=float)  # fmt: skip
     return [a["policy"] for a in cells], points.reshape(-1, 2), np.array([a["n_failed"] > 0 for a in cells], dtype=bool)
+
+
+def budget_line(result: ScoreResult, scenario: str) -> float | None:
+    """The energy budget (V^2 s) on a ranked scenario: its track's budget times the reference's median energy."""
+    for board in result.leaderboard.boards:
+        if scenario in board.track.scenarios:
+            return board.track.energy_budget * median_energy(result, board.track.reference, scenario)
+    return None
 
 
 def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) -> Path:
@@ -114,20 +130,24 @@ def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) ->
         front = pareto_front(points)
         line = points[front][np.argsort(points[front][:, 0])]
         ax.plot(line[:, 0], line[:, 1], "k-", lw=0.8, alpha=0.6, zorder=1)
+        if (budget := budget_line(result, scenario)) is not None:
+            ax.axvline(budget, color="tab:red", ls="--", lw=1.0, zorder=2)
         for name, (energy, p), fail in zip(names, points, failed):
             style = {"facecolors": "none", "edgecolors": colors[name], "marker": "X", "linewidths": 1.2} if fail else \
                     {"color": colors[name], "marker": "o"}  # fmt: skip
             ax.scatter([energy], [p], s=45, zorder=3, **style)
-        positive = points[:, 0][points[:, 0] > 0]
+        positive = np.append(points[:, 0], budget or 0.0)
+        positive = positive[positive > 0]
         if positive.size:
             low, high = int(np.floor(np.log10(positive.min()))), int(np.floor(np.log10(positive.max())))
             ax.set_xscale("symlog", linthresh=10.0 ** (low - 1), linscale=0.5)
             ax.set_xticks([0.0, *(10.0**k for k in range(low, high + 1))])  # none at the threshold, beside 0
         ax.set_yscale("log")
-        ax.set_xlabel("mean energy ∫‖u‖² dt (V² s)")
+        ax.set_xlabel("median energy ∫‖u‖² dt (V² s)")
         ax.set_ylabel("mean p_pos (m s)")
         ax.set_title(scenario)
     handles = [Line2D([], [], color=colors[p], marker="o", ls="", label=p) for p in result.policy_names]
     handles += [Line2D([], [], color="k", marker="X", mfc="none", ls="", label="with failed episodes"),
-                Line2D([], [], color="k", lw=0.8, label="Pareto front")]  # fmt: skip
+                Line2D([], [], color="k", lw=0.8, label="Pareto front"),
+                Line2D([], [], color="tab:red", ls="--", lw=1.0, label="energy budget")]  # fmt: skip
     return _save(fig, plt, path, handles, [h.get_label() for h in handles])

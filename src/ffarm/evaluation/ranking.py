@@ -1,37 +1,43 @@
-"""The leaderboard's ranking: per (policy, scenario) aggregates and scores, per-scenario ranks, the overall ranking.
+"""The leaderboard's ranking: per (policy, scenario) aggregates and scores, per-scenario ranks, a ranking over scenarios.
 
 ## The normalised score
 
 An episode's score is its ``p_pos`` divided by the reference policy's (``dsc`` by default,
-:class:`RankingSettings`; a scenario whose spec names its own ``reference`` is normalised by
-that one, e.g. ``dsc-observer`` on ``no-velocity``, where the DSC has no velocities to run on) on the same scenario and seed: paired, so the seed's difficulty
-cancels; 1 is "as good as the reference", lower is better. A failed episode scores the whole
-horizon at the error bound (:mod:`ffarm.evaluation.metrics`: 90 m s on a 30-s scenario), worse
-than any survivor. Every policy must have run exactly the reference's seeds on every scenario.
+:class:`RankingSettings`; a scenario of another track's reference, or whose spec names its own
+``reference``, is normalised by that one, e.g. ``dsc-observer`` on ``no-velocity``, where the
+DSC has no velocities to run on) on the same scenario and seed: paired, so the seed's
+difficulty cancels; 1 is "as good as the reference", lower is better. A failed episode scores
+the whole horizon at the error bound (:mod:`ffarm.evaluation.metrics`: 90 m s on a 30-s
+scenario), worse than any survivor. Every policy must have run exactly the reference's seeds on
+every scenario. An episode of a policy that *cannot run* on the scenario (it lacked an
+observation key when built for it: :func:`cannot_run`) is not a score: the cell has none, and a
+policy with such a cell has no aggregate over those scenarios (its ``coverage`` says where it runs).
 
-## The overall ranking
+## The ranking over scenarios
 
 Policies are ranked by their *aggregate normalised score*, lower first: the mean over
 scenarios (each scenario weighs the same, however many seeds it has) of the interquartile
 mean over the scenario's seeds (:func:`ffarm.evaluation.statistics.iqm`). Its 95%
 interval is the stratified-bootstrap percentile interval (seeds resampled within each scenario,
-:data:`~ffarm.evaluation.statistics.N_RESAMPLES` resamples, a fixed seed; a deterministic
-scenario has one seed and no variance). Beside it, the probability of improvement over the
-reference (:func:`~ffarm.evaluation.statistics.improvement_probability`), per scenario over
-all pairs of episodes, averaged over scenarios, with its interval from the same resamples.
-Equal scores (policies failing the same episodes score the same) are ordered by failure rate
-(mean over scenarios), then by mean failure time (later first); equal keys share a rank.
+:data:`~ffarm.evaluation.statistics.N_RESAMPLES` resamples, a fixed seed; a scenario of one
+seed has no variance). Beside it, the probability of improvement over the reference
+(:func:`~ffarm.evaluation.statistics.paired_improvement`: the share of seeds it wins on, ties
+within :data:`~ffarm.evaluation.statistics.TIE_TOLERANCE` counting half), averaged over
+scenarios, with its interval from the same resamples; ``None`` for the reference itself.
+Scores within the tie tolerance, and equal scores (policies failing the same episodes score the
+same), are ordered by failure rate (mean over scenarios), then by mean failure time (later
+first); tied keys share a rank (:func:`rank_rows`). The leaderboard ranks each track this way
+over its own scenarios, within its energy budget (:mod:`ffarm.evaluation.leaderboard`).
 
 Why the IQM within each scenario and not the IQM of the pooled distribution "a scenario
 uniformly, then a seed" (:func:`~ffarm.evaluation.statistics.pooled_iqm`, rliable's practice
-over many tasks): with five scenarios, four of them deterministic, the pooled IQM cuts about a
-scenario and a quarter at each end. It drops the worst scenario of every policy (a controller
-2.3 times worse than the DSC on ``tumbling`` would pay nothing), and when the stochastic
-scenario lies in a tail for both of two policies it discards it whole, so that a 0.16%
-difference on one deterministic scenario decides between them against a clear difference on
-the stochastic one (``tests/test_ranking.py`` has such a case). The IQM within a scenario is
+over many tasks): the pooled IQM cuts about a quarter of the scenarios at each end. It drops
+the worst scenario of every policy (a controller 2.3 times worse than the DSC on one scenario
+would pay nothing), and when a scenario lies in a tail for both of two policies it discards it
+whole, so that a 0.16% difference on one scenario decides between them against a clear
+difference on another (``tests/test_ranking.py`` has such a case). The IQM within a scenario is
 still robust to a few outlying seeds, and no scenario is dropped. The price of that
-robustness: failures on fewer than a quarter of a stochastic scenario's seeds are mostly cut
+robustness: failures on fewer than a quarter of a scenario's seeds are mostly cut
 from the score (they shift it only through the quantiles); the failure rate beside it shows them.
 
 ## The per-scenario ranks
@@ -52,8 +58,9 @@ from typing import Any
 import numpy as np
 
 from ffarm.evaluation import metrics
-from ffarm.evaluation.statistics import (BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, bootstrap_strata, improvement_probability, iqm,
-                                         percentile_interval)  # fmt: skip
+from ffarm.evaluation.rollout import CANNOT_RUN
+from ffarm.evaluation.statistics import (BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, TIE_TOLERANCE, bootstrap_strata, iqm,
+                                         paired_improvement, percentile_interval)  # fmt: skip
 
 RANKING_METRIC = "p_pos"
 DEFAULT_REFERENCE = "dsc"
@@ -97,6 +104,23 @@ def _rank_by(keys: dict[str, Any]) -> dict[str, int]:
     return {name: 1 + sum(other < key for other in keys.values()) for name, key in keys.items()}
 
 
+def rank_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """Ranks of leaderboard rows (with a score) by ``(score, failure rate, -failure time)``: a policy's rank is 1 + the number of policies
+    that beat it, by a score lower beyond the tie tolerance (:data:`~ffarm.evaluation.statistics.TIE_TOLERANCE`,
+    relative), or by a tied score and fewer, then later, failures (e.g. policies failing the same
+    episodes, every failure scoring the bound). Equal keys, and scores within the tolerance with
+    equal failures, share a rank."""
+
+    def beats(q: tuple[float, float, float], p: tuple[float, float, float]) -> bool:
+        if q[0] < p[0] * (1 - TIE_TOLERANCE):
+            return True
+        return abs(q[0] - p[0]) <= TIE_TOLERANCE * p[0] and q[1:] < p[1:]
+
+    keys = {row["policy"]: (row["normalized_p_pos"]["value"], row["failure_rate"], -(row["mean_failure_time"] or 0.0))
+            for row in rows}  # fmt: skip
+    return {name: 1 + sum(beats(other, key) for other in keys.values()) for name, key in keys.items()}
+
+
 def _estimate(value: float, resampled: np.ndarray, seeds: int | None = None) -> dict[str, Any]:
     """``{"value", "ci95"}``; ``ci95`` is ``[low, high]``, or ``None`` when a single seed leaves no variance."""
     return {"value": float(value), "ci95": None if seeds == 1 else list(percentile_interval(resampled, CONFIDENCE))}
@@ -107,7 +131,12 @@ def _normalized_iqm(data: np.ndarray) -> np.ndarray:
 
 
 def _improvement(data: np.ndarray) -> np.ndarray:
-    return improvement_probability(data[..., 0, :], data[..., 1, :])
+    return paired_improvement(data[..., 0, :], data[..., 1, :])
+
+
+def cannot_run(record: Mapping[str, Any]) -> bool:
+    """Whether an episode record is of a policy that cannot act on the scenario (built for it, it lacked an observation key)."""
+    return str(record.get("termination_reason") or "").startswith(CANNOT_RUN)
 
 
 def _paired(cells: dict[tuple[str, str], dict[int, dict[str, Any]]], policy: str, scenario: str,
@@ -131,46 +160,55 @@ def _paired(cells: dict[tuple[str, str], dict[int, dict[str, Any]]], policy: str
 def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str], scenarios: Sequence[str],
                       settings: RankingSettings = RankingSettings()) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
     """``(aggregates, leaderboard)`` of episode records (dicts with ``policy``, ``scenario``,
-    ``seed``, ``metrics``): see the module docstring for the rule.
+    ``seed``, ``metrics``, optionally ``termination_reason``): see the module docstring for the rule.
 
     ``aggregates``: one dict per (policy, scenario) with episodes, in policy then scenario order:
     ``policy``, ``scenario``, ``n_episodes``, ``n_failed``, ``failure_rate``, ``metrics``
-    (:func:`ffarm.evaluation.metrics.aggregate`), ``rank`` (in the scenario),
-    ``normalized_p_pos`` (``{"value": IQM over seeds, "ci95": [low, high] or None}``) and
-    ``improvement_probability`` (same form). ``leaderboard``: one dict per policy, best first:
-    ``rank``, ``policy``, ``normalized_p_pos`` (the aggregate score and its interval),
-    ``improvement_probability``, ``failure_rate`` (mean over scenarios), ``n_failed``,
-    ``n_episodes``, ``mean_failure_time`` (s: the mean over the scenarios with failures of the
-    mean failure time there; ``None`` without failures).
+    (:func:`ffarm.evaluation.metrics.aggregate`), ``rank`` (in the scenario), ``runs`` (false
+    where the policy cannot act on the scenario: :func:`cannot_run`), ``normalized_p_pos``
+    (``{"value": IQM over seeds, "ci95": [low, high] or None}``; ``None`` where it cannot run) and
+    ``improvement_probability`` (same form; ``None`` also for the scenario's reference itself).
+    ``leaderboard``: one dict per policy, best first: ``rank``, ``policy``, ``normalized_p_pos``
+    (the aggregate score and its interval), ``improvement_probability``, ``coverage`` (``[scenarios
+    it runs on, scenarios]``), ``failure_rate`` (mean over scenarios), ``n_failed``, ``n_episodes``,
+    ``mean_failure_time`` (s: the mean over the scenarios with failures of the mean failure time
+    there; ``None`` without failures). A policy that cannot run on a scenario is not ranked:
+    ``rank``, ``normalized_p_pos`` and ``improvement_probability`` are ``None`` and it comes last.
     """
     cells: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
+    blocked: set[tuple[str, str]] = set()
     for r in records:
         seeds = cells.setdefault((r["policy"], r["scenario"]), {})
         if r["seed"] in seeds:
             raise ValueError(f"two episodes of policy {r['policy']!r} on scenario {r['scenario']!r} with seed {r['seed']}")
         seeds[r["seed"]] = r["metrics"]
+        if cannot_run(r):
+            blocked.add((r["policy"], r["scenario"]))
     run = [s for s in scenarios if any((p, s) in cells for p in policies)]
     aggregates: list[dict[str, Any]] = []
-    scores: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    scores: dict[str, tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], list[int]]] = {}
     for policy in policies:
         present = [s for s in run if (policy, s) in cells]
         if not present:
             continue
         if present != run:
             raise ValueError(f"policy {policy!r} has no episode on scenario(s) {sorted(set(run) - set(present))}")
-        strata = [_paired(cells, policy, s, settings.reference_for(s)) for s in run]
-        norm = bootstrap_strata(strata, _normalized_iqm, settings.n_resamples, settings.seed)
-        better = bootstrap_strata(strata, _improvement, settings.n_resamples, settings.seed)
-        scores[policy] = [norm, better]
+        ran = [i for i, s in enumerate(run) if (policy, s) not in blocked]
+        strata = [_paired(cells, policy, run[i], settings.reference_for(run[i])) for i in ran]
+        norm = bootstrap_strata(strata, _normalized_iqm, settings.n_resamples, settings.seed, ran)
+        better = bootstrap_strata(strata, _improvement, settings.n_resamples, settings.seed, ran)
+        compared = [k for k, i in enumerate(ran) if settings.reference_for(run[i]) != policy]  # not against itself
+        scores[policy] = (norm, (better[0][compared], better[1][compared]), ran)
         for i, scenario in enumerate(run):
             episodes = [cells[policy, scenario][seed] for seed in sorted(cells[policy, scenario])]
-            stats = metrics.aggregate(episodes)
             n_failed = sum(bool(m["failed"]) for m in episodes)
+            k = ran.index(i) if i in ran else None
             aggregates.append({
                 "policy": policy, "scenario": scenario, "n_episodes": len(episodes), "n_failed": n_failed,
-                "failure_rate": n_failed / len(episodes), "metrics": stats,
-                "normalized_p_pos": _estimate(norm[0][i], norm[1][i], len(episodes)),
-                "improvement_probability": _estimate(better[0][i], better[1][i], len(episodes)),
+                "failure_rate": n_failed / len(episodes), "metrics": metrics.aggregate(episodes), "runs": k is not None,
+                "normalized_p_pos": None if k is None else _estimate(norm[0][k], norm[1][k], len(episodes)),
+                "improvement_probability": None if k is None or k not in compared else
+                _estimate(better[0][k], better[1][k], len(episodes)),
             })  # fmt: skip
     for scenario in run:
         here = [a for a in aggregates if a["scenario"] == scenario]
@@ -179,21 +217,22 @@ def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str]
         for a in here:
             a["rank"] = ranks[a["policy"]]
     rows = []
-    for policy, ((norm_point, norm_samples), (better_point, better_samples)) in scores.items():
+    for policy, ((norm_point, norm_samples), (better_point, better_samples), ran) in scores.items():
         mine = [a for a in aggregates if a["policy"] == policy]
+        covered = len(ran) == len(run)
         rows.append({
             "policy": policy,
-            "normalized_p_pos": _estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)),
-            "improvement_probability": _estimate(np.mean(better_point), np.mean(better_samples, axis=0)),
+            "normalized_p_pos": _estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)) if covered else None,
+            "improvement_probability": _estimate(np.mean(better_point), np.mean(better_samples, axis=0))
+            if covered and len(better_point) else None,
+            "coverage": [len(ran), len(run)],
             "failure_rate": float(np.mean([a["failure_rate"] for a in mine])),
             "n_failed": sum(a["n_failed"] for a in mine), "n_episodes": sum(a["n_episodes"] for a in mine),
             "mean_failure_time": float(np.mean(times)) if (times := [_failure_time(a) for a in mine if a["n_failed"]]) else None,
         })  # fmt: skip
-    # Ties of the score (e.g. policies failing the same episodes: every failure scores the bound) go to fewer, then later, failures.
-    overall = _rank_by({row["policy"]: (row["normalized_p_pos"]["value"], row["failure_rate"], -(row["mean_failure_time"] or 0.0))
-                        for row in rows})  # fmt: skip
-    rows.sort(key=lambda row: (overall[row["policy"]], policies.index(row["policy"])))
-    return aggregates, [{"rank": overall[row["policy"]], **row} for row in rows]
+    overall = rank_rows([row for row in rows if row["normalized_p_pos"] is not None])
+    rows.sort(key=lambda row: (overall.get(row["policy"], len(rows) + 1), policies.index(row["policy"])))
+    return aggregates, [{"rank": overall.get(row["policy"]), **row} for row in rows]
 
 
 def _or_inf(value: float | None) -> float:

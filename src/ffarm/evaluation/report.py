@@ -1,4 +1,4 @@
-"""The outputs of a scoring run: ``results.json``, ``results.csv``, ``leaderboard.md``, the tables and the plots.
+"""The outputs of a scoring run: ``results.json``, ``results.csv``, ``leaderboard.md``, ``leaderboard.json``, the tables and the plots.
 
 ## ``results.json``
 
@@ -7,25 +7,25 @@
 - ``scenarios``: per scenario name, ``id``, ``description``, ``path``, ``env`` (the environment arguments).
 - ``seeds``: per scenario name, the seeds run. ``metric_keys``: :data:`ffarm.evaluation.metrics.METRIC_KEYS`.
 - ``ranking``: how the ranking was made, :meth:`ffarm.evaluation.ranking.RankingSettings.to_json`:
-  ``rule``, ``reference`` (the policy the scores are normalised by), ``statistic``, ``interval``,
-  ``n_resamples``, ``bootstrap_seed``.
+  ``rule``, ``reference`` (the default policy the scores are normalised by), ``scenario_references``
+  (the scenarios of another), ``statistic``, ``interval``, ``n_resamples``, ``bootstrap_seed``.
 - ``episodes``: per episode, ``policy``, ``scenario``, on a mixture ``member`` (the member the
   episode drew; no such key on other scenarios), ``seed``, ``metrics``, ``steps``, ``duration``
   (s), ``termination_reason``.
 - ``aggregates``: per (policy, scenario), ``policy``, ``scenario``, ``n_episodes``, ``n_failed``,
   ``failure_rate``, ``metrics`` (per metric ``mean``, ``ci95`` (the Student-t half width), ``n``,
-  and ``cvar10`` for the errors), ``rank`` (in the scenario), ``normalized_p_pos``,
-  ``improvement_probability``.
-- ``leaderboard``: per policy, best first, ``rank``, ``policy``, ``normalized_p_pos``,
-  ``improvement_probability``, ``failure_rate`` (mean over scenarios), ``n_failed``,
-  ``n_episodes``, ``mean_failure_time`` (s; ``None`` without failures).
+  and ``cvar10`` for the errors), ``rank`` (in the scenario), ``runs`` (false where the policy
+  cannot act on the scenario), ``normalized_p_pos``, ``improvement_probability``.
+- ``tie_tolerance`` and ``tracks``: per track its scenarios, reference, energy budget and two
+  rankings, as in ``leaderboard.json`` (:mod:`ffarm.evaluation.leaderboard`; docs/protocol.md).
 
 ``normalized_p_pos`` and ``improvement_probability`` are ``{"value", "ci95"}``, ``ci95`` the 95%
-stratified-bootstrap interval ``[low, high]`` (``None`` in a scenario of one seed): in an
-aggregate, the IQM over the scenario's seeds of ``p_pos`` over the reference's ``p_pos`` on the
-same seed, and the probability that an episode beats one of the reference; in the
-leaderboard, their means over the scenarios (:mod:`ffarm.evaluation.ranking`). Unknown values
-(a settling time never reached) are ``null``.
+stratified-bootstrap interval ``[low, high]`` (``None`` in a scenario of one seed): the IQM over
+the scenario's seeds of ``p_pos`` over the reference's ``p_pos`` on the same seed, and the
+share of seeds on which the episode beats the reference's (ties counting half); ``None`` where
+the policy cannot run, and the latter also for the reference itself. Unknown values (a settling
+time never reached) are ``null``. ``leaderboard.json`` holds ``ffarm_version``, ``command``,
+``tie_tolerance`` and ``tracks``.
 
 ## ``results.csv``
 
@@ -47,8 +47,10 @@ from typing import Any
 
 from ffarm.evaluation import metrics
 from ffarm.evaluation.plots import write_plots
-from ffarm.evaluation.ranking import RANKING_METRIC, RankingSettings
+from ffarm.evaluation.leaderboard import CANNOT_RUN, OVER_BUDGET, Leaderboard, TrackBoard, TrackRow, headline
+from ffarm.evaluation.ranking import RANKING_METRIC, RankingSettings, aggregate_results
 from ffarm.evaluation.seeds import seed_text, split_text
+from ffarm.evaluation.statistics import TIE_TOLERANCE
 from ffarm.evaluation.store import EpisodeTask
 from ffarm.files import atomic_write, json_bytes
 
@@ -67,7 +69,7 @@ class ScoreResult:
     seeds: dict[str, list[int]]
     episodes: list[dict[str, Any]]
     aggregates: list[dict[str, Any]]
-    leaderboard: list[dict[str, Any]]
+    leaderboard: Leaderboard
     ranking: RankingSettings = field(default_factory=RankingSettings)
     files: list[Path] = field(default_factory=list)  # the files written (:func:`write_outputs`); not in results.json
 
@@ -79,6 +81,16 @@ class ScoreResult:
     def scenario_names(self) -> list[str]:
         return list(self.scenarios)
 
+    def aggregate(self, scenarios: Sequence[str] | None = None) -> list[dict[str, Any]]:
+        """The leaderboard rows of :func:`ffarm.evaluation.ranking.aggregate_results` pooled over ``scenarios``
+        (default: every scenario of the run), whatever their tracks: for a selection or a report of one's own."""
+        names = self.scenario_names if scenarios is None else list(scenarios)
+        return aggregate_results(self.episodes, self.policy_names, names, self.ranking)[1]
+
+    def leaderboard_json(self) -> dict[str, Any]:
+        """The content of ``leaderboard.json`` (docs/protocol.md)."""
+        return {"ffarm_version": self.version, "command": self.command, **self.leaderboard.to_json()}
+
     def to_json(self) -> dict[str, Any]:
         keep = ("policy", "scenario", "member", "seed", "metrics", "steps", "duration", "termination_reason")
         return {
@@ -86,7 +98,7 @@ class ScoreResult:
             "scenarios": self.scenarios, "seeds": self.seeds, "metric_keys": list(metrics.METRIC_KEYS),
             "ranking": self.ranking.to_json(),
             "episodes": [{k: r[k] for k in keep if k in r} for r in self.episodes],  # every key but member is in every record
-            "aggregates": self.aggregates, "leaderboard": self.leaderboard,
+            "aggregates": self.aggregates, **self.leaderboard.to_json(),
         }  # fmt: skip
 
 
@@ -132,33 +144,67 @@ def _percent(rate: float) -> str:
     return "0%" if rate == 0 else f"{100 * rate:.1f}%" if rate < 0.1 else f"{100 * rate:.0f}%"
 
 
-def leaderboard_rows(result: ScoreResult) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the overall table: rank, policy, mean p_pos per scenario (with failures),
-    failure rate, the aggregate normalised score and the probability of improvement, with their intervals."""
+def _column(result: ScoreResult, scenario: str) -> str:
+    """A scenario's column heading: its name, and "1 episode" where it ran once (a deterministic scenario)."""
+    return f"{scenario} (1 episode)" if len(result.seeds[scenario]) == 1 else scenario
+
+
+def _rank(row: TrackRow) -> str:
+    return str(row.rank) if row.rank is not None else row.status
+
+
+def _energy(row: TrackRow) -> str:
+    """The largest median-energy ratio over the track's scenarios, and where."""
+    if not row.energy_ratio:
+        return "-"
+    scenario = max(row.energy_ratio, key=row.energy_ratio.__getitem__)
+    return f"{_fmt(row.energy_ratio[scenario], 2)}x ({scenario})" if len(row.energy_ratio) > 1 else f"{_fmt(row.energy_ratio[scenario], 2)}x"
+
+
+def _estimate(estimate: Any, fmt: Callable[[float], str] = _fmt) -> str:
+    return "-" if estimate is None else _interval(estimate.to_json(), fmt)
+
+
+def track_rows(result: ScoreResult, board: TrackBoard) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a track's table, in its budgeted order: rank (or "over budget", "cannot run"),
+    policy, mean p_pos per ranked scenario (with failures) and per unranked one (the paper case), the
+    largest energy ratio, failure rate, the aggregate score and the probability of beating the reference."""
     cells = {(a["policy"], a["scenario"]): a for a in result.aggregates}
-    ref = result.ranking.reference
-    header = ["Rank", "Policy", *result.scenario_names, "Failure rate", f"{RANKING_METRIC} / {ref} [95% CI]",
-              f"P(better than {ref}) [95% CI]"]  # fmt: skip
+    t = board.track
+    header = ["Rank", "Policy", *(_column(result, s) for s in t.scenarios), *(f"{s} case (unranked)" for s in t.unranked),
+              f"Energy / {t.reference} (max)", "Failure rate", f"{RANKING_METRIC} / {t.reference} [95% CI]",
+              f"P(better than {t.reference}) [95% CI]"]  # fmt: skip
     rows = []
-    for row in result.leaderboard:
-        rows.append([
-            str(row["rank"]), row["policy"],
-            *(_fmt(cells[row["policy"], s]["metrics"][RANKING_METRIC]["mean"]) + _failures(cells[row["policy"], s])
-              if (row["policy"], s) in cells else "-" for s in result.scenario_names),
-            _percent(row["failure_rate"]), _interval(row["normalized_p_pos"]),
-            _interval(row["improvement_probability"], _probability),
-        ])  # fmt: skip
+    for row in board.rows:
+        scenario_cells = [_scenario_cell(cells[row.policy, s]) for s in (*t.scenarios, *t.unranked)]
+        rows.append([_rank(row), row.policy, *scenario_cells, _energy(row), _percent(row.failure_rate),
+                     _estimate(row.score), _estimate(row.improvement, _probability)])  # fmt: skip
     return header, rows
 
 
-def summary_rows(result: ScoreResult) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the overall table without the per-scenario columns (for a terminal):
-    rank, policy, the normalised score and the probability of improvement with their intervals, failed episodes."""
-    ref = result.ranking.reference
-    header = ["Rank", "Policy", f"{RANKING_METRIC}/{ref} [95% CI]", "P(better) [95% CI]", "Failed"]
-    rows = [[str(row["rank"]), row["policy"], _interval(row["normalized_p_pos"]),
-             _interval(row["improvement_probability"], _probability), f"{row['n_failed']}/{row['n_episodes']}"]
-            for row in result.leaderboard]  # fmt: skip
+def _scenario_cell(agg: dict[str, Any]) -> str:
+    if not agg["runs"]:
+        return "cannot run"
+    return _fmt(agg["metrics"][RANKING_METRIC]["mean"]) + _failures(agg)
+
+
+def unconstrained_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a track's unconstrained ranking: by score alone, the budget shown beside it."""
+    t = board.track
+    header = ["Rank", "Policy", f"{RANKING_METRIC} / {t.reference} [95% CI]", f"Energy / {t.reference} (max)",
+              f"Within {t.energy_budget:g}x budget"]  # fmt: skip
+    rows = [[str(r.unconstrained_rank) if r.unconstrained_rank is not None else CANNOT_RUN, r.policy, _estimate(r.score),
+             _energy(r), "-" if r.status == CANNOT_RUN else "no" if r.status == OVER_BUDGET else "yes"]
+            for r in board.unconstrained()]  # fmt: skip
+    return header, rows
+
+
+def summary_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a track's table without the per-scenario columns (for a terminal)."""
+    t = board.track
+    header = ["Rank", "Policy", f"{RANKING_METRIC}/{t.reference} [95% CI]", "P(better) [95% CI]", "Energy (max)", "Failed"]
+    rows = [[_rank(r), r.policy, _estimate(r.score), _estimate(r.improvement, _probability), _energy(r),
+             f"{r.n_failed}/{r.n_episodes}"] for r in board.rows]  # fmt: skip
     return header, rows
 
 
@@ -203,40 +249,45 @@ def detail_rows(result: ScoreResult, scenario: str) -> tuple[list[str], list[lis
             if 0 < stats[m]["n"] < a["n_episodes"]:  # settling time: only the episodes that settled have one
                 text += f" ({stats[m]['n']}/{a['n_episodes']})"
             values.append(text)
-        rows.append([str(a["rank"]), a["policy"], _interval(a["normalized_p_pos"]), *values,
+        score = CANNOT_RUN if a["normalized_p_pos"] is None else _interval(a["normalized_p_pos"])
+        rows.append([str(a["rank"]), a["policy"], score, *values,
                      f"{a['n_failed']}/{a['n_episodes']}", _fmt(stats["failure_time"]["mean"]),
                      _fmt(stats[RANKING_METRIC]["cvar10"])])  # fmt: skip
     return header, rows
 
 
 def leaderboard_markdown(result: ScoreResult) -> str:
-    header, rows = leaderboard_rows(result)
-    ref = result.ranking.reference
     seeds = "; ".join(f"{s}: {seed_text(result.seeds[s])}" for s in result.scenario_names)
     parts = [
         "# ffarm leaderboard", "",
         f"`{result.command}` (ffarm {result.version}). Seeds ({split_text([x for v in result.seeds.values() for x in v])}): "
         f"{seeds}.", "",
-        f"Scenario cells: mean `{RANKING_METRIC}` = ∫‖x − x_d‖ dt over the whole horizon (m s), with the failed "
-        "(terminated) episodes; a failed episode scores the whole horizon at the error bound.", "",
-        f"Ranking: by `{RANKING_METRIC} / {ref}`, lower first: each episode's {RANKING_METRIC} over {ref}'s on the same "
-        "scenario and seed, its interquartile mean (IQM) over each scenario's seeds, then the mean over the scenarios "
-        f"(each scenario weighs the same). P(better than {ref}): the probability that an episode has a smaller "
-        f"{RANKING_METRIC} than one of {ref} on the same scenario (all pairs, ties count half), averaged over the "
-        f"scenarios. Intervals: 95% stratified bootstrap (seeds resampled within each scenario, {result.ranking.n_resamples} "
-        f"resamples, seed {result.ranking.seed}, percentile interval); a deterministic scenario, run once, adds no "
-        "variance. Failure rate: mean over the scenarios. Equal scores go to fewer, then later, failures."
-        + "".join(f" On {scenario} the reference is {other} (the scenario names it: {ref} cannot run there)."
-                  for scenario, other in result.ranking.scenario_references.items() if scenario in result.scenarios), "",
-        markdown_table(header, rows), "",
+        *(f"- {headline(board)}." for board in result.leaderboard.boards), "",
+        "Each track ranks the policies that get its sensors and drive, by `p_pos / reference`, lower first: each "
+        f"episode's {RANKING_METRIC} (∫‖x − x_d‖ dt over the horizon, m s) over the track reference's on the same "
+        "scenario and seed, its interquartile mean (IQM) over each scenario's seeds, then the mean over the track's "
+        "ranked scenarios (each weighs the same). Ranked: within the track's energy budget on every scenario (median "
+        "energy ∫‖u‖² dt at most the budget times the reference's on the same seeds); over budget: listed with its "
+        "score below the ranked ones; cannot run: it cannot act on a scenario of the track (no score). Scenario cells: "
+        "mean p_pos (m s), with the failed episodes, scored at the bound. P(better than the reference): the share of "
+        f"seeds on which an episode beats the reference's on the same seed, ties (within a relative "
+        f"{TIE_TOLERANCE:g}) counting half, averaged over the scenarios. Intervals: 95% stratified bootstrap (seeds "
+        f"resampled within each scenario, {result.ranking.n_resamples} resamples, seed {result.ranking.seed}, percentile "
+        "interval). Equal scores go to fewer, then later, failures. Rules and why: docs/protocol.md.", "",
     ]  # fmt: skip
+    for board in result.leaderboard.boards:
+        t = board.track
+        parts += [f"## Track {t.name}: {t.description}", "",
+                  f"Reference {t.reference}; energy budget {t.energy_budget:g}x its median energy on each scenario.", "",
+                  markdown_table(*track_rows(result, board)), "",
+                  "Unconstrained: by score alone.", "", markdown_table(*unconstrained_rows(board)), ""]  # fmt: skip
     for scenario in result.scenario_names:
         parts += [f"## {scenario}", "", result.scenarios[scenario]["description"], "",
                   "Ranked by failed episodes (fewer first), mean p_pos, then later failures; cells: mean ± the half width of its 95% "
                   "confidence interval (Student t; none with one episode).", ""]  # fmt: skip
         parts += [markdown_table(*detail_rows(result, scenario)), ""]
     parts += ["Plots: [tracking error](error_vs_time.png), [x-y trajectories](trajectories.png), "
-              "[tracking vs energy, Pareto front](pareto.png).", ""]  # fmt: skip
+              "[tracking vs energy, Pareto front and budget](pareto.png).", ""]  # fmt: skip
     return "\n".join(parts)
 
 
@@ -255,10 +306,11 @@ def write_outputs(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask], 
                   log: Callable[[str], None] = lambda message: None) -> list[Path]:  # fmt: skip
     """Write ``results.json``, ``results.csv``, ``leaderboard.md`` and (with ``plots``) the PNG
     plots of :data:`PLOTS` to ``out``; the files written (without matplotlib, no plots, and ``log`` says so)."""
-    written = [out / "results.json", out / "results.csv", out / "leaderboard.md"]
+    written = [out / "results.json", out / "results.csv", out / "leaderboard.md", out / "leaderboard.json"]
     atomic_write(written[0], json_bytes(result.to_json()))
     write_csv(written[1], result.episodes)
     atomic_write(written[2], leaderboard_markdown(result))
+    atomic_write(written[3], json_bytes(result.leaderboard_json()))
     if plots:
         try:
             written += write_plots(result, out, tasks)

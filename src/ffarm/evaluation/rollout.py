@@ -112,7 +112,8 @@ class _Recorder(gym.Wrapper):
     def _sample(self, obs: dict[str, np.ndarray]) -> None:
         base = self.env.unwrapped
         if not base.config.true_kinematics_observed:
-            row = true_kinematics(base.plant_params.robot, base.state, base.trajectory, base.time)
+            row = true_kinematics(plant.ee_lever(base.plant_params.robot)[None], base.state[None],
+                                  target_rows([base.trajectory], np.array([base.time])))[0]  # fmt: skip
         else:
             row = np.concatenate((obs["ee_pos"], obs["ee_vel"], obs["target_pos"], obs["target_vel"]))
         self.kinematics.append(row)  # a copy: the env may reuse its buffers
@@ -153,12 +154,37 @@ class _Recorder(gym.Wrapper):
                             self.observed, probed, terminated, self.termination_reason, self.member)  # fmt: skip
 
 
-def true_kinematics(robot: Any, state: np.ndarray, trajectory: Any, time: float) -> np.ndarray:
-    """``(x, dx, x_d, dx_d)`` (8) of the true state ``s = (g, dg, i)`` at ``time`` (s): what the
-    metrics measure when the observation does not hold them (noise, delay, no velocities)."""
-    target_pos, target_vel, _ = trajectory(time)
-    return np.concatenate((plant.ee_position(robot, state[:5]), plant.ee_velocity(robot, state[:5], state[5:10]),
-                           target_pos, target_vel))  # fmt: skip
+def true_kinematics(levers: np.ndarray, states: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """``(x, dx, x_d, dx_d)``, shape ``(m, 8)``, of ``m`` true states ``s = (g, dg, i)`` ``(m, 12)``
+    with their end-effector lever arms ``(m, 3)`` (:func:`ffarm.physics.plant.ee_lever`) and targets
+    ``(x_d, dx_d)`` ``(m, 4)``: what the metrics measure when the observation does not hold them
+    (noise, delay, no velocities). Written out element by element, so that a row's numbers do not
+    depend on the rows beside it (the per-episode and the batched loops share it)."""
+    psi0 = np.pi / 2 + states[:, 2]  # absolute angles of the base's +y axis and the two links
+    psi1 = psi0 + states[:, 3]
+    psi2 = psi1 + states[:, 4]
+    w0 = states[:, 7]
+    w1 = w0 + states[:, 8]
+    w2 = w1 + states[:, 9]
+    c0, c1, c2, s0, s1, s2 = np.cos(psi0), np.cos(psi1), np.cos(psi2), np.sin(psi0), np.sin(psi1), np.sin(psi2)
+    l0, l1, l2 = levers[:, 0], levers[:, 1], levers[:, 2]
+    return np.stack((states[:, 0] + (l0 * c0 + l1 * c1 + l2 * c2), states[:, 1] + (l0 * s0 + l1 * s1 + l2 * s2),
+                     states[:, 5] - (l0 * w0 * s0 + l1 * w1 * s1 + l2 * w2 * s2),
+                     states[:, 6] + (l0 * w0 * c0 + l1 * w1 * c1 + l2 * w2 * c2),
+                     targets[:, 0], targets[:, 1], targets[:, 2], targets[:, 3]), axis=1)  # fmt: skip
+
+
+def target_rows(trajectories: Sequence[Any], times: np.ndarray) -> np.ndarray:
+    """``(x_d, dx_d)`` ``(m, 4)`` of each row's trajectory at its time (s), each distinct pair evaluated once."""
+    out = np.empty((len(times), 4))
+    done: dict[tuple[int, float], np.ndarray] = {}
+    for i, (trajectory, time) in enumerate(zip(trajectories, times)):
+        key = (id(trajectory), float(time))
+        if key not in done:
+            pos, vel, _ = trajectory(float(time))
+            done[key] = np.concatenate((pos, vel))
+        out[i] = done[key]
+    return out
 
 
 def make_episode(config: EnvConfig, horizon_steps: int, kinematics: Sequence[np.ndarray] | np.ndarray,

@@ -45,11 +45,13 @@ from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.policies import PolicySource, resolve_policy
-from ffarm.evaluation.ranking import RankingSettings, aggregate_results
+from ffarm.evaluation.leaderboard import rank_tracks
+from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.evaluation.report import ScoreResult, write_outputs
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.seeds import seeds_for
 from ffarm.evaluation.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
+from ffarm.evaluation.tracks import reference_of, tracks_of
 from ffarm.files import WriteError, check_writable
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
@@ -274,12 +276,17 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
 
     check_backend(backend, address)  # before any policy is built
     out = Path(out)
-    ranking = RankingSettings(scenario_references={s.name: s.reference for s in scenarios if s.reference})
+    tracks = tracks_of(scenarios)  # UsageError for a track that mixes observations or references
+    ranking = RankingSettings(scenario_references={s.name: reference_of(s) for s in scenarios
+                                                   if reference_of(s) != DEFAULT_REFERENCE})  # fmt: skip
     for reference in ranking.references():
         if reference not in [p.name for p in policies]:
             policies = [*policies, resolve_policy(reference)]
             log(f"added {reference!r} to the run: a reference policy of the normalised score")
     tasks, scenario_records, seed_map = plan(policies, scenarios, seeds, out, duration)
+    if seeds is not None and len(seeds) > 1:
+        for name in (name for name, run in seed_map.items() if len(run) == 1):
+            log(f"{name} draws nothing at random: it runs once (seed {seed_map[name][0]}), whatever --seeds says")
     for policy in policies:  # build each policy once here: a broken one fails before any episode runs
         try:
             policy.build(make_env(scenario_records[scenarios[0].name]["env"]))
@@ -294,7 +301,9 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
     except WriteError as err:
         raise UsageError(f"--out {out}: {err}") from None
     records = run_tasks(tasks, workers, progress, log, backend, address)
-    aggregates, leaderboard = aggregate_results(records, [p.name for p in policies], list(scenario_records), ranking)
+    names = [p.name for p in policies]
+    aggregates, _ = aggregate_results(records, names, list(scenario_records), ranking)
+    leaderboard = rank_tracks(records, names, tracks, ranking)
     result = ScoreResult(__version__, command, [p.describe() for p in policies], scenario_records, seed_map,
                          records, aggregates, leaderboard, ranking)  # fmt: skip
     result.files = write_outputs(result, out, tasks, plots, log)

@@ -19,7 +19,8 @@ twelve seeds. (ffarm 0.1 read a bare integer as a count, ``--seeds 5`` = seeds 0
 now one seed, so that ``--seeds 0`` means seed 0, not no seed.) The default, ``auto``, runs
 test seed 0 alone on scenarios that draw nothing at random
 (no ``param_spread``, ``joint_angle_noise`` or ``obs_noise``: every seed would give the same
-episode) and test seeds ``0 .. AUTO_SEEDS - 1`` on the others.
+episode) and test seeds ``0 .. AUTO_SEEDS - 1`` on the others. Whatever ``--seeds`` says, a
+deterministic scenario runs once, on the first seed given (``ffarm score`` says so).
 """
 
 from __future__ import annotations
@@ -87,11 +88,25 @@ def is_stochastic(env_kwargs: Mapping[str, Any]) -> bool:
     return EnvConfig(**env_kwargs).stochastic
 
 
+def check_selectable(scenario: Any, what: str) -> None:
+    """``ValueError`` naming ``what`` if ``scenario`` (a :class:`ffarm.tasks.scenarios.Scenario`), or a
+    member of it when it is a mixture, draws nothing at random: each of its seeds gives the one
+    episode that is, for a suite scenario (``paper``), its test episode, so no training or
+    validation seed of it is unseen by the test (docs/protocol.md)."""
+    for part in scenario.members() or [scenario]:
+        if not is_stochastic(part.kwargs):
+            where = f"member {part.name!r} of {scenario.name!r}" if part is not scenario else f"scenario {scenario.name!r}"
+            raise ValueError(f"{what}: {where} draws nothing at random: every seed gives the same episode, its test "
+                             "episode; use a randomized scenario or member (e.g. paper-spread, or param_spread and "
+                             "joint_angle_noise in the member's env) (docs/protocol.md)")  # fmt: skip
+
+
 def seeds_for(env_kwargs: Mapping[str, Any], seeds: list[int] | None) -> list[int]:
-    """The seeds to run on a scenario: ``seeds``, or the ``auto`` rule when ``None``."""
-    if seeds is not None:
-        return list(seeds)
-    return list(range(AUTO_SEEDS)) if is_stochastic(env_kwargs) else [0]
+    """The seeds to run on a scenario: ``seeds`` (``None``: the ``auto`` rule); a scenario that draws
+    nothing at random runs once, on the first of them (seed 0 by ``auto``): every seed gives the same episode."""
+    if not is_stochastic(env_kwargs):
+        return [0] if seeds is None else list(seeds[:1])
+    return list(range(AUTO_SEEDS)) if seeds is None else list(seeds)
 
 
 def seed_text(seeds: list[int]) -> str:

@@ -15,11 +15,20 @@ equal weights and ``n`` divisible by 4 this is ``scipy.stats.trim_mean(x, 0.25)`
 IQM; for other ``n`` it cuts exactly ``n / 4`` values at each end (rliable, through
 ``trim_mean``, cuts ``floor(n / 4)``).
 
-## Probability of improvement (:func:`improvement_probability`)
+## Probability of improvement (:func:`paired_improvement`)
 
-``P(X < Y) + P(X = Y) / 2`` over all ``n m`` pairs of a policy's scores ``X`` and a reference's
-``Y`` (rliable's definition, with "better" meaning lower): the Mann-Whitney ``U`` of ``Y`` over
-``n m``. 1 if every score beats every reference score, 0 if none does, 1/2 against itself.
+The scores of the leaderboard are paired: a policy and its reference run the same scenario and
+seed, hence the same drawn plant and start. The probability of improvement is therefore the
+paired one: the share of seeds on which the policy's score ``x`` beats the reference's ``y`` on
+the same seed, a *tie* counting one half. A tie is a relative difference within
+:data:`TIE_TOLERANCE` = 1e-3 (``|x / y - 1| <= 1e-3``): far above the integrator's error
+(docs/protocol.md, section 7) and below any difference a reader would call better, so that two
+controllers that differ by rounding (the DSC with and without a velocity observer on a
+full-state scenario, 1e-4 apart) are not counted as one beating the other 50 times out of 50.
+1 if the policy wins on every seed, 0 if it never does, 1/2 against itself (every seed a tie).
+(Earlier releases compared all ``n m`` pairs of episodes, rliable's definition for unpaired
+runs, which mixes the difficulty of different seeds into the comparison and counted 1e-5
+differences as wins.)
 
 ## Stratified bootstrap (:func:`bootstrap_strata`, :func:`percentile_interval`)
 
@@ -46,9 +55,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from scipy import stats
 
 CONFIDENCE = 0.95
+TIE_TOLERANCE = 1e-3  # relative difference within which two paired scores tie (module docstring)
 N_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 TRIM = 0.25  # weight cut at each end by the interquartile mean
@@ -94,16 +103,16 @@ def pooled_iqm(strata: Sequence[np.ndarray]) -> float:
     return iqm(np.concatenate([np.asarray(s, dtype=float) for s in strata]), stratum_weights([len(s) for s in strata]))
 
 
-def improvement_probability(x: np.ndarray | Sequence[float], y: np.ndarray | Sequence[float]) -> np.ndarray | float:
-    """``P(X < Y) + P(X = Y) / 2`` over all pairs of ``x`` and ``y`` along the last axis (lower is
-    better; leading axes must match): ``U_y / (n m)`` from the joint ranks, ties averaged."""
+def paired_improvement(x: np.ndarray | Sequence[float], y: np.ndarray | Sequence[float],
+                       tie: float = TIE_TOLERANCE) -> np.ndarray | float:  # fmt: skip
+    """The share of paired scores (last axis; ``x`` and ``y`` of one shape, ``y > 0``) on which ``x``
+    is lower than ``y`` by more than ``tie`` relative to ``y``, a tie (``|x / y - 1| <= tie``) counting
+    one half (module docstring)."""
     x, y = _finite(x, "x"), _finite(y, "y")
-    if x.shape[:-1] != y.shape[:-1]:
-        raise ValueError(f"x and y must have the same leading shape, got {x.shape} and {y.shape}")
-    n, m = x.shape[-1], y.shape[-1]
-    ranks = stats.rankdata(np.concatenate([x, y], axis=-1), method="average", axis=-1)
-    u_y = np.sum(ranks[..., n:], axis=-1) - m * (m + 1) / 2  # pairs with y > x, ties counted 1/2
-    out = u_y / (n * m)
+    if x.shape != y.shape or np.any(y <= 0):
+        raise ValueError(f"x and y must be paired scores of one shape with y > 0, got shapes {x.shape} and {y.shape}")
+    change = x / y - 1.0
+    out = np.mean(np.where(np.abs(change) <= tie, 0.5, (change < 0).astype(float)), axis=-1)
     return float(out) if np.ndim(out) == 0 else out
 
 
@@ -118,15 +127,18 @@ def resample_indices(n: int, stratum: int, n_resamples: int = N_RESAMPLES, seed:
 
 
 def bootstrap_strata(strata: Sequence[np.ndarray], statistic: Callable[[np.ndarray], np.ndarray],
-                     n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                     n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+                     ids: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Per stratum, ``statistic`` on the data and on its stratified-bootstrap resamples.
 
     ``strata[s]`` has shape ``(k, n_s)``: ``k`` paired rows (e.g. a policy's and the reference's
     scores) over the ``n_s`` seeds of stratum ``s``; ``statistic`` maps an array ``(..., k, n)``
     to ``(...)``. Returns ``(point, resampled)`` of shapes ``(S,)`` and ``(S, n_resamples)``.
+    ``ids``: each stratum's number for :func:`resample_indices` (default ``0 .. S - 1``), so that a
+    scenario keeps its resamples when others of the run are left out.
     """
     points, resampled = [], []
-    for s, data in enumerate(strata):
+    for s, data in zip(range(len(strata)) if ids is None else ids, strata):
         data = np.asarray(data, dtype=float)
         if data.ndim != 2 or data.shape[1] < 1:
             raise ValueError(f"stratum {s} must have shape (rows, seeds) with at least one seed, got {data.shape}")

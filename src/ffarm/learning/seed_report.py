@@ -18,8 +18,8 @@ runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
    scenario and training seed the leaderboard's cell (IQM over the test seeds of ``p_pos`` over
    the DSC's on the same seed), the failures and the median energy over the DSC's; then, over
    the training seeds, their IQM and its 95% percentile bootstrap interval (the training seeds
-   resampled with replacement, :data:`N_RESAMPLES` times). The aggregate is the leaderboard's:
-   per training seed, the mean over scenarios.
+   resampled with replacement, :data:`N_RESAMPLES` times). The aggregates are the leaderboard's:
+   per training seed and per track every run can run in, the mean over the track's scenarios.
 
 The selection never sees a test seed, and the test numbers never choose anything.
 ``OUT/seeds.json`` and ``OUT/seeds.md`` are written atomically; the two scoring runs keep their
@@ -41,7 +41,7 @@ from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.ranking import DEFAULT_REFERENCE
 from ffarm.evaluation.report import ScoreResult, markdown_table
 from ffarm.evaluation.scoring import score
-from ffarm.evaluation.seeds import check_split, seed_text
+from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
 from ffarm.files import atomic_write, json_bytes
 from ffarm.tasks.scenarios import Scenario
@@ -109,7 +109,7 @@ def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, di
         reference = result.ranking.reference_for(cell["scenario"])
         ref_energy = float(np.median(energy[reference, cell["scenario"]]))
         out.setdefault(names[cell["policy"]], {})[cell["scenario"]] = {
-            "normalized_p_pos": cell["normalized_p_pos"]["value"],
+            "normalized_p_pos": None if cell["normalized_p_pos"] is None else cell["normalized_p_pos"]["value"],
             "p_pos": cell["metrics"]["p_pos"]["mean"],
             "n_failed": cell["n_failed"], "n_episodes": cell["n_episodes"],
             "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy if ref_energy else None,
@@ -129,6 +129,11 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
         raise UsageError(f"--max-energy must be a positive factor of the DSC's median energy, got {max_energy}")
     if test_seeds is not None:
         check_split(test_seeds, "test", "test seeds")
+    for scenario in select:
+        try:
+            check_selectable(scenario, "--select")
+        except ValueError as err:
+            raise UsageError(str(err)) from None
     runs = find_runs(sweep)
     select = selection_scenarios(select)
     sources = [resolve_policy(str(run.path)) for run in runs]
@@ -141,7 +146,7 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
 
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
-    board = {row["policy"]: row for row in chosen.leaderboard}
+    board = {row["policy"]: row for row in chosen.aggregate()}
     energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
     if not eligible:
@@ -153,7 +158,9 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     tested = score_runs(scenarios, test_seeds, "test")
     cells = _cells(tested, names)
     scenario_names = list(tested.scenario_names)
-    aggregate = {names[row["policy"]]: row["normalized_p_pos"]["value"] for row in tested.leaderboard if row["policy"] in names}
+    tracks = {b.track.name: {names[r.policy]: r.score.value for r in b.rows if r.policy in names and r.score}
+              for b in tested.leaderboard.boards}  # fmt: skip
+    tracks = {name: scores for name, scores in tracks.items() if len(scores) == len(runs)}  # tracks every run runs in
     content = {
         "sweep": str(sweep), "training_seeds": [r.seed for r in runs], "selected_seed": selected,
         "selection": {"scenarios": [s.name for s in select], "seeds": chosen.seeds,
@@ -163,8 +170,9 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
         "test": {"seeds": tested.seeds, "reference": DEFAULT_REFERENCE,
                  "scenario_references": dict(tested.ranking.scenario_references),
                  "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
-                 "scenarios": {s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs]) for s in scenario_names},
-                 "aggregate": across_seeds([aggregate[r.seed] for r in runs])},  # fmt: skip
+                 "scenarios": {s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs]) for s in scenario_names
+                               if all(cells[r.seed][s]["normalized_p_pos"] is not None for r in runs)},
+                 "tracks": {name: across_seeds([scores[r.seed] for r in runs]) for name, scores in tracks.items()}},  # fmt: skip
         "interval": f"{CONFIDENCE:.0%} percentile bootstrap over training seeds, {N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}",
     }
     atomic_write(out / "seeds.json", json_bytes(content))
@@ -180,7 +188,7 @@ def _interval(estimate: dict[str, Any]) -> str:
 def markdown(content: dict[str, Any]) -> str:
     """The report as Markdown: the selection, then one row per training seed and the IQM row."""
     test = content["test"]
-    scenarios = list(test["scenarios"])
+    scenarios = list(test["scenarios"])  # the scenarios every run can run on
     selection = content["selection"]
     lines = [
         f"# Training seeds of {content['sweep']}", "",
@@ -193,15 +201,20 @@ def markdown(content: dict[str, Any]) -> str:
         "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
         f"[{content['interval']}].", "",
     ]  # fmt: skip
+    tracks = test["tracks"]
     rows = []
     for i, seed in enumerate(content["training_seeds"]):
         cells = test["per_seed"][str(seed)]
         mark = " (shipped)" if seed == content["selected_seed"] else ""
-        rows.append([f"{seed}{mark}", *(f"{c['normalized_p_pos']:.3f} ({c['n_failed']} failed, E {c['energy_ratio']:.2f}x)"
-                                        for c in (cells[s] for s in scenarios)), f"{test['aggregate']['values'][i]:.3f}"])  # fmt: skip
-    rows.append(["IQM [95% CI]", *(_interval(test["scenarios"][s]) for s in scenarios), _interval(test["aggregate"])])
-    lines.append(markdown_table(["Training seed", *scenarios, "Aggregate"], rows))
+        rows.append([f"{seed}{mark}", *(_seed_cell(cells[s]) for s in scenarios),
+                     *(f"{tracks[t]['values'][i]:.3f}" for t in tracks)])  # fmt: skip
+    rows.append(["IQM [95% CI]", *(_interval(test["scenarios"][s]) for s in scenarios), *(_interval(tracks[t]) for t in tracks)])
+    lines.append(markdown_table(["Training seed", *scenarios, *(f"{t} track" for t in tracks)], rows))
     return "\n".join(lines) + "\n"
+
+
+def _seed_cell(cell: dict[str, Any]) -> str:
+    return f"{cell['normalized_p_pos']:.3f} ({cell['n_failed']} failed, E {cell['energy_ratio']:.2f}x)"
 
 
 def _seed_span(seeds: dict[str, list[int]]) -> str:

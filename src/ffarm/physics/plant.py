@@ -216,6 +216,11 @@ def joint_positions(p: RobotParams, g: np.ndarray) -> np.ndarray:
     return _points(levers, g)
 
 
+def ee_lever(p: RobotParams) -> np.ndarray:
+    """The end-effector's lever arms ``(b0, a1 + b1, a2 + b2)`` (m): ``x = r0 + sum_k L_k e(psi_k)``."""
+    return _segments(p)[3]
+
+
 def ee_position(p: RobotParams, g: np.ndarray) -> np.ndarray:
     """End-effector position ``x`` (m), shape ``(..., 2)``."""
     return _points(_segments(p)[3:], g)[..., 0, :]

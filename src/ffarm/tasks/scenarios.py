@@ -52,7 +52,9 @@ VECTOR_ENTRY_POINT = "ffarm.environments.vector:FreeFloatingArmVectorEnv"
 # The environment's validated configuration, by name: the tasks layer sits below the environments.
 CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
 SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
-TOP_KEYS = ("id", "description", "reference", "training", "env", "mixture")
+TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
+# The leaderboard's tracks (ffarm.evaluation.tracks): a spec may name its own; else its observation and drive place it.
+TRACKS = ("state", "output-feedback", "hardware")
 MEMBER_KEYS = ("scenario", "weight", "name", "env")
 
 
@@ -79,9 +81,12 @@ def data_dir(name: str) -> Path:
 @dataclass(frozen=True)
 class Scenario:
     """A parsed spec: ``name`` (file stem), ``id`` (Gymnasium id), ``description``, ``kwargs``,
-    ``reference``: the policy the leaderboard normalises this scenario's scores by, when not the
-    default ``dsc`` (a scenario the DSC cannot run, e.g. without velocity sensors, names another),
-    and ``training``: a training distribution, outside the default suite."""
+    ``reference``: the policy the leaderboard normalises this scenario's scores by, when not its
+    track's (a scenario the DSC cannot run, e.g. without velocity sensors, names another),
+    ``training``: a training distribution, outside the default suite, ``track``: the leaderboard
+    track the spec names (:data:`TRACKS`; ``None``: placed by what it observes and drives,
+    :func:`ffarm.evaluation.tracks.track_of`), and ``ranked``: whether its scores enter its track's
+    aggregate (``ranked = false``: scored and shown beside the ranking, e.g. the paper's exact case)."""
 
     name: str
     id: str
@@ -90,6 +95,8 @@ class Scenario:
     path: Path | None = None
     reference: str | None = None
     training: bool = False
+    track: str | None = None
+    ranked: bool = True
 
     @property
     def max_episode_steps(self) -> int:
@@ -112,7 +119,7 @@ class Scenario:
         common = {k: v for k, v in self.kwargs.items() if k != "mixture"}
         return [Scenario(str(m.get("name", k)), "", f"member {k} of {self.name} (weight {m['weight']:g})",
                          {**common, **{key: v for key, v in m.items() if key not in ("weight", "name")}}, self.path,
-                         self.reference)
+                         self.reference, track=self.track)
                 for k, m in enumerate(self.kwargs.get("mixture") or ())]  # fmt: skip
 
     def env_spec(self) -> gym.envs.registration.EnvSpec:
@@ -134,9 +141,12 @@ def _parse(path: Path) -> Scenario:
     unknown = set(data) - set(TOP_KEYS)
     if unknown:
         raise ValueError(f"scenario spec {path}: unknown top-level keys {sorted(unknown)}; allowed: {', '.join(TOP_KEYS)}")
-    for key in ("id", "description", "reference"):
+    for key in ("id", "description", "reference", "track"):
         if not isinstance(data.get(key, ""), str):
             raise ValueError(f"scenario spec {path}: {key} must be a string, got {data[key]!r}")
+    track = data.get("track")
+    if track is not None and track not in TRACKS:
+        raise ValueError(f"scenario spec {path}: track must be one of {', '.join(TRACKS)}, got {track!r}")
     env = data.get("env", {})
     if not isinstance(env, dict):
         raise ValueError(f"scenario spec {path}: [env] must be a table of environment arguments")
@@ -145,9 +155,10 @@ def _parse(path: Path) -> Scenario:
                          "pass it when making the env (gym.make(id, render_mode='human'))")  # fmt: skip
     if "mixture" in env:
         raise ValueError(f"scenario spec {path}: [env] mixture: write a mixture as [[mixture.member]] tables")
-    training = data.get("training", False)
-    if not isinstance(training, bool):
-        raise ValueError(f"scenario spec {path}: training must be true or false, got {training!r}")
+    training, ranked = data.get("training", False), data.get("ranked", True)
+    for key, value in (("training", training), ("ranked", ranked)):
+        if not isinstance(value, bool):
+            raise ValueError(f"scenario spec {path}: {key} must be true or false, got {value!r}")
     config_class = pkgutil.resolve_name(CONFIG_CLASS)
     known_keys(f"scenario spec {path}: [env]", env, (f.name for f in dataclasses.fields(config_class) if f.init))
     try:
@@ -157,7 +168,7 @@ def _parse(path: Path) -> Scenario:
     if "mixture" in data:
         env = _mixture_kwargs(path, data["mixture"], env)
     return Scenario(path.stem, data.get("id", ""), data.get("description", ""), env, path, data.get("reference") or None,
-                    training)  # fmt: skip
+                    training, track, ranked)  # fmt: skip
 
 
 def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, Any]:

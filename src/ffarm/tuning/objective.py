@@ -16,7 +16,8 @@ it by: the policy its spec names (``reference``, e.g. ``dsc-observer`` on ``no-v
 the DSC has no velocities to run on), else ``dsc`` (:attr:`EvalTask.references`). The references'
 episodes (:func:`reference_records`: each reference on the scenarios it normalises) are run once
 per study and passed to every trial. Beside the value, a trial reports its failed
-episodes: the study makes "no failed episode" a constraint (:mod:`ffarm.tuning.study` says why).
+episodes and its energy over the reference's on each scenario: the study makes "no failed
+episode" and "within the leaderboard's energy budget" constraints (:mod:`ffarm.tuning.study` says why).
 
 Every function here is a top-level function of picklable arguments, so that a Ray worker runs
 exactly what the local backend runs (:mod:`ffarm.tuning.backends`).
@@ -38,6 +39,7 @@ from ffarm.evaluation.metrics import episode_metrics
 from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.evaluation.rollout import Build, SupportsPredict
+from ffarm.evaluation.tracks import energy_ratios
 
 TUNED = "tuned"  # the policy name of a trial's episodes in its records
 
@@ -112,14 +114,17 @@ def reference_records(task: EvalTask, policy: str | None = None) -> list[dict[st
 def summarize(records: list[dict[str, Any]], reference: list[dict[str, Any]], task: EvalTask) -> dict[str, Any]:
     """The leaderboard's numbers for ``records`` (policy :data:`TUNED`) against ``reference`` (the records of
     each scenario's reference on ``task``): ``score`` (the aggregate normalised ``p_pos``), ``per_scenario``
-    (its IQM per scenario), ``n_failed``, ``n_episodes`` and ``mean_p_pos`` (m s, per scenario)."""
+    (its IQM per scenario), ``n_failed``, ``n_episodes``, ``mean_p_pos`` (m s, per scenario) and
+    ``energy_ratio`` (per scenario, the median energy over the reference's on the same seeds:
+    :func:`ffarm.evaluation.tracks.energy_ratio`)."""
     # Only the tuned policy is ranked: a reference ran only the scenarios it normalises, and a
     # policy's score depends on its own episodes and its references' alone, not on the others ranked.
     aggregates, (row,) = aggregate_results([*records, *reference], [TUNED], list(task.scenarios), task.ranking())
     mine = [a for a in aggregates if a["policy"] == TUNED]
     return {"score": row["normalized_p_pos"]["value"], "n_failed": row["n_failed"], "n_episodes": row["n_episodes"],
             "per_scenario": {a["scenario"]: a["normalized_p_pos"]["value"] for a in mine},
-            "mean_p_pos": {a["scenario"]: a["metrics"]["p_pos"]["mean"] for a in mine}}  # fmt: skip
+            "mean_p_pos": {a["scenario"]: a["metrics"]["p_pos"]["mean"] for a in mine},
+            "energy_ratio": energy_ratios([*records, *reference], TUNED, task.reference_map())}  # fmt: skip
 
 
 def evaluate(controller: str, parameters: Mapping[str, Any], task: EvalTask,

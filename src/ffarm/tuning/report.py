@@ -65,6 +65,10 @@ def reference_text(references: dict[str, str]) -> str:
     return "the scenario's reference's (" + ", ".join(f"`{ref}` on {scenario}" for scenario, ref in references.items()) + ")"
 
 
+def _energy(result: dict[str, Any]) -> str:
+    return f"{max(result['energy_ratio'].values()):.3g}x"
+
+
 def _score(result: dict[str, Any]) -> str:
     return f"{result['score']:.4g}" + (f" ({result['n_failed']} failed)" if result.get("n_failed") else "")
 
@@ -84,15 +88,20 @@ def readme(summary: dict[str, Any], notes: list[str]) -> str:
         f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time.", "",
         f"Objective: the leaderboard's score, `p_pos` / {reference_text(summary['objective']['references'])} on the "
         "same seed, IQM over the seeds, "
-        "mean over the scenarios (lower is better), among trials without a failed episode. Trial 0 is the untuned "
-        "config, so the result is never worse than it on the training seeds (unless the untuned config fails episodes).", "",
+        "mean over the scenarios (lower is better), among the feasible trials: no failed episode, and on every scenario "
+        f"a median energy at most {summary['objective']['energy_budget']:g}x the reference's on the same seeds (the "
+        "leaderboard's actuation budget). Trial 0 is the untuned config, so the result is never worse than it on the "
+        "training seeds (unless the untuned config is infeasible).", "",
         *([baseline["note"], ""] if baseline.get("note") else []),
         "| | untuned | tuned |", "|---|---|---|", *rows,
         f"| score, training seeds | {_score(untuned['training'])} | {_score(best['training'])} |",
         f"| score, validation seeds {seed_text(summary['validation_seeds'])} | {_score(untuned['validation'])} | "
-        f"{_score(best['validation'])} |", "",
+        f"{_score(best['validation'])} |",
+        f"| energy / reference (largest over scenarios), validation seeds | {_energy(untuned['validation'])} | "
+        f"{_energy(best['validation'])} |", "",
         "Confirmed on the validation seeds." if summary["confirmed"] else
-        "**Not confirmed**: on the validation seeds the tuned parameters do no better than the untuned config (or fail).",
+        "**Not confirmed**: on the validation seeds the tuned parameters do no better than the untuned config (or fail, "
+        "or exceed the energy budget).",
         "", "Score it on test seeds with `ffarm score --policies <this folder>`. Files: "
         f"{' and '.join(f'`{name}`' for name in summary['policy_files'])} (the tuned policy), `tune.json` (everything "
         "above), `history.png`, `importances.png`; the command's `--out` folder also keeps `study.db` (the Optuna study: "

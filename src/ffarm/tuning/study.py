@@ -66,8 +66,9 @@ from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RANKING_RULE
-from ffarm.evaluation.seeds import check_split, is_stochastic
+from ffarm.evaluation.ranking import RANKING_RULE
+from ffarm.evaluation.seeds import check_selectable, check_split
+from ffarm.evaluation.tracks import ENERGY_BUDGET, reference_of
 from ffarm.evaluation.store import code_fingerprint
 from ffarm.files import atomic_write, json_bytes
 from ffarm.tasks.scenarios import Scenario
@@ -80,6 +81,7 @@ from ffarm.tuning.subject import ControllerSubject, Report, Subject
 STUDY_FILE, REFERENCE_FILE, LOCK_FILE = "study.db", "reference.json", ".tune.lock"
 STUDY_NAME = "ffarm-tune"
 CONSTRAINT = "failed_episodes"
+BUDGET_CONSTRAINT = "energy_over_budget"  # max over scenarios of energy ratio / budget - 1: feasible at <= 0
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total_fmt} trials [{elapsed}<{remaining}{postfix}]"
 
 
@@ -140,10 +142,11 @@ def eval_task(scenarios: Sequence[Scenario], seeds: Sequence[int], duration: flo
     kwargs, references = {}, {}
     for scenario in scenarios:
         env = {**scenario.kwargs, **({} if duration is None else {"duration": duration})}
-        if not is_stochastic(env):
-            raise UsageError(f"scenario {scenario.name!r} draws nothing at random: every seed gives the same episode, "
-                             "its test episode; tune on a randomized scenario (e.g. uncertain) (docs/protocol.md)")  # fmt: skip
-        kwargs[scenario.name], references[scenario.name] = env, scenario.reference or DEFAULT_REFERENCE
+        try:
+            check_selectable(scenario, "ffarm tune")
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+        kwargs[scenario.name], references[scenario.name] = env, reference_of(scenario)
     return EvalTask(kwargs, tuple(seeds), references)
 
 
@@ -160,7 +163,8 @@ def reference_identity(task: EvalTask) -> dict[str, Any]:
 def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[str, Any]:
     """What a study's trial values depend on, besides ffarm's code: a resumed study must match it."""
     return _normal({**subject.identity(), "scenarios": task.scenarios, "seeds": task.seeds,
-                    "references": reference_identity(task), "rule": RANKING_RULE, "constraint": CONSTRAINT,
+                    "references": reference_identity(task), "rule": RANKING_RULE,
+                    "constraint": [CONSTRAINT, BUDGET_CONSTRAINT], "energy_budget": ENERGY_BUDGET,
                     "sampler": settings.sampler, "sampler_seed": settings.sampler_seed})  # fmt: skip
 
 
@@ -222,11 +226,13 @@ def complete_trials(study: optuna.Study) -> list[FrozenTrial]:
 
 
 def best_trial(study: optuna.Study, log: Callable[[str], None] = lambda message: None) -> FrozenTrial:
-    """The best trial without a failed episode (Optuna's constrained ``best_trial``), else the best of all."""
+    """The best feasible trial (no failed episode, within the energy budget: Optuna's constrained
+    ``best_trial``), else the best of all."""
     try:
         return study.best_trial
     except ValueError:
-        log("warning: every trial has failed episodes on the training seeds; the best of them is kept")
+        log("warning: every trial has failed episodes or is over the energy budget on the training seeds; "
+            "the best of them is kept")
         return min(complete_trials(study), key=lambda t: t.value)
 
 
@@ -257,12 +263,20 @@ def references(out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | Ra
 def _tell(study: optuna.Study, trial: optuna.Trial, result: dict[str, Any]) -> None:
     trial.set_user_attr("result", {k: v for k, v in result.items() if k != "score"})  # one attribute: one SQLite commit
     trial.set_constraint(CONSTRAINT, result["n_failed"])
+    trial.set_constraint(BUDGET_CONSTRAINT, over_budget(result))
     study.tell(trial, result["score"])
+
+
+def over_budget(result: dict[str, Any]) -> float:
+    """How far a trial's largest energy ratio over the scenarios is above the budget, as a fraction of it (<= 0: within)."""
+    return max(result["energy_ratio"].values()) / ENERGY_BUDGET - 1.0
 
 
 def _postfix(study: optuna.Study) -> str:
     best = best_trial(study)
-    return f"best {best.value:.4g} (trial {best.number}{', failures' if best.user_attrs['result']['n_failed'] else ''})"
+    result = best.user_attrs["result"]
+    flags = [flag for flag, bad in (("failures", result["n_failed"]), ("over budget", over_budget(result) > 0)) if bad]
+    return f"best {best.value:.4g} (trial {best.number}{''.join(', ' + f for f in flags)})"
 
 
 def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject: Subject, out: Path, task: EvalTask,
@@ -362,18 +376,23 @@ def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: 
         "scenarios": task.scenarios, "seeds": list(task.seeds), "validation_seeds": list(validation.seeds),
         "sampler": {"kind": settings.sampler, "seed": settings.sampler_seed, "backend": backend},
         "search_space": subject.search, "objective": {"rule": RANKING_RULE, "references": task.reference_map(),
-                                                      "constraint": f"{CONSTRAINT} = 0 on the training seeds"},
+                                                      "constraint": f"{CONSTRAINT} = 0 and {BUDGET_CONSTRAINT} <= 0 on "
+                                                      "the training seeds: no failed episode, and on every scenario a "
+                                                      f"median energy at most {ENERGY_BUDGET:g}x the reference's",
+                                                      "energy_budget": ENERGY_BUDGET},
         "budget": _budget(study, subject, task, validation),
         "best": {"trial": best.number, "parameters": best.params, "training": _trial_json(best), "validation": tuned_validation},
         "untuned": {"trial": untuned.number, "parameters": untuned.params, "training": _trial_json(untuned),
                     "validation": untuned_validation},
-        "confirmed": tuned_validation["score"] <= untuned_validation["score"] and tuned_validation["n_failed"] == 0,
+        "confirmed": (tuned_validation["score"] <= untuned_validation["score"] and tuned_validation["n_failed"] == 0
+                      and over_budget(tuned_validation) <= 0),
         "reference": {split: _reference_json(records) for split, records in refs.items()},
         "parameters": subject.parameters(out, best),
     }  # fmt: skip
     if not summary["confirmed"]:
         log(f"warning: on the validation seeds the best trial scores {tuned_validation['score']:.4g} "
-            f"({tuned_validation['n_failed']} failed) against the untuned config's {untuned_validation['score']:.4g}")  # fmt: skip
+            f"({tuned_validation['n_failed']} failed, energy up to {max(tuned_validation['energy_ratio'].values()):.3g}x "
+            f"the reference's) against the untuned config's {untuned_validation['score']:.4g}")  # fmt: skip
     return TuneResult(summary, report.write_outputs(out, summary, study, subject.policy_files(out, summary), plots, log))
 
 
@@ -389,7 +408,7 @@ def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:
 
 
 def _trial_json(trial: FrozenTrial) -> dict[str, Any]:
-    return {"score": trial.value, **{k: trial.user_attrs["result"][k] for k in ("n_failed", "per_scenario", "mean_p_pos")}}
+    return {"score": trial.value, **{k: trial.user_attrs["result"][k] for k in ("n_failed", "per_scenario", "mean_p_pos", "energy_ratio")}}
 
 
 def _reference_json(records: list[dict[str, Any]]) -> dict[str, Any]:
