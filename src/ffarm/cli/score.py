@@ -73,6 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)")  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-report", action="store_true", help="skip the HTML report (OUT/report, ffarm report)")
     parser.add_argument("--list", action="store_true", help="list the available policies and scenarios and exit")
 
 
@@ -140,4 +141,8 @@ def run(args: argparse.Namespace) -> int:
     print(table if wide else format_table(*summary_rows(result), width=width))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]
     print("\n" + fill(f"wrote {', '.join(names)}"))
+    if not args.no_report:
+        from ffarm.cli.report import write_report
+
+        write_report(args.out)  # a report that cannot be built says why; the scores stand (exit 0)
     return 0

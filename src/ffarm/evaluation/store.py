@@ -54,9 +54,9 @@ from ffarm.evaluation.rollout import Episode, Progress, rollout
 from ffarm.files import atomic_write, json_bytes
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
-# Subpackages of ffarm that scoring never runs: the command line and the other commands.
+# Subpackages of ffarm that scoring never runs: the command line, the other commands and the HTML report.
 # Everything else is hashed, including ffarm.learning (policy.toml wrappers such as the residual).
-UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning")
+UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 # Modules that only summarize or schedule episodes or runs: changing the ranking, the tables,
 # the plots, the batching or where they run (Ray) never changes an episode's numbers, so it recomputes nothing.
 UNHASHED_MODULES = (*(f"evaluation/{name}.py" for name in ("ranking", "report", "statistics", "plots", "scoring", "seeds",

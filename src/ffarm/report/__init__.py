@@ -1,0 +1,81 @@
+"""``ffarm report RESULTS_DIR``: a static HTML site of a scoring run, in ``RESULTS_DIR/report/``.
+
+The site opens from disk with no network: its script and style are files shipped in this
+package (``static/``), copied beside the pages; the plots are SVG files (matplotlib,
+:mod:`ffarm.report.figures` says why). It reads what ``ffarm score`` wrote:
+
+- ``leaderboard.json`` (its ``tracks``: per track ``scenarios``, ``reference``, ``energy_budget``,
+  ``ranking`` and ``unconstrained`` rows of ``policy``, ``rank``, ``score``, ``ci``,
+  ``within_budget``, ``coverage``, ``energy_ratio``, ``failure_rate``; other keys are ignored)
+  for the index: one sortable table per track;
+- ``results.json`` for the scenario pages (description, every metric, the Pareto plot with the
+  track's energy budget, the error against time from the stored series in ``episodes/``) and the
+  policy pages (configuration, cells, replays: :mod:`ffarm.report.replay`).
+
+Every plot and page draws each policy in one colour and marker (:func:`ffarm.report.data.styles`).
+Pages: ``index.html``, ``scenario-<name>.html``, ``policy-<name>.html``; plots in ``plots/``;
+replays cached in ``replays/``.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from ffarm.evaluation.policies import PolicySource
+from ffarm.report.data import ReportError, Results, styles
+
+__all__ = ["ReportError", "build_report"]
+
+
+def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda message: None,
+                 replays: bool = True) -> Path:  # fmt: skip
+    """Write the site of ``results_dir`` into ``results_dir/report``; the index's path.
+
+    ``replays=False`` skips rerunning episodes (the policy pages then say so). Raises
+    :class:`ReportError` when ``results.json`` or ``leaderboard.json`` is missing or malformed,
+    and :class:`ImportError` without matplotlib or Jinja (the ``report`` extra).
+    """
+    from ffarm.report import figures
+    from ffarm.report.pages import Pages, policy_page, scenario_page
+    from ffarm.report.replay import cached_replay
+
+    data = Results.load(results_dir)
+    out = data.folder / "report"
+    (out / "plots").mkdir(parents=True, exist_ok=True)
+    static = resources.files("ffarm.report") / "static"
+    for name in ("report.js", "report.css"):
+        shutil.copyfile(str(static / name), out / name)
+    palette = styles(data.policy_names)
+    pages = Pages(data, palette, out)
+    pages.index()
+    for scenario in data.scenario_names:
+        stem = f"plots/{scenario_page(scenario)[:-5]}"
+        figures.pareto_svg(data, scenario, palette, out / f"{stem}-pareto.svg")
+        figures.error_svg(data, scenario, palette, out / f"{stem}-error.svg")
+        pages.scenario(scenario, f"{stem}-pareto.svg", f"{stem}-error.svg")
+    sources = {p["name"]: p for p in data.results["policies"]}
+    broken: dict[str, str] = {}
+
+    def replay(policy: str, scenario: str, seed: int) -> dict[str, Any] | None:
+        if not replays or policy in broken:
+            return None
+        stored = data.series(policy, scenario, seed)
+        record = data.record(policy, scenario, seed) or {}
+        key = Path(policy_page(policy)).stem + f"__{scenario_page(scenario)[9:-5]}__{seed}"
+        try:
+            source = PolicySource(**{k: sources[policy][k] for k in ("name", "kind", "target", "algorithm", "fingerprint")
+                                     if k in sources[policy]})  # fmt: skip
+            return cached_replay(out / "replays", key, record.get("config_hash"), source,
+                                 data.results["scenarios"][scenario]["env"], seed, None if stored is None else stored["ee_pos"])  # fmt: skip
+        except Exception as err:  # noqa: BLE001 - a policy that cannot be rebuilt here (a missing model, extra) loses its replays only
+            broken[policy] = f"{type(err).__name__}: {err}"
+            log(f"warning: no replays of {policy}: {broken[policy]}")
+            return None
+
+    for policy in data.policy_names:
+        pages.policy(policy, replay, "" if replays else "Replays were not built (--no-replays).")
+    return out / "index.html"

@@ -1,0 +1,144 @@
+"""What the report reads: ``leaderboard.json``, ``results.json``, the stored episode series, and
+each policy's style (colour and marker) and configuration text."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ffarm.evaluation.store import slug
+
+TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them
+# 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
+COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
+           "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5")  # fmt: skip
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")  # 7 is prime to 20: policies i and i + 10 (dark, light shade) differ in marker
+
+
+class ReportError(ValueError):
+    """A results folder the report cannot be built from (the message says what is missing)."""
+
+
+@dataclass(frozen=True)
+class Style:
+    colour: str  # "#rrggbb"
+    marker: str  # a matplotlib marker
+
+
+def styles(policies: Sequence[str]) -> dict[str, Style]:
+    """Each policy's colour and marker, by its place in ``policies``: distinct pairs for up to 140 policies,
+    distinct colours for up to 20; every page and plot of one report uses this one mapping."""
+    return {p: Style(COLOURS[i % len(COLOURS)], MARKERS[i % len(MARKERS)]) for i, p in enumerate(policies)}
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ReportError(f"{path} not found: {what}") from None
+    except ValueError as err:
+        raise ReportError(f"{path} is not JSON ({err})") from None
+    if not isinstance(data, dict):
+        raise ReportError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+@dataclass
+class Results:
+    """A results folder: ``results.json`` (``results``), ``leaderboard.json``'s tracks (``tracks``) and the episodes' folder."""
+
+    folder: Path
+    results: dict[str, Any]
+    tracks: dict[str, dict[str, Any]]
+
+    @classmethod
+    def load(cls, folder: str | Path) -> Results:
+        """Read ``folder``; :class:`ReportError` when ``results.json`` or ``leaderboard.json`` is missing or malformed.
+        Keys the report does not know are ignored (the files may grow)."""
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise ReportError(f"{folder} is not a folder (expected the --out folder of ffarm score)")
+        results = _read_json(folder / "results.json", "run ffarm score --out DIR first")
+        board = _read_json(folder / "leaderboard.json", "the per-track leaderboard that ffarm score writes beside "
+                           "results.json; rerun ffarm score with this --out to write it")  # fmt: skip
+        tracks = board.get("tracks")
+        if not isinstance(tracks, dict) or not tracks:
+            raise ReportError(f"{folder / 'leaderboard.json'}: expected a non-empty object 'tracks', got {tracks!r:.80}")
+        for name, track in tracks.items():
+            for key in ("scenarios", "ranking"):
+                if not isinstance(track.get(key), list):
+                    raise ReportError(f"{folder / 'leaderboard.json'}: track {name!r} has no list {key!r}")
+        for key in ("policies", "scenarios", "seeds", "episodes", "aggregates"):
+            if key not in results:
+                raise ReportError(f"{folder / 'results.json'}: no {key!r} (written by another ffarm?)")
+        order = [t for t in TRACKS if t in tracks] + [t for t in tracks if t not in TRACKS]
+        return cls(folder, results, {t: tracks[t] for t in order})
+
+    @property
+    def policy_names(self) -> list[str]:
+        return [p["name"] for p in self.results["policies"]]
+
+    @property
+    def scenario_names(self) -> list[str]:
+        return list(self.results["scenarios"])
+
+    def track_of(self, scenario: str) -> str | None:
+        return next((name for name, track in self.tracks.items() if scenario in track["scenarios"]), None)
+
+    def aggregate(self, policy: str, scenario: str) -> dict[str, Any] | None:
+        return next((a for a in self.results["aggregates"] if a["policy"] == policy and a["scenario"] == scenario), None)
+
+    def episodes(self, policy: str, scenario: str) -> list[dict[str, Any]]:
+        return [e for e in self.results["episodes"] if e["policy"] == policy and e["scenario"] == scenario]
+
+    def series_path(self, policy: str, scenario: str, seed: int) -> Path:
+        """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.evaluation.store.EpisodeTask.series_path`)."""
+        return self.folder / "episodes" / f"{slug(policy)}__{slug(scenario)}__{seed}.npz"
+
+    def series(self, policy: str, scenario: str, seed: int) -> dict[str, np.ndarray] | None:
+        """The stored series of one episode (``time``, ``position_error``, ``ee_pos``, ``target_pos``), ``None`` if absent."""
+        try:
+            with np.load(self.series_path(policy, scenario, seed)) as data:
+                return {key: data[key] for key in data.files}
+        except (OSError, ValueError):
+            return None
+
+    def record(self, policy: str, scenario: str, seed: int) -> dict[str, Any] | None:
+        """The episode's stored record (``config_hash`` names exactly what it ran), ``None`` if absent."""
+        path = self.series_path(policy, scenario, seed).with_suffix(".json")
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    def chosen_seeds(self, policy: str, scenario: str) -> dict[str, int]:
+        """The episodes a policy page replays: the median and the worst seed by ``p_pos`` (only the median when the worst is as good)."""
+        ranked = sorted(self.episodes(policy, scenario), key=lambda e: (e["metrics"]["p_pos"], e["seed"]))
+        if not ranked:
+            return {}
+        median, worst = ranked[(len(ranked) - 1) // 2], ranked[-1]
+        same = median["metrics"]["p_pos"] == worst["metrics"]["p_pos"]  # e.g. a deterministic scenario's seeds
+        return {"median": median["seed"]} if same else {"median": median["seed"], "worst": worst["seed"]}
+
+
+def policy_configuration(description: dict[str, Any]) -> tuple[str, str]:
+    """``(where, text)``: the file a policy came from and its text (its TOML), or what it is when it has no such file."""
+    from ffarm.tasks.scenarios import data_dir
+
+    kind, target = description.get("kind"), str(description.get("target"))
+    if kind == "baseline":
+        path = data_dir("baselines") / f"{target}.toml"
+    elif kind == "registered":
+        path = Path(target)
+    else:
+        what = {"sb3": f"SB3 model file ({description.get('algorithm')})", "object": "Python object"}.get(str(kind), str(kind))
+        return target, f"# {what}: {target}"
+    try:
+        return str(path), path.read_text()
+    except OSError as err:
+        return str(path), f"# not readable here: {err}"

@@ -1,0 +1,104 @@
+"""The report's plots: per scenario, the Pareto plot and the error against time, as SVG (matplotlib).
+
+Why matplotlib SVG images rather than an interactive JavaScript library: ffarm already plots
+with matplotlib (``ffarm score``'s PNGs, the paper's figures), an SVG is one small file that any
+browser shows offline with nothing to ship, and it stays sharp when zoomed. The page's
+interactive parts (sorting, replays) are a few lines of the report's own script.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from ffarm.files import atomic_write
+from ffarm.report.data import Results, Style
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams["svg.hashsalt"] = "ffarm"  # the same SVG for the same data: rebuilding a report changes no file needlessly
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    buffer = io.StringIO()
+    fig.savefig(buffer, format="svg", bbox_inches="tight", metadata={"Date": None})
+    _pyplot().close(fig)
+    atomic_write(path, buffer.getvalue())
+    return path
+
+
+def _legend(ax, n: int) -> None:
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False, ncol=1 if n <= 22 else 2)
+
+
+def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path) -> Path:
+    """Mean ``p_pos`` against mean energy of every policy on ``scenario``, hollow for a policy with
+    failed episodes, and the track's energy budget (its ``energy_budget`` times the track
+    reference's energy here) as a dashed vertical line."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    energies = []
+    for policy in data.policy_names:
+        agg = data.aggregate(policy, scenario)
+        if agg is None:
+            continue
+        energy, p_pos = agg["metrics"]["energy"]["mean"], agg["metrics"]["p_pos"]["mean"]
+        style = styles[policy]
+        face = "none" if agg["n_failed"] else style.colour
+        ax.scatter([energy], [p_pos], s=55, marker=style.marker, facecolors=face, edgecolors=style.colour,
+                   linewidths=1.4, zorder=3, label=policy + (" (failures)" if agg["n_failed"] else ""))  # fmt: skip
+        energies.append(energy)
+    track = data.track_of(scenario)
+    if track is not None:
+        info = data.tracks[track]
+        reference = data.aggregate(str(info.get("reference")), scenario)
+        budget = info.get("energy_budget")
+        if reference is not None and isinstance(budget, (int, float)):
+            line = budget * reference["metrics"]["energy"]["mean"]
+            ax.axvline(line, color="k", ls="--", lw=1, zorder=1, label=f"budget: {budget:g} x {info['reference']}'s energy")
+            energies.append(line)
+    positive = [e for e in energies if e > 0]
+    if positive:
+        ax.set_xscale("symlog", linthresh=10.0 ** (np.floor(np.log10(min(positive))) - 1), linscale=0.5)
+    ax.set_yscale("log")
+    ax.set_xlabel("mean energy ∫‖u‖² dt (V² s)")
+    ax.set_ylabel("mean p_pos (m s)")
+    ax.set_title(f"{scenario}: tracking against energy")
+    ax.grid(True, which="major", alpha=0.3)
+    _legend(ax, len(energies))
+    return _save(fig, path)
+
+
+def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path) -> Path:
+    """The position error against time of every policy on ``scenario``: the median over seeds, the min-max band."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    for policy in data.policy_names:
+        runs = [s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e["seed"])) is not None]
+        runs = [r for r in runs if len(r["time"]) > 1]  # an unstepped episode (a policy that cannot run) has no curve
+        if not runs:
+            continue
+        length = max(len(r["time"]) for r in runs)
+        time = next(r["time"] for r in runs if len(r["time"]) == length)
+        errors = np.full((len(runs), length), np.nan)
+        for i, r in enumerate(runs):
+            errors[i, : len(r["position_error"])] = r["position_error"]
+        style = styles[policy]
+        ax.semilogy(time, np.nanmedian(errors, axis=0), color=style.colour, marker=style.marker, markevery=max(1, length // 8),
+                    ms=5, lw=1.2, label=policy)  # fmt: skip
+        if len(runs) > 1:
+            ax.fill_between(time, np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), color=style.colour, alpha=0.15, lw=0)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("‖x − x_d‖ (m)")
+    ax.set_title(f"{scenario}: position error (median over seeds, min-max band)")
+    ax.grid(True, which="major", alpha=0.3)
+    _legend(ax, len(data.policy_names))
+    return _save(fig, path)

@@ -1,0 +1,100 @@
+"""Replays: a scored episode rerun to draw the robot, frame by frame.
+
+The series ``ffarm score`` stores hold the end-effector and target paths and the error, not the
+base and joint angles a drawing of the arm needs; storing those for every episode would grow
+every file for the few episodes a report shows. So the report reruns the chosen episodes
+(same policy, environment arguments and seed: :func:`ffarm.evaluation.rollout.rollout`, whose
+numbers are those of the scoring run) with a wrapper that samples the true configuration
+``g = (x0, y0, th0, q1, q2)`` each control period, and checks the rerun's end-effector path
+against the stored one (a mismatch means stale episodes: the replay says so). A replay is
+cached in ``report/replays/`` under its episode's ``config_hash``: a rebuild reruns nothing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ffarm.evaluation.policies import PolicySource
+from ffarm.evaluation.rollout import rollout
+from ffarm.evaluation.store import series_stride
+from ffarm.files import atomic_write, json_bytes
+from ffarm.physics import plant
+
+MAX_FRAMES = 400  # frames kept per replay (the page's animation and traces)
+
+
+class _ConfigurationTap(gym.Wrapper):
+    """Samples the true configuration ``g`` after the reset and after every control period."""
+
+    def reset(self, **kwargs: Any):
+        result = self.env.reset(**kwargs)
+        self.rows = [np.array(self.env.unwrapped.state[:5], dtype=float)]
+        return result
+
+    def step(self, action):
+        result = self.env.step(action)
+        self.rows.append(np.array(self.env.unwrapped.state[:5], dtype=float))
+        return result
+
+
+def run_replay(source: PolicySource, env_kwargs: dict[str, Any], seed: int,
+               stored_ee: np.ndarray | None = None) -> dict[str, Any]:  # fmt: skip
+    """Rerun one episode; its frames as JSON-ready lists (at most :data:`MAX_FRAMES`): ``t`` (s),
+    ``base`` (x, y, th0), ``joints`` (joint 1, joint 2, end-effector; m), ``target`` (m),
+    ``error`` (m), ``voltage`` (V, per period, so one fewer) and ``base_size`` (m);
+    ``matches``: whether the end-effector path equals ``stored_ee`` (the stored series' ``ee_pos``),
+    ``None`` without one."""
+    taps: list[_ConfigurationTap] = []
+
+    def build(env: gym.Env):
+        taps.append(_ConfigurationTap(env))
+        return source.build(taps[-1])
+
+    episode = rollout(build, env_kwargs, seed)
+    n = len(episode.ee_pos)
+    sampled = getattr(taps[-1], "rows", []) if taps else []  # none when the policy cannot run (unstepped)
+    rows = np.array(sampled[:n]) if len(sampled) >= n else np.zeros((0, 5))
+    matches = None
+    if stored_ee is not None and len(stored_ee):
+        rerun = episode.ee_pos[:: series_stride(env_kwargs)].astype(np.float32)
+        matches = bool(rerun.shape == stored_ee.shape and np.allclose(rerun, stored_ee, atol=1e-5))
+    step = max(1, int(np.ceil(n / MAX_FRAMES)))
+    keep = np.arange(0, n, step)
+    voltage, frames = episode.signals.voltage, rows[keep[keep < len(rows)]]
+    return {
+        "seed": seed, "t": np.round(episode.time[keep], 4).tolist(), "base": np.round(frames[:, :3], 5).tolist(),
+        "joints": np.round(plant.joint_positions(_robot(taps), frames) if len(frames) else frames, 5).tolist(),
+        "target": np.round(episode.target_pos[keep], 5).tolist(), "error": np.round(episode.signals.position_error[keep], 6).tolist(),
+        "voltage": np.round(voltage[keep[keep < len(voltage)]], 3).tolist(), "voltage_bound": episode.signals.voltage_bound,
+        "base_size": _base_size(taps), "failed": episode.signals.failed,
+        "termination_reason": episode.signals.termination_reason, "matches": matches,
+    }  # fmt: skip
+
+
+def _robot(taps: list[_ConfigurationTap]) -> Any:
+    return taps[-1].unwrapped.plant_params.robot
+
+
+def _base_size(taps: list[_ConfigurationTap]) -> float:
+    return float(_robot(taps).b0) if taps else 0.0
+
+
+def cached_replay(cache: Path, key: str, config_hash: str | None, source: PolicySource, env_kwargs: dict[str, Any],
+                  seed: int, stored_ee: np.ndarray | None) -> dict[str, Any]:  # fmt: skip
+    """:func:`run_replay`, or its copy in ``cache/key.json`` written for the same episode ``config_hash``."""
+    path = cache / f"{key}.json"
+    if config_hash is not None:
+        try:
+            cached = json.loads(path.read_text())
+            if cached.get("config_hash") == config_hash:
+                return cached["replay"]
+        except (OSError, ValueError, AttributeError, KeyError):
+            pass
+    replay = run_replay(source, env_kwargs, seed, stored_ee)
+    atomic_write(path, json_bytes({"config_hash": config_hash, "replay": replay}))
+    return replay

@@ -1,0 +1,194 @@
+"""``ffarm report``: the static site of a scoring run, its data, and the pages in a real browser
+(headless Chromium through Playwright; skipped with the reason where either is missing)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ffarm import cli
+from ffarm.report import ReportError, build_report
+from ffarm.report.data import Results, styles
+
+from report_fixture import write_leaderboard
+
+pytest.importorskip("jinja2")
+pytest.importorskip("matplotlib")
+pytestmark = pytest.mark.xdist_group("report")  # one scoring run shared by the module's tests
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
+POLICIES = ("dsc", "zero", "dsc-observer")
+SCENARIOS = ("paper", "uncertain", "no-velocity")
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    """A small scoring run (3 policies, 3 scenarios, 2 seeds of 1 s), its leaderboard.json and report."""
+    out = tmp_path_factory.mktemp("scored")
+    args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
+            "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
+    assert cli.main([*args, "--no-report"]) == 0
+    write_leaderboard(out)
+    build_report(out)
+    return out
+
+
+def test_a_missing_leaderboard_json_is_one_clear_error(tmp_path, site, capsys):
+    shutil.copy(site / "results.json", tmp_path / "results.json")
+    with pytest.raises(ReportError, match=r"leaderboard.json not found"):
+        build_report(tmp_path)
+    assert cli.main(["report", str(tmp_path)]) == 2
+    assert "leaderboard.json not found" in capsys.readouterr().err
+    (tmp_path / "leaderboard.json").write_text('{"tracks": {"state": {"scenarios": "paper"}}}')
+    with pytest.raises(ReportError, match=r"track 'state' has no list 'scenarios'"):
+        build_report(tmp_path)
+
+
+def test_styles_stay_distinct_for_many_policies():
+    names = [f"p{i}" for i in range(40)]
+    palette = styles(names)
+    assert len({palette[n].colour for n in names[:20]}) == 20  # 20 policies: 20 colours
+    assert len({(s.colour, s.marker) for s in palette.values()}) == 40  # beyond: the marker tells them apart
+    assert styles(names[:5]) == {n: palette[n] for n in names[:5]}  # a policy keeps its style as others are added
+
+
+def test_every_page_and_plot_is_written_and_every_link_resolves(site):
+    report = site / "report"
+    pages = {p.name for p in report.glob("*.html")}
+    assert pages == {"index.html", *(f"scenario-{s}.html" for s in SCENARIOS), *(f"policy-{p}.html" for p in POLICIES)}
+    for page in pages:
+        html = (report / page).read_text()
+        for link in re.findall(r'(?:href|src)="([^"#]+)"', html):
+            assert "://" not in link, f"{page} loads {link} from the network"
+            assert (report / link).is_file(), f"{page} links to a missing {link}"
+    index = (report / "index.html").read_text()
+    board = json.loads((site / "leaderboard.json").read_text())
+    for track, info in board["tracks"].items():
+        assert f'id="track-{track}"' in index
+        assert all(f'href="policy-{row["policy"]}.html"' in index for row in info["ranking"])
+    for svg in report.glob("plots/*.svg"):
+        assert svg.read_text().lstrip().startswith("<?xml") and "<path" in svg.read_text()
+    paper = (report / "plots" / "scenario-paper-pareto.svg").read_text()
+    assert "budget: 2 x dsc" in paper  # the track's energy budget is drawn
+
+
+def test_a_replay_reruns_the_stored_episode(site):
+    data = Results.load(site)
+    assert data.chosen_seeds("dsc", "paper") == {"median": 0}  # a deterministic scenario: both seeds the same episode
+    for policy in ("dsc", "dsc-observer"):
+        for seed in data.chosen_seeds(policy, "uncertain").values():
+            path = site / "report" / "replays" / f"policy-{policy}__uncertain__{seed}.json"
+            replay = json.loads(path.read_text())["replay"]
+            assert replay["matches"] is True  # the rerun's end-effector path is the stored one
+            stored = data.series(policy, "uncertain", seed)
+            joints = np.array(replay["joints"])
+            # the drawn end-effector (from the rerun's joint angles) is at the stored end-effector positions
+            assert np.allclose(joints[:, 2], stored["ee_pos"][:: len(stored["ee_pos"]) // len(joints) or 1][: len(joints)], atol=1e-4)
+            assert len(replay["voltage"]) == len(replay["t"]) - 1 or len(replay["voltage"]) == len(replay["t"])
+
+
+def test_the_policy_page_shows_its_configuration_and_skips_what_cannot_run(site):
+    html = (site / "report" / "policy-dsc.html").read_text()
+    assert "dsc.toml" in html and "[" in html.split("<pre>")[1]  # the TOML it came from
+    assert "cannot run" in html  # dsc on no-velocity: no frames, the reason shown
+
+
+def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
+    out = tmp_path / "scored"
+    shutil.copytree(site, out)
+    shutil.rmtree(out / "report")
+    args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
+            "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
+    assert cli.main([*args, "--no-report"]) == 0  # every episode resumed: nothing reruns
+    assert not (out / "report").exists()
+    assert cli.main(args) == 0
+    assert (out / "report" / "index.html").is_file()
+    (out / "leaderboard.json").unlink()
+    assert cli.main(args) == 0  # the scores stand; the report says what it lacks
+    assert "leaderboard.json not found" in capsys.readouterr().err
+
+
+# -- in a real browser ------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).is_file():
+        pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed (the test extra)")
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+def _open(browser, path: Path):
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    errors: list[str] = []
+    page.on("console", lambda message: errors.append(message.text) if message.type == "error" else None)
+    page.on("pageerror", lambda err: errors.append(str(err)))
+    page.on("requestfailed", lambda request: errors.append(f"failed: {request.url}"))
+    page.goto(path.as_uri())
+    page.wait_for_load_state("load")
+    return page, errors
+
+
+def test_every_page_loads_without_errors_and_renders_its_images(browser, site):
+    for path in sorted((site / "report").glob("*.html")):
+        page, errors = _open(browser, path)
+        images = page.eval_on_selector_all("img", "imgs => imgs.map(i => [i.src, i.complete && i.naturalWidth > 0])")
+        assert all(ok for _, ok in images), f"{path.name}: images not rendered: {[s for s, ok in images if not ok]}"
+        if path.name.startswith("scenario-"):
+            assert len(images) == 2
+        assert errors == [], f"{path.name}: {errors}"
+        page.close()
+
+
+def test_sorting_a_column_reorders_the_rows(browser, site):
+    page, errors = _open(browser, site / "report" / "index.html")
+    table = page.locator("table.sortable").first
+    policies = lambda: table.locator("tbody tr td:nth-child(2)").all_inner_texts()  # noqa: E731
+    scores = lambda: [float(v) for v in table.locator("tbody tr td:nth-child(3)").evaluate_all("c => c.map(x => x.dataset.value)")]  # noqa: E731
+    before = policies()
+    table.locator("thead th", has_text="policy").click()
+    assert policies() == sorted(before)
+    table.locator("thead th", has_text="policy").click()
+    assert policies() == sorted(before, reverse=True)
+    table.locator("thead th", has_text="score").click()
+    assert scores() == sorted(scores()) and policies() != sorted(before, reverse=True) or len(set(before)) < 2
+    table.locator("thead th", has_text="score").click()
+    assert scores() == sorted(scores(), reverse=True)
+    assert errors == []
+
+
+def test_a_replay_advances_when_played_and_scrubs(browser, site):
+    page, errors = _open(browser, site / "report" / "policy-dsc.html")
+    box = page.locator(".replay:has(canvas)").first
+    assert box.get_attribute("data-frame") == "0"
+    box.locator("button").click()
+    page.wait_for_function("box => Number(box.dataset.frame) > 5", arg=box.element_handle(), timeout=5000)
+    box.locator("button").click()  # pause
+    frame = int(box.get_attribute("data-frame"))
+    page.wait_for_timeout(300)
+    assert int(box.get_attribute("data-frame")) == frame  # paused: it stays
+    box.locator("input[type=range]").fill("3")
+    assert box.get_attribute("data-frame") == "3"
+    drawn = box.locator("canvas.robot").evaluate(
+        "c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;"
+        " for (let i = 3; i < d.length; i += 4) n += d[i] > 0; return n; }")  # fmt: skip
+    assert drawn > 500  # the robot is drawn
+    assert errors == []
+
+
+def test_screenshot_of_the_index(browser, site, tmp_path):
+    page, _ = _open(browser, site / "report" / "index.html")
+    shot = tmp_path / "index.png"
+    page.screenshot(path=str(shot), full_page=True)
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
