@@ -12,11 +12,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 CHECK = """
 import json, gymnasium as gym, ffarm
+from importlib import resources
 from ffarm.tasks.scenarios import data_dir, scenario_names
+report = resources.files("ffarm.report")
 env = gym.make("FreeFloatingArm-v0")
 obs, _ = env.reset(seed=0)
 print(json.dumps({"file": ffarm.__file__, "envs": str(data_dir("envs")), "names": scenario_names(),
-                  "ee": obs["ee_pos"].tolist(), "version": ffarm.__version__}))
+                  "ee": obs["ee_pos"].tolist(), "version": ffarm.__version__,
+                  "report": sorted(f.name for d in ("static", "templates") for f in (report / d).iterdir())}))
 """
 
 
@@ -42,3 +45,4 @@ def test_wheel_installs_and_makes_the_env(tmp_path):
     assert report["file"].startswith(str(site))  # the wheel's ffarm, not the source tree
     assert report["envs"].startswith(str(site)) and "paper" in report["names"]
     assert abs(report["ee"][0] - 0.90930) < 1e-5
+    assert {"report.js", "report.css", "index.html", "policy.html"} <= set(report["report"])  # ffarm report's files
