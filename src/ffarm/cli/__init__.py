@@ -1,4 +1,4 @@
-"""The ``ffarm`` command: ``ffarm score | reproduce | train | seeds | tune | bench | report | check-task``.
+"""The ``ffarm`` command: ``ffarm score | reproduce | train | seeds | tune | bench | report | dataset | check-task``.
 
 Each subcommand lives in its own module, which defines ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs.
@@ -17,6 +17,7 @@ COMMANDS = {
     "seeds": ("ffarm.cli.seeds", "select a training sweep's run on validation seeds, report every run on test seeds"),
     "tune": ("ffarm.cli.tune", "tune a baseline's gains or RL hyperparameters with Optuna on training seeds"),
     "bench": ("ffarm.cli.bench", "measure speed against peer environments"),
+    "dataset": ("ffarm.cli.dataset", "record a policy's rollouts on training seeds as a Minari dataset"),
     "report": ("ffarm.cli.report", "build the static HTML report of a scoring run"),
     "check-task": ("ffarm.cli.check", "check that a scenario's target stays within the arm's reach"),
 }
