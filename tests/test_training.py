@@ -354,3 +354,25 @@ def test_a_short_training_run_emits_no_warning(algo: str, base: str | None, extr
         warnings.simplefilter("always")
         training.train(tiny_config(tmp_path / "run", short_scenario, algo, timesteps=256, base=base, extra=extra), log=quiet)
     assert [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught] == []
+
+
+def test_tensorboard_logs_sb3_scalars_and_the_evaluations_ratios(short_scenario: str, tmp_path: Path) -> None:
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    sets = [o for o in TINY if not o.startswith(("learning_starts", "buffer_size", "actor_burn_in"))] + ["eval_freq=64"]
+    argv = ["train", "--algo", "ppo", "--scenario", short_scenario, "--timesteps", "128", "--out", str(tmp_path / "run"),
+            "--tensorboard", str(tmp_path / "tb"), "--no-progress", *(x for o in sets for x in ("--set", o))]  # fmt: skip
+    assert cli.main(argv) == 0
+    (run,) = [p for p in (tmp_path / "tb").iterdir() if p.is_dir()]
+    events = EventAccumulator(str(run))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"eval/p_pos_ratio", "eval/energy_ratio", "eval/p_pos", "time/fps", "rollout/ep_rew_mean"} <= tags
+    p_pos_ratio = events.Scalars("eval/p_pos_ratio")
+    assert p_pos_ratio[0].step == 0 and p_pos_ratio[0].value == pytest.approx(1.0)  # the zero residual is the DSC alone
+    assert [s.step for s in p_pos_ratio] == [e["timesteps"] for e in json.loads((tmp_path / "run" / "evaluations.json").read_text())["evaluations"]]
+    history = json.loads((tmp_path / "run" / "evaluations.json").read_text())
+    last = history["evaluations"][-1]
+    reference = history["reference"]
+    assert events.Scalars("eval/energy_ratio")[-1].value == pytest.approx(np.median(last["energy"]) / np.median(reference["energy"]), rel=1e-6)

@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
                             help="output folder, new or empty (or see --resume, --overwrite): model.zip, policy.toml, "
                             "metadata.json, evaluations.json, training_curve.png"),
         parser.add_argument("--work-dir", default=d["work_dir"], metavar="DIR", help="checkpoints, best model, logs (default: OUT/work)"),
+        parser.add_argument("--tensorboard", default=d["tensorboard"], metavar="DIR",
+                            help="TensorBoard logs: SB3's scalars and the evaluations' eval/p_pos_ratio, eval/energy_ratio "
+                            "(needs tensorboard, the data extra; default: WORK/tensorboard when it is installed)"),
         parser.add_argument("--base", default=d["base"], metavar="NAME",
                             help="base controller of the residual, or 'none' to learn from scratch (default: %(default)s)"),
         parser.add_argument("--hyperparams", default=d["hyperparams"], metavar="FILE",

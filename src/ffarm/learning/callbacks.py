@@ -50,6 +50,15 @@ def evaluate(build: Build, env_kwargs: dict[str, Any], seeds: Sequence[int]) -> 
             "energy": [e["energy"] for e in episodes], "failed": [e["failed"] for e in episodes]}  # fmt: skip
 
 
+def ratios(entry: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]:
+    """An evaluation against the base alone on the same seeds: ``p_pos_ratio``, the mean over
+    episodes of ``p_pos`` over the reference's on the same seed (the leaderboard's per-episode
+    normalisation), and ``energy_ratio``, the median energy over the reference's (as ``ffarm seeds``)."""
+    p_pos = float(np.mean(np.divide(entry["p_pos"], reference["p_pos"])))
+    ref_energy = float(np.median(reference["energy"]))
+    return {"p_pos_ratio": p_pos, "energy_ratio": float(np.median(entry["energy"])) / ref_energy if ref_energy else math.nan}
+
+
 def model_build(model: Any, chain: Sequence[tuple[str, dict[str, Any]]]) -> Build:
     """The ``build`` of :func:`ffarm.evaluation.rollout.rollout` for an SB3 model acting through ``chain``."""
     return lambda env: (model, apply_wrappers(env, chain))
@@ -110,6 +119,11 @@ class EvaluationCallback(BaseCallback):
         for key in ("p_pos", "energy"):
             self.logger.record(f"eval/{key}", float(np.mean(entry[key])))
         self.logger.record("eval/failure_rate", float(np.mean(entry["failed"])))
+        reference = self.evaluations.reference  # the base alone on the same episodes (None before it is known)
+        if reference is not None:
+            for key, value in ratios(entry, reference).items():
+                self.logger.record(f"eval/{key}", value)
+        self.logger.dump(self.num_timesteps)  # as SB3's EvalCallback: each evaluation at its own step (else the next overwrites it)
 
     def _on_training_start(self) -> None:
         if self.model.num_timesteps == 0 and not self.evaluations.history:

@@ -173,6 +173,7 @@ class TrainConfig:
     seed: int = 0
     out: str = "runs/train"  # model.zip, policy.toml, metadata.json, evaluations.json, training_curve.png
     work_dir: str | None = None  # checkpoints, best model, logs; None: out/work
+    tensorboard: str | None = None  # TensorBoard log folder; None: WORK/tensorboard when tensorboard is installed
     base: str | None = "dsc"  # base controller of the residual; None: from scratch
     hyperparams: str | None = None  # None: baselines/hyperparams.toml
     overrides: list[str] = field(default_factory=list)  # KEY=VALUE items (--set)

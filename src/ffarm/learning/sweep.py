@@ -127,8 +127,9 @@ def expand(base: TrainConfig, seeds: Sequence[int], sweeps: Sequence[tuple[str, 
         overrides = [*base.overrides, *(f"{key}={toml_value(value)}" for key, value in combo)]
         for seed in seeds:
             name = f"{group}/seed-{seed}" if group else f"seed-{seed}"
+            tensorboard = None if base.tensorboard is None else str(Path(base.tensorboard) / name)  # one folder per run
             config = dataclasses.replace(base, seed=seed, overrides=overrides, out=str(Path(base.out) / name),
-                                         resume=False, progress=False)  # fmt: skip
+                                         tensorboard=tensorboard, resume=False, progress=False)  # fmt: skip
             runs.append(SweepRun(name, config, dict(combo)))
     if len({run.name for run in runs}) < len(runs):
         raise TrainingError("--sweep: two values give the same folder name; write them differently")

@@ -18,7 +18,11 @@ voltage instead) and writes to ``--out``:
 
 Bulky files go to ``--work-dir`` (default ``DIR/work``): checkpoints with their replay
 buffers (``--resume`` restarts from the newest that loads), the best model of the periodic
-evaluations, Monitor logs and, when ``tensorboard`` is installed, TensorBoard logs.
+evaluations, Monitor logs and, when ``tensorboard`` is installed, TensorBoard logs (or in
+``--tensorboard DIR``): SB3's scalars (``rollout/``, ``train/``, ``time/``) and each
+evaluation's ``eval/mean_reward``, ``eval/p_pos``, ``eval/energy``, ``eval/failure_rate``,
+``eval/p_pos_ratio`` and ``eval/energy_ratio`` (over the base alone on the same episodes,
+:func:`ffarm.learning.callbacks.ratios`); ``tensorboard --logdir DIR`` shows them.
 
 ``--out`` must be a new or empty folder: ``--resume`` continues the run in it, ``--overwrite``
 replaces the files ``ffarm train`` wrote there (:func:`prepare_out`); anything else (a
@@ -212,12 +216,16 @@ def eval_env_kwargs(plan: Plan) -> dict[str, Any]:
     return {**plan.scenario.kwargs, **plan.eval_env_kwargs}
 
 
-def _tensorboard_dir(work: Path) -> str | None:
+def _tensorboard_dir(config: TrainConfig) -> str | None:
+    """Where SB3 writes TensorBoard logs: ``--tensorboard`` (which needs tensorboard), else
+    ``WORK/tensorboard`` when tensorboard is installed, else nowhere."""
     try:
         import tensorboard  # noqa: F401
     except ImportError:
+        if config.tensorboard is not None:
+            raise TrainingError("--tensorboard needs the tensorboard package; install it with pip install 'ffarm[data]'") from None
         return None
-    return str(work / "tensorboard")
+    return config.tensorboard or str(config.work / "tensorboard")
 
 
 def _versions() -> dict[str, str]:
@@ -248,8 +256,8 @@ def train(config: TrainConfig, log: Callable[[str], None] = print,
     previous = json.loads(meta_path.read_text()) if config.resume and meta_path.is_file() else {}
     history = json.loads(history_path.read_text()) if config.resume and history_path.is_file() else {}
 
+    tb = _tensorboard_dir(config)
     train_env = training_vec(plan, work / "monitor")
-    tb = _tensorboard_dir(work)
     try:
         loaded = load_checkpoint(plan, work / "checkpoints", train_env, tb, log) if config.resume else None
     except TrainingError:
