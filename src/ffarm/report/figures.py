@@ -66,8 +66,9 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
             ax.axvline(line, color="k", ls="--", lw=1, zorder=1, label=f"budget: {budget:g} x {info['reference']}'s energy")
             energies.append(line)
     positive = [e for e in energies if e > 0]
-    if positive:
+    if positive:  # symmetric-log: the zero policy's 0 V^2 s shows beside the others
         ax.set_xscale("symlog", linthresh=10.0 ** (np.floor(np.log10(min(positive))) - 1), linscale=0.5)
+        ax.set_xlim(0.0, 3.0 * max(positive))
     ax.set_yscale("log")
     ax.set_xlabel("mean energy ∫‖u‖² dt (V² s)")
     ax.set_ylabel("mean p_pos (m s)")
