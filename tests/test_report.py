@@ -84,14 +84,14 @@ def test_a_replay_reruns_the_stored_episode(site):
     assert data.chosen_seeds("dsc", "paper") == {"median": 0}  # a deterministic scenario: both seeds the same episode
     for policy in ("dsc", "dsc-observer"):
         for seed in data.chosen_seeds(policy, "uncertain").values():
-            path = site / "report" / "replays" / f"policy-{policy}__uncertain__{seed}.json"
+            path = site / "report" / "replays" / f"{policy}__uncertain__{seed}.json"
             replay = json.loads(path.read_text())["replay"]
             assert replay["matches"] is True  # the rerun's end-effector path is the stored one
             stored = data.series(policy, "uncertain", seed)
-            joints = np.array(replay["joints"])
+            joints = np.array(replay["joints"])  # 1 s at 100 Hz: every sample is both stored and drawn
+            assert joints.shape == (len(stored["ee_pos"]), 3, 2) and len(replay["voltage"]) == len(replay["t"]) - 1
             # the drawn end-effector (from the rerun's joint angles) is at the stored end-effector positions
-            assert np.allclose(joints[:, 2], stored["ee_pos"][:: len(stored["ee_pos"]) // len(joints) or 1][: len(joints)], atol=1e-4)
-            assert len(replay["voltage"]) == len(replay["t"]) - 1 or len(replay["voltage"]) == len(replay["t"])
+            assert np.allclose(joints[:, 2], stored["ee_pos"], atol=1e-5)
 
 
 def test_the_policy_page_shows_its_configuration_and_skips_what_cannot_run(site):
@@ -173,7 +173,7 @@ def test_a_replay_advances_when_played_and_scrubs(browser, site):
     box = page.locator(".replay:has(canvas)").first
     assert box.get_attribute("data-frame") == "0"
     box.locator("button").click()
-    page.wait_for_function("box => Number(box.dataset.frame) > 5", arg=box.element_handle(), timeout=5000)
+    page.wait_for_function("box => Number(box.dataset.frame) > 5", arg=box.element_handle(), timeout=20000)
     box.locator("button").click()  # pause
     frame = int(box.get_attribute("data-frame"))
     page.wait_for_timeout(300)

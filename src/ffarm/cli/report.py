@@ -5,7 +5,7 @@
     ffarm report baselines/leaderboard      # then open baselines/leaderboard/report/index.html
 
 Exit status: 0 on success; 2 when the folder lacks ``results.json`` or ``leaderboard.json``
-(the message says which), or without the ``report`` extra (matplotlib, Jinja).
+(the message says which), a file cannot be written, or without the ``report`` extra (matplotlib, Jinja).
 """
 
 from __future__ import annotations
@@ -28,14 +28,12 @@ def _warn(message: str) -> None:
 
 def write_report(results_dir: str, replays: bool = True) -> int:
     """Build the report; 0, or 2 with a message (shared by ``ffarm score``'s hook)."""
-    try:
-        from ffarm.report import ReportError, build_report
-    except ImportError as err:
-        _warn(f"error: the report needs matplotlib and Jinja ({err}); install them with {REPORT_EXTRA}")
-        return 2
+    from ffarm.files import WriteError
+    from ffarm.report import ReportError, build_report  # matplotlib and Jinja are imported when used
+
     try:
         index = build_report(results_dir, _warn, replays)
-    except ReportError as err:
+    except (ReportError, WriteError) as err:
         _warn(f"error: {err}")
         return 2
     except ImportError as err:

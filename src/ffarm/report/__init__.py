@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ffarm.evaluation.policies import PolicySource
+from ffarm.evaluation.store import slug
 from ffarm.report.data import ReportError, Results, styles
 
 __all__ = ["ReportError", "build_report"]
@@ -40,7 +41,7 @@ def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda me
     and :class:`ImportError` without matplotlib or Jinja (the ``report`` extra).
     """
     from ffarm.report import figures
-    from ffarm.report.pages import Pages, policy_page, scenario_page
+    from ffarm.report.pages import Pages, scenario_page
     from ffarm.report.replay import cached_replay
 
     data = Results.load(results_dir)
@@ -65,7 +66,7 @@ def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda me
             return None
         stored = data.series(policy, scenario, seed)
         record = data.record(policy, scenario, seed) or {}
-        key = Path(policy_page(policy)).stem + f"__{scenario_page(scenario)[9:-5]}__{seed}"
+        key = f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.evaluation.store)
         try:
             source = PolicySource(**{k: sources[policy][k] for k in ("name", "kind", "target", "algorithm", "fingerprint")
                                      if k in sources[policy]})  # fmt: skip

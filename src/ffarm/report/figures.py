@@ -36,6 +36,8 @@ def _save(fig, path: Path) -> Path:
 
 
 def _legend(ax, n: int) -> None:
+    if not ax.get_legend_handles_labels()[0]:
+        return  # nothing drawn (no episode series stored)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False, ncol=1 if n <= 22 else 2)
 
 

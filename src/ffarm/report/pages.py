@@ -76,7 +76,7 @@ class Pages:
     def index(self) -> Path:
         tracks = []
         for name, track in self.data.tracks.items():
-            scenarios = [s for s in track["scenarios"]]
+            scenarios = list(track["scenarios"])
             header = [{"label": "rank"}, {"label": "policy", "text": True},
                       {"label": "score", "title": "mean over scenarios of the IQM of p_pos / reference p_pos (lower is better)"},
                       {"label": "95% interval"}, {"label": "within budget", "text": True},
@@ -89,14 +89,13 @@ class Pages:
         return self.write("index.html", "index.html", title="ffarm leaderboard", tracks=tracks, policies=self.data.policy_names)
 
     def track_row(self, row: dict[str, Any], scenarios: list[str]) -> dict[str, Any]:
-        coverage = row.get("coverage") or [None, None]
-        ran, total = (coverage + [None, None])[:2]
+        ran, total = row.get("coverage") or (None, None)
         within = row.get("within_budget")
         ratios = row.get("energy_ratio") or {}
         cells = [num(row.get("rank"), 4) if row.get("rank") is not None else Cell("-", ""), self.policy_cell(row["policy"]),
                  num(row.get("score")), interval(row.get("ci")),
                  Cell("yes" if within else "no" if within is not None else "-", str(within), True),
-                 Cell(f"{ran}/{total}", (ran or 0) / total if total else "", False),
+                 Cell(f"{ran}/{total}", ran / total if ran is not None and total else ""),
                  Cell(f"{100 * row['failure_rate']:.1f}%", row["failure_rate"]) if isinstance(row.get("failure_rate"), (int, float))
                  else Cell("-", "")] + [num(ratios.get(s)) for s in scenarios]  # fmt: skip
         return {"cells": cells, "cls": "" if within or within is None else "over-budget"}
