@@ -162,7 +162,7 @@ def test_sorting_a_column_reorders_the_rows(browser, site):
     table.locator("thead th", has_text="policy").click()
     assert policies() == sorted(before, reverse=True)
     table.locator("thead th", has_text="score").click()
-    assert scores() == sorted(scores()) and policies() != sorted(before, reverse=True) or len(set(before)) < 2
+    assert scores() == sorted(scores())
     table.locator("thead th", has_text="score").click()
     assert scores() == sorted(scores(), reverse=True)
     assert errors == []
