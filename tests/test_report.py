@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ffarm import cli
-from ffarm.report import ReportError, build_report
+from ffarm.report import ReportError, build_report, replay_task
 from ffarm.report.data import Results, styles
 
 from report_fixture import write_leaderboard
@@ -36,7 +36,7 @@ def site(tmp_path_factory) -> Path:
             "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
     assert cli.main([*args, "--no-report"]) == 0
     write_leaderboard(out)
-    build_report(out)
+    build_report(out, workers=2)  # the replays rerun in two worker processes
     return out
 
 
@@ -92,6 +92,27 @@ def test_a_replay_reruns_the_stored_episode(site):
             assert joints.shape == (len(stored["ee_pos"]), 3, 2) and len(replay["voltage"]) == len(replay["t"]) - 1
             # the drawn end-effector (from the rerun's joint angles) is at the stored end-effector positions
             assert np.allclose(joints[:, 2], stored["ee_pos"], atol=1e-5)
+            assert replay_task(data, policy, "uncertain", seed).run() == replay  # rerun here: the worker's replay, exactly
+
+
+def test_a_policy_that_cannot_be_rebuilt_loses_its_replays_only(site, tmp_path):
+    copy = tmp_path / "scored"
+    shutil.copytree(site, copy)
+    results = json.loads((copy / "results.json").read_text())
+    for policy in results["policies"]:
+        if policy["name"] == "zero":
+            policy.update(kind="registered", target=str(tmp_path / "gone" / "policy.toml"))
+    (copy / "results.json").write_text(json.dumps(results))
+    removed = list((copy / "report" / "replays").glob("zero__*"))
+    for cached in removed:
+        cached.unlink()
+    messages: list[str] = []
+    build_report(copy, messages.append, workers=1)
+    assert [m for m in messages if m.startswith("warning: no replays of zero")], messages
+    assert "could not be rebuilt here" in (copy / "report" / "policy-zero.html").read_text()
+    assert "could not be rebuilt" not in (copy / "report" / "policy-dsc.html").read_text()  # from the cache
+    assert [m for m in messages if m.startswith("rerunning")] == [f"rerunning {len(removed)} episode(s) for the replays "
+                                                                  f"({len(list((site / 'report' / 'replays').iterdir())) - len(removed)} cached)"]
 
 
 def test_the_policy_page_shows_its_configuration_and_skips_what_cannot_run(site):

@@ -20,19 +20,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Build the static HTML report of a scoring run in RESULTS_DIR/report (see ffarm.report)."
     parser.add_argument("results_dir", metavar="RESULTS_DIR", help="an --out folder of ffarm score (results.json, leaderboard.json, episodes/)")
     parser.add_argument("--no-replays", action="store_true", help="do not rerun the replayed episodes (policy pages without replays)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes rerunning the replayed episodes (default: the number of CPUs; replays do not depend on it)")
 
 
 def _warn(message: str) -> None:
     print(f"ffarm report: {message}", file=sys.stderr)
 
 
-def write_report(results_dir: str, replays: bool = True) -> int:
+def write_report(results_dir: str, replays: bool = True, workers: int | None = None) -> int:
     """Build the report; 0, or 2 with a message (shared by ``ffarm score``'s hook)."""
     from ffarm.files import WriteError
     from ffarm.report import ReportError, build_report  # matplotlib and Jinja are imported when used
 
     try:
-        index = build_report(results_dir, _warn, replays)
+        index = build_report(results_dir, _warn, replays, workers)
     except (ReportError, WriteError) as err:
         _warn(f"error: {err}")
         return 2
@@ -44,4 +46,7 @@ def write_report(results_dir: str, replays: bool = True) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    return write_report(args.results_dir, not args.no_replays)
+    if args.workers is not None and args.workers < 1:
+        _warn(f"error: --workers must be at least 1, got {args.workers}")
+        return 2
+    return write_report(args.results_dir, not args.no_replays, args.workers)

@@ -19,6 +19,7 @@ replays cached in ``replays/``.
 
 from __future__ import annotations
 
+import os
 import shutil
 from collections.abc import Callable
 from importlib import resources
@@ -28,23 +29,38 @@ from typing import Any
 from ffarm.evaluation.policies import PolicySource
 from ffarm.evaluation.store import slug
 from ffarm.report.data import ReportError, Results, styles
+from ffarm.report.replay import ReplayTask, run_replays
 
 __all__ = ["ReportError", "build_report"]
 
 
+def _key(policy: str, scenario: str, seed: int) -> str:
+    return f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.evaluation.store)
+
+
+def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayTask:
+    """The replay of one stored episode: its policy rebuilt from ``results.json``'s description."""
+    description = next(p for p in data.results["policies"] if p["name"] == policy)
+    source = PolicySource(**{k: description[k] for k in ("name", "kind", "target", "algorithm", "fingerprint") if k in description})
+    stored = data.series(policy, scenario, seed)
+    return ReplayTask(_key(policy, scenario, seed), (data.record(policy, scenario, seed) or {}).get("config_hash"), source,
+                      data.results["scenarios"][scenario]["env"], seed, None if stored is None else stored["ee_pos"])  # fmt: skip
+
+
 def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda message: None,
-                 replays: bool = True) -> Path:  # fmt: skip
+                 replays: bool = True, workers: int | None = None) -> Path:  # fmt: skip
     """Write the site of ``results_dir`` into ``results_dir/report``; the index's path.
 
-    ``replays=False`` skips rerunning episodes (the policy pages then say so). Raises
+    ``replays=False`` skips rerunning episodes (the policy pages then say so); ``workers``:
+    processes rerunning them (default: the number of CPUs; the replays do not depend on it). Raises
     :class:`ReportError` when ``results.json`` or ``leaderboard.json`` is missing or malformed,
     and :class:`ImportError` without matplotlib or Jinja (the ``report`` extra).
     """
     from ffarm.report import figures
     from ffarm.report.pages import Pages, scenario_page
-    from ffarm.report.replay import cached_replay
 
     data = Results.load(results_dir)
+    workers = (os.cpu_count() or 1) if workers is None else workers
     out = data.folder / "report"
     (out / "plots").mkdir(parents=True, exist_ok=True)
     static = resources.files("ffarm.report") / "static"
@@ -58,24 +74,12 @@ def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda me
         figures.pareto_svg(data, scenario, palette, out / f"{stem}-pareto.svg")
         figures.error_svg(data, scenario, palette, out / f"{stem}-error.svg")
         pages.scenario(scenario, f"{stem}-pareto.svg", f"{stem}-error.svg")
-    sources = {p["name"]: p for p in data.results["policies"]}
-    broken: dict[str, str] = {}
+    tasks = [replay_task(data, policy, scenario, seed) for policy in data.policy_names
+             for scenario in data.scenario_names for seed in data.chosen_seeds(policy, scenario).values()] if replays else []  # fmt: skip
+    done = run_replays(tasks, out / "replays", workers, log)
 
     def replay(policy: str, scenario: str, seed: int) -> dict[str, Any] | None:
-        if not replays or policy in broken:
-            return None
-        stored = data.series(policy, scenario, seed)
-        record = data.record(policy, scenario, seed) or {}
-        key = f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.evaluation.store)
-        try:
-            source = PolicySource(**{k: sources[policy][k] for k in ("name", "kind", "target", "algorithm", "fingerprint")
-                                     if k in sources[policy]})  # fmt: skip
-            return cached_replay(out / "replays", key, record.get("config_hash"), source,
-                                 data.results["scenarios"][scenario]["env"], seed, None if stored is None else stored["ee_pos"])  # fmt: skip
-        except Exception as err:  # noqa: BLE001 - a policy that cannot be rebuilt here (a missing model, extra) loses its replays only
-            broken[policy] = f"{type(err).__name__}: {err}"
-            log(f"warning: no replays of {policy}: {broken[policy]}")
-            return None
+        return done.get(_key(policy, scenario, seed))
 
     for policy in data.policy_names:
         pages.policy(policy, replay, "" if replays else "Replays were not built (--no-replays).")

@@ -13,6 +13,10 @@ cached in ``report/replays/`` under its episode's ``config_hash``: a rebuild rer
 from __future__ import annotations
 
 import json
+import multiprocessing
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,17 +88,60 @@ def _base_size(taps: list[_ConfigurationTap]) -> float:
     return float(_robot(taps).b0) if taps else 0.0
 
 
-def cached_replay(cache: Path, key: str, config_hash: str | None, source: PolicySource, env_kwargs: dict[str, Any],
-                  seed: int, stored_ee: np.ndarray | None) -> dict[str, Any]:  # fmt: skip
-    """:func:`run_replay`, or its copy in ``cache/key.json`` written for the same episode ``config_hash``."""
-    path = cache / f"{key}.json"
-    if config_hash is not None:
+@dataclass(frozen=True)
+class ReplayTask:
+    """One episode to replay; picklable, for worker processes. ``key``: its cache file's stem;
+    ``config_hash``: the stored episode's (a cached replay of another hash is stale)."""
+
+    key: str
+    config_hash: str | None
+    source: PolicySource
+    env_kwargs: dict[str, Any]
+    seed: int
+    stored_ee: np.ndarray | None
+
+    def run(self) -> dict[str, Any]:
+        return run_replay(self.source, self.env_kwargs, self.seed, self.stored_ee)
+
+
+def _cached(cache: Path, task: ReplayTask) -> dict[str, Any] | None:
+    try:
+        cached = json.loads((cache / f"{task.key}.json").read_text())
+        return cached["replay"] if task.config_hash is not None and cached.get("config_hash") == task.config_hash else None
+    except (OSError, ValueError, AttributeError, KeyError, TypeError):
+        return None
+
+
+def run_replays(tasks: Sequence[ReplayTask], cache: Path, workers: int = 1,
+                log: Callable[[str], None] = lambda message: None) -> dict[str, dict[str, Any] | None]:  # fmt: skip
+    """Each task's replay by ``key``: from ``cache`` when it holds one for the same episode, else
+    rerun (in ``workers`` spawned processes when more than one) and cached; ``None`` for the
+    episodes of a policy that cannot be rebuilt here (a missing model file or extra: ``log`` says why, once)."""
+    results = {task.key: _cached(cache, task) for task in tasks}
+    todo = [task for task in tasks if results[task.key] is None]
+    if not todo:
+        return results
+    log(f"rerunning {len(todo)} episode(s) for the replays ({len(tasks) - len(todo)} cached)")
+    broken: set[str] = set()
+
+    def finish(task: ReplayTask, compute: Callable[[], dict[str, Any]]) -> None:
+        if task.source.name in broken:
+            return
         try:
-            cached = json.loads(path.read_text())
-            if cached.get("config_hash") == config_hash:
-                return cached["replay"]
-        except (OSError, ValueError, AttributeError, KeyError):
-            pass
-    replay = run_replay(source, env_kwargs, seed, stored_ee)
-    atomic_write(path, json_bytes({"config_hash": config_hash, "replay": replay}))
-    return replay
+            replay = compute()
+        except Exception as err:  # noqa: BLE001 - such a policy loses its replays only
+            broken.add(task.source.name)
+            log(f"warning: no replays of {task.source.name}: {type(err).__name__}: {err}")
+            return
+        atomic_write(cache / f"{task.key}.json", json_bytes({"config_hash": task.config_hash, "replay": replay}))
+        results[task.key] = replay
+
+    if workers <= 1 or len(todo) == 1:
+        for task in todo:
+            finish(task, task.run)
+        return results
+    context = multiprocessing.get_context("spawn")  # as ffarm score's workers: no fork of a process with threads
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=context) as pool:
+        for task, future in [(task, pool.submit(task.run)) for task in todo]:
+            finish(task, future.result)
+    return results
