@@ -59,9 +59,9 @@ def run_replay(source: PolicySource, env_kwargs: dict[str, Any], seed: int,
         taps.append(_ConfigurationTap(env))
         return source.build(taps[-1])
 
-    episode = rollout(build, env_kwargs, seed)
-    n = len(episode.ee_pos)
-    sampled = getattr(taps[-1], "rows", []) if taps else []  # none when the policy cannot run (unstepped)
+    episode = rollout(build, env_kwargs, seed)  # it calls build first: taps has the one tap
+    n, robot = len(episode.ee_pos), taps[-1].unwrapped.plant_params.robot
+    sampled = getattr(taps[-1], "rows", [])  # none when the policy cannot run (unstepped)
     rows = np.array(sampled[:n]) if len(sampled) >= n else np.zeros((0, 5))
     matches = None
     if stored_ee is not None and len(stored_ee):
@@ -72,20 +72,12 @@ def run_replay(source: PolicySource, env_kwargs: dict[str, Any], seed: int,
     voltage, frames = episode.signals.voltage, rows[keep[keep < len(rows)]]
     return {
         "seed": seed, "t": np.round(episode.time[keep], 4).tolist(), "base": np.round(frames[:, :3], 5).tolist(),
-        "joints": np.round(plant.joint_positions(_robot(taps), frames) if len(frames) else frames, 5).tolist(),
+        "joints": np.round(plant.joint_positions(robot, frames) if len(frames) else frames, 5).tolist(),
         "target": np.round(episode.target_pos[keep], 5).tolist(), "error": np.round(episode.signals.position_error[keep], 6).tolist(),
         "voltage": np.round(voltage[keep[keep < len(voltage)]], 3).tolist(), "voltage_bound": episode.signals.voltage_bound,
-        "base_size": _base_size(taps), "failed": episode.signals.failed,
+        "base_size": float(robot.b0), "failed": episode.signals.failed,
         "termination_reason": episode.signals.termination_reason, "matches": matches,
     }  # fmt: skip
-
-
-def _robot(taps: list[_ConfigurationTap]) -> Any:
-    return taps[-1].unwrapped.plant_params.robot
-
-
-def _base_size(taps: list[_ConfigurationTap]) -> float:
-    return float(_robot(taps).b0) if taps else 0.0
 
 
 @dataclass(frozen=True)
