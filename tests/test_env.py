@@ -20,10 +20,11 @@ from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 
 SCENARIO_IDS = {
     "paper": "FreeFloatingArm-v0",
-    "paper-disturbed": "FreeFloatingArmDisturbed-v0",
+    "paper-spread": "FreeFloatingArmSpread-v0",
+    "paper-disturbed": "FreeFloatingArmDisturbed-v1",
     "uncertain": "FreeFloatingArmUncertain-v0",
-    "tumbling": "FreeFloatingArmTumbling-v0",
-    "figure8": "FreeFloatingArmFigure8-v0",
+    "tumbling": "FreeFloatingArmTumbling-v1",
+    "figure8": "FreeFloatingArmFigure8-v1",
 }
 
 
@@ -105,7 +106,7 @@ def test_sb3_env_checker_on_dict_and_flat_views():
 
 
 def test_flat_view_is_finite_float32():
-    env = FlatObservation(gym.make("FreeFloatingArmTumbling-v0"))
+    env = FlatObservation(gym.make("FreeFloatingArmTumbling-v1"))
     obs, _ = env.reset(seed=0)
     assert obs.shape == (FLAT_SIZE,) and obs.dtype == np.float32
     for _ in range(20):
@@ -138,7 +139,7 @@ def test_randomization_draws_from_the_seed():
 
 
 def test_tumbling_start_has_base_spin_and_no_linear_momentum():
-    env = gym.make("FreeFloatingArmTumbling-v0").unwrapped
+    env = gym.make("FreeFloatingArmTumbling-v1").unwrapped
     _, info = env.reset(seed=0)
     assert env.state[7] == pytest.approx(0.2)
     np.testing.assert_allclose(info["momentum"][:2], 0.0, atol=1e-12)
@@ -216,7 +217,7 @@ def test_torque_rate_is_measured_under_the_previous_voltage():
 
 
 def test_paper_disturbance_is_added_to_the_voltage():
-    env = gym.make("FreeFloatingArmDisturbed-v0")
+    env = gym.make("FreeFloatingArmDisturbed-v1")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
     np.testing.assert_allclose(info["disturbance"], [1.5, 0.3])  # d(0)

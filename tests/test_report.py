@@ -15,8 +15,6 @@ from ffarm import cli
 from ffarm.report import ReportError, build_report, replay_task
 from ffarm.report.data import Results, styles
 
-from report_fixture import write_leaderboard
-
 pytest.importorskip("jinja2")
 pytest.importorskip("matplotlib")
 pytestmark = pytest.mark.xdist_group("report")  # one scoring run shared by the module's tests
@@ -34,8 +32,7 @@ def site(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("scored")
     args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
             "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
-    assert cli.main([*args, "--no-report"]) == 0
-    write_leaderboard(out)
+    assert cli.main([*args, "--no-report"]) == 0  # writes leaderboard.json
     build_report(out, workers=2)  # the replays rerun in two worker processes
     return out
 
@@ -75,8 +72,8 @@ def test_every_page_and_plot_is_written_and_every_link_resolves(site):
         assert all(f'href="policy-{row["policy"]}.html"' in index for row in info["ranking"])
     for svg in report.glob("plots/*.svg"):
         assert svg.read_text().lstrip().startswith("<?xml") and "<path" in svg.read_text()
-    paper = (report / "plots" / "scenario-paper-pareto.svg").read_text()
-    assert "budget: 2 x dsc" in paper  # the track's energy budget is drawn
+    ranked = (report / "plots" / "scenario-uncertain-pareto.svg").read_text()
+    assert "budget: 2 x dsc" in ranked  # the track's energy budget is drawn on a ranked scenario
 
 
 def test_a_replay_reruns_the_stored_episode(site):
@@ -126,8 +123,9 @@ def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
     shutil.copytree(site, out)
     shutil.rmtree(out / "report")
     args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
-            "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
+            "--duration", "1", "--out", str(out), "--no-progress", "--workers", "1"]  # fmt: skip
     assert cli.main([*args, "--no-report"]) == 0  # every episode resumed: nothing reruns
+    assert cli.main([*args, "--no-plots"]) == 0 and not (out / "report").exists()  # no plots, no report
     assert not (out / "report").exists()
     assert cli.main(args) == 0
     assert (out / "report" / "index.html").is_file()

@@ -58,7 +58,7 @@ def row(batched: dict, i: int) -> dict:
 
 
 def test_registered_for_every_scenario():
-    for env_id in ("FreeFloatingArm-v0", "FreeFloatingArmUncertain-v0", "FreeFloatingArmTumbling-v0"):
+    for env_id in ("FreeFloatingArm-v0", "FreeFloatingArmUncertain-v0", "FreeFloatingArmTumbling-v1"):
         env = make_vec(env_id, 4)
         assert isinstance(env.unwrapped, FreeFloatingArmVectorEnv)
         assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
@@ -68,8 +68,8 @@ def test_registered_for_every_scenario():
 
 @pytest.mark.parametrize(
     "env_id, kwargs",
-    [("FreeFloatingArm-v0", {}), ("FreeFloatingArmUncertain-v0", {}), ("FreeFloatingArmTumbling-v0", {}),
-     ("FreeFloatingArmDisturbed-v0", {"obs_noise": 0.01}),
+    [("FreeFloatingArm-v0", {}), ("FreeFloatingArmUncertain-v0", {}), ("FreeFloatingArmTumbling-v1", {}),
+     ("FreeFloatingArmDisturbed-v1", {"obs_noise": 0.01}),
      ("FreeFloatingArmNoVelocity-v0", {"encoder_resolution": 1024, "measurement_delay": 2, "obs_noise": 0.01})],
 )  # fmt: skip
 def test_full_episode_equals_single_envs(env_id, kwargs):

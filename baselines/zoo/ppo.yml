@@ -7,7 +7,7 @@
 # MultiInputPolicy flattens and concatenates its entries. The values are `ffarm train --algo ppo
 # --base none`'s ([scratch.ppo] of baselines/hyperparams.toml): the agent commands the whole
 # normalized voltage from the raw observation. `default` covers every other scenario id
-# (FreeFloatingArmUncertain-v0, FreeFloatingArmTumbling-v0, ...). The residual agents are
+# (FreeFloatingArmUncertain-v0, FreeFloatingArmTumbling-v1, ...). The residual agents are
 # ffarm train's (the DSC base needs ffarm's wrapper chain). ppo-scratch's action repeat (5) and
 # reward normalisation carry over (env_wrapper, normalize); its log-error reward term
 # (log_error_weight) is ffarm train's own, and 256 environments in the zoo's DummyVecEnv run

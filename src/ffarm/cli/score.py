@@ -74,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "ray://host:port (Ray Client); default: start a local Ray for this run and stop it after")  # fmt: skip
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)")  # fmt: skip
-    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots and the HTML report")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-report", action="store_true", help="skip the HTML report (OUT/report, ffarm report)")
     parser.add_argument("--list", action="store_true", help="list the available policies and scenarios and exit")
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         print(fill(f"\n{scenario} (unranked): mean {RANKING_METRIC} (m s) {cells}"))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]
     print("\n" + fill(f"wrote {', '.join(names)}"))
-    if not args.no_report:
+    if not (args.no_report or args.no_plots):
         from ffarm.cli.report import write_report
 
         write_report(args.out)  # a report that cannot be built says why; the scores stand (exit 0)
