@@ -327,7 +327,7 @@ def test_dsc_runs_every_scenario_with_finite_actions(scenario):
                 break
         assert policy.nonfinite_actions == 0, (scenario, name)
         if name == main:
-            assert not terminated, (scenario, info["termination_reason"])
+            assert not terminated, (scenario, info["termination_code"])
             # Tracks on every scenario: a few mm, but on realistic, where the current limit and the sensor noise
             # together leave the DSC 0.066 m off at 30 s on seed 1 (median 0.080 m on validation seeds 20000-20009;
             # either alone: 3 mm), within 0.15 m.

@@ -13,7 +13,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import ffarm
 from ffarm.physics import plant
-from ffarm.environments.arm import OBSERVATION_KEYS, FreeFloatingArmEnv
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.physics.layout import OBSERVATION_KEYS
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
@@ -191,7 +192,8 @@ def test_runaway_terminates_with_a_reason_and_finite_observation():
         obs, _, terminated, truncated, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
         if terminated:
             break
-    assert terminated and not truncated and info["termination_reason"] == "runaway state"
+    assert terminated and not truncated and ffarm.TERMINATION_REASONS[info["termination_code"]] == "runaway state"
+    assert env.unwrapped.termination_reason == "runaway state" and info["termination_code"] == 2
     assert all(np.all(np.isfinite(v)) for v in obs.values())
 
 
@@ -202,7 +204,7 @@ def test_tracking_error_bound_terminates():
         _, _, terminated, _, info = env.step(np.array([1.0, -1.0], dtype=np.float32))
         if terminated:
             break
-    assert terminated and info["termination_reason"] == "tracking error bound"
+    assert terminated and ffarm.TERMINATION_REASONS[info["termination_code"]] == "tracking error bound"
 
 
 def test_torque_rate_is_measured_under_the_previous_voltage():

@@ -15,6 +15,7 @@ import pytest
 from gymnasium.wrappers import TimeAwareObservation
 
 import ffarm  # noqa: F401 - registers the ids
+from ffarm import TERMINATION_REASONS
 from ffarm import cli
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.config import MAX_STEPS, START_BOUND, EnvConfig
@@ -80,7 +81,7 @@ def test_every_start_within_the_bounds_gives_finite_observations_and_rewards():
         for action in ([1.0, -1.0], [0.0, 0.0]):
             obs, reward, terminated, _, info = venv.step(np.tile(action, (16, 1)))
             assert finite(obs) and np.all(np.isfinite(reward)) and np.all(np.isfinite(info["tracking_error"]))
-            reasons |= set(info["termination_reason"][terminated])
+            reasons |= {TERMINATION_REASONS[code] for code in info["termination_code"][terminated]}
             venv.reset(options={"state": states[k:k + 16]})
     for state in states[:8]:
         obs, _ = env.reset(options={"state": state})
@@ -101,12 +102,12 @@ def test_starts_at_the_rate_and_current_bounds_that_run_away_end_as_runaway(acti
     venv.reset(options={"state": states})
     obs, reward, terminated, _, info = venv.step(np.tile(action, (len(states), 1)))
     assert finite(obs) and np.all(np.isfinite(reward))
-    reasons = info["termination_reason"][terminated]
+    reasons = [TERMINATION_REASONS[code] for code in info["termination_code"][terminated]]
     assert len(reasons) > len(states) // 2 and set(reasons) == {"runaway state"}
     single = FreeFloatingArmEnv()
     k = int(np.flatnonzero(terminated)[0])
     single.reset(options={"state": states[k]})
-    assert single.step(np.array(action))[4]["termination_reason"] == "runaway state"
+    assert TERMINATION_REASONS[single.step(np.array(action))[4]["termination_code"]] == "runaway state"
 
 
 # ----------------------------------------------------------------------------------------------

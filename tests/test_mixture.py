@@ -18,7 +18,8 @@ from gymnasium.vector import AutoresetMode
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm import cli
-from ffarm.environments.arm import FreeFloatingArmEnv, observation_dict
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.outputs import observation_dict
 from ffarm.environments.batch import ArmBatch
 from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.environments.vector import FreeFloatingArmVectorEnv

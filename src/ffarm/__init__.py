@@ -1,10 +1,12 @@
 """ffarm: a benchmark for controlling a free-floating space manipulator with DC-motor joints.
 
 Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``envs/``.
+``TERMINATION_REASONS[info["termination_code"]]`` is why an episode terminated (None: it did not).
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
+from ffarm.physics.layout import REASONS as TERMINATION_REASONS
 from ffarm.tasks.scenarios import register_all
 
 try:
@@ -13,3 +15,5 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0"
 
 register_all()
+
+__all__ = ["TERMINATION_REASONS", "__version__"]

@@ -13,27 +13,17 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
 from ffarm.environments.mixture import make_batch
-from ffarm.physics import layout, plant
-from ffarm.physics.layout import INFO_KEYS, OBS_SLICES, OBSERVATION_KEYS, REASONS, RESET_INFO_KEYS
+from ffarm.environments.outputs import action_space, check_observation_format, make_observation, observation_space, step_info
+from ffarm.physics import plant
+from ffarm.physics.layout import NOT_DONE, REASONS
 from ffarm.physics.nominal import NominalModel
 from ffarm.physics.payload import Payload, PayloadSpec
 from ffarm.physics.plant import PlantParams
 from ffarm.tasks.trajectories import Trajectory
-
-
-def action_space() -> spaces.Box:
-    """Normalized armature voltages ``u / max_voltage``, two motors."""
-    return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-
-
-def observation_space(keys: tuple[str, ...] = tuple(OBSERVATION_KEYS)) -> spaces.Dict:
-    """The Dict observation of ``keys`` (of :data:`ffarm.physics.layout.OBSERVATION_KEYS`), unbounded ``float64`` boxes."""
-    return spaces.Dict({k: spaces.Box(-np.inf, np.inf, shape=(OBSERVATION_KEYS[k],), dtype=np.float64) for k in keys})
 
 
 def check_reset_options(options: dict | None, config: EnvConfig, name: str = "options['state']") -> np.ndarray | None:
@@ -94,7 +84,10 @@ class FreeFloatingArmEnv(gym.Env):
 
     A ``Dict`` of ``float64`` boxes with everything the paper's controller measures (Remark 2).
     Sensor keys get Gaussian noise of standard deviation ``obs_noise`` (in their own unit).
-    ``ffarm.environments.wrappers.FlatObservation`` gives a flat ``float32`` view for RL.
+    ``ffarm.environments.wrappers.FlatObservation`` gives a flat ``float32`` view for RL;
+    ``observation_format="flat"`` makes the environment (single or vector) return that view
+    itself, a ``Box`` of 25 ``float32`` numbers (14 with ``observation="positions"``), equal
+    to ``FlatObservation``'s.
     ``observation="positions"`` keeps only ``ee_pos, target_pos, target_vel, target_acc,
     base_pose, joint_pos, torque, time`` (no velocity, acceleration or torque rate: output
     feedback); ``encoder_resolution`` quantises ``th0`` and ``q`` to ``2 pi / counts``;
@@ -160,16 +153,31 @@ class FreeFloatingArmEnv(gym.Env):
     * Termination: a runaway state (|joint rate| or |base rate| over ``max_rate`` rad/s,
       |current| over ``max_current`` A), a non-finite state (the integration diverged within a
       period: the state is kept from before it) or an end-effector farther than
-      ``max_tracking_error`` m from the target. ``info["termination_reason"]`` says which;
-      the observation returned is always finite.
+      ``max_tracking_error`` m from the target. ``info["termination_code"]`` says which
+      (the table below); the observation returned is always finite.
 
     ## Info
 
     ``voltage`` (applied, after clipping, V; what a current-limiting drive receives),
     ``disturbance`` (V), ``saturated`` (per channel), ``action_clipped``, ``tracking_error`` (m),
     ``momentum`` (linear kg m/s, angular kg m^2/s; of robot + payload once grasped),
-    ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_reason``;
+    ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_code``;
     on a mixture, ``scenario`` (the episode's member's name) at reset and at every step.
+    Every key is in the info of every ``reset`` and ``step``, always with the same type and
+    shape, and numbers only (the quantities a reset has not measured are zero there), so that
+    libraries storing infos in arrays (tianshou's buffers, torchrl's specs) take them as they
+    are. The returned arrays are the caller's: no later ``step`` or ``reset`` writes into them.
+
+    The reason of a termination is ``ffarm.TERMINATION_REASONS[info["termination_code"]]``
+    (``env.unwrapped.termination_reason`` for the last step), a string kept out of ``info``
+    because it would be the one key that is not a number:
+
+    | Code | Reason |
+    |------|--------|
+    | 0 | None (not terminated: running or truncated) |
+    | 1 | non-finite state |
+    | 2 | runaway state |
+    | 3 | tracking error bound |
 
     ## Arguments
 
@@ -187,6 +195,7 @@ class FreeFloatingArmEnv(gym.Env):
     | base_spin | 0.0 | initial base angular rate (rad/s) |
     | obs_noise | 0.0 | standard deviation of the sensor noise (SI units) |
     | observation | "full" | observed keys: "full" (the table above) or "positions" (no velocities) |
+    | observation_format | "dict" | "dict" (the Dict above) or "flat" (FlatObservation's float32 Box of 25 numbers, 14 with positions) |
     | encoder_resolution | 0 | encoder counts per revolution quantising th0, q1, q2 (0: ideal) |
     | measurement_delay | 0 | sensor keys delayed by this many control periods (0 to 100) |
     | dt | 0.01 | control period (s), 1e-6 to 1 |
@@ -203,6 +212,9 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Version History
 
+    * v0, ffarm 0.5: ``info["termination_code"]`` (an integer, ``ffarm.TERMINATION_REASONS``)
+      replaces the string ``info["termination_reason"]``; a reset's info has every key of a
+      step's; ``observation_format``. Episodes are unchanged.
     * v0, ffarm 0.3: ``FreeFloatingArmUncertain-v0``, ``FreeFloatingArmNoVelocity-v0`` and
       ``FreeFloatingArmRealistic-v0`` track a smaller, nearer circle (centre (0, 1.35) m, radius
       0.25 m): with the paper's, a +-20% shorter arm could not reach the target on some seeds.
@@ -241,6 +253,7 @@ class FreeFloatingArmEnv(gym.Env):
         base_spin: float = 0.0,
         obs_noise: float = 0.0,
         observation: str = "full",
+        observation_format: str = "dict",
         encoder_resolution: int = 0,
         measurement_delay: int = 0,
         dt: float = 0.01,
@@ -266,16 +279,19 @@ class FreeFloatingArmEnv(gym.Env):
             error_weight=error_weight, voltage_weight=voltage_weight, max_tracking_error=max_tracking_error,
             max_rate=max_rate, max_current=max_current, payload=payload, current_limit=current_limit, mixture=mixture,
         )  # fmt: skip
+        self.observation_format = check_observation_format(observation_format)
         self.action_space = action_space()
-        self.observation_space = observation_space(self.config.observation_keys)
+        self.observation_space = observation_space(self.config.observation_keys, self.observation_format)
         self._sim = make_batch(self.config, 1)  # this episode's member and plant (drawn at reset), state, clock
+        self._code = NOT_DONE  # the last step's termination code
         self._trace: list[np.ndarray] = []
         self._renderer = None
 
     @classmethod
-    def from_config(cls, config: EnvConfig, render_mode: str | None = None) -> FreeFloatingArmEnv:
+    def from_config(cls, config: EnvConfig, render_mode: str | None = None, observation_format: str = "dict") -> FreeFloatingArmEnv:
         """The environment of an existing configuration (e.g. a vector environment's ``config``)."""
-        return cls(render_mode, **{f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init})
+        fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init}
+        return cls(render_mode, observation_format=observation_format, **fields)
 
     # ------------------------------------------------------------------------------------------
     # The settings users read most, from the config (all of them: ``env.unwrapped.config``).
@@ -348,32 +364,41 @@ class FreeFloatingArmEnv(gym.Env):
     def time(self) -> float:
         return self.steps * self.dt
 
+    @property
+    def termination_reason(self) -> str | None:
+        """Why the last step terminated (``ffarm.TERMINATION_REASONS`` of its ``info["termination_code"]``), else None."""
+        return REASONS[self._code]
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         state = check_reset_options(options, self.config)  # before seeding: a refused reset changes nothing
         super().reset(seed=seed)
         obs, aux = self._sim.reset_rows(np.zeros(1, dtype=np.int64), [self.np_random], [state])
         self._trace = []
+        self._code = NOT_DONE
         if self.render_mode == "human":
             self.render()
-        info = reset_info(aux[0])
+        info = step_info(aux[0], NOT_DONE)
         if self.config.mixture is not None:
             info["scenario"] = self.scenario
-        return observation_dict(obs[0], self.config.observation_keys), info
+        return self._observation(obs[0]), info
 
     def step(self, action):
         action = actions_array(action, (2,), "action")
         obs, aux, codes = self._sim.step(action.reshape(1, 2), (self.np_random,))
         obs, aux = obs[0], aux[0]
-        reason = REASONS[int(codes[0])]
-        terminated = reason is not None
+        self._code = int(codes[0])
+        terminated = self._code != NOT_DONE
         truncated = not terminated and self.steps >= self.max_steps
-        info = step_info(aux, reason)
+        info = step_info(aux, self._code)
         if self.config.mixture is not None:
             info["scenario"] = self.scenario
         if self.render_mode == "human":
             self.render()
         reward = info["reward_tracking"] + info["reward_voltage"] + info["reward_termination"]
-        return observation_dict(obs, self.config.observation_keys), reward, terminated, truncated, info
+        return self._observation(obs), reward, terminated, truncated, info
+
+    def _observation(self, row: np.ndarray) -> dict[str, np.ndarray] | np.ndarray:
+        return make_observation(row, self.config.observation_keys, self.observation_format)
 
     # ------------------------------------------------------------------------------------------
     def render(self):
@@ -399,58 +424,3 @@ class FreeFloatingArmEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-
-# ----------------------------------------------------------------------------------------------
-# From the kernel's flat rows to Gymnasium's observation and info; batched rows work too.
-
-
-def observation_dict(obs: np.ndarray, keys: tuple[str, ...] = tuple(OBSERVATION_KEYS)) -> dict[str, np.ndarray]:
-    """The Dict observation of ``keys`` from flat observation rows ``(..., 27)``: views, one per key."""
-    return {key: obs[..., OBS_SLICES[key]] for key in keys}
-
-
-# The info quantities of a step in the order of the docstring's Info section: (key, where in the
-# aux row, kind) from ffarm.physics.layout.
-_INFO_ORDER = ("time", "voltage", "disturbance", "saturated", "action_clipped", "tracking_error", "momentum",
-               "reward_tracking", "reward_voltage", "reward_termination")  # fmt: skip
-INFO_LAYOUT: tuple[tuple[str, int | slice, str], ...] = tuple(
-    (key, layout.AUX_SLICES[key].start if INFO_KEYS[key][1] in ("float", "bool") else layout.AUX_SLICES[key], INFO_KEYS[key][1])
-    for key in _INFO_ORDER
-)
-_RESET_LAYOUT = tuple(entry for entry in INFO_LAYOUT if entry[0] in RESET_INFO_KEYS)
-
-
-def info_values(aux: np.ndarray) -> dict[str, np.ndarray]:
-    """Every numeric ``info`` quantity of a step from aux rows ``(n, 14)``, batched (views where possible).
-
-    In the order of the docstring's Info section; ``termination_reason`` comes from the
-    kernel's codes instead.
-    """
-    return {key: aux[:, where] > 0.5 if kind.startswith("bool") else aux[:, where] for key, where, kind in INFO_LAYOUT}
-
-
-def _single_info(aux: np.ndarray, layout: tuple[tuple[str, int | slice, str], ...]) -> dict[str, Any]:
-    """The :data:`INFO_LAYOUT` quantities of one environment's aux row, as Python scalars and arrays."""
-    values = aux.tolist()
-    info: dict[str, Any] = {}
-    for key, where, kind in layout:
-        if kind == "float":
-            info[key] = values[where]
-        elif kind == "bool":
-            info[key] = values[where] > 0.5
-        else:
-            info[key] = aux[where] > 0.5 if kind == "bool array" else aux[where]
-    return info
-
-
-def reset_info(aux: np.ndarray) -> dict[str, Any]:
-    """``info`` of ``reset`` for one environment's aux row."""
-    return _single_info(aux, _RESET_LAYOUT)
-
-
-def step_info(aux: np.ndarray, reason: str | None) -> dict[str, Any]:
-    """``info`` of ``step`` for one environment's aux row and termination reason."""
-    info = _single_info(aux, INFO_LAYOUT)
-    info["termination_reason"] = reason
-    return info

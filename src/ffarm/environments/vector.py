@@ -25,7 +25,12 @@ Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata[
 * ``DISABLED``: nothing is reset automatically; call ``reset(options={"reset_mask": mask})``.
 
 Infos have Gymnasium's vector layout: an array per key with a boolean mask ``info["_key"]``
-(the same arrays and masks ``SyncVectorEnv`` builds from the single environments' infos).
+(the same arrays and masks ``SyncVectorEnv`` builds from the single environments' infos). Every
+key is there after every step and reset, one dtype and shape each, all numbers
+(``termination_code``: ``int64``, ``ffarm.TERMINATION_REASONS``); after a step every mask is
+True (a row reset by the autoreset returns its reset's info, whose step quantities are zero),
+after a masked reset only the rows reset. No array returned (observations, rewards, flags,
+infos) is written again by a later ``step`` or ``reset``: it is the caller's to keep.
 
 Limitation: with ``obs_noise > 0`` each sub-environment's noise is drawn from its own generator
 (20 numbers per step, as a single environment draws them), a Python loop over environments
@@ -44,16 +49,12 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from ffarm.checks import number
-from ffarm.environments.arm import action_space, check_reset_options, info_values, observation_dict, observation_space
+from ffarm.environments.arm import check_reset_options
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.mixture import make_batch
+from ffarm.environments.outputs import action_space, check_observation_format, info_values, make_observation, observation_space
 from ffarm.physics import layout
-from ffarm.physics.layout import REASONS, RESET_INFO_KEYS
-
-_REASONS = np.array([REASONS[code] for code in sorted(REASONS)], dtype=object)
-# The aux columns of the info keys a reset returns too (they stay where a row was reset).
-_RESET_COLUMNS = np.concatenate([np.arange(layout.AUX_SIZE)[layout.AUX_SLICES[key]] for key in RESET_INFO_KEYS])
 
 
 def _autoreset_mode(value: AutoresetMode | str) -> AutoresetMode:
@@ -70,7 +71,8 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
 
     Observations are the single environment's Dict with a leading batch axis (``float64``
     arrays ``(num_envs, size)``); actions ``(num_envs, 2)`` in ``[-1, 1]``. ``nominal_model``
-    is the configuration's. ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
+    is the configuration's; ``observation_format="flat"`` makes them the single env's flat
+    ``float32`` Box, batched (``(num_envs, 25)``). ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
     ``max_episode_steps`` truncates earlier than ``duration`` (the shorter wins; None or -1: no
     limit but ``duration``, as for ``gym.make``). ``gym.make_vec`` passes the id's registered one
     (3000 for the shipped ids), as ``gym.make``'s ``TimeLimit`` truncates a single env there, so
@@ -80,12 +82,13 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None, **kwargs: Any) -> None:
+                 max_episode_steps: int | None = None, observation_format: str = "dict", **kwargs: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector environment does not render; make a single environment to render")
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.observation_format = check_observation_format(observation_format)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         kwargs.pop("render_mode", None)
         self.config = EnvConfig(**kwargs)
@@ -94,7 +97,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         if max_episode_steps is not None and max_episode_steps != -1:
             self.max_steps = min(self.max_steps, number("max_episode_steps", max_episode_steps, low=1, integer=True))
         self.nominal_model = self.config.nominal_model
-        self.single_observation_space = observation_space(self.config.observation_keys)
+        self.single_observation_space = observation_space(self.config.observation_keys, self.observation_format)
         self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -154,74 +157,59 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             if seeds[i] is not None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
         obs, aux = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows], [states[i] for i in rows])
+        self._obs = self._obs.copy()  # the rows returned before stay as they were: they are the caller's
         self._obs[rows] = obs
         self._autoreset[rows] = False
         full_aux = np.zeros((n, layout.AUX_SIZE))
         full_aux[rows] = aux
-        return observation_dict(self._obs.copy(), self.config.observation_keys), self._info(full_aux, None, None, mask)
+        return self._observation(self._obs), self._info(full_aux, np.zeros(n, dtype=np.int8), mask.copy())
 
     def step(self, actions: np.ndarray):
         """Advance every sub-environment by one control period (see the module's autoreset notes)."""
         actions = actions_array(actions, (self.num_envs, 2), "actions")
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
-        stepping = ~resetting
         rngs = [self.sub_rng(i) for i in range(self.num_envs)] if self._noisy else ()
-        obs, aux, codes = self.sim.step(actions, rngs, stepping)
+        obs, aux, codes = self.sim.step(actions, rngs, ~resetting)
         terminated = codes != layout.NOT_DONE
-        truncated = stepping & ~terminated & (self.sim.steps >= self.max_steps)
+        truncated = ~resetting & ~terminated & (self.sim.steps >= self.max_steps)
         done = terminated | truncated
         rewards = aux[:, layout.AUX_REWARD_TRACKING] + aux[:, layout.AUX_REWARD_VOLTAGE] + aux[:, layout.AUX_REWARD_TERMINATION]
         rewards[resetting] = 0.0
-        reasons = _REASONS[codes]
         extra: dict[str, Any] = {}
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             if done.any():
-                extra["final_obs"] = np.full(self.num_envs, None, dtype=object)
+                final_obs = np.full(self.num_envs, None, dtype=object)
                 for i in np.flatnonzero(done):
-                    extra["final_obs"][i] = observation_dict(obs[i].copy(), self.config.observation_keys)
-                extra["_final_obs"] = done.copy()
-                extra["final_info"] = self._info(aux.copy(), reasons, done, None)  # before the resets overwrite rows
-                extra["_final_info"] = done.copy()
-            resetting, stepping = done, ~done
+                    final_obs[i] = self._observation(obs[i].copy())
+                extra = {"final_obs": final_obs, "_final_obs": done.copy(),  # before the resets overwrite rows
+                         "final_info": self._info(aux.copy(), codes, done.copy()), "_final_info": done.copy()}
+            resetting = done
         rows = np.flatnonzero(resetting)
         if len(rows):
             obs[rows], aux[rows] = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows])
+            codes = np.where(resetting, layout.NOT_DONE, codes)  # a row reset returns its reset's info
         self._autoreset = done if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         self._obs = obs
-        info = self._info(aux, reasons, stepping, resetting)
+        info = self._info(aux, codes, np.ones(self.num_envs, dtype=np.bool_))
         info.update(extra)
-        return observation_dict(obs, self.config.observation_keys), rewards, terminated, truncated, info
+        return self._observation(obs), rewards, terminated, truncated, info
 
-    def _info(self, aux: np.ndarray, reasons: np.ndarray | None,
-              step_mask: np.ndarray | None, reset_mask: np.ndarray | None) -> dict[str, Any]:
-        """Gymnasium's vector info from the kernel's aux rows.
+    def _observation(self, obs: np.ndarray) -> dict[str, np.ndarray] | np.ndarray:
+        return make_observation(obs, self.config.observation_keys, self.observation_format)
 
-        Step keys (all of a single step's info) where ``step_mask``; the keys a reset also
-        returns (time, tracking error, momentum) where ``step_mask | reset_mask``. Rows without
-        a key hold zeros (None for ``termination_reason``), as ``SyncVectorEnv`` leaves them.
-        """
-        n = self.num_envs
-        none = np.zeros(n, dtype=np.bool_)
-        step_mask = none if step_mask is None else step_mask
-        reset_mask = none if reset_mask is None else reset_mask
-        any_mask = step_mask | reset_mask
-        # Blank the rows without a key in the aux rows themselves (each call gets its own), a few
-        # rows at a time, instead of one masked copy per key: the keys are then views of aux.
-        rows = np.flatnonzero(~step_mask)
+    def _info(self, aux: np.ndarray, codes: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+        """Gymnasium's vector info from the kernel's aux rows ``aux`` (each call gets its own: the keys
+        are views of it) and termination codes, every key in the rows of ``mask``; the other rows
+        hold zeros (None for a mixture's ``scenario``), as ``SyncVectorEnv`` leaves them."""
+        rows = np.flatnonzero(~mask)
         if rows.size:
-            kept = aux[np.ix_(rows, _RESET_COLUMNS)] * any_mask[rows, None]
             aux[rows] = 0.0
-            aux[np.ix_(rows, _RESET_COLUMNS)] = kept
         values: dict[str, np.ndarray] = info_values(aux)
-        if step_mask.any():
-            values["termination_reason"] = reasons if not rows.size else np.where(step_mask, reasons, None)
-        else:  # a reset only
-            values = {key: values[key] for key in RESET_INFO_KEYS}
+        values["termination_code"] = np.where(mask, codes, layout.NOT_DONE).astype(np.int64)
         info: dict[str, Any] = {}
         for key, value in values.items():
-            mask = any_mask if key in RESET_INFO_KEYS else step_mask
             info[key], info[f"_{key}"] = value, mask
         if self.config.mixture is not None:  # each row's member, read before a same-step reset draws the next
-            info["scenario"] = np.where(any_mask, np.array(self.sim.names, dtype=object)[self.sim.member], None)
-            info["_scenario"] = any_mask
+            info["scenario"] = np.where(mask, np.array(self.sim.names, dtype=object)[self.sim.member], None)
+            info["_scenario"] = mask
         return info

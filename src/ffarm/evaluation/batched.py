@@ -47,6 +47,7 @@ from ffarm.evaluation.rollout import (NON_FINITE_ACTION, PROGRESS_PERIODS, Build
                                       SupportsPredict, action_array, make_env, make_episode, rollout,
                                       true_kinematics)  # fmt: skip
 from ffarm.evaluation.rowexact import is_sb3, row_exact
+from ffarm.physics.layout import REASONS
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
 
@@ -201,7 +202,7 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
             ended = term | trunc
             if ended.any():
                 for i in np.flatnonzero(running & term):
-                    terminated[i], reasons[i] = True, info["termination_reason"][i]
+                    terminated[i], reasons[i] = True, REASONS[int(info["termination_code"][i])]
                 running &= ~ended
             if progress is not None and k % PROGRESS_PERIODS == 0:
                 done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole

@@ -25,6 +25,7 @@ from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.physics import plant
+from ffarm.physics.layout import REASONS
 
 NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
 INVALID_ACTION = "invalid action"  # the start of the termination reason of an episode whose action is not numbers of the right shape
@@ -141,7 +142,7 @@ class _Recorder(gym.Wrapper):
         self.voltage.append(np.array(info["voltage"], dtype=float))
         self.saturated.append(np.array(info["saturated"], dtype=bool))
         self.rewards.append(float(reward))
-        self.termination_reason = info["termination_reason"]
+        self.termination_reason = REASONS[int(info["termination_code"])]  # the records keep the reason's text
         self._sample(obs)
         if self.on_period is not None:
             self.on_period()

@@ -65,7 +65,7 @@ AUX_DISTURBANCE = AUX_SLICES["disturbance"].start
 AUX_SATURATED = AUX_SLICES["saturated"].start
 AUX_CLIPPED = AUX_SLICES["action_clipped"].start
 AUX_TIME = AUX_SLICES["time"].start
-# Info keys a reset returns too (the others exist only after a step).
+# Info keys a reset measures (the others are zero at a reset: no period has run).
 RESET_INFO_KEYS = ("time", "tracking_error", "momentum")
 
 # ----------------------------------------------------------------------------------------------
@@ -78,6 +78,7 @@ CONFIG_KEYS = ("dt", "substeps", "max_voltage", "obs_noise", "error_weight", "vo
  CFG_MAX_RATE, CFG_MAX_CURRENT, CFG_MAX_STEPS, CFG_CURRENT_LIMIT, CFG_DRIVE_SUPPLY) = range(len(CONFIG_KEYS))  # fmt: skip
 N_CONFIG = len(CONFIG_KEYS)
 
-# Termination codes written by the step kernels, and the info["termination_reason"] of each.
+# Termination codes written by the step kernels (the environments' ``info["termination_code"]``),
+# and the reason of each (``ffarm.TERMINATION_REASONS``; None: the episode goes on or was truncated).
 NOT_DONE, NON_FINITE, RUNAWAY, TRACKING_BOUND = 0, 1, 2, 3
 REASONS = {NOT_DONE: None, NON_FINITE: "non-finite state", RUNAWAY: "runaway state", TRACKING_BOUND: "tracking error bound"}
