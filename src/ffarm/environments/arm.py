@@ -18,6 +18,7 @@ from ffarm.environments.batch import actions_array
 from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
 from ffarm.environments.mixture import make_batch
 from ffarm.environments.outputs import action_space, check_observation_format, make_observation, observation_space, step_info
+from ffarm.environments.render import HUMAN_NEEDS, Renderer, pygame_installed
 from ffarm.physics import plant
 from ffarm.physics.layout import NOT_DONE, REASONS
 from ffarm.physics.nominal import NominalModel
@@ -183,7 +184,7 @@ class FreeFloatingArmEnv(gym.Env):
 
     | Argument | Default | Meaning |
     |----------|---------|---------|
-    | render_mode | None | "human" or "rgb_array" |
+    | render_mode | None | "rgb_array" (numpy frames) or "human" (a window; needs the render extra) |
     | true_params | "true" | simulated plant: PlantParams, preset name or dict |
     | nominal_params | "nominal" | model given to controllers: PlantParams, preset name or dict |
     | trajectory | "circle" | "circle", "figure8", "setpoint", a table (e.g. "rotating": a path on a turning body) or a trajectory object |
@@ -237,7 +238,9 @@ class FreeFloatingArmEnv(gym.Env):
     * v0, ffarm 0.1: initial version.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    # "human" needs pygame-ce (the render extra), so it is listed only where pygame is installed:
+    # Gymnasium's check_env renders every listed mode; "rgb_array" is numpy's (ffarm.environments.render).
+    metadata = {"render_modes": ["human", "rgb_array"] if pygame_installed() else ["rgb_array"], "render_fps": 50}
 
     def __init__(
         self,
@@ -268,6 +271,8 @@ class FreeFloatingArmEnv(gym.Env):
         max_current: float = 1000.0,
         mixture: Sequence[Mapping[str, Any]] | None = None,
     ) -> None:
+        if render_mode == "human" and not pygame_installed():
+            raise ImportError(HUMAN_NEEDS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -405,8 +410,6 @@ class FreeFloatingArmEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make.")
             return None
-        from ffarm.environments.render import Renderer
-
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.metadata["render_fps"])
         g = self._sim.S[0, :5]
