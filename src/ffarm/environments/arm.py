@@ -165,9 +165,10 @@ class FreeFloatingArmEnv(gym.Env):
     ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_code``;
     on a mixture, ``scenario`` (the episode's member's name) at reset and at every step.
     Every key is in the info of every ``reset`` and ``step``, always with the same type and
-    shape, and numbers only (the quantities a reset has not measured are zero there), so that
-    libraries storing infos in arrays (tianshou's buffers, torchrl's specs) take them as they
-    are. The returned arrays are the caller's: no later ``step`` or ``reset`` writes into them.
+    shape, and numbers only (the quantities a reset has not measured are zero there; a
+    mixture's ``scenario`` is the one string), so that libraries storing infos in arrays
+    (tianshou's buffers, torchrl's specs) take them as they are. The returned arrays are the
+    caller's: no later ``step`` or ``reset`` writes into them.
 
     The reason of a termination is ``ffarm.TERMINATION_REASONS[info["termination_code"]]``
     (``env.unwrapped.termination_reason`` for the last step), a string kept out of ``info``
@@ -293,10 +294,9 @@ class FreeFloatingArmEnv(gym.Env):
         self._renderer = None
 
     @classmethod
-    def from_config(cls, config: EnvConfig, render_mode: str | None = None, observation_format: str = "dict") -> FreeFloatingArmEnv:
+    def from_config(cls, config: EnvConfig, render_mode: str | None = None) -> FreeFloatingArmEnv:
         """The environment of an existing configuration (e.g. a vector environment's ``config``)."""
-        fields = {f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init}
-        return cls(render_mode, observation_format=observation_format, **fields)
+        return cls(render_mode, **{f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init})
 
     # ------------------------------------------------------------------------------------------
     # The settings users read most, from the config (all of them: ``env.unwrapped.config``).

@@ -26,10 +26,10 @@ Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata[
 
 Infos have Gymnasium's vector layout: an array per key with a boolean mask ``info["_key"]``
 (the same arrays and masks ``SyncVectorEnv`` builds from the single environments' infos). Every
-key is there after every step and reset, one dtype and shape each, all numbers
-(``termination_code``: ``int64``, ``ffarm.TERMINATION_REASONS``); after a step every mask is
-True (a row reset by the autoreset returns its reset's info, whose step quantities are zero),
-after a masked reset only the rows reset. No array returned (observations, rewards, flags,
+key is there after every step and reset, one dtype and shape each, all numbers but a
+mixture's ``scenario`` (``termination_code``: ``int64``, ``ffarm.TERMINATION_REASONS``);
+after a step every mask is True (a row reset by the autoreset returns its reset's info,
+whose step quantities are zero), after a masked reset only the rows reset. No array returned (observations, rewards, flags,
 infos) is written again by a later ``step`` or ``reset``: it is the caller's to keep.
 
 Limitation: with ``obs_noise > 0`` each sub-environment's noise is drawn from its own generator
@@ -72,7 +72,8 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
     Observations are the single environment's Dict with a leading batch axis (``float64``
     arrays ``(num_envs, size)``); actions ``(num_envs, 2)`` in ``[-1, 1]``. ``nominal_model``
     is the configuration's; ``observation_format="flat"`` makes them the single env's flat
-    ``float32`` Box, batched (``(num_envs, 25)``). ``autoreset_mode`` is an :class:`AutoresetMode`, its value or its name (``"same_step"``).
+    ``float32`` Box, batched (``(num_envs, 25)``). ``autoreset_mode`` is an
+    :class:`AutoresetMode`, its value or its name (``"same_step"``).
     ``max_episode_steps`` truncates earlier than ``duration`` (the shorter wins; None or -1: no
     limit but ``duration``, as for ``gym.make``). ``gym.make_vec`` passes the id's registered one
     (3000 for the shipped ids), as ``gym.make``'s ``TimeLimit`` truncates a single env there, so

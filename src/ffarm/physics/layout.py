@@ -65,8 +65,6 @@ AUX_DISTURBANCE = AUX_SLICES["disturbance"].start
 AUX_SATURATED = AUX_SLICES["saturated"].start
 AUX_CLIPPED = AUX_SLICES["action_clipped"].start
 AUX_TIME = AUX_SLICES["time"].start
-# Info keys a reset measures (the others are zero at a reset: no period has run).
-RESET_INFO_KEYS = ("time", "tracking_error", "momentum")
 
 # ----------------------------------------------------------------------------------------------
 # Configuration vector of the step kernels (one per batch).
