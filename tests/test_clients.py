@@ -96,3 +96,21 @@ def test_cleanrl_style_loop_on_the_native_vector_env():
     # at least the worst step's reward.
     assert len(returns) == 16 and all(-20 * 3.02 <= r < 0 for r in returns)
     assert np.isfinite(float(ns["policy_loss"])) and np.isfinite(float(ns["value_loss"]))
+
+
+def test_torchrl_takes_a_mixtures_infos_on_the_native_vector_env():
+    """On a mixture the info names the member by its index: torchrl's same-step info reader
+    (which builds a spec of every info key) takes it; a string member broke its spec check."""
+    needs("torchrl")
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    venv = gym.make_vec("FreeFloatingArmTrainMix-v0", num_envs=4, vectorization_mode="vector_entry_point",
+                        autoreset_mode="same_step", max_episode_steps=5)  # fmt: skip
+    env = GymWrapper(venv)
+    check_env_specs(env)
+    env.set_seed(10000)
+    data = env.rollout(12, break_when_any_done=False)
+    members = data["next", "member"].numpy()
+    assert data.batch_size == (4, 12) and set(members.ravel()) <= set(range(len(venv.unwrapped.config.mixture)))

@@ -70,8 +70,8 @@ def flat(obs: dict) -> np.ndarray:
     return np.concatenate([np.ravel(obs[key]) for key in sorted(obs)])
 
 
-def without_scenario(info: dict) -> dict:
-    return {k: v for k, v in info.items() if k not in ("scenario", "_scenario")}
+def without_member(info: dict) -> dict:
+    return {k: v for k, v in info.items() if k not in ("member", "_member")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -87,7 +87,7 @@ def test_member_draws_are_seeded_and_in_the_documented_order(short_mix):
     first = env.reset(seed=30_000)
     env.reset(seed=30_001)
     again = env.reset(seed=30_000)
-    assert first[1]["scenario"] == again[1]["scenario"] and np.array_equal(flat(first[0]), flat(again[0]))
+    assert first[1]["member"] == again[1]["member"] and np.array_equal(flat(first[0]), flat(again[0]))
     seen = set()
     for seed in range(30_000, 30_040):
         obs, info = env.reset(seed=seed)
@@ -95,7 +95,7 @@ def test_member_draws_are_seeded_and_in_the_documented_order(short_mix):
         k = int(rng.choice(len(weights), p=weights / weights.sum()))
         member = ArmBatch(config.members[k], 1)
         expected, _ = member.reset_rows(np.zeros(1, dtype=np.int64), [rng])
-        assert info["scenario"] == env.scenario == config.mixture[k].name
+        assert info["member"] == k and env.scenario == config.mixture[k].name
         assert env.episode_config is config.members[k] and env.trajectory is config.members[k].trajectory
         assert np.array_equal(flat(obs), flat(observation_dict(expected[0], config.observation_keys)))
         assert env.plant_params == member.params[0] and env.payload == member.payloads[0]
@@ -109,10 +109,10 @@ def test_member_frequencies_follow_the_weights(short_mix):
     n = 4000
     venv = FreeFloatingArmVectorEnv(n, **short_mix.kwargs)
     _, info = venv.reset(seed=30_000)
-    assert info["_scenario"].all()
+    assert info["_member"].all() and info["member"].dtype == np.int64
     weights = np.array([m.weight for m in venv.config.mixture])
-    for member, p in zip(venv.config.mixture, weights / weights.sum()):
-        count = int(np.sum(info["scenario"] == member.name))
+    for k, (member, p) in enumerate(zip(venv.config.mixture, weights / weights.sum())):
+        count = int(np.sum(info["member"] == k))
         assert abs(count - n * p) <= 4.5 * math.sqrt(n * p * (1 - p)), (member.name, count, n * p)
 
 
@@ -135,20 +135,20 @@ def test_one_member_mixture_is_its_member_bit_for_bit(name):
     single, alone = FreeFloatingArmEnv(**mixed), FreeFloatingArmEnv(**kwargs)
     for seed in (10_000, None):  # a seeded episode, then one continuing the generator
         (o1, i1), (o2, i2) = single.reset(seed=seed), alone.reset(seed=seed)
-        assert i1.pop("scenario") == name and np.array_equal(flat(o1), flat(o2)) and str(i1) == str(i2)
+        assert i1.pop("member") == 0 and single.unwrapped.scenario == name and np.array_equal(flat(o1), flat(o2)) and str(i1) == str(i2)
         for action in actions[:, 0]:
             r1, r2 = single.step(action), alone.step(action)
-            assert r1[4].pop("scenario") == name and np.array_equal(flat(r1[0]), flat(r2[0]))
+            assert r1[4].pop("member") == 0 and np.array_equal(flat(r1[0]), flat(r2[0]))
             assert r1[1:4] == r2[1:4] and str(r1[4]) == str(r2[4])
             if r1[2] or r1[3]:
                 break
     vec, vec_alone = FreeFloatingArmVectorEnv(3, **mixed), FreeFloatingArmVectorEnv(3, **kwargs)
     (o1, i1), (o2, i2) = vec.reset(seed=10_000), vec_alone.reset(seed=10_000)
-    assert np.array_equal(flat(o1), flat(o2)) and str(without_scenario(i1)) == str(i2)
+    assert np.array_equal(flat(o1), flat(o2)) and str(without_member(i1)) == str(i2)
     for action in actions:  # 130 steps of 60-step episodes: two autoresets per row
         r1, r2 = vec.step(action), vec_alone.step(action)
         assert np.array_equal(flat(r1[0]), flat(r2[0])) and all(np.array_equal(a, b) for a, b in zip(r1[1:4], r2[1:4]))
-        assert str(without_scenario(r1[4])) == str(r2[4]) and list(r1[4]["scenario"]) == [name] * 3
+        assert str(without_member(r1[4])) == str(r2[4]) and list(r1[4]["member"]) == [0] * 3
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
@@ -168,8 +168,8 @@ def test_vector_env_equals_single_envs_row_for_row(short_mix, mode):
         for what, x, y in zip(("obs", "reward", "terminated", "truncated", "info"), a, b):
             assert_same(x, y, f"{what} at step {k}")
         assert np.array_equal(flat(a[0]), flat(b[0])) and np.array_equal(a[1], b[1])  # bit for bit
-        members |= set(a[4]["scenario"])
-    assert members == {m.name for m in native.config.mixture}
+        members |= set(a[4]["member"])
+    assert members == set(range(len(native.config.mixture)))
 
 
 def test_reset_from_a_state_and_refused_actions_on_a_mixture(short_mix):
@@ -222,7 +222,8 @@ def test_gymnasium_checks_on_the_mixture_id():
     venv = gym.make_vec("FreeFloatingArmTrainMix-v0", 4, vectorization_mode="vector_entry_point")
     assert isinstance(venv.unwrapped, FreeFloatingArmVectorEnv) and venv.unwrapped.max_steps == 3000
     obs, info = venv.reset(seed=10_000)
-    assert venv.observation_space.contains(obs) and set(info["scenario"]) <= set(TRAIN_MIX)
+    names = {venv.unwrapped.config.mixture[k].name for k in info["member"]}
+    assert venv.observation_space.contains(obs) and names <= set(TRAIN_MIX)
 
 
 # ---------------------------------------------------------------------------------------------

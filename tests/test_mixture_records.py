@@ -1,5 +1,5 @@
 """The records of ``ffarm score`` on a mixture name the member each episode drew (``member``, as
-the env's ``info["scenario"]``), on the batched and the one-by-one path, in the episode files,
+the name of the env's ``info["member"]``), on the batched and the one-by-one path, in the episode files,
 ``results.json`` and ``results.csv``; other scenarios' records have no such key; a record whose
 ``member`` is not a string is recomputed."""
 
@@ -52,7 +52,7 @@ def records(out: Path) -> list[dict]:
 
 def test_a_mixture_episode_records_the_member_the_env_reports_on_both_paths(scored):
     env = gym.make("FreeFloatingArmTrainMix-v0")
-    drawn = {seed: env.reset(seed=seed)[1]["scenario"] for seed in SEEDS}
+    drawn = {seed: env.unwrapped.config.mixture[env.reset(seed=seed)[1]["member"]].name for seed in SEEDS}
     assert len(set(drawn.values())) > 1  # the seeds tell a wrong member apart
     mix = [r for r in records(scored) if r["scenario"] == "train-mix"]
     sizes = {r["policy"]: r["batch_size"] for r in mix}

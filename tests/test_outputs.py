@@ -135,9 +135,11 @@ def test_single_env_info_has_every_key_always_numeric_and_alike():
     assert signature(env.reset()[1]) == first and env.unwrapped.termination_reason is None
 
 
+@pytest.mark.parametrize("env_id", [ID, "FreeFloatingArmTrainMix-v0"])  # a mixture adds its member's index
 @pytest.mark.parametrize("mode", MODES)
-def test_vector_env_info_has_every_key_always_numeric_and_alike(mode):
-    venv = make_vec(mode, num_envs=4, max_episode_steps=4)
+def test_vector_env_info_has_every_key_always_numeric_and_alike(mode, env_id):
+    venv = gym.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", autoreset_mode=mode,
+                        max_episode_steps=4)  # fmt: skip
     _, info = venv.reset(seed=0)
     first = signature(info)
     gymnasium_keys = {"final_obs", "_final_obs", "final_info", "_final_info"}  # SAME_STEP's, when a row finished
@@ -149,7 +151,7 @@ def test_vector_env_info_has_every_key_always_numeric_and_alike(mode):
         if mode == "disabled" and (terminated | truncated).any():
             _, info = venv.reset(options={"reset_mask": terminated | truncated})
             assert signature(info) == first and np.array_equal(info["_time"], terminated | truncated)
-    assert info["termination_code"].dtype == np.int64
+    assert info["termination_code"].dtype == np.int64 and ("member" in info) == (env_id != ID)
 
 
 def test_same_step_final_info_keeps_the_termination_code():

@@ -63,9 +63,9 @@ class FreeFloatingArmEnv(gym.Env):
 
     ``mixture`` makes the environment a distribution of tasks: each reset draws a member
     (weighted; its arguments over the others) and runs its episode
-    (:mod:`ffarm.environments.config`, :mod:`ffarm.environments.mixture`); ``info["scenario"]``
-    names it, and ``trajectory``, ``true_params``, ``plant_params``, ``payload`` and
-    ``episode_config`` are the current member's.
+    (:mod:`ffarm.environments.config`, :mod:`ffarm.environments.mixture`); ``info["member"]``
+    is its index in ``config.mixture`` (``scenario`` its name), and ``trajectory``,
+    ``true_params``, ``plant_params``, ``payload`` and ``episode_config`` are the current member's.
 
     ## Action Space
 
@@ -163,12 +163,12 @@ class FreeFloatingArmEnv(gym.Env):
     ``disturbance`` (V), ``saturated`` (per channel), ``action_clipped``, ``tracking_error`` (m),
     ``momentum`` (linear kg m/s, angular kg m^2/s; of robot + payload once grasped),
     ``reward_tracking``, ``reward_voltage``, ``reward_termination``, ``time``, ``termination_code``;
-    on a mixture, ``scenario`` (the episode's member's name) at reset and at every step.
+    on a mixture, ``member`` (the index of the episode's member in ``config.mixture``; its name
+    is ``env.unwrapped.scenario``) at reset and at every step.
     Every key is in the info of every ``reset`` and ``step``, always with the same type and
-    shape, and numbers only (the quantities a reset has not measured are zero there; a
-    mixture's ``scenario`` is the one string), so that libraries storing infos in arrays
-    (tianshou's buffers, torchrl's specs) take them as they are. The returned arrays are the
-    caller's: no later ``step`` or ``reset`` writes into them.
+    shape, and numbers only (the quantities a reset has not measured are zero there), so that
+    libraries storing infos in arrays (tianshou's buffers, torchrl's specs) take them as they
+    are. The returned arrays are the caller's: no later ``step`` or ``reset`` writes into them.
 
     The reason of a termination is ``ffarm.TERMINATION_REASONS[info["termination_code"]]``
     (``env.unwrapped.termination_reason`` for the last step), a string kept out of ``info``
@@ -216,7 +216,8 @@ class FreeFloatingArmEnv(gym.Env):
 
     * v0, ffarm 0.5: ``info["termination_code"]`` (an integer, ``ffarm.TERMINATION_REASONS``)
       replaces the string ``info["termination_reason"]``; a reset's info has every key of a
-      step's; ``observation_format``. Episodes are unchanged.
+      step's; on a mixture ``info["member"]`` (an integer) replaces ``info["scenario"]`` (a
+      string); ``observation_format``. Episodes are unchanged.
     * v0, ffarm 0.3: ``FreeFloatingArmUncertain-v0``, ``FreeFloatingArmNoVelocity-v0`` and
       ``FreeFloatingArmRealistic-v0`` track a smaller, nearer circle (centre (0, 1.35) m, radius
       0.25 m): with the paper's, a +-20% shorter arm could not reach the target on some seeds.
@@ -332,7 +333,7 @@ class FreeFloatingArmEnv(gym.Env):
 
     @property
     def scenario(self) -> str | None:
-        """The name of this episode's member on a mixture (``info["scenario"]``), else None."""
+        """The name of this episode's member on a mixture (``config.mixture[info["member"]].name``), else None."""
         return None if self.config.mixture is None else self._sim.names[self._sim.member[0]]
 
     @property
@@ -384,7 +385,7 @@ class FreeFloatingArmEnv(gym.Env):
             self.render()
         info = step_info(aux[0], NOT_DONE)
         if self.config.mixture is not None:
-            info["scenario"] = self.scenario
+            info["member"] = int(self._sim.member[0])
         return self._observation(obs[0]), info
 
     def step(self, action):
@@ -396,7 +397,7 @@ class FreeFloatingArmEnv(gym.Env):
         truncated = not terminated and self.steps >= self.max_steps
         info = step_info(aux, self._code)
         if self.config.mixture is not None:
-            info["scenario"] = self.scenario
+            info["member"] = int(self._sim.member[0])
         if self.render_mode == "human":
             self.render()
         reward = info["reward_tracking"] + info["reward_voltage"] + info["reward_termination"]

@@ -12,7 +12,7 @@ gives ``s_i = s + i``, or pass a list) has its own ``numpy.random.Generator``, s
 terminations and infos are those of a single environment with the same seed and actions
 (``tests/test_vector_env.py`` checks it over full episodes). On a mixture
 (:mod:`ffarm.environments.mixture`) each row draws its member from its generator at each of its
-resets, first, and ``info["scenario"]`` names every row's member.
+resets, first, and ``info["member"]`` is every row's member (its index in ``config.mixture``).
 
 Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata["autoreset_mode"]``:
 
@@ -26,8 +26,8 @@ Autoreset (Gymnasium 1.x, https://farama.org/Vector-Autoreset-Mode), ``metadata[
 
 Infos have Gymnasium's vector layout: an array per key with a boolean mask ``info["_key"]``
 (the same arrays and masks ``SyncVectorEnv`` builds from the single environments' infos). Every
-key is there after every step and reset, one dtype and shape each, all numbers but a
-mixture's ``scenario`` (``termination_code``: ``int64``, ``ffarm.TERMINATION_REASONS``);
+key is there after every step and reset, one dtype and shape each, all numbers
+(``termination_code``: ``int64``, ``ffarm.TERMINATION_REASONS``);
 after a step every mask is True (a row reset by the autoreset returns its reset's info,
 whose step quantities are zero), after a masked reset only the rows reset. No array returned (observations, rewards, flags,
 infos) is written again by a later ``step`` or ``reset``: it is the caller's to keep.
@@ -201,7 +201,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
     def _info(self, aux: np.ndarray, codes: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
         """Gymnasium's vector info from the kernel's aux rows ``aux`` (each call gets its own: the keys
         are views of it) and termination codes, every key in the rows of ``mask``; the other rows
-        hold zeros (None for a mixture's ``scenario``), as ``SyncVectorEnv`` leaves them."""
+        hold zeros, as ``SyncVectorEnv`` leaves them."""
         rows = np.flatnonzero(~mask)
         if rows.size:
             aux[rows] = 0.0
@@ -211,6 +211,6 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         for key, value in values.items():
             info[key], info[f"_{key}"] = value, mask
         if self.config.mixture is not None:  # each row's member, read before a same-step reset draws the next
-            info["scenario"] = np.where(mask, np.array(self.sim.names, dtype=object)[self.sim.member], None)
-            info["_scenario"] = mask
+            info["member"] = np.where(mask, self.sim.member, 0)
+            info["_member"] = mask
         return info

@@ -6,7 +6,7 @@ seeded ``seeds[i]``, which reproduces ``FreeFloatingArmEnv.reset(seed=seeds[i])`
 and records per row exactly what :func:`ffarm.evaluation.rollout.rollout` records: the same
 :class:`~ffarm.evaluation.rollout.Episode` (built by the same
 :func:`~ffarm.evaluation.rollout.make_episode`; on a mixture, each row's member from the
-reset's ``info["scenario"]``), the same failure handling (a row whose action
+reset's ``info["member"]``), the same failure handling (a row whose action
 is NaN or infinite ends as a failure with :data:`~ffarm.evaluation.rollout.NON_FINITE_ACTION`
 while the others go on; an action that is not numbers of the right shape, e.g. ``None``, ends
 every running row with ``rollout``'s "invalid action: ..." reason, see
@@ -164,7 +164,8 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
         if callable(getattr(policy, "reset", None)):
             policy.reset()
         obs, info = venv.reset(seed=seeds)
-        members = info.get("scenario", [None] * n)  # each row's member on a mixture (rollout's Episode.member)
+        members = ([venv.config.mixture[k].name for k in info["member"]] if "member" in info
+                   else [None] * n)  # each row's member's name on a mixture (rollout's Episode.member)
         seen = obs  # what the policy sees: the rows' observations, a finished row's last one
         samples.sample(0, slice(None), seen)
         steps = np.zeros(n, dtype=np.int64)  # periods run per row

@@ -72,7 +72,7 @@ class Episode:
     has sensor noise). ``probed``: per key returned by ``probe``, one row per control period,
     ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
     desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the member the episode
-    drew (the reset's ``info["scenario"]``); ``None`` on any other scenario.
+    drew (its name: ``config.mixture[info["member"]].name`` of the reset); ``None`` on any other scenario.
     """
 
     signals: EpisodeSignals
@@ -122,7 +122,7 @@ class _Recorder(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.member: str | None = info.get("scenario")  # only a mixture's info has it
+        self.member: str | None = self.env.unwrapped.scenario  # None but on a mixture
         self.kinematics: list[np.ndarray] = []  # per sample: x, dx, x_d, dx_d (8)
         self.observed: dict[str, list[np.ndarray]] = {key: [] for key in self.record}
         self.voltage: list[np.ndarray] = []
