@@ -71,8 +71,8 @@ class Episode:
     observation of the innermost env at ``t_0 .. t_N``, ``(N + 1, size)`` (noisy if the scenario
     has sensor noise). ``probed``: per key returned by ``probe``, one row per control period,
     ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
-    desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the member the episode
-    drew (its name: ``config.mixture[info["member"]].name`` of the reset); ``None`` on any other scenario.
+    desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the name of the member the
+    episode drew (``config.mixture[info["member"]].name`` of the reset); ``None`` on any other scenario.
     """
 
     signals: EpisodeSignals

@@ -7,8 +7,8 @@ tasks of one policy on one scenario together: as one batch of the native vector 
 :func:`ffarm.evaluation.rollout.rollout`); the numbers are the same either way. Every episode is
 written to ``DIR/episodes/<policy>__<scenario>__<seed>.json`` (metrics, how the episode
 ended; on a mixture, ``member``: the name of the member the episode drew (its reset's
-``info["member"]``), a key that records of other scenarios do not have) with the time series for the plots in a
-``.npz`` beside it, atomically, as soon as it (or its batch) ends. Computing and writing are
+``info["member"]``), a key that records of other scenarios do not have) with the time
+series for the plots in a ``.npz`` beside it, atomically, as soon as it (or its batch) ends. Computing and writing are
 two steps (:func:`compute_batch`, :func:`write_episode`): a local worker process does both (it
 shares the disk); a Ray task only computes, and the driver writes what it returns
 (:mod:`ffarm.evaluation.ray_backend`).
