@@ -206,6 +206,9 @@ def test_gymnasium_vector_wrappers_work_on_the_flat_vector_env():
         obs, *_ = venv.step(np.full((3, 2), 0.5))
     assert np.all(np.isfinite(obs)) and normalized.obs_rms.count > 20 * 3
     assert np.all(np.abs(obs[:, :2]) < 5)  # the tracking error, normalized by its running statistics
+    for mode in ("same_step", "disabled"):  # as docs/clients.md says: Gymnasium's wrapper takes next_step only
+        with pytest.raises(ValueError, match="NEXT_STEP"):
+            gym.wrappers.vector.NormalizeObservation(make_vec(mode, observation_format="flat"))
 
 
 def test_flat_single_env_passes_gymnasiums_checker():
