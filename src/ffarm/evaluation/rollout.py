@@ -25,6 +25,7 @@ from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.physics import plant
+from ffarm.physics.layout import REASONS
 
 NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
 INVALID_ACTION = "invalid action"  # the start of the termination reason of an episode whose action is not numbers of the right shape
@@ -70,8 +71,8 @@ class Episode:
     observation of the innermost env at ``t_0 .. t_N``, ``(N + 1, size)`` (noisy if the scenario
     has sensor noise). ``probed``: per key returned by ``probe``, one row per control period,
     ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
-    desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the member the episode
-    drew (the reset's ``info["scenario"]``); ``None`` on any other scenario.
+    desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the name of the member the
+    episode drew (``config.mixture[info["member"]].name`` of the reset); ``None`` on any other scenario.
     """
 
     signals: EpisodeSignals
@@ -122,7 +123,7 @@ class _Recorder(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.member: str | None = info.get("scenario")  # only a mixture's info has it
+        self.member: str | None = self.env.unwrapped.scenario  # None but on a mixture
         self.kinematics: list[np.ndarray] = []  # per sample: x, dx, x_d, dx_d (8)
         self.observed: dict[str, list[np.ndarray]] = {key: [] for key in self.record}
         self.voltage: list[np.ndarray] = []
@@ -142,7 +143,7 @@ class _Recorder(gym.Wrapper):
         self.voltage.append(np.array(info["voltage"], dtype=float))
         self.saturated.append(np.array(info["saturated"], dtype=bool))
         self.rewards.append(float(reward))
-        self.termination_reason = info["termination_reason"]
+        self.termination_reason = REASONS[int(info["termination_code"])]  # the records keep the reason's text
         self._sample(obs)
         if self.on_period is not None:
             self.on_period()
