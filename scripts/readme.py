@@ -1,33 +1,63 @@
 #!/usr/bin/env python
-"""``python scripts/readme.py``: write the README's headline from the shipped ``baselines/leaderboard/leaderboard.json``.
+"""``python scripts/readme.py [--check]``: write (or check) the README's generated blocks from the shipped files.
 
-The block between ``<!-- leaderboard:start -->`` and ``<!-- leaderboard:end -->`` is
-:func:`ffarm.evaluation.leaderboard.readme_block` of the shipped leaderboard; ``tests/test_readme.py``
-fails when it is stale. Run it after ``ffarm score --out baselines/leaderboard``.
+- ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``: :func:`ffarm.evaluation.leaderboard.readme_block`
+  of ``baselines/leaderboard/leaderboard.json``;
+- ``<!-- tuning:start -->`` ... ``<!-- tuning:end -->``: :func:`ffarm.tuning.report.studies_table` of the
+  shipped tuned controllers' ``baselines/*/tune.json``.
+
+With ``--check`` nothing is written: exit 1, naming the stale blocks, if the README differs
+(``tests/test_readme.py`` runs it). Run it after ``ffarm score --out baselines/leaderboard`` or after
+shipping a tuned folder.
 """
 
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from ffarm.evaluation.leaderboard import Leaderboard, readme_block
+from ffarm.tuning.report import studies_table
 
 ROOT = Path(__file__).resolve().parents[1]
-START, END = "<!-- leaderboard:start -->", "<!-- leaderboard:end -->"
 
 
-def main() -> int:
-    readme = ROOT / "README.md"
-    text = readme.read_text()
-    if START not in text or END not in text:
-        print(f"{readme}: no {START} ... {END} block to fill", file=sys.stderr)
-        return 2
+def _leaderboard() -> str:
     data = json.loads((ROOT / "baselines" / "leaderboard" / "leaderboard.json").read_text())
-    head, rest = text.split(START, 1)
-    _, tail = rest.split(END, 1)
-    readme.write_text(f"{head}{START}\n{readme_block(Leaderboard.from_json(data))}\n{END}{tail}")
+    return readme_block(Leaderboard.from_json(data))
+
+
+def _tuning() -> str:
+    summaries = {}
+    for path in sorted((ROOT / "baselines").glob("*/tune.json")):
+        summary = json.loads(path.read_text())
+        if "controller" in summary["baseline"]:  # the classical studies; an RL study has its own README section
+            summaries[path.parent.name] = summary
+    return studies_table(summaries)
+
+
+BLOCKS: dict[str, Callable[[], str]] = {"leaderboard": _leaderboard, "tuning": _tuning}
+
+
+def main(argv: list[str]) -> int:
+    readme = ROOT / "README.md"
+    text = original = readme.read_text()
+    for name, render in BLOCKS.items():
+        start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+        if start not in text or end not in text:
+            print(f"{readme}: no {start} ... {end} block to fill", file=sys.stderr)
+            return 2
+        head, rest = text.split(start, 1)
+        _, tail = rest.split(end, 1)
+        text = f"{head}{start}\n{render()}\n{end}{tail}"
+    if "--check" in argv:
+        if text != original:
+            print(f"{readme}: generated blocks are stale; run python scripts/readme.py", file=sys.stderr)
+            return 1
+        return 0
+    readme.write_text(text)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

@@ -74,15 +74,10 @@ def test_environment_reads_the_kernels_rows_through_the_one_layout():
     assert info["voltage"] == pytest.approx(np.array([0.3, -0.2]) * env.max_voltage, rel=1e-6)
 
 
-@pytest.mark.parametrize("old, new, name", [("ffarm.controllers", "ffarm.control", "make_baseline"),
-                                            ("ffarm.wrappers", "ffarm.environments.wrappers", "FlatObservation"),
-                                            ("ffarm.sb3", "ffarm.learning.sb3", "make_sb3_vec_env")])  # fmt: skip
-def test_flat_layout_names_still_import_with_a_deprecation_warning(old, new, name):
+@pytest.mark.parametrize("old", ["ffarm.controllers", "ffarm.wrappers", "ffarm.sb3"])
+def test_the_flat_layout_aliases_are_gone_in_0_5(old):
+    """ffarm 0.1's aliases warned for three releases and were removed in 0.5.0 (CHANGELOG.md)."""
     import importlib
-    import sys
 
-    pytest.importorskip("stable_baselines3") if "sb3" in old else None
-    sys.modules.pop(old, None)
-    with pytest.warns(DeprecationWarning, match=new):
-        module = importlib.import_module(old)
-    assert getattr(module, name) is getattr(importlib.import_module(new), name)
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module(old)

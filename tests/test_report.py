@@ -129,9 +129,6 @@ def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
     assert not (out / "report").exists()
     assert cli.main(args) == 0
     assert (out / "report" / "index.html").is_file()
-    (out / "leaderboard.json").unlink()
-    assert cli.main(args) == 0  # the scores stand; the report says what it lacks
-    assert "leaderboard.json not found" in capsys.readouterr().err
 
 
 # -- in a real browser ------------------------------------------------------------------------

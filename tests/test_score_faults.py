@@ -337,7 +337,7 @@ def test_the_printed_leaderboard_fits_the_terminal(tmp_path, capsys, monkeypatch
     wide = capsys.readouterr().out
     assert "paper-disturbed" in wide and max(map(len, wide.splitlines())) > 80  # the whole table, where it fits
     board = (tmp_path / "out" / "leaderboard.md").read_text()
-    assert "| Rank | Policy | paper | uncertain | tumbling | paper-disturbed |" in board  # the file keeps every column
+    assert "| Rank | Policy | uncertain | tumbling | paper-disturbed | paper case (unranked) |" in board  # every column
 
 
 def test_a_long_policy_name_is_cut_to_fit():

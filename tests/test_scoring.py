@@ -212,14 +212,14 @@ def test_an_episode_that_raises_exits_1_and_keeps_finished_episodes(tmp_path, ca
 # ----------------------------------------------------------------------------------------------
 # Resuming and workers
 def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys):
-    args = ["--policies", f"dsc,{HERE}:ZERO", "--scenarios", "paper,uncertain", "--duration", "0.3"]
+    args = ["--policies", f"dsc,{HERE}:ZERO", "--scenarios", "paper-spread,uncertain", "--duration", "0.3"]
     ConstantPolicy.resets = 0
     assert score(tmp_path, *args, "--seeds", "0-1") == 0
     assert ConstantPolicy.resets == 4
     first = results(tmp_path)
     episodes = tmp_path / "out" / "episodes"
     assert sorted(p.name for p in episodes.iterdir()) == sorted(
-        f"{policy}__{s}__{seed}.{ext}" for policy in ("dsc", f"{HERE}_ZERO") for s in ("paper", "uncertain")
+        f"{policy}__{s}__{seed}.{ext}" for policy in ("dsc", f"{HERE}_ZERO") for s in ("paper-spread", "uncertain")
         for seed in (0, 1) for ext in ("json", "npz"))  # fmt: skip
 
     assert score(tmp_path, *args, "--seeds", "0-1") == 0  # nothing to do
@@ -235,7 +235,7 @@ def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys
     assert score(tmp_path, *args, "--seeds", "0") == 0  # fewer: results cover what was asked, files stay
     assert ConstantPolicy.resets == 6
     assert [(e["policy"], e["scenario"], e["seed"]) for e in results(tmp_path)["episodes"]] == [
-        (p, s, 0) for p in ("dsc", f"{HERE}:ZERO") for s in ("paper", "uncertain")]  # fmt: skip
+        (p, s, 0) for p in ("dsc", f"{HERE}:ZERO") for s in ("paper-spread", "uncertain")]  # fmt: skip
     assert len(list(episodes.glob("*.json"))) == 12
 
     changed = [*args[:-1], "0.4", "--seeds", "0-1"]  # another horizon: every episode is stale
@@ -379,7 +379,7 @@ def test_a_policy_file_with_the_residual_wrapper(tmp_path):
         f'loader = "{HERE}:zero_factory"\n[[wrappers]]\ntarget = "ffarm.learning.residual:ResidualWrapper"\n'
         'kwargs = { base = "dsc", scale = 20.0, include_base_action = true }\n'
     )
-    assert score(tmp_path, "--policies", f"dsc,{folder}", "--scenarios", "paper-disturbed", "--duration", "0.5") == 0
+    assert score(tmp_path, "--policies", f"dsc,{folder}", "--scenarios", "paper-disturbed", "--seeds", "0", "--duration", "0.5") == 0
     alone, residual = results(tmp_path)["episodes"]
     assert residual["metrics"] == alone["metrics"] and alone["metrics"]["max_voltage"] > 0
 

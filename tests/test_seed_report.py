@@ -35,7 +35,7 @@ def _id(text: str) -> str:
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory) -> tuple[Path, str, str]:
     tmp = tmp_path_factory.mktemp("seeds")
-    uncertain, paper = short(tmp, "uncertain"), short(tmp, "paper")
+    uncertain, paper = short(tmp, "uncertain"), short(tmp, "paper-spread")  # both ranked and randomized
     argv = ["train", "--scenario", uncertain, "--timesteps", "200", "--out", str(tmp / "sweep"), "--no-progress",
             "--seeds", "0-2", *(word for item in TINY for word in ("--set", item))]  # fmt: skip
     assert cli.main(argv) == 0
@@ -101,7 +101,7 @@ def test_a_mixture_selects_member_by_member(sweep, tmp_path):
     assert cli.main(["seeds", str(folder), "--select", str(mix), "--validation-seeds", "20000-20003", "--scenarios", paper,
                      "--seeds", "0", "--out", str(out), "--workers", "1", "--no-progress"]) == 0  # fmt: skip
     content = json.loads((out / "seeds.json").read_text())
-    members = ["mix.uncertain-short", "mix.paper-short"]
+    members = ["mix.uncertain-short", "mix.paper-spread-short"]
     assert content["selection"]["scenarios"] == members
     validation = json.loads((out / "validation" / "results.json").read_text())
     assert list(validation["scenarios"]) == members

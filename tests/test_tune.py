@@ -119,12 +119,12 @@ def test_a_crashing_parameter_set_scores_at_the_bound_and_worse_than_a_survivor(
     assert survived["score"] == pytest.approx(1.0, abs=1e-12)  # the shipped dsc against itself
 
 
-def test_the_best_trial_is_the_best_without_failures():
+def test_the_best_trial_is_the_best_without_failures_within_the_energy_budget():
     study = optuna.create_study()
     result = {"per_scenario": {}, "mean_p_pos": {}, "wall_seconds": 0.0, "n_episodes": 4}
-    for value, failed in ((0.9, 0), (0.4, 3), (0.7, 0), (0.5, 1)):
-        study_module._tell(study, study.ask(), {**result, "score": value, "n_failed": failed})
-    assert best_trial(study).value == 0.7
+    for value, failed, energy in ((0.9, 0, 1.0), (0.4, 3, 1.0), (0.7, 0, 1.5), (0.5, 1, 1.0), (0.3, 0, 2.5)):
+        study_module._tell(study, study.ask(), {**result, "score": value, "n_failed": failed, "energy_ratio": {"s": energy}})
+    assert best_trial(study).value == 0.7  # 0.3 spends 2.5x the reference's energy: over the 2x budget, infeasible
 
 
 def test_the_tuned_folder_scores_with_ffarm_score_as_its_objective_said(tmp_path, capsys):
@@ -181,9 +181,9 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
     # The same scenario normalised by dsc is another objective: refused, and with --overwrite its references recomputed.
     spec = tmp_path / "by-dsc" / "no-velocity.toml"
     spec.parent.mkdir()
-    text = (scenario.path.read_text().replace('reference = "dsc-observer"\n', "")
+    text = (scenario.path.read_text().replace('reference = "dsc-observer"\n', 'reference = "dsc"\n')
             .replace('id = "FreeFloatingArmNoVelocity-v0"', 'id = ""'))  # fmt: skip
-    assert "reference" not in tomllib.loads(text)
+    assert tomllib.loads(text)["reference"] == "dsc"  # the track's would be dsc-observer: the spec says otherwise
     spec.write_text(text)
     again = [args[0], args[1], "--scenario", str(spec), *args[4:]]
     capsys.readouterr()

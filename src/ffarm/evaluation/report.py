@@ -202,9 +202,10 @@ def unconstrained_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
 def summary_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a track's table without the per-scenario columns (for a terminal)."""
     t = board.track
-    header = ["Rank", "Policy", f"{RANKING_METRIC}/{t.reference} [95% CI]", "P(better) [95% CI]", "Energy (max)", "Failed"]
-    rows = [[_rank(r), r.policy, _estimate(r.score), _estimate(r.improvement, _probability), _energy(r),
-             f"{r.n_failed}/{r.n_episodes}"] for r in board.rows]  # fmt: skip
+    header = ["Rank", "Policy", f"{RANKING_METRIC}/{t.reference} [95% CI]", "P(better)", "Energy", "Failed"]
+    rows = [[_rank(r), r.policy, _estimate(r.score), "-" if r.improvement is None else _probability(r.improvement.value),
+             f"{_fmt(max(r.energy_ratio.values()), 2)}x" if r.energy_ratio else "-", f"{r.n_failed}/{r.n_episodes}"]
+            for r in board.rows]  # fmt: skip
     return header, rows
 
 
