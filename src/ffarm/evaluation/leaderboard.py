@@ -201,5 +201,16 @@ def headline(board: TrackBoard) -> str:
               else f"as good as {t.reference}")  # fmt: skip
     tied = [r.policy for r in board.rows[1:] if r.rank == best.rank]
     name = best.policy + (f" (tied with {', '.join(tied)})" if tied else "")
+    close = [r for r in board.rows[1 + len(tied):] if r.status == RANKED and _overlap(best.score, r.score)]
+    within = "".join(f"; {r.policy} {_score_text(r.score)} is within its interval" for r in close)
     return (f"{scope}: best within the {t.energy_budget:g}x energy budget is {name}, p_pos / {t.reference} "
-            f"{_score_text(best.score)} ({versus})")  # fmt: skip
+            f"{_score_text(best.score)} ({versus}){within}")  # fmt: skip
+
+
+def _overlap(a: Estimate, b: Estimate | None) -> bool:
+    """Whether two scores' 95% intervals overlap (a single episode's score is its own interval)."""
+    if b is None:
+        return False
+    low_a, high_a = a.ci95 or (a.value, a.value)
+    low_b, high_b = b.ci95 or (b.value, b.value)
+    return low_b <= high_a and low_a <= high_b
