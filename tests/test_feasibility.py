@@ -79,8 +79,9 @@ def test_every_suite_scenario_is_feasible(name):
     # 0.25: +-20% on the geometry made the reach as short as 1.6 m while the paper's circle took the target to
     # 1.77 m from the shoulder (seeds 19, 25, 28, 29 of 0-49 beyond the reach itself).
     checks = check_scenario(load_scenario(name))
-    # 2 policies x 5 seeds on a randomized scenario; on positions only, dsc-observer stands in for both.
-    assert len(checks) == {"uncertain": 10, "payload": 10, "realistic": 10, "no-velocity": 5}.get(name, 2)
+    # 2 policies x 5 seeds on a randomized scenario (every ranked one); on positions only, dsc-observer stands in
+    # for both; the paper's exact case is one episode per policy.
+    assert len(checks) == {"paper": 2, "no-velocity": 5}.get(name, 10)
     bad = [c.describe() for c in checks if not c.feasible]
     assert not bad, bad
 
@@ -98,7 +99,7 @@ def test_todays_tumbling_is_detected_as_infeasible(tmp_path):
 def test_check_task_command(capsys):
     assert main(["check-task", "tumbling"]) == 0
     out = capsys.readouterr().out
-    assert "tumbling: feasible; worst margin +" in out and out.count("ok ") == 2
+    assert "tumbling: feasible; worst margin +" in out and out.count("ok ") == 10  # 2 policies x seeds 0-4
     assert main(["check-task", "no-such-scenario"]) == 2
     assert "unknown scenario 'no-such-scenario'" in capsys.readouterr().err
     assert main(["check-task", "paper", "--seeds", "x"]) == 2

@@ -271,7 +271,7 @@ def test_score_runs_a_suite_with_no_velocity_scoring_what_cannot_run_there_as_fa
                      "dsc-observer,computed-torque,zero", "--scenarios", "paper,no-velocity", "--seeds", "20000-20001",
                      "--duration", "1"]) == 0  # fmt: skip
     data = json.loads((out / "results.json").read_text())
-    assert len(data["episodes"]) == 4 * 2 * 2  # the reference dsc joins the run
+    assert len(data["episodes"]) == 4 * (1 + 2)  # the reference dsc joins the run; paper runs once
     for episode in data["episodes"]:
         cannot = episode["scenario"] == "no-velocity" and episode["policy"] in ("dsc", "computed-torque")
         assert episode["metrics"]["failed"] is cannot, (episode["policy"], episode["scenario"])

@@ -33,8 +33,9 @@ import numpy as np
 from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.policies import PolicySource
-from ffarm.evaluation.rollout import action_array, true_kinematics
+from ffarm.evaluation.rollout import action_array, target_rows, true_kinematics
 from ffarm.evaluation.seeds import check_split
+from ffarm.physics import plant
 from ffarm.tasks.scenarios import Scenario
 
 DATA_EXTRA = "pip install 'ffarm[data]'"
@@ -43,7 +44,8 @@ DATA_EXTRA = "pip install 'ffarm[data]'"
 def true_state_info(env: Any) -> dict[str, np.ndarray]:
     """What a dataset's ``infos`` hold at one sample: the true state and kinematics of ``env``."""
     base = env.unwrapped
-    kinematics = true_kinematics(base.plant_params.robot, base.state, base.trajectory, base.time)
+    kinematics = true_kinematics(plant.ee_lever(base.plant_params.robot)[None], base.state[None],
+                                 target_rows([base.trajectory], np.array([base.time])))[0]  # fmt: skip
     return {"state": np.array(base.state, dtype=np.float64), "ee_pos": kinematics[0:2], "target_pos": kinematics[4:6]}
 
 

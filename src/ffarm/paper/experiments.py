@@ -72,7 +72,8 @@ def paper_experiments(duration: float = 30.0, long_duration: float = 120.0) -> d
     exps = [
         Experiment("no-nn", "DSC without neural compensators", "paper", "dsc-no-nn", duration, env=unclipped),
         Experiment("dsc", "improved DSC (with compensators)", "paper", "dsc", long_duration),
-        Experiment("disturbed", "improved DSC, voltage disturbance", "paper-disturbed", "dsc", duration),
+        # The exact case with Figure 5's disturbance (the ranked paper-disturbed draws a spread of plants).
+        Experiment("disturbed", "improved DSC, voltage disturbance", "paper", "dsc", duration, env={"disturbance": "paper"}),
         Experiment("conventional", "conventional DSC (eps = 0.05 s)", "paper", "dsc-conventional", long_duration),
     ]
     exps += [Experiment(f"k1={k1:g}", f"k1 = {k1:g}, k2 = 3", "paper", "dsc", duration, {"k1": k1}, unclipped)
