@@ -154,7 +154,7 @@ def test_an_output_folder_that_cannot_be_written_is_a_clear_error(tmp_path, caps
     monkeypatch.setattr(files.tempfile, "mkstemp", read_only)
     assert score(tmp_path, "--policies", "zero", "--scenarios", "paper", "--duration", "0.2") == 2
     err = capsys.readouterr().err
-    assert f"ffarm score: error: --out {out}: cannot write {out / 'episodes'}: Read-only file system" in err
+    assert f"ffarm score: error: --out {out}: cannot write {out / '.ffarm-out.json'}: Read-only file system" in err
     assert "Traceback" not in err
 
 
@@ -173,7 +173,7 @@ def test_a_read_only_output_folder_is_a_clear_error(tmp_path, capsys):
 
 def test_a_full_disk_is_a_clear_error_and_keeps_the_finished_episodes(tmp_path, capsys, monkeypatch):
     write_bytes = Path.write_bytes
-    full = {"after": 2}  # files written before the disk is full
+    full = {"after": 3}  # files written before the disk is full: the folder's marker, one episode's two
 
     def filling(self, data):
         if self.is_relative_to(tmp_path / "out"):

@@ -110,6 +110,9 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
                      configure_logging=False)  # fmt: skip
         except SystemExit as err:  # what ray.init does when the GCS at a listening address never answers
             raise ConnectionError(f"--address {address}: Ray could not connect (exit status {err.code})") from None
+        except (ray.exceptions.RayError, RuntimeError, OSError) as err:  # e.g. a foreign or dying Ray at auto
+            where = "a local Ray could not start" if address is None else f"--address {address}: Ray could not connect"
+            raise ConnectionError(f"{where} ({type(err).__name__}: {err})") from None
         yield ray
     finally:  # also after a Ctrl-C within ray.init, which may have started processes already
         ray.shutdown()

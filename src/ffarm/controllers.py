@@ -5,4 +5,4 @@ import warnings
 from ffarm.control import *  # noqa: F403
 from ffarm.control import __all__  # noqa: F401
 
-warnings.warn("ffarm.controllers moved to ffarm.control; this alias will be removed in ffarm 0.3", DeprecationWarning, stacklevel=2)
+warnings.warn("ffarm.controllers moved to ffarm.control; this alias will be removed in ffarm 0.5.0", DeprecationWarning, stacklevel=2)

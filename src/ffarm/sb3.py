@@ -5,4 +5,4 @@ import warnings
 from ffarm.learning.sb3 import *  # noqa: F403
 from ffarm.learning.sb3 import __all__  # noqa: F401
 
-warnings.warn("ffarm.sb3 moved to ffarm.learning.sb3; this alias will be removed in ffarm 0.3", DeprecationWarning, stacklevel=2)
+warnings.warn("ffarm.sb3 moved to ffarm.learning.sb3; this alias will be removed in ffarm 0.5.0", DeprecationWarning, stacklevel=2)

@@ -1,4 +1,4 @@
-"""The ``ffarm`` command: ``ffarm score | reproduce | train | seeds | tune | bench | check-task``.
+"""The ``ffarm`` command (also ``python -m ffarm``): ``ffarm score | reproduce | train | seeds | tune | bench | check-task``.
 
 Each subcommand lives in its own module, which defines ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs.
@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS = {
     "score": ("ffarm.cli.score", "evaluate policies on scenarios and print a leaderboard"),
     "reproduce": ("ffarm.cli.reproduce", "reproduce the paper's Section 5 (figures and report)"),
-    "train": ("ffarm.cli.train", "train a residual RL policy with Stable-Baselines3"),
+    "train": ("ffarm.cli.train", "train an RL policy with Stable-Baselines3: a residual on a base controller "
+              "(default dsc), or with --base none from scratch"),
     "seeds": ("ffarm.cli.seeds", "select a training sweep's run on validation seeds, report every run on test seeds"),
     "tune": ("ffarm.cli.tune", "tune a baseline's gains or RL hyperparameters with Optuna on training seeds"),
     "bench": ("ffarm.cli.bench", "measure speed against peer environments"),
@@ -39,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
         if name in argv[:1] or not argv or argv[0] in ("-h", "--help"):
             importlib.import_module(module).add_arguments(sub_parser)
     args = parser.parse_args(argv)
+    if os.getcwd() not in sys.path:  # module:attribute policies of the current folder, as `python -m` finds them
+        sys.path.append(os.getcwd())  # last: an installed module of the same name wins
     return importlib.import_module(COMMANDS[args.command][0]).run(args)
 
 

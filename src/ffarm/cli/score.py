@@ -13,12 +13,17 @@ as Ray tasks, :mod:`ffarm.evaluation.ray_backend`; ``--address`` joins a running
 ## Exit status
 
 0 on success; 2 on a bad argument (unknown policy or scenario, bad seeds, missing model file, a
-learned policy without its packages, an ``--out`` folder that cannot be written), with a message
+learned policy without its packages, an ``--out`` folder that cannot be written, that another run
+is writing to, or that is not empty and was not made by ``ffarm score``: see ``--overwrite``
+and :func:`ffarm.files.claim_folder`), with a message
 listing what is available; 1 when an episode raises or a file cannot be written (e.g. a full
-disk; the finished episodes are kept, so the rerun resumes); 130 when interrupted. With
+disk; the finished episodes are kept, so the rerun resumes); 130 when interrupted (SIGINT), 143
+on SIGTERM (the worker processes are ended within seconds, one line says so). With
 ``--backend ray``, also 2 when Ray is not installed or no cluster answers at ``--address``. A policy
 whose action is not numbers of the right shape (``None``, a string, the wrong size) or not
-finite fails its episodes, which are scored as failures; the run goes on.
+finite fails its episodes, which are scored as failures; the run goes on. So does an episode
+over ``--episode-timeout`` (a ``predict`` that never returns) and a policy that raises
+``SystemExit`` or ``KeyboardInterrupt`` (:mod:`ffarm.evaluation.run_control`).
 
 The printed leaderboard fits the terminal: the whole overall table when it fits, else its
 summary (rank, policy, normalised score, probability of improvement, failures) with the
@@ -43,6 +48,7 @@ from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.policies import registered_policies, resolve_policies
 from ffarm.evaluation.ranking import RANKING_METRIC
 from ffarm.evaluation.report import format_table, leaderboard_rows, summary_rows
+from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, Terminated
 from ffarm.evaluation.scoring import DEFAULT_OUT, check_backend, resolve_scenarios, score
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
@@ -54,11 +60,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", metavar="LIST", help="comma-separated: baseline names, registered policies, "
                         "SB3 model files (path.zip, ALGO:path.zip), policy folders or module:attribute "
                         "(default: every shipped baseline and registered policy)")  # fmt: skip
+    parser.add_argument("--trust", action="store_true",
+                        help="load SB3 model files as Stable-Baselines3 does, unpickling the Python objects they hold "
+                        "(which runs code from the file); without it such a file is refused (README, Security)")  # fmt: skip
     parser.add_argument("--scenarios", metavar="LIST", help="comma-separated scenario names or .toml spec files (default: the whole suite)")
     parser.add_argument("--seeds", default="auto", metavar="SEEDS",
                         help=f"seeds and inclusive ranges: 5 (seed 5), 0-49 (50 seeds), 3,7,9001-9010; or auto (default: seed 0 on "
                         f"deterministic scenarios, {AUTO_SEEDS} seeds on randomized ones)")  # fmt: skip
-    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR", help=f"output folder; a rerun resumes it (default: {DEFAULT_OUT})")
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                        help=f"output folder, new or made by ffarm score; a rerun resumes it (default: {DEFAULT_OUT})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh: remove the files ffarm score wrote in --out (others are kept), or write into a "
+                        "non-empty folder ffarm score did not make")  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="local: parallel processes, each running (policy, scenario) batches of seeds (default: "
                         "the number of CPUs); ray: at most N batches at once (default: all, on as many CPUs as the "
@@ -71,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "ray://host:port (Ray Client); default: start a local Ray for this run and stop it after")  # fmt: skip
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)")  # fmt: skip
+    parser.add_argument("--episode-timeout", type=float, default=DEFAULT_EPISODE_TIMEOUT, metavar="SECONDS",
+                        help="wall-clock limit of an episode (of a batch of seeds run together), after which it fails "
+                        "with the reason 'timed out'; 0: no limit (default: %(default)g)")  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--list", action="store_true", help="list the available policies and scenarios and exit")
@@ -106,8 +122,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--workers must be at least 1, got {workers}")
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
+        if not (args.episode_timeout >= 0 and math.isfinite(args.episode_timeout)):
+            raise UsageError(f"--episode-timeout must be a number of seconds >= 0 (0: no limit), got {args.episode_timeout}")
         scenarios = resolve_scenarios(comma_list(args.scenarios))
-        policies = resolve_policies(comma_list(args.policies), _warn)
+        policies = resolve_policies(comma_list(args.policies), _warn, args.trust)
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out {out} exists and is not a folder")
@@ -116,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         result = score(policies, scenarios, seeds, out, workers=workers, duration=args.duration,
                        progress=not args.no_progress, plots=not args.no_plots, command=_command_text(args), log=_warn,
-                       backend=args.backend, address=args.address)  # fmt: skip
+                       backend=args.backend, address=args.address, overwrite=args.overwrite,
+                       episode_timeout=args.episode_timeout or None)  # fmt: skip
     except UsageError as err:
         _warn(f"error: {err}")
         return 2
@@ -126,9 +145,10 @@ def run(args: argparse.Namespace) -> int:
     except WriteError as err:
         _warn(f"error: {err}\nfinished episodes are kept in {args.out}/episodes; free space (or fix the folder) and rerun to resume")
         return 1
-    except KeyboardInterrupt:
-        _warn(f"interrupted; finished episodes are kept in {args.out}/episodes; rerun to resume")
-        return 130
+    except KeyboardInterrupt as err:  # also SIGTERM (Terminated): the workers are ended already
+        _warn(f"{'terminated' if isinstance(err, Terminated) else 'interrupted'}; finished episodes are kept in "
+              f"{args.out}/episodes; rerun to resume")  # fmt: skip
+        return 143 if isinstance(err, Terminated) else 130
     width = shutil.get_terminal_size().columns
     fill = lambda text: textwrap.fill(text, width, break_long_words=False, break_on_hyphens=False)  # noqa: E731
     ref = result.ranking.reference

@@ -40,7 +40,8 @@ import numpy as np
 from ffarm.cluster import BACKENDS, check_backend, require_ray
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import parse_seeds
-from ffarm.learning.hyperparams import ALGORITHMS, HYPERPARAMS_FILE, TrainConfig, TrainingError
+from ffarm.files import FolderError, lock_folder
+from ffarm.learning.hyperparams import ALGORITHMS, HYPERPARAMS_FILE, TrainConfig, TrainingError, make_plan
 
 SWEEP_OPTIONS = ("seeds", "sweep", "backend", "address")  # options of ffarm.learning.sweep, not of one run
 DEFAULTS = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
@@ -129,8 +130,10 @@ def run(args: argparse.Namespace) -> int:
         if args.backend != "local" or args.address is not None:
             raise TrainingError("--backend and --address are for a sweep: give --seeds (--seeds 3 is one run, "
                                 "in OUT/seed-3) or --sweep")  # fmt: skip
-        result = train(config, log=_log)
-    except TrainingError as err:
+        make_plan(config)  # a bad hyperparameter is refused before --out is made (train() checks it again)
+        with lock_folder(Path(config.out), "ffarm train"):
+            result = train(config, log=_log)
+    except (TrainingError, FolderError) as err:  # FolderError: another run holds --out, or it cannot be written
         print(f"ffarm train: error: {err}", file=sys.stderr)
         return 2
     meta = result.metadata

@@ -21,6 +21,7 @@ running cluster (:mod:`ffarm.tuning.backends`).
 
 0 on success; 2 on a bad argument (unknown baseline or scenario, a bad ``[search]`` table,
 seeds of the wrong split, a deterministic scenario, an ``--out`` folder holding another study,
+that another run writes to, or that is not empty and was not made by ``ffarm tune``,
 ``--backend ray`` without Ray or without a cluster at ``--address``);
 1 when an evaluation raises or a file cannot be written (the study keeps its finished trials:
 rerun to resume); 130 when interrupted (likewise).
@@ -80,7 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, metavar="K", help="with --backend ray: trials in flight (default: the cluster's CPUs)")
     parser.add_argument("--duration", type=float, metavar="SECONDS",
                         help="override the scenarios' horizon, for quick checks (the result is not the benchmark's)")  # fmt: skip
-    parser.add_argument("--overwrite", action="store_true", help="discard a study of another search space or objective in --out")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="start afresh: remove the files ffarm tune wrote in --out (a study of another search space or "
+                        "objective too; other files are kept), or write into a non-empty folder ffarm tune did not make")  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="skip history.png and importances.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     rl = parser.add_argument_group(f"{RL_PREFIX}<algo> only (a trial is ffarm train's run: see ffarm train --help)")
@@ -109,10 +112,7 @@ def _command_text(args: argparse.Namespace) -> str:
 
 
 def _seeds(text: str, option: str) -> tuple[int, ...]:
-    try:
-        seeds = parse_seeds(text)
-    except UsageError as err:
-        raise UsageError(str(err).replace("--seeds", option)) from None
+    seeds = parse_seeds(text, option)
     if seeds is None:
         raise UsageError(f"{option}: give seeds (e.g. 10000-10063), not 'auto'")
     return tuple(seeds)
@@ -142,6 +142,8 @@ def _rl_subject(args: argparse.Namespace, scenarios: list[Scenario]) -> RLSubjec
 
 def run(args: argparse.Namespace) -> int:
     try:
+        from optuna.exceptions import StorageInternalError
+
         from ffarm.tuning.report import value_text
         from ffarm.tuning.study import TuneSettings, tune
     except ImportError as err:
@@ -175,6 +177,10 @@ def run(args: argparse.Namespace) -> int:
     except WriteError as err:
         _warn(f"error: {err}\nthe study keeps its finished trials in {args.out}/study.db; rerun to resume")
         return 1
+    except StorageInternalError as err:  # the study's database could not be written (a full disk)
+        _warn(f"error: cannot write {args.out}/study.db: {err}\nthe study keeps its finished trials; free space and "
+              "rerun to resume")  # fmt: skip
+        return 1
     except KeyboardInterrupt:
         _warn(f"interrupted; the study keeps its finished trials in {args.out}/study.db; rerun to resume")
         return 130
@@ -183,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n{subject.name}: best of {summary['budget']['trials']} trials is trial {best['trial']}, "
           f"score {best['training']['score']:.4g} on the training seeds (untuned {untuned['training']['score']:.4g}), "
           f"{best['validation']['score']:.4g} on the validation seeds (untuned {untuned['validation']['score']:.4g})"
-          f"{'' if summary['confirmed'] else ': NOT confirmed'}; {time.perf_counter() - start:.0f} s")  # fmt: skip
+          f"{'' if summary['confirmed'] else ': NOT confirmed'}; {summary['budget']['wall_seconds']:.0f} s of wall time "
+          f"running trials, as the README says ({time.perf_counter() - start:.0f} s for this command)")  # fmt: skip
     for name, value in best["parameters"].items():
         print(f"  {name} = {value_text(value)} (untuned {value_text(untuned['parameters'][name])})")
     print(f"wrote {', '.join(str(p) if i == 0 else p.name for i, p in enumerate(result.files))}")

@@ -168,6 +168,9 @@ class EnvConfig:
             raise ValueError(f"mixture must be {allowed}, got {value!r}")
         top = {f.name: getattr(self, f.name) for f in fields(self) if f.init and f.name != "mixture"}
         members = tuple(MixtureMember.of(k, item, top) for k, item in enumerate(value))
+        if not math.isfinite(sum(m.weight for m in members)):  # what the draws divide by
+            raise ValueError(f"mixture weights must have a finite sum (they are relative: scale them down), got "
+                             f"{', '.join(repr(m.weight) for m in members)}")  # fmt: skip
         names = [m.name for m in members]
         for k, member in enumerate(members):
             if names.index(member.name) != k:

@@ -21,16 +21,30 @@ thus reproduces a single environment seeded with ``s`` (the vector environment's
 
 A step runs each member's batch on its own rows (``active & (member == k)``) and merges the
 observations, auxiliary rows and termination codes: one kernel call per member present.
+
+## Overrides
+
+An argument given over a mixture's (``gym.make("FreeFloatingArmTrainMix-v0", param_spread=0)``,
+``gym.make_vec``, :meth:`ffarm.tasks.scenarios.Scenario.make`, ``ffarm train --set env.KEY=...``)
+applies to **every member**, over the member's own value (:func:`with_overrides`): without this
+rule the members that set ``param_spread`` themselves (every one of ``train-mix``) would keep
+theirs, and an override would reach only some members, silently. The shared settings
+(:data:`~ffarm.environments.config.SHARED_KEYS`) are the mixture's own and reach every member
+anyway. The registered ids are built through :mod:`ffarm.environments.registered`, which
+applies the rule; ``FreeFloatingArmEnv(mixture=..., **arguments)`` itself takes its other
+arguments as the defaults of the members that do not set them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import fields
+from typing import Any
 
 import numpy as np
 
 from ffarm.environments.batch import ArmBatch, actions_array
-from ffarm.environments.config import EnvConfig
+from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.physics import layout
 
 
@@ -100,4 +114,18 @@ def make_batch(config: EnvConfig, n: int) -> ArmBatch | MixtureBatch:
     return ArmBatch(config, n) if config.mixture is None else MixtureBatch(config, n)
 
 
-__all__ = ["MixtureBatch", "make_batch"]
+MEMBER_KEYS = tuple(f.name for f in fields(EnvConfig) if f.init and f.name not in (*SHARED_KEYS, "mixture"))
+
+
+def with_overrides(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """Environment arguments ``kwargs`` with, on a mixture whose members are mappings, every top-level
+    argument of :data:`MEMBER_KEYS` moved into every member, over its own (module docstring); others as given."""
+    mixture = kwargs.get("mixture")
+    given = {key: value for key, value in kwargs.items() if key in MEMBER_KEYS}
+    if not mixture or not given or isinstance(mixture, (str, bytes, Mapping)) or not isinstance(mixture, Sequence):
+        return dict(kwargs)  # not a mixture (or a malformed one: EnvConfig says what is wrong)
+    members = [{**member, **given} if isinstance(member, Mapping) else member for member in mixture]
+    return {**{key: value for key, value in kwargs.items() if key not in given}, "mixture": members}
+
+
+__all__ = ["MixtureBatch", "make_batch", "with_overrides"]

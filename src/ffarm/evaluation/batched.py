@@ -47,6 +47,7 @@ from ffarm.evaluation.rollout import (NON_FINITE_ACTION, PROGRESS_PERIODS, Build
                                       SupportsPredict, action_array, make_env, make_episode, rollout,
                                       true_kinematics)  # fmt: skip
 from ffarm.evaluation.rowexact import is_sb3, row_exact
+from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
 
@@ -142,7 +143,7 @@ def _batch_action(action: Any, n: int) -> np.ndarray:
 
 def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds: Sequence[int], *,
                   record: Sequence[str] = (), deterministic: bool = True,
-                  progress: Progress | None = None) -> list[Episode]:  # fmt: skip
+                  progress: Progress | None = None, timeout: float | None = None) -> list[Episode]:  # fmt: skip
     """Run the episodes of ``seeds`` on ``FreeFloatingArmEnv(**env_kwargs)`` as one batch (module docstring).
 
     ``policy`` acts on batches of ``len(seeds)`` rows of the Dict observation (e.g. from
@@ -150,7 +151,8 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
     ``policy.predict(obs, state=..., episode_start=..., deterministic=deterministic)`` once per
     control period until every row has finished. ``record``, the returned episodes (one per
     seed, in order) and ``progress`` (fractions of episodes, in total ``len(seeds)``) are as for
-    :func:`ffarm.evaluation.rollout.rollout`.
+    :func:`ffarm.evaluation.rollout.rollout`; so is ``timeout``, here of the whole batch (its rows
+    run together), and a policy raising ``SystemExit``: the rows still running fail, with the reason.
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -158,57 +160,64 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
     n = len(seeds)
     venv = FreeFloatingArmVectorEnv(num_envs=n, autoreset_mode="disabled", **env_kwargs)
     horizon = venv.max_steps
+    samples = _Samples(venv, record)
+    steps = np.zeros(n, dtype=np.int64)  # periods run per row (whose samples are all written)
+    running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+    reasons: list[str | None] = [None] * n
+    members: list[str | None] = [None] * n
+    state, start, credited, k = None, np.ones(n, dtype=bool), 0.0, 0
     try:
-        samples = _Samples(venv, record)
-        if callable(getattr(policy, "reset", None)):
-            policy.reset()
-        obs, info = venv.reset(seed=seeds)
-        members = info.get("scenario", [None] * n)  # each row's member on a mixture (rollout's Episode.member)
-        seen = obs  # what the policy sees: the rows' observations, a finished row's last one
-        samples.sample(0, slice(None), seen)
-        steps = np.zeros(n, dtype=np.int64)  # periods run per row
-        running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
-        reasons: list[str | None] = [None] * n
-        state, start, credited, k = None, np.ones(n, dtype=bool), 0.0, 0
-        while True:
-            action, state = policy.predict(seen, state=state, episode_start=start, deterministic=deterministic)
-            start = np.zeros(n, dtype=bool)
-            try:
-                action = _batch_action(action, n)
-            except InvalidAction as err:  # as rollout: every running row ends unstepped, as a failure
-                action, invalid = np.zeros((n, 2)), str(err)
-            else:
-                invalid = None
-            bad = running & (~np.all(np.isfinite(action), axis=1) if invalid is None else True)
-            for i in np.flatnonzero(bad):  # as rollout's recorder: the episode ends unstepped, as a failure
-                terminated[i], reasons[i] = True, invalid or NON_FINITE_ACTION
-            running &= ~bad
-            every = bool(running.all())
-            if not (every or running.any()):
-                break
-            obs, rewards, term, trunc, info = venv.step(action if every else np.where(running[:, None], action, 0.0))
-            rows = slice(None) if every else np.flatnonzero(running)
-            samples.voltage[k, rows] = info["voltage"][rows]
-            samples.saturated[k, rows] = info["saturated"][rows]
-            samples.rewards[k, rows] = rewards[rows]
-            k += 1
-            steps[rows] = k
-            if not every:  # new arrays (the policy may keep the previous ones), finished rows as they were
-                obs = {key: np.where(running.reshape(-1, *[1] * (value.ndim - 1)), value, seen[key])
-                       for key, value in obs.items()}  # fmt: skip
-            seen = obs
-            samples.sample(k, rows, seen)
-            ended = term | trunc
-            if ended.any():
-                for i in np.flatnonzero(running & term):
-                    terminated[i], reasons[i] = True, info["termination_reason"][i]
-                running &= ~ended
-            if progress is not None and k % PROGRESS_PERIODS == 0:
-                done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
-                progress(done - credited)
-                credited = done
-            if not running.any():
-                break
+        with time_limit(timeout):
+            if callable(getattr(policy, "reset", None)):
+                policy.reset()
+            obs, info = venv.reset(seed=seeds)
+            members = info.get("scenario", members)  # each row's member on a mixture (rollout's Episode.member)
+            seen = obs  # what the policy sees: the rows' observations, a finished row's last one
+            samples.sample(0, slice(None), seen)
+            while True:
+                action, state = policy.predict(seen, state=state, episode_start=start, deterministic=deterministic)
+                start = np.zeros(n, dtype=bool)
+                try:
+                    action = _batch_action(action, n)
+                except InvalidAction as err:  # as rollout: every running row ends unstepped, as a failure
+                    action, invalid = np.zeros((n, 2)), str(err)
+                else:
+                    invalid = None
+                bad = running & (~np.all(np.isfinite(action), axis=1) if invalid is None else True)
+                for i in np.flatnonzero(bad):  # as rollout's recorder: the episode ends unstepped, as a failure
+                    terminated[i], reasons[i] = True, invalid or NON_FINITE_ACTION
+                running &= ~bad
+                every = bool(running.all())
+                if not (every or running.any()):
+                    break
+                obs, rewards, term, trunc, info = venv.step(action if every else np.where(running[:, None], action, 0.0))
+                rows = slice(None) if every else np.flatnonzero(running)
+                samples.voltage[k, rows] = info["voltage"][rows]
+                samples.saturated[k, rows] = info["saturated"][rows]
+                samples.rewards[k, rows] = rewards[rows]
+                k += 1
+                if not every:  # new arrays (the policy may keep the previous ones), finished rows as they were
+                    obs = {key: np.where(running.reshape(-1, *[1] * (value.ndim - 1)), value, seen[key])
+                           for key, value in obs.items()}  # fmt: skip
+                seen = obs
+                samples.sample(k, rows, seen)
+                steps[rows] = k  # after the samples: a row cut short by a timeout keeps whole periods only
+                ended = term | trunc
+                if ended.any():
+                    for i in np.flatnonzero(running & term):
+                        terminated[i], reasons[i] = True, info["termination_reason"][i]
+                    running &= ~ended
+                if progress is not None and k % PROGRESS_PERIODS == 0:
+                    done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
+                    progress(done - credited)
+                    credited = done
+                if not running.any():
+                    break
+    except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
+        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
+            raise  # a Ctrl-C or SIGTERM: the run stops
+        for i in np.flatnonzero(running):  # as rollout: the rows still running fail here, with the reason
+            terminated[i], reasons[i] = True, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
     finally:
         venv.close()
     if progress is not None and credited < n:

@@ -21,6 +21,11 @@ stable-baselines3 and torch, ``pip install 'ffarm[rl]'``); asked for by name, a 
 or package is an error saying the same. The algorithm of a bare ``path.zip`` is read from the
 file (:func:`algorithm_from_data`: SB3 records none by name).
 
+An SB3 model is loaded without unpickling anything from its file (:mod:`ffarm.evaluation.sb3_files`);
+a file that would need it is refused unless ``trust`` (``ffarm score --trust``). A
+``module:attribute`` policy, a ``policy.toml``'s ``loader`` and its ``[[wrappers]]`` targets are
+imported: that runs installed code (or the current folder's, for ``module:attribute``).
+
 A :class:`PolicySource` is what a worker process needs to build its own copy of the policy,
 and carries a fingerprint of the policy's configuration, model file or module, so that a
 resumed run recomputes the episodes of a changed policy.
@@ -42,11 +47,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib
-import json
 import pkgutil
 import re
 import tomllib
-import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -58,6 +61,8 @@ from ffarm.control import BASELINE_NAMES, make_baseline
 from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError, check_unique
 from ffarm.evaluation.rollout import SupportsPredict
+from ffarm.evaluation.run_control import policy_error
+from ffarm.evaluation.sb3_files import check_model, load_model, read_data
 from ffarm.tasks.scenarios import data_dir
 
 POLICY_FILE = "policy.toml"
@@ -70,7 +75,9 @@ def import_object(target: str) -> Any:
         raise UsageError(f"{target!r} is not of the form module:attribute")
     try:
         return pkgutil.resolve_name(target)
-    except (ImportError, AttributeError, ValueError) as err:
+    except BaseException as err:  # noqa: BLE001 - also a module that raises or calls sys.exit() at import
+        if not policy_error(err):
+            raise
         raise UsageError(f"cannot import {target!r}: {type(err).__name__}: {err}") from None
 
 
@@ -208,25 +215,36 @@ def algorithm_from_data(data: dict[str, Any]) -> str | None:
 def detect_algorithm(path: str | Path) -> str:
     """The algorithm of an SB3 model file (:func:`algorithm_from_data`), or a :class:`UsageError` saying to name it."""
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
+        data = read_data(path)
+    except ValueError as err:
+        raise UsageError(f"policy model: {err}") from None
+    try:
         algorithm = algorithm_from_data(data)
         if algorithm is None:
             raise ValueError(f"policy class {data['policy_class'].get('__module__')} of no known algorithm")
         return algorithm
-    except (OSError, KeyError, IndexError, ValueError, zipfile.BadZipFile, AttributeError, TypeError) as err:
+    except (KeyError, IndexError, ValueError, AttributeError, TypeError) as err:
         raise UsageError(f"cannot detect the algorithm of {path} ({type(err).__name__}: {err}); "
                          f"name it, e.g. SAC:{path}") from None  # fmt: skip
 
 
+def _check_model(path: str | Path, trust: bool) -> None:
+    """:class:`UsageError` for a model file that is damaged, or that needs unpickling without ``trust`` (naming ``--trust``)."""
+    try:
+        check_model(path, trust)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
 @functools.lru_cache(maxsize=8)
-def _load_sb3(path: str, algorithm: str, digest: str) -> Any:
-    """Load (once per process and file content) an SB3 model on the CPU; single-threaded torch,
-    so that results do not depend on the number of worker processes."""
+def _load_sb3(path: str, algorithm: str, digest: str, trust: bool = False) -> Any:
+    """Load (once per process and file content) an SB3 model on the CPU, without unpickling
+    (:mod:`ffarm.evaluation.sb3_files`) unless ``trust``; single-threaded torch, so that results
+    do not depend on the number of worker processes."""
     import torch
 
     torch.set_num_threads(1)
-    return _sb3_class(algorithm).load(path, device="cpu")
+    return load_model(_sb3_class(algorithm), path, trust)
 
 
 def _observation_adapter(env: gym.Env, space: gym.Space | None, what: str) -> gym.Env:
@@ -263,7 +281,8 @@ class PolicySource:
     ``name``: the label in results (what the user typed); ``kind``: ``"baseline"``,
     ``"registered"`` (a ``policy.toml``), ``"sb3"`` (a model file) or ``"object"``
     (``module:attribute``); ``target``: baseline name, file path or import path;
-    ``algorithm``: SB3 class name (sb3 kind); ``fingerprint``: hash of the configuration, model file or module.
+    ``algorithm``: SB3 class name (sb3 kind); ``fingerprint``: hash of the configuration, model file or module;
+    ``trusted``: its SB3 model may be unpickled (``--trust``; it changes no number, so it is not described).
     """
 
     name: str
@@ -271,9 +290,10 @@ class PolicySource:
     target: str
     algorithm: str | None = None
     fingerprint: str = ""
+    trusted: bool = False
 
     def describe(self) -> dict[str, Any]:
-        return asdict(self)
+        return {key: value for key, value in asdict(self).items() if key != "trusted"}
 
     def build(self, env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
         """The policy for this episode and the env (possibly wrapped) it acts on: the ``build`` of
@@ -285,7 +305,7 @@ class PolicySource:
             policy.check_observation_space(env.observation_space)  # MissingObservation: scored as failures
             return policy, env
         if self.kind == "sb3":
-            model = _load_sb3(self.target, self.algorithm, self.fingerprint)
+            model = _load_sb3(self.target, self.algorithm, self.fingerprint, self.trusted)
             return model, _fitting(model, _observation_adapter(env, model.observation_space, self.name), self.name)
         if self.kind == "object":
             obj = import_object(self.target)
@@ -297,7 +317,7 @@ class PolicySource:
         env = apply_wrappers(env, spec.wrappers or ())
         if spec.loader == "sb3":
             algorithm = spec.algorithm or detect_algorithm(spec.model)
-            model = _load_sb3(str(spec.model), algorithm, self.fingerprint)
+            model = _load_sb3(str(spec.model), algorithm, self.fingerprint, self.trusted)
             env = env if spec.wrappers is not None else _observation_adapter(env, model.observation_space, self.name)
             return model, _fitting(model, env, self.name)
         return import_object(spec.loader)(env, directory=spec.directory, **spec.options), env
@@ -323,12 +343,13 @@ def _require_sb3(name: str) -> None:
         raise MissingExtra(name, err) from None
 
 
-def _registered_source(name: str, path: Path) -> PolicySource:
+def _registered_source(name: str, path: Path, trust: bool = False) -> PolicySource:
     spec = load_policy_file(path)
     if spec.model is not None and not spec.model.is_file():
         raise FileNotFoundError(f"policy {name!r}: model file {spec.model} is missing")
     if spec.loader == "sb3":
         _require_sb3(name)
+        _check_model(spec.model, trust)
     digest = hashlib.sha256(path.read_bytes())
     if spec.model is not None:
         digest.update(_file_digest(spec.model).encode())
@@ -336,11 +357,13 @@ def _registered_source(name: str, path: Path) -> PolicySource:
         if target:
             try:
                 digest.update(_module_digest(target.partition(":")[0]).encode())
-            except ImportError as err:
-                if err.name in RL_MODULES:
+            except BaseException as err:  # noqa: BLE001 - also a module that raises or calls sys.exit() at import
+                if isinstance(err, ImportError) and err.name in RL_MODULES:
                     raise MissingExtra(name, err) from None
+                if not policy_error(err):
+                    raise
                 raise UsageError(f"policy file {path}: cannot import the {what} {target!r}: {type(err).__name__}: {err}") from None
-    return PolicySource(name, "registered", str(path), spec.algorithm, digest.hexdigest())
+    return PolicySource(name, "registered", str(path), spec.algorithm, digest.hexdigest(), trust)
 
 
 def _baseline_digest(name: str) -> str:
@@ -363,14 +386,15 @@ def _unknown_policy(spec: str) -> UsageError:
                       "(path.zip or ALGO:path.zip), a folder with a policy.toml, or module:attribute")  # fmt: skip
 
 
-def resolve_policy(spec: str) -> PolicySource:
-    """A :class:`PolicySource` from a ``--policies`` item (see the module docstring)."""
+def resolve_policy(spec: str, trust: bool = False) -> PolicySource:
+    """A :class:`PolicySource` from a ``--policies`` item (see the module docstring); ``trust``: its SB3
+    model may be unpickled (:mod:`ffarm.evaluation.sb3_files`), else one that needs it is refused."""
     if spec in BASELINE_NAMES:
         return PolicySource(spec, "baseline", spec, None, _baseline_digest(spec))
     registered = registered_policies()
     if spec in registered:
         try:
-            return _registered_source(spec, registered[spec])
+            return _registered_source(spec, registered[spec], trust)
         except FileNotFoundError as err:
             raise UsageError(str(err)) from None
     zipped = re.fullmatch(r"(?:([A-Za-z][A-Za-z0-9_]*):)?(.+\.zip)", spec)
@@ -381,13 +405,14 @@ def resolve_policy(spec: str) -> PolicySource:
         algorithm = zipped[1] or detect_algorithm(path)
         _require_sb3(spec)
         _sb3_class(algorithm)  # a clear error now rather than in a worker
-        return PolicySource(spec, "sb3", str(path), algorithm.upper(), _file_digest(path))
+        _check_model(path, trust)
+        return PolicySource(spec, "sb3", str(path), algorithm.upper(), _file_digest(path), trust)
     path = Path(spec)
     if path.is_dir() and (path / POLICY_FILE).is_file():
         path = path / POLICY_FILE
     if path.name == POLICY_FILE and path.is_file():
         try:
-            return _registered_source(spec, path)
+            return _registered_source(spec, path, trust)
         except FileNotFoundError as err:
             raise UsageError(str(err)) from None
     if ":" in spec and not path.exists():
@@ -416,8 +441,8 @@ def default_policies(warn: Callable[[str], None]) -> list[PolicySource]:
     return sources
 
 
-def resolve_policies(specs: Sequence[str] | None, warn: Callable[[str], None]) -> list[PolicySource]:
-    """Policies from ``--policies`` items, or :func:`default_policies`."""
-    sources = [resolve_policy(s) for s in specs] if specs else default_policies(warn)
+def resolve_policies(specs: Sequence[str] | None, warn: Callable[[str], None], trust: bool = False) -> list[PolicySource]:
+    """Policies from ``--policies`` items (``trust``: as for :func:`resolve_policy`), or :func:`default_policies`."""
+    sources = [resolve_policy(s, trust) for s in specs] if specs else default_policies(warn)
     check_unique("policy", [s.name for s in sources])
     return sources

@@ -24,6 +24,7 @@ from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.metrics import EpisodeSignals
+from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
 from ffarm.physics import plant
 
 NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
@@ -147,6 +148,18 @@ class _Recorder(gym.Wrapper):
             self.on_period()
         return obs, reward, terminated, truncated, info
 
+    def cut(self, seed: int, reason: str) -> None:
+        """End the episode here as a failure with ``reason`` (an interrupted step's samples are dropped: every
+        list as long as the periods completed), resetting from ``seed`` first if it never was."""
+        if not hasattr(self, "kinematics"):
+            self.reset(seed=seed)
+        n = min(len(self.voltage), len(self.saturated), len(self.rewards), len(self.kinematics) - 1,
+                *(len(rows) - 1 for rows in self.observed.values()))  # fmt: skip
+        del self.voltage[n:], self.saturated[n:], self.rewards[n:], self.kinematics[n + 1:]
+        for rows in self.observed.values():
+            del rows[n + 1:]
+        self.termination_reason = reason
+
     def episode(self, terminated: bool, probed: dict[str, list[np.ndarray]]) -> Episode:
         base = self.env.unwrapped
         return make_episode(base.config, base.max_steps, self.kinematics, self.voltage, self.saturated, self.rewards,
@@ -200,7 +213,7 @@ def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
 
 def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: Sequence[str] = (),
             probe: Probe | None = None, deterministic: bool = True,
-            progress: Progress | None = None) -> Episode:  # fmt: skip
+            progress: Progress | None = None, timeout: float | None = None) -> Episode:  # fmt: skip
     """Run one episode on ``FreeFloatingArmEnv(**env_kwargs)`` from ``reset(seed=seed)``.
 
     ``build(env)`` gets the innermost (recording) env and returns ``(policy, env_the_policy_acts_on)``:
@@ -217,6 +230,8 @@ def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: S
     :class:`~ffarm.control.policy.MissingObservation`, e.g. the DSC on a positions-only one)
     fails the episode unstepped, its reason :data:`CANNOT_RUN` and the error: scored as a
     failure at ``t = 0`` (the whole horizon at the bounds), never above a policy that runs there.
+    An episode over ``timeout`` s of wall time, or whose policy raises ``SystemExit`` or
+    ``KeyboardInterrupt``, fails there with the reason (:mod:`ffarm.evaluation.run_control`).
     """
     recorder = _Recorder(make_env(env_kwargs), record)
     try:
@@ -245,21 +260,28 @@ def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: S
             reported = len(recorder.voltage)
 
     recorder.on_period = on_period if probe is not None or progress is not None else None
+    terminated = False
     try:
-        if callable(getattr(policy, "reset", None)):  # the controllers' internal state (SB3 models have none)
-            policy.reset()
-        obs, _ = env.reset(seed=seed)
-        state, first, terminated, truncated = None, True, False, False
-        shape = env.action_space.shape
-        while not (terminated or truncated):
-            action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=deterministic)
-            try:
-                action = action_array(action, shape)
-            except InvalidAction as err:  # the episode ends unstepped, as a failure, as for a NaN action
-                recorder.termination_reason, terminated = str(err), True
-                break
-            obs, _, terminated, truncated, _ = env.step(action)
-            first = False
+        with time_limit(timeout):
+            if callable(getattr(policy, "reset", None)):  # the controllers' internal state (SB3 models have none)
+                policy.reset()
+            obs, _ = env.reset(seed=seed)
+            state, first, truncated = None, True, False
+            shape = env.action_space.shape
+            while not (terminated or truncated):
+                action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=deterministic)
+                try:
+                    action = action_array(action, shape)
+                except InvalidAction as err:  # the episode ends unstepped, as a failure, as for a NaN action
+                    recorder.termination_reason, terminated = str(err), True
+                    break
+                obs, _, terminated, truncated, _ = env.step(action)
+                first = False
+    except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
+        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
+            raise  # a Ctrl-C or SIGTERM: the run stops
+        recorder.cut(seed, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err))
+        terminated = True
     finally:
         env.close()
     if progress is not None:

@@ -20,12 +20,13 @@ processes (spawned), which changes the wall time only, never a number; a worker 
 as its parent process is gone (e.g. SIGKILLed), so that a killed run leaves no process behind
 (rerun it to resume). ``backend="ray"`` runs the same batches as Ray tasks, on a local Ray or
 a cluster, with the same numbers (:mod:`ffarm.evaluation.ray_backend`). The progress bar counts
-episodes, advancing by fractions as a batch runs (reports every
+whole episodes, a running batch's as the fractions it reports add up (reports every
 :data:`~ffarm.evaluation.rollout.PROGRESS_PERIODS` control periods, through a queue from the workers).
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -34,6 +35,7 @@ import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import ExitStack
 from pathlib import Path
 from queue import Empty
 from typing import Any
@@ -46,17 +48,19 @@ from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.policies import PolicySource, resolve_policy
 from ffarm.evaluation.ranking import RankingSettings, aggregate_results
-from ffarm.evaluation.report import ScoreResult, write_outputs
+from ffarm.evaluation.report import PLOTS, ScoreResult, write_outputs
 from ffarm.evaluation.rollout import make_env
+from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, ignore_interrupts, interrupts, policy_error
 from ffarm.evaluation.seeds import seeds_for
 from ffarm.evaluation.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
-from ffarm.files import WriteError, check_writable
+from ffarm.files import FolderError, WriteError, check_writable, claim_folder
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
 DEFAULT_OUT = "results/score"  # results/ is git-ignored
+OUT_ENTRIES = ("episodes", "results.json", "results.csv", "leaderboard.md", *PLOTS)  # what a run writes to --out
 BATCH_SIZE = 64  # most seeds of one (policy, scenario) run as one batch; more run as several
 PROGRESS_INTERVAL = 0.2  # s between two looks at the workers' progress reports
-BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total_fmt} episodes [{elapsed}<{remaining}]"
+BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total_fmt} episodes [{elapsed}<{remaining}]"
 
 
 def resolve_scenarios(names: Sequence[str] | None) -> list[Scenario]:
@@ -89,9 +93,10 @@ def _scenario_record(scenario: Scenario, env_kwargs: dict[str, Any]) -> dict[str
 
 
 def plan(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path,
-         duration: float | None = None) -> tuple[list[EpisodeTask], dict[str, dict[str, Any]], dict[str, list[int]]]:  # fmt: skip
-    """The episode tasks, the scenario records and the seeds per scenario; checks every
-    scenario's arguments and that the policies' episode files have distinct names."""
+         duration: float | None = None, timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
+         ) -> tuple[list[EpisodeTask], dict[str, dict[str, Any]], dict[str, list[int]]]:  # fmt: skip
+    """The episode tasks (each with the wall-clock limit ``timeout``, s), the scenario records and the
+    seeds per scenario; checks every scenario's arguments and that the policies' episode files have distinct names."""
     check_unique("policy file name", [slug(p.name) for p in policies])
     episodes_dir = str(out / "episodes")
     records, seed_map, strides = {}, {}, {}
@@ -100,11 +105,16 @@ def plan(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds:
         try:
             strides[scenario.name] = series_stride(env_kwargs)
         except (TypeError, ValueError) as err:
-            raise UsageError(f"scenario {scenario.name!r}: {err}") from None
+            try:  # the scenario's own horizon works: it is --duration's fault
+                EnvConfig(**scenario.kwargs)
+            except (TypeError, ValueError):
+                raise UsageError(f"scenario {scenario.name!r}: {err}") from None
+            raise UsageError(f"--duration {duration:g} does not fit scenario {scenario.name!r} ({err}): give a longer "
+                             "--duration, or --scenarios without it") from None  # fmt: skip
         records[scenario.name] = _scenario_record(scenario, env_kwargs)
         seed_map[scenario.name] = seeds_for(env_kwargs, seeds)
     code = code_fingerprint()
-    tasks = [EpisodeTask(policy, s.name, records[s.name]["env"], seed, strides[s.name], episodes_dir, code)
+    tasks = [EpisodeTask(policy, s.name, records[s.name]["env"], seed, strides[s.name], episodes_dir, code, timeout)
              for policy in policies for s in scenarios for seed in seed_map[s.name]]  # fmt: skip
     return tasks, records, seed_map
 
@@ -124,6 +134,7 @@ _progress_queue: Any = None  # a worker process's queue to the main process's pr
 def _init_worker(queue: Any) -> None:
     global _progress_queue
     _progress_queue = queue
+    ignore_interrupts()  # a Ctrl-C reaches the process group: the parent stops the run, and ends this worker
     parent = multiprocessing.parent_process()
     if parent is not None:
         threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True, name="ffarm-parent-watch").start()
@@ -158,8 +169,8 @@ class _Bar:
         self.running: dict[int, float] = {}  # batch number -> episodes reported so far
         self.finished: set[int] = set()
 
-    def _show(self) -> None:
-        self.bar.n = self.whole + sum(self.running.values())  # a sum, not float increments: ends at total exactly
+    def _show(self) -> None:  # whole episodes: those of running batches counted as the fractions reported add up
+        self.bar.n = self.whole + int(sum(self.running.values()) + 1e-9)  # a sum, not increments: ends at total exactly
         self.bar.update(0)  # redraws at most every mininterval
 
     def advance(self, number: int, episodes: float) -> None:
@@ -204,17 +215,18 @@ def run_tasks(tasks: Sequence[EpisodeTask], workers: int | None, progress: bool 
     jobs = sorted(batches(tasks, todo), key=lambda job: -len(job) * EnvConfig(**tasks[job[0]].env_kwargs).max_steps)
     bar = _Bar(len(tasks), len(records), progress)
     try:
-        if backend == "ray" and jobs:  # nothing to do needs no Ray
-            from ffarm.evaluation.ray_backend import run_on_ray
+        with interrupts():  # SIGINT and SIGTERM stop the run; a policy's own KeyboardInterrupt fails its episode
+            if backend == "ray" and jobs:  # nothing to do needs no Ray
+                from ffarm.evaluation.ray_backend import run_on_ray
 
-            run_on_ray(tasks, jobs, records, bar, address, workers)
-        elif workers is None or workers <= 1 or len(jobs) <= 1:
-            for number, job in enumerate(jobs):
-                results = execute_batch([tasks[i] for i in job], lambda episodes, n=number: bar.advance(n, episodes))
-                records.update(zip(job, results))
-                bar.finish(number, len(job))
-        else:
-            _run_in_workers(tasks, jobs, workers, records, bar)
+                run_on_ray(tasks, jobs, records, bar, address, workers)
+            elif workers is None or workers <= 1 or len(jobs) <= 1:
+                for number, job in enumerate(jobs):
+                    results = execute_batch([tasks[i] for i in job], lambda episodes, n=number: bar.advance(n, episodes))
+                    records.update(zip(job, results))
+                    bar.finish(number, len(job))
+            else:
+                _run_in_workers(tasks, jobs, workers, records, bar)
     finally:
         bar.close()
     return [records[i] for i in range(len(tasks))]
@@ -251,19 +263,34 @@ def _run_in_workers(tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers
         except BaseException:
             for future in pending:
                 future.cancel()
+            _terminate(pool)
             raise
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """End the pool's workers now (a Ctrl-C, SIGTERM or failure): leaving the ``with`` block would wait
+    for their batches, forever for a stuck policy. ``_processes`` is private; Python 3.14's
+    ``terminate_workers()`` does the same."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.terminate()
 
 
 def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path, *,
           workers: int | None = 1, duration: float | None = None, progress: bool = False, plots: bool = True,
           command: str = "ffarm score", log: Callable[[str], None] = lambda message: None, backend: str = "local",
-          address: str | None = None) -> ScoreResult:  # fmt: skip
+          address: str | None = None, overwrite: bool = False,
+          episode_timeout: float | None = DEFAULT_EPISODE_TIMEOUT) -> ScoreResult:  # fmt: skip
     """Run (or resume) the episodes and write ``results.json``, ``results.csv``, ``leaderboard.md`` and the plots to ``out``.
+
+    ``out`` is held for the run (:func:`ffarm.files.claim_folder`): a second run on it is
+    refused, and so is a non-empty folder that ``ffarm score`` did not make, unless
+    ``overwrite``, which removes the files of :data:`OUT_ENTRIES` first (the run starts afresh).
 
     The ranking's reference policies (``dsc`` and the scenarios' own) are added to ``policies`` when they lack them (and ``log`` says so).
 
     ``seeds=None`` is the ``auto`` rule of :func:`ffarm.evaluation.seeds.seeds_for`;
-    ``duration`` (s) overrides every scenario's horizon; ``backend``, ``address`` and
+    ``duration`` (s) overrides every scenario's horizon; ``episode_timeout`` (s, ``None``: none) is
+    every episode's wall-clock limit (:mod:`ffarm.evaluation.run_control`); ``backend``, ``address`` and
     ``workers``: as for :func:`run_tasks`. Raises :class:`UsageError` for a bad
     scenario, a policy that cannot be built or an output folder that cannot be written (before
     any episode runs), :class:`EvaluationError` when an episode raises and
@@ -279,23 +306,39 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
         if reference not in [p.name for p in policies]:
             policies = [*policies, resolve_policy(reference)]
             log(f"added {reference!r} to the run: a reference policy of the normalised score")
-    tasks, scenario_records, seed_map = plan(policies, scenarios, seeds, out, duration)
+    tasks, scenario_records, seed_map = plan(policies, scenarios, seeds, out, duration, episode_timeout)
     for policy in policies:  # build each policy once here: a broken one fails before any episode runs
         try:
-            policy.build(make_env(scenario_records[scenarios[0].name]["env"]))
+            with interrupts():  # a policy's own KeyboardInterrupt is its build error, a Ctrl-C stops the run
+                policy.build(make_env(scenario_records[scenarios[0].name]["env"]))
         except MissingObservation:
             pass  # it cannot act on this scenario's observation: its episodes there fail (rollout), the run goes on
         except UsageError:
             raise
-        except Exception as err:  # noqa: BLE001
+        except BaseException as err:  # noqa: BLE001 - also a policy's SystemExit, not a Ctrl-C
+            if not policy_error(err):
+                raise
             raise UsageError(f"policy {policy.name!r} cannot be built: {type(err).__name__}: {err}") from None
-    try:
-        check_writable(out / "episodes")  # a read-only folder fails now, not after the first batch
-    except WriteError as err:
-        raise UsageError(f"--out {out}: {err}") from None
-    records = run_tasks(tasks, workers, progress, log, backend, address)
-    aggregates, leaderboard = aggregate_results(records, [p.name for p in policies], list(scenario_records), ranking)
-    result = ScoreResult(__version__, command, [p.describe() for p in policies], scenario_records, seed_map,
-                         records, aggregates, leaderboard, ranking)  # fmt: skip
-    result.files = write_outputs(result, out, tasks, plots, log)
+    with ExitStack() as held:
+        try:
+            held.enter_context(claim_folder(out, "ffarm score", OUT_ENTRIES, overwrite=overwrite, legacy=made_by_score,
+                                            log=log))  # fmt: skip
+            check_writable(out / "episodes")  # a read-only folder fails now, not after the first batch
+        except FolderError as err:
+            raise UsageError(str(err)) from None
+        except WriteError as err:
+            raise UsageError(f"--out {out}: {err}") from None
+        records = run_tasks(tasks, workers, progress, log, backend, address)
+        aggregates, leaderboard = aggregate_results(records, [p.name for p in policies], list(scenario_records), ranking)
+        result = ScoreResult(__version__, command, [p.describe() for p in policies], scenario_records, seed_map,
+                             records, aggregates, leaderboard, ranking)  # fmt: skip
+        result.files = write_outputs(result, out, tasks, plots, log)
     return result
+
+
+def made_by_score(out: Path) -> bool:
+    """Whether ``out`` (without a marker) is an earlier ffarm score's: an ``episodes`` folder, or its ``results.json``."""
+    try:
+        return (out / "episodes").is_dir() or "ffarm_version" in json.loads((out / "results.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return False

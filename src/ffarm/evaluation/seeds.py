@@ -59,8 +59,9 @@ def check_split(seeds: Sequence[int], split: str, what: str) -> None:
                          f"({ranges[split]}); test seeds (0-9999) are for scoring only (docs/protocol.md)")  # fmt: skip
 
 
-def parse_seeds(text: str) -> list[int] | None:
-    """``"5"`` -> ``[5]``; ``"0-4"`` -> ``[0..4]``; ``"3,7,9001-9010"`` -> those seeds; ``"auto"`` -> ``None``."""
+def parse_seeds(text: str, option: str = "--seeds") -> list[int] | None:
+    """``"5"`` -> ``[5]``; ``"0-4"`` -> ``[0..4]``; ``"3,7,9001-9010"`` -> those seeds; ``"auto"`` -> ``None``.
+    Errors name ``option``, the option the text came from."""
     text = text.strip()
     if text == "auto":
         return None
@@ -69,15 +70,15 @@ def parse_seeds(text: str) -> list[int] | None:
         part = part.strip()
         match = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
         if not match:
-            raise UsageError(f"--seeds: {part!r} is not a seed or a range; expected a seed (5), a range (0-49), "
+            raise UsageError(f"{option}: {part!r} is not a seed or a range; expected a seed (5), a range (0-49), "
                              "a list of them (3,7,9001-9010) or 'auto'")  # fmt: skip
         low, high = int(match[1]), int(match[2] or match[1])
         if high < low:
-            raise UsageError(f"--seeds: the range {part!r} is empty (write low-high)")
+            raise UsageError(f"{option}: the range {part!r} is empty (write low-high)")
         seeds.extend(range(low, high + 1))
     duplicates = sorted({s for s in seeds if seeds.count(s) > 1})
     if duplicates:
-        raise UsageError(f"--seeds: seed(s) {', '.join(map(str, duplicates))} given more than once")
+        raise UsageError(f"{option}: seed(s) {', '.join(map(str, duplicates))} given more than once")
     return seeds
 
 

@@ -51,6 +51,7 @@ from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.policies import PolicySource
 from ffarm.evaluation.batched import build_batched, rollout_batch
 from ffarm.evaluation.rollout import Episode, Progress, rollout
+from ffarm.evaluation.run_control import policy_error
 from ffarm.files import atomic_write, json_bytes
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
@@ -108,10 +109,11 @@ class EpisodeOutcome:
 
 
 def run_episode(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int, stride: int = 1,
-                progress: Progress | None = None) -> EpisodeOutcome:  # fmt: skip
-    """Run one episode of ``source`` on the environment of ``env_kwargs`` from ``seed``; keep
-    every ``stride``-th sample of the time, the tracking error and the x-y paths (float32)."""
-    return outcome(rollout(source.build, env_kwargs, seed, progress=progress), stride)
+                progress: Progress | None = None, timeout: float | None = None) -> EpisodeOutcome:  # fmt: skip
+    """Run one episode of ``source`` on the environment of ``env_kwargs`` from ``seed`` (at most
+    ``timeout`` s of wall time); keep every ``stride``-th sample of the time, the tracking error
+    and the x-y paths (float32)."""
+    return outcome(rollout(source.build, env_kwargs, seed, progress=progress, timeout=timeout), stride)
 
 
 def outcome(episode: Episode, stride: int = 1) -> EpisodeOutcome:
@@ -128,7 +130,8 @@ def outcome(episode: Episode, stride: int = 1) -> EpisodeOutcome:
 class EpisodeTask:
     """One (policy, scenario, seed) episode to run; picklable for worker processes.
 
-    ``code`` is :func:`code_fingerprint` as the main process saw it when planning.
+    ``code`` is :func:`code_fingerprint` as the main process saw it when planning; ``timeout``:
+    the episode's wall-clock limit (s; :mod:`ffarm.evaluation.run_control`), not in its hash.
     """
 
     policy: PolicySource
@@ -138,6 +141,7 @@ class EpisodeTask:
     stride: int
     episodes_dir: str
     code: str
+    timeout: float | None = None
 
     @property
     def key(self) -> str:
@@ -212,8 +216,11 @@ def _whole_series(path: Path) -> bool:
     return len(lengths) == 1
 
 
-def _failure(tasks: Sequence[EpisodeTask], err: Exception) -> EvaluationError:
-    """An :class:`EvaluationError` naming the episodes that raised ``err``, with the end of the traceback."""
+def _failure(tasks: Sequence[EpisodeTask], err: BaseException) -> EvaluationError:
+    """An :class:`EvaluationError` naming the episodes that raised ``err``, with the end of the traceback;
+    ``err`` itself when it is not the policy's (a Ctrl-C or SIGTERM: the run stops)."""
+    if not policy_error(err):
+        raise err
     task, where = tasks[0], traceback.format_exc(limit=-3)
     seeds = f"seed {task.seed}" if len(tasks) == 1 else f"seeds {', '.join(str(t.seed) for t in tasks)} (one batch)"
     return EvaluationError(f"{task.policy.name} on {task.scenario}, {seeds}: {type(err).__name__}: {err}\n{where}")
@@ -249,8 +256,8 @@ def execute(task: EpisodeTask, progress: Progress | None = None) -> dict[str, An
 def _run_alone(task: EpisodeTask, progress: Progress | None) -> Finished:
     start = time.perf_counter()
     try:
-        result = run_episode(task.policy, task.env_kwargs, task.seed, task.stride, progress)
-    except Exception as err:  # noqa: BLE001 - reported with the episode's identity
+        result = run_episode(task.policy, task.env_kwargs, task.seed, task.stride, progress, task.timeout)
+    except BaseException as err:  # noqa: BLE001 - reported with the episode's identity
         raise _failure([task], err) from None
     return task, result, time.perf_counter() - start, 1
 
@@ -275,10 +282,11 @@ def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None
     try:
         policy = build_batched(first.policy.build, first.env_kwargs, len(tasks))
         seeds = [t.seed for t in tasks]
-        episodes = None if policy is None else rollout_batch(policy, first.env_kwargs, seeds, progress=progress)
+        episodes = None if policy is None else rollout_batch(policy, first.env_kwargs, seeds, progress=progress,
+                                                             timeout=first.timeout)  # fmt: skip
     except EvaluationError:
         raise
-    except Exception as err:  # noqa: BLE001 - reported with the episodes' identity
+    except BaseException as err:  # noqa: BLE001 - reported with the episodes' identity
         raise _failure(tasks, err) from None
     if episodes is None:
         for task in tasks:

@@ -62,10 +62,10 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain:
     if monitor_dir is not None:
         monitor_dir.mkdir(parents=True, exist_ok=True)
     if vec_env == "native":  # all training envs as rows of one batch, the base controller batched too
-        from ffarm.environments.vector import FreeFloatingArmVectorEnv
+        from ffarm.environments.registered import make_vector_env
         from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
 
-        batch = FreeFloatingArmVectorEnv(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
+        batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})  # as gym.make_vec
         kwargs = dict(chain)
         repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
         if RESIDUAL_WRAPPER in kwargs:

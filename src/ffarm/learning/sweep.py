@@ -58,7 +58,7 @@ from tqdm.auto import tqdm
 
 from ffarm.cluster import Done, RayTasks, check_backend, ray_session
 from ffarm.evaluation.store import code_fingerprint
-from ffarm.files import atomic_write, json_bytes, toml_value
+from ffarm.files import atomic_write, json_bytes, lock_folder, toml_value
 from ffarm.learning.hyperparams import TrainConfig, TrainingError, _parse_value, make_plan
 from ffarm.learning.training import OUT_FILES, train
 
@@ -295,15 +295,15 @@ def run_sweep(runs: Sequence[SweepRun], out: str | Path, backend: str = "local",
     todo = [i for i, (run, state) in enumerate(zip(runs, states)) if run.config.overwrite or state != "finished"]
     log(f"ffarm train: a sweep of {len(runs)} run(s): {len(runs) - len(todo)} finished already, "
         f"{len(todo)} to run ({backend})")  # fmt: skip
-    Path(out).mkdir(parents=True, exist_ok=True)
-    sweep = _Sweep(runs, timesteps, todo, Path(out), command, progress)
-    try:
-        if backend == "local":
-            _run_local(sweep, todo, log)
-        elif todo:
-            _run_ray(sweep, todo, address)
-    finally:
-        sweep.bar.close()
+    with lock_folder(Path(out), "ffarm train"):  # one sweep per folder: FolderError names the one running
+        sweep = _Sweep(runs, timesteps, todo, Path(out), command, progress)
+        try:
+            if backend == "local":
+                _run_local(sweep, todo, log)
+            elif todo:
+                _run_ray(sweep, todo, address)
+        finally:
+            sweep.bar.close()
     if sweep.failures:
         raise SweepError("; ".join(f"{name}: {why}" for name, why in sweep.failures.items()))
     return sweep.rows()

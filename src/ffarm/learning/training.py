@@ -50,7 +50,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.files import atomic_write, json_bytes, toml_value
+from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (AtomicCheckpointCallback, EvaluationCallback, Evaluations, base_build, evaluate,
                                       model_build, save_model)  # fmt: skip
@@ -173,7 +173,7 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         raise TrainingError("--resume continues the run in --out and --overwrite replaces it: give one of them")
     if config.resume:
         return
-    present = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    present = sorted(p.name for p in out.iterdir() if p.name not in BOOKKEEPING) if out.is_dir() else []
     stale = sorted(p.name for p in (work / "checkpoints").iterdir()) if (work / "checkpoints").is_dir() else []
     if not config.overwrite:
         if present:
@@ -194,7 +194,7 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         removed.append(str(path.relative_to(out)) if path.is_relative_to(out) else str(path))
     if work.is_dir() and work.is_relative_to(out) and not any(work.iterdir()):
         work.rmdir()
-    kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    kept = sorted(p.name for p in out.iterdir() if p.name not in BOOKKEEPING) if out.is_dir() else []
     if removed or kept:
         log(f"ffarm train: --overwrite: removed {_listing(removed) or 'nothing'} from {out}"
             + (f"; kept {_listing(kept)} (not written by ffarm train: check that it still describes this run)"

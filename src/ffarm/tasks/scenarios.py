@@ -47,8 +47,9 @@ import gymnasium as gym
 
 from ffarm.checks import known_keys
 
-ENTRY_POINT = "ffarm.environments.arm:FreeFloatingArmEnv"
-VECTOR_ENTRY_POINT = "ffarm.environments.vector:FreeFloatingArmVectorEnv"
+# Through ffarm.environments.mixture: an argument given over a mixture's reaches every member.
+ENTRY_POINT = "ffarm.environments.registered:make_env"
+VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
 # The environment's validated configuration, by name: the tasks layer sits below the environments.
 CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
 SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
@@ -120,7 +121,21 @@ class Scenario:
                                              kwargs=self.kwargs, max_episode_steps=self.max_episode_steps)  # fmt: skip
 
 
+_parsing: list[Path] = []  # the specs being read, outermost first: a mixture whose members lead back to one is refused
+
+
 def _parse(path: Path) -> Scenario:
+    if path.resolve() in _parsing:
+        chain = " -> ".join(str(p) for p in [*_parsing[_parsing.index(path.resolve()):], path.resolve()])
+        raise ValueError(f"scenario spec {path}: its mixture members lead back to itself ({chain})")
+    _parsing.append(path.resolve())
+    try:
+        return _parse_text(path)
+    finally:
+        _parsing.pop()
+
+
+def _parse_text(path: Path) -> Scenario:
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as err:
@@ -199,7 +214,8 @@ def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, An
         given = [m.pop(key) for m in members if key in m]
         if given:
             env = {**env, key: given[0]}
-    return {**env, "mixture": members}
+    shared = pkgutil.resolve_name(SHARED_KEYS)  # the members hold the others in full: at the top they would be overrides
+    return {**{key: value for key, value in env.items() if key in shared}, "mixture": members}
 
 
 def spec_names() -> list[str]:

@@ -81,7 +81,7 @@ def readme(summary: dict[str, Any], notes: list[str]) -> str:
         f"{summary['sampler']['kind']} (seed {summary['sampler']['seed']}) over {baseline['search_table']}, "
         f"each trial {baseline['trial']} on training seeds {seed_text(summary['seeds'])} of "
         f"{', '.join(summary['scenarios'])}. Budget: {budget['trials']} trials, {budget['env_steps']:,} environment "
-        f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time.", "",
+        f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time running trials.", "",
         f"Objective: the leaderboard's score, `p_pos` / {reference_text(summary['objective']['references'])} on the "
         "same seed, IQM over the seeds, "
         "mean over the scenarios (lower is better), among trials without a failed episode. Trial 0 is the untuned "

@@ -38,7 +38,9 @@ the same evaluation of its final model); everything below holds for both. Test s
   counts twice, none is lost. A folder whose study has another search space, objective
   (baseline and its parameters, or algorithm, hyperparameters, steps and seed; scenarios,
   seeds, duration, each scenario's reference, rule) or sampler is refused; a change of ffarm's
-  code since the study began only warns. A lock file keeps two runs off one folder.
+  code since the study began only warns. ``out`` is held for the run (:func:`ffarm.files.claim_folder`):
+  a second run on it is refused naming the holder, and so is a non-empty folder ffarm tune did
+  not make (a project's own README and ``policy.toml`` are never replaced) unless ``overwrite``.
 * **Progress**: one bar over the trials, with the time left; on the local backend an RL trial
   advances it as it trains (``ffarm train``'s own bar is off).
 """
@@ -51,8 +53,8 @@ import math
 import sqlite3
 import sys
 import warnings
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import closing, contextmanager
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack, closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,7 +71,7 @@ from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RANKING_RULE
 from ffarm.evaluation.seeds import check_split, is_stochastic
 from ffarm.evaluation.store import code_fingerprint
-from ffarm.files import atomic_write, json_bytes
+from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
 from ffarm.tasks.scenarios import Scenario
 from ffarm.tuning import DEFAULT_SEEDS, DEFAULT_TRIALS, DEFAULT_VALIDATION_SEEDS, SAMPLERS, report
 from ffarm.tuning.backends import LocalBackend, RayBackend, open_backend, run_all
@@ -77,7 +79,11 @@ from ffarm.tuning.objective import EvalTask, reference_records
 from ffarm.tuning.space import SearchSpaceError
 from ffarm.tuning.subject import ControllerSubject, Report, Subject
 
-STUDY_FILE, REFERENCE_FILE, LOCK_FILE = "study.db", "reference.json", ".tune.lock"
+STUDY_FILE, REFERENCE_FILE = "study.db", "reference.json"
+# What ffarm tune writes to --out (--overwrite removes these, and only these): the study, the
+# references, the report, the policy (policy.toml, and an RL study's model.zip) and an RL study's trials.
+OUT_ENTRIES = (STUDY_FILE, f"{STUDY_FILE}-wal", f"{STUDY_FILE}-shm", REFERENCE_FILE, report.SUMMARY_FILE, report.README_FILE,
+               report.HISTORY_PLOT, report.IMPORTANCE_PLOT, "policy.toml", "model.zip", "trials")  # fmt: skip
 STUDY_NAME = "ffarm-tune"
 CONSTRAINT = "failed_episodes"
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total_fmt} trials [{elapsed}<{remaining}{postfix}]"
@@ -164,32 +170,22 @@ def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[s
                     "sampler": settings.sampler, "sampler_seed": settings.sampler_seed})  # fmt: skip
 
 
-@contextmanager
-def exclusive(out: Path) -> Iterator[None]:
-    """Hold ``out``'s lock file for the ``with`` block, or :class:`UsageError` if another run holds it."""
-    try:
-        import fcntl
-    except ImportError:  # no advisory locks (Windows): one run per folder is then the user's care
-        yield
-        return
-    with open(out / LOCK_FILE, "w") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"--out {out}: another ffarm tune is running on this folder") from None
-        yield
-
-
-def open_study(out: Path, subject: Subject, ident: dict[str, Any], overwrite: bool,
-               log: Callable[[str], None]) -> optuna.Study:  # fmt: skip
+def open_study(out: Path, subject: Subject, ident: dict[str, Any], log: Callable[[str], None]) -> optuna.Study:
     """The study in ``out/study.db``: new (trial 0, the config, enqueued) or resumed (module docstring)."""
     path = out / STUDY_FILE
-    if overwrite:
-        for stale in (path, path.with_name(f"{STUDY_FILE}-wal"), path.with_name(f"{STUDY_FILE}-shm")):
-            stale.unlink(missing_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    with closing(sqlite3.connect(path)) as db:  # persistent: a commit then syncs once, not three times (4x faster here)
-        db.execute("PRAGMA journal_mode=WAL")
+    if path.is_file() and path.stat().st_size == 0 and (out / report.SUMMARY_FILE).is_file():
+        raise UsageError(f"--out {out}: {path} is empty, but {report.SUMMARY_FILE} says a study ran here; restore "
+                         "study.db from a copy, or --overwrite to start afresh")  # fmt: skip
+    try:
+        with closing(sqlite3.connect(path)) as db:  # persistent: a commit then syncs once, not three times (4x faster here)
+            db.execute("PRAGMA journal_mode=WAL")
+            check = db.execute("PRAGMA quick_check").fetchall()
+            if check != [("ok",)]:
+                raise sqlite3.DatabaseError(check[0][0])
+    except sqlite3.DatabaseError as err:
+        raise UsageError(f"--out {out}: {path} is not a readable SQLite study ({err}): truncated or not ffarm tune's; "
+                         "restore it from a copy, or --overwrite to start afresh") from None  # fmt: skip
     study = optuna.create_study(storage=f"sqlite:///{path}", study_name=STUDY_NAME, direction="minimize", load_if_exists=True)
     stored = study.user_attrs.get("identity")
     if stored is None and study.trials:
@@ -238,6 +234,8 @@ def references(out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | Ra
     try:
         stored = json.loads(path.read_text())
     except (OSError, ValueError):
+        stored = {}
+    if not isinstance(stored, dict):  # e.g. [] or null: a damaged cache, recomputed
         stored = {}
     keys = {split: hashlib.sha256(json_bytes({"references": reference_identity(task), "scenarios": task.scenarios,
                                               "seeds": task.seeds, "code": code_fingerprint()}, sort_keys=True)).hexdigest()
@@ -348,33 +346,38 @@ def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: 
     task = eval_task(scenarios, settings.seeds, settings.duration)
     validation = eval_task(scenarios, settings.validation_seeds, settings.duration)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    with exclusive(out), open_backend(backend, address, jobs) as runner:
-        study = open_study(out, subject, identity(subject, task, settings), overwrite, log)
+    with ExitStack() as held:
+        try:
+            held.enter_context(claim_folder(out, "ffarm tune", OUT_ENTRIES, overwrite=overwrite, log=log,
+                                            legacy=lambda out: (out / STUDY_FILE).is_file()))  # fmt: skip
+        except FolderError as err:
+            raise UsageError(str(err)) from None
+        runner = held.enter_context(open_backend(backend, address, jobs))
+        study = open_study(out, subject, identity(subject, task, settings), log)
         refs = references(out, {"training": task, "validation": validation}, runner)
         run_trials(study, runner, subject, out, task, refs["training"], settings, progress)
         best = best_trial(study, log)
         untuned = next(t for t in complete_trials(study) if t.user_attrs.get("untuned"))
         tuned_validation, untuned_validation = run_all(runner, [
             subject.validation_call(out, trial, validation, refs["validation"]) for trial in (best, untuned)])  # fmt: skip
-    summary = {
-        "ffarm_version": __version__, "command": command, "baseline": subject.describe(task),
-        "scenarios": task.scenarios, "seeds": list(task.seeds), "validation_seeds": list(validation.seeds),
-        "sampler": {"kind": settings.sampler, "seed": settings.sampler_seed, "backend": backend},
-        "search_space": subject.search, "objective": {"rule": RANKING_RULE, "references": task.reference_map(),
-                                                      "constraint": f"{CONSTRAINT} = 0 on the training seeds"},
-        "budget": _budget(study, subject, task, validation),
-        "best": {"trial": best.number, "parameters": best.params, "training": _trial_json(best), "validation": tuned_validation},
-        "untuned": {"trial": untuned.number, "parameters": untuned.params, "training": _trial_json(untuned),
-                    "validation": untuned_validation},
-        "confirmed": tuned_validation["score"] <= untuned_validation["score"] and tuned_validation["n_failed"] == 0,
-        "reference": {split: _reference_json(records) for split, records in refs.items()},
-        "parameters": subject.parameters(out, best),
-    }  # fmt: skip
-    if not summary["confirmed"]:
-        log(f"warning: on the validation seeds the best trial scores {tuned_validation['score']:.4g} "
-            f"({tuned_validation['n_failed']} failed) against the untuned config's {untuned_validation['score']:.4g}")  # fmt: skip
-    return TuneResult(summary, report.write_outputs(out, summary, study, subject.policy_files(out, summary), plots, log))
+        summary = {
+            "ffarm_version": __version__, "command": command, "baseline": subject.describe(task),
+            "scenarios": task.scenarios, "seeds": list(task.seeds), "validation_seeds": list(validation.seeds),
+            "sampler": {"kind": settings.sampler, "seed": settings.sampler_seed, "backend": backend},
+            "search_space": subject.search, "objective": {"rule": RANKING_RULE, "references": task.reference_map(),
+                                                          "constraint": f"{CONSTRAINT} = 0 on the training seeds"},
+            "budget": _budget(study, subject, task, validation),
+            "best": {"trial": best.number, "parameters": best.params, "training": _trial_json(best), "validation": tuned_validation},
+            "untuned": {"trial": untuned.number, "parameters": untuned.params, "training": _trial_json(untuned),
+                        "validation": untuned_validation},
+            "confirmed": tuned_validation["score"] <= untuned_validation["score"] and tuned_validation["n_failed"] == 0,
+            "reference": {split: _reference_json(records) for split, records in refs.items()},
+            "parameters": subject.parameters(out, best),
+        }  # fmt: skip
+        if not summary["confirmed"]:
+            log(f"warning: on the validation seeds the best trial scores {tuned_validation['score']:.4g} "
+                f"({tuned_validation['n_failed']} failed) against the untuned config's {untuned_validation['score']:.4g}")  # fmt: skip
+        return TuneResult(summary, report.write_outputs(out, summary, study, subject.policy_files(out, summary), plots, log))
 
 
 def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:

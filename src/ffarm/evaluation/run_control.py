@@ -1,0 +1,112 @@
+"""Run control of a scoring run: the per-episode wall-clock limit, signals, and policy code that exits.
+
+* **Episode time limit.** :func:`time_limit` raises :class:`EpisodeTimeout` in the episode's
+  process once it has run ``seconds`` of wall time (``SIGALRM``, so also inside a ``predict``
+  that never returns, as long as it runs Python code). The episode loops end the episode as a
+  failure whose reason is :data:`TIMED_OUT` and the limit; the run goes on. The rows of a batch
+  run together, so each has run the batch's wall time: the batch has the limit. Without
+  ``SIGALRM`` (Windows) or outside a process's main thread there is no limit.
+* **Policy code that exits.** ``SystemExit`` or ``KeyboardInterrupt`` raised by a policy (not
+  by a Ctrl-C: :func:`interrupts` tells them apart; outside it every ``KeyboardInterrupt`` is
+  taken for a Ctrl-C) fails the episode with :func:`exit_reason` (:func:`policy_error`).
+* **Signals.** :func:`interrupts` makes SIGINT raise ``KeyboardInterrupt`` and SIGTERM
+  :class:`Terminated` (one, so that ``ffarm score`` exits 130 or 143 with one line); worker
+  processes ignore SIGINT (:func:`ignore_interrupts`): the parent ends them.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
+POLICY_EXIT = "policy raised"  # the start of the termination reason of a policy that raised SystemExit or KeyboardInterrupt
+DEFAULT_EPISODE_TIMEOUT = 600.0  # s of wall time per episode (per batch of episodes run together)
+
+
+class EpisodeTimeout(BaseException):
+    """An episode (or batch) ran past its wall-clock limit; a ``BaseException``, so that a policy's
+    ``except Exception`` does not swallow it. The message is the termination reason."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised as an interrupt (:func:`interrupts`)."""
+
+
+_signalled = threading.Event()  # set by a real SIGINT or SIGTERM
+_guarded = threading.Event()  # set while signals are told from a policy's own KeyboardInterrupt
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextmanager
+def time_limit(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`EpisodeTimeout` in the ``with`` block after ``seconds`` of wall time (``None``: no limit)."""
+    if seconds is None or not hasattr(signal, "setitimer") or not _main_thread():
+        yield
+        return
+
+    def expire(signum: int, frame: Any) -> None:
+        raise EpisodeTimeout(f"{TIMED_OUT}: over the --episode-timeout of {seconds:g} s of wall time")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def policy_exit(err: BaseException) -> bool:
+    """Whether ``err`` is a ``SystemExit`` or a ``KeyboardInterrupt`` that policy code raised (not a signal's)."""
+    return isinstance(err, SystemExit) or (isinstance(err, KeyboardInterrupt) and _guarded.is_set()
+                                           and not _signalled.is_set())  # fmt: skip
+
+
+def policy_error(err: BaseException) -> bool:
+    """Whether ``err``, raised while a policy was built or ran, is the policy's failure: any ``Exception``,
+    or :func:`policy_exit`; not a Ctrl-C, a SIGTERM or the episode's time limit."""
+    return isinstance(err, Exception) or policy_exit(err)
+
+
+def exit_reason(err: BaseException) -> str:
+    """The termination reason of an episode whose policy raised ``err`` (:func:`policy_exit`)."""
+    return f"{POLICY_EXIT} {type(err).__name__}({', '.join(map(repr, err.args))})"
+
+
+@contextmanager
+def interrupts() -> Iterator[None]:
+    """For the ``with`` block (in the main thread): SIGINT raises ``KeyboardInterrupt`` and SIGTERM
+    :class:`Terminated`, both marked as signals, so that :func:`policy_exit` tells them from a policy's."""
+    if not _main_thread() or _guarded.is_set():  # no signals here, or an outer block handles them
+        yield
+        return
+
+    def on_signal(signum: int, frame: Any) -> None:
+        _signalled.set()
+        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+
+    _signalled.clear()
+    _guarded.set()
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(signum) is not signal.SIG_IGN:  # a background job's ignored SIGINT stays ignored
+            previous[signum] = signal.signal(signum, on_signal)
+    try:
+        yield
+    finally:
+        _guarded.clear()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def ignore_interrupts() -> None:
+    """In a worker process: SIGINT (a Ctrl-C reaches the whole process group) is the parent's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _guarded.set()  # so a KeyboardInterrupt here is the policy's
