@@ -98,7 +98,8 @@ def test_ray_and_address_errors_are_clear(tmp_path, monkeypatch, capsys):
     assert "the ray backend needs Ray" in err and "install it with pip install 'ffarm[ray]'" in err
     assert cli.main(["train", "--seeds", "0-1", "--backend", "ray", "--out", str(tmp_path / "runs"), "--no-progress"]) == 2
     assert "install it with pip install 'ffarm[ray]'" in capsys.readouterr().err
-    assert not list((tmp_path / "out").rglob("*.json")) and not (tmp_path / "runs").exists()  # nothing ran
+    ran = [p for p in (tmp_path / "out").rglob("*.json") if p.name != ".ffarm-out.json"]  # the folder's marker is no result
+    assert not ran and not (tmp_path / "runs").exists()  # nothing ran
 
 
 # ----------------------------------------------------------------------------------------------

@@ -73,6 +73,27 @@ def test_a_payload_under_a_key_ffarm_rebuilds_is_never_unpickled(tmp_path, capsy
     assert not marker.exists()
 
 
+def test_weights_that_are_not_plain_tensors_are_refused(tmp_path, capsys):
+    import io
+
+    import torch
+
+    folder, marker = tmp_path / "downloaded", tmp_path / "pwned"
+    shutil.copytree(ROOT / "baselines" / SHIPPED, folder)
+    with zipfile.ZipFile(ROOT / "baselines" / SHIPPED / "model.zip") as archive:
+        members = {name: archive.read(name) for name in archive.namelist()}
+    buffer = io.BytesIO()
+    torch.save({"weights": Payload(marker)}, buffer)
+    members["policy.pth"] = buffer.getvalue()
+    with zipfile.ZipFile(folder / "model.zip", "w") as archive:
+        for name, content in members.items():
+            archive.writestr(name, content)
+    assert cli.main([*SCORE, "--policies", str(folder), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "(policy.pth is not plain weights (UnpicklingError" in err and "--trust" in err
+    assert not marker.exists()
+
+
 def test_trust_restores_sb3s_own_loading(tmp_path):
     folder, marker = poisoned(tmp_path, "evil")
     assert cli.main([*SCORE, "--policies", str(folder), "--out", str(tmp_path / "o"), "--trust"]) == 0

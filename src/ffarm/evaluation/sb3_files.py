@@ -3,8 +3,8 @@
 SB3 keeps in the zip's ``data`` JSON, under a ``":serialized:"`` key, a cloudpickle of every
 attribute JSON cannot hold (the policy class, the spaces, the schedules, the buffers' classes,
 the last observation); ``BaseAlgorithm.load`` unpickles them, and unpickling runs whatever code
-the file asks for. The weights (``*.pth``) SB3 2.x already loads with ``torch.load(...,
-weights_only=True)``, which refuses code.
+the file asks for. The weights (``*.pth``) are read first with ``torch.load(...,
+weights_only=True)``, which refuses code (as recent SB3 versions load them too).
 
 :func:`safe_custom_objects` gives SB3's ``custom_objects`` (values it uses *instead of*
 unpickling) for every serialized key, rebuilt from the plain fields beside it:
@@ -24,6 +24,7 @@ own loading, which unpickles). The shipped models need no ``--trust``.
 from __future__ import annotations
 
 import importlib
+import io
 import json
 import re
 import zipfile
@@ -135,19 +136,39 @@ def safe_custom_objects(data: dict[str, Any]) -> dict[str, Any]:
     return objects
 
 
+def _check_weights(path: str | Path) -> None:
+    """:class:`UnsafeModel` unless every ``*.pth`` member of ``path`` loads with ``torch.load(weights_only=True)``."""
+    import torch
+
+    with zipfile.ZipFile(path) as archive:
+        for name in (n for n in archive.namelist() if n.endswith(".pth")):
+            try:
+                torch.load(io.BytesIO(archive.read(name)), map_location="cpu", weights_only=True)
+            except Exception as err:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, ...
+                raise UnsafeModel(f"{name} is not plain weights ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+
+
+def safe_objects(path: str | Path) -> dict[str, Any]:
+    """SB3's ``custom_objects`` for ``path`` (:func:`safe_custom_objects`), after checking its weights;
+    :class:`UnsafeModel` naming ``--trust`` when the file holds code."""
+    try:
+        objects = safe_custom_objects(read_data(path))
+        _check_weights(path)
+    except UnsafeModel as err:
+        raise UnsafeModel(f"model file {path} holds pickled Python objects that loading would run ({err}); "
+                          f"ffarm loads models without them; {TRUST_HINT}") from None
+    return objects
+
+
 def check_model(path: str | Path, trust: bool) -> None:
     """``ValueError`` (:class:`UnsafeModel` naming ``--trust``) for a file that cannot be loaded: damaged, or
     needing unpickling without ``trust``."""
-    data = read_data(path)
-    if not trust:
-        try:
-            safe_custom_objects(data)
-        except UnsafeModel as err:
-            raise UnsafeModel(f"model file {path} holds pickled Python objects that loading would run ({err}); "
-                              f"ffarm loads models without them; {TRUST_HINT}") from None
+    if trust:
+        read_data(path)
+    else:
+        safe_objects(path)
 
 
 def load_model(cls: type, path: str | Path, trust: bool) -> Any:
     """``cls.load(path)`` on the CPU: without unpickling anything (module docstring) unless ``trust``."""
-    custom = None if trust else safe_custom_objects(read_data(path))
-    return cls.load(path, device="cpu", custom_objects=custom)
+    return cls.load(path, device="cpu", custom_objects=None if trust else safe_objects(path))
