@@ -281,10 +281,10 @@ def test_the_progress_bar_counts_reports_of_running_batches_and_whole_finished_o
     bar.advance(0, 0.1)
     bar.advance(1, 0.7)
     bar.advance(0, 0.2)
-    assert bar.bar.n == pytest.approx(3.0)
+    assert bar.bar.n == 3  # 0.1 + 0.7 + 0.2: one whole episode
     bar.finish(0, 3)  # batch 0 (3 episodes) done: counts 3, whatever it reported
     bar.advance(0, 0.5)  # a report that arrives after its batch's result is ignored
-    assert bar.bar.n == pytest.approx(5.7)
+    assert bar.bar.n == 5  # whole episodes: batch 1's 0.7 reported is not one yet
     bar.finish(1, 2)
     assert bar.bar.n == 7  # exactly the total (no rounding of float increments)
     bar.close()

@@ -138,3 +138,10 @@ def test_an_unwritable_out_is_one_line_naming_it(tmp_path, capsys):
     assert cli.main([*SCORE, "--out", str(blocker / "sub")]) == 2
     err = capsys.readouterr().err
     assert f"error: --out {blocker / 'sub'} cannot be written: Not a directory\n" in err and "Traceback" not in err
+
+
+def test_reproduce_refuses_a_folder_it_did_not_make_and_knows_the_shipped_one(tmp_path, capsys):
+    (tmp_path / "README.md").write_text("mine\n")
+    assert cli.main(["reproduce", "--out", str(tmp_path), "--duration", "1", "--no-progress"]) == 2
+    assert f"--out {tmp_path} is not empty (README.md) and ffarm reproduce did not make it" in capsys.readouterr().err
+    assert json.loads((ROOT / "docs/reproduce" / MARKER_FILE).read_text()) == {"made_by": "ffarm reproduce"}  # its own
