@@ -216,7 +216,7 @@ def test_reproduce_writes_figures_report_and_numbers(tmp_path):
     out = tmp_path / "out"
     argv = ["reproduce", "--out", str(out), "--duration", "1.5", "--long-duration", "2", "--window", "0.5", "--no-progress"]
     assert cli.main(argv) == 0
-    written = sorted(p.name for p in out.iterdir())
+    written = sorted(p.name for p in out.iterdir() if p.name not in (".ffarm-out.json", ".ffarm.lock"))  # the folder's own
     assert written == sorted([*FIGURES, "report.md", "results.json"])  # and no temporary files left
     for name in FIGURES:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name

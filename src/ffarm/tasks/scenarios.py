@@ -26,9 +26,10 @@ argument, :mod:`ffarm.environments.config`)::
 A member's arguments are its scenario's ``[env]``, overridden by this spec's ``[env]``, overridden
 by its own ``env``. :func:`load_scenario` resolves them into the environment's arguments, with
 the settings every member shares (:data:`ffarm.environments.config.SHARED_KEYS`: ``dt``,
-``duration``, ...) moved to the top level, so that an override of them at ``gym.make`` or on the
-command line (``--duration``, ``--set env.duration=...``) reaches every member. Being resolved, a
-mixture's arguments hold every member's in full (a scoring run's fingerprint covers them).
+``duration``, ...) moved to the top level, and only those there. Being resolved, a mixture's
+arguments hold every member's in full (a scoring run's fingerprint covers them); an argument
+given over them (``gym.make``, :meth:`Scenario.make`, ``--duration``, ``--set env.KEY=...``)
+reaches every member (:mod:`ffarm.environments.mixture`, Overrides).
 ``training = true`` keeps a spec out of :func:`scenario_names` (the default suite, the test
 scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs wherever a scenario does.
 """
@@ -47,7 +48,7 @@ import gymnasium as gym
 
 from ffarm.checks import known_keys
 
-# Through ffarm.environments.mixture: an argument given over a mixture's reaches every member.
+# Through ffarm.environments.registered: an argument given over a mixture's reaches every member.
 ENTRY_POINT = "ffarm.environments.registered:make_env"
 VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
 # The environment's validated configuration, by name: the tasks layer sits below the environments.
