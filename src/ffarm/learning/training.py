@@ -50,7 +50,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, toml_value
+from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, listing, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (AtomicCheckpointCallback, EvaluationCallback, Evaluations, base_build, evaluate,
                                       model_build, save_model)  # fmt: skip
@@ -156,10 +156,6 @@ def load_checkpoint(plan: Plan, directory: Path, env: Any, tensorboard_log: str 
     return None
 
 
-def _listing(names: list[str], limit: int = 6) -> str:
-    return ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
-
-
 def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
     """Refuse an ``--out`` folder that holds anything (another run's model, README or results)
     unless ``--resume`` continues the run in it, or ``--overwrite`` first removes what
@@ -177,10 +173,10 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
     stale = sorted(p.name for p in (work / "checkpoints").iterdir()) if (work / "checkpoints").is_dir() else []
     if not config.overwrite:
         if present:
-            raise TrainingError(f"--out {out} is not empty ({_listing(present)}): give a new folder, --resume to "
+            raise TrainingError(f"--out {out} is not empty ({listing(present)}): give a new folder, --resume to "
                                 "continue the run in it, or --overwrite to replace the files ffarm train wrote there")  # fmt: skip
         if stale:
-            raise TrainingError(f"--work-dir {work} holds another run's checkpoints ({_listing(stale)}): give a new "
+            raise TrainingError(f"--work-dir {work} holds another run's checkpoints ({listing(stale)}): give a new "
                                 "folder, --resume to continue that run, or --overwrite to remove them")  # fmt: skip
         return
     removed = []
@@ -196,8 +192,8 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         work.rmdir()
     kept = sorted(p.name for p in out.iterdir() if p.name not in BOOKKEEPING) if out.is_dir() else []
     if removed or kept:
-        log(f"ffarm train: --overwrite: removed {_listing(removed) or 'nothing'} from {out}"
-            + (f"; kept {_listing(kept)} (not written by ffarm train: check that it still describes this run)"
+        log(f"ffarm train: --overwrite: removed {listing(removed) or 'nothing'} from {out}"
+            + (f"; kept {listing(kept)} (not written by ffarm train: check that it still describes this run)"
                if kept else ""))  # fmt: skip
 
 
