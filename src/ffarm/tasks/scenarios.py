@@ -26,9 +26,10 @@ argument, :mod:`ffarm.environments.config`)::
 A member's arguments are its scenario's ``[env]``, overridden by this spec's ``[env]``, overridden
 by its own ``env``. :func:`load_scenario` resolves them into the environment's arguments, with
 the settings every member shares (:data:`ffarm.environments.config.SHARED_KEYS`: ``dt``,
-``duration``, ...) moved to the top level, so that an override of them at ``gym.make`` or on the
-command line (``--duration``, ``--set env.duration=...``) reaches every member. Being resolved, a
-mixture's arguments hold every member's in full (a scoring run's fingerprint covers them).
+``duration``, ...) moved to the top level, and only those there. Being resolved, a mixture's
+arguments hold every member's in full (a scoring run's fingerprint covers them); an argument
+given over them (``gym.make``, :meth:`Scenario.make`, ``--duration``, ``--set env.KEY=...``)
+reaches every member (:mod:`ffarm.environments.mixture`, Overrides).
 ``training = true`` keeps a spec out of :func:`scenario_names` (the default suite, the test
 scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs wherever a scenario does.
 """
@@ -47,8 +48,9 @@ import gymnasium as gym
 
 from ffarm.checks import known_keys
 
-ENTRY_POINT = "ffarm.environments.arm:FreeFloatingArmEnv"
-VECTOR_ENTRY_POINT = "ffarm.environments.vector:FreeFloatingArmVectorEnv"
+# Through ffarm.environments.registered: an argument given over a mixture's reaches every member.
+ENTRY_POINT = "ffarm.environments.registered:make_env"
+VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
 # The environment's validated configuration, by name: the tasks layer sits below the environments.
 CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
 SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
@@ -127,7 +129,21 @@ class Scenario:
                                              kwargs=self.kwargs, max_episode_steps=self.max_episode_steps)  # fmt: skip
 
 
+_parsing: list[Path] = []  # the specs being read, outermost first: a mixture whose members lead back to one is refused
+
+
 def _parse(path: Path) -> Scenario:
+    if path.resolve() in _parsing:
+        chain = " -> ".join(str(p) for p in [*_parsing[_parsing.index(path.resolve()):], path.resolve()])
+        raise ValueError(f"scenario spec {path}: its mixture members lead back to itself ({chain})")
+    _parsing.append(path.resolve())
+    try:
+        return _parse_text(path)
+    finally:
+        _parsing.pop()
+
+
+def _parse_text(path: Path) -> Scenario:
     try:
         text = path.read_bytes().decode("utf-8")
     except UnicodeDecodeError as err:
@@ -210,7 +226,8 @@ def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, An
         given = [m.pop(key) for m in members if key in m]
         if given:
             env = {**env, key: given[0]}
-    return {**env, "mixture": members}
+    shared = pkgutil.resolve_name(SHARED_KEYS)  # the members hold the others in full: at the top they would be overrides
+    return {**{key: value for key, value in env.items() if key in shared}, "mixture": members}
 
 
 def spec_names() -> list[str]:
