@@ -5,11 +5,9 @@ terminal's, ``ffarm train --help``, and the README's documented default episode 
 
 from __future__ import annotations
 
-import importlib
 import re
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
