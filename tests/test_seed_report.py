@@ -154,3 +154,13 @@ def test_across_seeds_interval():
     assert spread["iqm"] == pytest.approx(iqm([0.1, 0.5, 0.6, 0.7, 3.0]))
     assert 0.1 <= spread["ci95"][0] < spread["iqm"] < spread["ci95"][1] <= 3.0
     assert across_seeds([0.1, 0.5, 0.6, 0.7, 3.0]) == spread  # the resamples are seeded
+
+
+def test_a_selection_scenario_the_runs_cannot_run_on_is_refused(sweep, tmp_path, capsys):
+    folder, uncertain, _ = sweep
+    blind = tmp_path / "blind.toml"  # uncertain on positions only: the runs need velocities
+    blind.write_text(Path(uncertain).read_text().replace('track = "state"\n', 'track = "output-feedback"\n')
+                     .replace("[env]\n", '[env]\nobservation = "positions"\n'))  # fmt: skip
+    assert cli.main(["seeds", str(folder), "--select", str(blind), "--validation-seeds", "20000", "--out",
+                     str(tmp_path / "r"), "--workers", "1", "--no-progress"]) == 2  # fmt: skip
+    assert "cannot run on every selection scenario" in capsys.readouterr().err

@@ -147,6 +147,10 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
     board = {row["policy"]: row for row in chosen.aggregate()}
+    blind = [n for n in names if board[n]["normalized_p_pos"] is None]
+    if blind:  # it cannot act on a selection scenario's observation: nothing to select on
+        raise UsageError(f"--select: run {blind[0]} cannot run on every selection scenario (it needs an observation key "
+                         "one lacks); select on scenarios of its track")  # fmt: skip
     energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
     if not eligible:
