@@ -8,6 +8,11 @@ TOML, known keys, and ``[env]`` arguments the environment accepts (its limits:
 :class:`ffarm.environments.config.EnvConfig`), each error naming the file and the key.
 Every shipped scenario is registered with ``max_episode_steps = round(duration / dt)``.
 
+For the leaderboard a spec may also say ``track`` (one of :data:`TRACKS`; without it the
+scenario is placed by what it observes and drives, :mod:`ffarm.evaluation.tracks`),
+``ranked = false`` (scored and shown, in no aggregate: the paper's exact case) and
+``reference`` (the policy its scores are normalised by, when not its track's).
+
 ## Mixtures
 
 A spec with a ``[mixture]`` table is a distribution of tasks (the environment's ``mixture``
