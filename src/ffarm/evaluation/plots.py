@@ -1,8 +1,8 @@
 """The plots of a scoring run: ``error_vs_time.png``, ``trajectories.png`` and ``pareto.png`` (matplotlib, Agg).
 
 ``pareto.png`` shows what a policy pays for its tracking: per scenario, median energy
-``int ||u||^2 dt`` (V^2 s) over the seeds against mean ``p_pos`` (m s), one marker per policy
-(hollow with a cross for a policy with failed episodes), the Pareto front (the policies no
+``int ||u||^2 dt`` (V^2 s) over the seeds against mean ``p_pos`` (m s), one colour and marker per policy
+(:func:`styles`, the HTML report's too; hollow for a policy with failed episodes), the Pareto front (the policies no
 other beats on both, :func:`ffarm.evaluation.statistics.pareto_front`) joined by a line, and on
 a ranked scenario the track's energy budget (its reference's median energy times the budget,
 :mod:`ffarm.evaluation.tracks`) as a dashed vertical line: a policy right of it is over budget. Energy is on a
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,23 @@ from ffarm.evaluation.store import EpisodeTask
 from ffarm.files import atomic_write
 
 ScoreResult = Any  # ffarm.evaluation.report.ScoreResult, which imports this module
+
+# 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
+COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
+           "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5")  # fmt: skip
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")  # 7 is prime to 20: policies i and i + 10 (dark, light shade) differ in marker
+
+
+@dataclass(frozen=True)
+class Style:
+    colour: str  # "#rrggbb"
+    marker: str  # a matplotlib marker
+
+
+def styles(policies: Sequence[str]) -> dict[str, Style]:
+    """Each policy's colour and marker, by its place in ``policies``: distinct pairs for up to 140 policies,
+    distinct colours for up to 20; the PNG plots and every page of the HTML report use this one mapping."""
+    return {p: Style(COLOURS[i % len(COLOURS)], MARKERS[i % len(MARKERS)]) for i, p in enumerate(policies)}
 
 
 def _grid(plt, n: int):
@@ -54,7 +72,8 @@ def write_plots(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask]) ->
     for task in tasks:
         with np.load(task.series_path) as data:
             series.setdefault((task.policy.name, task.scenario), []).append({k: data[k] for k in data.files})
-    colors = {p: plt.cm.tab10(i % 10) for i, p in enumerate(result.policy_names)}
+    palette = styles(result.policy_names)
+    colors = {p: s.colour for p, s in palette.items()}
     written = []
     for name, draw in (("error_vs_time.png", _draw_errors), ("trajectories.png", _draw_paths)):
         fig, axes = _grid(plt, len(result.scenario_names))
@@ -64,7 +83,7 @@ def write_plots(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask]) ->
                     draw(ax, series[policy, scenario], policy, colors[policy])
             ax.set_title(scenario)
         written.append(_save(fig, plt, out / name, *axes.flat[0].get_legend_handles_labels()))
-    written.append(write_pareto(result, out / "pareto.png", colors))
+    written.append(write_pareto(result, out / "pareto.png", palette))
     return written
 
 
@@ -113,7 +132,7 @@ def budget_line(result: ScoreResult, scenario: str) -> float | None:
     return None
 
 
-def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) -> Path:
+def write_pareto(result: ScoreResult, path: Path, palette: dict[str, Style] | None = None) -> Path:
     """``pareto.png`` (module docstring)."""
     import matplotlib
 
@@ -121,7 +140,7 @@ def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) ->
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
-    colors = colors or {p: plt.cm.tab10(i % 10) for i, p in enumerate(result.policy_names)}
+    palette = palette or styles(result.policy_names)
     fig, axes = _grid(plt, len(result.scenario_names))
     for ax, scenario in zip(axes.flat, result.scenario_names):
         names, points, failed = pareto_points(result, scenario)
@@ -133,8 +152,9 @@ def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) ->
         if (budget := budget_line(result, scenario)) is not None:
             ax.axvline(budget, color="tab:red", ls="--", lw=1.0, zorder=2)
         for name, (energy, p), fail in zip(names, points, failed):
-            style = {"facecolors": "none", "edgecolors": colors[name], "marker": "X", "linewidths": 1.2} if fail else \
-                    {"color": colors[name], "marker": "o"}  # fmt: skip
+            mark = palette[name]  # hollow where the policy failed episodes
+            style = {"facecolors": "none", "edgecolors": mark.colour, "marker": mark.marker, "linewidths": 1.2} if fail else \
+                    {"color": mark.colour, "marker": mark.marker}  # fmt: skip
             ax.scatter([energy], [p], s=45, zorder=3, **style)
         positive = np.append(points[:, 0], budget or 0.0)
         positive = positive[positive > 0]
@@ -146,8 +166,8 @@ def write_pareto(result: ScoreResult, path: Path, colors: dict | None = None) ->
         ax.set_xlabel("median energy ∫‖u‖² dt (V² s)")
         ax.set_ylabel("mean p_pos (m s)")
         ax.set_title(scenario)
-    handles = [Line2D([], [], color=colors[p], marker="o", ls="", label=p) for p in result.policy_names]
-    handles += [Line2D([], [], color="k", marker="X", mfc="none", ls="", label="with failed episodes"),
+    handles = [Line2D([], [], color=palette[p].colour, marker=palette[p].marker, ls="", label=p) for p in result.policy_names]
+    handles += [Line2D([], [], color="k", marker="o", mfc="none", ls="", label="hollow: with failed episodes"),
                 Line2D([], [], color="k", lw=0.8, label="Pareto front"),
                 Line2D([], [], color="tab:red", ls="--", lw=1.0, label="energy budget")]  # fmt: skip
     return _save(fig, plt, path, handles, [h.get_label() for h in handles])

@@ -11,29 +11,14 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.evaluation.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
 from ffarm.evaluation.store import slug
 
 TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them
-# 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
-COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
-           "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5")  # fmt: skip
-MARKERS = ("o", "s", "^", "D", "v", "P", "X")  # 7 is prime to 20: policies i and i + 10 (dark, light shade) differ in marker
 
 
 class ReportError(ValueError):
     """A results folder the report cannot be built from (the message says what is missing)."""
-
-
-@dataclass(frozen=True)
-class Style:
-    colour: str  # "#rrggbb"
-    marker: str  # a matplotlib marker
-
-
-def styles(policies: Sequence[str]) -> dict[str, Style]:
-    """Each policy's colour and marker, by its place in ``policies``: distinct pairs for up to 140 policies,
-    distinct colours for up to 20; every page and plot of one report uses this one mapping."""
-    return {p: Style(COLOURS[i % len(COLOURS)], MARKERS[i % len(MARKERS)]) for i, p in enumerate(policies)}
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
