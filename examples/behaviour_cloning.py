@@ -40,13 +40,15 @@ kwargs = {{}}
 def record(out: Path, scenario_name: str, seeds: list[int], duration: float | None) -> str:
     """The DSC's dataset (recorded once; a rerun reuses it); its id."""
     from ffarm.datasets import dataset_id, record_dataset
-    from ffarm.evaluation.policies import resolve_policy
-    from ffarm.evaluation.scoring import resolve_scenarios
+    from ffarm.policies.sources import resolve_policy
+    from ffarm.scoring.pipeline import resolve_scenarios
 
     name = dataset_id("dsc", scenario_name)
     if not (out / name).exists():
         (scenario,) = resolve_scenarios([scenario_name])
-        record_dataset(resolve_policy("dsc"), scenario, seeds, out, overrides={} if duration is None else {"duration": duration})
+        record_dataset(
+            resolve_policy("dsc"), scenario, seeds, out, overrides={} if duration is None else {"duration": duration}
+        )
     return name
 
 
@@ -70,11 +72,13 @@ def clone(x: np.ndarray, y: np.ndarray, scenario_name: str, epochs: int, seed: i
     from stable_baselines3 import PPO
 
     from ffarm.environments.wrappers import FlatObservation
-    from ffarm.evaluation.scoring import resolve_scenarios
+    from ffarm.scoring.pipeline import resolve_scenarios
 
     (scenario,) = resolve_scenarios([scenario_name])
     torch.manual_seed(seed)
-    model = PPO("MlpPolicy", FlatObservation(scenario.make()), policy_kwargs={"net_arch": [128, 128]}, seed=seed, device="cpu")
+    model = PPO(
+        "MlpPolicy", FlatObservation(scenario.make()), policy_kwargs={"net_arch": [128, 128]}, seed=seed, device="cpu"
+    )
     policy = model.policy
     optimiser = torch.optim.Adam(policy.parameters(), lr=1e-3)
     inputs, targets = torch.as_tensor(x), torch.as_tensor(y)
@@ -110,11 +114,17 @@ def main(argv: list[str] | None = None) -> int:
     x, y = samples(args.out / "datasets", name)
     model, losses = clone(x, y, args.scenario, args.epochs)
     baseline = float(np.mean((y - y.mean(axis=0)) ** 2))
-    print(f"{len(x)} samples of {len(seeds)} episodes; MSE of the mean action {baseline:.3g}, "
-          f"of the clone after {args.epochs} epochs {losses[-1]:.3g}")  # fmt: skip
+    print(
+        f"{len(x)} samples of {len(seeds)} episodes; MSE of the mean action {baseline:.3g}, "
+        f"of the clone after {args.epochs} epochs {losses[-1]:.3g}"
+    )
     atomic_write(args.out / "model.zip", model.save)
-    atomic_write(args.out / "policy.toml", POLICY_TOML.format(scenario=args.scenario, episodes=len(seeds), epochs=args.epochs))
-    print(f"wrote {args.out / 'policy.toml'}; score it with: ffarm score --policies {args.out},dsc --out {args.out / 'score'}")
+    atomic_write(
+        args.out / "policy.toml", POLICY_TOML.format(scenario=args.scenario, episodes=len(seeds), epochs=args.epochs)
+    )
+    print(
+        f"wrote {args.out / 'policy.toml'}; score it with: ffarm score --policies {args.out},dsc --out {args.out / 'score'}"
+    )
     return 0
 
 

@@ -19,10 +19,10 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ffarm.files import atomic_write  # noqa: E402
+from ffarm.files import atomic_write
 
 
 def monitor_curve(run: Path, window: int = 1000) -> tuple[np.ndarray, np.ndarray]:
@@ -34,7 +34,7 @@ def monitor_curve(run: Path, window: int = 1000) -> tuple[np.ndarray, np.ndarray
     returns, times = data[:, 0], data[:, 2]
     k = min(window, len(returns))
     mean = np.convolve(returns, np.ones(k) / k, mode="valid")
-    return times[k - 1:], mean
+    return times[k - 1 :], mean
 
 
 def main() -> None:
@@ -56,10 +56,17 @@ def main() -> None:
     if reference:
         left.axhline(np.mean(reference["p_pos"]), color="k", ls="--", lw=1, label=f"{reference['policy']} alone")
     episodes = len(reference["p_pos"]) if reference else 0
-    left.set(xlabel="wall time (min)", ylabel="mean p_pos (m s)", yscale="log",
-             title=f"evaluations ({episodes} validation episodes, 30 s)")
-    right.set(xlabel="wall time (min)", ylabel="training return (with its training-only terms)",
-              title="training episodes (moving mean of 1000)")
+    left.set(
+        xlabel="wall time (min)",
+        ylabel="mean p_pos (m s)",
+        yscale="log",
+        title=f"evaluations ({episodes} validation episodes, 30 s)",
+    )
+    right.set(
+        xlabel="wall time (min)",
+        ylabel="training return (with its training-only terms)",
+        title="training episodes (moving mean of 1000)",
+    )
     for ax in (left, right):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)

@@ -50,24 +50,55 @@ ROOT = Path(__file__).resolve().parents[1]
 FAST = ["tests/test_control_law.py"]
 # (file, functions by qualified name, the tests that must kill its mutants)
 TARGETS: list[tuple[str, tuple[str, ...], list[str]]] = [
-    ("src/ffarm/control/dsc.py",
-     ("DSCOptions.delta", "rbf", "DSCController.__init__", "DSCController.filter_gains",
-      "DSCController._compensator", "DSCController._adapt", "DSCController._voltage"), FAST),
-    ("src/ffarm/control/dsc_kernel.py",
-     ("_robot_constants", "_generalized", "_damped_solve", "_basis", "_weighted", "_adapt", "_period"), FAST),
+    (
+        "src/ffarm/control/dsc.py",
+        (
+            "DSCOptions.delta",
+            "rbf",
+            "DSCController.__init__",
+            "DSCController.filter_gains",
+            "DSCController._compensator",
+            "DSCController._adapt",
+            "DSCController._voltage",
+        ),
+        FAST,
+    ),
+    (
+        "src/ffarm/control/dsc_kernel.py",
+        ("_robot_constants", "_generalized", "_damped_solve", "_basis", "_weighted", "_adapt", "_period"),
+        FAST,
+    ),
     ("src/ffarm/control/linalg.py", ("spd_solve", "damped_solve"), FAST),
-    ("src/ffarm/physics/plant.py",
-     ("_segments", "_psi_constants", "segment_angles", "_unit", "ee_jacobian", "mass_matrix", "coriolis",
-      "generalized", "torque", "current_rate", "accelerations", "state_derivative"), FAST),
-]  # fmt: skip
+    (
+        "src/ffarm/physics/plant.py",
+        (
+            "_segments",
+            "_psi_constants",
+            "segment_angles",
+            "_unit",
+            "ee_jacobian",
+            "mass_matrix",
+            "coriolis",
+            "generalized",
+            "torque",
+            "current_rate",
+            "accelerations",
+            "state_derivative",
+        ),
+        FAST,
+    ),
+]
 
 # Mutants that cannot change any result, with the reason; listed, not run. (file, function, the
 # term as in the change's text "delete term +_X ...")
 EQUIVALENT = {
-    ("src/ffarm/control/dsc_kernel.py", "_period", "+_X"):
-        "_X = 0 (ee_pos is the first column of the observation rows), so row[_X + 1] is row[1] "
-        "with _X deleted or negated",
-}  # fmt: skip
+    (
+        "src/ffarm/control/dsc_kernel.py",
+        "_period",
+        "+_X",
+    ): "_X = 0 (ee_pos is the first column of the observation rows), so row[_X + 1] is row[1] "
+    "with _X deleted or negated"
+}
 
 
 @dataclass(frozen=True)
@@ -102,7 +133,8 @@ def _rebuild(terms: list[tuple[int, ast.expr]]) -> ast.expr:
 
 def _is_sum(node: ast.AST) -> bool:
     return (isinstance(node, ast.BinOp) and isinstance(node.op, (ast.Add, ast.Sub))) or (
-        isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub))  # fmt: skip
+        isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub)
+    )
 
 
 def _maximal_sums(func: ast.AST) -> list[ast.expr]:
@@ -148,23 +180,49 @@ def mutants_of(path: str, names: tuple[str, ...], tests: list[str]) -> list[Muta
             where = dict(start=(node.lineno, node.col_offset), end=(node.end_lineno, node.end_col_offset))
             for j, (sign, term) in enumerate(terms):
                 text = ast.unparse(term)
-                variants = [("flip the sign of", [*terms[:j], (-sign, term), *terms[j + 1:]])]
+                variants = [("flip the sign of", [*terms[:j], (-sign, term), *terms[j + 1 :]])]
                 if len(terms) > 1:
-                    variants.insert(0, ("delete", terms[:j] + terms[j + 1:]))
+                    variants.insert(0, ("delete", terms[:j] + terms[j + 1 :]))
                 for verb, new in variants:
                     change = f"{verb} term {'+-'[sign < 0]}{text} of `{ast.unparse(node)}`"
-                    out.append(Mutant(path, name, node.lineno, change,
-                                      replacement=f"({ast.unparse(_rebuild(copy.deepcopy(new)))})", tests=tuple(tests),
-                                      **where))  # fmt: skip
+                    out.append(
+                        Mutant(
+                            path,
+                            name,
+                            node.lineno,
+                            change,
+                            replacement=f"({ast.unparse(_rebuild(copy.deepcopy(new)))})",
+                            tests=tuple(tests),
+                            **where,
+                        )
+                    )
         for node in ast.walk(holder):
             if isinstance(node, ast.AugAssign) and isinstance(node.op, (ast.Add, ast.Sub)):
                 where = dict(start=(node.lineno, node.col_offset), end=(node.end_lineno, node.end_col_offset))
                 op = ast.Sub() if isinstance(node.op, ast.Add) else ast.Add()
                 flipped = ast.AugAssign(node.target, op, node.value)
-                out.append(Mutant(path, name, node.lineno, f"delete the update `{ast.unparse(node)}`",
-                                  replacement="pass", tests=tuple(tests), **where))  # fmt: skip
-                out.append(Mutant(path, name, node.lineno, f"flip the update `{ast.unparse(node)}`",
-                                  replacement=ast.unparse(flipped), tests=tuple(tests), **where))  # fmt: skip
+                out.append(
+                    Mutant(
+                        path,
+                        name,
+                        node.lineno,
+                        f"delete the update `{ast.unparse(node)}`",
+                        replacement="pass",
+                        tests=tuple(tests),
+                        **where,
+                    )
+                )
+                out.append(
+                    Mutant(
+                        path,
+                        name,
+                        node.lineno,
+                        f"flip the update `{ast.unparse(node)}`",
+                        replacement=ast.unparse(flipped),
+                        tests=tuple(tests),
+                        **where,
+                    )
+                )
     return out
 
 
@@ -238,8 +296,11 @@ def worker(shard: int, shards: int, only: str, rerun: Path | None) -> int:
 def select(only: str, rerun: Path | None) -> list[Mutant]:
     mutants = [m for path, names, tests in TARGETS if only in path for m in mutants_of(path, names, tests)]
     if rerun is not None:
-        wanted = {line.removeprefix("SURVIVED ").strip() for line in rerun.read_text().splitlines()
-                  if line.startswith("SURVIVED ")}  # fmt: skip
+        wanted = {
+            line.removeprefix("SURVIVED ").strip()
+            for line in rerun.read_text().splitlines()
+            if line.startswith("SURVIVED ")
+        }
         mutants = [m for m in mutants if f"{m.path}:{m.line} {m.function}: {m.change}" in wanted]
     return [m for m in mutants if equivalent(m) is None]
 
@@ -264,8 +325,13 @@ def main(argv: list[str] | None = None) -> int:
         shard, shards = (int(v) for v in args.worker.split("/"))
         return worker(shard, shards, args.only, args.rerun)
     mutants = select(args.only, args.rerun)
-    skipped = [m for path, names, tests in TARGETS if args.only in path for m in mutants_of(path, names, tests)
-               if equivalent(m) is not None]  # fmt: skip
+    skipped = [
+        m
+        for path, names, tests in TARGETS
+        if args.only in path
+        for m in mutants_of(path, names, tests)
+        if equivalent(m) is not None
+    ]
     for m in skipped:
         print(f"EQUIVALENT (not run) {m.path}:{m.line} {m.function}: {m.change}: {equivalent(m)}")
     if not mutants:
@@ -281,8 +347,10 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONDONTWRITEBYTECODE": "1"}
     base = [sys.executable, __file__, "--only", args.only] + (["--rerun", str(args.rerun)] if args.rerun else [])
-    workers = [subprocess.Popen([*base, "--worker", f"{k}/{args.jobs}"], stdout=subprocess.PIPE, text=True, env=env)
-               for k in range(args.jobs)]  # fmt: skip
+    workers = [
+        subprocess.Popen([*base, "--worker", f"{k}/{args.jobs}"], stdout=subprocess.PIPE, text=True, env=env)
+        for k in range(args.jobs)
+    ]
     survivors: list[Mutant] = []
     done = 0
     lock = threading.Lock()
@@ -303,8 +371,10 @@ def main(argv: list[str] | None = None) -> int:
                     survivors.append(m)
                     print(f"SURVIVED {m.path}:{m.line} {m.function}: {m.change}", flush=True)
                 if done % 100 == 0:
-                    print(f"[{done}/{len(mutants)}] {len(survivors)} surviving, {time.perf_counter() - started:.0f} s",
-                          flush=True)  # fmt: skip
+                    print(
+                        f"[{done}/{len(mutants)}] {len(survivors)} surviving, {time.perf_counter() - started:.0f} s",
+                        flush=True,
+                    )
 
     threads = [threading.Thread(target=collect, args=(proc,)) for proc in workers]
     for thread in threads:
@@ -323,8 +393,10 @@ def main(argv: list[str] | None = None) -> int:
         by_file[m.path][1] += 1
     for path, (total, alive) in by_file.items():
         print(f"{path}: {total} mutants, {alive} surviving")
-    print(f"{len(mutants)} mutants, {len(mutants) - len(survivors)} killed, {len(survivors)} surviving "
-          f"({time.perf_counter() - started:.0f} s, {args.jobs} jobs)")  # fmt: skip
+    print(
+        f"{len(mutants)} mutants, {len(mutants) - len(survivors)} killed, {len(survivors)} surviving "
+        f"({time.perf_counter() - started:.0f} s, {args.jobs} jobs)"
+    )
     return 1 if survivors else 0
 
 

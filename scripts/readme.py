@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """``python scripts/readme.py [--check]``: write (or check) the README's generated blocks from the shipped files.
 
-- ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``: :func:`ffarm.evaluation.leaderboard.readme_block`
+- ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``: :func:`ffarm.scoring.leaderboard.readme_block`
   of ``baselines/leaderboard/leaderboard.json``;
 - ``<!-- tuning:start -->`` ... ``<!-- tuning:end -->``: :func:`ffarm.tuning.report.studies_table` of the
   shipped tuned controllers' ``baselines/*/tune.json``.
@@ -16,7 +16,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from ffarm.evaluation.leaderboard import Leaderboard, readme_block
+from ffarm.scoring.leaderboard import Leaderboard, readme_block
 from ffarm.tuning.report import studies_table
 
 ROOT = Path(__file__).resolve().parents[1]

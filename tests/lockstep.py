@@ -9,8 +9,16 @@ from typing import Any
 import numpy as np
 
 
-def run_in_lockstep(batched: Any, dummy: Any, steps: int, *, action_bound: float = 1.0, rtol: float = 1e-6,
-                    keep: Any = slice(None), check_info: Callable[[dict, dict], None] | None = None) -> int:  # fmt: skip
+def run_in_lockstep(
+    batched: Any,
+    dummy: Any,
+    steps: int,
+    *,
+    action_bound: float = 1.0,
+    rtol: float = 1e-6,
+    keep: Any = slice(None),
+    check_info: Callable[[dict, dict], None] | None = None,
+) -> int:
     """Step ``batched`` and ``dummy`` ``steps`` times with the same uniform actions in
     ``[-action_bound, action_bound]`` (generator seed 0) and assert that they agree: observations
     and dones exactly, rewards to ``rtol``, which environments ended, and the entries ``keep`` of

@@ -27,7 +27,7 @@ def lagrangian_model(r: RobotParams, payload: tuple[float, float, float] | None 
     x0, y0, th0, q1, q2 = g
     gv, dgv = sp.Matrix(g), sp.Matrix(dg)
 
-    def e(angle):  # noqa: ANN001, ANN202
+    def e(angle):
         return sp.Matrix([sp.cos(angle), sp.sin(angle)])
 
     base = sp.Matrix([x0, y0])

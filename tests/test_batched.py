@@ -12,11 +12,12 @@ import pytest
 
 from ffarm import cli
 from ffarm.control import make_baseline
-from ffarm.evaluation import episode_metrics, resolve_policy, rollout
+from ffarm.evaluation import episode_metrics, rollout
 from ffarm.evaluation.batched import batched_policy, build_batched, rollout_batch, takes_batches
 from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import NON_FINITE_ACTION, PROGRESS_PERIODS, make_env
-from ffarm.evaluation.store import EpisodeTask, code_fingerprint, execute, execute_batch
+from ffarm.policies import resolve_policy
+from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute, execute_batch
 from ffarm.tasks.scenarios import data_dir, load_scenario
 
 TOLERANCE = 1e-9
@@ -32,7 +33,12 @@ def assert_same_episode(batched, single) -> None:
     """Every signal, series and metric of two episodes agree to TOLERANCE (relative or absolute)."""
     a, b = batched.signals, single.signals
     assert (a.steps, a.failed, a.termination_reason, a.horizon_steps, a.dt) == (
-        b.steps, b.failed, b.termination_reason, b.horizon_steps, b.dt)  # fmt: skip
+        b.steps,
+        b.failed,
+        b.termination_reason,
+        b.horizon_steps,
+        b.dt,
+    )
     for name in SIGNALS:
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=TOLERANCE, atol=TOLERANCE, err_msg=name)
     np.testing.assert_array_equal(a.saturated, b.saturated)
@@ -67,7 +73,9 @@ def test_a_baseline_batch_equals_rollout_also_for_the_rows_that_fail():
     # dsc-no-nn leaves the 3 m bound on some seeds of 'uncertain' with the paper's circle, which takes the
     # target nearer the edge of the reach (43 after ~7 s, 20 after ~13 s); on the shipped circle it does not.
     paper_circle = {"kind": "circle", "center": [0.0, 1.6], "radius": 0.3, "omega": 1.0}
-    episodes = compare(resolve_policy("dsc-no-nn").build, {**uncertain(14.0), "trajectory": paper_circle}, [42, 43, 44, 20])
+    episodes = compare(
+        resolve_policy("dsc-no-nn").build, {**uncertain(14.0), "trajectory": paper_circle}, [42, 43, 44, 20]
+    )
     reasons = [e.signals.termination_reason for e in episodes]
     assert None in reasons and "tracking error bound" in reasons, reasons  # both kinds of row in one batch
     assert len({e.signals.steps for e in episodes}) >= 3  # rows ended at different periods
@@ -123,9 +131,14 @@ class InvalidFrom:
         return (np.zeros((*np.shape(action)[:-1], 3)) if self.bad == "shape" else self.bad), None
 
 
-@pytest.mark.parametrize(("bad", "reason"), [(None, "invalid action: Python objects (NoneType None), not real numbers"),
-                                             ("go", "invalid action: strings (str 'go'), not real numbers"),
-                                             ("shape", "invalid action: shape (3,), expected (2,)")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("bad", "reason"),
+    [
+        (None, "invalid action: Python objects (NoneType None), not real numbers"),
+        ("go", "invalid action: strings (str 'go'), not real numbers"),
+        ("shape", "invalid action: shape (3,), expected (2,)"),
+    ],
+)
 def test_an_invalid_action_fails_the_rows_as_rollout_fails_the_episode(bad, reason):
     episodes = compare(lambda env: (InvalidFrom(env, bad), env), uncertain(1.0), [0, 1, 2])
     for episode in episodes:  # unstepped from 0.3 s on, a failure with the reason, as one by one
@@ -144,11 +157,16 @@ def test_with_noisy_sensors_the_batch_measures_the_true_state_as_rollout_does():
 # Shipped SB3 policies: through ResidualWrapper, ActionRepeat and FlatObservation (the archived
 # single-seed models of ffarm 0.2 cover the wrapper chains the leaderboard's rows do not)
 ARCHIVE = data_dir("baselines") / "archive"
-@pytest.mark.parametrize(("name", "duration", "seeds"), [
-    ("residual-sac", 8.0, [0, 1, 2, 7]),  # velocity residual, fade-out over 3-5 s, time feature, repeat 5
-    ("residual-sac-voltage", 2.0, [0, 3, 5]),  # voltage residual with the base's action in the observation
-    ("sac-scratch", 30.0, [0, 1, 2, 3, 4]),  # FlatObservation then ActionRepeat; fails early, at different periods
-])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("name", "duration", "seeds"),
+    [
+        ("residual-sac", 8.0, [0, 1, 2, 7]),  # velocity residual, fade-out over 3-5 s, time feature, repeat 5
+        ("residual-sac-voltage", 2.0, [0, 3, 5]),  # voltage residual with the base's action in the observation
+        ("sac-scratch", 30.0, [0, 1, 2, 3, 4]),  # FlatObservation then ActionRepeat; fails early, at different periods
+    ],
+)
 def test_shipped_sb3_policies_batched_equal_rollout(name, duration, seeds):
     pytest.importorskip("stable_baselines3")
     episodes = compare(resolve_policy(str(ARCHIVE / name)).build, uncertain(duration), seeds)
@@ -158,11 +176,16 @@ def test_shipped_sb3_policies_batched_equal_rollout(name, duration, seeds):
 
 def test_sb3_models_batched_actions_are_their_one_row_actions_bit_for_bit():
     pytest.importorskip("stable_baselines3")
-    from ffarm.evaluation.policies import _load_sb3, load_policy_file
     from ffarm.evaluation.rowexact import row_exact
+    from ffarm.policies.sources import _load_sb3, load_policy_file
 
     rng = np.random.default_rng(7)
-    for folder in (ARCHIVE / "residual-sac", ARCHIVE / "residual-sac-voltage", ARCHIVE / "sac-scratch", ARCHIVE / "residual-ppo"):
+    for folder in (
+        ARCHIVE / "residual-sac",
+        ARCHIVE / "residual-sac-voltage",
+        ARCHIVE / "sac-scratch",
+        ARCHIVE / "residual-ppo",
+    ):
         source = resolve_policy(str(folder))
         spec = load_policy_file(source.target)
         model = _load_sb3(str(spec.model), spec.algorithm or "SAC", source.fingerprint)
@@ -216,13 +239,19 @@ def test_execute_batch_writes_the_records_execute_writes(tmp_path, policy, batch
     alone = [execute(task) for task in tasks_for(policy, kwargs, [0, 1, 2], tmp_path / "alone")]
     for b, a in zip(batch, alone):
         assert b["batch_size"] == batch_size and a["batch_size"] == 1
-        assert {k: b[k] for k in ("seed", "steps", "termination_reason", "config_hash")} == \
-            {k: a[k] for k in ("seed", "steps", "termination_reason", "config_hash")}
+        assert {k: b[k] for k in ("seed", "steps", "termination_reason", "config_hash")} == {
+            k: a[k] for k in ("seed", "steps", "termination_reason", "config_hash")
+        }
         for key, value in b["metrics"].items():
-            assert value == (pytest.approx(a["metrics"][key], rel=TOLERANCE, abs=TOLERANCE)
-                             if isinstance(value, float) else a["metrics"][key]), key  # fmt: skip
-    with np.load(tmp_path / "batch" / f"{HERE.replace(':', '_')}_{policy.split(':')[1]}__uncertain__2.npz") as b, \
-            np.load(tmp_path / "alone" / f"{HERE.replace(':', '_')}_{policy.split(':')[1]}__uncertain__2.npz") as a:
+            assert value == (
+                pytest.approx(a["metrics"][key], rel=TOLERANCE, abs=TOLERANCE)
+                if isinstance(value, float)
+                else a["metrics"][key]
+            ), key
+    with (
+        np.load(tmp_path / "batch" / f"{HERE.replace(':', '_')}_{policy.split(':')[1]}__uncertain__2.npz") as b,
+        np.load(tmp_path / "alone" / f"{HERE.replace(':', '_')}_{policy.split(':')[1]}__uncertain__2.npz") as a,
+    ):
         for key in a.files:
             np.testing.assert_allclose(b[key], a[key], rtol=TOLERANCE, atol=TOLERANCE)
 
@@ -246,9 +275,13 @@ def test_an_error_in_a_batch_names_its_seeds(tmp_path):
         rollout_batch(policy, uncertain(0.2), [0, 1])
     folder = tmp_path / "residual-nan"
     folder.mkdir()
-    (folder / "policy.toml").write_text(f'loader = "{HERE}:nan_factory"\n[[wrappers]]\n'
-                                        'target = "ffarm.learning.residual:ResidualWrapper"\nkwargs = {}\n')  # fmt: skip
-    with pytest.raises(EvaluationError, match=r"on uncertain, seeds 4, 5 \(one batch\): ValueError: action must be finite"):
+    (folder / "policy.toml").write_text(
+        f'loader = "{HERE}:nan_factory"\n[[wrappers]]\n'
+        'target = "ffarm.learning.residual:ResidualWrapper"\nkwargs = {}\n'
+    )
+    with pytest.raises(
+        EvaluationError, match=r"on uncertain, seeds 4, 5 \(one batch\): ValueError: action must be finite"
+    ):
         execute_batch(tasks_for(str(folder), uncertain(0.2), [4, 5], tmp_path / "episodes"))
 
 
@@ -275,7 +308,7 @@ def test_progress_adds_up_to_the_episodes_as_they_run():
 
 
 def test_the_progress_bar_counts_reports_of_running_batches_and_whole_finished_ones():
-    from ffarm.evaluation.scoring import _Bar
+    from ffarm.scoring.pipeline import _Bar
 
     bar = _Bar(total=7, done=2, enabled=False)
     bar.advance(0, 0.1)
@@ -293,7 +326,10 @@ def test_the_progress_bar_counts_reports_of_running_batches_and_whole_finished_o
 def test_a_resumed_batch_runs_only_its_missing_seeds_with_the_same_numbers(tmp_path):
     def run(out: str, seeds: str) -> dict:
         args = ["--policies", "dsc", "--scenarios", "uncertain", "--seeds", seeds, "--duration", "0.5"]
-        assert cli.main(["score", "--out", str(tmp_path / out), "--no-progress", "--no-plots", "--workers", "1", *args]) == 0
+        assert (
+            cli.main(["score", "--out", str(tmp_path / out), "--no-progress", "--no-plots", "--workers", "1", *args])
+            == 0
+        )
         return {r["seed"]: r for r in (json.loads(p.read_text()) for p in (tmp_path / out / "episodes").glob("*.json"))}
 
     run("resumed", "0-1")
@@ -310,8 +346,10 @@ def test_run_episodes_batches_when_it_can_and_gives_rollouts_numbers_either_way(
     from ffarm.evaluation.batched import run_episodes
 
     kwargs, seeds = uncertain(1.0), [3, 4]
-    for build in (lambda env: (make_baseline("dsc", env.unwrapped.nominal_model), env),
-                  lambda env: (SingleObservationPD(), env)):  # fmt: skip
+    for build in (
+        lambda env: (make_baseline("dsc", env.unwrapped.nominal_model), env),
+        lambda env: (SingleObservationPD(), env),
+    ):
         for episode, seed in zip(run_episodes(build, kwargs, seeds), seeds):
             assert_same_episode(episode, rollout(build, kwargs, seed))
 

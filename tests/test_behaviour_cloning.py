@@ -32,10 +32,27 @@ def test_the_clone_fits_the_dsc_and_ffarm_score_scores_it(tmp_path, capsys):
     x, y = example.samples(out / "datasets", "ffarm/uncertain/dsc-v0")
     assert x.shape == (300, 25) and y.shape == (300, 2)
     _, losses = example.clone(x, y, "uncertain", epochs=5)
-    assert losses[-1] < 0.5 * float(np.mean((y - y.mean(axis=0)) ** 2))  # better than the mean action: it learned the map
+    # better than the mean action: it learned the map
+    assert losses[-1] < 0.5 * float(np.mean((y - y.mean(axis=0)) ** 2))
     assert losses[-1] < losses[0]
-    args = ["score", "--policies", f"{out},dsc", "--scenarios", "uncertain", "--seeds", "0-1", "--duration", "1",
-            "--out", str(tmp_path / "score"), "--no-progress", "--no-plots", "--no-report", "--workers", "1"]  # fmt: skip
+    args = [
+        "score",
+        "--policies",
+        f"{out},dsc",
+        "--scenarios",
+        "uncertain",
+        "--seeds",
+        "0-1",
+        "--duration",
+        "1",
+        "--out",
+        str(tmp_path / "score"),
+        "--no-progress",
+        "--no-plots",
+        "--no-report",
+        "--workers",
+        "1",
+    ]
     assert cli.main(args) == 0
     results = json.loads((tmp_path / "score" / "results.json").read_text())
     clone = [e for e in results["episodes"] if e["policy"] != "dsc"]

@@ -6,14 +6,38 @@ from ffarm.speed.bench import PREVIOUS, Row, report
 
 def test_bench_writes_its_table(tmp_path, capsys):
     out = tmp_path / "bench.md"
-    assert cli.main(["bench", "--num-envs", "8", "--seconds", "0.01", "--repeats", "1", "--no-compile", "--no-score",
-                     "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "bench",
+                "--num-envs",
+                "8",
+                "--seconds",
+                "0.01",
+                "--repeats",
+                "1",
+                "--no-compile",
+                "--no-score",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = out.read_text()
     assert text in capsys.readouterr().out
-    for row in ("FreeFloatingArm-v0 (single, default accuracy)", "FreeFloatingArm-v0 (single, substeps=8)",
-                "Pendulum-v1 (single)", "Reacher-v5", "FreeFloatingArm-v0 vector, N=8", "CartPoleVectorEnv, N=8",
-                "FreeFloatingArm-v0 vector, N=8, substeps=8", "Closed loop: DSC + plant, 1 env",
-                "batched DSC + plant, N=8", "SB3 residual VecEnv (env and DSC batched), N=8"):  # fmt: skip
+    for row in (
+        "FreeFloatingArm-v0 (single, default accuracy)",
+        "FreeFloatingArm-v0 (single, substeps=8)",
+        "Pendulum-v1 (single)",
+        "Reacher-v5",
+        "FreeFloatingArm-v0 vector, N=8",
+        "CartPoleVectorEnv, N=8",
+        "FreeFloatingArm-v0 vector, N=8, substeps=8",
+        "Closed loop: DSC + plant, 1 env",
+        "batched DSC + plant, N=8",
+        "SB3 residual VecEnv (env and DSC batched), N=8",
+    ):
         assert row in text
     assert "| FreeFloatingArm-v0 vector, N=8 | CartPoleVectorEnv, N=8 |" in text
     assert "| SB3 residual VecEnv (env and DSC batched), N=8 | SB3 DummyVecEnv of ResidualWrapper envs, N=8 |" in text
@@ -25,8 +49,15 @@ def test_bench_writes_its_table(tmp_path, capsys):
 
 
 def test_previous_figures_appear_at_their_n_with_the_ratio():
-    rows = [Row("Closed loop: batched DSC + plant, N=4096", "sim s / wall s", lambda s: 0.0, rate=6128.0,
-                previous=PREVIOUS["Closed loop: batched DSC + plant, N={n}"])]  # fmt: skip
+    rows = [
+        Row(
+            "Closed loop: batched DSC + plant, N=4096",
+            "sim s / wall s",
+            lambda s: 0.0,
+            rate=6128.0,
+            previous=PREVIOUS["Closed loop: batched DSC + plant, N={n}"],
+        )
+    ]
     text = report(rows, {"CPU": "x"}, None, "test")
     assert "| Closed loop: batched DSC + plant, N=4096 | 6,128 | sim s / wall s | 3,064 |  |" in text
     assert "| Closed loop: batched DSC + plant, N=4096 | 3,064 | 6,128 | 2.00x |" in text
@@ -34,4 +65,6 @@ def test_previous_figures_appear_at_their_n_with_the_ratio():
 
 def test_the_leaderboard_line_gives_wall_time_episode_rate_and_the_ratio_to_the_previous_release():
     text = report([], {"CPU": "x"}, None, "test", score_s=(21.6, 486))
-    assert "486 episodes in 21.6 s, 22.5 episodes/s; previous release 216 episodes in 155 s, 1.4 episodes/s (16x" in text
+    assert (
+        "486 episodes in 21.6 s, 22.5 episodes/s; previous release 216 episodes in 155 s, 1.4 episodes/s (16x" in text
+    )

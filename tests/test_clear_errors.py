@@ -5,7 +5,6 @@ files, a score store its episodes."""
 from __future__ import annotations
 
 import json
-import sqlite3
 
 import pytest
 
@@ -13,10 +12,22 @@ from ffarm import cli
 from ffarm.environments.config import EnvConfig
 
 pytest.importorskip("optuna")
-import optuna  # noqa: E402
+import optuna
 
-TUNE = ["tune", "computed-torque", "--trials", "1", "--seeds", "10000", "--validation-seeds", "20000", "--duration", "0.5",
-        "--no-progress", "--no-plots"]  # fmt: skip
+TUNE = [
+    "tune",
+    "computed-torque",
+    "--trials",
+    "1",
+    "--seeds",
+    "10000",
+    "--validation-seeds",
+    "20000",
+    "--duration",
+    "0.5",
+    "--no-progress",
+    "--no-plots",
+]
 
 
 def one_line_error(err: str, text: str) -> None:
@@ -47,7 +58,9 @@ def test_an_empty_study_db_beside_a_tune_json_is_refused_not_restarted(tmp_path,
     (out / "study.db").write_bytes(b"")
     (out / "tune.json").write_text('{"best": "of 200 trials"}\n')
     assert cli.main([*TUNE, "--out", str(out)]) == 2
-    one_line_error(capsys.readouterr().err, f"--out {out}: {out / 'study.db'} is empty, but tune.json says a study ran here")
+    one_line_error(
+        capsys.readouterr().err, f"--out {out}: {out / 'study.db'} is empty, but tune.json says a study ran here"
+    )
     assert (out / "tune.json").read_text() == '{"best": "of 200 trials"}\n'
 
 
@@ -72,7 +85,9 @@ def test_a_study_that_cannot_be_written_keeps_its_trials(tmp_path, capsys, monke
     monkeypatch.setattr(study_module, "_tell", full_after_one)
     out = tmp_path / "t"
     assert cli.main([*TUNE, "--trials", "3", "--out", str(out)]) == 1
-    one_line_error(capsys.readouterr().err, f"cannot write {out}/study.db: (sqlite3.OperationalError) database or disk is full")
+    one_line_error(
+        capsys.readouterr().err, f"cannot write {out}/study.db: (sqlite3.OperationalError) database or disk is full"
+    )
     kept = optuna.load_study(study_name="ffarm-tune", storage=f"sqlite:///{out / 'study.db'}")
     assert [t.number for t in kept.trials if t.state == optuna.trial.TrialState.COMPLETE] == told == [0]
 
@@ -90,16 +105,21 @@ def test_a_self_referencing_mixture_is_one_line(tmp_path, capsys):
     spec = tmp_path / "self.toml"
     spec.write_text('description = "x"\n[[mixture.member]]\nscenario = "self.toml"\nweight = 1.0\n')
     assert cli.main(["check-task", str(spec)]) == 2
-    one_line_error(capsys.readouterr().err, f"scenario spec {spec}: [[mixture.member]] 0: scenario spec {spec}: its "
-                   f"mixture members lead back to itself ({spec} -> {spec})")
+    one_line_error(
+        capsys.readouterr().err,
+        f"scenario spec {spec}: [[mixture.member]] 0: scenario spec {spec}: its "
+        f"mixture members lead back to itself ({spec} -> {spec})",
+    )
 
 
 def test_mixture_weights_whose_sum_overflows_are_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match="mixture weights must have a finite sum"):
         EnvConfig(mixture=[{"weight": 1e308}, {"weight": 1e308}])
     spec = tmp_path / "huge.toml"
-    spec.write_text('description = "x"\n' + "".join(f'[[mixture.member]]\nscenario = "{name}"\nweight = 1e308\n'
-                                                     for name in ("paper", "uncertain")))  # fmt: skip
+    spec.write_text(
+        'description = "x"\n'
+        + "".join(f'[[mixture.member]]\nscenario = "{name}"\nweight = 1e308\n' for name in ("paper", "uncertain"))
+    )
     assert cli.main(["check-task", str(spec)]) == 2
     one_line_error(capsys.readouterr().err, "scenario spec")
 
@@ -126,6 +146,25 @@ def test_a_dying_ray_at_address_auto_is_one_line(tmp_path, capsys, monkeypatch):
         raise ray.exceptions.LocalRayletDiedError()
 
     monkeypatch.setattr(ray, "init", died)
-    assert cli.main(["score", "--backend", "ray", "--address", "auto", "--policies", "zero", "--scenarios", "paper",
-                     "--duration", "0.5", "--no-progress", "--out", str(tmp_path / "o")]) == 2  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--backend",
+                "ray",
+                "--address",
+                "auto",
+                "--policies",
+                "zero",
+                "--scenarios",
+                "paper",
+                "--duration",
+                "0.5",
+                "--no-progress",
+                "--out",
+                str(tmp_path / "o"),
+            ]
+        )
+        == 2
+    )
     one_line_error(capsys.readouterr().err, "--address auto: Ray could not connect (LocalRayletDiedError")

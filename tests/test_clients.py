@@ -48,7 +48,7 @@ def test_torchrl_specs_and_a_collector_rollout_that_keeps_the_last_observations(
     # observation of each episode is that of its 5th step, not overwritten by the reset's.
     np.testing.assert_allclose(data["next", "time"].numpy()[done], 0.05)
     np.testing.assert_allclose(data["time"].numpy()[:, [0, 5], 0], 0.0)
-    assert "termination_code" not in data.keys()  # torchrl reads no info unless asked
+    assert "termination_code" not in data.keys()  # noqa: SIM118  (a TensorDict refuses `in`); torchrl reads no info unless asked
 
 
 @pytest.mark.slow  # about 15 s: tianshou compiles its numba functions at first use
@@ -106,8 +106,13 @@ def test_torchrl_takes_a_mixtures_infos_on_the_native_vector_env():
     from torchrl.envs import GymWrapper
     from torchrl.envs.utils import check_env_specs
 
-    venv = gym.make_vec("FreeFloatingArmTrainMix-v0", num_envs=4, vectorization_mode="vector_entry_point",
-                        autoreset_mode="same_step", max_episode_steps=5)  # fmt: skip
+    venv = gym.make_vec(
+        "FreeFloatingArmTrainMix-v0",
+        num_envs=4,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode="same_step",
+        max_episode_steps=5,
+    )
     env = GymWrapper(venv)
     check_env_specs(env)
     env.set_seed(10000)

@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from symbolic import lagrangian_model
 
 from ffarm.control import DSCController, DSCGains, DSCOptions
 from ffarm.physics import plant
 from ffarm.physics.nominal import NominalModel
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
-from symbolic import lagrangian_model
 
 ROOT = Path(__file__).resolve().parents[1]
 N = 40  # random states per batch (below the multithreading threshold: the serial kernel)
@@ -50,8 +50,26 @@ OPTIONS = {
 }
 BACKENDS = ("numpy", "numba")
 # Gains with every constant distinct, so a gain taken for another one shows.
-DISTINCT = DSCGains(k1=1.3, k2=2.7, k3=1.9, alpha1=3.1, alpha2=2.3, alpha3=1.7, beta1=0.9, beta2=1.4, beta3=0.6,
-                    nu1=2.9, nu2=1.1, nu3=3.7, mu1=1.2, mu2=0.7, mu3=1.6, rho1=8.0, rho2=0.04, rho3=0.07)  # fmt: skip
+DISTINCT = DSCGains(
+    k1=1.3,
+    k2=2.7,
+    k3=1.9,
+    alpha1=3.1,
+    alpha2=2.3,
+    alpha3=1.7,
+    beta1=0.9,
+    beta2=1.4,
+    beta3=0.6,
+    nu1=2.9,
+    nu2=1.1,
+    nu3=3.7,
+    mu1=1.2,
+    mu2=0.7,
+    mu3=1.6,
+    rho1=8.0,
+    rho2=0.04,
+    rho3=0.07,
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -96,8 +114,17 @@ def inverse_j0(j0: np.ndarray, v: np.ndarray, o: DSCOptions) -> np.ndarray:
     return j0.T @ np.linalg.solve(j0 @ j0.T + lam2 * np.eye(2), v)
 
 
-def paper_law(obs: dict[str, np.ndarray], W: np.ndarray, E: np.ndarray, qf: np.ndarray, tauf: np.ndarray,
-              k: DSCGains, o: DSCOptions, slope: Callable[[float], float], lagrangian: Callable) -> dict:  # fmt: skip
+def paper_law(
+    obs: dict[str, np.ndarray],
+    W: np.ndarray,
+    E: np.ndarray,
+    qf: np.ndarray,
+    tauf: np.ndarray,
+    k: DSCGains,
+    o: DSCOptions,
+    slope: Callable[[float], float],
+    lagrangian: Callable,
+) -> dict:
     """(4)-(9) and the right-hand sides of (12)-(13) for one environment.
 
     ``W`` ``(3, 7, 2)`` and ``E`` ``(3, 2)`` are the networks' weights and residual estimates,
@@ -127,13 +154,12 @@ def paper_law(obs: dict[str, np.ndarray], W: np.ndarray, E: np.ndarray, qf: np.n
     z2 = dq - qf
     y2 = qf - qbar
     s_hat = j0 @ dq + xi[0] - dxd + k.k1 * z1  # (7)
-    taubar = v0 + b0 @ (-k.k2 * z2 - j0.T @ z1 + k.rho1 * j0.T @ j0 @ y2 - k.rho1 * j0.T @ s_hat
-                        - xi[1] + ddqf)  # (6)  # fmt: skip
+    taubar = v0 + b0 @ (-k.k2 * z2 - j0.T @ z1 + k.rho1 * j0.T @ j0 @ y2 - k.rho1 * j0.T @ s_hat - xi[1] + ddqf)  # (6)
     dtauf = (taubar - tauf) * slope(eps3)  # (8)
     z3 = tau - tauf
     y3 = tauf - taubar
-    u = (m.R / m.k_tau * tau + m.k_e * dq
-         + m.L / m.k_tau * (-xi[2] - k.k3 * z3 - np.linalg.inv(b0).T @ z2 + dtauf))  # (9)  # fmt: skip
+    # (9)
+    u = m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-xi[2] - k.k3 * z3 - np.linalg.inv(b0).T @ z2 + dtauf)
 
     s = dx - dxd + k.k1 * z1  # the measured sliding variable
 
@@ -148,13 +174,29 @@ def paper_law(obs: dict[str, np.ndarray], W: np.ndarray, E: np.ndarray, qf: np.n
         for i, ((alpha, beta, nu, mu), sigma, z) in enumerate(zip(leak, sigmas, errors)):
             dW[i] = np.outer(bases[i], sigma) / beta - alpha / beta * (z @ z) * W[i]  # (12), (13)
             dE[i] = sigma / mu - nu / mu * (z @ z) * E[i]
-    return {"z1": z1, "z2": z2, "z3": z3, "y2": y2, "y3": y3, "qbar": qbar, "taubar": taubar, "u": u,
-            "dW": dW, "dE": dE, "eps": np.array([eps2, eps3]), "bases": bases, "leak": leak, "errors": errors,
-            "sigma1": sigma1, "xi1": xi[0]}  # fmt: skip
+    return {
+        "z1": z1,
+        "z2": z2,
+        "z3": z3,
+        "y2": y2,
+        "y3": y3,
+        "qbar": qbar,
+        "taubar": taubar,
+        "u": u,
+        "dW": dW,
+        "dE": dE,
+        "eps": np.array([eps2, eps3]),
+        "bases": bases,
+        "leak": leak,
+        "errors": errors,
+        "sigma1": sigma1,
+        "xi1": xi[0],
+    }
 
 
-def sampled_update(law: dict, W: np.ndarray, E: np.ndarray, qf: np.ndarray, tauf: np.ndarray, dt: float,
-                   o: DSCOptions) -> dict[str, np.ndarray]:  # fmt: skip
+def sampled_update(
+    law: dict, W: np.ndarray, E: np.ndarray, qf: np.ndarray, tauf: np.ndarray, dt: float, o: DSCOptions
+) -> dict[str, np.ndarray]:
     """One sample of docs/model.md section 6 from :func:`paper_law`'s quantities: the weights,
     estimates and filter states at the next sample.
 
@@ -183,17 +225,21 @@ def sampled_update(law: dict, W: np.ndarray, E: np.ndarray, qf: np.ndarray, tauf
         W_next[0], E_next[0] = update(0, sigma_next)
         for i, z in ((1, law["z2"]), (2, law["z3"])):
             W_next[i], E_next[i] = update(i, z)
-    return {"W": W_next, "eps_hat": E_next,
-            "qf": law["qbar"] + (qf - law["qbar"]) * np.exp(-dt / eps2),  # (5) under a held input
-            "tauf": law["taubar"] + (tauf - law["taubar"]) * np.exp(-dt / eps3)}  # (8)  # fmt: skip
+    return {
+        "W": W_next,
+        "eps_hat": E_next,
+        "qf": law["qbar"] + (qf - law["qbar"]) * np.exp(-dt / eps2),  # (5) under a held input
+        "tauf": law["taubar"] + (tauf - law["taubar"]) * np.exp(-dt / eps3),
+    }  # (8)
 
 
 # ----------------------------------------------------------------------------------------------
 # Random states, and the production controller run from them.
 
 
-def random_observations(rng: np.random.Generator, n: int, lagrangian: Callable, t_max: float = 30.0,
-                        singular: bool = False) -> dict[str, np.ndarray]:  # fmt: skip
+def random_observations(
+    rng: np.random.Generator, n: int, lagrangian: Callable, t_max: float = 30.0, singular: bool = False
+) -> dict[str, np.ndarray]:
     """``n`` observations with every entry drawn independently (the controller must use each as given).
 
     ``J0`` is kept regular (``sigma_min > 2 x`` the damping threshold), or, with ``singular``,
@@ -202,14 +248,21 @@ def random_observations(rng: np.random.Generator, n: int, lagrangian: Callable, 
     rows: list[dict[str, np.ndarray]] = []
     threshold = DSCOptions().singular_threshold
     while len(rows) < n:
-        o = {"ee_pos": rng.normal([0.0, 1.5], 0.4), "ee_vel": rng.normal(0.0, 0.8, 2),
-             "target_pos": rng.normal([0.0, 1.6], 0.3), "target_vel": rng.normal(0.0, 0.5, 2),
-             "target_acc": rng.normal(0.0, 0.5, 2),
-             "base_pose": np.array([*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)]),
-             "base_vel": rng.normal(0.0, 0.3, 3), "joint_pos": rng.uniform(-np.pi, np.pi, 2),
-             "joint_vel": rng.normal(0.0, 1.0, 2), "joint_acc": rng.normal(0.0, 2.0, 2),
-             "torque": rng.normal(0.0, 4.0, 2), "torque_rate": rng.normal(0.0, 10.0, 2),
-             "time": rng.uniform(0.5, t_max, 1)}  # fmt: skip
+        o = {
+            "ee_pos": rng.normal([0.0, 1.5], 0.4),
+            "ee_vel": rng.normal(0.0, 0.8, 2),
+            "target_pos": rng.normal([0.0, 1.6], 0.3),
+            "target_vel": rng.normal(0.0, 0.5, 2),
+            "target_acc": rng.normal(0.0, 0.5, 2),
+            "base_pose": np.array([*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)]),
+            "base_vel": rng.normal(0.0, 0.3, 3),
+            "joint_pos": rng.uniform(-np.pi, np.pi, 2),
+            "joint_vel": rng.normal(0.0, 1.0, 2),
+            "joint_acc": rng.normal(0.0, 2.0, 2),
+            "torque": rng.normal(0.0, 4.0, 2),
+            "torque_rate": rng.normal(0.0, 10.0, 2),
+            "time": rng.uniform(0.5, t_max, 1),
+        }
         if singular:
             o["joint_pos"][1] = rng.choice([0.0, np.pi]) + rng.uniform(-0.03, 0.03)
         g = np.concatenate([o["base_pose"], o["joint_pos"]])
@@ -221,12 +274,22 @@ def random_observations(rng: np.random.Generator, n: int, lagrangian: Callable, 
 
 
 def random_internals(rng: np.random.Generator, n: int) -> dict[str, np.ndarray]:
-    return {"W": rng.normal(0.0, 0.4, (3, n, 7, 2)), "eps_hat": rng.normal(0.0, 0.5, (3, n, 2)),
-            "qf": rng.normal(0.0, 1.0, (n, 2)), "tauf": rng.normal(0.0, 4.0, (n, 2))}  # fmt: skip
+    return {
+        "W": rng.normal(0.0, 0.4, (3, n, 7, 2)),
+        "eps_hat": rng.normal(0.0, 0.5, (3, n, 2)),
+        "qf": rng.normal(0.0, 1.0, (n, 2)),
+        "tauf": rng.normal(0.0, 4.0, (n, 2)),
+    }
 
 
-def production(backend: str, obs: dict[str, np.ndarray], internals: dict[str, np.ndarray] | None, k: DSCGains,
-               o: DSCOptions, dt: float) -> tuple[DSCController, np.ndarray]:  # fmt: skip
+def production(
+    backend: str,
+    obs: dict[str, np.ndarray],
+    internals: dict[str, np.ndarray] | None,
+    k: DSCGains,
+    o: DSCOptions,
+    dt: float,
+) -> tuple[DSCController, np.ndarray]:
     """One control period of the production DSC from the given internal state (None: an episode start)."""
     n = obs["time"].shape[0]
     policy = DSCController(NominalModel(NOMINAL_PARAMS, dt, VMAX), n, k, o, backend=backend)
@@ -250,10 +313,28 @@ def assert_close(name: str, actual: np.ndarray, expected: np.ndarray, rtol: floa
     assert err <= rtol * scale, f"{name}: max |difference| {err:.3g} against scale {scale:.3g}"
 
 
-def transcribe(obs: dict[str, np.ndarray], internals: dict[str, np.ndarray], k: DSCGains, o: DSCOptions,
-               slope: Callable[[float], float], lagrangian: Callable) -> list[dict]:  # fmt: skip
-    return [paper_law(row(obs, i), internals["W"][:, i], internals["eps_hat"][:, i], internals["qf"][i],
-                      internals["tauf"][i], k, o, slope, lagrangian) for i in range(obs["time"].shape[0])]  # fmt: skip
+def transcribe(
+    obs: dict[str, np.ndarray],
+    internals: dict[str, np.ndarray],
+    k: DSCGains,
+    o: DSCOptions,
+    slope: Callable[[float], float],
+    lagrangian: Callable,
+) -> list[dict]:
+    return [
+        paper_law(
+            row(obs, i),
+            internals["W"][:, i],
+            internals["eps_hat"][:, i],
+            internals["qf"][i],
+            internals["tauf"][i],
+            k,
+            o,
+            slope,
+            lagrangian,
+        )
+        for i in range(obs["time"].shape[0])
+    ]
 
 
 SIGNALS = ("z1", "z2", "z3", "y2", "y3", "qbar", "taubar", "u")
@@ -284,8 +365,12 @@ def test_one_sample_matches_the_transcribed_law(nominal, backend, which, gains):
         assert_close(name, signals[name], np.stack([law[name] for law in laws]), TIGHT)
     np.testing.assert_allclose(action, signals["u"] / VMAX, rtol=1e-6, atol=1e-9)
     assert_close("eps", policy.eps, np.stack([law["eps"] for law in laws]), TIGHT)
-    nexts = [sampled_update(law, internals["W"][:, i], internals["eps_hat"][:, i], internals["qf"][i],
-                            internals["tauf"][i], DT, o) for i, law in enumerate(laws)]  # fmt: skip
+    nexts = [
+        sampled_update(
+            law, internals["W"][:, i], internals["eps_hat"][:, i], internals["qf"][i], internals["tauf"][i], DT, o
+        )
+        for i, law in enumerate(laws)
+    ]
     for key, axis in (("W", 1), ("eps_hat", 1), ("qf", 0), ("tauf", 0)):
         assert_close(key, getattr(policy, key), np.stack([nxt[key] for nxt in nexts], axis=axis), TIGHT)
 
@@ -311,10 +396,18 @@ def test_the_small_period_limit_is_the_continuous_law(nominal, backend, which):
         assert_close(f"deps_hat{i + 1}", rate_e[i], np.stack([law["dE"][i] for law in laws]), LOOSE)
     rate_qf = (policy.qf - internals["qf"]) / TINY_DT
     rate_tauf = (policy.tauf - internals["tauf"]) / TINY_DT
-    assert_close("dqf/dt (5)", rate_qf, np.stack([(law["qbar"] - internals["qf"][i]) / law["eps"][0]
-                                                   for i, law in enumerate(laws)]), LOOSE)  # fmt: skip
-    assert_close("dtauf/dt (8)", rate_tauf, np.stack([(law["taubar"] - internals["tauf"][i]) / law["eps"][1]
-                                                       for i, law in enumerate(laws)]), LOOSE)  # fmt: skip
+    assert_close(
+        "dqf/dt (5)",
+        rate_qf,
+        np.stack([(law["qbar"] - internals["qf"][i]) / law["eps"][0] for i, law in enumerate(laws)]),
+        LOOSE,
+    )
+    assert_close(
+        "dtauf/dt (8)",
+        rate_tauf,
+        np.stack([(law["taubar"] - internals["tauf"][i]) / law["eps"][1] for i, law in enumerate(laws)]),
+        LOOSE,
+    )
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -340,14 +433,25 @@ def test_an_episode_starts_from_zero_weights_and_filters_at_their_inputs(nominal
     policy, _ = production(backend, obs, None, k, o, DT)
     zero = {"W": np.zeros((3, N, 7, 2)), "eps_hat": np.zeros((3, N, 2))}
     for i in range(N):
-        first = paper_law(row(obs, i), zero["W"][:, i], zero["eps_hat"][:, i], np.zeros(2), np.zeros(2), k, o,
-                          lambda eps: 0.0, nominal)  # fmt: skip
+        first = paper_law(
+            row(obs, i),
+            zero["W"][:, i],
+            zero["eps_hat"][:, i],
+            np.zeros(2),
+            np.zeros(2),
+            k,
+            o,
+            lambda eps: 0.0,
+            nominal,
+        )
         # The filter states are the first virtual controls: evaluate the law there.
         qf = first["qbar"]
-        law = paper_law(row(obs, i), zero["W"][:, i], zero["eps_hat"][:, i], qf, np.zeros(2), k, o,
-                        lambda eps: 0.0, nominal)  # fmt: skip
-        law = paper_law(row(obs, i), zero["W"][:, i], zero["eps_hat"][:, i], qf, law["taubar"], k, o,
-                        lambda eps: 0.0, nominal)  # fmt: skip
+        law = paper_law(
+            row(obs, i), zero["W"][:, i], zero["eps_hat"][:, i], qf, np.zeros(2), k, o, lambda eps: 0.0, nominal
+        )
+        law = paper_law(
+            row(obs, i), zero["W"][:, i], zero["eps_hat"][:, i], qf, law["taubar"], k, o, lambda eps: 0.0, nominal
+        )
         for name in SIGNALS:
             assert_close(f"{name}[{i}]", policy.signals[name][i], law[name], TIGHT)
         nxt = sampled_update(law, zero["W"][:, i], zero["eps_hat"][:, i], qf, law["taubar"], DT, o)
@@ -379,8 +483,9 @@ def test_plant_state_derivative_is_lagrange_and_the_motor_equation(params):
     lagrangian = lagrangian_model(params.robot)
     m = params.motor
     rng = np.random.default_rng(17)
-    s = np.concatenate([rng.uniform(-np.pi, np.pi, (N, 5)), rng.normal(0.0, 2.0, (N, 5)), rng.normal(0.0, 3.0, (N, 2))],
-                       axis=-1)  # fmt: skip
+    s = np.concatenate(
+        [rng.uniform(-np.pi, np.pi, (N, 5)), rng.normal(0.0, 2.0, (N, 5)), rng.normal(0.0, 3.0, (N, 2))], axis=-1
+    )
     u = rng.normal(0.0, 30.0, (N, 2))
     expected = np.empty_like(s)
     b, j, v, jac = np.empty((N, 2, 2)), np.empty((N, 2, 2)), np.empty((N, 2)), np.empty((N, 2, 5))
@@ -393,14 +498,19 @@ def test_plant_state_derivative_is_lagrange_and_the_motor_equation(params):
         b[i], j[i], v[i] = reduced(lagrangian, g, dg)
     actual = plant.state_derivative(params, s, u)
     # Any leading batch shape (the plant's contract): a (2, N/2) batch gives the same rows.
-    np.testing.assert_array_equal(plant.state_derivative(params, s.reshape(2, N // 2, 12), u.reshape(2, N // 2, 2)),
-                                  actual.reshape(2, N // 2, 12))  # fmt: skip
+    np.testing.assert_array_equal(
+        plant.state_derivative(params, s.reshape(2, N // 2, 12), u.reshape(2, N // 2, 2)), actual.reshape(2, N // 2, 12)
+    )
     for name, cols in (("dg", slice(0, 5)), ("ddg (1)", slice(5, 10)), ("di/dt (3)", slice(10, 12))):
         assert_close(name, actual[:, cols], expected[:, cols], 1e-10)
     # (1) in the paper's reduced form, B ddq + V = tau, and the Jacobian of x' = J dg (batched calls).
     h_star, j_star, v_star = plant.generalized(params.robot, s[:, :5], s[:, 5:10])
-    for name, a, e in (("B", h_star, b), ("J*", j_star, j), ("V", v_star, v),
-                       ("J", plant.ee_jacobian(params.robot, s[:, :5]), jac)):  # fmt: skip
+    for name, a, e in (
+        ("B", h_star, b),
+        ("J*", j_star, j),
+        ("V", v_star, v),
+        ("J", plant.ee_jacobian(params.robot, s[:, :5]), jac),
+    ):
         assert_close(name, a, e, 1e-10)
 
 
@@ -408,7 +518,7 @@ def test_plant_state_derivative_is_lagrange_and_the_motor_equation(params):
 # scripts/mutate.py's mutants, and the two deletions that used to go unnoticed.
 
 
-def load_mutate():  # noqa: ANN201
+def load_mutate():
     spec = importlib.util.spec_from_file_location("mutate", ROOT / "scripts" / "mutate.py")
     module = importlib.util.module_from_spec(spec)
     sys.modules.setdefault("mutate", module)  # its dataclass needs its module registered
@@ -421,16 +531,23 @@ def test_mutants_are_single_terms_deleted_or_sign_flipped(tmp_path, monkeypatch)
     source = "def f(a, b, c, x):\n    x += a * b\n    y = (-a).sum(axis=-1)\n    return a - (b + c) + y\n"
     (tmp_path / "toy.py").write_text(source)
     monkeypatch.setattr(mutate, "ROOT", tmp_path)
-    found = {(m.change.rsplit(" of `", 1)[0], mutate.apply(source, m).splitlines()[m.line - 1].strip())
-             for m in mutate.mutants_of("toy.py", ("f",), [])}  # fmt: skip
+    found = {
+        (m.change.rsplit(" of `", 1)[0], mutate.apply(source, m).splitlines()[m.line - 1].strip())
+        for m in mutate.mutants_of("toy.py", ("f",), [])
+    }
     assert found == {
-        ("delete the update `x += a * b`", "pass"), ("flip the update `x += a * b`", "x -= a * b"),
+        ("delete the update `x += a * b`", "pass"),
+        ("flip the update `x += a * b`", "x -= a * b"),
         ("flip the sign of term -a", "y = ((a)).sum(axis=-1)"),  # the axis=-1 is an index, not a term
-        ("delete term +a", "return (-b - c + y)"), ("flip the sign of term +a", "return (-a - b - c + y)"),
-        ("delete term -b", "return (a - c + y)"), ("flip the sign of term -b", "return (a + b - c + y)"),
-        ("delete term -c", "return (a - b + y)"), ("flip the sign of term -c", "return (a - b + c + y)"),
-        ("delete term +y", "return (a - b - c)"), ("flip the sign of term +y", "return (a - b - c - y)"),
-    }  # fmt: skip
+        ("delete term +a", "return (-b - c + y)"),
+        ("flip the sign of term +a", "return (-a - b - c + y)"),
+        ("delete term -b", "return (a - c + y)"),
+        ("flip the sign of term -b", "return (a + b - c + y)"),
+        ("delete term -c", "return (a - b + y)"),
+        ("flip the sign of term -c", "return (a - b + c + y)"),
+        ("delete term +y", "return (a - b - c)"),
+        ("flip the sign of term +y", "return (a - b - c - y)"),
+    }
 
 
 def test_the_listed_equivalent_mutants_are_equivalent():
@@ -445,8 +562,11 @@ def test_the_listed_equivalent_mutants_are_equivalent():
 def test_deleting_a_term_of_6_is_seen(nominal, term, monkeypatch):
     """Issue 12: deleting ``rho1 J0^T J0 y2`` or ``-J0^T z1`` from (6) passed every closed-loop test."""
     mutate = load_mutate()
-    (m,) = [m for m in mutate.mutants_of("src/ffarm/control/dsc.py", ("DSCController._voltage",), [])
-            if m.change.startswith(f"delete term {term} of `-k.k2 * z2")]  # fmt: skip
+    (m,) = [
+        m
+        for m in mutate.mutants_of("src/ffarm/control/dsc.py", ("DSCController._voltage",), [])
+        if m.change.startswith(f"delete term {term} of `-k.k2 * z2")
+    ]
     code = mutate._code_of(compile(mutate.apply((ROOT / m.path).read_text(), m), m.path, "exec"), m.function)
     monkeypatch.setattr(DSCController._voltage, "__code__", code)
     rng = np.random.default_rng(18)

@@ -73,8 +73,15 @@ def test_every_baseline_has_a_config_that_builds(model):
 
 def test_baseline_configs_hold_the_paper_gains_30(model):
     # Section 5: k1=1, k2=3, k3=2, alpha_i=3, beta_i=1, nu_i=3, mu_i=1, rho1=10, rho2=rho3=0.05.
-    paper = dict(k1=1, k2=3, k3=2, rho1=10, rho2=0.05, rho3=0.05,
-                 **{f"{p}{i}": v for p, v in (("alpha", 3), ("beta", 1), ("nu", 3), ("mu", 1)) for i in (1, 2, 3)})  # fmt: skip
+    paper = dict(
+        k1=1,
+        k2=3,
+        k3=2,
+        rho1=10,
+        rho2=0.05,
+        rho3=0.05,
+        **{f"{p}{i}": v for p, v in (("alpha", 3), ("beta", 1), ("nu", 3), ("mu", 1)) for i in (1, 2, 3)},
+    )
     for name in ("dsc", "dsc-conventional", "dsc-no-nn"):
         policy = make_baseline(name, model)
         assert isinstance(policy, DSCController)
@@ -154,10 +161,12 @@ def test_filter_gain_schedules(model):
     np.testing.assert_allclose(eps3, eps2)
     assert eps2[-1] == pytest.approx(3.07e-7, rel=1e-2)  # "eps reaches about 3e-7" at 120 s
     np.testing.assert_allclose(make_baseline("dsc-conventional", model).filter_gains(t)[0], 0.05)
-    np.testing.assert_allclose(make_baseline("dsc", model, schedule="power", decay=2.0).filter_gains(t)[0],
-                               0.05 * (1 + t) ** -2.0)  # fmt: skip
-    np.testing.assert_allclose(make_baseline("dsc", model, eps_floor=1e-3).filter_gains(t)[0],
-                               [0.05, 0.05 * np.exp(-1.0), 1e-3])  # fmt: skip
+    np.testing.assert_allclose(
+        make_baseline("dsc", model, schedule="power", decay=2.0).filter_gains(t)[0], 0.05 * (1 + t) ** -2.0
+    )
+    np.testing.assert_allclose(
+        make_baseline("dsc", model, eps_floor=1e-3).filter_gains(t)[0], [0.05, 0.05 * np.exp(-1.0), 1e-3]
+    )
 
 
 def test_rbf_matches_the_paper_formula():

@@ -16,7 +16,18 @@ SEEDS = (10000, 10001, 30000)
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("datasets")
-    args = ["dataset", "dsc", "--scenario", "uncertain", "--seeds", "10000-10001,30000", "--duration", "0.5", "--out", str(out)]
+    args = [
+        "dataset",
+        "dsc",
+        "--scenario",
+        "uncertain",
+        "--seeds",
+        "10000-10001,30000",
+        "--duration",
+        "0.5",
+        "--out",
+        str(out),
+    ]
     assert cli.main(args) == 0
     return out
 
@@ -50,7 +61,11 @@ def test_replaying_the_actions_gives_the_same_observations(dataset, monkeypatch)
         assert np.array_equal(env.unwrapped.state, episode.infos["state"][0])
         for k, action in enumerate(episode.actions):
             obs, reward, terminated, truncated, _ = env.step(action)
-            assert reward == episode.rewards[k] and terminated == episode.terminations[k] and truncated == episode.truncations[k]
+            assert (
+                reward == episode.rewards[k]
+                and terminated == episode.terminations[k]
+                and truncated == episode.truncations[k]
+            )
             for key, value in obs.items():
                 assert np.array_equal(value, episode.observations[key][k + 1]), (meta["seed"], k, key)
             assert np.array_equal(env.unwrapped.state, episode.infos["state"][k + 1])
@@ -58,7 +73,9 @@ def test_replaying_the_actions_gives_the_same_observations(dataset, monkeypatch)
     assert not np.array_equal(episodes[0].infos["state"][0], episodes[1].infos["state"][0])  # seeds draw other plants
 
 
-@pytest.mark.parametrize("seeds, split", [("0-2", "test"), ("9999", "test"), ("20000", "validation"), ("10000,25000", "validation")])
+@pytest.mark.parametrize(
+    "seeds, split", [("0-2", "test"), ("9999", "test"), ("20000", "validation"), ("10000,25000", "validation")]
+)
 def test_test_and_validation_seeds_are_refused(tmp_path, capsys, seeds, split):
     assert cli.main(["dataset", "dsc", "--scenario", "paper", "--seeds", seeds, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
@@ -67,7 +84,39 @@ def test_test_and_validation_seeds_are_refused(tmp_path, capsys, seeds, split):
 
 
 def test_an_existing_dataset_and_a_policy_that_cannot_run_are_refused(dataset, capsys, tmp_path):
-    assert cli.main(["dataset", "dsc", "--scenario", "uncertain", "--seeds", "10005", "--duration", "0.1", "--out", str(dataset)]) == 2
+    assert (
+        cli.main(
+            [
+                "dataset",
+                "dsc",
+                "--scenario",
+                "uncertain",
+                "--seeds",
+                "10005",
+                "--duration",
+                "0.1",
+                "--out",
+                str(dataset),
+            ]
+        )
+        == 2
+    )
     assert "exists already" in capsys.readouterr().err
-    assert cli.main(["dataset", "dsc", "--scenario", "no-velocity", "--seeds", "10000", "--duration", "0.1", "--out", str(tmp_path)]) == 2
+    assert (
+        cli.main(
+            [
+                "dataset",
+                "dsc",
+                "--scenario",
+                "no-velocity",
+                "--seeds",
+                "10000",
+                "--duration",
+                "0.1",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     assert "cannot act on scenario 'no-velocity'" in capsys.readouterr().err

@@ -42,7 +42,9 @@ def test_current_never_exceeds_the_limit_under_a_saturating_action(action):
 
 def test_current_from_beyond_the_limit_decays_to_it():
     env = gym.make("FreeFloatingArm-v0", current_limit=LIMIT).unwrapped
-    env.reset(options={"state": plant.initial_state(np.array([0.0, 0.0, 0.0, -2.0, 2.0]), current=np.array([10.0, -10.0]))})
+    env.reset(
+        options={"state": plant.initial_state(np.array([0.0, 0.0, 0.0, -2.0, 2.0]), current=np.array([10.0, -10.0]))}
+    )
     currents = []
     for _ in range(100):
         env.step(np.array([1.0, -1.0]))
@@ -64,8 +66,9 @@ def test_drive_voltage_keeps_the_resistive_voltage_within_the_limit_and_the_supp
     np.testing.assert_array_equal(plant.drive_voltage(motor, IDEAL_DRIVE, u, dq), u)
 
 
-@pytest.mark.parametrize("drive", [MAXON_RE30_48V, Drive(current_limit=0.5), IDEAL_DRIVE],
-                         ids=["limit and supply", "limit", "ideal"])  # fmt: skip
+@pytest.mark.parametrize(
+    "drive", [MAXON_RE30_48V, Drive(current_limit=0.5), IDEAL_DRIVE], ids=["limit and supply", "limit", "ideal"]
+)
 def test_kernels_honour_the_drive_as_the_numpy_reference(drive):
     rng = np.random.default_rng(1)
     n = 13
@@ -73,10 +76,18 @@ def test_kernels_honour_the_drive_as_the_numpy_reference(drive):
     S = np.concatenate([g, rng.normal(0.0, 3.0, size=(n, 5)), rng.uniform(-LIMIT, LIMIT, size=(n, 2))], axis=1)
     U = rng.uniform(-60.0, 60.0, size=(n, 2))
     P = np.tile(kernels.pack_params(TRUE_PARAMS), (n, 1))
-    np.testing.assert_allclose(kernels.state_derivative(P, S, U, drive), plant.state_derivative(TRUE_PARAMS, S, U, drive),
-                               rtol=1e-12, atol=1e-10)  # fmt: skip
-    np.testing.assert_allclose(kernels.step_states(P, S, U, 0.01, 4, drive), plant.step(TRUE_PARAMS, S, U, 0.01, 4, drive),
-                               rtol=1e-11, atol=1e-11)  # fmt: skip
+    np.testing.assert_allclose(
+        kernels.state_derivative(P, S, U, drive),
+        plant.state_derivative(TRUE_PARAMS, S, U, drive),
+        rtol=1e-12,
+        atol=1e-10,
+    )
+    np.testing.assert_allclose(
+        kernels.step_states(P, S, U, 0.01, 4, drive),
+        plant.step(TRUE_PARAMS, S, U, 0.01, 4, drive),
+        rtol=1e-11,
+        atol=1e-11,
+    )
 
 
 def test_env_steps_as_the_numpy_reference_through_its_drive():
@@ -87,8 +98,9 @@ def test_env_steps_as_the_numpy_reference_through_its_drive():
     for action in np.random.default_rng(3).uniform(-1.0, 1.0, size=(50, 2)):
         s = env.state
         env.step(action)
-        np.testing.assert_allclose(env.state, plant.step(TRUE_PARAMS, s, SUPPLY * action, 0.01, 4, env.config.drive),
-                                   rtol=1e-12, atol=1e-12)  # fmt: skip
+        np.testing.assert_allclose(
+            env.state, plant.step(TRUE_PARAMS, s, SUPPLY * action, 0.01, 4, env.config.drive), rtol=1e-12, atol=1e-12
+        )
 
 
 def test_vector_env_honours_the_limit_as_single_envs():
@@ -124,8 +136,15 @@ def test_a_limit_that_never_binds_changes_no_number(name):
     np.testing.assert_array_equal(episodes[0], episodes[1])
 
 
-@pytest.mark.parametrize("value, message", [(0.0, r"current_limit \(A\) must be in \(0"), (-1.0, "current_limit"),
-                                            ("2 A", "current_limit"), (np.nan, "current_limit")])  # fmt: skip
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (0.0, r"current_limit \(A\) must be in \(0"),
+        (-1.0, "current_limit"),
+        ("2 A", "current_limit"),
+        (np.nan, "current_limit"),
+    ],
+)
 def test_bad_current_limit_raises_a_clear_error(value, message):
     with pytest.raises(ValueError, match=message):
         gym.make("FreeFloatingArm-v0", current_limit=value)

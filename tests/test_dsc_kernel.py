@@ -10,8 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ffarm.control import DSCController, make_baseline
-from ffarm.control import dsc_kernel
+from ffarm.control import DSCController, dsc_kernel, make_baseline
 from ffarm.control.linalg import damped_solve
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.tasks.scenarios import load_scenario
@@ -20,12 +19,19 @@ TOLERANCE = 1e-10  # of the largest magnitude each quantity reaches over the epi
 
 
 def internals(policy: DSCController) -> dict[str, np.ndarray]:
-    return {"W": policy.W, "eps_hat": policy.eps_hat, "qf": policy.qf, "tauf": policy.tauf, "eps": policy.eps,
-            **policy.signals}  # fmt: skip
+    return {
+        "W": policy.W,
+        "eps_hat": policy.eps_hat,
+        "qf": policy.qf,
+        "tauf": policy.tauf,
+        "eps": policy.eps,
+        **policy.signals,
+    }
 
 
-def lockstep(envs: list, reference: DSCController, compiled: DSCController, seeds: list[int],
-             steps: int | None = None) -> dict[str, tuple[float, float]]:  # fmt: skip
+def lockstep(
+    envs: list, reference: DSCController, compiled: DSCController, seeds: list[int], steps: int | None = None
+) -> dict[str, tuple[float, float]]:
     """Run ``len(envs)`` episodes as one batch (a row per env); return ``{quantity: (max |difference|, max |reference|)}``."""
     observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds)]
     n, batched = len(envs), len(envs) > 1
@@ -60,7 +66,7 @@ def assert_agree(worst: dict[str, tuple[float, float]]) -> None:
         assert diff <= TOLERANCE * max(scale, 1e-300), (key, diff, scale)
 
 
-def pair(model, n_envs: int = 1, baseline: str = "dsc", **overrides) -> tuple[DSCController, DSCController]:  # noqa: ANN001
+def pair(model, n_envs: int = 1, baseline: str = "dsc", **overrides) -> tuple[DSCController, DSCController]:
     compiled = make_baseline(baseline, model, n_envs=n_envs, **overrides)
     reference = DSCController(model, n_envs, compiled.gains, compiled.options, backend="numpy")
     assert compiled.backend == "numba"
@@ -69,8 +75,13 @@ def pair(model, n_envs: int = 1, baseline: str = "dsc", **overrides) -> tuple[DS
 
 @pytest.mark.parametrize(
     ("baseline", "overrides"),
-    [("dsc", {}), ("dsc-no-nn", {}), ("dsc-conventional", {}), ("dsc", {"eps_floor": 2e-3}),
-     ("dsc", {"schedule": "power", "decay": 2.0})],  # fmt: skip
+    [
+        ("dsc", {}),
+        ("dsc-no-nn", {}),
+        ("dsc-conventional", {}),
+        ("dsc", {"eps_floor": 2e-3}),
+        ("dsc", {"schedule": "power", "decay": 2.0}),
+    ],
 )
 def test_compiled_dsc_equals_the_reference_on_the_paper_scenario(baseline, overrides):
     env = load_scenario("paper").make()
@@ -122,7 +133,9 @@ def test_restarts_mid_batch_match_the_reference():
             np.testing.assert_allclose(internals(compiled)[key], value, rtol=1e-10, atol=1e-12, err_msg=key)
     for policy in (reference, compiled):
         policy.reset()
-    np.testing.assert_array_equal(compiled.predict(stacked(trace[0], trace[0]))[0], reference.predict(stacked(trace[0], trace[0]))[0])
+    np.testing.assert_array_equal(
+        compiled.predict(stacked(trace[0], trace[0]))[0], reference.predict(stacked(trace[0], trace[0]))[0]
+    )
 
 
 def test_serial_and_parallel_kernels_are_bit_identical():
@@ -138,12 +151,23 @@ def test_serial_and_parallel_kernels_are_bit_identical():
         rows.append(np.concatenate([obs[k] for k in dsc_kernel.OBS_KEYS]))
     rows = np.array(rows)
     # The kernels read the columns of the policy's gathered rows.
-    np.testing.assert_array_equal(policy._gather({k: rows[:, policy._columns[k]] for k in dsc_kernel.OBS_KEYS})[0], rows)
+    np.testing.assert_array_equal(
+        policy._gather({k: rows[:, policy._columns[k]] for k in dsc_kernel.OBS_KEYS})[0], rows
+    )
     outputs = []
     for kernel in (dsc_kernel.step_serial, dsc_kernel.step_parallel):
-        state = [np.zeros(n, dtype=bool), np.full(n, -np.inf), policy._constants, np.zeros((3, n, 7, 2)),
-                 np.zeros((3, n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 3, 7)),
-                 np.zeros((n, 8, 2))]  # fmt: skip
+        state = [
+            np.zeros(n, dtype=bool),
+            np.full(n, -np.inf),
+            policy._constants,
+            np.zeros((3, n, 7, 2)),
+            np.zeros((3, n, 2)),
+            np.zeros((n, 2)),
+            np.zeros((n, 2)),
+            np.zeros((n, 2)),
+            np.zeros((n, 3, 7)),
+            np.zeros((n, 8, 2)),
+        ]
         action = np.empty((n, 2), dtype=np.float32)
         for shift in (0.0, 0.01, 0.02):  # three periods: the second and third continue the episodes
             later = rows.copy()
@@ -184,7 +208,9 @@ def test_kernel_building_blocks_match_the_numpy_functions():
     g, dg = rng.uniform(-3, 3, (200, 5)), rng.uniform(-2, 2, (200, 5))
     b0, j0, v0 = model.generalized(g, dg)
     for k in range(len(g)):
-        out = np.array(dsc_kernel._generalized(policy._constants, g[k, 2], g[k, 3], g[k, 4], dg[k, 2], dg[k, 3], dg[k, 4]))
+        out = np.array(
+            dsc_kernel._generalized(policy._constants, g[k, 2], g[k, 3], g[k, 4], dg[k, 2], dg[k, 3], dg[k, 4])
+        )
         np.testing.assert_allclose(out[:4], b0[k].ravel(), rtol=1e-12, atol=1e-12 * np.abs(b0[k]).max())
         np.testing.assert_allclose(out[4:8], j0[k].ravel(), rtol=1e-12, atol=1e-12 * np.abs(j0[k]).max())
         np.testing.assert_allclose(out[8:], v0[k], rtol=1e-12, atol=1e-12 * (1 + np.abs(v0[k]).max()))

@@ -2,9 +2,9 @@
 and the docstring's tables against the code."""
 
 import inspect
-from pathlib import Path
 import re
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,12 +12,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import ffarm
-from ffarm.physics import plant
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
+from ffarm.physics import plant
 from ffarm.physics.layout import OBSERVATION_KEYS
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
 from ffarm.tasks.scenarios import load_scenario, scenario_names
-from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 
 SCENARIO_IDS = {
     "paper": "FreeFloatingArm-v0",
@@ -189,7 +189,7 @@ def test_info_momentum_is_conserved_from_rest():
 def test_runaway_terminates_with_a_reason_and_finite_observation():
     env = gym.make("FreeFloatingArm-v0", max_voltage=1000.0, max_rate=5.0)
     env.reset(seed=0)
-    for step in range(3000):
+    for _ in range(3000):
         obs, _, terminated, truncated, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
         if terminated:
             break
@@ -248,8 +248,14 @@ def test_reset_from_an_explicit_state():
     [
         ({"dt": 0.0}, r"dt must be in \[1e-06, 1.0\], got 0.0"),
         ({"dt": 1e-300}, r"dt must be in \[1e-06, 1.0\], got 1e-300"),
-        ({"duration": 1e7}, r"duration must be at most 1000000 control periods .*duration <= 10000 s\), got 10000000.0"),
-        ({"initial_config": (0.0, 0.0, 1e308, 0.0, 0.0)}, r"initial_config\[2\] \(th0, rad\) must be within \+-START_BOUND = 1e\+06"),
+        (
+            {"duration": 1e7},
+            r"duration must be at most 1000000 control periods .*duration <= 10000 s\), got 10000000.0",
+        ),
+        (
+            {"initial_config": (0.0, 0.0, 1e308, 0.0, 0.0)},
+            r"initial_config\[2\] \(th0, rad\) must be within \+-START_BOUND = 1e\+06",
+        ),
         ({"dt": "fast"}, "dt must be a number"),
         ({"substeps": 2.5}, "substeps must be an integer"),
         ({"max_voltage": -5.0}, r"max_voltage must be in \(0.0"),

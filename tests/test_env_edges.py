@@ -15,8 +15,7 @@ import pytest
 from gymnasium.wrappers import TimeAwareObservation
 
 import ffarm  # noqa: F401 - registers the ids
-from ffarm import TERMINATION_REASONS
-from ffarm import cli
+from ffarm import TERMINATION_REASONS, cli
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.config import MAX_STEPS, START_BOUND, EnvConfig
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
@@ -37,12 +36,23 @@ def paper_start() -> np.ndarray:
 # Item 1: start states
 
 
-@pytest.mark.parametrize(("entry", "name", "bound"), [
-    (0, "x0", "START_BOUND = 1e+06"), (1, "y0", "START_BOUND = 1e+06"), (2, "th0", "START_BOUND = 1e+06"),
-    (3, "q1", "START_BOUND = 1e+06"), (4, "q2", "START_BOUND = 1e+06"), (5, "dx0", "START_BOUND = 1e+06"),
-    (6, "dy0", "START_BOUND = 1e+06"), (7, "dth0", "max_rate = 100"), (8, "dq1", "max_rate = 100"),
-    (9, "dq2", "max_rate = 100"), (10, "i1", "max_current = 1000"), (11, "i2", "max_current = 1000"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("entry", "name", "bound"),
+    [
+        (0, "x0", "START_BOUND = 1e+06"),
+        (1, "y0", "START_BOUND = 1e+06"),
+        (2, "th0", "START_BOUND = 1e+06"),
+        (3, "q1", "START_BOUND = 1e+06"),
+        (4, "q2", "START_BOUND = 1e+06"),
+        (5, "dx0", "START_BOUND = 1e+06"),
+        (6, "dy0", "START_BOUND = 1e+06"),
+        (7, "dth0", "max_rate = 100"),
+        (8, "dq1", "max_rate = 100"),
+        (9, "dq2", "max_rate = 100"),
+        (10, "i1", "max_current = 1000"),
+        (11, "i2", "max_current = 1000"),
+    ],
+)
 @pytest.mark.parametrize("value", [1e308, -1e6 * (1 + 1e-15) - 1e3])
 def test_a_start_beyond_its_bound_is_refused_naming_the_entry_value_and_bound(entry, name, bound, value):
     env = FreeFloatingArmEnv()
@@ -76,13 +86,13 @@ def test_every_start_within_the_bounds_gives_finite_observations_and_rewards():
     states = bound * rng.choice([-1.0, 1.0, 0.0, 0.5], size=(64, 12))
     reasons = set()
     for k in range(0, 64, 16):
-        obs, _ = venv.reset(options={"state": states[k:k + 16]})
+        obs, _ = venv.reset(options={"state": states[k : k + 16]})
         assert finite(obs)
         for action in ([1.0, -1.0], [0.0, 0.0]):
             obs, reward, terminated, _, info = venv.step(np.tile(action, (16, 1)))
             assert finite(obs) and np.all(np.isfinite(reward)) and np.all(np.isfinite(info["tracking_error"]))
             reasons |= {TERMINATION_REASONS[code] for code in info["termination_code"][terminated]}
-            venv.reset(options={"state": states[k:k + 16]})
+            venv.reset(options={"state": states[k : k + 16]})
     for state in states[:8]:
         obs, _ = env.reset(options={"state": state})
         assert finite(obs)
@@ -184,21 +194,38 @@ def test_the_configuration_limits_name_the_argument_and_range():
 SPEC = 'id = "Mine-v0"\ndescription = "mine"\n[env]\n'
 
 
-@pytest.mark.parametrize(("body", "message"), [
-    ("duration = 1e7\n", r"\[env\] duration must be at most 1000000 control periods"),
-    ("dt = 1e-300\n", r"\[env\] dt must be in \[1e-06, 1.0\], got 1e-300"),
-    ('render_mode = "human"\n', r"\[env\] render_mode is not a scenario setting"),
-    ("durration = 5.0\n", r"\[env\]: unknown keys \['durration'\]"),
-    ('trajectory = "spiral"\n', r"\[env\] .*trajectory"),
-    ("initial_config = [0.0, 0.0, 1e308, 0.0, 0.0]\n", r"\[env\] initial_config\[2\] \(th0, rad\)"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ("duration = 1e7\n", r"\[env\] duration must be at most 1000000 control periods"),
+        ("dt = 1e-300\n", r"\[env\] dt must be in \[1e-06, 1.0\], got 1e-300"),
+        ('render_mode = "human"\n', r"\[env\] render_mode is not a scenario setting"),
+        ("durration = 5.0\n", r"\[env\]: unknown keys \['durration'\]"),
+        ('trajectory = "spiral"\n', r"\[env\] .*trajectory"),
+        ("initial_config = [0.0, 0.0, 1e308, 0.0, 0.0]\n", r"\[env\] initial_config\[2\] \(th0, rad\)"),
+    ],
+)
 def test_a_bad_scenario_spec_names_the_file_and_key(tmp_path, body, message, capsys):
     spec = tmp_path / "bad.toml"
     spec.write_text(SPEC + body)
     with pytest.raises(ValueError, match=rf"scenario spec {spec}: {message}"):
         load_scenario(spec)
-    assert cli.main(["score", "--policies", "zero", "--scenarios", str(spec), "--out", str(tmp_path / "out"),
-                     "--no-progress", "--no-plots"]) == 2  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--policies",
+                "zero",
+                "--scenarios",
+                str(spec),
+                "--out",
+                str(tmp_path / "out"),
+                "--no-progress",
+                "--no-plots",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("ffarm score: error: scenario spec") and str(spec) in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
@@ -209,8 +236,22 @@ def test_a_spec_that_is_not_utf8_names_the_file(tmp_path, capsys):
     spec.write_bytes((SPEC + 'description = "Schwerpunkt \u00e4"\n').encode("latin-1"))
     with pytest.raises(ValueError, match=rf"scenario spec {spec} is not UTF-8 text"):
         load_scenario(spec)
-    assert cli.main(["score", "--policies", "zero", "--scenarios", str(spec), "--out", str(tmp_path / "out"),
-                     "--no-progress", "--no-plots"]) == 2  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--policies",
+                "zero",
+                "--scenarios",
+                str(spec),
+                "--out",
+                str(tmp_path / "out"),
+                "--no-progress",
+                "--no-plots",
+            ]
+        )
+        == 2
+    )
     assert "ffarm score: error: scenario spec" in capsys.readouterr().err
 
 
@@ -260,9 +301,13 @@ def test_time_aware_observation_accepts_the_env_and_ends_at_the_horizon():
     # the flat view takes the wrapper's defaults.
     from ffarm.environments.wrappers import FlatObservation
 
-    for env, steps_of in ((TimeAwareObservation(gym.make("FreeFloatingArm-v0"), flatten=False, dict_time_key="elapsed_steps"),
-                           lambda obs: obs["elapsed_steps"]),
-                          (TimeAwareObservation(FlatObservation(gym.make("FreeFloatingArm-v0"))), lambda obs: obs[-1])):  # fmt: skip
+    for env, steps_of in (
+        (
+            TimeAwareObservation(gym.make("FreeFloatingArm-v0"), flatten=False, dict_time_key="elapsed_steps"),
+            lambda obs: obs["elapsed_steps"],
+        ),
+        (TimeAwareObservation(FlatObservation(gym.make("FreeFloatingArm-v0"))), lambda obs: obs[-1]),
+    ):
         obs, _ = env.reset(seed=0)
         assert steps_of(obs) == 0 and env.observation_space.contains(obs)
         for _ in range(3000):
@@ -293,15 +338,18 @@ def test_make_vec_with_the_vector_entry_point_truncates_at_the_registered_horizo
     short = gym.make_vec("FreeFloatingArm-v0", num_envs=2, vectorization_mode="vector_entry_point", duration=5.0)
     assert short.unwrapped.max_steps == 500
     longer = {"num_envs": 2, "vectorization_mode": "vector_entry_point", "duration": 60.0}
-    assert gym.make_vec("FreeFloatingArm-v0", **longer).unwrapped.max_steps == 3000  # the registered limit, as gym.make's
+    # the registered limit, as gym.make's
+    assert gym.make_vec("FreeFloatingArm-v0", **longer).unwrapped.max_steps == 3000
     assert gym.make_vec("FreeFloatingArm-v0", **longer, max_episode_steps=6000).unwrapped.max_steps == 6000
     assert gym.make_vec("FreeFloatingArm-v0", **longer, max_episode_steps=-1).unwrapped.max_steps == 6000
     with pytest.raises(ValueError, match=r"max_episode_steps must be in \[1, inf\], got 0"):
         gym.make_vec("FreeFloatingArm-v0", **longer, max_episode_steps=0)
 
 
-@pytest.mark.parametrize("name", ["obs_noise", "max_voltage", "error_weight", "voltage_weight", "max_tracking_error",
-                                  "max_rate", "max_current"])  # fmt: skip
+@pytest.mark.parametrize(
+    "name",
+    ["obs_noise", "max_voltage", "error_weight", "voltage_weight", "max_tracking_error", "max_rate", "max_current"],
+)
 def test_settings_that_could_overflow_an_observation_or_reward_are_bounded(name):
     # e.g. max_current = 1e308 would admit a start current of 1e308, an infinite torque
     with pytest.raises(ValueError, match=rf"{name} must be in .*1000000.0\], got 1e\+308"):

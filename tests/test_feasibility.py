@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from ffarm.cli import main
-from ffarm.evaluation.feasibility import check_scenario
 from ffarm.physics.plant import PRESETS
+from ffarm.scoring.feasibility import check_scenario
 from ffarm.tasks.feasibility import ReachLimits, reach_margin
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 from ffarm.tasks.trajectories import Circle, Rotating, make_trajectory
@@ -54,16 +54,24 @@ def test_reach_margin_refuses_bad_shapes_and_non_finite_states():
 
 def test_rotating_target_derivatives_and_frame():
     path = Circle((0.0, 1.6), 0.3, 1.0)
-    traj = make_trajectory({"kind": "rotating", "pivot": [0.1, -0.2], "rate": 0.4, "phase": 0.3,
-                            "path": {"kind": "circle", "center": [0.0, 1.6], "radius": 0.3, "omega": 1.0}})  # fmt: skip
+    traj = make_trajectory(
+        {
+            "kind": "rotating",
+            "pivot": [0.1, -0.2],
+            "rate": 0.4,
+            "phase": 0.3,
+            "path": {"kind": "circle", "center": [0.0, 1.6], "radius": 0.3, "omega": 1.0},
+        }
+    )
     t = np.linspace(0.0, 10.0, 200001)
     pos, vel, acc = traj(t)
     h = t[1] - t[0]
     np.testing.assert_allclose(np.gradient(pos, h, axis=0)[2:-2], vel[2:-2], atol=1e-8)
     np.testing.assert_allclose(np.gradient(vel, h, axis=0)[2:-2], acc[2:-2], atol=1e-8)
     # The distance to the pivot is the path's: a rigid turn.
-    np.testing.assert_allclose(np.linalg.norm(pos - [0.1, -0.2], axis=1),
-                               np.linalg.norm(path(t)[0] - [0.1, -0.2], axis=1), atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        np.linalg.norm(pos - [0.1, -0.2], axis=1), np.linalg.norm(path(t)[0] - [0.1, -0.2], axis=1), atol=1e-12
+    )
     still = Rotating(path, (0.1, -0.2), 0.0)(t[:50])
     for a, b in zip(still, path(t[:50])):
         np.testing.assert_allclose(a, b, atol=1e-15)

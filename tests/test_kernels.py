@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ffarm.physics import kernels, layout
-from ffarm.physics import plant
+from ffarm.physics import kernels, layout, plant
 from ffarm.physics.plant import PlantParams
 
 N = 64
@@ -32,7 +31,12 @@ def batch() -> tuple[np.ndarray, list[PlantParams], np.ndarray, np.ndarray]:
     params = [plant.TRUE_PARAMS.perturbed(0.4, rng) for _ in range(N)]
     P = np.array([kernels.pack_params(p) for p in params])
     S = np.concatenate(
-        [rng.uniform(-2, 2, (N, 2)), rng.uniform(-np.pi, np.pi, (N, 3)), rng.normal(0, 3, (N, 5)), rng.normal(0, 20, (N, 2))],
+        [
+            rng.uniform(-2, 2, (N, 2)),
+            rng.uniform(-np.pi, np.pi, (N, 3)),
+            rng.normal(0, 3, (N, 5)),
+            rng.normal(0, 20, (N, 2)),
+        ],
         axis=1,
     )
     U = rng.uniform(-250, 250, (N, 2))
@@ -70,16 +74,28 @@ def test_step_states_matches_plant_step(batch):
 
 def _tables(length: int = 8) -> tuple[np.ndarray, np.ndarray]:
     t = np.arange(length) * 0.01
-    targets = np.stack([0.3 * np.sin(t), 1.6 + 0.3 * np.cos(t), 0.3 * np.cos(t), -0.3 * np.sin(t),
-                        -0.3 * np.sin(t), -0.3 * np.cos(t)], axis=-1)  # fmt: skip
+    targets = np.stack(
+        [0.3 * np.sin(t), 1.6 + 0.3 * np.cos(t), 0.3 * np.cos(t), -0.3 * np.sin(t), -0.3 * np.sin(t), -0.3 * np.cos(t)],
+        axis=-1,
+    )
     return targets, np.zeros((length, 2))
 
 
 def _cfg(obs_noise: float = 0.0) -> np.ndarray:
     cfg = np.zeros(layout.N_CONFIG)
-    cfg[[layout.CFG_DT, layout.CFG_SUBSTEPS, layout.CFG_MAX_VOLTAGE, layout.CFG_OBS_NOISE, layout.CFG_ERROR_WEIGHT,
-         layout.CFG_VOLTAGE_WEIGHT, layout.CFG_MAX_ERROR, layout.CFG_MAX_RATE, layout.CFG_MAX_CURRENT]] = (
-        0.01, 8, 250.0, obs_noise, 1.0, 0.01, 100.0, 1e6, 1e6)  # fmt: skip
+    cfg[
+        [
+            layout.CFG_DT,
+            layout.CFG_SUBSTEPS,
+            layout.CFG_MAX_VOLTAGE,
+            layout.CFG_OBS_NOISE,
+            layout.CFG_ERROR_WEIGHT,
+            layout.CFG_VOLTAGE_WEIGHT,
+            layout.CFG_MAX_ERROR,
+            layout.CFG_MAX_RATE,
+            layout.CFG_MAX_CURRENT,
+        ]
+    ] = (0.01, 8, 250.0, obs_noise, 1.0, 0.01, 100.0, 1e6, 1e6)
     cfg[[layout.CFG_CURRENT_LIMIT, layout.CFG_DRIVE_SUPPLY]] = np.inf  # the ideal drive
     return cfg
 
@@ -97,10 +113,21 @@ def test_observation_matches_plant(batch):
         p, s, u = params[e], S[e], U[e]
         g, dg, i = s[:5], s[5:10], s[10:]
         ds = plant.state_derivative(p, s, u)
-        expected = np.concatenate([
-            plant.ee_position(p.robot, g), plant.ee_velocity(p.robot, g, dg), targets[3], g[:3], dg[:3], g[3:], dg[3:],
-            ds[8:10], plant.torque(p.motor, i), p.motor.k_tau * ds[10:12], [0.03],
-        ])  # fmt: skip
+        expected = np.concatenate(
+            [
+                plant.ee_position(p.robot, g),
+                plant.ee_velocity(p.robot, g, dg),
+                targets[3],
+                g[:3],
+                dg[:3],
+                g[3:],
+                dg[3:],
+                ds[8:10],
+                plant.torque(p.motor, i),
+                p.motor.k_tau * ds[10:12],
+                [0.03],
+            ]
+        )
         assert close(o, expected)
         assert close(a[layout.AUX_MOMENTUM : layout.AUX_MOMENTUM + 3], plant.momentum(p.robot, g, dg))
         assert a[layout.AUX_ERROR] == pytest.approx(np.linalg.norm(expected[0:2] - expected[4:6]), rel=1e-14)
@@ -129,7 +156,22 @@ def _step(kernel, P, S, actions, cfg, steps=None):
     S, U = S.copy(), np.zeros((n, 2))
     steps = np.zeros(n, dtype=np.int64) if steps is None else steps
     obs, aux, codes = np.empty((n, layout.OBS_SIZE)), np.empty((n, layout.AUX_SIZE)), np.empty(n, dtype=np.int8)
-    status = kernel(P, S, U, steps, actions, np.ones(n, dtype=np.bool_), targets, disturbances, cfg, np.zeros((n, 20)), obs, aux, codes, 2)
+    status = kernel(
+        P,
+        S,
+        U,
+        steps,
+        actions,
+        np.ones(n, dtype=np.bool_),
+        targets,
+        disturbances,
+        cfg,
+        np.zeros((n, 20)),
+        obs,
+        aux,
+        codes,
+        2,
+    )
     return status, S, obs, aux, codes
 
 
@@ -145,7 +187,9 @@ def test_step_serial_and_parallel_agree_with_plant_step(batch):
     assert close(S1, np.array([plant.step(p, s, u, 0.01, 8) for p, s, u in zip(params, S, voltage)]))
     np.testing.assert_array_equal(aux[:, layout.AUX_VOLTAGE : layout.AUX_VOLTAGE + 2], voltage)
     np.testing.assert_array_equal(aux[:, layout.AUX_CLIPPED], np.any(np.abs(actions) > 1, axis=1))
-    np.testing.assert_allclose(aux[:, layout.AUX_REWARD_VOLTAGE], -0.01 * (np.clip(actions, -1, 1) ** 2).sum(1), rtol=1e-14)
+    np.testing.assert_allclose(
+        aux[:, layout.AUX_REWARD_VOLTAGE], -0.01 * (np.clip(actions, -1, 1) ** 2).sum(1), rtol=1e-14
+    )
 
 
 def test_step_termination_codes():

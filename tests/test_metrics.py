@@ -122,7 +122,9 @@ def test_shapes_are_checked():
     with pytest.raises(ValueError, match="dt"):
         EpisodeSignals(0.0, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10))
     with pytest.raises(ValueError, match="horizon_steps"):  # an episode cannot run longer than its horizon
-        EpisodeSignals(DT, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10), horizon_steps=9)
+        EpisodeSignals(
+            DT, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10), horizon_steps=9
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -144,7 +146,10 @@ def test_cvar_is_the_mean_of_the_worst_tenth():
 
 
 def test_aggregate():
-    episodes = [{"p_pos": 1.0, "settling_time": None, "failed": True}, {"p_pos": 3.0, "settling_time": 2.0, "failed": False}]
+    episodes = [
+        {"p_pos": 1.0, "settling_time": None, "failed": True},
+        {"p_pos": 3.0, "settling_time": 2.0, "failed": False},
+    ]
     agg = metrics.aggregate(episodes)
     assert set(agg) == set(metrics.METRIC_KEYS)
     assert agg["p_pos"]["mean"] == 2.0 and agg["p_pos"]["n"] == 2 and agg["p_pos"]["cvar10"] == 3.0

@@ -15,18 +15,18 @@ import pytest
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.vector import AutoresetMode
+from lockstep import run_in_lockstep
+from test_vector_env import assert_same
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm import cli
 from ffarm.environments.arm import FreeFloatingArmEnv
-from ffarm.environments.outputs import observation_dict
 from ffarm.environments.batch import ArmBatch
 from ffarm.environments.config import SHARED_KEYS, EnvConfig
+from ffarm.environments.outputs import observation_dict
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FlatObservation
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
-from lockstep import run_in_lockstep
-from test_vector_env import assert_same
 
 TRAIN_MIX = ("paper", "paper-disturbed", "uncertain", "tumbling", "figure8", "payload")
 # Four members covering every per-row path: parameter spread, base spin, sensors (noise,
@@ -120,9 +120,14 @@ def test_member_frequencies_follow_the_weights(short_mix):
 # Equalities
 
 
-ONE_MEMBER = {"realistic": {"duration": 0.6}, "tumbling": {"duration": 0.6},
-              "payload": {"duration": 0.6, "payload": {"capture_time": 0.3, "mass": [0.5, 1.5], "offset": [0.1, 0.2],
-                                                       "radius": [0.05, 0.1]}}}  # fmt: skip
+ONE_MEMBER = {
+    "realistic": {"duration": 0.6},
+    "tumbling": {"duration": 0.6},
+    "payload": {
+        "duration": 0.6,
+        "payload": {"capture_time": 0.3, "mass": [0.5, 1.5], "offset": [0.1, 0.2], "radius": [0.05, 0.1]},
+    },
+}
 
 
 @pytest.mark.parametrize("name", sorted(ONE_MEMBER))
@@ -135,7 +140,12 @@ def test_one_member_mixture_is_its_member_bit_for_bit(name):
     single, alone = FreeFloatingArmEnv(**mixed), FreeFloatingArmEnv(**kwargs)
     for seed in (10_000, None):  # a seeded episode, then one continuing the generator
         (o1, i1), (o2, i2) = single.reset(seed=seed), alone.reset(seed=seed)
-        assert i1.pop("member") == 0 and single.unwrapped.scenario == name and np.array_equal(flat(o1), flat(o2)) and str(i1) == str(i2)
+        assert (
+            i1.pop("member") == 0
+            and single.unwrapped.scenario == name
+            and np.array_equal(flat(o1), flat(o2))
+            and str(i1) == str(i2)
+        )
         for action in actions[:, 0]:
             r1, r2 = single.step(action), alone.step(action)
             assert r1[4].pop("member") == 0 and np.array_equal(flat(r1[0]), flat(r2[0]))
@@ -207,8 +217,9 @@ def test_train_mix_is_a_training_distribution_of_valid_members():
         config = EnvConfig(**member.kwargs)  # a valid scenario of its own
         assert config.stochastic, member.name  # randomized everywhere: no episode is a test scenario's
         changed = ("param_spread", "joint_angle_noise", "payload")  # the randomization over the test scenario's
-        assert {k: v for k, v in member.kwargs.items() if k not in changed} == \
-            {k: v for k, v in shipped.items() if k not in changed}  # fmt: skip
+        assert {k: v for k, v in member.kwargs.items() if k not in changed} == {
+            k: v for k, v in shipped.items() if k not in changed
+        }
     weights = {m.name: m.weight for m in EnvConfig(**spec.kwargs).mixture}
     assert weights["uncertain"] > weights["payload"] > weights["paper"]
     assert not any(key in m for key in SHARED_KEYS for m in spec.kwargs["mixture"])  # stated once, at the top level
@@ -242,8 +253,9 @@ def test_residual_vec_env_on_a_mixture_equals_dummy_vec_env(short_mix):
     from ffarm.learning.sb3 import ResidualSB3VecEnv
 
     n, repeat, kwargs = 4, 5, {"scale": 20.0, "include_base_action": True, "include_time": True}
-    batched = ResidualSB3VecEnv(FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **short_mix.kwargs),
-                                repeat=repeat, **kwargs)  # fmt: skip
+    batched = ResidualSB3VecEnv(
+        FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **short_mix.kwargs), repeat=repeat, **kwargs
+    )
     dummy = DummyVecEnv([lambda: ActionRepeat(ResidualWrapper(short_mix.make(), **kwargs), repeat)] * n)
     batched.seed(10_000)
     dummy.seed(10_000)
@@ -260,14 +272,17 @@ BAD_MIXTURES = [
     ([{"weight": -2}], r"mixture\[0\] weight must be in \(0.0, inf\]"),
     ([{"weight": math.inf}], r"mixture\[0\] weight must be a number, got inf"),
     ([{"weight": 1.0}, {"weight": 1.0, "dt": 0.02}], r"mixture\[1\] \(1\): dt = 0.02 differs from mixture\[0\]'s 0.01"),
-    ([{"weight": 1.0}, {"weight": 1.0, "observation": "positions"}], r"mixture\[1\] \(1\): observation = 'positions' differs"),
+    (
+        [{"weight": 1.0}, {"weight": 1.0, "observation": "positions"}],
+        r"mixture\[1\] \(1\): observation = 'positions' differs",
+    ),
     ([{"weight": 1.0}, {"weight": 1.0, "max_voltage": 48.0}], r"mixture\[1\] \(1\): max_voltage = 48.0 differs"),
     ([{"weight": 1.0, "mixture": [{"weight": 1.0}]}], r"mixture\[0\] \(0\): a member cannot be a mixture.*nested"),
     ([{"weight": 1.0, "speed": 3}], r"mixture\[0\] \(0\): unknown keys \['speed'\]"),
     ([{"weight": 1.0, "name": "a", "param_spread": 0.9}], r"mixture\[0\] \(a\): param_spread must be in \[0.0, 0.5\]"),
     ([{"weight": 1.0, "name": "a"}, {"weight": 1.0, "name": "a"}], r"mixture\[1\]: name 'a' is mixture\[0\]'s too"),
     (["paper"], r"mixture\[0\] must be a mapping"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("mixture, message", BAD_MIXTURES)
@@ -280,15 +295,20 @@ MEMBER = '[[mixture.member]]\nscenario = "{}"\nweight = 1.0\n'
 BAD_SPECS = [
     (MEMBER.format("paper") + MEMBER.format("nope"), r"\[\[mixture.member\]\] 1: unknown scenario 'nope'"),
     (MEMBER.format("train-mix"), r"\[\[mixture.member\]\] 0: scenario 'train-mix' is a mixture itself; nested"),
-    (MEMBER.format("paper") + MEMBER.format("no-velocity"),
-     r"\[mixture\] mixture\[1\] \(no-velocity\): observation = 'positions' differs from mixture\[0\]'s 'full'"),
+    (
+        MEMBER.format("paper") + MEMBER.format("no-velocity"),
+        r"\[mixture\] mixture\[1\] \(no-velocity\): observation = 'positions' differs from mixture\[0\]'s 'full'",
+    ),
     (MEMBER.format("paper") + MEMBER.format("realistic"), r"\(realistic\): max_voltage = 48.0 differs"),
     ('[[mixture.member]]\nscenario = "paper"\n', r"\[\[mixture.member\]\] 0: weight is missing"),
-    ('[[mixture.member]]\nscenario = "paper"\nweight = 1.0\nspeed = 2\n', r"\[\[mixture.member\]\] 0: unknown keys \['speed'\]"),
+    (
+        '[[mixture.member]]\nscenario = "paper"\nweight = 1.0\nspeed = 2\n',
+        r"\[\[mixture.member\]\] 0: unknown keys \['speed'\]",
+    ),
     ("[mixture]\n", r"\[mixture\] must hold at least one \[\[mixture.member\]\]"),
-    ('[env]\nmixture = [{ weight = 1.0 }]\n', r"\[env\] mixture: write a mixture as \[\[mixture.member\]\] tables"),
+    ("[env]\nmixture = [{ weight = 1.0 }]\n", r"\[env\] mixture: write a mixture as \[\[mixture.member\]\] tables"),
     ('training = "yes"\n' + MEMBER.format("paper"), "training must be true or false"),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("text, message", BAD_SPECS)
@@ -302,9 +322,12 @@ def test_bad_mixture_specs_give_clear_errors(text, message, tmp_path):
 def test_spec_precedence_and_overrides_reach_every_member(tmp_path):
     """A member's arguments: its scenario's [env] < the spec's [env] < its own env; the shared
     settings are stated once, so an override at make time reaches every member."""
-    path = write_spec(tmp_path, '[env]\njoint_angle_noise = 0.05\nduration = 8.0\n'
-                      '[[mixture.member]]\nscenario = "uncertain"\nweight = 1.0\n'
-                      '[[mixture.member]]\nscenario = "./own.toml"\nweight = 1.0\nenv = { joint_angle_noise = 0.3 }\n')  # fmt: skip
+    path = write_spec(
+        tmp_path,
+        "[env]\njoint_angle_noise = 0.05\nduration = 8.0\n"
+        '[[mixture.member]]\nscenario = "uncertain"\nweight = 1.0\n'
+        '[[mixture.member]]\nscenario = "./own.toml"\nweight = 1.0\nenv = { joint_angle_noise = 0.3 }\n',
+    )
     (tmp_path / "own.toml").write_text((data_dir("envs") / "tumbling.toml").read_text())
     scenario = load_scenario(path)
     config = EnvConfig(**scenario.kwargs)
@@ -318,13 +341,13 @@ def test_spec_precedence_and_overrides_reach_every_member(tmp_path):
 
 def test_a_mixtures_fingerprint_covers_its_members(tmp_path):
     """The scoring store's episode hash changes when a member's argument does."""
-    from ffarm.evaluation import resolve_policy
-    from ffarm.evaluation.scoring import plan
+    from ffarm.policies import resolve_policy
+    from ffarm.scoring.pipeline import plan
 
     text = MEMBER.format("paper") + MEMBER.format("uncertain")
     one = load_scenario(write_spec(tmp_path, text, "mix.toml"))
     (tmp_path / "other").mkdir()
-    two = load_scenario(write_spec(tmp_path / "other", text + 'env = { joint_angle_noise = 0.1 }\n', "mix.toml"))
+    two = load_scenario(write_spec(tmp_path / "other", text + "env = { joint_angle_noise = 0.1 }\n", "mix.toml"))
     hashes = [plan([resolve_policy("zero")], [s], [20_000], tmp_path)[0][0].config_hash for s in (one, two)]
     assert hashes[0] != hashes[1]
 
@@ -341,10 +364,32 @@ def test_score_runs_a_mixture(tmp_path):
     import json
 
     spec = str(data_dir("envs") / "train-mix.toml")
-    assert cli.main(["score", "--out", str(tmp_path), "--no-progress", "--no-plots", "--workers", "1", "--duration", "4.5",
-                     "--policies", "zero", "--scenarios", spec, "--seeds", "20000-20003"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+                "--no-plots",
+                "--workers",
+                "1",
+                "--duration",
+                "4.5",
+                "--policies",
+                "zero",
+                "--scenarios",
+                spec,
+                "--seeds",
+                "20000-20003",
+            ]
+        )
+        == 0
+    )
     episodes = json.loads((tmp_path / "results.json").read_text())["episodes"]
-    assert {(e["policy"], e["seed"]) for e in episodes} == {(p, s) for p in ("zero", "dsc") for s in range(20_000, 20_004)}
+    assert {(e["policy"], e["seed"]) for e in episodes} == {
+        (p, s) for p in ("zero", "dsc") for s in range(20_000, 20_004)
+    }
     assert all(e["scenario"] == "train-mix" and e["steps"] == 450 for e in episodes)
 
 
@@ -353,9 +398,28 @@ def test_train_on_the_mixture(tmp_path):
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "run"
     # As test_training.py's tiny runs, but the table's 5-s training episodes (the payload member grasps at 4 s).
-    sets = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
-            "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "actor_burn_in=0", "vec_env=native", "n_envs=2"]  # fmt: skip
-    argv = ["train", "--scenario", str(data_dir("envs") / "train-mix.toml"), "--timesteps", "200", "--out", str(out),
-            "--no-progress", *(x for o in sets for x in ("--set", o))]  # fmt: skip
+    sets = [
+        "learning_starts=100",
+        "batch_size=64",
+        "buffer_size=5000",
+        "eval_freq=100000",
+        "n_eval_episodes=1",
+        "checkpoint_freq=100",
+        "policy_kwargs.net_arch=[32,32]",
+        "actor_burn_in=0",
+        "vec_env=native",
+        "n_envs=2",
+    ]
+    argv = [
+        "train",
+        "--scenario",
+        str(data_dir("envs") / "train-mix.toml"),
+        "--timesteps",
+        "200",
+        "--out",
+        str(out),
+        "--no-progress",
+        *(x for o in sets for x in ("--set", o)),
+    ]
     assert cli.main(argv) == 0
     assert (out / "model.zip").is_file() and "train-mix" in (out / "metadata.json").read_text()

@@ -15,8 +15,8 @@ import pytest
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm import cli
-from ffarm.evaluation import resolve_policy
-from ffarm.evaluation.scoring import plan
+from ffarm.policies import resolve_policy
+from ffarm.scoring.pipeline import plan
 from ffarm.tasks.scenarios import data_dir, load_scenario
 
 HERE = __name__  # the module name the policy below is imported under
@@ -40,9 +40,28 @@ def scored(tmp_path_factory) -> Path:
     """dsc (batched) and JointDamping (one by one) on uncertain and train-mix, :data:`DURATION` s, :data:`SEEDS`."""
     out = tmp_path_factory.mktemp("score")
     seeds = f"{SEEDS[0]}-{SEEDS[-1]}"
-    assert cli.main(["score", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1", "--duration", DURATION,
-                     "--policies", f"dsc,{HERE}:JointDamping", "--scenarios", f"uncertain,{TRAIN_MIX}",
-                     "--seeds", seeds]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--out",
+                str(out),
+                "--no-progress",
+                "--no-plots",
+                "--workers",
+                "1",
+                "--duration",
+                DURATION,
+                "--policies",
+                f"dsc,{HERE}:JointDamping",
+                "--scenarios",
+                f"uncertain,{TRAIN_MIX}",
+                "--seeds",
+                seeds,
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -58,15 +77,18 @@ def test_a_mixture_episode_records_the_member_the_env_reports_on_both_paths(scor
     sizes = {r["policy"]: r["batch_size"] for r in mix}
     assert sizes == {"dsc": len(SEEDS), f"{HERE}:JointDamping": 1}  # the batched and the one-by-one path
     assert sorted((r["policy"], r["seed"], r["member"]) for r in mix) == sorted(
-        (policy, seed, member) for policy in sizes for seed, member in drawn.items())  # fmt: skip
+        (policy, seed, member) for policy in sizes for seed, member in drawn.items()
+    )
     data = json.loads((scored / "results.json").read_text())
     episodes = [e for e in data["episodes"] if e["scenario"] == "train-mix"]
     assert sorted((e["policy"], e["seed"], e["member"]) for e in episodes) == sorted(
-        (r["policy"], r["seed"], r["member"]) for r in mix)  # fmt: skip
+        (r["policy"], r["seed"], r["member"]) for r in mix
+    )
     with open(scored / "results.csv") as f:
         rows = [row for row in csv.DictReader(f) if row["scenario"] == "train-mix"]
     assert sorted((row["policy"], int(row["seed"]), row["member"]) for row in rows) == sorted(
-        (r["policy"], r["seed"], r["member"]) for r in mix)  # fmt: skip
+        (r["policy"], r["seed"], r["member"]) for r in mix
+    )
 
 
 def test_other_scenarios_records_have_no_member(scored):
@@ -80,7 +102,9 @@ def test_other_scenarios_records_have_no_member(scored):
 
 def test_a_record_without_member_is_whole_and_a_non_string_member_is_not(scored):
     policies = [resolve_policy("dsc"), resolve_policy(f"{HERE}:JointDamping")]
-    tasks = plan(policies, [load_scenario("uncertain"), load_scenario(TRAIN_MIX)], list(SEEDS), scored, float(DURATION))[0]
+    tasks = plan(
+        policies, [load_scenario("uncertain"), load_scenario(TRAIN_MIX)], list(SEEDS), scored, float(DURATION)
+    )[0]
     assert {task.stored()[0] for task in tasks} == {"done"}
     task = next(t for t in tasks if t.scenario == "train-mix")
     text = task.record_path.read_bytes()

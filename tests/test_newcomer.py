@@ -24,8 +24,8 @@ def test_python_dash_m_ffarm_is_the_command():
 
 
 def test_the_zoo_command_writes_under_a_git_ignored_folder_and_says_its_time():
-    command = README[README.index("python -m rl_zoo3.train"):]
-    command = command[:command.index("```")]
+    command = README[README.index("python -m rl_zoo3.train") :]
+    command = command[: command.index("```")]
     folder = re.search(r"--log-folder (\S+)", command)[1]
     assert f"{folder.split('/')[0]}/" in (ROOT / ".gitignore").read_text().split()
     import yaml
@@ -36,7 +36,7 @@ def test_the_zoo_command_writes_under_a_git_ignored_folder_and_says_its_time():
 
 
 def test_the_progress_bar_counts_whole_episodes():
-    from ffarm.evaluation.scoring import BAR_FORMAT, _Bar
+    from ffarm.scoring.pipeline import BAR_FORMAT, _Bar
 
     assert "{n}/" in BAR_FORMAT
     bar = _Bar(total=4, done=1, enabled=False)
@@ -52,8 +52,27 @@ def test_the_progress_bar_counts_whole_episodes():
 def test_the_tune_readme_reports_the_terminals_wall_time(tmp_path, capsys):
     pytest.importorskip("optuna")
     out = tmp_path / "t"
-    assert cli.main(["tune", "computed-torque", "--trials", "2", "--seeds", "10000", "--validation-seeds", "20000",
-                     "--duration", "0.5", "--no-progress", "--no-plots", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "tune",
+                "computed-torque",
+                "--trials",
+                "2",
+                "--seeds",
+                "10000",
+                "--validation-seeds",
+                "20000",
+                "--duration",
+                "0.5",
+                "--no-progress",
+                "--no-plots",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     terminal = re.search(r"; (\d+) s of wall time running trials, as the README says", capsys.readouterr().out)
     readme = re.search(r"in all, (\d+) s of wall time running trials\.", (out / "README.md").read_text())
     assert terminal and readme and terminal[1] == readme[1]
@@ -63,7 +82,10 @@ def test_train_help_says_what_it_trains(capsys):
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     help_text = " ".join(capsys.readouterr().out.split())
-    assert "train an RL policy with Stable-Baselines3: a residual on a base controller (default dsc), or with --base none from scratch" in help_text
+    assert (
+        "train an RL policy with Stable-Baselines3: a residual on a base controller (default dsc), or with --base none from scratch"
+        in help_text
+    )
 
 
 def test_the_readme_gives_the_default_episode_time_limit():

@@ -20,22 +20,44 @@ from ffarm import cli
 from ffarm.files import LOCK_FILE, MARKER_FILE, FolderError, claim_folder, lock_folder
 
 ROOT = Path(__file__).resolve().parents[1]
-SCORE = ["score", "--no-progress", "--no-plots", "--workers", "1", "--policies", "zero", "--scenarios", "uncertain",
-         "--seeds", "0-1", "--duration", "1"]  # fmt: skip
+SCORE = [
+    "score",
+    "--no-progress",
+    "--no-plots",
+    "--workers",
+    "1",
+    "--policies",
+    "zero",
+    "--scenarios",
+    "uncertain",
+    "--seeds",
+    "0-1",
+    "--duration",
+    "1",
+]
 
 
 def test_a_second_score_on_a_folder_being_written_is_refused_naming_the_first(tmp_path):
     """The issue's race: two runs on one --out both exited 0 and results.json held only the last one's policies."""
     out = tmp_path / "o"
-    first = subprocess.Popen([sys.executable, "-m", "ffarm", *SCORE[:-1], "600", "--out", str(out)], cwd=ROOT,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    first = subprocess.Popen(
+        [sys.executable, "-m", "ffarm", *SCORE[:-1], "600", "--out", str(out)],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 120
         while not (out / LOCK_FILE).is_file() or not (out / LOCK_FILE).read_text():
             assert first.poll() is None and time.monotonic() < deadline
             time.sleep(0.1)
-        second = subprocess.run([sys.executable, "-m", "ffarm", *SCORE, "--policies", "dsc", "--out", str(out)], cwd=ROOT,
-                                capture_output=True, text=True, timeout=120)  # fmt: skip
+        second = subprocess.run(
+            [sys.executable, "-m", "ffarm", *SCORE, "--policies", "dsc", "--out", str(out)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert second.returncode == 2
         assert f"ffarm score (process {first.pid} on " in second.stderr and "is writing to this folder" in second.stderr
         assert second.stderr.count("\n") == 1 and "Traceback" not in second.stderr
@@ -77,7 +99,9 @@ def test_the_shipped_leaderboard_folder_and_an_earlier_ffarms_folders_are_resume
     that an ffarm without markers made (its results.json) is adopted, not refused."""
     assert json.loads((ROOT / "baselines/leaderboard" / MARKER_FILE).read_text()) == {"made_by": "ffarm score"}
     out = tmp_path / "leaderboard"
-    shutil.copytree(ROOT / "baselines/leaderboard", out, ignore=shutil.ignore_patterns("episodes", MARKER_FILE, LOCK_FILE))
+    shutil.copytree(
+        ROOT / "baselines/leaderboard", out, ignore=shutil.ignore_patterns("episodes", MARKER_FILE, LOCK_FILE)
+    )
     assert cli.main([*SCORE, "--out", str(out)]) == 0
     assert json.loads((out / MARKER_FILE).read_text()) == {"made_by": "ffarm score"}
     tune = tmp_path / "tune"  # an earlier ffarm tune's folder: its study.db
@@ -91,9 +115,11 @@ def test_the_shipped_leaderboard_folder_and_an_earlier_ffarms_folders_are_resume
 def test_a_folder_made_by_another_command_is_refused(tmp_path):
     with claim_folder(tmp_path / "t", "ffarm tune", ()):
         pass
-    with pytest.raises(FolderError, match="was made by ffarm tune, not ffarm score"):
-        with claim_folder(tmp_path / "t", "ffarm score", ()):
-            pass
+    with (
+        pytest.raises(FolderError, match="was made by ffarm tune, not ffarm score"),
+        claim_folder(tmp_path / "t", "ffarm score", ()),
+    ):
+        pass
 
 
 def test_tune_never_replaces_a_projects_readme_and_policy(tmp_path, capsys):
@@ -102,8 +128,22 @@ def test_tune_never_replaces_a_projects_readme_and_policy(tmp_path, capsys):
     out.mkdir()
     (out / "README.md").write_text("my project\n")
     (out / "policy.toml").write_text('loader = "x:y"\n')
-    args = ["tune", "computed-torque", "--trials", "1", "--seeds", "10000-10001", "--validation-seeds", "20000",
-            "--duration", "1", "--out", str(out), "--no-progress", "--no-plots"]  # fmt: skip
+    args = [
+        "tune",
+        "computed-torque",
+        "--trials",
+        "1",
+        "--seeds",
+        "10000-10001",
+        "--validation-seeds",
+        "20000",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+    ]
     assert cli.main(args) == 2
     assert "is not empty (README.md, policy.toml) and ffarm tune did not make it" in capsys.readouterr().err
     assert (out / "README.md").read_text() == "my project\n" and (out / "policy.toml").read_text() == 'loader = "x:y"\n'
@@ -121,7 +161,18 @@ def test_every_command_refuses_a_folder_another_run_holds(tmp_path, capsys, comm
     argv = {
         "score": SCORE,
         "seeds": ["seeds", str(sweep), "--select", "uncertain", "--scenarios", "uncertain", "--seeds", "0"],
-        "tune": ["tune", "computed-torque", "--trials", "1", "--seeds", "10000", "--validation-seeds", "20000", "--duration", "1"],
+        "tune": [
+            "tune",
+            "computed-torque",
+            "--trials",
+            "1",
+            "--seeds",
+            "10000",
+            "--validation-seeds",
+            "20000",
+            "--duration",
+            "1",
+        ],
         "train": ["train", "--timesteps", "64", "--no-progress"],
         "train-sweep": ["train", "--seeds", "0-1", "--timesteps", "64", "--no-progress"],
     }[command]

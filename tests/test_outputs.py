@@ -138,8 +138,9 @@ def test_single_env_info_has_every_key_always_numeric_and_alike():
 @pytest.mark.parametrize("env_id", [ID, "FreeFloatingArmTrainMix-v0"])  # a mixture adds its member's index
 @pytest.mark.parametrize("mode", MODES)
 def test_vector_env_info_has_every_key_always_numeric_and_alike(mode, env_id):
-    venv = gym.make_vec(env_id, num_envs=4, vectorization_mode="vector_entry_point", autoreset_mode=mode,
-                        max_episode_steps=4)  # fmt: skip
+    venv = gym.make_vec(
+        env_id, num_envs=4, vectorization_mode="vector_entry_point", autoreset_mode=mode, max_episode_steps=4
+    )
     _, info = venv.reset(seed=0)
     first = signature(info)
     gymnasium_keys = {"final_obs", "_final_obs", "final_info", "_final_info"}  # SAME_STEP's, when a row finished
@@ -193,8 +194,10 @@ def test_flat_format_equals_flat_observation_single_and_vector(observation):
     for _ in range(5):  # the fifth step ends every episode: SAME_STEP's final observations
         (o, *_, info), (d, *_, dinfo) = venv.step(np.zeros((3, 2))), dvenv.step(np.zeros((3, 2)))
         assert venv.observation_space.contains(o) and np.array_equal(o, flatten_observation(d))
-    assert np.array_equal(np.stack(info["final_obs"]), flatten_observation(
-        {key: np.stack([row[key] for row in dinfo["final_obs"]]) for key in dinfo["final_obs"][0]}))
+    assert np.array_equal(
+        np.stack(info["final_obs"]),
+        flatten_observation({key: np.stack([row[key] for row in dinfo["final_obs"]]) for key in dinfo["final_obs"][0]}),
+    )
 
 
 def test_gymnasium_vector_wrappers_work_on_the_flat_vector_env():

@@ -82,7 +82,7 @@ def test_the_runs_use_the_papers_data(runs, dsc30):
     state (x(0) from docs/model.md's check values) and trajectory; the filter gains are
     eps_i(t) = 0.05 e^{-0.1 t} (15) for the improved DSC and constant 0.05 for the conventional one
     ("the same as the initial values of the time-varying filter gains")."""
-    assert INITIAL_ERROR == pytest.approx(1.2219, abs=1e-4)
+    assert pytest.approx(1.2219, abs=1e-4) == INITIAL_ERROR
     for ep in runs.values():
         assert ep.error_norm[0] == pytest.approx(INITIAL_ERROR, abs=1e-4)
     dsc, conventional = runs["dsc"], runs["conventional"]
@@ -214,9 +214,21 @@ def test_eps_far_below_the_control_period_stays_sound(runs):
 
 def test_reproduce_writes_figures_report_and_numbers(tmp_path):
     out = tmp_path / "out"
-    argv = ["reproduce", "--out", str(out), "--duration", "1.5", "--long-duration", "2", "--window", "0.5", "--no-progress"]
+    argv = [
+        "reproduce",
+        "--out",
+        str(out),
+        "--duration",
+        "1.5",
+        "--long-duration",
+        "2",
+        "--window",
+        "0.5",
+        "--no-progress",
+    ]
     assert cli.main(argv) == 0
-    written = sorted(p.name for p in out.iterdir() if p.name not in (".ffarm-out.json", ".ffarm.lock"))  # the folder's own
+    # the folder's own
+    written = sorted(p.name for p in out.iterdir() if p.name not in (".ffarm-out.json", ".ffarm.lock"))
     assert written == sorted([*FIGURES, "report.md", "results.json"])  # and no temporary files left
     for name in FIGURES:
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
@@ -235,7 +247,8 @@ def test_reproduce_rejects_bad_arguments(tmp_path):
 
 
 def test_scripts_entry_point():
-    result = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--help"],
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--help"], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     assert "--out" in result.stdout and "--long-duration" in result.stdout

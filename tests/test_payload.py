@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from symbolic import lagrangian_model
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm.environments.wrappers import FlatObservation
@@ -17,7 +18,6 @@ from ffarm.physics import plant
 from ffarm.physics.payload import Payload, PayloadSpec, capture, combined_robot
 from ffarm.physics.plant import TRUE_PARAMS
 from ffarm.tasks.scenarios import load_scenario
-from symbolic import lagrangian_model
 
 ROBOT = TRUE_PARAMS.robot
 PAYLOADS = [Payload(1.5, 0.2, 0.1), Payload(0.4, 0.0, 0.0), Payload(2.0, 0.05, 0.3)]
@@ -27,7 +27,9 @@ ENV_ID = "FreeFloatingArmPayload-v0"
 
 def random_states(n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    return np.concatenate([rng.uniform(-np.pi, np.pi, (n, 5)), rng.normal(0.0, 2.0, (n, 5)), rng.normal(0.0, 1.0, (n, 2))], axis=1)
+    return np.concatenate(
+        [rng.uniform(-np.pi, np.pi, (n, 5)), rng.normal(0.0, 2.0, (n, 5)), rng.normal(0.0, 1.0, (n, 2))], axis=1
+    )
 
 
 def payload_kinematics(robot, payload: Payload, g: np.ndarray, dg: np.ndarray):
@@ -46,7 +48,10 @@ def momentum_with_payload(robot, payload: Payload, g: np.ndarray, dg: np.ndarray
     """Linear and angular momentum (about the origin) of the robot plus a payload moving with link 2."""
     position, velocity, rate = payload_kinematics(robot, payload, g, dg)
     linear = payload.mass * velocity
-    angular = payload.mass * (position[..., 0] * velocity[..., 1] - position[..., 1] * velocity[..., 0]) + payload.inertia * rate
+    angular = (
+        payload.mass * (position[..., 0] * velocity[..., 1] - position[..., 1] * velocity[..., 0])
+        + payload.inertia * rate
+    )
     return plant.momentum(robot, g, dg) + np.concatenate([linear, angular[..., None]], axis=-1)
 
 
@@ -61,7 +66,8 @@ def test_capture_conserves_linear_and_angular_momentum_of_robot_and_payload(payl
     g, dg_before, dg_after = s[:, :5], s[:, 5:10], s_after[:, 5:10]
     before = plant.momentum(ROBOT, g, dg_before)  # the payload is at rest: it has none
     np.testing.assert_allclose(momentum_with_payload(ROBOT, payload, g, dg_after), before, rtol=1e-12, atol=1e-11)
-    np.testing.assert_allclose(plant.momentum(after, g, dg_after), before, rtol=1e-12, atol=1e-11)  # the combined link's
+    # the combined link's
+    np.testing.assert_allclose(plant.momentum(after, g, dg_after), before, rtol=1e-12, atol=1e-11)
     assert np.all(np.abs(dg_after - dg_before).max(axis=1) > 1e-3)  # the velocities jump ...
     np.testing.assert_array_equal(s_after[:, :5], s[:, :5])  # ... the positions and currents do not
     np.testing.assert_array_equal(s_after[:, 10:], s[:, 10:])
@@ -104,18 +110,21 @@ def test_spec_draws_within_its_ranges_and_fixed_values_draw_nothing():
     assert PayloadSpec(capture_time=0.015, mass=1.0).capture_step(0.01) == 2  # the next period boundary
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"payload": {"mass": 1.0}}, "needs capture_time"),
-    ({"payload": {"capture_time": 1.0, "mass": 1.0, "size": 2}}, "unknown keys"),
-    ({"payload": {"capture_time": -1.0, "mass": 1.0}}, "capture_time"),
-    ({"payload": {"capture_time": 1.0, "mass": [2.0, 1.0]}}, "low <= high"),
-    ({"payload": {"capture_time": 1.0, "mass": [0.0, 1.0, 2.0]}}, r"number or \[low, high\]"),
-    ({"payload": {"capture_time": 1.0, "mass": -0.5}}, "payload mass"),
-    ({"payload": {"capture_time": 1.0, "mass": 1.0, "offset": 5.0}}, "payload offset"),
-    ({"payload": {"capture_time": 40.0, "mass": 1.0}}, "within the episode"),
-    ({"payload": {"capture_time": 1.0, "mass": 20.0, "offset": 0.5}}, "mass \\* offset"),
-    ({"payload": "heavy"}, "payload must be None or a table"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"payload": {"mass": 1.0}}, "needs capture_time"),
+        ({"payload": {"capture_time": 1.0, "mass": 1.0, "size": 2}}, "unknown keys"),
+        ({"payload": {"capture_time": -1.0, "mass": 1.0}}, "capture_time"),
+        ({"payload": {"capture_time": 1.0, "mass": [2.0, 1.0]}}, "low <= high"),
+        ({"payload": {"capture_time": 1.0, "mass": [0.0, 1.0, 2.0]}}, r"number or \[low, high\]"),
+        ({"payload": {"capture_time": 1.0, "mass": -0.5}}, "payload mass"),
+        ({"payload": {"capture_time": 1.0, "mass": 1.0, "offset": 5.0}}, "payload offset"),
+        ({"payload": {"capture_time": 40.0, "mass": 1.0}}, "within the episode"),
+        ({"payload": {"capture_time": 1.0, "mass": 20.0, "offset": 0.5}}, "mass \\* offset"),
+        ({"payload": "heavy"}, "payload must be None or a table"),
+    ],
+)
 def test_bad_payload_arguments_raise_clear_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
         gym.make("FreeFloatingArm-v0", **kwargs)
@@ -143,16 +152,18 @@ def test_env_conserves_momentum_through_the_capture():
     """From a start with momentum, info['momentum'] (robot + payload once grasped) stays constant to
     integrator accuracy through the capture, while the robot's own share changes."""
     start = plant.initial_state(np.array([0.0, 0.0, 0.0, -2.0, 2.0]), np.array([0.05, -0.02, 0.2, 0.3, -0.4]))
-    env, _, momenta = run({"payload": {"capture_time": 0.3, "mass": 1.2, "offset": 0.15, "radius": 0.08}}, 0, 60,
-                          options={"state": start})  # fmt: skip
+    env, _, momenta = run(
+        {"payload": {"capture_time": 0.3, "mass": 1.2, "offset": 0.15, "radius": 0.08}}, 0, 60, options={"state": start}
+    )
     np.testing.assert_allclose(momenta, np.broadcast_to(momenta[0], momenta.shape), rtol=0, atol=1e-9)
     assert np.abs(momenta[0]).min() > 0.05
     s = env.state
     robot_alone = plant.momentum(TRUE_PARAMS.robot, s[:5], s[5:10])
     assert np.abs(robot_alone - momenta[-1]).max() > 0.01  # the payload now carries part of it
     assert env.plant_params.robot == combined_robot(TRUE_PARAMS.robot, env.payload)
-    np.testing.assert_allclose(momentum_with_payload(TRUE_PARAMS.robot, env.payload, s[:5], s[5:10]), momenta[-1],
-                               rtol=0, atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        momentum_with_payload(TRUE_PARAMS.robot, env.payload, s[:5], s[5:10]), momenta[-1], rtol=0, atol=1e-9
+    )
 
 
 def test_capture_changes_the_run_from_its_capture_step_on():
@@ -164,8 +175,9 @@ def test_capture_changes_the_run_from_its_capture_step_on():
     assert np.abs(with_payload[k + 1] - without[k + 1]).max() > 1e-3
 
 
-@pytest.mark.parametrize("scenario", [{}, {"param_spread": 0.2, "joint_angle_noise": 0.2, "obs_noise": 0.01}],
-                         ids=["paper", "randomized"])  # fmt: skip
+@pytest.mark.parametrize(
+    "scenario", [{}, {"param_spread": 0.2, "joint_angle_noise": 0.2, "obs_noise": 0.01}], ids=["paper", "randomized"]
+)
 def test_zero_mass_payload_gives_exactly_the_run_without_capture(scenario):
     """A zero-mass payload (offset and radius still drawn) leaves every number of the episode as is, also
     where the plant, the start and the sensor noise are drawn from the same seed."""

@@ -6,10 +6,10 @@ import dataclasses
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from symbolic import lagrangian_model
 
 from ffarm.physics import plant
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS, MotorParams, PlantParams, RobotParams
-from symbolic import lagrangian_model
 
 P = TRUE_PARAMS
 PAPER_G = np.array([0.0, 0.0, 0.0, -2.0, 2.0])
@@ -103,7 +103,9 @@ def test_generalized_dynamics_reproduce_the_full_model():
     current = np.random.default_rng(5).normal(size=(30, 2))
     ddq = plant.accelerations(P, g, dg, current)[:, 3:]
     h_star, _, v_star = plant.generalized(P.robot, g, dg)
-    np.testing.assert_allclose(np.einsum("nij,nj->ni", h_star, ddq) + v_star, plant.torque(P.motor, current), atol=1e-10)
+    np.testing.assert_allclose(
+        np.einsum("nij,nj->ni", h_star, ddq) + v_star, plant.torque(P.motor, current), atol=1e-10
+    )
 
 
 def test_functions_accept_a_single_state_and_a_batch_alike():
@@ -174,8 +176,15 @@ def test_kinetic_energy_constant_with_zero_current():
         return np.concatenate([y[5:], plant.accelerations(P, y[:5], y[5:], np.zeros(2))])
 
     g0, dg0 = random_states(1, seed=7)
-    sol = solve_ivp(rhs, (0, 20.0), np.concatenate([g0[0], dg0[0]]), method="DOP853", rtol=1e-12, atol=1e-12,
-                    t_eval=np.linspace(0, 20, 201))
+    sol = solve_ivp(
+        rhs,
+        (0, 20.0),
+        np.concatenate([g0[0], dg0[0]]),
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+        t_eval=np.linspace(0, 20, 201),
+    )
     energy = plant.kinetic_energy(P.robot, sol.y[:5].T, sol.y[5:].T)
     np.testing.assert_allclose(energy, energy[0], rtol=1e-10)
 
@@ -194,7 +203,9 @@ def held_reference():
     dt, voltages = 0.01, held_voltages(3000, 0.01)
     s = plant.initial_state(PAPER_G)
     for u in voltages:
-        sol = solve_ivp(lambda t, y: plant.state_derivative(P, y, u), (0.0, dt), s, method="DOP853", rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            lambda t, y, u=u: plant.state_derivative(P, y, u), (0.0, dt), s, method="DOP853", rtol=1e-10, atol=1e-12
+        )
         s = sol.y[:, -1]
     return voltages, s
 
@@ -288,6 +299,8 @@ def test_perturbed_parameters_stay_within_spread():
             base, new = dataclasses.asdict(getattr(TRUE_PARAMS, part)), dataclasses.asdict(getattr(q, part))
             for k in base:
                 assert (1 - spread) * base[k] <= new[k] <= (1 + spread) * base[k]
-    assert TRUE_PARAMS.perturbed(spread, np.random.default_rng(1)) == TRUE_PARAMS.perturbed(spread, np.random.default_rng(1))
+    assert TRUE_PARAMS.perturbed(spread, np.random.default_rng(1)) == TRUE_PARAMS.perturbed(
+        spread, np.random.default_rng(1)
+    )
     with pytest.raises(ValueError, match="spread must be in"):
         TRUE_PARAMS.perturbed(1.5, rng)

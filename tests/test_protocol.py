@@ -45,7 +45,7 @@ def test_termination_charges_the_worst_reward_for_every_step_left():
     env = gym.make("FreeFloatingArm-v0", duration=5.0, error_weight=2.0, voltage_weight=0.5, max_tracking_error=1.5)
     env.reset(seed=0)
     worst = -(2.0 * 1.5 + 2 * 0.5)  # the lowest reward one step can pay
-    for k in range(1, 501):
+    for k in range(1, 501):  # noqa: B007  (k is read after the loop)
         _, reward, terminated, _, info = env.step(CRASH(None))
         if terminated:
             break
@@ -56,9 +56,11 @@ def test_termination_charges_the_worst_reward_for_every_step_left():
 
 
 def test_vector_env_charges_termination_to_its_own_horizon():
-    venv = gym.make_vec("FreeFloatingArm-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=200)
+    venv = gym.make_vec(
+        "FreeFloatingArm-v0", num_envs=2, vectorization_mode="vector_entry_point", max_episode_steps=200
+    )
     venv.reset(seed=0)
-    for k in range(1, 200):
+    for k in range(1, 200):  # noqa: B007  (k is read after the loop)
         _, rewards, terminated, _, info = venv.step(np.array([[1.0, -1.0], [0.0, 0.0]]))
         if terminated[0]:
             break
@@ -69,9 +71,18 @@ def test_vector_env_charges_termination_to_its_own_horizon():
 
 def signals(errors: np.ndarray, failed: bool, horizon: int) -> EpisodeSignals:
     n = len(errors) - 1
-    return EpisodeSignals(dt=0.01, position_error=errors, velocity_error=np.full(n + 1, 0.1), voltage=np.full((n, 2), 10.0),
-                          saturated=np.zeros((n, 2), bool), rewards=np.zeros(n), failed=failed, horizon_steps=horizon,
-                          error_bound=3.0, voltage_bound=250.0)  # fmt: skip
+    return EpisodeSignals(
+        dt=0.01,
+        position_error=errors,
+        velocity_error=np.full(n + 1, 0.1),
+        voltage=np.full((n, 2), 10.0),
+        saturated=np.zeros((n, 2), bool),
+        rewards=np.zeros(n),
+        failed=failed,
+        horizon_steps=horizon,
+        error_bound=3.0,
+        voltage_bound=250.0,
+    )
 
 
 def test_a_failure_never_scores_better_than_a_survivor():
@@ -87,6 +98,13 @@ def test_a_failure_never_scores_better_than_a_survivor():
 
 
 def test_without_bounds_a_failure_keeps_the_part_that_was_run():
-    run = EpisodeSignals(dt=0.01, position_error=np.full(11, 0.5), velocity_error=np.zeros(11), voltage=np.zeros((10, 2)),
-                         saturated=np.zeros((10, 2), bool), rewards=np.zeros(10), failed=True)  # fmt: skip
+    run = EpisodeSignals(
+        dt=0.01,
+        position_error=np.full(11, 0.5),
+        velocity_error=np.zeros(11),
+        voltage=np.zeros((10, 2)),
+        saturated=np.zeros((10, 2), bool),
+        rewards=np.zeros(10),
+        failed=True,
+    )
     assert episode_metrics(run)["p_pos"] == pytest.approx(0.05)

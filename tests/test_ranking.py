@@ -11,13 +11,21 @@ from scipy import stats
 
 from ffarm.evaluation import statistics
 from ffarm.evaluation.metrics import EpisodeSignals, episode_metrics
-from ffarm.evaluation.plots import pareto_points, write_pareto
-from ffarm.evaluation.ranking import RankingSettings, aggregate_results
-from ffarm.evaluation.leaderboard import rank_tracks
-from ffarm.evaluation.report import ScoreResult, leaderboard_markdown, track_rows, unconstrained_rows
-from ffarm.evaluation.tracks import Track
-from ffarm.evaluation.statistics import (TIE_TOLERANCE, bootstrap_strata, iqm, paired_improvement, pareto_front, percentile_interval,
-                                         pooled_iqm, stratum_weights)  # fmt: skip
+from ffarm.evaluation.statistics import (
+    TIE_TOLERANCE,
+    bootstrap_strata,
+    iqm,
+    paired_improvement,
+    pareto_front,
+    percentile_interval,
+    pooled_iqm,
+    stratum_weights,
+)
+from ffarm.scoring.leaderboard import rank_tracks
+from ffarm.scoring.plots import pareto_points, write_pareto
+from ffarm.scoring.ranking import RankingSettings, aggregate_results
+from ffarm.scoring.report import ScoreResult, leaderboard_markdown, track_rows, unconstrained_rows
+from ffarm.scoring.tracks import Track
 
 RNG = np.random.default_rng(20211001)
 
@@ -65,8 +73,13 @@ def test_weighted_iqm_properties():
     assert iqm(worse) == pytest.approx(iqm(x), rel=1e-12)
     # Each stratum weighs the same, shared by its values.
     np.testing.assert_allclose(stratum_weights([1, 4]), [0.5, 0.125, 0.125, 0.125, 0.125])
-    for bad, message in [(([1.0, np.nan],), "finite"), (([],), "non-empty"), (([1.0, 2.0], [1.0, -1.0]), "non-negative"),
-                         (([1.0, 2.0], [0.0, 0.0]), "not all zero"), (([1.0, 2.0], [1.0]), "2 finite")]:  # fmt: skip
+    for bad, message in [
+        (([1.0, np.nan],), "finite"),
+        (([],), "non-empty"),
+        (([1.0, 2.0], [1.0, -1.0]), "non-negative"),
+        (([1.0, 2.0], [0.0, 0.0]), "not all zero"),
+        (([1.0, 2.0], [1.0]), "2 finite"),
+    ]:
         with pytest.raises(ValueError, match=message):
             iqm(*bad)
 
@@ -118,8 +131,13 @@ def test_stratified_bootstrap_agrees_with_scipy_and_leaves_a_single_seed_fixed()
     _, resampled = bootstrap_strata([a[None], b[None]], mean, n_resamples=4000)
     ours = percentile_interval(np.mean(resampled, axis=0))
     # scipy resamples each sample independently: the same stratified scheme (with its own draws).
-    ref = stats.bootstrap((a, b), lambda s, t, axis=-1: (np.mean(s, axis) + np.mean(t, axis)) / 2, method="percentile",
-                          n_resamples=4000, rng=np.random.default_rng(1)).confidence_interval  # fmt: skip
+    ref = stats.bootstrap(
+        (a, b),
+        lambda s, t, axis=-1: (np.mean(s, axis) + np.mean(t, axis)) / 2,
+        method="percentile",
+        n_resamples=4000,
+        rng=np.random.default_rng(1),
+    ).confidence_interval
     width = ref.high - ref.low
     assert ours == pytest.approx((ref.low, ref.high), abs=0.05 * width)
     # A deterministic scenario (one seed) is always itself: no variance, and the others' draws do not change.
@@ -127,22 +145,35 @@ def test_stratified_bootstrap_agrees_with_scipy_and_leaves_a_single_seed_fixed()
     np.testing.assert_array_equal(with_single[1], 7.0)
     np.testing.assert_array_equal(with_single[0], resampled[0])
     # Reproducible: the draws depend on the seed only.
-    np.testing.assert_array_equal(bootstrap_strata([a[None]], mean, 500, seed=3)[1], bootstrap_strata([a[None]], mean, 500, seed=3)[1])
-    assert not np.array_equal(bootstrap_strata([a[None]], mean, 500, seed=3)[1], bootstrap_strata([a[None]], mean, 500, seed=4)[1])
+    np.testing.assert_array_equal(
+        bootstrap_strata([a[None]], mean, 500, seed=3)[1], bootstrap_strata([a[None]], mean, 500, seed=3)[1]
+    )
+    assert not np.array_equal(
+        bootstrap_strata([a[None]], mean, 500, seed=3)[1], bootstrap_strata([a[None]], mean, 500, seed=4)[1]
+    )
 
 
 # ----------------------------------------------------------------------------------------------
 # Ranking
 def record(policy, scenario, seed, p_pos, failed=False, energy=1.0):
-    return {"policy": policy, "scenario": scenario, "seed": seed,
-            "metrics": {"p_pos": p_pos, "failed": failed, "energy": energy}}  # fmt: skip
+    return {
+        "policy": policy,
+        "scenario": scenario,
+        "seed": seed,
+        "metrics": {"p_pos": p_pos, "failed": failed, "energy": energy},
+    }
 
 
 def run(table: dict[str, dict[str, list[float]]], reference: dict[str, list[float]] | None = None) -> list[dict]:
     """Records from ``{policy: {scenario: [p_pos per seed]}}``; ``reference``: dsc's (default 1.0 per seed)."""
     scenarios = next(iter(table.values()))
     ref = reference or {s: [1.0] * len(v) for s, v in scenarios.items()}
-    return [record(p, s, k, v) for p, cells in {"dsc": ref, **table}.items() for s, vs in cells.items() for k, v in enumerate(vs)]
+    return [
+        record(p, s, k, v)
+        for p, cells in {"dsc": ref, **table}.items()
+        for s, vs in cells.items()
+        for k, v in enumerate(vs)
+    ]
 
 
 def test_the_reference_scores_one_and_is_not_compared_with_itself():
@@ -170,7 +201,7 @@ def test_a_small_difference_on_a_deterministic_scenario_cannot_outweigh_a_clear_
     rank = {row["policy"]: row["rank"] for row in board}
     assert rank["a"] < rank["b"]
     # The pooled IQM ("a scenario uniformly, then a seed") cuts the stochastic scenario of both and so ranks b first:
-    # why the ranking takes the IQM within each scenario instead (ffarm.evaluation.ranking).
+    # why the ranking takes the IQM within each scenario instead (ffarm.scoring.ranking).
     assert pooled_iqm(list(b.values())) < pooled_iqm(list(a.values()))
 
 
@@ -178,35 +209,61 @@ def test_episodes_that_all_fail_early_rank_below_the_zero_policy():
     dt, horizon = 0.01, 3000  # 30 s
 
     def metrics_of(error: float, steps: int, volts: float, failed: bool) -> dict:
-        signals = EpisodeSignals(dt, np.full(steps + 1, error), np.zeros(steps + 1), np.full((steps, 2), volts),
-                                 np.zeros((steps, 2), bool), np.zeros(steps), failed=failed, horizon_steps=horizon,
-                                 error_bound=3.0, voltage_bound=250.0)  # fmt: skip
+        signals = EpisodeSignals(
+            dt,
+            np.full(steps + 1, error),
+            np.zeros(steps + 1),
+            np.full((steps, 2), volts),
+            np.zeros((steps, 2), bool),
+            np.zeros(steps),
+            failed=failed,
+            horizon_steps=horizon,
+            error_bound=3.0,
+            voltage_bound=250.0,
+        )
         return episode_metrics(signals)
 
     rows = {"dsc": (0.05, horizon, 20.0, False), "zero": (1.0, horizon, 0.0, False), "crash": (0.2, 50, 100.0, True)}
-    records = [{"policy": p, "scenario": s, "seed": k, "metrics": metrics_of(e * (1 + 0.01 * k), n, v, f)}
-               for p, (e, n, v, f) in rows.items() for s, seeds in (("paper", 1), ("uncertain", 6)) for k in range(seeds)]  # fmt: skip
+    records = [
+        {"policy": p, "scenario": s, "seed": k, "metrics": metrics_of(e * (1 + 0.01 * k), n, v, f)}
+        for p, (e, n, v, f) in rows.items()
+        for s, seeds in (("paper", 1), ("uncertain", 6))
+        for k in range(seeds)
+    ]
     unpenalized = metrics_of(0.2, 50, 100.0, False)["p_pos"]
     assert unpenalized < metrics_of(1.0, horizon, 0.0, False)["p_pos"]  # the part run is shorter...
     aggregates, board = aggregate_results(records, list(rows), ["paper", "uncertain"])
-    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("zero", 2), ("crash", 3)]  # ...but it ranks last
+    # ...but it ranks last
+    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("zero", 2), ("crash", 3)]
     assert board[2]["failure_rate"] == 1.0 and board[2]["n_failed"] == 7
     assert all(a["rank"] == 3 for a in aggregates if a["policy"] == "crash")
 
 
 def test_policies_failing_the_same_episodes_are_ordered_by_when_they_fail():
     def failure(policy, scenario, seed, time):
-        return {"policy": policy, "scenario": scenario, "seed": seed, "metrics": {"p_pos": 90.0, "failed": True, "failure_time": time}}
+        return {
+            "policy": policy,
+            "scenario": scenario,
+            "seed": seed,
+            "metrics": {"p_pos": 90.0, "failed": True, "failure_time": time},
+        }
 
     records = [record("dsc", s, k, 1.0) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     records += [failure("early", s, k, 0.3) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     records += [failure("late", s, k, 17.0 + k) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     aggregates, board = aggregate_results(records, ["dsc", "early", "late"], ["d", "s"])
     assert board[1]["normalized_p_pos"] == board[2]["normalized_p_pos"]  # every failure scores the bound...
-    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("late", 2), ("early", 3)]  # ...later is better
-    assert board[1]["mean_failure_time"] == pytest.approx((17.0 + 18.5) / 2) and board[2]["mean_failure_time"] == pytest.approx(0.3)
+    # ...later is better
+    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("late", 2), ("early", 3)]
+    assert board[1]["mean_failure_time"] == pytest.approx((17.0 + 18.5) / 2) and board[2][
+        "mean_failure_time"
+    ] == pytest.approx(0.3)
     assert {(a["policy"], a["scenario"]): a["rank"] for a in aggregates if a["policy"] != "dsc"} == {
-        ("late", "d"): 2, ("late", "s"): 2, ("early", "d"): 3, ("early", "s"): 3}  # fmt: skip
+        ("late", "d"): 2,
+        ("late", "s"): 2,
+        ("early", "d"): 3,
+        ("early", "s"): 3,
+    }
 
 
 def test_per_scenario_ranks_put_failures_first_and_equal_scores_share_a_rank():
@@ -216,16 +273,24 @@ def test_per_scenario_ranks_put_failures_first_and_equal_scores_share_a_rank():
     aggregates, board = aggregate_results(records, ["dsc", "a", "b", "c", "f"], ["s"])
     # f failed once: last in the scenario despite the smallest p_pos (these synthetic p_pos carry no failure charge).
     assert {a["policy"]: a["rank"] for a in aggregates} == {"b": 1, "dsc": 2, "a": 2, "c": 2, "f": 5}
-    assert [(row["policy"], row["rank"]) for row in board if row["policy"] != "f"] == [("b", 2), ("dsc", 3), ("a", 3), ("c", 3)]
+    assert [(row["policy"], row["rank"]) for row in board if row["policy"] != "f"] == [
+        ("b", 2),
+        ("dsc", 3),
+        ("a", 3),
+        ("c", 3),
+    ]
 
 
 def test_ranking_needs_the_reference_on_the_same_seeds():
     with pytest.raises(ValueError, match="reference policy 'dsc' has no episode on scenario 's'"):
         aggregate_results([record("a", "s", 0, 1.0)], ["a"], ["s"])
     with pytest.raises(ValueError, match=r"ran seeds \[0, 1\] on scenario 's', the reference 'dsc' ran \[0\]"):
-        aggregate_results([record("dsc", "s", 0, 1.0), record("a", "s", 0, 1.0), record("a", "s", 1, 1.0)], ["dsc", "a"], ["s"])
-    _, board = aggregate_results([record("ref", "s", 0, 2.0), record("a", "s", 0, 1.0)], ["ref", "a"], ["s"],
-                                 RankingSettings(reference="ref"))  # fmt: skip
+        aggregate_results(
+            [record("dsc", "s", 0, 1.0), record("a", "s", 0, 1.0), record("a", "s", 1, 1.0)], ["dsc", "a"], ["s"]
+        )
+    _, board = aggregate_results(
+        [record("ref", "s", 0, 2.0), record("a", "s", 0, 1.0)], ["ref", "a"], ["s"], RankingSettings(reference="ref")
+    )
     assert [(row["policy"], row["normalized_p_pos"]["value"]) for row in board] == [("a", 0.5), ("ref", 1.0)]
 
 
@@ -251,9 +316,16 @@ def synthetic_result() -> ScoreResult:
     policies, scenarios = ["dsc", "cheap", "costly"], ["s", "d"]
     aggregates, _ = aggregate_results(records, policies, scenarios)
     board = rank_tracks(records, policies, [Track("state", ("s", "d"), (), "dsc")], RankingSettings())
-    return ScoreResult("test", "ffarm score", [{"name": p} for p in policies],
-                       {s: {"description": f"scenario {s}"} for s in scenarios}, {"s": [0, 1, 2], "d": [0]},
-                       [{**r, "steps": 1, "duration": 0.01, "termination_reason": None} for r in records], aggregates, board)  # fmt: skip
+    return ScoreResult(
+        "test",
+        "ffarm score",
+        [{"name": p} for p in policies],
+        {s: {"description": f"scenario {s}"} for s in scenarios},
+        {"s": [0, 1, 2], "d": [0]},
+        [{**r, "steps": 1, "duration": 0.01, "termination_reason": None} for r in records],
+        aggregates,
+        board,
+    )
 
 
 def test_pareto_points_and_plot_of_a_result(tmp_path):
@@ -270,8 +342,16 @@ def test_tables_show_the_score_its_interval_the_budget_and_the_failures():
     result = synthetic_result()
     board = result.leaderboard.board("state")
     header, rows = track_rows(result, board)
-    assert header == ["Rank", "Policy", "s", "d (1 episode)", "Energy / dsc (max)", "Failure rate", "p_pos / dsc [95% CI]",
-                      "P(better than dsc) [95% CI]"]  # fmt: skip
+    assert header == [
+        "Rank",
+        "Policy",
+        "s",
+        "d (1 episode)",
+        "Energy / dsc (max)",
+        "Failure rate",
+        "p_pos / dsc [95% CI]",
+        "P(better than dsc) [95% CI]",
+    ]
     # costly tracks best but spends 10x dsc's energy: over the 2x budget, listed below every ranked policy.
     assert [r[:2] for r in rows] == [["1", "dsc"], ["2", "cheap"], ["over budget", "costly"]]
     assert rows[2][3] == "0.400 (1/1 failed)" and rows[2][4] == "10x (d)" and rows[2][5] == "50%"
@@ -280,7 +360,12 @@ def test_tables_show_the_score_its_interval_the_budget_and_the_failures():
     _, free = unconstrained_rows(board)  # by score alone
     assert [r[:2] for r in free] == [["1", "costly"], ["2", "dsc"], ["3", "cheap"]] and free[0][-1] == "no"
     text = leaderboard_markdown(result)
-    assert "## Track state" in text and "| Rank | Policy | s | d (1 episode) |" in text and "## d" in text and "pareto.png" in text
+    assert (
+        "## Track state" in text
+        and "| Rank | Policy | s | d (1 episode) |" in text
+        and "## d" in text
+        and "pareto.png" in text
+    )
     data = json.loads(json.dumps(result.to_json()))
     assert data["ranking"]["reference"] == "dsc" and data["ranking"]["n_resamples"] == statistics.N_RESAMPLES
     assert [row["policy"] for row in data["tracks"]["state"]["ranking"]] == ["dsc", "cheap", "costly"]

@@ -19,11 +19,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from processes import alive, assert_all_gone, command_lines, descendants, needs_proc, running
+from test_ray import TINY, episode_files, records, short_scenario  # noqa: F401  (short_scenario: a fixture)
 
 from ffarm.cluster import Done, RayTasks
 from ffarm.tasks.scenarios import data_dir
-from processes import alive, assert_all_gone, command_lines, descendants, needs_proc, running
-from test_ray import TINY, episode_files, records, short_scenario  # noqa: F401  (short_scenario: a fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 FFARM = [sys.executable, "-c", "import sys; from ffarm.cli import main; sys.exit(main())"]
@@ -69,7 +69,8 @@ def _remotes(ray):
         import os
         import signal
 
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # a pytest-xdist worker may ignore SIGINT, and Ray's workers inherit it
+        # a pytest-xdist worker may ignore SIGINT, and Ray's workers inherit it
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         with open(pid_file, "w") as file:
             file.write(str(os.getpid()))
         while True:
@@ -102,8 +103,9 @@ def test_results_come_in_the_order_the_tasks_finish_with_their_keys(ray_module, 
     Gate, gated, _, _ = remotes
     gate, ticks = Gate.remote(), []
     tasks = RayTasks(ray_module)  # no limit: the last task submitted can finish first
-    results = tasks.as_completed([1, 2, 3], lambda key: gated.remote(gate, key), timeout=0.1,
-                                 tick=lambda: ticks.append(len(tasks)))  # fmt: skip
+    results = tasks.as_completed(
+        [1, 2, 3], lambda key: gated.remote(gate, key), timeout=0.1, tick=lambda: ticks.append(len(tasks))
+    )
     for key in (3, 1, 2):  # only the task let through can finish
         gate.open.remote(key)
         assert next(results) == Done(key, 2 * key, None)
@@ -140,8 +142,10 @@ def test_at_most_limit_tasks_are_in_flight_and_a_failed_task_stops_only_itself(r
 def test_cancel_interrupts_the_tasks_then_kills_those_that_do_not_stop(ray_module, remotes, tmp_path):
     Gate, gated, _, busy = remotes
     tasks = RayTasks(ray_module)
-    refs = {"obliging": busy.remote(str(tmp_path / "obliging"), True),
-            "stubborn": busy.remote(str(tmp_path / "stubborn"), False)}  # fmt: skip
+    refs = {
+        "obliging": busy.remote(str(tmp_path / "obliging"), True),
+        "stubborn": busy.remote(str(tmp_path / "stubborn"), False),
+    }
     for key, ref in refs.items():
         tasks.add(key, ref)
     wait_until(lambda: all((tmp_path / key).is_file() and (tmp_path / key).read_text() for key in refs), "both tasks")
@@ -159,13 +163,21 @@ def test_cancel_interrupts_the_tasks_then_kills_those_that_do_not_stop(ray_modul
 
 # ----------------------------------------------------------------------------------------------
 # SIGINT to a Ray run started by ffarm
-def interrupt(args: list[str], log: Path, ready: Callable[[subprocess.Popen], bool], what: str, *, to_group: bool) -> str:
+def interrupt(
+    args: list[str], log: Path, ready: Callable[[subprocess.Popen], bool], what: str, *, to_group: bool
+) -> str:
     """Run ``ffarm ARGS`` (SIGINT handled, whatever this process does with it), wait until
     ``ready(run)``, send SIGINT (to its process group: Ctrl-C in a terminal; else to it alone:
     ``kill -INT``); assert that it exits 130 and that no process it started is left. Its output."""
     with log.open("w") as file:
-        run = subprocess.Popen([*FFARM, *args], cwd=ROOT, stdout=file, stderr=subprocess.STDOUT, start_new_session=to_group,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+        run = subprocess.Popen(
+            [*FFARM, *args],
+            cwd=ROOT,
+            stdout=file,
+            stderr=subprocess.STDOUT,
+            start_new_session=to_group,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
     try:
         wait_until(lambda: run.poll() is not None or ready(run), what)
         assert run.poll() is None, f"the run ended before it was interrupted:\n{log.read_text()}"
@@ -182,12 +194,25 @@ def interrupt(args: list[str], log: Path, ready: Callable[[subprocess.Popen], bo
 
 @needs_proc
 @pytest.mark.xdist_group("ray")
-def test_sigint_stops_a_ray_sweep_and_the_rerun_resumes_it(short_scenario, tmp_path):
+def test_sigint_stops_a_ray_sweep_and_the_rerun_resumes_it(short_scenario, tmp_path):  # noqa: F811  (the fixture)
     pytest.importorskip("ray")
     pytest.importorskip("stable_baselines3")
     out = tmp_path / "sweep"
-    args = ["train", "--scenario", short_scenario, "--timesteps", "1500", "--out", str(out), "--no-progress",
-            "--seeds", "0-1", "--backend", "ray", *(word for item in TINY for word in ("--set", item))]  # fmt: skip
+    args = [
+        "train",
+        "--scenario",
+        short_scenario,
+        "--timesteps",
+        "1500",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--seeds",
+        "0-1",
+        "--backend",
+        "ray",
+        *(word for item in TINY for word in ("--set", item)),
+    ]
     runs = [out / f"seed-{seed}" for seed in (0, 1)]
 
     def training(run: subprocess.Popen) -> bool:  # both runs past their first checkpoint
@@ -203,7 +228,8 @@ def test_sigint_stops_a_ray_sweep_and_the_rerun_resumes_it(short_scenario, tmp_p
     for folder, before in zip(runs, stopped):
         after = json.loads((folder / "metadata.json").read_text())
         assert after["status"] == "finished" and after["timesteps"] == 1500 and (folder / "model.zip").is_file()
-        assert after["segments"][-1]["from_timestep"] == before["segments"][-1]["to_timestep"] > 0  # from where it stopped
+        # from where it stopped
+        assert after["segments"][-1]["from_timestep"] == before["segments"][-1]["to_timestep"] > 0
 
 
 @needs_proc
@@ -213,14 +239,24 @@ def test_ctrl_c_stops_ray_scoring_and_the_rerun_gives_the_uninterrupted_results(
     text = (data_dir("envs") / "uncertain.toml").read_text().replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""')
     for name, duration in (("brief", 2.0), ("long", 2000.0)):
         (tmp_path / f"{name}.toml").write_text(text.replace("duration = 30.0", f"duration = {duration}"))
-    suite = ["score", "--no-progress", "--no-plots", "--policies", "dsc", "--seeds", "0",
-             "--scenarios", f"{tmp_path / 'brief.toml'},{tmp_path / 'long.toml'}"]  # fmt: skip
+    suite = [
+        "score",
+        "--no-progress",
+        "--no-plots",
+        "--policies",
+        "dsc",
+        "--seeds",
+        "0",
+        "--scenarios",
+        f"{tmp_path / 'brief.toml'},{tmp_path / 'long.toml'}",
+    ]
     out = tmp_path / "ray"
     scoring = [*suite, "--backend", "ray", "--out", str(out)]
 
     def long_batch_running(run: subprocess.Popen) -> bool:  # the brief episode is written, the long one's task runs
-        return (any((out / "episodes").glob("*brief*.json"))
-                and any(line.startswith("ray::compute_remote") for line in command_lines(descendants(run.pid))))  # fmt: skip
+        return any((out / "episodes").glob("*brief*.json")) and any(
+            line.startswith("ray::compute_remote") for line in command_lines(descendants(run.pid))
+        )
 
     log = interrupt(scoring, tmp_path / "log", long_batch_running, "the long batch", to_group=True)
     assert "ffarm score: interrupted; finished episodes are kept" in log
@@ -230,7 +266,12 @@ def test_ctrl_c_stops_ray_scoring_and_the_rerun_gives_the_uninterrupted_results(
     assert rerun.returncode == 0, rerun.stderr
     assert "resuming: 1 of 2 episodes already done" in rerun.stderr
     assert {name: episode_files(out)[name] for name in kept} == kept  # not rewritten
-    local = subprocess.run([*FFARM, *suite, "--workers", "1", "--out", str(tmp_path / "local")], cwd=ROOT,
-                           capture_output=True, text=True, timeout=900)  # fmt: skip
+    local = subprocess.run(
+        [*FFARM, *suite, "--workers", "1", "--out", str(tmp_path / "local")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert local.returncode == 0, local.stderr
     assert records(out) == records(tmp_path / "local") and len(records(out)) == 2

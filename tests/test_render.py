@@ -18,8 +18,9 @@ PLAIN_INSTALL = "import sys; sys.modules['pygame'] = None\n"  # pygame-ce cannot
 
 
 def run_without_pygame(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", PLAIN_INSTALL + textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-c", PLAIN_INSTALL + textwrap.dedent(code)], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_check_env_with_its_render_checks_passes_without_pygame():
@@ -73,7 +74,7 @@ def test_frame_shows_the_base_the_links_and_the_target():
     col, row = np.round(render._px(base)).astype(int)
     assert tuple(frame[row, col]) == (90, 90, 110)  # the base's centre of mass is inside its square
     col, row = np.round(render._px(target)).astype(int)
-    ring = frame[row - 6:row + 7, col - 6:col + 7]
+    ring = frame[row - 6 : row + 7, col - 6 : col + 7]
     assert np.any(np.all(ring == (30, 120, 220), axis=-1)) and tuple(frame[row, col]) != (30, 120, 220)  # a ring
     assert np.mean(np.all(frame == 255, axis=-1)) > 0.8  # mostly background
 

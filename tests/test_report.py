@@ -20,8 +20,15 @@ pytest.importorskip("matplotlib")
 pytestmark = pytest.mark.xdist_group("report")  # one scoring run shared by the module's tests
 
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 POLICIES = ("dsc", "zero", "dsc-observer")
 SCENARIOS = ("paper", "uncertain", "no-velocity")
 
@@ -30,8 +37,23 @@ SCENARIOS = ("paper", "uncertain", "no-velocity")
 def site(tmp_path_factory) -> Path:
     """A small scoring run (3 policies, 3 scenarios, 2 seeds of 1 s), its leaderboard.json and report."""
     out = tmp_path_factory.mktemp("scored")
-    args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
-            "--duration", "1", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1"]  # fmt: skip
+    args = [
+        "score",
+        "--policies",
+        ",".join(POLICIES),
+        "--scenarios",
+        ",".join(SCENARIOS),
+        "--seeds",
+        "0-1",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+        "--workers",
+        "1",
+    ]
     assert cli.main([*args, "--no-report"]) == 0  # writes leaderboard.json
     build_report(out, workers=2)  # the replays rerun in two worker processes
     return out
@@ -89,7 +111,8 @@ def test_a_replay_reruns_the_stored_episode(site):
             assert joints.shape == (len(stored["ee_pos"]), 3, 2) and len(replay["voltage"]) == len(replay["t"]) - 1
             # the drawn end-effector (from the rerun's joint angles) is at the stored end-effector positions
             assert np.allclose(joints[:, 2], stored["ee_pos"], atol=1e-5)
-            assert replay_task(data, policy, "uncertain", seed).run() == replay  # rerun here: the worker's replay, exactly
+            # rerun here: the worker's replay, exactly
+            assert replay_task(data, policy, "uncertain", seed).run() == replay
 
 
 def test_a_policy_that_cannot_be_rebuilt_loses_its_replays_only(site, tmp_path):
@@ -108,8 +131,10 @@ def test_a_policy_that_cannot_be_rebuilt_loses_its_replays_only(site, tmp_path):
     assert [m for m in messages if m.startswith("warning: no replays of zero")], messages
     assert "could not be rebuilt here" in (copy / "report" / "policy-zero.html").read_text()
     assert "could not be rebuilt" not in (copy / "report" / "policy-dsc.html").read_text()  # from the cache
-    assert [m for m in messages if m.startswith("rerunning")] == [f"rerunning {len(removed)} episode(s) for the replays "
-                                                                  f"({len(list((site / 'report' / 'replays').iterdir())) - len(removed)} cached)"]
+    assert [m for m in messages if m.startswith("rerunning")] == [
+        f"rerunning {len(removed)} episode(s) for the replays "
+        f"({len(list((site / 'report' / 'replays').iterdir())) - len(removed)} cached)"
+    ]
 
 
 def test_the_policy_page_shows_its_configuration_and_skips_what_cannot_run(site):
@@ -122,8 +147,22 @@ def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
     out = tmp_path / "scored"
     shutil.copytree(site, out)
     shutil.rmtree(out / "report")
-    args = ["score", "--policies", ",".join(POLICIES), "--scenarios", ",".join(SCENARIOS), "--seeds", "0-1",
-            "--duration", "1", "--out", str(out), "--no-progress", "--workers", "1"]  # fmt: skip
+    args = [
+        "score",
+        "--policies",
+        ",".join(POLICIES),
+        "--scenarios",
+        ",".join(SCENARIOS),
+        "--seeds",
+        "0-1",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--workers",
+        "1",
+    ]
     assert cli.main([*args, "--no-report"]) == 0  # every episode resumed: nothing reruns
     assert cli.main([*args, "--no-plots"]) == 0 and not (out / "report").exists()  # no plots, no report
     assert not (out / "report").exists()
@@ -138,7 +177,9 @@ def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
 def browser():
     if not Path(CHROMIUM).is_file():
         pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="Playwright for Python is not installed (the test extra)")
+    sync_api = pytest.importorskip(
+        "playwright.sync_api", reason="Playwright for Python is not installed (the test extra)"
+    )
     with sync_api.sync_playwright() as playwright:
         browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         yield browser
@@ -170,8 +211,15 @@ def test_every_page_loads_without_errors_and_renders_its_images(browser, site):
 def test_sorting_a_column_reorders_the_rows(browser, site):
     page, errors = _open(browser, site / "report" / "index.html")
     table = page.locator("table.sortable").first
-    policies = lambda: table.locator("tbody tr td:nth-child(2)").all_inner_texts()  # noqa: E731
-    scores = lambda: [float(v) for v in table.locator("tbody tr td:nth-child(3)").evaluate_all("c => c.map(x => x.dataset.value)")]  # noqa: E731
+
+    def policies():
+        return table.locator("tbody tr td:nth-child(2)").all_inner_texts()
+
+    def scores():
+        return [
+            float(v) for v in table.locator("tbody tr td:nth-child(3)").evaluate_all("c => c.map(x => x.dataset.value)")
+        ]
+
     before = policies()
     table.locator("thead th", has_text="policy").click()
     assert policies() == sorted(before)
@@ -198,7 +246,8 @@ def test_a_replay_advances_when_played_and_scrubs(browser, site):
     assert box.get_attribute("data-frame") == "3"
     drawn = box.locator("canvas.robot").evaluate(
         "c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0;"
-        " for (let i = 3; i < d.length; i += 4) n += d[i] > 0; return n; }")  # fmt: skip
+        " for (let i = 3; i < d.length; i += 4) n += d[i] > 0; return n; }"
+    )
     assert drawn > 500  # the robot is drawn
     assert errors == []
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ffarm.control import make_baseline
+from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
 from ffarm.learning.residual import ResidualWrapper, fade
 from ffarm.tasks.scenarios import load_scenario
-from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
 
 
 def make(duration: float = 1.0, **kwargs) -> ResidualWrapper:
@@ -31,13 +31,21 @@ class ConstantPolicy:
         self.resets += 1
 
 
-@pytest.mark.parametrize("include_base_action, include_time, repeat", [(True, False, 1), (False, False, 1), (True, True, 5)])
+@pytest.mark.parametrize(
+    "include_base_action, include_time, repeat", [(True, False, 1), (False, False, 1), (True, True, 5)]
+)
 def test_passes_gymnasium_and_sb3_env_checkers(include_base_action: bool, include_time: bool, repeat: int) -> None:
     from gymnasium.utils.env_checker import check_env as gymnasium_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
-    env = ActionRepeat(make(include_base_action=include_base_action, include_time=include_time,
-                            fade_out=(0.2, 0.6) if include_time else None), repeat)  # fmt: skip
+    env = ActionRepeat(
+        make(
+            include_base_action=include_base_action,
+            include_time=include_time,
+            fade_out=(0.2, 0.6) if include_time else None,
+        ),
+        repeat,
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "is wrapped" and "infinite Box bounds" notes only
         gymnasium_check(env, skip_render_check=True)
@@ -138,8 +146,13 @@ def test_bad_arguments_name_the_argument() -> None:
 
 def test_training_reward_terms() -> None:
     plain = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=ConstantPolicy([0.2, 0.1]))
-    shaped = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=ConstantPolicy([0.2, 0.1]),
-                             residual_penalty=0.5, log_error_weight=0.2, log_error_scale=0.02)  # fmt: skip
+    shaped = ResidualWrapper(
+        load_scenario("paper").make(duration=1.0),
+        base=ConstantPolicy([0.2, 0.1]),
+        residual_penalty=0.5,
+        log_error_weight=0.2,
+        log_error_scale=0.02,
+    )
     plain.reset(seed=0)
     shaped.reset(seed=0)
     a = np.array([0.6, -0.8])
@@ -158,8 +171,13 @@ def test_training_reward_terms() -> None:
 
 
 def test_time_feature_and_fade_out_of_the_authority() -> None:
-    env = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=ConstantPolicy([0.1, -0.1]), scale=40.0,
-                          include_time=True, fade_out=(0.2, 0.6))  # fmt: skip
+    env = ResidualWrapper(
+        load_scenario("paper").make(duration=1.0),
+        base=ConstantPolicy([0.1, -0.1]),
+        scale=40.0,
+        include_time=True,
+        fade_out=(0.2, 0.6),
+    )
     obs, _ = env.reset(seed=0)
     assert obs.shape == (FLAT_SIZE + 3,) and obs[-1] == pytest.approx(1.0)
     dt = env.unwrapped.dt
@@ -222,8 +240,14 @@ class RecordingPolicy(ConstantPolicy):
 
 def test_velocity_residual_shifts_the_reference_the_base_sees() -> None:
     base = RecordingPolicy([0.2, -0.1])
-    env = ResidualWrapper(load_scenario("paper").make(duration=1.0), base=base, target="velocity", scale=0.4,
-                          include_time=True, fade_out=(0.02, 0.06))  # fmt: skip
+    env = ResidualWrapper(
+        load_scenario("paper").make(duration=1.0),
+        base=base,
+        target="velocity",
+        scale=0.4,
+        include_time=True,
+        fade_out=(0.02, 0.06),
+    )
     obs, _ = env.reset(seed=0)
     assert obs.shape == (FLAT_SIZE + 1,) and not env.include_base_action
     assert base.seen == []  # queried only once the agent's action is known

@@ -7,7 +7,8 @@ import pytest
 
 from ffarm.control import make_baseline
 from ffarm.environments.wrappers import ActionRepeat
-from ffarm.evaluation import episode_metrics, make_env, resolve_policy, rollout
+from ffarm.evaluation import episode_metrics, make_env, rollout
+from ffarm.policies import resolve_policy
 from ffarm.tasks.scenarios import load_scenario
 
 
@@ -50,7 +51,8 @@ def test_dsc_on_paper_matches_a_plain_loop_and_the_trapezoid():
     trapezoid = dt * (np.sum(errors) - (errors[0] + errors[-1]) / 2)
     m = episode_metrics(s)
     assert m["p_pos"] == pytest.approx(trapezoid, rel=1e-12)
-    assert m["p_pos"] == pytest.approx(1.212, abs=0.001)  # the paper run (README); 1.2182 m s with the left rectangle rule
+    # the paper run (README); 1.2182 m s with the left rectangle rule
+    assert m["p_pos"] == pytest.approx(1.212, abs=0.001)
     np.testing.assert_array_equal(episode.time, np.arange(3001) * dt)
 
 
@@ -62,12 +64,22 @@ def test_record_and_probe_shapes_and_values():
         built["policy"] = make_baseline("dsc", env.unwrapped.nominal_model)
         return built["policy"], env
 
-    episode = rollout(build, kwargs, seed=0, record=("base_pose", "joint_pos", "ee_pos"),
-                      probe=lambda policy: {"w_norms": policy.w_norms[0]})  # fmt: skip
+    episode = rollout(
+        build,
+        kwargs,
+        seed=0,
+        record=("base_pose", "joint_pos", "ee_pos"),
+        probe=lambda policy: {"w_norms": policy.w_norms[0]},
+    )
     n = episode.signals.steps
     assert n == 50
-    assert {k: v.shape for k, v in episode.observed.items()} == {"base_pose": (51, 3), "joint_pos": (51, 2), "ee_pos": (51, 2)}
-    np.testing.assert_array_equal(episode.observed["ee_pos"], episode.ee_pos)  # no sensor noise: the observation is the truth
+    assert {k: v.shape for k, v in episode.observed.items()} == {
+        "base_pose": (51, 3),
+        "joint_pos": (51, 2),
+        "ee_pos": (51, 2),
+    }
+    # no sensor noise: the observation is the truth
+    np.testing.assert_array_equal(episode.observed["ee_pos"], episode.ee_pos)
     assert episode.ee_pos.shape == episode.target_pos.shape == (51, 2)
     w = episode.probed["w_norms"]
     assert w.shape == (n, 3)
@@ -78,8 +90,13 @@ def test_record_and_probe_shapes_and_values():
 def test_the_probe_runs_once_per_control_period_under_an_action_repeat():
     kwargs = {**load_scenario("paper").kwargs, "duration": 0.5}
     policy = Counting()
-    episode = rollout(lambda env: (policy, ActionRepeat(env, repeat=5)), kwargs, seed=0,
-                      probe=lambda p: {"calls": p.calls}, deterministic=False)  # fmt: skip
+    episode = rollout(
+        lambda env: (policy, ActionRepeat(env, repeat=5)),
+        kwargs,
+        seed=0,
+        probe=lambda p: {"calls": p.calls},
+        deterministic=False,
+    )
     assert policy.calls == 10 and episode.signals.steps == 50
     np.testing.assert_array_equal(episode.probed["calls"], np.repeat(np.arange(1, 11), 5))
     assert policy.flags == [False] * 10

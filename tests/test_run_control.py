@@ -6,18 +6,16 @@ episode with the reason; a module that exits or raises at import is a one-line e
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
+from processes import alive, descendants, needs_proc
 
 from ffarm import cli
-from processes import alive, descendants, needs_proc
 
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = '''
@@ -86,8 +84,13 @@ def test_a_stuck_policy_fails_its_episodes_at_the_time_limit(folder, target, wor
     assert all(not e["metrics"]["failed"] for e in records(folder / "o", "dsc"))  # the reference ran as ever
 
 
-@pytest.mark.parametrize(("target", "reason"), [("my_policies:Exits", "policy raised SystemExit(0)"),
-                                                ("my_policies:Interrupts", "policy raised KeyboardInterrupt('from the policy')")])
+@pytest.mark.parametrize(
+    ("target", "reason"),
+    [
+        ("my_policies:Exits", "policy raised SystemExit(0)"),
+        ("my_policies:Interrupts", "policy raised KeyboardInterrupt('from the policy')"),
+    ],
+)
 def test_a_policy_raising_systemexit_or_keyboardinterrupt_fails_its_episode_with_the_reason(folder, target, reason):
     """The issue: SystemExit(0) in predict made ffarm score exit 0 with no message and no results."""
     assert cli.main([*SCORE, "--policies", target, "--workers", "1", "--out", "o"]) == 0
@@ -95,11 +98,14 @@ def test_a_policy_raising_systemexit_or_keyboardinterrupt_fails_its_episode_with
     assert len(episodes) == 2 and all(e["metrics"]["failed"] and e["termination_reason"] == reason for e in episodes)
 
 
-@pytest.mark.parametrize(("target", "message"), [
-    ("exits_at_import:X", "cannot import 'exits_at_import:X': SystemExit: 3"),
-    ("raises_at_import:X", "cannot import 'raises_at_import:X': RuntimeError: no GPU here"),
-    ("my_policies:ExitsWhenBuilt", "policy 'my_policies:ExitsWhenBuilt' cannot be built: SystemExit: 4"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [
+        ("exits_at_import:X", "cannot import 'exits_at_import:X': SystemExit: 3"),
+        ("raises_at_import:X", "cannot import 'raises_at_import:X': RuntimeError: no GPU here"),
+        ("my_policies:ExitsWhenBuilt", "policy 'my_policies:ExitsWhenBuilt' cannot be built: SystemExit: 4"),
+    ],
+)
 def test_a_module_that_exits_or_raises_is_a_one_line_error(folder, capsys, target, message):
     assert cli.main([*SCORE, "--policies", target, "--workers", "1", "--out", "o"]) == 2
     err = capsys.readouterr().err
@@ -108,29 +114,59 @@ def test_a_module_that_exits_or_raises_is_a_one_line_error(folder, capsys, targe
 
 def test_the_current_folder_is_importable_as_the_readme_says(folder):
     """The README's own-controller example with my_module.py in the current folder, run as the console script."""
-    (folder / "my_module.py").write_text("import numpy as np\nclass MyController:\n    def __init__(self, env): pass\n"
-                                         "    def predict(self, obs, state=None, episode_start=None, deterministic=True):\n"
-                                         "        return np.zeros(2), None\n")  # fmt: skip
+    (folder / "my_module.py").write_text(
+        "import numpy as np\nclass MyController:\n    def __init__(self, env): pass\n"
+        "    def predict(self, obs, state=None, episode_start=None, deterministic=True):\n"
+        "        return np.zeros(2), None\n"
+    )
     ffarm = Path(sys.executable).with_name("ffarm")
-    run = subprocess.run([str(ffarm), *SCORE, "--policies", "dsc,my_module:MyController", "--workers", "2", "--out", "o"],
-                         cwd=folder, capture_output=True, text=True, timeout=300)  # fmt: skip
+    run = subprocess.run(
+        [str(ffarm), *SCORE, "--policies", "dsc,my_module:MyController", "--workers", "2", "--out", "o"],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stderr
     assert len(records(folder / "o", "my_module:MyController")) == 2
 
 
 @needs_proc
-@pytest.mark.parametrize(("signum", "status", "word"), [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+@pytest.mark.parametrize(
+    ("signum", "status", "word"), [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")]
+)
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_a_signal_stops_a_run_stuck_in_a_policy_and_every_worker_within_5_s(folder, signum, status, word, workers):
     """The issue: kill -INT with --workers 2 left a stuck run going (> 20 s) and printed a worker's traceback."""
-    run = subprocess.Popen([sys.executable, "-m", "ffarm", *SCORE, "--seeds", "0-3", "--policies", "my_policies:Stuck",
-                            "--episode-timeout", "0", "--workers", workers, "--out", "o"], cwd=folder,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ffarm",
+            *SCORE,
+            "--seeds",
+            "0-3",
+            "--policies",
+            "my_policies:Stuck",
+            "--episode-timeout",
+            "0",
+            "--workers",
+            workers,
+            "--out",
+            "o",
+        ],
+        cwd=folder,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     try:
         deadline = time.monotonic() + 120
         while not (folder / "o" / "episodes").is_dir() or (workers == "2" and len(descendants(run.pid)) < 2):
-            assert run.poll() is None and time.monotonic() < deadline, run.stderr.read() if run.poll() is not None else ""
+            assert run.poll() is None and time.monotonic() < deadline, (
+                run.stderr.read() if run.poll() is not None else ""
+            )
             time.sleep(0.2)
         time.sleep(4.0)  # the episodes run (the workers import ffarm first); Stuck's never end
         below = descendants(run.pid)

@@ -13,11 +13,11 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from stable_baselines3 import SAC, TD3  # noqa: E402
-from stable_baselines3.common.base_class import BaseAlgorithm  # noqa: E402
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm  # noqa: E402
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from ffarm.learning import algorithms, envs, hyperparams  # noqa: E402
+from ffarm.learning import algorithms, envs, hyperparams
 
 OVERRIDES = [  # (SB3 class defining the method, its name, our mixin)
     (OffPolicyAlgorithm, "_sample_action", algorithms.PolicyWarmup),
@@ -45,8 +45,17 @@ def test_sb3_still_calls_them_where_we_rely_on_it() -> None:
 
 
 def small_plan(tmp_path: Path, *overrides: str) -> hyperparams.Plan:
-    table = ["n_envs=1", "vec_env=dummy", "env.duration=1.0", "batch_size=32", "buffer_size=1000",
-             "policy_kwargs.net_arch=[16,16]", "eval_freq=100000", "checkpoint_freq=100000", *overrides]  # fmt: skip
+    table = [
+        "n_envs=1",
+        "vec_env=dummy",
+        "env.duration=1.0",
+        "batch_size=32",
+        "buffer_size=1000",
+        "policy_kwargs.net_arch=[16,16]",
+        "eval_freq=100000",
+        "checkpoint_freq=100000",
+        *overrides,
+    ]
     return hyperparams.make_plan(hyperparams.TrainConfig(out=str(tmp_path), overrides=table, progress=False))
 
 

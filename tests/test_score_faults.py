@@ -10,7 +10,6 @@ from __future__ import annotations
 import errno
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -18,14 +17,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import assert_all_gone, descendants, needs_proc
 
 from ffarm import cli
-from ffarm.evaluation import store
-from processes import assert_all_gone, descendants, needs_proc
+from ffarm.scoring import store
 
 HERE = __name__
 ROOT = Path(__file__).resolve().parents[1]
-SCORE = [sys.executable, "-c", "import sys; from ffarm.cli import main; sys.exit(main())", "score", "--no-progress", "--no-plots"]
+SCORE = [
+    sys.executable,
+    "-c",
+    "import sys; from ffarm.cli import main; sys.exit(main())",
+    "score",
+    "--no-progress",
+    "--no-plots",
+]
+
 
 def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
     """SIGKILL ``run`` and assert that no process it started survives ``grace`` seconds (generous: a
@@ -38,15 +45,31 @@ def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
 
 def episode_metrics(out: Path) -> list[tuple]:
     data = json.loads((out / "results.json").read_text())
-    return [(e["policy"], e["scenario"], e["seed"], e["metrics"], e["steps"], e["termination_reason"]) for e in data["episodes"]]
+    return [
+        (e["policy"], e["scenario"], e["seed"], e["metrics"], e["steps"], e["termination_reason"])
+        for e in data["episodes"]
+    ]
 
 
 # ----------------------------------------------------------------------------------------------
 # SIGKILL
 @needs_proc
 def test_the_workers_of_a_killed_run_die_with_it(tmp_path):
-    args = [*SCORE, "--out", str(tmp_path / "out"), "--workers", "2", "--policies", "dsc,zero",
-            "--scenarios", "uncertain", "--seeds", "0-3", "--duration", "600"]  # fmt: skip
+    args = [
+        *SCORE,
+        "--out",
+        str(tmp_path / "out"),
+        "--workers",
+        "2",
+        "--policies",
+        "dsc,zero",
+        "--scenarios",
+        "uncertain",
+        "--seeds",
+        "0-3",
+        "--duration",
+        "600",
+    ]
     run = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60
@@ -62,16 +85,27 @@ def test_the_workers_of_a_killed_run_die_with_it(tmp_path):
 
 @needs_proc
 def test_a_run_killed_at_random_points_then_resumed_gives_the_uninterrupted_results(tmp_path):
-    args = ["--workers", "2", "--policies", "dsc,zero", "--scenarios", "uncertain,paper-disturbed", "--seeds", "0-2",
-            "--duration", "2"]  # fmt: skip
+    args = [
+        "--workers",
+        "2",
+        "--policies",
+        "dsc,zero",
+        "--scenarios",
+        "uncertain,paper-disturbed",
+        "--seeds",
+        "0-2",
+        "--duration",
+        "2",
+    ]
     start = time.monotonic()
     subprocess.run([*SCORE, "--out", str(tmp_path / "whole"), *args], cwd=ROOT, check=True, capture_output=True)
     wall = time.monotonic() - start  # the kills fall within a run's wall time on this machine
     rng = np.random.default_rng(12)
     out = tmp_path / "killed"
     for delay in rng.uniform(0.2, 0.9, size=3) * wall:
-        run = subprocess.Popen([*SCORE, "--out", str(out), *args], cwd=ROOT, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)  # fmt: skip
+        run = subprocess.Popen(
+            [*SCORE, "--out", str(out), *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         time.sleep(delay)
         if run.poll() is None:
             kill_and_check(run)
@@ -125,14 +159,16 @@ def test_damaged_episode_files_are_recomputed_and_said_so(tmp_path, capsys):
 
 
 def test_stored_tells_missing_changed_and_unreadable_files_apart(tmp_path):
-    from ffarm.evaluation.policies import resolve_policy
+    from ffarm.policies.sources import resolve_policy
 
     kwargs = {"duration": 0.1}
     task = store.EpisodeTask(resolve_policy("zero"), "paper", kwargs, 0, 1, str(tmp_path), store.code_fingerprint())
     assert task.stored() == ("missing", None)
     record = store.execute(task)
     assert task.stored() == ("done", record)
-    other = store.EpisodeTask(resolve_policy("zero"), "paper", {"duration": 0.2}, 0, 1, str(tmp_path), store.code_fingerprint())
+    other = store.EpisodeTask(
+        resolve_policy("zero"), "paper", {"duration": 0.2}, 0, 1, str(tmp_path), store.code_fingerprint()
+    )
     assert other.stored() == ("changed", None)  # another horizon, the same file name
     task.record_path.write_text(json.dumps({**record, "steps": "ten"}))
     assert task.stored() == ("unreadable", None)
@@ -183,7 +219,9 @@ def test_a_full_disk_is_a_clear_error_and_keeps_the_finished_episodes(tmp_path, 
         return write_bytes(self, data)
 
     monkeypatch.setattr(Path, "write_bytes", filling)
-    assert score(tmp_path, "--policies", "zero,dsc-no-nn", "--scenarios", "paper", "--duration", "0.2", "--no-plots") == 1
+    assert (
+        score(tmp_path, "--policies", "zero,dsc-no-nn", "--scenarios", "paper", "--duration", "0.2", "--no-plots") == 1
+    )
     err = capsys.readouterr().err
     assert "ffarm score: error: cannot write" in err and "No space left on device" in err and "Traceback" not in err
     assert "rerun to resume" in err
@@ -194,7 +232,9 @@ def test_a_full_disk_is_a_clear_error_and_keeps_the_finished_episodes(tmp_path, 
 def test_a_policy_file_whose_wrapper_module_is_missing_is_a_clear_error(tmp_path, capsys):
     folder = tmp_path / "broken"
     folder.mkdir()
-    (folder / "policy.toml").write_text(f'loader = "{HERE}:constant_factory"\n[[wrappers]]\ntarget = "no_such_module_xyz:Wrapper"\n')
+    (folder / "policy.toml").write_text(
+        f'loader = "{HERE}:constant_factory"\n[[wrappers]]\ntarget = "no_such_module_xyz:Wrapper"\n'
+    )
     assert score(tmp_path, "--policies", str(folder), "--scenarios", "paper", "--duration", "0.2") == 2
     err = capsys.readouterr().err
     assert f"policy file {folder / 'policy.toml'}: cannot import the wrapper 'no_such_module_xyz:Wrapper'" in err
@@ -228,8 +268,21 @@ RETURNS_COMPLEX = BadAfter(np.array([0.5 + 1j, 0.0]))
 def test_invalid_actions_fail_their_episodes_and_the_run_goes_on(tmp_path):
     bad = ["RETURNS_NONE", "RETURNS_TEXT", "WRONG_SHAPE", "RETURNS_COMPLEX"]
     names = ",".join(f"{HERE}:{name}" for name in bad)
-    assert score(tmp_path, "--policies", f"{names},zero", "--scenarios", "paper-spread", "--seeds", "0", "--duration", "0.5",
-                 "--no-plots") == 0  # fmt: skip
+    assert (
+        score(
+            tmp_path,
+            "--policies",
+            f"{names},zero",
+            "--scenarios",
+            "paper-spread",
+            "--seeds",
+            "0",
+            "--duration",
+            "0.5",
+            "--no-plots",
+        )
+        == 0
+    )
     data = json.loads((tmp_path / "out" / "results.json").read_text())
     episodes = {e["policy"].split(":")[-1]: e for e in data["episodes"]}
     reasons = {name: episodes[name]["termination_reason"] for name in bad}
@@ -238,7 +291,7 @@ def test_invalid_actions_fail_their_episodes_and_the_run_goes_on(tmp_path):
         "RETURNS_TEXT": "invalid action: strings (str 'full ahead'), not real numbers",
         "WRONG_SHAPE": "invalid action: shape (3,), expected (2,)",
         "RETURNS_COMPLEX": "invalid action: complex numbers (ndarray array([0.5+1.j, 0. +0.j])), not real numbers",
-    }  # fmt: skip
+    }
     for name in bad:  # scored as a failure at the 10th period, like a NaN action
         assert episodes[name]["steps"] == 10 and episodes[name]["metrics"]["failed"] is True
         assert episodes[name]["metrics"]["p_pos"] > episodes["zero"]["metrics"]["p_pos"]
@@ -251,7 +304,7 @@ def test_invalid_actions_fail_their_episodes_and_the_run_goes_on(tmp_path):
 @pytest.mark.parametrize("algorithm", ["PPO", "A2C", "SAC", "TD3", "DDPG", "DQN"])
 def test_the_algorithm_of_an_sb3_model_file_is_detected(tmp_path, algorithm):
     sb3 = pytest.importorskip("stable_baselines3")
-    from ffarm.evaluation.policies import detect_algorithm
+    from ffarm.policies.sources import detect_algorithm
 
     cls = getattr(sb3, algorithm)
     env = "CartPole-v1" if algorithm == "DQN" else "Pendulum-v1"
@@ -264,14 +317,25 @@ def test_the_algorithm_of_an_sb3_model_file_is_detected(tmp_path, algorithm):
 
 def test_shipped_ppo_and_sac_model_files_are_detected(capsys, tmp_path):
     pytest.importorskip("stable_baselines3")
-    from ffarm.evaluation.policies import detect_algorithm, resolve_policy
+    from ffarm.policies.sources import detect_algorithm, resolve_policy
 
-    assert detect_algorithm(ROOT / "baselines" / "residual-mix" / "model.zip") == "PPO"  # its policy class is SB3's common one
+    # its policy class is SB3's common one
+    assert detect_algorithm(ROOT / "baselines" / "residual-mix" / "model.zip") == "PPO"
     assert detect_algorithm(ROOT / "baselines" / "archive" / "residual-sac" / "model.zip") == "SAC"
     assert resolve_policy(str(ROOT / "baselines" / "residual-mix" / "model.zip")).algorithm == "PPO"
     # Alone, the zip lacks its residual wrappers: a clear error saying so, not an unknown algorithm.
-    assert score(tmp_path, "--policies", str(ROOT / "baselines" / "residual-mix" / "model.zip"), "--scenarios", "paper",
-                 "--duration", "0.2") == 2  # fmt: skip
+    assert (
+        score(
+            tmp_path,
+            "--policies",
+            str(ROOT / "baselines" / "residual-mix" / "model.zip"),
+            "--scenarios",
+            "paper",
+            "--duration",
+            "0.2",
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "give a policy.toml with its wrappers" in err and "COMMON" not in err
 
@@ -294,11 +358,13 @@ sys.exit(main(["score", "--out", {out!r}, "--no-progress", "--workers", "1", "--
 
 def run_without(modules: list[str], out: Path, *args: str) -> subprocess.CompletedProcess:
     code = WITHOUT.format(modules=modules, out=str(out), args=list(args))
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"})
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"}
+    )
 
 
 def test_without_torch_the_learned_policies_are_skipped_and_asked_for_by_name_a_clear_error(tmp_path):
-    from ffarm.evaluation.policies import registered_policies
+    from ffarm.policies.sources import registered_policies
 
     learned = [name for name, path in registered_policies().items() if 'model = "' in path.read_text()]
     assert learned  # the shipped SB3 policies
@@ -318,14 +384,23 @@ def test_without_matplotlib_the_run_says_it_wrote_no_plots(tmp_path):
     done = run_without(["matplotlib"], tmp_path / "out", "--policies", "zero")
     assert done.returncode == 0, done.stderr
     assert "warning: no plots" in done.stderr
-    wrote = done.stdout[done.stdout.index("wrote"):]
+    wrote = done.stdout[done.stdout.index("wrote") :]
     assert "leaderboard.md" in wrote and ".png" not in wrote
     assert not list((tmp_path / "out").glob("*.png"))
 
 
 def test_the_printed_leaderboard_fits_the_terminal(tmp_path, capsys, monkeypatch):
-    args = ["--policies", "dsc-conventional,computed-torque,zero,dsc-no-nn", "--scenarios", "paper,uncertain,tumbling,paper-disturbed",
-            "--seeds", "0-1", "--duration", "0.3", "--no-plots"]  # fmt: skip
+    args = [
+        "--policies",
+        "dsc-conventional,computed-torque,zero,dsc-no-nn",
+        "--scenarios",
+        "paper,uncertain,tumbling,paper-disturbed",
+        "--seeds",
+        "0-1",
+        "--duration",
+        "0.3",
+        "--no-plots",
+    ]
     monkeypatch.setenv("COLUMNS", "80")
     assert score(tmp_path, *args) == 0
     narrow = capsys.readouterr().out
@@ -341,7 +416,7 @@ def test_the_printed_leaderboard_fits_the_terminal(tmp_path, capsys, monkeypatch
 
 
 def test_a_long_policy_name_is_cut_to_fit():
-    from ffarm.evaluation.report import format_table
+    from ffarm.scoring.report import format_table
 
     table = format_table(["Rank", "Policy", "Score"], [["1", "a" * 100, "1.00"]], width=40)
     assert max(map(len, table.splitlines())) <= 40 and "aaa…" in table

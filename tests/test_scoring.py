@@ -19,12 +19,13 @@ import pytest
 
 from ffarm import cli
 from ffarm.control import BASELINE_NAMES
-from ffarm.evaluation import metrics, policies, store
+from ffarm.evaluation import metrics
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.policies import available_policies, default_policies, resolve_policy
-from ffarm.evaluation.ranking import aggregate_results
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, seeds_for
+from ffarm.policies import sources as policies
+from ffarm.policies.sources import available_policies, default_policies, resolve_policy
+from ffarm.scoring import store
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 HERE = __name__  # the module name the fake policies are imported under
@@ -112,8 +113,14 @@ def test_parse_seeds():
     assert parse_seeds("3,7,9001-9010") == [3, 7, *range(9001, 9011)]
     assert parse_seeds("7-7") == [7]
     assert parse_seeds("auto") is None
-    for bad, message in [("x", "not a seed"), ("5-3", "empty"), ("1,2,1", "more than once"),
-                         ("-3", "not a seed"), ("1.5", "not a seed"), ("", "not a seed")]:  # fmt: skip
+    for bad, message in [
+        ("x", "not a seed"),
+        ("5-3", "empty"),
+        ("1,2,1", "more than once"),
+        ("-3", "not a seed"),
+        ("1.5", "not a seed"),
+        ("", "not a seed"),
+    ]:
         with pytest.raises(UsageError, match=message):
             parse_seeds(bad)
 
@@ -188,8 +195,20 @@ def test_metrics_measure_the_true_state_not_the_noisy_sensors():
 
 
 def test_a_non_finite_action_fails_the_episode_and_failures_rank_last(tmp_path):
-    assert score(tmp_path, "--policies", f"{HERE}:ZERO,{HERE}:NAN_AFTER_10", "--scenarios", "paper-spread", "--seeds", "0",
-                 "--duration", "1") == 0  # fmt: skip
+    assert (
+        score(
+            tmp_path,
+            "--policies",
+            f"{HERE}:ZERO,{HERE}:NAN_AFTER_10",
+            "--scenarios",
+            "paper-spread",
+            "--seeds",
+            "0",
+            "--duration",
+            "1",
+        )
+        == 0
+    )
     data = results(tmp_path)
     nan = next(e for e in data["episodes"] if e["policy"].endswith("NAN_AFTER_10"))
     zero = next(e for e in data["episodes"] if e["policy"].endswith("ZERO"))
@@ -198,7 +217,8 @@ def test_a_non_finite_action_fails_the_episode_and_failures_rank_last(tmp_path):
     # Its error continues at the 3 m bound over the 0.9 s it did not run (metrics.EpisodeSignals.scored).
     assert nan["metrics"]["p_pos"] > 3.0 * 0.9 > zero["metrics"]["p_pos"]
     assert data["tracks"]["state"]["ranking"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"  # it ranks last
-    assert data["tracks"]["state"]["unconstrained"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"  # with or without the budget
+    # with or without the budget
+    assert data["tracks"]["state"]["unconstrained"][-1]["policy"] == f"{HERE}:NAN_AFTER_10"
 
 
 def test_an_episode_that_raises_exits_1_and_keeps_finished_episodes(tmp_path, capsys):
@@ -219,8 +239,12 @@ def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys
     first = results(tmp_path)
     episodes = tmp_path / "out" / "episodes"
     assert sorted(p.name for p in episodes.iterdir()) == sorted(
-        f"{policy}__{s}__{seed}.{ext}" for policy in ("dsc", f"{HERE}_ZERO") for s in ("paper-spread", "uncertain")
-        for seed in (0, 1) for ext in ("json", "npz"))  # fmt: skip
+        f"{policy}__{s}__{seed}.{ext}"
+        for policy in ("dsc", f"{HERE}_ZERO")
+        for s in ("paper-spread", "uncertain")
+        for seed in (0, 1)
+        for ext in ("json", "npz")
+    )
 
     assert score(tmp_path, *args, "--seeds", "0-1") == 0  # nothing to do
     assert ConstantPolicy.resets == 4
@@ -235,7 +259,8 @@ def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys
     assert score(tmp_path, *args, "--seeds", "0") == 0  # fewer: results cover what was asked, files stay
     assert ConstantPolicy.resets == 6
     assert [(e["policy"], e["scenario"], e["seed"]) for e in results(tmp_path)["episodes"]] == [
-        (p, s, 0) for p in ("dsc", f"{HERE}:ZERO") for s in ("paper-spread", "uncertain")]  # fmt: skip
+        (p, s, 0) for p in ("dsc", f"{HERE}:ZERO") for s in ("paper-spread", "uncertain")
+    ]
     assert len(list(episodes.glob("*.json"))) == 12
 
     changed = [*args[:-1], "0.4", "--seeds", "0-1"]  # another horizon: every episode is stale
@@ -247,11 +272,19 @@ def test_resume_skips_done_episodes_and_recomputes_changed_ones(tmp_path, capsys
 
 def test_the_code_fingerprint_covers_the_library_not_the_commands(monkeypatch):
     files = {path.relative_to(store.PACKAGE_ROOT).as_posix() for path in store.fingerprint_files()}
-    for module in ("physics/kernels.py", "control/dsc.py", "environments/arm.py", "learning/residual.py",
-                   "evaluation/rollout.py", "evaluation/batched.py", "evaluation/metrics.py", "files.py"):  # fmt: skip
+    for module in (
+        "physics/kernels.py",
+        "control/dsc.py",
+        "environments/arm.py",
+        "learning/residual.py",
+        "evaluation/rollout.py",
+        "evaluation/batched.py",
+        "evaluation/metrics.py",
+        "files.py",
+    ):
         assert module in files
     assert not [name for name in files if name.split("/")[0] in ("cli", "paper", "speed")]
-    assert "evaluation/ranking.py" not in files and "evaluation/report.py" not in files  # summaries change no episode
+    assert "scoring/ranking.py" not in files and "scoring/report.py" not in files  # summaries change no episode
     before = store.code_fingerprint.__wrapped__()
     kernels = store.PACKAGE_ROOT / "physics" / "kernels.py"
     read = Path.read_bytes
@@ -260,9 +293,20 @@ def test_the_code_fingerprint_covers_the_library_not_the_commands(monkeypatch):
 
 
 def test_results_do_not_depend_on_the_worker_count(tmp_path):
-    args = ["--policies", f"dsc,{HERE}:JointPD", "--scenarios", "uncertain,paper-disturbed", "--seeds", "0-1", "--duration", "1"]
+    args = [
+        "--policies",
+        f"dsc,{HERE}:JointPD",
+        "--scenarios",
+        "uncertain,paper-disturbed",
+        "--seeds",
+        "0-1",
+        "--duration",
+        "1",
+    ]
     assert score(tmp_path, *args, out="one") == 0
-    assert cli.main(["score", "--out", str(tmp_path / "two"), "--no-progress", "--no-plots", "--workers", "2", *args]) == 0
+    assert (
+        cli.main(["score", "--out", str(tmp_path / "two"), "--no-progress", "--no-plots", "--workers", "2", *args]) == 0
+    )
     one, two = results(tmp_path, "one"), results(tmp_path, "two")
     assert one["episodes"] == two["episodes"] and one["aggregates"] == two["aggregates"]
     seeds = [e["metrics"]["p_pos"] for e in one["episodes"] if e["scenario"] == "uncertain" and e["policy"] == "dsc"]
@@ -275,8 +319,27 @@ def test_outputs(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "200")  # wide enough for the whole table (tests/test_score_faults.py: a narrow one)
     spec = tmp_path / "slow-circle.toml"
     spec.write_text((load_scenario("paper-spread").path.read_text()).replace("omega = 1.0", "omega = 0.5"))
-    assert cli.main(["score", "--out", str(tmp_path / "out"), "--no-progress", "--workers", "1", "--duration", "0.5",
-                     "--policies", f"zero,{HERE}:JointPD", "--scenarios", f"paper,{spec}", "--seeds", "0,5"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--out",
+                str(tmp_path / "out"),
+                "--no-progress",
+                "--workers",
+                "1",
+                "--duration",
+                "0.5",
+                "--policies",
+                f"zero,{HERE}:JointPD",
+                "--scenarios",
+                f"paper,{spec}",
+                "--seeds",
+                "0,5",
+            ]
+        )
+        == 0
+    )
     table = capsys.readouterr().out
     assert "Rank" in table and "slow-circle" in table and "zero" in table
     out = tmp_path / "out"
@@ -295,7 +358,9 @@ def test_outputs(tmp_path, capsys, monkeypatch):
     assert {"policy", "scenario", "rank", "failure_rate", "metrics"} <= set(agg)
     assert set(agg["metrics"]["p_pos"]) == {"mean", "ci95", "cvar10", "n"}
     assert sorted(row["rank"] for row in data["tracks"]["state"]["unconstrained"]) == [1, 2, 3]
-    assert data["tracks"]["state"]["scenarios"] == ["slow-circle"] and data["tracks"]["state"]["unranked_scenarios"] == ["paper"]
+    assert data["tracks"]["state"]["scenarios"] == ["slow-circle"] and data["tracks"]["state"][
+        "unranked_scenarios"
+    ] == ["paper"]
     assert json.loads((out / "leaderboard.json").read_text())["tracks"] == data["tracks"]
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
@@ -355,7 +420,11 @@ def test_registered_policy_folders(tmp_path, sac_zip, monkeypatch, capsys):
     assert "model file" in capsys.readouterr().err
 
     # Registered in baselines/: by name, and by default, where a missing model is skipped with a warning.
-    monkeypatch.setattr(policies, "registered_policies", lambda: {p.parent.name: p for p in sorted((tmp_path / "baselines").glob("*/policy.toml"))})
+    monkeypatch.setattr(
+        policies,
+        "registered_policies",
+        lambda: {p.parent.name: p for p in sorted((tmp_path / "baselines").glob("*/policy.toml"))},
+    )
     assert "my-sac" in available_policies()
     assert score(tmp_path, "--policies", "not-trained") == 2
     defaults = [s.name for s in default_policies(warn=lambda message: print(message))]
@@ -379,7 +448,20 @@ def test_a_policy_file_with_the_residual_wrapper(tmp_path):
         f'loader = "{HERE}:zero_factory"\n[[wrappers]]\ntarget = "ffarm.learning.residual:ResidualWrapper"\n'
         'kwargs = { base = "dsc", scale = 20.0, include_base_action = true }\n'
     )
-    assert score(tmp_path, "--policies", f"dsc,{folder}", "--scenarios", "paper-disturbed", "--seeds", "0", "--duration", "0.5") == 0
+    assert (
+        score(
+            tmp_path,
+            "--policies",
+            f"dsc,{folder}",
+            "--scenarios",
+            "paper-disturbed",
+            "--seeds",
+            "0",
+            "--duration",
+            "0.5",
+        )
+        == 0
+    )
     alone, residual = results(tmp_path)["episodes"]
     assert residual["metrics"] == alone["metrics"] and alone["metrics"]["max_voltage"] > 0
 
@@ -387,7 +469,9 @@ def test_a_policy_file_with_the_residual_wrapper(tmp_path):
 def test_the_script(tmp_path):
     script = Path(__file__).resolve().parents[1] / "scripts" / "score.py"
     args = [sys.executable, str(script), "--out", str(tmp_path / "out"), "--no-progress", "--no-plots"]
-    done = subprocess.run([*args, "--policies", "zero", "--scenarios", "paper", "--duration", "0.2"], capture_output=True, text=True)
+    done = subprocess.run(
+        [*args, "--policies", "zero", "--scenarios", "paper", "--duration", "0.2"], capture_output=True, text=True
+    )
     assert done.returncode == 0, done.stderr
     assert "zero" in done.stdout and (tmp_path / "out" / "leaderboard.md").is_file()
 

@@ -9,9 +9,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm.evaluation.seeds import split_of  # noqa: E402
-from ffarm.learning.hyperparams import MAX_ENV_SEED, TrainConfig, TrainingError, make_plan, training_seed  # noqa: E402
-from lockstep import run_in_lockstep  # noqa: E402
+from lockstep import run_in_lockstep
+
+from ffarm.evaluation.seeds import split_of
+from ffarm.learning.hyperparams import MAX_ENV_SEED, TrainConfig, TrainingError, make_plan, training_seed
 
 
 def env_seeds(seed: int, n_envs: int) -> range:
@@ -69,18 +70,24 @@ def test_native_scratch_action_repeat_equals_dummy_vec_env_of_action_repeat(repe
 
     env_id, n, kwargs = "FreeFloatingArmUncertain-v0", 3, {"duration": 0.3}  # 30 periods: a multiple of repeat
     spec = gym.spec(env_id).kwargs
-    native = FreeFloatingArmSB3VecEnv(FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **{**spec, **kwargs}),
-                                      info_keys=("tracking_error",), repeat=repeat)  # fmt: skip
+    native = FreeFloatingArmSB3VecEnv(
+        FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **{**spec, **kwargs}),
+        info_keys=("tracking_error",),
+        repeat=repeat,
+    )
     dummy = DummyVecEnv([lambda: ActionRepeat(FlatObservation(gym.make(env_id, **kwargs)), repeat) for _ in range(n)])
     native.seed(7)
     dummy.seed(7)
     np.testing.assert_allclose(native.reset(), dummy.reset(), atol=1e-6)
+
     def same_info(info: dict, info_d: dict) -> None:
         assert info["tracking_error"] == pytest.approx(info_d["tracking_error"], abs=1e-12)
         if "terminal_observation" in info_d:
             assert info["TimeLimit.truncated"] and info_d["TimeLimit.truncated"]
 
-    assert run_in_lockstep(native, dummy, 2 * 30 // repeat, action_bound=0.2, rtol=1e-5, check_info=same_info) == 2 * n  # two whole episodes
+    assert (
+        run_in_lockstep(native, dummy, 2 * 30 // repeat, action_bound=0.2, rtol=1e-5, check_info=same_info) == 2 * n
+    )  # two whole episodes
 
 
 def test_native_scratch_action_repeat_ends_a_terminated_episode_at_once():
@@ -108,8 +115,12 @@ def test_native_scratch_log_error_term_is_subtracted_from_the_env_reward():
     from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv
 
     spec = gym.spec("FreeFloatingArmUncertain-v0").kwargs
-    make = lambda **kw: FreeFloatingArmSB3VecEnv(FreeFloatingArmVectorEnv(2, autoreset_mode="same_step", **spec),  # noqa: E731
-                                                 info_keys=("tracking_error",), **kw)  # fmt: skip
+
+    def make(**kw):
+        return FreeFloatingArmSB3VecEnv(
+            FreeFloatingArmVectorEnv(2, autoreset_mode="same_step", **spec), info_keys=("tracking_error",), **kw
+        )
+
     plain, shaped = make(), make(log_error_weight=0.5, log_error_scale=0.02)
     for venv in (plain, shaped):
         venv.seed(4)
@@ -129,13 +140,27 @@ def test_native_scratch_log_error_term_is_subtracted_from_the_env_reward():
 def test_ppo_scratch_trains_on_the_native_batch_with_action_repeat_and_reward_normalization(tmp_path):
     """A tiny run of the shipped [scratch.ppo] table's features writes a folder ffarm score loads, with
     the action repeat in its wrappers (normalization is training-only, so no statistics are needed)."""
-    from ffarm.evaluation.policies import load_policy_file
     from ffarm.learning import training
+    from ffarm.policies.sources import load_policy_file
 
-    config = TrainConfig(algo="ppo", base=None, timesteps=256, out=str(tmp_path / "run"), progress=False,
-                         overrides=["n_envs=128", "n_steps=2", "batch_size=128", "n_epochs=1", "eval_freq=100000",
-                                    "n_eval_episodes=1", "checkpoint_freq=100000", "env.duration=0.5",
-                                    "policy_kwargs.net_arch=[16,16]"])  # fmt: skip
+    config = TrainConfig(
+        algo="ppo",
+        base=None,
+        timesteps=256,
+        out=str(tmp_path / "run"),
+        progress=False,
+        overrides=[
+            "n_envs=128",
+            "n_steps=2",
+            "batch_size=128",
+            "n_epochs=1",
+            "eval_freq=100000",
+            "n_eval_episodes=1",
+            "checkpoint_freq=100000",
+            "env.duration=0.5",
+            "policy_kwargs.net_arch=[16,16]",
+        ],
+    )
     plan = make_plan(config)
     assert plan.vec_env == "native" and plan.action_repeat > 1 and plan.normalize_reward
     result = training.train(config, log=lambda message: None)

@@ -10,14 +10,23 @@ import pytest
 
 from ffarm import cli
 from ffarm.evaluation.statistics import iqm
-from ffarm.evaluation.scoring import _scenario_record
 from ffarm.learning.seed_report import across_seeds, selection_scenarios
+from ffarm.scoring.pipeline import _scenario_record
 from ffarm.tasks.scenarios import data_dir, load_scenario
 
 pytest.importorskip("stable_baselines3")
 
-TINY = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
-        "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
+TINY = [
+    "learning_starts=100",
+    "batch_size=64",
+    "buffer_size=5000",
+    "eval_freq=100000",
+    "n_eval_episodes=1",
+    "checkpoint_freq=100",
+    "policy_kwargs.net_arch=[32,32]",
+    "env.duration=1.0",
+    "actor_burn_in=0",
+]
 
 
 def short(tmp: Path, name: str) -> str:
@@ -36,8 +45,19 @@ def _id(text: str) -> str:
 def sweep(tmp_path_factory) -> tuple[Path, str, str]:
     tmp = tmp_path_factory.mktemp("seeds")
     uncertain, paper = short(tmp, "uncertain"), short(tmp, "paper-spread")  # both ranked and randomized
-    argv = ["train", "--scenario", uncertain, "--timesteps", "200", "--out", str(tmp / "sweep"), "--no-progress",
-            "--seeds", "0-2", *(word for item in TINY for word in ("--set", item))]  # fmt: skip
+    argv = [
+        "train",
+        "--scenario",
+        uncertain,
+        "--timesteps",
+        "200",
+        "--out",
+        str(tmp / "sweep"),
+        "--no-progress",
+        "--seeds",
+        "0-2",
+        *(word for item in TINY for word in ("--set", item)),
+    ]
     assert cli.main(argv) == 0
     return tmp / "sweep", uncertain, paper
 
@@ -45,8 +65,23 @@ def sweep(tmp_path_factory) -> tuple[Path, str, str]:
 def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsys):
     folder, uncertain, paper = sweep
     out = tmp_path / "report"
-    argv = ["seeds", str(folder), "--select", uncertain, "--validation-seeds", "20000-20003", "--scenarios",
-            f"{uncertain},{paper}", "--seeds", "0-3", "--out", str(out), "--workers", "1", "--no-progress"]  # fmt: skip
+    argv = [
+        "seeds",
+        str(folder),
+        "--select",
+        uncertain,
+        "--validation-seeds",
+        "20000-20003",
+        "--scenarios",
+        f"{uncertain},{paper}",
+        "--seeds",
+        "0-3",
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-progress",
+    ]
     assert cli.main(argv) == 0
     content = json.loads((out / "seeds.json").read_text())
     assert content["training_seeds"] == [0, 1, 2] and (out / "seeds.md").read_text() in capsys.readouterr().out
@@ -66,22 +101,29 @@ def test_selection_on_validation_and_report_on_test_seeds(sweep, tmp_path, capsy
         if cell["policy"] == "dsc":
             continue
         seed = int(cell["policy"].rsplit("seed-", 1)[1])
-        assert content["test"]["per_seed"][str(seed)][cell["scenario"]]["normalized_p_pos"] == cell["normalized_p_pos"]["value"]
+        assert (
+            content["test"]["per_seed"][str(seed)][cell["scenario"]]["normalized_p_pos"]
+            == cell["normalized_p_pos"]["value"]
+        )
     for scenario, summary in content["test"]["scenarios"].items():
         values = [content["test"]["per_seed"][str(s)][scenario]["normalized_p_pos"] for s in (0, 1, 2)]
         assert summary["values"] == values and summary["iqm"] == pytest.approx(iqm(values))
         low, high = summary["ci95"]  # inside the values' range (to rounding: the IQM divides by the weight kept)
         assert min(values) - 1e-12 <= low <= summary["iqm"] <= high <= max(values) + 1e-12
     aggregate = content["test"]["tracks"]["state"]
-    per_seed = [np.mean([content["test"]["per_seed"][str(s)][sc]["normalized_p_pos"] for sc in content["test"]["scenarios"]])
-                for s in (0, 1, 2)]  # fmt: skip
+    per_seed = [
+        np.mean([content["test"]["per_seed"][str(s)][sc]["normalized_p_pos"] for sc in content["test"]["scenarios"]])
+        for s in (0, 1, 2)
+    ]
     np.testing.assert_allclose(aggregate["values"], per_seed, rtol=1e-12)
 
     # An energy limit leaves out the runs above it: at the lowest run's ratio, that run is the only one eligible.
     energy = {int(s): v for s, v in content["selection"]["energy_ratios"].items()}
     assert cli.main([*argv, "--max-energy", repr(min(energy.values()))]) == 0
     limited = json.loads((out / "seeds.json").read_text())
-    assert limited["selected_seed"] == min(energy, key=energy.get) and limited["selection"]["eligible"] == [limited["selected_seed"]]
+    assert limited["selected_seed"] == min(energy, key=energy.get) and limited["selection"]["eligible"] == [
+        limited["selected_seed"]
+    ]
 
     # A rerun resumes: no episode runs again.
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("episodes/*")}
@@ -93,13 +135,35 @@ def test_a_mixture_selects_member_by_member(sweep, tmp_path):
     """Each member of a mixture is a selection scenario of its own, and the energy bound holds on each."""
     folder, uncertain, paper = sweep
     mix = tmp_path / "mix.toml"
-    mix.write_text("training = true\n" + "".join(
-        f'[[mixture.member]]\nscenario = "{Path(spec).name}"\nweight = 1.0\n' for spec in (uncertain, paper)))
+    mix.write_text(
+        "training = true\n"
+        + "".join(f'[[mixture.member]]\nscenario = "{Path(spec).name}"\nweight = 1.0\n' for spec in (uncertain, paper))
+    )
     for spec in (uncertain, paper):
         (tmp_path / Path(spec).name).write_bytes(Path(spec).read_bytes())
     out = tmp_path / "report"
-    assert cli.main(["seeds", str(folder), "--select", str(mix), "--validation-seeds", "20000-20003", "--scenarios", paper,
-                     "--seeds", "0", "--out", str(out), "--workers", "1", "--no-progress"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "seeds",
+                str(folder),
+                "--select",
+                str(mix),
+                "--validation-seeds",
+                "20000-20003",
+                "--scenarios",
+                paper,
+                "--seeds",
+                "0",
+                "--out",
+                str(out),
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     content = json.loads((out / "seeds.json").read_text())
     members = ["mix.uncertain-short", "mix.paper-spread-short"]
     assert content["selection"]["scenarios"] == members
@@ -108,8 +172,15 @@ def test_a_mixture_selects_member_by_member(sweep, tmp_path):
     assert all(record["path"] == str(mix) for record in validation["scenarios"].values())
 
     def median_energy(policy: str, scenario: str) -> float:
-        return float(np.median([e["metrics"]["energy"] for e in validation["episodes"]
-                                if (e["policy"], e["scenario"]) == (policy, scenario)]))  # fmt: skip
+        return float(
+            np.median(
+                [
+                    e["metrics"]["energy"]
+                    for e in validation["episodes"]
+                    if (e["policy"], e["scenario"]) == (policy, scenario)
+                ]
+            )
+        )
 
     for seed in (0, 1, 2):  # the selection's energy ratio is the worst member's
         ratios = [median_energy(str(folder / f"seed-{seed}"), m) / median_energy("dsc", m) for m in members]
@@ -159,8 +230,28 @@ def test_across_seeds_interval():
 def test_a_selection_scenario_the_runs_cannot_run_on_is_refused(sweep, tmp_path, capsys):
     folder, uncertain, _ = sweep
     blind = tmp_path / "blind.toml"  # uncertain on positions only: the runs need velocities
-    blind.write_text(Path(uncertain).read_text().replace('track = "state"\n', 'track = "output-feedback"\n')
-                     .replace("[env]\n", '[env]\nobservation = "positions"\n'))  # fmt: skip
-    assert cli.main(["seeds", str(folder), "--select", str(blind), "--validation-seeds", "20000", "--out",
-                     str(tmp_path / "r"), "--workers", "1", "--no-progress"]) == 2  # fmt: skip
+    blind.write_text(
+        Path(uncertain)
+        .read_text()
+        .replace('track = "state"\n', 'track = "output-feedback"\n')
+        .replace("[env]\n", '[env]\nobservation = "positions"\n')
+    )
+    assert (
+        cli.main(
+            [
+                "seeds",
+                str(folder),
+                "--select",
+                str(blind),
+                "--validation-seeds",
+                "20000",
+                "--out",
+                str(tmp_path / "r"),
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "cannot run on every selection scenario" in capsys.readouterr().err

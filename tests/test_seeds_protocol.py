@@ -10,14 +10,24 @@ from ffarm.learning.hyperparams import TrainConfig, TrainingError, make_plan, tr
 
 def test_splits_cover_the_documented_ranges():
     assert [split_of(s) for s in (0, 9999, 10_000, 19_999, 20_000, 29_999, 30_000, 10**9)] == [
-        "test", "test", "training", "training", "validation", "validation", "training", "training"]  # fmt: skip
+        "test",
+        "test",
+        "training",
+        "training",
+        "validation",
+        "validation",
+        "training",
+        "training",
+    ]
     with pytest.raises(ValueError, match="non-negative"):
         split_of(-1)
 
 
 def test_check_split_names_the_seed_and_the_allowed_range():
     check_split([20_000, 29_999], "validation", "selection")
-    with pytest.raises(ValueError, match=r"selection: seed 5 is a test seed; selection takes validation seeds \(20000-29999\)"):
+    with pytest.raises(
+        ValueError, match=r"selection: seed 5 is a test seed; selection takes validation seeds \(20000-29999\)"
+    ):
         check_split([20_000, 5], "validation", "selection")
 
 
@@ -50,8 +60,21 @@ def test_reports_say_when_a_run_is_not_on_test_seeds(tmp_path, capsys):
 
     assert split_text([0, 9999]) == "test seeds"
     assert split_text([5, 20_000]) == "test and validation seeds: not a test score (docs/protocol.md)"
-    args = ["score", "--policies", "zero", "--scenarios", "paper", "--seeds", "20000-20000", "--duration", "0.05",
-            "--no-plots", "--no-progress", "--out", str(tmp_path)]  # fmt: skip
+    args = [
+        "score",
+        "--policies",
+        "zero",
+        "--scenarios",
+        "paper",
+        "--seeds",
+        "20000-20000",
+        "--duration",
+        "0.05",
+        "--no-plots",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    ]
     assert cli.main(args) == 0
     assert "note: --seeds holds validation seeds: not a test score" in capsys.readouterr().err
     assert "Seeds (validation seeds: not a test score" in (tmp_path / "leaderboard.md").read_text()

@@ -23,10 +23,10 @@ from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FlatObservation
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.metrics import episode_metrics
-from ffarm.evaluation.policies import resolve_policy
 from ffarm.evaluation.rollout import CANNOT_RUN, make_env, rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import MEASURED_KEYS, OBSERVATION_KEYS
+from ffarm.policies.sources import resolve_policy
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 NO_VELOCITY = load_scenario("no-velocity").kwargs
@@ -55,7 +55,10 @@ def test_no_velocity_id_passes_both_environment_checkers():
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # unbounded measurements are intended
-        for env in (gym.make("FreeFloatingArmNoVelocity-v0").unwrapped, FlatObservation(gym.make("FreeFloatingArmNoVelocity-v0").unwrapped)):
+        for env in (
+            gym.make("FreeFloatingArmNoVelocity-v0").unwrapped,
+            FlatObservation(gym.make("FreeFloatingArmNoVelocity-v0").unwrapped),
+        ):
             gym_check_env(env, skip_render_check=True)
             sb3_check_env(env, warn=True)
 
@@ -75,11 +78,16 @@ def test_positions_observation_has_no_velocity_keys():
     assert flat.observation_space.shape == (14,) and flat.reset(seed=0)[0].shape == (14,)
 
 
-@pytest.mark.parametrize("name, value, match", [
-    ("observation", "velocities", "observation must be one of"), ("encoder_resolution", -1, "encoder_resolution"),
-    ("encoder_resolution", 10.5, "encoder_resolution .* must be an integer"), ("measurement_delay", 101, "measurement_delay"),
-    ("measurement_delay", True, "measurement_delay .* must be an integer"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("observation", "velocities", "observation must be one of"),
+        ("encoder_resolution", -1, "encoder_resolution"),
+        ("encoder_resolution", 10.5, "encoder_resolution .* must be an integer"),
+        ("measurement_delay", 101, "measurement_delay"),
+        ("measurement_delay", True, "measurement_delay .* must be an integer"),
+    ],
+)
 def test_bad_sensor_arguments_are_clear_errors(name, value, match):
     with pytest.raises(ValueError, match=match):
         FreeFloatingArmEnv(**{name: value})
@@ -131,7 +139,11 @@ def test_defaults_leave_every_shipped_scenario_as_it_was():
         if set(SENSOR_ARGUMENTS) & set(kwargs):
             continue
         env = FreeFloatingArmEnv(**kwargs)
-        assert env.config.ideal_sensors and env._sim.sensors is None and set(env.observation_space.spaces) == set(OBSERVATION_KEYS)
+        assert (
+            env.config.ideal_sensors
+            and env._sim.sensors is None
+            and set(env.observation_space.spaces) == set(OBSERVATION_KEYS)
+        )
         explicit = FreeFloatingArmEnv(**kwargs, observation="full", encoder_resolution=0, measurement_delay=0)
         for (obs, reward, _, s), (other, other_reward, *_) in zip(open_loop(env, 1, 30), open_loop(explicit, 1, 30)):
             robot = env.plant_params.robot
@@ -144,8 +156,14 @@ def test_defaults_leave_every_shipped_scenario_as_it_was():
 
 def test_vector_env_equals_single_envs_with_every_sensor_argument():
     """Positions only, quantised, delayed by 2 periods, noisy; episodes of 0.5 s so that autoresets happen."""
-    kwargs = {**UNCERTAIN, "observation": "positions", "encoder_resolution": 2048, "measurement_delay": 2,
-              "obs_noise": 0.001, "duration": 0.5}  # fmt: skip
+    kwargs = {
+        **UNCERTAIN,
+        "observation": "positions",
+        "encoder_resolution": 2048,
+        "measurement_delay": 2,
+        "obs_noise": 0.001,
+        "duration": 0.5,
+    }
     n, seed = 3, 20010
     venv = FreeFloatingArmVectorEnv(num_envs=n, **kwargs)
     singles = [FreeFloatingArmEnv(**kwargs) for _ in range(n)]
@@ -235,7 +253,7 @@ def test_observer_estimates_converge_to_the_true_rates_on_paper():
     blind = DSCObserverController(env.unwrapped.nominal_model)  # sees the positions only
     obs, _ = env.reset(seed=0)
     errors = {key: [] for key in ("ee_vel", "base_vel", "joint_vel")}
-    for k in range(env.unwrapped.max_steps):
+    for _k in range(env.unwrapped.max_steps):
         action, _ = policy.predict(obs)
         blind_action, _ = blind.predict({key: obs[key] for key in POSITION_KEYS})
         np.testing.assert_array_equal(action, blind_action)
@@ -267,9 +285,28 @@ def test_score_runs_a_suite_with_no_velocity_scoring_what_cannot_run_there_as_fa
     from ffarm import cli
 
     out = tmp_path / "out"
-    assert cli.main(["score", "--out", str(out), "--no-progress", "--no-plots", "--workers", "1", "--policies",
-                     "dsc-observer,computed-torque,zero", "--scenarios", "paper,no-velocity", "--seeds", "20000-20001",
-                     "--duration", "1"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "score",
+                "--out",
+                str(out),
+                "--no-progress",
+                "--no-plots",
+                "--workers",
+                "1",
+                "--policies",
+                "dsc-observer,computed-torque,zero",
+                "--scenarios",
+                "paper,no-velocity",
+                "--seeds",
+                "20000-20001",
+                "--duration",
+                "1",
+            ]
+        )
+        == 0
+    )
     data = json.loads((out / "results.json").read_text())
     assert len(data["episodes"]) == 4 * (1 + 2)  # the reference dsc joins the run; paper runs once
     for episode in data["episodes"]:

@@ -11,9 +11,16 @@ import math
 import numpy as np
 import pytest
 
-from ffarm.control import (ApproximateJacobianController, ApproximateJacobianGains, InverseJacobianController,
-                           InverseJacobianGains, TransposeJacobianController, TransposeJacobianGains,
-                           load_baseline_config, make_baseline)  # fmt: skip
+from ffarm.control import (
+    ApproximateJacobianController,
+    ApproximateJacobianGains,
+    InverseJacobianController,
+    InverseJacobianGains,
+    TransposeJacobianController,
+    TransposeJacobianGains,
+    load_baseline_config,
+    make_baseline,
+)
 from ffarm.control.linalg import smallest_singular_value
 from ffarm.control.motor import torque_voltage
 from ffarm.environments.arm import FreeFloatingArmEnv
@@ -23,9 +30,11 @@ from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 NAMES = ("transpose-jacobian", "approximate-jacobian", "inverse-jacobian")
-CLASSES = {"transpose-jacobian": (TransposeJacobianController, TransposeJacobianGains),
-           "approximate-jacobian": (ApproximateJacobianController, ApproximateJacobianGains),
-           "inverse-jacobian": (InverseJacobianController, InverseJacobianGains)}  # fmt: skip
+CLASSES = {
+    "transpose-jacobian": (TransposeJacobianController, TransposeJacobianGains),
+    "approximate-jacobian": (ApproximateJacobianController, ApproximateJacobianGains),
+    "inverse-jacobian": (InverseJacobianController, InverseJacobianGains),
+}
 # p_pos (m s) over the paper's 30 s, measured with the shipped gains (chosen on validation seeds of
 # `uncertain`, never on `paper`): 1.456, 3.129, 1.244; the zero policy 31.7, the DSC 1.21.
 PAPER_P_POS = {"transpose-jacobian": 1.456, "approximate-jacobian": 3.129, "inverse-jacobian": 1.244}
@@ -35,8 +44,10 @@ PAPER_P_POS = {"transpose-jacobian": 1.456, "approximate-jacobian": 3.129, "inve
 def paper() -> dict[str, object]:
     """The 30 s episode of `paper` under each task-space baseline and the zero policy."""
     kwargs = load_scenario("paper").kwargs
-    return {name: run_episodes(lambda env, n=name: (make_baseline(n, env.unwrapped.nominal_model), env), kwargs, [0])[0]
-            for name in (*NAMES, "zero")}  # fmt: skip
+    return {
+        name: run_episodes(lambda env, n=name: (make_baseline(n, env.unwrapped.nominal_model), env), kwargs, [0])[0]
+        for name in (*NAMES, "zero")
+    }
 
 
 @pytest.fixture(scope="module")
@@ -78,8 +89,10 @@ def test_approximate_jacobian_lags_the_moving_target_by_kv_speed_over_kp(paper):
     (0.3 m/s) the steady error is about kv |dx_d| / kp, whereas the PD on the velocity error lags less."""
     gains = ApproximateJacobianGains()
     lag = gains.kv * 0.3 / gains.kp  # 7.5 cm
-    tail = {name: np.mean(paper[name].signals.position_error[-500:]) for name in ("approximate-jacobian",
-                                                                                  "transpose-jacobian")}  # fmt: skip
+    tail = {
+        name: np.mean(paper[name].signals.position_error[-500:])
+        for name in ("approximate-jacobian", "transpose-jacobian")
+    }
     assert tail["approximate-jacobian"] == pytest.approx(lag, rel=0.25)  # measured 8.2 cm
     assert tail["transpose-jacobian"] < 0.5 * tail["approximate-jacobian"]  # measured 2.5 cm
 
@@ -99,7 +112,7 @@ def test_every_scenario_runs_its_whole_episode_with_finite_actions(scenario):
             continue
         built = []
 
-        def build(env, name=name):
+        def build(env, name=name, built=built):
             built.append(make_baseline(name, env.unwrapped.nominal_model))
             return built[-1], env
 
@@ -205,14 +218,17 @@ def test_shipped_config_builds_its_class_with_the_dataclass_defaults(model, name
     assert "J0" in config.description and "ref. [" in config.description  # the law and its reference
 
 
-@pytest.mark.parametrize("gains_class, kwargs, message", [
-    (TransposeJacobianGains, {"kp": -1.0}, "TransposeJacobianGains.kp must be a positive"),
-    (TransposeJacobianGains, {"kd": float("nan")}, "TransposeJacobianGains.kd must be a positive"),
-    (ApproximateJacobianGains, {"kv": 0.0}, "ApproximateJacobianGains.kv must be a positive"),
-    (ApproximateJacobianGains, {"joint_damping": -0.1}, "ApproximateJacobianGains.joint_damping must be a non-neg"),
-    (InverseJacobianGains, {"k_current": "fast"}, "InverseJacobianGains.k_current must be a number"),
-    (InverseJacobianGains, {"max_damping": 0.0}, "InverseJacobianGains.max_damping must be a positive"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "gains_class, kwargs, message",
+    [
+        (TransposeJacobianGains, {"kp": -1.0}, "TransposeJacobianGains.kp must be a positive"),
+        (TransposeJacobianGains, {"kd": float("nan")}, "TransposeJacobianGains.kd must be a positive"),
+        (ApproximateJacobianGains, {"kv": 0.0}, "ApproximateJacobianGains.kv must be a positive"),
+        (ApproximateJacobianGains, {"joint_damping": -0.1}, "ApproximateJacobianGains.joint_damping must be a non-neg"),
+        (InverseJacobianGains, {"k_current": "fast"}, "InverseJacobianGains.k_current must be a number"),
+        (InverseJacobianGains, {"max_damping": 0.0}, "InverseJacobianGains.max_damping must be a positive"),
+    ],
+)
 def test_bad_gains_are_named(gains_class, kwargs, message):
     with pytest.raises(ValueError, match=message):
         gains_class(**kwargs)

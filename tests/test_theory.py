@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from ffarm.control import DSCGains, DSCOptions
-from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.control.theory import NominalBounds, check_theorem1, nominal_bounds
+from ffarm.environments.arm import FreeFloatingArmEnv
 
 
 @pytest.fixture(scope="module")

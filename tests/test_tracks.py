@@ -14,12 +14,12 @@ import pytest
 
 from ffarm import cli
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.leaderboard import CANNOT_RUN, OVER_BUDGET, RANKED, rank_track
-from ffarm.evaluation.ranking import RankingSettings
 from ffarm.evaluation.rollout import CANNOT_RUN as CANNOT_RUN_REASON
-from ffarm.evaluation.scoring import resolve_scenarios
 from ffarm.evaluation.seeds import check_selectable
-from ffarm.evaluation.tracks import ENERGY_BUDGET, Track, energy_ratio, reference_of, track_of, tracks_of
+from ffarm.scoring.leaderboard import CANNOT_RUN, OVER_BUDGET, RANKED, rank_track
+from ffarm.scoring.pipeline import resolve_scenarios
+from ffarm.scoring.ranking import RankingSettings
+from ffarm.scoring.tracks import ENERGY_BUDGET, Track, energy_ratio, reference_of, track_of, tracks_of
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 LEADERBOARD = Path(__file__).resolve().parents[1] / "baselines" / "leaderboard"
@@ -36,7 +36,10 @@ def test_the_suite_has_three_tracks_with_their_references_and_the_paper_case_unr
     tracks = {t.name: t for t in tracks_of(resolve_scenarios(None))}
     assert list(tracks) == ["state", "output-feedback", "hardware"]
     assert sorted(tracks["state"].scenarios) == sorted(STATE) and tracks["state"].unranked == ("paper",)
-    assert tracks["output-feedback"].scenarios == ("no-velocity",) and tracks["output-feedback"].reference == "dsc-observer"
+    assert (
+        tracks["output-feedback"].scenarios == ("no-velocity",)
+        and tracks["output-feedback"].reference == "dsc-observer"
+    )
     assert tracks["hardware"].scenarios == ("realistic",) and tracks["hardware"].reference == "dsc"
     assert {t.energy_budget for t in tracks.values()} == {ENERGY_BUDGET} == {2.0}
     # Every ranked scenario of the suite is a distribution: a deterministic one would be ranked on one episode.
@@ -47,11 +50,16 @@ def test_the_suite_has_three_tracks_with_their_references_and_the_paper_case_unr
 
 
 def test_a_spec_without_a_track_is_placed_by_what_it_observes_and_drives(tmp_path):
-    base = '[env]\nparam_spread = 0.1\n'
+    base = "[env]\nparam_spread = 0.1\n"
     assert track_of(load_scenario(spec(tmp_path, "plain", base))) == "state"
     assert track_of(load_scenario(spec(tmp_path, "blind", base + 'observation = "positions"\n'))) == "output-feedback"
-    for extra in ("obs_noise = 0.01", "current_limit = 2.0", "encoder_resolution = 1024", "measurement_delay = 1",
-                  "max_voltage = 48.0"):  # fmt: skip
+    for extra in (
+        "obs_noise = 0.01",
+        "current_limit = 2.0",
+        "encoder_resolution = 1024",
+        "measurement_delay = 1",
+        "max_voltage = 48.0",
+    ):
         scenario = load_scenario(spec(tmp_path, "drive", f"{base}{extra}\n"))
         assert track_of(scenario) == "hardware" and reference_of(scenario) == "dsc", extra
     blind = load_scenario(spec(tmp_path, "blind", base + 'observation = "positions"\n'))
@@ -59,7 +67,9 @@ def test_a_spec_without_a_track_is_placed_by_what_it_observes_and_drives(tmp_pat
 
 
 def test_an_unknown_track_and_a_track_that_mixes_observations_are_refused(tmp_path):
-    with pytest.raises(ValueError, match=r"bad\.toml: track must be one of state, output-feedback, hardware, got 'fast'"):
+    with pytest.raises(
+        ValueError, match=r"bad\.toml: track must be one of state, output-feedback, hardware, got 'fast'"
+    ):
         load_scenario(spec(tmp_path, "bad", 'track = "fast"\n[env]\nparam_spread = 0.1\n'))
     with pytest.raises(ValueError, match="ranked must be true or false"):
         load_scenario(spec(tmp_path, "bad", 'ranked = "no"\n'))
@@ -78,8 +88,15 @@ def records(table: dict[str, dict[str, list[tuple[float, float]]]], blocked: tup
         for scenario, values in cells.items():
             for seed, (p_pos, energy) in enumerate(values):
                 reason = f"{CANNOT_RUN_REASON}: no joint_vel" if (policy, scenario) in blocked else None
-                out.append({"policy": policy, "scenario": scenario, "seed": seed, "termination_reason": reason,
-                            "metrics": {"p_pos": p_pos, "energy": energy, "failed": reason is not None}})  # fmt: skip
+                out.append(
+                    {
+                        "policy": policy,
+                        "scenario": scenario,
+                        "seed": seed,
+                        "termination_reason": reason,
+                        "metrics": {"p_pos": p_pos, "energy": energy, "failed": reason is not None},
+                    }
+                )
     return out
 
 
@@ -97,9 +114,15 @@ def test_budget_ranks_only_the_policies_that_keep_it_and_cannot_run_is_never_ave
     track = Track("state", ("a", "b"), (), "dsc")
     board = rank_track(records(table, blocked=(("blind", "b"),)), list(table), track, RankingSettings())
     status = {r.policy: (r.status, r.rank) for r in board.rows}
-    assert status == {"frugal": (RANKED, 1), "dsc": (RANKED, 2), "greedy": (OVER_BUDGET, None),
-                      "edge": (OVER_BUDGET, None), "blind": (CANNOT_RUN, None)}  # fmt: skip
-    assert [r.policy for r in board.rows] == ["frugal", "dsc", "greedy", "edge", "blind"]  # no over-budget row above a ranked one
+    assert status == {
+        "frugal": (RANKED, 1),
+        "dsc": (RANKED, 2),
+        "greedy": (OVER_BUDGET, None),
+        "edge": (OVER_BUDGET, None),
+        "blind": (CANNOT_RUN, None),
+    }
+    # no over-budget row above a ranked one
+    assert [r.policy for r in board.rows] == ["frugal", "dsc", "greedy", "edge", "blind"]
     assert board.best.policy == "frugal" and board.row("frugal").score.value == pytest.approx(0.9, rel=1e-12)
     blind = board.row("blind")
     assert blind.score is None and blind.coverage == (1, 2) and blind.unconstrained_rank is None
@@ -115,16 +138,34 @@ def test_budget_ranks_only_the_policies_that_keep_it_and_cannot_run_is_never_ave
 
 def test_scores_within_the_tie_tolerance_share_a_rank():
     ref = [(1.0 + k / 10, 10.0) for k in range(8)]
-    table = {"dsc": {"a": ref}, "twin": {"a": [(p * (1 - 2e-4), e) for p, e in ref]},
-             "better": {"a": [(p * 0.9, e) for p, e in ref]}}  # fmt: skip
+    table = {
+        "dsc": {"a": ref},
+        "twin": {"a": [(p * (1 - 2e-4), e) for p, e in ref]},
+        "better": {"a": [(p * 0.9, e) for p, e in ref]},
+    }
     board = rank_track(records(table), list(table), Track("state", ("a",), (), "dsc"), RankingSettings())
     assert {r.policy: r.rank for r in board.rows} == {"better": 1, "twin": 2, "dsc": 2}
     assert board.row("twin").improvement.value == 0.5  # every seed a tie, not 8 wins of 2e-4
 
 
 def test_deterministic_scenarios_run_once_whatever_seeds_says(tmp_path, capsys):
-    args = ["score", "--policies", "zero", "--scenarios", "paper", "--seeds", "0-4", "--duration", "0.05", "--no-plots",
-            "--no-progress", "--workers", "1", "--out", str(tmp_path)]  # fmt: skip
+    args = [
+        "score",
+        "--policies",
+        "zero",
+        "--scenarios",
+        "paper",
+        "--seeds",
+        "0-4",
+        "--duration",
+        "0.05",
+        "--no-plots",
+        "--no-progress",
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path),
+    ]
     assert cli.main(args) == 0
     out, err = capsys.readouterr()
     assert "paper draws nothing at random: it runs once (seed 0), whatever --seeds says" in err
@@ -136,8 +177,12 @@ def test_deterministic_scenarios_run_once_whatever_seeds_says(tmp_path, capsys):
 def test_selection_and_tuning_refuse_a_deterministic_scenario_or_mixture_member(tmp_path):
     with pytest.raises(ValueError, match="--select: scenario 'paper' draws nothing at random"):
         check_selectable(load_scenario("paper"), "--select")
-    mix = spec(tmp_path, "mix", '[[mixture.member]]\nscenario = "uncertain"\nweight = 1.0\n'
-                                '[[mixture.member]]\nscenario = "paper"\nweight = 1.0\n')  # fmt: skip
+    mix = spec(
+        tmp_path,
+        "mix",
+        '[[mixture.member]]\nscenario = "uncertain"\nweight = 1.0\n'
+        '[[mixture.member]]\nscenario = "paper"\nweight = 1.0\n',
+    )
     with pytest.raises(ValueError, match="ffarm tune: member 'paper' of 'mix' draws nothing at random"):
         check_selectable(load_scenario(mix), "ffarm tune")
     check_selectable(load_scenario("train-mix"), "ffarm tune")  # its members carry their own spread
@@ -165,7 +210,7 @@ def test_the_shipped_leaderboard_keeps_its_budget_recomputed_from_its_episodes()
             if row["rank"] is not None:
                 assert row["within_budget"] and max(row["energy_ratio"].values()) <= track["energy_budget"], (name, row)
         ranked = [r for r in track["ranking"] if r["rank"] is not None]
-        others = track["ranking"][len(ranked):]
+        others = track["ranking"][len(ranked) :]
         assert all(r["rank"] is None for r in others)  # ranked first, then over budget and cannot run
         # Every ranked scenario holds 50 test episodes per policy; the paper case one.
         for scenario in track["scenarios"]:

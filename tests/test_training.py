@@ -16,16 +16,27 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm import cli, evaluation  # noqa: E402
-from ffarm.evaluation import apply_wrappers, episode_metrics, rollout  # noqa: E402
-from ffarm.learning import algorithms, envs, hyperparams, training  # noqa: E402
-from ffarm.tasks.scenarios import data_dir, load_scenario  # noqa: E402
+from ffarm import cli, policies, scoring
+from ffarm.evaluation import episode_metrics, rollout
+from ffarm.learning import algorithms, envs, hyperparams, training
+from ffarm.policies import apply_wrappers
+from ffarm.tasks.scenarios import data_dir, load_scenario
 
 # Every shipped learned model: the leaderboard's rows and the archived single-seed models of ffarm 0.2.
 SHIPPED = sorted(str(p.parent.relative_to(data_dir("baselines"))) for p in data_dir("baselines").glob("**/model.zip"))
 # Small and fast: a 1-s scenario, a short warm-up, no evaluation besides the first and last.
-TINY = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
-        "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "n_steps=64", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
+TINY = [
+    "learning_starts=100",
+    "batch_size=64",
+    "buffer_size=5000",
+    "eval_freq=100000",
+    "n_eval_episodes=1",
+    "checkpoint_freq=100",
+    "policy_kwargs.net_arch=[32,32]",
+    "n_steps=64",
+    "env.duration=1.0",
+    "actor_burn_in=0",
+]
 
 
 @pytest.fixture(scope="module")
@@ -34,16 +45,28 @@ def short_scenario(tmp_path_factory) -> str:
     text = (data_dir("envs") / "uncertain.toml").read_text()
     assert "duration = 30.0" in text
     path = tmp_path_factory.mktemp("scenario") / "uncertain-short.toml"
-    path.write_text(text.replace("duration = 30.0", "duration = 1.0").replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""'))
+    path.write_text(
+        text.replace("duration = 30.0", "duration = 1.0").replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""')
+    )
     return str(path)
 
 
-def tiny_config(out: Path, scenario: str, algo: str = "sac", timesteps: int = 300, seed: int = 0, **kwargs) -> hyperparams.TrainConfig:
+def tiny_config(
+    out: Path, scenario: str, algo: str = "sac", timesteps: int = 300, seed: int = 0, **kwargs
+) -> hyperparams.TrainConfig:
     overrides = [o for o in TINY if algo == "ppo" or not o.startswith("n_steps")]
     if algo == "ppo":
         overrides = [o for o in overrides if not o.startswith(("learning_starts", "buffer_size", "actor_burn_in"))]
-    return hyperparams.TrainConfig(algo=algo, scenario=scenario, timesteps=timesteps, seed=seed, out=str(out),
-                                   overrides=overrides + kwargs.pop("extra", []), progress=False, **kwargs)  # fmt: skip
+    return hyperparams.TrainConfig(
+        algo=algo,
+        scenario=scenario,
+        timesteps=timesteps,
+        seed=seed,
+        out=str(out),
+        overrides=overrides + kwargs.pop("extra", []),
+        progress=False,
+        **kwargs,
+    )
 
 
 def quiet(message: str) -> None:
@@ -81,7 +104,9 @@ class Act:
 def episode(plan, env_kwargs: dict, policy, deterministic: bool = True) -> tuple[float, float]:
     """``(p_pos, energy)`` of the episode from seed 12_345 of ``policy`` acting through the plan's wrappers."""
     chain = envs.policy_wrappers(plan)
-    signals = rollout(lambda env: (policy, apply_wrappers(env, chain)), env_kwargs, 12_345, deterministic=deterministic).signals
+    signals = rollout(
+        lambda env: (policy, apply_wrappers(env, chain)), env_kwargs, 12_345, deterministic=deterministic
+    ).signals
     metrics = episode_metrics(signals)
     return metrics["p_pos"], metrics["energy"]
 
@@ -107,8 +132,10 @@ def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> Non
 
 
 def test_same_seed_same_model(short_scenario: str, tmp_path: Path) -> None:
-    runs = [training.train(tiny_config(tmp_path / name, short_scenario, seed=seed), log=quiet)
-            for name, seed in (("a", 3), ("b", 3), ("c", 4))]  # fmt: skip
+    runs = [
+        training.train(tiny_config(tmp_path / name, short_scenario, seed=seed), log=quiet)
+        for name, seed in (("a", 3), ("b", 3), ("c", 4))
+    ]
     a, b, c = (parameters(r.model_path) for r in runs)
     assert a.keys() == b.keys()
     for key in a:
@@ -137,7 +164,9 @@ def test_resume_continues_from_the_last_checkpoint(short_scenario: str, tmp_path
     first = training.train(tiny_config(out, short_scenario, timesteps=200), log=messages.append)
     assert first.timesteps == 200
     checkpoints = out / "work" / "checkpoints"
-    assert (checkpoints / "model_200_steps.zip").is_file() and (checkpoints / "model_replay_buffer_200_steps.pkl").is_file()
+    assert (checkpoints / "model_200_steps.zip").is_file() and (
+        checkpoints / "model_replay_buffer_200_steps.pkl"
+    ).is_file()
     assert (checkpoints / "model_replay_buffer_100_steps.pkl").is_file()  # the previous checkpoint stays complete
     second = training.train(tiny_config(out, short_scenario, timesteps=400, resume=True), log=messages.append)
     assert any("resuming from model_200_steps.zip at timestep 200" in m for m in messages)
@@ -153,8 +182,16 @@ def test_outputs_and_scoring_loads_the_model(short_scenario: str, tmp_path: Path
 
     out = tmp_path / "run"
     sets = [o for o in TINY if not o.startswith("n_steps")]
-    argv = ["--scenario", short_scenario, "--timesteps", "200", "--out", str(out), "--no-progress",
-            *(x for o in sets for x in ("--set", o))]  # fmt: skip
+    argv = [
+        "--scenario",
+        short_scenario,
+        "--timesteps",
+        "200",
+        "--out",
+        str(out),
+        "--no-progress",
+        *(x for o in sets for x in ("--set", o)),
+    ]
     assert cli.main(["train", *argv]) == 0
     for name in ("model.zip", "policy.toml", "metadata.json", "training_curve.png", "evaluations.json"):
         assert (out / name).is_file(), name
@@ -168,9 +205,13 @@ def test_outputs_and_scoring_loads_the_model(short_scenario: str, tmp_path: Path
     # A zero residual through the training wrappers is the DSC alone, episode for episode.
     history = json.loads((out / "evaluations.json").read_text())
     plan = hyperparams.make_plan(hyperparams.TrainConfig(scenario=short_scenario, out=str(out), overrides=sets))
-    assert training.reference_evaluation(plan)["p_pos"] == history["evaluations"][0]["p_pos"] == history["reference"]["p_pos"]
-    source = evaluation.resolve_policy(str(out))
-    outcome = evaluation.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+    assert (
+        training.reference_evaluation(plan)["p_pos"]
+        == history["evaluations"][0]["p_pos"]
+        == history["reference"]["p_pos"]
+    )
+    source = policies.resolve_policy(str(out))
+    outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
     assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])
 
 
@@ -209,8 +250,8 @@ def test_shipped_policies_load_and_run(name: str) -> None:
     folder = data_dir("baselines") / name
     meta = json.loads((folder / "metadata.json").read_text())
     assert meta["status"] == "finished" and min(meta["seeds"]["training_envs"]) >= 10_000  # trained on training seeds
-    source = evaluation.resolve_policy(str(folder))
-    outcome = evaluation.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
+    source = policies.resolve_policy(str(folder))
+    outcome = scoring.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
     if name == "archive/sac-scratch":  # its README: every episode runs past the error bound early
         assert outcome.termination_reason in (None, "tracking error bound")
     else:
@@ -229,8 +270,9 @@ def test_training_on_the_native_vector_env(base: str | None, short_scenario: str
     """``vec_env = "native"``: SB3 trains on the batched vector env (ffarm.learning.sb3) -- from scratch,
     or residual with the base controller batched and a held action -- deterministically, and
     the folder scores with the single-env wrappers of its policy.toml."""
-    extra = ["vec_env=native", "n_envs=4"] + (["action_repeat=1"] if base is None else ["action_repeat=2", "include_time=true",
-                                                                          "fade_out=[0.2, 0.6]"])  # fmt: skip
+    extra = ["vec_env=native", "n_envs=4"] + (
+        ["action_repeat=1"] if base is None else ["action_repeat=2", "include_time=true", "fade_out=[0.2, 0.6]"]
+    )
     runs = []
     for name in ("a", "b"):
         out = tmp_path / name
@@ -240,43 +282,63 @@ def test_training_on_the_native_vector_env(base: str | None, short_scenario: str
     if base is not None:
         text = (tmp_path / "a" / "policy.toml").read_text()
         assert 'target = "ffarm.environments.wrappers:ActionRepeat"' in text and "fade_out = [0.2, 0.6]" in text
-        source = evaluation.resolve_policy(str(tmp_path / "a"))
-        outcome = evaluation.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
+        source = policies.resolve_policy(str(tmp_path / "a"))
+        outcome = scoring.run_episode(source, {**load_scenario(short_scenario).kwargs, "duration": 0.5}, seed=0)
         assert outcome.steps == 50 and np.isfinite(outcome.metrics["p_pos"])
 
 
 def test_the_api_and_the_parser_load_neither_torch_nor_sb3() -> None:
     """SB3 and torch are the optional extra ``rl``: ``import ffarm.learning``, its configuration
     names and ``ffarm train``'s parser do without them."""
-    code = ("import argparse, sys, ffarm.learning as learning; from ffarm.cli import train; "
-            "learning.TrainConfig, learning.make_plan, train.add_arguments(argparse.ArgumentParser()); "
-            "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")  # fmt: skip
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    code = (
+        "import argparse, sys, ffarm.learning as learning; from ffarm.cli import train; "
+        "learning.TrainConfig, learning.make_plan, train.add_arguments(argparse.ArgumentParser()); "
+        "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))"
+    )
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    )
 
 
-@pytest.mark.parametrize(("algo", "item", "message"), [
-    ("sac", "gamma=nan", "hyperparameter gamma must be a finite number in (0, 1], got nan"),
-    ("sac", "gamma=0", "hyperparameter gamma must be a finite number in (0, 1], got 0"),
-    ("sac", "batch_size=0", "hyperparameter batch_size must be an integer >= 1, got 0"),
-    ("ppo", "batch_size=1", "hyperparameter batch_size must be an integer >= 2, got 1"),
-    ("sac", "buffer_size=0", "hyperparameter buffer_size must be an integer >= 1, got 0"),
-    ("sac", "learning_rate=inf", "hyperparameter learning_rate must be a finite number > 0, got inf"),
-    ("sac", "learning_rate=0", "hyperparameter learning_rate must be a finite number > 0, got 0"),
-    ("sac", "tau=1.5", "hyperparameter tau must be a finite number in (0, 1], got 1.5"),
-    ("sac", 'ent_coef="often"', 'hyperparameter ent_coef must be a finite number >= 0, "auto" or "auto_<initial value>"'),
-    ("ppo", "n_steps=0", "hyperparameter n_steps must be an integer >= 1, got 0"),
-    ("ppo", "gae_lambda=-0.1", "hyperparameter gae_lambda must be a finite number in [0, 1], got -0.1"),
-    ("ppo", "clip_range=0", "hyperparameter clip_range must be a finite number > 0, got 0"),
-    ("ppo", 'ent_coef="auto"', "hyperparameter ent_coef must be a finite number >= 0, got 'auto'"),
-    ("td3", "train_freq=[1, \"hour\"]", 'hyperparameter train_freq must be an integer >= 1 or [n, "step" | "episode"]'),
-    ("td3", "policy_kwargs.net_arch=[64, 0]", "hyperparameter policy_kwargs.net_arch must be a list of layer widths >= 1"),
-    ("sac", "batch_size=64.5", "hyperparameter batch_size must be an integer >= 1, got 64.5"),
-    ("sac", "residual_penalty=nan", "hyperparameter residual_penalty must be finite, got nan"),
-    ("sac", "action_noise.sigma=inf", "hyperparameter action_noise.sigma must be finite, got inf"),
-    ("sac", "fade_out=[3.0, nan]", "hyperparameter fade_out[1] must be finite, got nan"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("algo", "item", "message"),
+    [
+        ("sac", "gamma=nan", "hyperparameter gamma must be a finite number in (0, 1], got nan"),
+        ("sac", "gamma=0", "hyperparameter gamma must be a finite number in (0, 1], got 0"),
+        ("sac", "batch_size=0", "hyperparameter batch_size must be an integer >= 1, got 0"),
+        ("ppo", "batch_size=1", "hyperparameter batch_size must be an integer >= 2, got 1"),
+        ("sac", "buffer_size=0", "hyperparameter buffer_size must be an integer >= 1, got 0"),
+        ("sac", "learning_rate=inf", "hyperparameter learning_rate must be a finite number > 0, got inf"),
+        ("sac", "learning_rate=0", "hyperparameter learning_rate must be a finite number > 0, got 0"),
+        ("sac", "tau=1.5", "hyperparameter tau must be a finite number in (0, 1], got 1.5"),
+        (
+            "sac",
+            'ent_coef="often"',
+            'hyperparameter ent_coef must be a finite number >= 0, "auto" or "auto_<initial value>"',
+        ),
+        ("ppo", "n_steps=0", "hyperparameter n_steps must be an integer >= 1, got 0"),
+        ("ppo", "gae_lambda=-0.1", "hyperparameter gae_lambda must be a finite number in [0, 1], got -0.1"),
+        ("ppo", "clip_range=0", "hyperparameter clip_range must be a finite number > 0, got 0"),
+        ("ppo", 'ent_coef="auto"', "hyperparameter ent_coef must be a finite number >= 0, got 'auto'"),
+        (
+            "td3",
+            'train_freq=[1, "hour"]',
+            'hyperparameter train_freq must be an integer >= 1 or [n, "step" | "episode"]',
+        ),
+        (
+            "td3",
+            "policy_kwargs.net_arch=[64, 0]",
+            "hyperparameter policy_kwargs.net_arch must be a list of layer widths >= 1",
+        ),
+        ("sac", "batch_size=64.5", "hyperparameter batch_size must be an integer >= 1, got 64.5"),
+        ("sac", "residual_penalty=nan", "hyperparameter residual_penalty must be finite, got nan"),
+        ("sac", "action_noise.sigma=inf", "hyperparameter action_noise.sigma must be finite, got inf"),
+        ("sac", "fade_out=[3.0, nan]", "hyperparameter fade_out[1] must be finite, got nan"),
+    ],
+)
 def test_hyperparameters_outside_their_domain_are_refused_before_anything_is_built(
-        algo: str, item: str, message: str, tmp_path: Path, capsys) -> None:  # fmt: skip
+    algo: str, item: str, message: str, tmp_path: Path, capsys
+) -> None:
     out = tmp_path / "run"
     assert cli.main(["train", "--algo", algo, "--set", item, "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err
@@ -327,7 +389,9 @@ def test_out_holding_another_run_is_refused_unless_overwrite(short_scenario: str
     assert (out / "model.zip").read_bytes() == model  # untouched
     assert cli.main([*argv, "--overwrite"]) == 0
     err = capsys.readouterr().err
-    assert "--overwrite: removed model.zip, policy.toml, metadata.json, evaluations.json, training_curve.png" in err, err
+    assert "--overwrite: removed model.zip, policy.toml, metadata.json, evaluations.json, training_curve.png" in err, (
+        err
+    )
     assert "kept README.md (not written by ffarm train" in err
     assert json.loads((out / "metadata.json").read_text())["timesteps"] == 200
     names = sorted(p.name for p in (out / "work" / "checkpoints").iterdir())
@@ -335,24 +399,44 @@ def test_out_holding_another_run_is_refused_unless_overwrite(short_scenario: str
     assert cli.main([*argv, "--overwrite", "--resume"]) == 2
     assert "give one of them" in capsys.readouterr().err
     # A fresh run also refuses a separate work folder with another run's checkpoints.
-    assert cli.main(["train", "--scenario", short_scenario, "--out", str(tmp_path / "new"), "--work-dir",
-                     str(out / "work"), "--no-progress", *sets]) == 2  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "train",
+                "--scenario",
+                short_scenario,
+                "--out",
+                str(tmp_path / "new"),
+                "--work-dir",
+                str(out / "work"),
+                "--no-progress",
+                *sets,
+            ]
+        )
+        == 2
+    )
     assert "holds another run's checkpoints" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(("algo", "base", "extra"), [
-    ("sac", "dsc", []),  # the residual on the native batch with the held action
-    ("sac", None, ["vec_env=dummy"]),  # from scratch, DummyVecEnv of wrapped envs
-    ("ppo", "dsc", ["n_envs=4"]),
-    ("td3", "dsc", ["vec_env=native"]),
-])  # fmt: skip
-def test_a_short_training_run_emits_no_warning(algo: str, base: str | None, extra: list[str], short_scenario: str,
-                                               tmp_path: Path) -> None:  # fmt: skip
+@pytest.mark.parametrize(
+    ("algo", "base", "extra"),
+    [
+        ("sac", "dsc", []),  # the residual on the native batch with the held action
+        ("sac", None, ["vec_env=dummy"]),  # from scratch, DummyVecEnv of wrapped envs
+        ("ppo", "dsc", ["n_envs=4"]),
+        ("td3", "dsc", ["vec_env=native"]),
+    ],
+)
+def test_a_short_training_run_emits_no_warning(
+    algo: str, base: str | None, extra: list[str], short_scenario: str, tmp_path: Path
+) -> None:
     """SB3 warns about a missing ``render_mode``, an eval env of another type, a PPO batch that does
     not divide the rollout...: none of that in ``ffarm train``'s own configurations."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        training.train(tiny_config(tmp_path / "run", short_scenario, algo, timesteps=256, base=base, extra=extra), log=quiet)
+        training.train(
+            tiny_config(tmp_path / "run", short_scenario, algo, timesteps=256, base=base, extra=extra), log=quiet
+        )
     assert [f"{w.category.__name__}: {w.message} ({w.filename}:{w.lineno})" for w in caught] == []
 
 
@@ -361,8 +445,21 @@ def test_tensorboard_logs_sb3_scalars_and_the_evaluations_ratios(short_scenario:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     sets = [o for o in TINY if not o.startswith(("learning_starts", "buffer_size", "actor_burn_in"))] + ["eval_freq=64"]
-    argv = ["train", "--algo", "ppo", "--scenario", short_scenario, "--timesteps", "128", "--out", str(tmp_path / "run"),
-            "--tensorboard", str(tmp_path / "tb"), "--no-progress", *(x for o in sets for x in ("--set", o))]  # fmt: skip
+    argv = [
+        "train",
+        "--algo",
+        "ppo",
+        "--scenario",
+        short_scenario,
+        "--timesteps",
+        "128",
+        "--out",
+        str(tmp_path / "run"),
+        "--tensorboard",
+        str(tmp_path / "tb"),
+        "--no-progress",
+        *(x for o in sets for x in ("--set", o)),
+    ]
     assert cli.main(argv) == 0
     (run,) = [p for p in (tmp_path / "tb").iterdir() if p.is_dir()]
     events = EventAccumulator(str(run))
@@ -371,8 +468,12 @@ def test_tensorboard_logs_sb3_scalars_and_the_evaluations_ratios(short_scenario:
     assert {"eval/p_pos_ratio", "eval/energy_ratio", "eval/p_pos", "time/fps", "rollout/ep_rew_mean"} <= tags
     p_pos_ratio = events.Scalars("eval/p_pos_ratio")
     assert p_pos_ratio[0].step == 0 and p_pos_ratio[0].value == pytest.approx(1.0)  # the zero residual is the DSC alone
-    assert [s.step for s in p_pos_ratio] == [e["timesteps"] for e in json.loads((tmp_path / "run" / "evaluations.json").read_text())["evaluations"]]
+    assert [s.step for s in p_pos_ratio] == [
+        e["timesteps"] for e in json.loads((tmp_path / "run" / "evaluations.json").read_text())["evaluations"]
+    ]
     history = json.loads((tmp_path / "run" / "evaluations.json").read_text())
     last = history["evaluations"][-1]
     reference = history["reference"]
-    assert events.Scalars("eval/energy_ratio")[-1].value == pytest.approx(np.median(last["energy"]) / np.median(reference["energy"]), rel=1e-6)
+    assert events.Scalars("eval/energy_ratio")[-1].value == pytest.approx(
+        np.median(last["energy"]) / np.median(reference["energy"]), rel=1e-6
+    )

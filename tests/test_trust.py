@@ -1,5 +1,5 @@
 """What loading a policy runs: an SB3 zip is loaded without unpickling anything from it
-(ffarm.evaluation.sb3_files); one that would need unpickling is refused naming ``--trust``, which
+(ffarm.policies.sb3_files); one that would need unpickling is refused naming ``--trust``, which
 restores SB3's own loading. The shipped models load without ``--trust``, with the actions SB3's
 own loading gives."""
 
@@ -18,16 +18,27 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm import cli  # noqa: E402
-from ffarm.evaluation.policies import load_policy_file, registered_policies, resolve_policy  # noqa: E402
-from ffarm.evaluation.rollout import make_env  # noqa: E402
-from ffarm.evaluation.sb3_files import load_model, safe_custom_objects  # noqa: E402
-from ffarm.tasks.scenarios import load_scenario  # noqa: E402
+from ffarm import cli
+from ffarm.evaluation.rollout import make_env
+from ffarm.policies.sb3_files import load_model, safe_custom_objects
+from ffarm.policies.sources import load_policy_file, registered_policies, resolve_policy
+from ffarm.tasks.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = "residual-ppo-tuned"
-SCORE = ["score", "--no-progress", "--no-plots", "--workers", "1", "--scenarios", "uncertain", "--seeds", "0",
-         "--duration", "0.5"]  # fmt: skip
+SCORE = [
+    "score",
+    "--no-progress",
+    "--no-plots",
+    "--workers",
+    "1",
+    "--scenarios",
+    "uncertain",
+    "--seeds",
+    "0",
+    "--duration",
+    "0.5",
+]
 
 
 class Payload:
@@ -102,7 +113,7 @@ def test_trust_restores_sb3s_own_loading(tmp_path):
 
 def test_the_shipped_models_load_without_trust_with_sb3s_own_actions():
     """Every shipped SB3 model: no key needs unpickling, and the model ffarm rebuilds acts as SB3's own load."""
-    from ffarm.evaluation.policies import _sb3_class, detect_algorithm
+    from ffarm.policies.sources import _sb3_class, detect_algorithm
 
     models = [load_policy_file(path) for path in registered_policies().values()]
     models = [spec for spec in models if spec.loader == "sb3"]
@@ -114,7 +125,9 @@ def test_the_shipped_models_load_without_trust_with_sb3s_own_actions():
         safe, trusted = load_model(cls, spec.model, trust=False), load_model(cls, spec.model, trust=True)
         assert safe.observation_space == trusted.observation_space and safe.action_space == trusted.action_space
         obs = rng.normal(size=(16, *safe.observation_space.shape)).astype(np.float32)
-        np.testing.assert_array_equal(safe.predict(obs, deterministic=True)[0], trusted.predict(obs, deterministic=True)[0])
+        np.testing.assert_array_equal(
+            safe.predict(obs, deterministic=True)[0], trusted.predict(obs, deterministic=True)[0]
+        )
     env = make_env(load_scenario("uncertain").kwargs)
     policy, wrapped = resolve_policy(SHIPPED).build(env)
     assert policy.observation_space == wrapped.observation_space
@@ -133,8 +146,10 @@ def test_damaged_and_foreign_zips_are_one_line_naming_the_file(tmp_path, capsys)
     raw = bytearray((folder / "model.zip").read_bytes())
     with zipfile.ZipFile(folder / "model.zip") as archive:
         info = archive.getinfo("policy.pth")
-    name_length, extra_length = int.from_bytes(raw[info.header_offset + 26:info.header_offset + 28], "little"), \
-        int.from_bytes(raw[info.header_offset + 28:info.header_offset + 30], "little")  # the local header's own
+    name_length, extra_length = (
+        int.from_bytes(raw[info.header_offset + 26 : info.header_offset + 28], "little"),
+        int.from_bytes(raw[info.header_offset + 28 : info.header_offset + 30], "little"),
+    )  # the local header's own
     start = info.header_offset + 30 + name_length + extra_length + info.compress_size // 2
     raw[start] ^= 0xFF  # one byte of policy.pth's compressed data: its CRC no longer matches
     (folder / "model.zip").write_bytes(bytes(raw))

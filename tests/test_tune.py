@@ -17,15 +17,16 @@ from optuna.trial import TrialState
 from ffarm import cli
 from ffarm.control import BaselineConfig, load_baseline_config
 from ffarm.evaluation.errors import EvaluationError, UsageError
-from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.scoring import score
+from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.pipeline import score
 from ffarm.tasks.scenarios import data_dir, load_scenario
 from ffarm.tuning import study as study_module
 from ffarm.tuning import subject as subject_module
 from ffarm.tuning.backends import RayBackend, run_all
-from ffarm.tuning.objective import TUNED, EvalTask, episode_records, configured_build, evaluate, reference_records
+from ffarm.tuning.objective import TUNED, EvalTask, configured_build, episode_records, evaluate, reference_records
 from ffarm.tuning.space import SearchSpaceError, search_space
-from ffarm.tuning.study import STUDY_FILE, STUDY_NAME, TuneSettings, best_trial, tune
+from ffarm.tuning.storage import STUDY_FILE, STUDY_NAME, best_trial
+from ffarm.tuning.study import TuneSettings, tune
 
 UNCERTAIN = load_scenario("uncertain")
 SEEDS, VALIDATION = (10_000, 10_001, 10_002, 10_003), (20_000, 20_001)
@@ -37,7 +38,9 @@ def short(duration: float = 1.0, seeds=SEEDS) -> EvalTask:
 
 
 def settings(trials: int, duration: float = 1.0, **kwargs) -> TuneSettings:
-    return TuneSettings(trials=trials, seeds=kwargs.pop("seeds", SEEDS), validation_seeds=VALIDATION, duration=duration, **kwargs)
+    return TuneSettings(
+        trials=trials, seeds=kwargs.pop("seeds", SEEDS), validation_seeds=VALIDATION, duration=duration, **kwargs
+    )
 
 
 def load(out: Path) -> optuna.Study:
@@ -54,22 +57,28 @@ def ct_config(**search) -> BaselineConfig:
     return BaselineConfig("ct", "computed-torque", "", {"kp": 16.0, "kd": 8.0}, {}, None, search)
 
 
-@pytest.mark.parametrize("search, message", [
-    ({"kp": {"low": 20.0, "high": 10.0}}, "low must be below high"),
-    ({"kp": {"low": 16.0, "high": 16.0}}, "low must be below high"),
-    ({"kp": {"low": 0.0, "high": 100.0, "log": True}}, "a log range needs low > 0"),
-    ({"kp": {"low": -1.0, "high": 100.0, "log": True}}, "a log range needs low > 0"),
-    ({"kp": {"low": 0.0, "high": 100.0}}, "not accepted by the controller: ComputedTorqueGains.kp must be a positive"),
-    ({"kp": {"low": 1.0, "high": math.inf}}, "high must be a finite number"),
-    ({"kp": {"low": "1", "high": 100.0}}, "low must be a finite number"),
-    ({"kp": {"low": 1.0}}, "needs high"),
-    ({"kp": {"low": 1.0, "high": 100.0, "log": "yes"}}, "log must be true or false"),
-    ({"kp": {"low": 1.0, "high": 100.0, "step": 1.0}}, "unknown keys ['step']"),
-    ({"kp": [1.0, 100.0]}, "must be a table"),
-    ({"kp": {"low": 20.0, "high": 100.0}}, "leaves out the config's own value 16.0"),
-    ({"gain": {"low": 1.0, "high": 2.0}}, "no parameter(s) ['gain']"),
-    ({}, "no [search] table"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "search, message",
+    [
+        ({"kp": {"low": 20.0, "high": 10.0}}, "low must be below high"),
+        ({"kp": {"low": 16.0, "high": 16.0}}, "low must be below high"),
+        ({"kp": {"low": 0.0, "high": 100.0, "log": True}}, "a log range needs low > 0"),
+        ({"kp": {"low": -1.0, "high": 100.0, "log": True}}, "a log range needs low > 0"),
+        (
+            {"kp": {"low": 0.0, "high": 100.0}},
+            "not accepted by the controller: ComputedTorqueGains.kp must be a positive",
+        ),
+        ({"kp": {"low": 1.0, "high": math.inf}}, "high must be a finite number"),
+        ({"kp": {"low": "1", "high": 100.0}}, "low must be a finite number"),
+        ({"kp": {"low": 1.0}}, "needs high"),
+        ({"kp": {"low": 1.0, "high": 100.0, "log": "yes"}}, "log must be true or false"),
+        ({"kp": {"low": 1.0, "high": 100.0, "step": 1.0}}, "unknown keys ['step']"),
+        ({"kp": [1.0, 100.0]}, "must be a table"),
+        ({"kp": {"low": 20.0, "high": 100.0}}, "leaves out the config's own value 16.0"),
+        ({"gain": {"low": 1.0, "high": 2.0}}, "no parameter(s) ['gain']"),
+        ({}, "no [search] table"),
+    ],
+)
 def test_bad_search_ranges_are_refused_naming_the_parameter(search, message):
     with pytest.raises(SearchSpaceError, match="kp|gain|search") as err:
         search_space(ct_config(**search))
@@ -79,7 +88,9 @@ def test_bad_search_ranges_are_refused_naming_the_parameter(search, message):
 @pytest.mark.parametrize("name, value", [("neural", "true"), ("schedule", '"exp"')])
 def test_structural_options_cannot_be_searched(tmp_path, name, value):
     path = tmp_path / "mine.toml"
-    path.write_text(f'controller = "dsc"\n[options]\n{name} = {value}\n[search]\n{name} = {{ low = 0.0, high = 1.0 }}\n')
+    path.write_text(
+        f'controller = "dsc"\n[options]\n{name} = {value}\n[search]\n{name} = {{ low = 0.0, high = 1.0 }}\n'
+    )
     with pytest.raises(SearchSpaceError, match=f"only real-valued parameters can be searched; {name} is"):
         search_space(load_baseline_config(path))
 
@@ -91,15 +102,24 @@ def test_unknown_search_parameter_in_a_config_file_is_refused(tmp_path):
         load_baseline_config(path)
 
 
-@pytest.mark.parametrize("name, searched", [("dsc", {"k1", "k2", "k3", "rho1", "rho2", "rho3", "decay", "rbf_width"}),
-                                            ("computed-torque", {"kp", "kd", "k_torque"})])  # fmt: skip
+@pytest.mark.parametrize(
+    "name, searched",
+    [
+        ("dsc", {"k1", "k2", "k3", "rho1", "rho2", "rho3", "decay", "rbf_width"}),
+        ("computed-torque", {"kp", "kd", "k_torque"}),
+    ],
+)
 def test_shipped_search_spaces_are_log_ranges_around_the_shipped_values(name, searched):
     config = load_baseline_config(name)
     space = search_space(config)
     assert set(space) == searched
     for key, distribution in space.items():
         value = config.parameters()[key]
-        assert distribution.log and distribution.low == pytest.approx(value / 10) and distribution.high == pytest.approx(value * 10)
+        assert (
+            distribution.log
+            and distribution.low == pytest.approx(value / 10)
+            and distribution.high == pytest.approx(value * 10)
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -123,18 +143,40 @@ def test_the_best_trial_is_the_best_without_failures_within_the_energy_budget():
     study = optuna.create_study()
     result = {"per_scenario": {}, "mean_p_pos": {}, "wall_seconds": 0.0, "n_episodes": 4}
     for value, failed, energy in ((0.9, 0, 1.0), (0.4, 3, 1.0), (0.7, 0, 1.5), (0.5, 1, 1.0), (0.3, 0, 2.5)):
-        study_module._tell(study, study.ask(), {**result, "score": value, "n_failed": failed, "energy_ratio": {"s": energy}})
+        study_module._tell(
+            study, study.ask(), {**result, "score": value, "n_failed": failed, "energy_ratio": {"s": energy}}
+        )
     assert best_trial(study).value == 0.7  # 0.3 spends 2.5x the reference's energy: over the 2x budget, infeasible
 
 
 def test_the_tuned_folder_scores_with_ffarm_score_as_its_objective_said(tmp_path, capsys):
     """The CLI's folder: ffarm score ranks it, with the study's own numbers on the training and validation seeds."""
     out = tmp_path / "ct"
-    args = ["tune", "computed-torque", "--trials", "3", "--seeds", "10000-10003", "--validation-seeds", "20000-20001",
-            "--duration", "1", "--out", str(out), "--no-progress"]  # fmt: skip
+    args = [
+        "tune",
+        "computed-torque",
+        "--trials",
+        "3",
+        "--seeds",
+        "10000-10003",
+        "--validation-seeds",
+        "20000-20001",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     assert cli.main(args) == 0
     summary = json.loads((out / "tune.json").read_text())
-    assert {p.name for p in out.iterdir()} >= {"policy.toml", "tune.json", "README.md", "history.png", "importances.png", STUDY_FILE}
+    assert {p.name for p in out.iterdir()} >= {
+        "policy.toml",
+        "tune.json",
+        "README.md",
+        "history.png",
+        "importances.png",
+        STUDY_FILE,
+    }
     assert summary["budget"]["trials"] == 3 and summary["budget"]["simulated_seconds"] == pytest.approx(3 * 4 * 1.0)
     policy = resolve_policy(str(out))
     for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
@@ -159,8 +201,24 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
     text = (data_dir("baselines") / "dsc-observer.toml").read_text()
     assert "\nobserver_eps = 0.003\n" in text
     config.write_text(text.replace("\nobserver_eps = 0.003\n", "\nobserver_eps = 0.01\n"))
-    args = ["tune", str(config), "--scenario", "no-velocity", "--trials", "3", "--seeds", "10000-10003",
-            "--validation-seeds", "20000-20001", "--duration", "1", "--out", str(out), "--no-progress", "--no-plots"]  # fmt: skip
+    args = [
+        "tune",
+        str(config),
+        "--scenario",
+        "no-velocity",
+        "--trials",
+        "3",
+        "--seeds",
+        "10000-10003",
+        "--validation-seeds",
+        "20000-20001",
+        "--duration",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+    ]
     assert cli.main(args) == 0
     summary = json.loads((out / "tune.json").read_text())
     assert summary["objective"]["references"] == {"no-velocity": "dsc-observer"}
@@ -173,16 +231,24 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
         row = next(r for r in result.aggregate() if r["policy"] == str(out))
         assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
         assert row["normalized_p_pos"]["value"] != pytest.approx(1.0, abs=1e-6)
-        p_pos = {name: {r["seed"]: r["metrics"]["p_pos"] for r in result.episodes if r["policy"] == name}
-                 for name in ("dsc-observer", "dsc")}  # fmt: skip
+        p_pos = {
+            name: {r["seed"]: r["metrics"]["p_pos"] for r in result.episodes if r["policy"] == name}
+            for name in ("dsc-observer", "dsc")
+        }
         assert {r["policy"] for r in stored[which]["records"]} == {"dsc-observer"}
-        assert {r["seed"]: r["metrics"]["p_pos"] for r in stored[which]["records"]} == pytest.approx(p_pos["dsc-observer"], rel=1e-12)
-        assert all(p_pos["dsc-observer"][seed] < p_pos["dsc"][seed] for seed in seeds)  # the DSC fails there: not the same
+        assert {r["seed"]: r["metrics"]["p_pos"] for r in stored[which]["records"]} == pytest.approx(
+            p_pos["dsc-observer"], rel=1e-12
+        )
+        # the DSC fails there: not the same
+        assert all(p_pos["dsc-observer"][seed] < p_pos["dsc"][seed] for seed in seeds)
     # The same scenario normalised by dsc is another objective: refused, and with --overwrite its references recomputed.
     spec = tmp_path / "by-dsc" / "no-velocity.toml"
     spec.parent.mkdir()
-    text = (scenario.path.read_text().replace('reference = "dsc-observer"\n', 'reference = "dsc"\n')
-            .replace('id = "FreeFloatingArmNoVelocity-v0"', 'id = ""'))  # fmt: skip
+    text = (
+        scenario.path.read_text()
+        .replace('reference = "dsc-observer"\n', 'reference = "dsc"\n')
+        .replace('id = "FreeFloatingArmNoVelocity-v0"', 'id = ""')
+    )
     assert tomllib.loads(text)["reference"] == "dsc"  # the track's would be dsc-observer: the spec says otherwise
     spec.write_text(text)
     again = [args[0], args[1], "--scenario", str(spec), *args[4:]]
@@ -195,10 +261,19 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
 
 
 def test_the_references_are_run_each_on_the_scenarios_it_normalises():
-    task = EvalTask({"uncertain": short().scenarios["uncertain"], "no-velocity": {**load_scenario("no-velocity").kwargs,
-                     "duration": 1.0}}, SEEDS[:2], {"no-velocity": "dsc-observer"})  # fmt: skip
+    task = EvalTask(
+        {
+            "uncertain": short().scenarios["uncertain"],
+            "no-velocity": {**load_scenario("no-velocity").kwargs, "duration": 1.0},
+        },
+        SEEDS[:2],
+        {"no-velocity": "dsc-observer"},
+    )
     assert task.reference_map() == {"uncertain": "dsc", "no-velocity": "dsc-observer"}
-    assert {(r["policy"], r["scenario"]) for r in reference_records(task)} == {("dsc", "uncertain"), ("dsc-observer", "no-velocity")}
+    assert {(r["policy"], r["scenario"]) for r in reference_records(task)} == {
+        ("dsc", "uncertain"),
+        ("dsc-observer", "no-velocity"),
+    }
     with pytest.raises(ValueError, match="references must map scenarios of the task"):
         EvalTask(task.scenarios, SEEDS, {"paper": "dsc-observer"})
 
@@ -237,12 +312,15 @@ def test_an_interrupted_study_resumes_to_the_same_trials_nothing_twice(tmp_path,
 
 # ----------------------------------------------------------------------------------------------
 # Seeds and scenarios
-@pytest.mark.parametrize("seeds, validation, message", [
-    ((5,), VALIDATION, "--seeds: seed 5 is a test seed"),
-    ((20_000,), VALIDATION, "--seeds: seed 20000 is a validation seed"),
-    (SEEDS, (10_000,), "--validation-seeds: seed 10000 is a training seed"),
-    (SEEDS, (9_999,), "--validation-seeds: seed 9999 is a test seed"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "seeds, validation, message",
+    [
+        ((5,), VALIDATION, "--seeds: seed 5 is a test seed"),
+        ((20_000,), VALIDATION, "--seeds: seed 20000 is a validation seed"),
+        (SEEDS, (10_000,), "--validation-seeds: seed 10000 is a training seed"),
+        (SEEDS, (9_999,), "--validation-seeds: seed 9999 is a test seed"),
+    ],
+)
 def test_seeds_of_the_wrong_split_are_refused(seeds, validation, message):
     with pytest.raises(ValueError, match=message):
         TuneSettings(seeds=seeds, validation_seeds=validation)
@@ -266,8 +344,9 @@ def test_a_trial_has_the_same_value_on_both_backends(ray_module):
     parameters = {**load_baseline_config("computed-torque").parameters(), "kp": 40.0}
     here = evaluate("computed-torque", parameters, task, reference)
     (there,) = run_all(RayBackend(ray_module, 2), [(evaluate, ("computed-torque", parameters, task, reference))])
-    assert {k: there[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")} == \
-           {k: here[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")}  # fmt: skip
+    assert {k: there[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")} == {
+        k: here[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")
+    }
 
 
 @pytest.mark.xdist_group("ray")

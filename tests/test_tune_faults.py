@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from processes import assert_all_gone, descendants, needs_proc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,15 +26,21 @@ def kill_and_check(run: subprocess.Popen, grace: float = 20.0) -> None:
     assert_all_gone(below, grace)
 
 
-def killed_then_resumed(args: list[str], out: Path, seed: int, kills: int = 3) -> tuple[float, subprocess.CompletedProcess]:
+def killed_then_resumed(
+    args: list[str], out: Path, seed: int, kills: int = 3
+) -> tuple[float, subprocess.CompletedProcess]:
     """Run ``ffarm ARGS --out OUT`` whole in OUT/whole, then in OUT/killed killed ``kills`` times at seeded
     points of the whole run's wall time, then once to the end; that final run's result."""
     start = time.monotonic()
     subprocess.run([*FFARM, *args, "--out", str(out / "whole")], cwd=ROOT, check=True, capture_output=True)
     wall = time.monotonic() - start
     for delay in np.random.default_rng(seed).uniform(0.3, 0.95, size=kills) * wall:
-        run = subprocess.Popen([*FFARM, *args, "--out", str(out / "killed")], cwd=ROOT, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL)  # fmt: skip
+        run = subprocess.Popen(
+            [*FFARM, *args, "--out", str(out / "killed")],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         time.sleep(delay)
         if run.poll() is None:
             kill_and_check(run)
@@ -45,8 +50,20 @@ def killed_then_resumed(args: list[str], out: Path, seed: int, kills: int = 3) -
 @needs_proc
 def test_a_study_killed_at_random_points_then_resumed_is_the_uninterrupted_study(tmp_path):
     optuna = pytest.importorskip("optuna")
-    args = ["tune", "computed-torque", "--trials", "14", "--seeds", "10000-10001", "--validation-seeds", "20000",
-            "--duration", "0.5", "--no-progress", "--no-plots"]  # fmt: skip
+    args = [
+        "tune",
+        "computed-torque",
+        "--trials",
+        "14",
+        "--seeds",
+        "10000-10001",
+        "--validation-seeds",
+        "20000",
+        "--duration",
+        "0.5",
+        "--no-progress",
+        "--no-plots",
+    ]
     _, final = killed_then_resumed(args, tmp_path, seed=23)
     assert final.returncode == 0, final.stderr
 
@@ -64,15 +81,36 @@ def test_a_study_killed_at_random_points_then_resumed_is_the_uninterrupted_study
 @needs_proc
 def test_a_sweep_killed_at_random_points_then_resumed_finishes_every_run(tmp_path):
     pytest.importorskip("stable_baselines3")
-    tiny = ["learning_starts=100", "batch_size=64", "buffer_size=5000", "eval_freq=100000", "n_eval_episodes=1",
-            "checkpoint_freq=100", "policy_kwargs.net_arch=[32,32]", "env.duration=1.0", "actor_burn_in=0"]  # fmt: skip
-    args = ["train", "--seeds", "0-2", "--timesteps", "300", "--no-progress", *(w for item in tiny for w in ("--set", item))]
+    tiny = [
+        "learning_starts=100",
+        "batch_size=64",
+        "buffer_size=5000",
+        "eval_freq=100000",
+        "n_eval_episodes=1",
+        "checkpoint_freq=100",
+        "policy_kwargs.net_arch=[32,32]",
+        "env.duration=1.0",
+        "actor_burn_in=0",
+    ]
+    args = [
+        "train",
+        "--seeds",
+        "0-2",
+        "--timesteps",
+        "300",
+        "--no-progress",
+        *(w for item in tiny for w in ("--set", item)),
+    ]
     _, final = killed_then_resumed(args, tmp_path, seed=5)
     assert final.returncode == 0, final.stderr
     for seed in range(3):
-        whole, killed = (json.loads((tmp_path / f / f"seed-{seed}" / "metadata.json").read_text()) for f in ("whole", "killed"))
+        whole, killed = (
+            json.loads((tmp_path / f / f"seed-{seed}" / "metadata.json").read_text()) for f in ("whole", "killed")
+        )
         assert killed["status"] == "finished" and killed["timesteps"] == whole["timesteps"] == 300
         assert (tmp_path / "killed" / f"seed-{seed}" / "model.zip").is_file()
-        if [s["from_timestep"] for s in killed["segments"]] == [0]:  # trained in one go (the kills missed it): the same model
+        if [s["from_timestep"] for s in killed["segments"]] == [
+            0
+        ]:  # trained in one go (the kills missed it): the same model
             same = lambda e: {k: v for k, v in e.items() if k not in ("wall_time", "elapsed")}  # noqa: E731
             assert same(killed["final_evaluation"]) == same(whole["final_evaluation"])

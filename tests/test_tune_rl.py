@@ -16,14 +16,14 @@ from optuna.trial import TrialState
 
 pytest.importorskip("stable_baselines3")
 
-from ffarm import cli  # noqa: E402
-from ffarm.evaluation.errors import UsageError  # noqa: E402
-from ffarm.evaluation.policies import resolve_policy  # noqa: E402
-from ffarm.evaluation.scoring import score  # noqa: E402
-from ffarm.learning import training  # noqa: E402
-from ffarm.tasks.scenarios import data_dir, load_scenario  # noqa: E402
-from ffarm.tuning.rl import RLSubject  # noqa: E402
-from ffarm.tuning.study import STUDY_FILE, STUDY_NAME  # noqa: E402
+from ffarm import cli
+from ffarm.evaluation.errors import UsageError
+from ffarm.learning import training
+from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.pipeline import score
+from ffarm.tasks.scenarios import data_dir, load_scenario
+from ffarm.tuning.rl import RLSubject
+from ffarm.tuning.storage import STUDY_FILE, STUDY_NAME
 
 TABLE = """
 [residual.ppo]
@@ -66,14 +66,33 @@ def files(tmp_path_factory) -> dict[str, str]:
     (folder / "hyperparams.toml").write_text(TABLE + SEARCH)
     text = (data_dir("envs") / "uncertain.toml").read_text()
     assert "duration = 30.0" in text
-    (folder / "short.toml").write_text(text.replace("duration = 30.0", "duration = 0.5").replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""'))
+    (folder / "short.toml").write_text(
+        text.replace("duration = 30.0", "duration = 0.5").replace('id = "FreeFloatingArmUncertain-v0"', 'id = ""')
+    )
     return {"hyperparams": str(folder / "hyperparams.toml"), "scenario": str(folder / "short.toml")}
 
 
 def command(files: dict[str, str], out: Path) -> list[str]:
-    return ["tune", "rl:ppo", "--hyperparams", files["hyperparams"], "--scenario", files["scenario"], "--trials", "2",
-            "--timesteps", "256", "--seeds", "10000-10001", "--validation-seeds", "20000-20001", "--out", str(out),
-            "--no-progress", "--no-plots"]  # fmt: skip
+    return [
+        "tune",
+        "rl:ppo",
+        "--hyperparams",
+        files["hyperparams"],
+        "--scenario",
+        files["scenario"],
+        "--trials",
+        "2",
+        "--timesteps",
+        "256",
+        "--seeds",
+        "10000-10001",
+        "--validation-seeds",
+        "20000-20001",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plots",
+    ]
 
 
 def load(out: Path) -> optuna.Study:
@@ -148,23 +167,26 @@ def test_an_interrupted_trial_is_trained_again_from_scratch_and_counted_once(who
     assert budget["env_steps"] == uncut_budget["env_steps"] and budget["agent_steps"] == uncut_budget["agent_steps"]
 
 
-@pytest.mark.parametrize("search, message", [
-    ("vf_coef = { low = 0.1, high = 1.0 }", "no hyperparameter 'vf_coef' in the table"),
-    ("n_timesteps = { low = 100, high = 200 }", "n_timesteps is the study's budget"),
-    ("learning_rate = { low = 1e-3, high = 1e-4 }", "low must be below high"),
-    ("learning_rate = { low = 0.0, high = 1e-3, log = true }", "a log range needs low > 0"),
-    ("learning_rate = { low = 1e-3, high = 1e-2 }", "leaves out the config's own value 0.0003"),
-    ("learning_rate = { low = 1e-4, high = 1e-3, step = 1e-4 }", "unknown keys ['step']"),
-    ("gamma = { low = 0.9, high = 1.5 }", "1.5 is refused by ffarm train: hyperparameter gamma must be"),
-    ("batch_size = { choices = [1, 32] }", "1 is refused by ffarm train: hyperparameter batch_size must be"),
-    ("n_steps = { choices = [16, 64] }", "leave out the config's own value 32"),
-    ("n_steps = { choices = [32, 32] }", "choices repeat a value"),
-    ("n_steps = { choices = [] }", "choices must be a non-empty list"),
-    ("n_epochs = { low = 1.5, high = 4 }", "is an integer, so low and high must be integers"),
-    ("policy_kwargs = { choices = [1, 2] }", "only a number, string or boolean can be searched"),
-    ("policy = { low = 1, high = 2 }", "a range needs a number"),
-    ("", "nothing to tune"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "search, message",
+    [
+        ("vf_coef = { low = 0.1, high = 1.0 }", "no hyperparameter 'vf_coef' in the table"),
+        ("n_timesteps = { low = 100, high = 200 }", "n_timesteps is the study's budget"),
+        ("learning_rate = { low = 1e-3, high = 1e-4 }", "low must be below high"),
+        ("learning_rate = { low = 0.0, high = 1e-3, log = true }", "a log range needs low > 0"),
+        ("learning_rate = { low = 1e-3, high = 1e-2 }", "leaves out the config's own value 0.0003"),
+        ("learning_rate = { low = 1e-4, high = 1e-3, step = 1e-4 }", "unknown keys ['step']"),
+        ("gamma = { low = 0.9, high = 1.5 }", "1.5 is refused by ffarm train: hyperparameter gamma must be"),
+        ("batch_size = { choices = [1, 32] }", "1 is refused by ffarm train: hyperparameter batch_size must be"),
+        ("n_steps = { choices = [16, 64] }", "leave out the config's own value 32"),
+        ("n_steps = { choices = [32, 32] }", "choices repeat a value"),
+        ("n_steps = { choices = [] }", "choices must be a non-empty list"),
+        ("n_epochs = { low = 1.5, high = 4 }", "is an integer, so low and high must be integers"),
+        ("policy_kwargs = { choices = [1, 2] }", "only a number, string or boolean can be searched"),
+        ("policy = { low = 1, high = 2 }", "a range needs a number"),
+        ("", "nothing to tune"),
+    ],
+)
 def test_bad_rl_search_tables_are_refused_naming_the_hyperparameter(files, tmp_path, search, message):
     path = tmp_path / "hyperparams.toml"
     path.write_text(TABLE + "\n[residual.ppo.search]\n" + search + "\n")
@@ -175,10 +197,14 @@ def test_bad_rl_search_tables_are_refused_naming_the_hyperparameter(files, tmp_p
 
 def test_a_searched_hyperparameter_cannot_also_be_fixed_and_rl_options_need_rl(files, tmp_path, capsys):
     with pytest.raises(UsageError, match="--set n_steps: searched by"):
-        RLSubject("ppo", [load_scenario(files["scenario"])], 256, hyperparams=files["hyperparams"], overrides=["n_steps=64"])
+        RLSubject(
+            "ppo", [load_scenario(files["scenario"])], 256, hyperparams=files["hyperparams"], overrides=["n_steps=64"]
+        )
     with pytest.raises(UsageError, match="give one --scenario"):
         RLSubject("ppo", [load_scenario("uncertain"), load_scenario(files["scenario"])], 256)
-    assert cli.main(["tune", "computed-torque", "--timesteps", "100", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+    assert (
+        cli.main(["tune", "computed-torque", "--timesteps", "100", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+    )
     assert "--timesteps: for rl:<algo> only" in capsys.readouterr().err
 
 

@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
+from lockstep import run_in_lockstep
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm.environments.batch import PARALLEL_MIN
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
-from lockstep import run_in_lockstep
 
 TOL = 1e-9
 
@@ -68,10 +68,14 @@ def test_registered_for_every_scenario():
 
 @pytest.mark.parametrize(
     "env_id, kwargs",
-    [("FreeFloatingArm-v0", {}), ("FreeFloatingArmUncertain-v0", {}), ("FreeFloatingArmTumbling-v1", {}),
-     ("FreeFloatingArmDisturbed-v1", {"obs_noise": 0.01}),
-     ("FreeFloatingArmNoVelocity-v0", {"encoder_resolution": 1024, "measurement_delay": 2, "obs_noise": 0.01})],
-)  # fmt: skip
+    [
+        ("FreeFloatingArm-v0", {}),
+        ("FreeFloatingArmUncertain-v0", {}),
+        ("FreeFloatingArmTumbling-v1", {}),
+        ("FreeFloatingArmDisturbed-v1", {"obs_noise": 0.01}),
+        ("FreeFloatingArmNoVelocity-v0", {"encoder_resolution": 1024, "measurement_delay": 2, "obs_noise": 0.01}),
+    ],
+)
 def test_full_episode_equals_single_envs(env_id, kwargs):
     """3 sub-environments over a whole 3000-step episode and the autoreset after it, as single envs."""
     n, seed = 3, 11
@@ -111,8 +115,9 @@ def test_full_episode_equals_single_envs(env_id, kwargs):
     for i in range(n):
         vec, single = records["vector"][i], records["single"][i]
         assert [labels for labels, _ in vec] == [labels for labels, _ in single]
-        np.testing.assert_allclose(np.concatenate([x for _, x in vec]), np.concatenate([x for _, x in single]),
-                                   rtol=0, atol=TOL)
+        np.testing.assert_allclose(
+            np.concatenate([x for _, x in vec]), np.concatenate([x for _, x in single]), rtol=0, atol=TOL
+        )
     assert finished.all()  # every sub-environment's episode ended (3000 steps, or earlier if terminated)
 
 
@@ -125,7 +130,8 @@ def _run_against_sync(mode: AutoresetMode, n: int, n_steps: int, **kwargs) -> in
     rng = np.random.default_rng(1)
     ends = 0
     for k in range(n_steps):
-        actions = (rng.uniform(-0.6, 0.6, size=(n, 2)) * rng.uniform(0, 1, size=(n, 1)) ** 3).astype(np.float32)  # some flail
+        # some flail
+        actions = (rng.uniform(-0.6, 0.6, size=(n, 2)) * rng.uniform(0, 1, size=(n, 1)) ** 3).astype(np.float32)
         a, b = native.step(actions), sync.step(actions)
         for name, x, y in zip(("obs", "reward", "terminated", "truncated", "info"), a, b):
             assert_same(x, y, f"{name} at step {k}")
@@ -198,8 +204,8 @@ def test_sb3_adapter_matches_dummy_vec_env():
     """Step for step as DummyVecEnv of FlatObservation single envs: obs, rewards, dones, terminal obs, truncation."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from ffarm.learning.sb3 import make_sb3_vec_env
     from ffarm.environments.wrappers import FlatObservation
+    from ffarm.learning.sb3 import make_sb3_vec_env
 
     env_id, n, kwargs = "FreeFloatingArmUncertain-v0", 4, {"duration": 0.3, "max_tracking_error": 1.3}
     native = make_sb3_vec_env(env_id, n, info_keys=("tracking_error",), **kwargs)
@@ -209,7 +215,7 @@ def test_sb3_adapter_matches_dummy_vec_env():
     np.testing.assert_allclose(native.reset(), dummy.reset(), atol=1e-6)
     rng = np.random.default_rng(2)
     truncations = terminations = 0
-    for k in range(120):
+    for _k in range(120):
         actions = (rng.uniform(-0.6, 0.6, size=(n, 2)) * rng.uniform(0, 1, size=(n, 1)) ** 3).astype(np.float32)
         obs, rewards, dones, infos = native.step(actions)
         obs_d, rewards_d, dones_d, infos_d = dummy.step(actions)
@@ -252,10 +258,16 @@ def test_sb3_adapter_refuses_other_autoreset_modes():
 
 
 RESIDUAL_KWARGS = {
-    "voltage": {"scale": 20.0, "include_base_action": True, "include_time": True, "fade_out": (0.3, 0.6),
-                "residual_penalty": 0.1, "log_error_weight": 0.2},
+    "voltage": {
+        "scale": 20.0,
+        "include_base_action": True,
+        "include_time": True,
+        "fade_out": (0.3, 0.6),
+        "residual_penalty": 0.1,
+        "log_error_weight": 0.2,
+    },
     "velocity": {"target": "velocity", "scale": 0.5, "include_time": True, "residual_penalty": 0.1},
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("target", ["voltage", "velocity"])
@@ -265,26 +277,33 @@ def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
     the base's command in the terminal observation (documented)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat
     from ffarm.learning.residual import ResidualWrapper
     from ffarm.learning.sb3 import ResidualSB3VecEnv
     from ffarm.tasks.scenarios import load_scenario
-    from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat
 
     scenario, n, repeat, duration = load_scenario("uncertain"), 3, 5, 0.5
     kwargs = RESIDUAL_KWARGS[target]
-    batched = ResidualSB3VecEnv(FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **{**scenario.kwargs, "duration": duration}),
-                                repeat=repeat, **kwargs)  # fmt: skip
+    batched = ResidualSB3VecEnv(
+        FreeFloatingArmVectorEnv(n, autoreset_mode="same_step", **{**scenario.kwargs, "duration": duration}),
+        repeat=repeat,
+        **kwargs,
+    )
     dummy = DummyVecEnv([lambda: ActionRepeat(ResidualWrapper(scenario.make(duration=duration), **kwargs), repeat)] * n)
     assert batched.observation_space == dummy.observation_space and batched.action_space == dummy.action_space
     batched.seed(7)
     dummy.seed(7)
     np.testing.assert_array_equal(batched.reset(), dummy.reset())
+
     def same_truncation(b: dict, d: dict) -> None:
         if "terminal_observation" in d:
             assert b["TimeLimit.truncated"] == d["TimeLimit.truncated"]
 
     keep = np.r_[0:FLAT_SIZE, FLAT_SIZE + 2] if target == "voltage" else slice(None)  # all but the base's command
-    assert run_in_lockstep(batched, dummy, 2 * round(duration / 0.01) // repeat, keep=keep, check_info=same_truncation) == 2 * n
+    assert (
+        run_in_lockstep(batched, dummy, 2 * round(duration / 0.01) // repeat, keep=keep, check_info=same_truncation)
+        == 2 * n
+    )
 
 
 def test_residual_vec_env_refuses_bad_arguments():

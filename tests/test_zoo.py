@@ -16,9 +16,11 @@ from ffarm.tasks.scenarios import data_dir
 
 ALGOS = ("ppo", "sac", "td3")
 # A few hundred steps: smaller rollouts and warm-up than the file's (the command line's -params).
-SHORT = {"ppo": ["n_envs:2", "n_steps:64", "batch_size:64", "n_epochs:1"],
-         "sac": ["n_envs:2", "learning_starts:50", "batch_size:32"],
-         "td3": ["n_envs:2", "learning_starts:50", "batch_size:32"]}  # fmt: skip
+SHORT = {
+    "ppo": ["n_envs:2", "n_steps:64", "batch_size:64", "n_epochs:1"],
+    "sac": ["n_envs:2", "learning_starts:50", "batch_size:32"],
+    "td3": ["n_envs:2", "learning_starts:50", "batch_size:32"],
+}
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -51,9 +53,31 @@ def test_rl_zoo_train_runs_on_ffarm(algo: str, tmp_path: Path) -> None:
     from ffarm.learning.zoo import zoo_file
 
     env_id = "FreeFloatingArm-v0"
-    command = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", env_id, "--gym-packages", "ffarm",
-               "--conf-file", f"ffarm.learning.zoo.{algo}", "-n", "256", "--seed", "0", "--eval-freq", "-1",
-               "-f", str(tmp_path / "logs"), "--num-threads", "1", "-params", *SHORT[algo]]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        algo,
+        "--env",
+        env_id,
+        "--gym-packages",
+        "ffarm",
+        "--conf-file",
+        f"ffarm.learning.zoo.{algo}",
+        "-n",
+        "256",
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "-f",
+        str(tmp_path / "logs"),
+        "--num-threads",
+        "1",
+        "-params",
+        *SHORT[algo],
+    ]
     done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert f"Loading hyperparameters from: ffarm.learning.zoo.{algo}" in done.stdout

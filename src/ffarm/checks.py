@@ -15,18 +15,32 @@ from typing import Any
 import numpy as np
 
 
-def number(name: str, value: Any, *, low: float = -math.inf, high: float = math.inf,
-           low_open: bool = False, high_open: bool = False, integer: bool = False) -> float | int:
+def number(
+    name: str,
+    value: Any,
+    *,
+    low: float = -math.inf,
+    high: float = math.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+    integer: bool = False,
+) -> float | int:
     """``value`` as a float (an int with ``integer=True``) if it is a finite number in the range
     (``low_open``, ``high_open``: that end excluded), else ``ValueError`` naming ``name``, the
     allowed range and the value."""
     kind = "an integer" if integer else "a number"
     ok_type = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.number))
-    if isinstance(value, (bool, np.bool_)) or not ok_type or isinstance(value, complex | np.complexfloating) \
-            or not math.isfinite(value):
+    if (
+        isinstance(value, (bool, np.bool_))
+        or not ok_type
+        or isinstance(value, complex | np.complexfloating)
+        or not math.isfinite(value)
+    ):
         raise ValueError(f"{name} must be {kind}, got {value!r}")
     if value < low or value > high or (low_open and value == low) or (high_open and value == high):
-        raise ValueError(f"{name} must be in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}, got {value!r}")
+        raise ValueError(
+            f"{name} must be in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}, got {value!r}"
+        )
     return int(value) if integer else float(value)
 
 

@@ -52,7 +52,9 @@ def require_ray() -> Any:
     try:
         return importlib.import_module("ray")
     except ImportError as err:
-        raise ImportError(f"the ray backend needs Ray ({type(err).__name__}: {err}); install it with {RAY_EXTRA}") from None
+        raise ImportError(
+            f"the ray backend needs Ray ({type(err).__name__}: {err}); install it with {RAY_EXTRA}"
+        ) from None
 
 
 def check_address(address: str | None) -> str | None:
@@ -106,8 +108,13 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         raise ValueError("num_cpus applies to a local Ray only, not with an address")
     try:
         try:
-            ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False)  # fmt: skip
+            ray.init(
+                address=address,
+                num_cpus=num_cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+            )
         except SystemExit as err:  # what ray.init does when the GCS at a listening address never answers
             raise ConnectionError(f"--address {address}: Ray could not connect (exit status {err.code})") from None
         except (ray.exceptions.RayError, RuntimeError, OSError) as err:  # e.g. a foreign or dying Ray at auto
@@ -152,8 +159,13 @@ class RayTasks(Generic[K]):
         ready, _ = self.ray.wait(list(self._running), num_returns=1, timeout=timeout)
         return [self._collect(ref) for ref in ready]
 
-    def as_completed(self, keys: Iterable[K], submit: Callable[[K], Any], timeout: float | None = None,
-                     tick: Callable[[], None] = lambda: None) -> Iterator[Done[K]]:  # fmt: skip
+    def as_completed(
+        self,
+        keys: Iterable[K],
+        submit: Callable[[K], Any],
+        timeout: float | None = None,
+        tick: Callable[[], None] = lambda: None,
+    ) -> Iterator[Done[K]]:
         """Submit ``submit(key)`` (an ObjectRef) for each of ``keys`` in order, at most ``limit`` in
         flight, and yield each task's :class:`Done` as it finishes (in finishing order); ``tick()``
         after every wait, so at least every ``timeout`` s. A task's error does not stop the others.

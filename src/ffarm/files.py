@@ -154,7 +154,7 @@ def lock_folder(out: Path, command: str) -> Iterator[None]:
         raise FolderError(f"--out {out} exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        handle = open(out / LOCK_FILE, "a+")  # not "w": that would erase the holder's line before we know it holds
+        handle = open(out / LOCK_FILE, "a+")  # noqa: SIM115  (closed by the with below); not "w": that would erase the holder's line before we know it holds
     except OSError as err:
         raise FolderError(f"--out {out} cannot be written: {err.strerror or err}") from None
     with handle:
@@ -168,8 +168,9 @@ def lock_folder(out: Path, command: str) -> Iterator[None]:
             except BlockingIOError:
                 handle.seek(0)
                 holder = handle.read().strip() or "another ffarm command"
-                raise FolderError(f"--out {out}: {holder} is writing to this folder; wait for it to end, or give "
-                                  "another --out") from None  # fmt: skip
+                raise FolderError(
+                    f"--out {out}: {holder} is writing to this folder; wait for it to end, or give another --out"
+                ) from None
         handle.seek(0)
         handle.truncate()
         started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
@@ -188,9 +189,15 @@ def folder_maker(out: Path) -> str | None:
 
 
 @contextmanager
-def claim_folder(out: str | Path, command: str, outputs: Sequence[str], *, overwrite: bool = False,
-                 legacy: Callable[[Path], bool] = lambda out: False,
-                 log: Callable[[str], None] = lambda message: None) -> Iterator[None]:  # fmt: skip
+def claim_folder(
+    out: str | Path,
+    command: str,
+    outputs: Sequence[str],
+    *,
+    overwrite: bool = False,
+    legacy: Callable[[Path], bool] = lambda out: False,
+    log: Callable[[str], None] = lambda message: None,
+) -> Iterator[None]:
     """Hold ``out`` for ``command`` (e.g. ``"ffarm score"``) for the ``with`` block (module docstring).
 
     ``outputs`` are the names (files or folders) the command writes into ``out``, which
@@ -204,15 +211,19 @@ def claim_folder(out: str | Path, command: str, outputs: Sequence[str], *, overw
         if maker is not None and maker != command:
             raise FolderError(f"--out {out} was made by {maker}, not {command}: give another --out")
         if maker is None and entries and not legacy(out) and not overwrite:
-            raise FolderError(f"--out {out} is not empty ({listing(entries)}) and {command} did not make it: give a "
-                              f"new or empty folder, or --overwrite to write into it (which removes only the files "
-                              f"{command} writes: {listing(list(outputs), 12)})")  # fmt: skip
+            raise FolderError(
+                f"--out {out} is not empty ({listing(entries)}) and {command} did not make it: give a "
+                f"new or empty folder, or --overwrite to write into it (which removes only the files "
+                f"{command} writes: {listing(list(outputs), 12)})"
+            )
         if overwrite:
             removed = [name for name in outputs if _remove(out / name)]
             kept = sorted(p.name for p in out.iterdir() if p.name not in BOOKKEEPING)
             if removed or kept:
-                log(f"--overwrite: removed {listing(removed) or 'nothing'} from {out}"
-                    + (f"; kept {listing(kept)} (not written by {command})" if kept else ""))  # fmt: skip
+                log(
+                    f"--overwrite: removed {listing(removed) or 'nothing'} from {out}"
+                    + (f"; kept {listing(kept)} (not written by {command})" if kept else "")
+                )
         if maker is None:
             atomic_write(out / MARKER_FILE, json_bytes({"made_by": command}))
         yield

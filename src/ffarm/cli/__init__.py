@@ -14,8 +14,11 @@ import sys
 COMMANDS = {
     "score": ("ffarm.cli.score", "evaluate policies on scenarios and print a leaderboard"),
     "reproduce": ("ffarm.cli.reproduce", "reproduce the paper's Section 5 (figures and report)"),
-    "train": ("ffarm.cli.train", "train an RL policy with Stable-Baselines3: a residual on a base controller "
-              "(default dsc), or with --base none from scratch"),
+    "train": (
+        "ffarm.cli.train",
+        "train an RL policy with Stable-Baselines3: a residual on a base controller "
+        "(default dsc), or with --base none from scratch",
+    ),
     "seeds": ("ffarm.cli.seeds", "select a training sweep's run on validation seeds, report every run on test seeds"),
     "tune": ("ffarm.cli.tune", "tune a baseline's gains or RL hyperparameters with Optuna on training seeds"),
     "bench": ("ffarm.cli.bench", "measure speed against peer environments"),

@@ -13,13 +13,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--num-envs", type=int, default=4096, help="N of the vector and batched rows (default 4096)")
     parser.add_argument("--seconds", type=float, default=1.0, help="seconds per measurement and round (default 1)")
     parser.add_argument("--repeats", type=int, default=3, help="rounds; each rate is the best (default 3)")
-    parser.add_argument("--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)")
-    parser.add_argument("--no-score", action="store_true", help="skip timing the default leaderboard (ffarm score, about 25 s)")
-    parser.add_argument("--training", action="store_true",
-                        help="measure training throughput instead (PPO updates included: ppo-scratch's configuration "
-                             "against SB3's default PPO on Pendulum-v1; ffarm.speed.train_bench; a few minutes)")
-    parser.add_argument("--train-envs", default="64,256,1024",
-                        help="with --training: the n_envs of the ppo-scratch rows, comma-separated (default 64,256,1024)")
+    parser.add_argument(
+        "--no-compile", action="store_true", help="skip the compile-time measurement (two subprocesses)"
+    )
+    parser.add_argument(
+        "--no-score", action="store_true", help="skip timing the default leaderboard (ffarm score, about 25 s)"
+    )
+    parser.add_argument(
+        "--training",
+        action="store_true",
+        help="measure training throughput instead (PPO updates included: ppo-scratch's configuration "
+        "against SB3's default PPO on Pendulum-v1; ffarm.speed.train_bench; a few minutes)",
+    )
+    parser.add_argument(
+        "--train-envs",
+        default="64,256,1024",
+        help="with --training: the n_envs of the ppo-scratch rows, comma-separated (default 64,256,1024)",
+    )
     parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
 
 
@@ -33,8 +43,10 @@ def run(args: argparse.Namespace) -> int:
         except ValueError:
             train_envs = ()
         if not train_envs or min(train_envs) < 1:
-            print(f"ffarm bench: error: --train-envs takes positive integers, e.g. 64,256, got {args.train_envs!r}",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"ffarm bench: error: --train-envs takes positive integers, e.g. 64,256, got {args.train_envs!r}",
+                file=sys.stderr,
+            )
             return 2
         from ffarm.speed.train_bench import training_report
 
@@ -42,8 +54,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         from ffarm.speed.bench import run_bench
 
-        text = run_bench(args.num_envs, args.seconds, args.repeats, measure_compile=not args.no_compile,
-                         measure_score=not args.no_score)
+        text = run_bench(
+            args.num_envs,
+            args.seconds,
+            args.repeats,
+            measure_compile=not args.no_compile,
+            measure_score=not args.no_score,
+        )
     print(text)
     if args.out:
         atomic_write(args.out, text)

@@ -19,21 +19,33 @@ import sys
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Record a policy's rollouts as a Minari dataset, on training seeds only (see ffarm.datasets)."
-    parser.add_argument("policy", metavar="POLICY", help="a policy as ffarm score's --policies takes it (baseline, registered, model file, ...)")
+    parser.add_argument(
+        "policy",
+        metavar="POLICY",
+        help="a policy as ffarm score's --policies takes it (baseline, registered, model file, ...)",
+    )
     parser.add_argument("--scenario", required=True, help="scenario name or .toml spec")
-    parser.add_argument("--seeds", required=True, metavar="SEEDS",
-                        help="training seeds, one episode each: 10000-19999 or >= 30000, e.g. 10000-10049")  # fmt: skip
-    parser.add_argument("--out", required=True, metavar="DIR", help="the datasets folder (Minari's MINARI_DATASETS_PATH)")
+    parser.add_argument(
+        "--seeds",
+        required=True,
+        metavar="SEEDS",
+        help="training seeds, one episode each: 10000-19999 or >= 30000, e.g. 10000-10049",
+    )
+    parser.add_argument(
+        "--out", required=True, metavar="DIR", help="the datasets folder (Minari's MINARI_DATASETS_PATH)"
+    )
     parser.add_argument("--id", default=None, metavar="ID", help="the dataset id (default: ffarm/SCENARIO/POLICY-v0)")
-    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the scenario's horizon")
+    parser.add_argument(
+        "--duration", type=float, default=None, metavar="SECONDS", help="override the scenario's horizon"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from ffarm.datasets import record_dataset
     from ffarm.evaluation.errors import UsageError
-    from ffarm.evaluation.policies import resolve_policy
-    from ffarm.evaluation.scoring import resolve_scenarios
     from ffarm.evaluation.seeds import parse_seeds
+    from ffarm.policies.sources import resolve_policy
+    from ffarm.scoring.pipeline import resolve_scenarios
 
     try:
         seeds = parse_seeds(args.seeds)
@@ -47,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
     except UsageError as err:
         print(f"ffarm dataset: error: {err}", file=sys.stderr)
         return 2
-    print(f"wrote {path} ({len(seeds)} episodes); read it with MINARI_DATASETS_PATH={args.out} and "
-          f"minari.load_dataset({str(path.relative_to(args.out))!r})")  # fmt: skip
+    print(
+        f"wrote {path} ({len(seeds)} episodes); read it with MINARI_DATASETS_PATH={args.out} and "
+        f"minari.load_dataset({str(path.relative_to(args.out))!r})"
+    )
     return 0

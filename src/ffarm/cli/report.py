@@ -18,10 +18,21 @@ REPORT_EXTRA = "pip install 'ffarm[report]'"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Build the static HTML report of a scoring run in RESULTS_DIR/report (see ffarm.report)."
-    parser.add_argument("results_dir", metavar="RESULTS_DIR", help="an --out folder of ffarm score (results.json, leaderboard.json, episodes/)")
-    parser.add_argument("--no-replays", action="store_true", help="do not rerun the replayed episodes (policy pages without replays)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="processes rerunning the replayed episodes (default: the number of CPUs; replays do not depend on it)")
+    parser.add_argument(
+        "results_dir",
+        metavar="RESULTS_DIR",
+        help="an --out folder of ffarm score (results.json, leaderboard.json, episodes/)",
+    )
+    parser.add_argument(
+        "--no-replays", action="store_true", help="do not rerun the replayed episodes (policy pages without replays)"
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes rerunning the replayed episodes (default: the number of CPUs; replays do not depend on it)",
+    )
 
 
 def _warn(message: str) -> None:

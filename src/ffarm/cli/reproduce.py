@@ -31,13 +31,26 @@ def _json_object(path: Path) -> dict[str, Any]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=Path("results/reproduce"), help="output folder (default: results/reproduce)")
-    parser.add_argument("--duration", type=_positive, default=30.0, help="length of the Figure 3-8 runs in s (default: 30)")
-    parser.add_argument("--long-duration", type=_positive, default=120.0,
-                        help="length of the improved/conventional runs of Figures 9-10 in s (default: 120)")  # fmt: skip
-    parser.add_argument("--window", type=_positive, default=10.0, help="window of the p_pos/p_velo indices in s (default: 10)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="write into a non-empty folder ffarm reproduce did not make (only its own files are replaced)")
+    parser.add_argument(
+        "--out", type=Path, default=Path("results/reproduce"), help="output folder (default: results/reproduce)"
+    )
+    parser.add_argument(
+        "--duration", type=_positive, default=30.0, help="length of the Figure 3-8 runs in s (default: 30)"
+    )
+    parser.add_argument(
+        "--long-duration",
+        type=_positive,
+        default=120.0,
+        help="length of the improved/conventional runs of Figures 9-10 in s (default: 120)",
+    )
+    parser.add_argument(
+        "--window", type=_positive, default=10.0, help="window of the p_pos/p_velo indices in s (default: 10)"
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty folder ffarm reproduce did not make (only its own files are replaced)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -49,8 +62,14 @@ def run(args: argparse.Namespace) -> int:
 
     made_by_reproduce = lambda out: "runs" in _json_object(out / "results.json")  # noqa: E731 - an earlier ffarm's folder
     try:
-        with claim_folder(args.out, "ffarm reproduce", [*FIGURES, "results.json", "report.md"], overwrite=args.overwrite,
-                          legacy=made_by_reproduce, log=lambda message: print(f"ffarm reproduce: {message}", file=sys.stderr)):
+        with claim_folder(
+            args.out,
+            "ffarm reproduce",
+            [*FIGURES, "results.json", "report.md"],
+            overwrite=args.overwrite,
+            legacy=made_by_reproduce,
+            log=lambda message: print(f"ffarm reproduce: {message}", file=sys.stderr),
+        ):
             numbers = reproduce(args.out, args.duration, args.long_duration, args.window, progress=not args.no_progress)
     except FolderError as err:
         print(f"ffarm reproduce: error: {err}", file=sys.stderr)

@@ -1,14 +1,14 @@
-"""``ffarm score``: the command line of :func:`ffarm.evaluation.scoring.score` (argument parsing only).
+"""``ffarm score``: the command line of :func:`ffarm.scoring.pipeline.score` (argument parsing only).
 
 ::
 
     ffarm score --policies dsc,dsc-conventional --scenarios paper,uncertain --seeds 0-4 --out DIR
 
-What ``--policies`` accepts: :mod:`ffarm.evaluation.policies`; ``--seeds``:
+What ``--policies`` accepts: :mod:`ffarm.policies.sources`; ``--seeds``:
 :mod:`ffarm.evaluation.seeds`; how a rerun with the same ``--out`` resumes:
-:mod:`ffarm.evaluation.store`; the ranking: :mod:`ffarm.evaluation.ranking`. ``--workers``
+:mod:`ffarm.scoring.store`; the ranking: :mod:`ffarm.scoring.ranking`. ``--workers``
 changes the wall time only, never a number, and so does ``--backend ray`` (the same batches
-as Ray tasks, :mod:`ffarm.evaluation.ray_backend`; ``--address`` joins a running cluster).
+as Ray tasks, :mod:`ffarm.scoring.ray_backend`; ``--address`` joins a running cluster).
 
 ## Exit status
 
@@ -26,7 +26,7 @@ over ``--episode-timeout`` (a ``predict`` that never returns) and a policy that 
 ``SystemExit`` or ``KeyboardInterrupt`` (:mod:`ffarm.evaluation.run_control`).
 
 The output starts with one line per track: the best policy within the track's energy budget,
-its score and interval (:mod:`ffarm.evaluation.leaderboard`). Then each track's table fits the
+its score and interval (:mod:`ffarm.scoring.leaderboard`). Then each track's table fits the
 terminal: the whole table when it fits, else its summary (rank, policy, normalised score,
 probability of improvement, energy, failures) with the per-scenario columns left to
 ``leaderboard.md``, which always has every table, and ``leaderboard.json``.
@@ -47,49 +47,94 @@ from ffarm.cli import comma_list
 from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
 from ffarm.evaluation.errors import EvaluationError, UsageError
-from ffarm.evaluation.policies import registered_policies, resolve_policies
-from ffarm.evaluation.ranking import RANKING_METRIC
-from ffarm.evaluation.leaderboard import headline
-from ffarm.evaluation.report import format_table, summary_rows, track_rows
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, Terminated
-from ffarm.evaluation.scoring import DEFAULT_OUT, check_backend, resolve_scenarios, score
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
+from ffarm.policies.sources import registered_policies, resolve_policies
+from ffarm.scoring.leaderboard import headline
+from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, resolve_scenarios, score
+from ffarm.scoring.ranking import RANKING_METRIC
+from ffarm.scoring.report import format_table, summary_rows, track_rows
 from ffarm.tasks.scenarios import scenario_names, spec_names
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = "Evaluate policies on a suite of scenarios and write a leaderboard (see ffarm.cli.score)."
-    parser.add_argument("--policies", metavar="LIST", help="comma-separated: baseline names, registered policies, "
-                        "SB3 model files (path.zip, ALGO:path.zip), policy folders or module:attribute "
-                        "(default: every shipped baseline and registered policy)")  # fmt: skip
-    parser.add_argument("--trust", action="store_true",
-                        help="load SB3 model files as Stable-Baselines3 does, unpickling the Python objects they hold "
-                        "(which runs code from the file); without it such a file is refused (README, Security)")  # fmt: skip
-    parser.add_argument("--scenarios", metavar="LIST", help="comma-separated scenario names or .toml spec files (default: the whole suite)")
-    parser.add_argument("--seeds", default="auto", metavar="SEEDS",
-                        help=f"seeds and inclusive ranges: 5 (seed 5), 0-49 (50 seeds), 3,7,9001-9010; or auto (default: seed 0 on "
-                        f"deterministic scenarios, {AUTO_SEEDS} seeds on randomized ones)")  # fmt: skip
-    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
-                        help=f"output folder, new or made by ffarm score; a rerun resumes it (default: {DEFAULT_OUT})")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="start afresh: remove the files ffarm score wrote in --out (others are kept), or write into a "
-                        "non-empty folder ffarm score did not make")  # fmt: skip
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="local: parallel processes, each running (policy, scenario) batches of seeds (default: "
-                        "the number of CPUs); ray: at most N batches at once (default: all, on as many CPUs as the "
-                        "cluster has); results do not depend on it")  # fmt: skip
-    parser.add_argument("--backend", choices=BACKENDS, default="local",
-                        help="where the batches run: worker processes on this machine (default), or Ray tasks "
-                        "(needs ffarm[ray]; see --address)")  # fmt: skip
-    parser.add_argument("--address", default=None, metavar="ADDR",
-                        help="with --backend ray: the cluster to join: auto (the running one), host:port or "
-                        "ray://host:port (Ray Client); default: start a local Ray for this run and stop it after")  # fmt: skip
-    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
-                        help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)")  # fmt: skip
-    parser.add_argument("--episode-timeout", type=float, default=DEFAULT_EPISODE_TIMEOUT, metavar="SECONDS",
-                        help="wall-clock limit of an episode (of a batch of seeds run together), after which it fails "
-                        "with the reason 'timed out'; 0: no limit (default: %(default)g)")  # fmt: skip
+    parser.add_argument(
+        "--policies",
+        metavar="LIST",
+        help="comma-separated: baseline names, registered policies, "
+        "SB3 model files (path.zip, ALGO:path.zip), policy folders or module:attribute "
+        "(default: every shipped baseline and registered policy)",
+    )
+    parser.add_argument(
+        "--trust",
+        action="store_true",
+        help="load SB3 model files as Stable-Baselines3 does, unpickling the Python objects they hold "
+        "(which runs code from the file); without it such a file is refused (README, Security)",
+    )
+    parser.add_argument(
+        "--scenarios",
+        metavar="LIST",
+        help="comma-separated scenario names or .toml spec files (default: the whole suite)",
+    )
+    parser.add_argument(
+        "--seeds",
+        default="auto",
+        metavar="SEEDS",
+        help=f"seeds and inclusive ranges: 5 (seed 5), 0-49 (50 seeds), 3,7,9001-9010; or auto (default: seed 0 on "
+        f"deterministic scenarios, {AUTO_SEEDS} seeds on randomized ones)",
+    )
+    parser.add_argument(
+        "--out",
+        default=DEFAULT_OUT,
+        metavar="DIR",
+        help=f"output folder, new or made by ffarm score; a rerun resumes it (default: {DEFAULT_OUT})",
+    )
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh: remove the files ffarm score wrote in --out (others are kept), or write into a "
+        "non-empty folder ffarm score did not make",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local: parallel processes, each running (policy, scenario) batches of seeds (default: "
+        "the number of CPUs); ray: at most N batches at once (default: all, on as many CPUs as the "
+        "cluster has); results do not depend on it",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="where the batches run: worker processes on this machine (default), or Ray tasks "
+        "(needs ffarm[ray]; see --address)",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="with --backend ray: the cluster to join: auto (the running one), host:port or "
+        "ray://host:port (Ray Client); default: start a local Ray for this run and stop it after",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="override every scenario's horizon, for quick checks (not comparable with the leaderboard)",
+    )
+    parser.add_argument(
+        "--episode-timeout",
+        type=float,
+        default=DEFAULT_EPISODE_TIMEOUT,
+        metavar="SECONDS",
+        help="wall-clock limit of an episode (of a batch of seeds run together), after which it fails "
+        "with the reason 'timed out'; 0: no limit (default: %(default)g)",
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots and the HTML report")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-report", action="store_true", help="skip the HTML report (OUT/report, ffarm report)")
@@ -115,8 +160,10 @@ def run(args: argparse.Namespace) -> int:
             print("baselines:", ", ".join(BASELINE_NAMES))
             print("registered:", ", ".join(f"{n} ({p})" for n, p in registered_policies().items()) or "none")
             print("scenarios:", ", ".join(scenario_names()))
-            print("training distributions (not in the default suite):",
-                  ", ".join(sorted(set(spec_names()) - set(scenario_names()))) or "none")  # fmt: skip
+            print(
+                "training distributions (not in the default suite):",
+                ", ".join(sorted(set(spec_names()) - set(scenario_names()))) or "none",
+            )
             return 0
         seeds = parse_seeds(args.seeds)
         check_backend(args.backend, args.address)
@@ -127,7 +174,9 @@ def run(args: argparse.Namespace) -> int:
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
         if not (args.episode_timeout >= 0 and math.isfinite(args.episode_timeout)):
-            raise UsageError(f"--episode-timeout must be a number of seconds >= 0 (0: no limit), got {args.episode_timeout}")
+            raise UsageError(
+                f"--episode-timeout must be a number of seconds >= 0 (0: no limit), got {args.episode_timeout}"
+            )
         scenarios = resolve_scenarios(comma_list(args.scenarios))
         policies = resolve_policies(comma_list(args.policies), _warn, args.trust)
         out = Path(args.out)
@@ -136,10 +185,22 @@ def run(args: argparse.Namespace) -> int:
         if seeds is not None and split_text(seeds) != "test seeds":
             _warn(f"note: --seeds holds {split_text(seeds)}")
         start = time.perf_counter()
-        result = score(policies, scenarios, seeds, out, workers=workers, duration=args.duration,
-                       progress=not args.no_progress, plots=not args.no_plots, command=_command_text(args), log=_warn,
-                       backend=args.backend, address=args.address, overwrite=args.overwrite,
-                       episode_timeout=args.episode_timeout or None)  # fmt: skip
+        result = score(
+            policies,
+            scenarios,
+            seeds,
+            out,
+            workers=workers,
+            duration=args.duration,
+            progress=not args.no_progress,
+            plots=not args.no_plots,
+            command=_command_text(args),
+            log=_warn,
+            backend=args.backend,
+            address=args.address,
+            overwrite=args.overwrite,
+            episode_timeout=args.episode_timeout or None,
+        )
     except UsageError as err:
         _warn(f"error: {err}")
         return 2
@@ -147,29 +208,42 @@ def run(args: argparse.Namespace) -> int:
         _warn(f"evaluation failed: {err}\nfinished episodes are kept in {args.out}/episodes; rerun to resume")
         return 1
     except WriteError as err:
-        _warn(f"error: {err}\nfinished episodes are kept in {args.out}/episodes; free space (or fix the folder) and rerun to resume")
+        _warn(
+            f"error: {err}\nfinished episodes are kept in {args.out}/episodes; free space (or fix the folder) and rerun to resume"
+        )
         return 1
     except KeyboardInterrupt as err:  # also SIGTERM (Terminated): the workers are ended already
-        _warn(f"{'terminated' if isinstance(err, Terminated) else 'interrupted'}; finished episodes are kept in "
-              f"{args.out}/episodes; rerun to resume")  # fmt: skip
+        _warn(
+            f"{'terminated' if isinstance(err, Terminated) else 'interrupted'}; finished episodes are kept in "
+            f"{args.out}/episodes; rerun to resume"
+        )
         return 143 if isinstance(err, Terminated) else 130
     width = shutil.get_terminal_size().columns
     fill = lambda text: textwrap.fill(text, width, break_long_words=False, break_on_hyphens=False)  # noqa: E731
     boards = result.leaderboard.boards
     print("\n" + "\n".join(fill(headline(board)) for board in boards) + "\n")
-    print(fill(f"{len(result.episodes)} episodes, {time.perf_counter() - start:.0f} s. Per track: ranked within its energy "
-               f"budget by {RANKING_METRIC} / its reference (IQM over seeds, mean over scenarios; 95% stratified "
-               "bootstrap); over budget and cannot-run policies below. Tables with every scenario and the "
-               "unconstrained ranking: leaderboard.md; machine-readable: leaderboard.json."))  # fmt: skip
+    print(
+        fill(
+            f"{len(result.episodes)} episodes, {time.perf_counter() - start:.0f} s. Per track: ranked within its energy "
+            f"budget by {RANKING_METRIC} / its reference (IQM over seeds, mean over scenarios; 95% stratified "
+            "bootstrap); over budget and cannot-run policies below. Tables with every scenario and the "
+            "unconstrained ranking: leaderboard.md; machine-readable: leaderboard.json."
+        )
+    )
     for board in boards:
         table = format_table(*track_rows(result, board))
         if max(map(len, table.splitlines())) > width:
             table = format_table(*summary_rows(board), width=width)
         print(f"\n{board.track.name} track ({board.track.description}):\n{table}")
     ranked = {s for board in boards for s in (*board.track.scenarios, *board.track.unranked)}
-    for scenario in (s for s in result.scenario_names if s not in ranked):  # unranked, with no ranked scenario beside it
-        cells = ", ".join(f"{a['policy']} {a['metrics'][RANKING_METRIC]['mean']:.3g}" for a in result.aggregates
-                          if a["scenario"] == scenario)  # fmt: skip
+    for scenario in (
+        s for s in result.scenario_names if s not in ranked
+    ):  # unranked, with no ranked scenario beside it
+        cells = ", ".join(
+            f"{a['policy']} {a['metrics'][RANKING_METRIC]['mean']:.3g}"
+            for a in result.aggregates
+            if a["scenario"] == scenario
+        )
         print(fill(f"\n{scenario} (unranked): mean {RANKING_METRIC} (m s) {cells}"))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]
     print("\n" + fill(f"wrote {', '.join(names)}"))

@@ -32,33 +32,57 @@ OUT_ENTRIES = ("validation", "test", "seeds.json", "seeds.md")  # what ffarm see
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = "Select a sweep's run on validation seeds, report every run on test seeds (see ffarm.cli.seeds)."
+    parser.description = (
+        "Select a sweep's run on validation seeds, report every run on test seeds (see ffarm.cli.seeds)."
+    )
     parser.add_argument("sweep", metavar="SWEEP", help="the --out folder of an `ffarm train --seeds` sweep")
-    parser.add_argument("--select", default="uncertain", metavar="LIST",
-                        help="comma-separated scenarios (names or .toml specs) the selection scores on, a mixture member by member "
-                             "(default: uncertain)")
-    parser.add_argument("--validation-seeds", default="20000-20049", metavar="SEEDS",
-                        help="validation seeds of the selection (default: 20000-20049)")
-    parser.add_argument("--max-energy", type=float, default=None, metavar="FACTOR",
-                        help="select only among runs whose median energy is at most FACTOR x the DSC's on every selection scenario")
-    parser.add_argument("--scenarios", default=None, metavar="LIST", help="scenarios of the test report (default: the suite)")
-    parser.add_argument("--seeds", default="auto", metavar="SEEDS",
-                        help="test seeds of the report, or auto (the leaderboard's: seed 0 on deterministic scenarios, 0-49 on randomized ones)")
+    parser.add_argument(
+        "--select",
+        default="uncertain",
+        metavar="LIST",
+        help="comma-separated scenarios (names or .toml specs) the selection scores on, a mixture member by member "
+        "(default: uncertain)",
+    )
+    parser.add_argument(
+        "--validation-seeds",
+        default="20000-20049",
+        metavar="SEEDS",
+        help="validation seeds of the selection (default: 20000-20049)",
+    )
+    parser.add_argument(
+        "--max-energy",
+        type=float,
+        default=None,
+        metavar="FACTOR",
+        help="select only among runs whose median energy is at most FACTOR x the DSC's on every selection scenario",
+    )
+    parser.add_argument(
+        "--scenarios", default=None, metavar="LIST", help="scenarios of the test report (default: the suite)"
+    )
+    parser.add_argument(
+        "--seeds",
+        default="auto",
+        metavar="SEEDS",
+        help="test seeds of the report, or auto (the leaderboard's: seed 0 on deterministic scenarios, 0-49 on randomized ones)",
+    )
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default: SWEEP/report)")
     parser.add_argument("--workers", type=int, default=None, metavar="N", help="scoring processes (default: all CPUs)")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="start afresh: remove the files ffarm seeds wrote in --out (others are kept), or write into a "
-                        "non-empty folder ffarm seeds did not make")  # fmt: skip
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh: remove the files ffarm seeds wrote in --out (others are kept), or write into a "
+        "non-empty folder ffarm seeds did not make",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
     from ffarm.evaluation.errors import EvaluationError, UsageError
     from ffarm.evaluation.run_control import Terminated
-    from ffarm.evaluation.scoring import resolve_scenarios
     from ffarm.evaluation.seeds import parse_seeds
     from ffarm.files import WriteError, claim_folder
     from ffarm.learning.seed_report import find_runs, markdown, report
+    from ffarm.scoring.pipeline import resolve_scenarios
 
     out = Path(args.out or Path(args.sweep) / "report")
     log = lambda message: print(message, file=sys.stderr)  # noqa: E731
@@ -71,11 +95,26 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--workers must be at least 1, got {args.workers}")
         select, scenarios = resolve_scenarios(comma_list(args.select)), resolve_scenarios(comma_list(args.scenarios))
         find_runs(Path(args.sweep))  # a wrong SWEEP is refused before its report folder is made
-        with claim_folder(out, "ffarm seeds", OUT_ENTRIES, overwrite=args.overwrite, legacy=lambda o: (o / "seeds.json").is_file(),
-                          log=log):  # fmt: skip
-            content = report(Path(args.sweep), out, select=select, scenarios=scenarios, validation_seeds=validation,
-                             test_seeds=test, max_energy=args.max_energy, workers=args.workers,
-                             progress=not args.no_progress, log=log)  # fmt: skip
+        with claim_folder(
+            out,
+            "ffarm seeds",
+            OUT_ENTRIES,
+            overwrite=args.overwrite,
+            legacy=lambda o: (o / "seeds.json").is_file(),
+            log=log,
+        ):
+            content = report(
+                Path(args.sweep),
+                out,
+                select=select,
+                scenarios=scenarios,
+                validation_seeds=validation,
+                test_seeds=test,
+                max_energy=args.max_energy,
+                workers=args.workers,
+                progress=not args.no_progress,
+                log=log,
+            )
     except (UsageError, ValueError, FileNotFoundError) as err:  # FolderError is a ValueError
         print(f"ffarm seeds: error: {err}", file=sys.stderr)
         return 2
@@ -83,8 +122,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"ffarm seeds: error: {err}\nfinished episodes are kept under {out}; rerun to resume", file=sys.stderr)
         return 1
     except KeyboardInterrupt as err:  # also SIGTERM during the scoring (Terminated)
-        print(f"ffarm seeds: {'terminated' if isinstance(err, Terminated) else 'interrupted'}; finished episodes are kept "
-              f"under {out}; rerun to resume", file=sys.stderr)  # fmt: skip
+        print(
+            f"ffarm seeds: {'terminated' if isinstance(err, Terminated) else 'interrupted'}; finished episodes are kept "
+            f"under {out}; rerun to resume",
+            file=sys.stderr,
+        )
         return 143 if isinstance(err, Terminated) else 130
     print(markdown(content))
     return 0

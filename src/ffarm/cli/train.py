@@ -54,52 +54,126 @@ def add_arguments(parser: argparse.ArgumentParser) -> list[argparse.Action]:
     d = DEFAULTS
     seeds = parser.add_mutually_exclusive_group()
     actions = [
-        parser.add_argument("--algo", default=d["algo"], help=f"algorithm: {', '.join(ALGORITHMS)} (default: %(default)s)"),
-        parser.add_argument("--scenario", default=d["scenario"], help="scenario name or .toml spec (default: %(default)s)"),
-        parser.add_argument("--timesteps", type=int, default=d["timesteps"], metavar="N",
-                            help="agent steps, over all environments (default: the table's n_timesteps)"),
-        seeds.add_argument("--seed", type=int, default=d["seed"], metavar="S",
-                            help="seed (training envs use training seeds 10000 + 100 S + i up to 100 envs, "
-                                 "ffarm.learning.hyperparams.training_seed beyond; default: %(default)s)"),
-        parser.add_argument("--eval-seeds", default=d["eval_seeds"], metavar="SEEDS",
-                            help="validation seeds (20000-29999) of the evaluations that pick the best checkpoint, "
-                            "e.g. 20000-20009 (default: 20000 + j for the table's n_eval_episodes)"),
-        parser.add_argument("--out", required=True, metavar="DIR",
-                            help="output folder, new or empty (or see --resume, --overwrite): model.zip, policy.toml, "
-                            "metadata.json, evaluations.json, training_curve.png"),
-        parser.add_argument("--work-dir", default=d["work_dir"], metavar="DIR", help="checkpoints, best model, logs (default: OUT/work)"),
-        parser.add_argument("--tensorboard", default=d["tensorboard"], metavar="DIR",
-                            help="TensorBoard logs: SB3's scalars and the evaluations' eval/p_pos_ratio, eval/energy_ratio "
-                            "(needs tensorboard, the data extra; default: WORK/tensorboard when it is installed)"),
-        parser.add_argument("--base", default=d["base"], metavar="NAME",
-                            help="base controller of the residual, or 'none' to learn from scratch (default: %(default)s)"),
-        parser.add_argument("--hyperparams", default=d["hyperparams"], metavar="FILE",
-                            help=f"hyperparameter file (default: baselines/{HYPERPARAMS_FILE})"),
-        parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                            help="override a hyperparameter (TOML value; dotted keys, e.g. env.duration=5); repeatable"),
-        parser.add_argument("--threads", type=int, default=d["threads"], metavar="N",
-                            help="torch threads (results depend on it; default: %(default)s)"),
-        parser.add_argument("--resume", action="store_true", default=d["resume"],
-                            help="continue from the newest checkpoint in the work folder"),
-        parser.add_argument("--overwrite", action="store_true", default=d["overwrite"],
-                            help="--out may hold an earlier run: remove the files ffarm train wrote there and in the "
-                            "work folder first (a fresh run refuses a non-empty --out)"),
-        parser.add_argument("--no-progress", dest="progress", action="store_false", default=d["progress"], help="no progress bar"),
-    ]  # fmt: skip
+        parser.add_argument(
+            "--algo", default=d["algo"], help=f"algorithm: {', '.join(ALGORITHMS)} (default: %(default)s)"
+        ),
+        parser.add_argument(
+            "--scenario", default=d["scenario"], help="scenario name or .toml spec (default: %(default)s)"
+        ),
+        parser.add_argument(
+            "--timesteps",
+            type=int,
+            default=d["timesteps"],
+            metavar="N",
+            help="agent steps, over all environments (default: the table's n_timesteps)",
+        ),
+        seeds.add_argument(
+            "--seed",
+            type=int,
+            default=d["seed"],
+            metavar="S",
+            help="seed (training envs use training seeds 10000 + 100 S + i up to 100 envs, "
+            "ffarm.learning.hyperparams.training_seed beyond; default: %(default)s)",
+        ),
+        parser.add_argument(
+            "--eval-seeds",
+            default=d["eval_seeds"],
+            metavar="SEEDS",
+            help="validation seeds (20000-29999) of the evaluations that pick the best checkpoint, "
+            "e.g. 20000-20009 (default: 20000 + j for the table's n_eval_episodes)",
+        ),
+        parser.add_argument(
+            "--out",
+            required=True,
+            metavar="DIR",
+            help="output folder, new or empty (or see --resume, --overwrite): model.zip, policy.toml, "
+            "metadata.json, evaluations.json, training_curve.png",
+        ),
+        parser.add_argument(
+            "--work-dir", default=d["work_dir"], metavar="DIR", help="checkpoints, best model, logs (default: OUT/work)"
+        ),
+        parser.add_argument(
+            "--tensorboard",
+            default=d["tensorboard"],
+            metavar="DIR",
+            help="TensorBoard logs: SB3's scalars and the evaluations' eval/p_pos_ratio, eval/energy_ratio "
+            "(needs tensorboard, the data extra; default: WORK/tensorboard when it is installed)",
+        ),
+        parser.add_argument(
+            "--base",
+            default=d["base"],
+            metavar="NAME",
+            help="base controller of the residual, or 'none' to learn from scratch (default: %(default)s)",
+        ),
+        parser.add_argument(
+            "--hyperparams",
+            default=d["hyperparams"],
+            metavar="FILE",
+            help=f"hyperparameter file (default: baselines/{HYPERPARAMS_FILE})",
+        ),
+        parser.add_argument(
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a hyperparameter (TOML value; dotted keys, e.g. env.duration=5); repeatable",
+        ),
+        parser.add_argument(
+            "--threads",
+            type=int,
+            default=d["threads"],
+            metavar="N",
+            help="torch threads (results depend on it; default: %(default)s)",
+        ),
+        parser.add_argument(
+            "--resume",
+            action="store_true",
+            default=d["resume"],
+            help="continue from the newest checkpoint in the work folder",
+        ),
+        parser.add_argument(
+            "--overwrite",
+            action="store_true",
+            default=d["overwrite"],
+            help="--out may hold an earlier run: remove the files ffarm train wrote there and in the "
+            "work folder first (a fresh run refuses a non-empty --out)",
+        ),
+        parser.add_argument(
+            "--no-progress", dest="progress", action="store_false", default=d["progress"], help="no progress bar"
+        ),
+    ]
     # The sweep's options (ffarm.learning.sweep, SWEEP_OPTIONS): no single run's command has them.
     return actions + [
-        seeds.add_argument("--seeds", metavar="SEEDS", help="a sweep: one run per seed, e.g. 0-4 or 0,3,7, in "
-                           "OUT/seed-S (a rerun skips the finished runs and resumes the others)"),
-        parser.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2",
-                            help="a sweep: one run per value of a hyperparameter (TOML values, as --set), in "
-                            "OUT/KEY=V/seed-S; repeatable (every combination); with --seeds, each value with every seed"),
-        parser.add_argument("--backend", choices=BACKENDS, default="local",
-                            help="where a sweep's runs go: one after the other in this process (default), or one "
-                            "Ray task of --threads CPUs each, as many at once as the CPUs allow (needs ffarm[ray])"),
-        parser.add_argument("--address", default=None, metavar="ADDR",
-                            help="with --backend ray: the cluster to join: auto (the running one), host:port or "
-                            "ray://host:port; default: start a local Ray for the sweep and stop it after"),
-    ]  # fmt: skip
+        seeds.add_argument(
+            "--seeds",
+            metavar="SEEDS",
+            help="a sweep: one run per seed, e.g. 0-4 or 0,3,7, in "
+            "OUT/seed-S (a rerun skips the finished runs and resumes the others)",
+        ),
+        parser.add_argument(
+            "--sweep",
+            action="append",
+            default=[],
+            metavar="KEY=V1,V2",
+            help="a sweep: one run per value of a hyperparameter (TOML values, as --set), in "
+            "OUT/KEY=V/seed-S; repeatable (every combination); with --seeds, each value with every seed",
+        ),
+        parser.add_argument(
+            "--backend",
+            choices=BACKENDS,
+            default="local",
+            help="where a sweep's runs go: one after the other in this process (default), or one "
+            "Ray task of --threads CPUs each, as many at once as the CPUs allow (needs ffarm[ray])",
+        ),
+        parser.add_argument(
+            "--address",
+            default=None,
+            metavar="ADDR",
+            help="with --backend ray: the cluster to join: auto (the running one), host:port or "
+            "ray://host:port; default: start a local Ray for the sweep and stop it after",
+        ),
+    ]
 
 
 def command_line(actions: list[argparse.Action], args: argparse.Namespace) -> str:
@@ -131,8 +205,9 @@ def run(args: argparse.Namespace) -> int:
         if args.seeds is not None or args.sweep:
             return _run_sweep(args, everything, config)
         if args.backend != "local" or args.address is not None:
-            raise TrainingError("--backend and --address are for a sweep: give --seeds (--seeds 3 is one run, "
-                                "in OUT/seed-3) or --sweep")  # fmt: skip
+            raise TrainingError(
+                "--backend and --address are for a sweep: give --seeds (--seeds 3 is one run, in OUT/seed-3) or --sweep"
+            )
         make_plan(config)  # a bad hyperparameter is refused before --out is made (train() checks it again)
         with lock_folder(Path(config.out), "ffarm train"):
             result = train(config, log=_log)
@@ -145,8 +220,10 @@ def run(args: argparse.Namespace) -> int:
     final, ref = meta["final_evaluation"], meta["reference"]
     line = f"ffarm train: {result.timesteps} timesteps in {result.wall_time:.0f} s -> {result.model_path}"
     if final and ref:
-        line += (f"; evaluation p_pos {np.mean(final['p_pos']):.4g} m s, energy {np.mean(final['energy']):.4g} V² s "
-                 f"({ref['policy']} alone: {np.mean(ref['p_pos']):.4g} m s, {np.mean(ref['energy']):.4g} V² s)")  # fmt: skip
+        line += (
+            f"; evaluation p_pos {np.mean(final['p_pos']):.4g} m s, energy {np.mean(final['energy']):.4g} V² s "
+            f"({ref['policy']} alone: {np.mean(ref['p_pos']):.4g} m s, {np.mean(ref['energy']):.4g} V² s)"
+        )
     print(line)
     return 0
 
@@ -169,8 +246,17 @@ def _run_sweep(args: argparse.Namespace, everything: list[argparse.Action], conf
     for run in expand(config, seeds, parse_sweep(args.sweep)):
         # A run's command is the single ffarm train that repeats it: its seed, --set items and
         # folder, none of the sweep's switches (so that a rerun with others finds the same runs).
-        alone = argparse.Namespace(**{**vars(args), "seed": run.config.seed, "overrides": run.config.overrides,
-                                      "out": run.config.out, "progress": True, "resume": False, "overwrite": False})  # fmt: skip
+        alone = argparse.Namespace(
+            **{
+                **vars(args),
+                "seed": run.config.seed,
+                "overrides": run.config.overrides,
+                "out": run.config.out,
+                "progress": True,
+                "resume": False,
+                "overwrite": False,
+            }
+        )
         command = command_line(actions, alone)
         runs.append(dataclasses.replace(run, config=dataclasses.replace(run.config, command=command)))
     try:
@@ -180,8 +266,11 @@ def _run_sweep(args: argparse.Namespace, everything: list[argparse.Action], conf
         print(f"ffarm train: runs failed: {err}\nthe others are done; rerun to retry the failed ones", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("ffarm train: interrupted; the finished runs are kept, and the others resume from their checkpoints "
-              "when the sweep is rerun", file=sys.stderr)  # fmt: skip
+        print(
+            "ffarm train: interrupted; the finished runs are kept, and the others resume from their checkpoints "
+            "when the sweep is rerun",
+            file=sys.stderr,
+        )
         return 130
     for row in rows:
         final = f"; evaluation p_pos {np.mean(row['final_p_pos']):.4g} m s" if row["final_p_pos"] else ""

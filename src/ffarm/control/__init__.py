@@ -11,15 +11,50 @@ from ffarm.control.computed_torque import ComputedTorqueController, ComputedTorq
 from ffarm.control.dsc import DSCController, DSCGains, DSCOptions
 from ffarm.control.observer import DSCObserverController, ObserverGains
 from ffarm.control.policy import MissingObservation, Policy, ZeroPolicy
-from ffarm.control.registry import (BASELINE_NAMES, CONTROLLER_KINDS, CONTROLLERS, BaselineConfig, ControllerKind,
-                                    build_policy, configured_policy, load_baseline_config, make_baseline)
-from ffarm.control.task_space import (ApproximateJacobianController, ApproximateJacobianGains,
-                                      InverseJacobianController, InverseJacobianGains, TransposeJacobianController,
-                                      TransposeJacobianGains)
+from ffarm.control.registry import (
+    BASELINE_NAMES,
+    CONTROLLER_KINDS,
+    CONTROLLERS,
+    BaselineConfig,
+    ControllerKind,
+    build_policy,
+    configured_policy,
+    load_baseline_config,
+    make_baseline,
+)
+from ffarm.control.task_space import (
+    ApproximateJacobianController,
+    ApproximateJacobianGains,
+    InverseJacobianController,
+    InverseJacobianGains,
+    TransposeJacobianController,
+    TransposeJacobianGains,
+)
 
 __all__ = [
-    "BASELINE_NAMES", "CONTROLLERS", "CONTROLLER_KINDS", "BaselineConfig", "ControllerKind", "ComputedTorqueController", "ComputedTorqueGains",
-    "DSCController", "DSCGains", "DSCObserverController", "DSCOptions", "MissingObservation", "ObserverGains", "Policy", "ZeroPolicy", "build_policy", "configured_policy", "load_baseline_config",
-    "make_baseline", "TransposeJacobianController", "TransposeJacobianGains", "ApproximateJacobianController",
-    "ApproximateJacobianGains", "InverseJacobianController", "InverseJacobianGains",
-]  # fmt: skip
+    "BASELINE_NAMES",
+    "CONTROLLERS",
+    "CONTROLLER_KINDS",
+    "BaselineConfig",
+    "ControllerKind",
+    "ComputedTorqueController",
+    "ComputedTorqueGains",
+    "DSCController",
+    "DSCGains",
+    "DSCObserverController",
+    "DSCOptions",
+    "MissingObservation",
+    "ObserverGains",
+    "Policy",
+    "ZeroPolicy",
+    "build_policy",
+    "configured_policy",
+    "load_baseline_config",
+    "make_baseline",
+    "TransposeJacobianController",
+    "TransposeJacobianGains",
+    "ApproximateJacobianController",
+    "ApproximateJacobianGains",
+    "InverseJacobianController",
+    "InverseJacobianGains",
+]

@@ -15,8 +15,19 @@ from ffarm.control.policy import Policy, coordinates
 from ffarm.physics.nominal import NominalModel
 
 # Observation keys the controller reads (a subset of ffarm.physics.layout.OBSERVATION_KEYS).
-_CT_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "target_acc", "base_pose", "base_vel",
-            "joint_pos", "joint_vel", "torque", "time")  # fmt: skip
+_CT_KEYS = (
+    "ee_pos",
+    "ee_vel",
+    "target_pos",
+    "target_vel",
+    "target_acc",
+    "base_pose",
+    "base_vel",
+    "joint_pos",
+    "joint_vel",
+    "torque",
+    "time",
+)
 
 
 @dataclass(frozen=True)
@@ -36,7 +47,6 @@ class ComputedTorqueGains:
 
     def __post_init__(self) -> None:
         dataclass_numbers(self, positive=[f.name for f in dataclasses.fields(self)])
-
 
 
 class ComputedTorqueController(Policy):

@@ -105,8 +105,9 @@ class DSCOptions:
         if not isinstance(self.neural, (bool, np.bool_)):
             raise ValueError(f"DSCOptions.neural must be true or false, got {self.neural!r}")
         object.__setattr__(self, "neural", bool(self.neural))
-        dataclass_numbers(self, positive=("decay", "rbf_width", "singular_threshold", "max_damping"),
-                          nonnegative=("eps_floor",))
+        dataclass_numbers(
+            self, positive=("decay", "rbf_width", "singular_threshold", "max_damping"), nonnegative=("eps_floor",)
+        )
 
     def delta(self, t: np.ndarray) -> np.ndarray:
         """``delta(t)`` of Lemma 1 / Remark 1 (dimensionless), for ``t`` in s."""
@@ -118,7 +119,6 @@ class DSCOptions:
         return np.ones_like(t)
 
 
-
 def rbf(r: np.ndarray, width: float, centers: np.ndarray) -> np.ndarray:
     """Basis ``Theta(r)``: ``phi_j = exp(-||r - c_j 1|| / width^2)`` (Section 5), ``(n, nodes)``.
 
@@ -127,7 +127,6 @@ def rbf(r: np.ndarray, width: float, centers: np.ndarray) -> np.ndarray:
     """
     diff = r[:, None, :] - centers[None, :, None]
     return np.exp(-np.sqrt(np.einsum("njd,njd->nj", diff, diff)) / width**2)
-
 
 
 class DSCController(Policy):
@@ -176,10 +175,14 @@ class DSCController(Policy):
         k, dt = self.gains, self.dt
         # Per network: learning rates dt/beta, dt/mu and leakage rates dt alpha/beta, dt nu/mu of (12)-(13).
         self._rates = tuple(
-            (dt / getattr(k, f"beta{i}"), dt * getattr(k, f"alpha{i}") / getattr(k, f"beta{i}"),
-             dt / getattr(k, f"mu{i}"), dt * getattr(k, f"nu{i}") / getattr(k, f"mu{i}"))
+            (
+                dt / getattr(k, f"beta{i}"),
+                dt * getattr(k, f"alpha{i}") / getattr(k, f"beta{i}"),
+                dt / getattr(k, f"mu{i}"),
+                dt * getattr(k, f"nu{i}") / getattr(k, f"mu{i}"),
+            )
             for i in (1, 2, 3)
-        )  # fmt: skip
+        )
         self._constants = dsc_kernel.pack(model, self.gains, self.options, self._rates)
 
     def _allocate(self, n: int) -> None:
@@ -194,8 +197,9 @@ class DSCController(Policy):
         self._theta = np.zeros((n, 3, self.NODES))  # the bases Theta_i of the last step (compiled backend)
         self._no_start = np.zeros(n, dtype=bool)
         # Below PARALLEL_MIN a multithreaded launch costs more than it saves (as for the plant).
-        self._kernel = (FastestOf(dsc_kernel.step_serial, dsc_kernel.step_parallel) if n >= PARALLEL_MIN
-                        else dsc_kernel.step_serial)  # fmt: skip
+        self._kernel = (
+            FastestOf(dsc_kernel.step_serial, dsc_kernel.step_parallel) if n >= PARALLEL_MIN else dsc_kernel.step_serial
+        )
 
     def _reset_envs(self, mask: np.ndarray) -> None:
         self.W[:, mask] = 0.0
@@ -206,9 +210,21 @@ class DSCController(Policy):
         if self.backend == "numpy":
             return super()._act(rows, episode_start)
         action = np.empty((rows.shape[0], 2), dtype=np.float32)
-        bad = self._kernel(rows, self._no_start if episode_start is None else episode_start, self._started,
-                           self._last_time, self._constants, self.W, self.eps_hat, self.qf, self.tauf, self._eps,
-                           self._theta, self._signals, action)  # fmt: skip
+        bad = self._kernel(
+            rows,
+            self._no_start if episode_start is None else episode_start,
+            self._started,
+            self._last_time,
+            self._constants,
+            self.W,
+            self.eps_hat,
+            self.qf,
+            self.tauf,
+            self._eps,
+            self._theta,
+            self._signals,
+            action,
+        )
         if bad:
             self.nonfinite_actions += bad
         return action
@@ -246,8 +262,9 @@ class DSCController(Policy):
         theta = rbf(r, self.options.rbf_width, self._centers)
         return theta, np.einsum("nkj,nk->nj", self.W[i], theta) + self.eps_hat[i]
 
-    def _adapt(self, i: int, theta: np.ndarray | None, sigma: np.ndarray, z: np.ndarray,
-               xi: np.ndarray, coupling: float = 0.0) -> None:
+    def _adapt(
+        self, i: int, theta: np.ndarray | None, sigma: np.ndarray, z: np.ndarray, xi: np.ndarray, coupling: float = 0.0
+    ) -> None:
         """One sample of (12)/(13) for network i: driving signal ``sigma``, leakage ``||z||^2``.
 
         Two stiff parts are integrated implicitly (backward Euler), the rest explicitly:
@@ -308,8 +325,7 @@ class DSCController(Policy):
         z2 = dq - self.qf
         s_hat = mv(j0, dq) + xi1 - dxd + k.k1 * z1  # (7)
         theta2, xi2 = self._compensator(1, np.concatenate([q, dq, ddq], axis=-1))
-        inner = (-k.k2 * z2 - mtv(j0, z1) + k.rho1 * mtv(j0, mv(j0, y2)) - k.rho1 * mtv(j0, s_hat)
-                 - xi2 + ddqf)  # fmt: skip
+        inner = -k.k2 * z2 - mtv(j0, z1) + k.rho1 * mtv(j0, mv(j0, y2)) - k.rho1 * mtv(j0, s_hat) - xi2 + ddqf
         taubar = v0 + mv(b0, inner)  # (6)
         self.tauf[start] = taubar[start]  # tau_f(0) = taubar(0)  (8)
         dtauf = (taubar - self.tauf) * (a3 / dt)  # slope of tau_f over the sample  (8)
@@ -318,8 +334,8 @@ class DSCController(Policy):
         # Step 3: torque error and the armature voltage.
         z3 = tau - self.tauf
         theta3, xi3 = self._compensator(2, np.concatenate([tau, dtau, dq], axis=-1))
-        u = (m.R / m.k_tau * tau + m.k_e * dq
-             + m.L / m.k_tau * (-xi3 - k.k3 * z3 - spd_solve(b0, z2) + dtauf))  # (9); B0 symmetric  # fmt: skip
+        # (9); B0 symmetric
+        u = m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-xi3 - k.k3 * z3 - spd_solve(b0, z2) + dtauf)
 
         # Adaptation (12)-(13), with the measured sliding variable s = dx - dx_d + k1 z1.
         s = dx - dxd + k.k1 * z1

@@ -40,8 +40,20 @@ from ffarm.physics.layout import OBSERVATION_KEYS
 from ffarm.physics.nominal import NominalModel
 
 # The observation keys the DSC reads, in the column order of its gathered rows.
-OBS_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "base_pose", "base_vel",
-            "joint_pos", "joint_vel", "joint_acc", "torque", "torque_rate", "time")  # fmt: skip
+OBS_KEYS = (
+    "ee_pos",
+    "ee_vel",
+    "target_pos",
+    "target_vel",
+    "base_pose",
+    "base_vel",
+    "joint_pos",
+    "joint_vel",
+    "joint_acc",
+    "torque",
+    "torque_rate",
+    "time",
+)
 _STARTS = dict(zip(OBS_KEYS, itertools.accumulate((OBSERVATION_KEYS[k] for k in OBS_KEYS), initial=0)))
 WIDTH = sum(OBSERVATION_KEYS[k] for k in OBS_KEYS)
 _X, _DX, _XD, _DXD = _STARTS["ee_pos"], _STARTS["ee_vel"], _STARTS["target_pos"], _STARTS["target_vel"]
@@ -99,7 +111,7 @@ def _robot_constants(model: NominalModel) -> list[float]:
 def model_constants(model: NominalModel) -> np.ndarray:
     """A constants vector holding only the nominal robot (what :func:`generalized` reads; the rest zero)."""
     out = np.zeros(N_CONSTANTS)
-    out[_P_MTOT:_P_E2 + 1] = _robot_constants(model)
+    out[_P_MTOT : _P_E2 + 1] = _robot_constants(model)
     return out
 
 
@@ -120,7 +132,7 @@ def generalized(p: np.ndarray, g: np.ndarray, dg: np.ndarray) -> tuple[np.ndarra
 
 
 @njit(cache=True, error_model="numpy")
-def _generalized(p: np.ndarray, th0: float, q1: float, q2: float, dth0: float, dq1: float, dq2: float):  # noqa: ANN202
+def _generalized(p: np.ndarray, th0: float, q1: float, q2: float, dth0: float, dq1: float, dq2: float):
     """``(H*, J*, V*)`` of :func:`ffarm.physics.plant.generalized` at the nominal constants: 10 scalars.
 
     In the segment angles ``psi = (th0 + pi/2, phi1, phi2)`` the mass matrix has the blocks
@@ -135,7 +147,14 @@ def _generalized(p: np.ndarray, th0: float, q1: float, q2: float, dth0: float, d
     psi0 = th0 + 0.5 * math.pi
     psi1 = psi0 + q1
     psi2 = psi1 + q2
-    c0, s0, c1, s1, c2, s2 = math.cos(psi0), math.sin(psi0), math.cos(psi1), math.sin(psi1), math.cos(psi2), math.sin(psi2)
+    c0, s0, c1, s1, c2, s2 = (
+        math.cos(psi0),
+        math.sin(psi0),
+        math.cos(psi1),
+        math.sin(psi1),
+        math.cos(psi2),
+        math.sin(psi2),
+    )
     mt, d0, d1, d2 = p[_P_MTOT], p[_P_D0], p[_P_D1], p[_P_D2]
     k00, k01, k02, k11, k12, k22 = p[_P_C00], p[_P_C01], p[_P_C02], p[_P_C11], p[_P_C12], p[_P_C22]
     # M_psi (symmetric) and N = S^T M_psi S: N_ij sums M_psi over k >= i, l >= j.
@@ -195,7 +214,7 @@ def _generalized(p: np.ndarray, th0: float, q1: float, q2: float, dth0: float, d
 
 
 @njit(cache=True, error_model="numpy")
-def _damped_solve(a: float, b: float, c: float, d: float, v0: float, v1: float, threshold: float, max_damping: float):  # noqa: ANN202
+def _damped_solve(a: float, b: float, c: float, d: float, v0: float, v1: float, threshold: float, max_damping: float):
     """:func:`ffarm.control.linalg.damped_solve` for one ``J = [[a, b], [c, d]]``: ``J^T (J J^T + lambda^2 I)^-1 v``."""
     fro2 = a * a + b * b + c * c + d * d
     det = a * d - b * c
@@ -223,7 +242,7 @@ def _basis(theta: np.ndarray, row: np.ndarray, first: int, second: int, third: i
 
 
 @njit(cache=True, error_model="numpy")
-def _weighted(w: np.ndarray, theta: np.ndarray):  # noqa: ANN202
+def _weighted(w: np.ndarray, theta: np.ndarray):
     """``W^T Theta`` (2 scalars) of one network of one environment."""
     x0, x1 = 0.0, 0.0
     for j in range(NODES):
@@ -233,8 +252,20 @@ def _weighted(w: np.ndarray, theta: np.ndarray):  # noqa: ANN202
 
 
 @njit(cache=True, error_model="numpy")
-def _adapt(w: np.ndarray, e: np.ndarray, theta: np.ndarray, p: np.ndarray, net: int, sigma0: float, sigma1: float,
-           z0: float, z1: float, xi0: float, xi1: float, coupling: float) -> None:  # fmt: skip
+def _adapt(
+    w: np.ndarray,
+    e: np.ndarray,
+    theta: np.ndarray,
+    p: np.ndarray,
+    net: int,
+    sigma0: float,
+    sigma1: float,
+    z0: float,
+    z1: float,
+    xi0: float,
+    xi1: float,
+    coupling: float,
+) -> None:
     """One sample of (12)/(13) for one network: :meth:`ffarm.control.dsc.DSCController._adapt`.
 
     Implicit leakage ``W+ = (W + dt/beta Theta sigma^T) / (1 + dt alpha ||z||^2 / beta)`` (same
@@ -268,9 +299,22 @@ def _adapt(w: np.ndarray, e: np.ndarray, theta: np.ndarray, p: np.ndarray, net: 
 
 
 @njit(cache=True, error_model="numpy")
-def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndarray, last_time: np.ndarray,
-            p: np.ndarray, W: np.ndarray, eps_hat: np.ndarray, qf: np.ndarray, tauf: np.ndarray, eps: np.ndarray,
-            theta: np.ndarray, sig: np.ndarray, action: np.ndarray) -> int:  # fmt: skip
+def _period(
+    i: int,
+    obs: np.ndarray,
+    episode_start: np.ndarray,
+    started: np.ndarray,
+    last_time: np.ndarray,
+    p: np.ndarray,
+    W: np.ndarray,
+    eps_hat: np.ndarray,
+    qf: np.ndarray,
+    tauf: np.ndarray,
+    eps: np.ndarray,
+    theta: np.ndarray,
+    sig: np.ndarray,
+    action: np.ndarray,
+) -> int:
     """Environment ``i``'s voltage, state update and action (see the module docstring); 1 if the action was not finite."""
     row = obs[i]
     t = row[_TIME]
@@ -297,7 +341,8 @@ def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndar
     a2 = -math.expm1(-dt / eps2)
     a3 = -math.expm1(-dt / eps3)
     b00, b01, b10, b11, j00, j01, j10, j11, v0, v1 = _generalized(
-        p, row[_BASE_POSE + 2], row[_Q], row[_Q + 1], row[_BASE_VEL + 2], row[_DQ], row[_DQ + 1])
+        p, row[_BASE_POSE + 2], row[_Q], row[_Q + 1], row[_BASE_VEL + 2], row[_DQ], row[_DQ + 1]
+    )
     x0, x1, dx0, dx1 = row[_X], row[_X + 1], row[_DX], row[_DX + 1]
     xd0, xd1, dxd0, dxd1 = row[_XD], row[_XD + 1], row[_DXD], row[_DXD + 1]
     dq0, dq1, tau0, tau1 = row[_DQ], row[_DQ + 1], row[_TAU], row[_TAU + 1]
@@ -309,8 +354,9 @@ def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndar
         _basis(theta[i, 0], row, _Q, _DQ, -1, width2)
         xi10, xi11 = _weighted(W[0, i], theta[i, 0])
         xi10, xi11 = xi10 + eps_hat[0, i, 0], xi11 + eps_hat[0, i, 1]
-    qbar0, qbar1 = _damped_solve(j00, j01, j10, j11, -k1 * z10 + dxd0 - xi10, -k1 * z11 + dxd1 - xi11,
-                                 p[_P_THRESHOLD], p[_P_DAMPING])  # (4)
+    qbar0, qbar1 = _damped_solve(
+        j00, j01, j10, j11, -k1 * z10 + dxd0 - xi10, -k1 * z11 + dxd1 - xi11, p[_P_THRESHOLD], p[_P_DAMPING]
+    )  # (4)
     if start:  # dq_f(0) = qbar(0)  (5)
         qf[i, 0], qf[i, 1] = qbar0, qbar1
     qf0, qf1 = qf[i, 0], qf[i, 1]
@@ -327,10 +373,22 @@ def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndar
         xi20, xi21 = _weighted(W[1, i], theta[i, 1])
         xi20, xi21 = xi20 + eps_hat[1, i, 0], xi21 + eps_hat[1, i, 1]
     jy0, jy1 = j00 * y20 + j01 * y21, j10 * y20 + j11 * y21  # J0 y2
-    in0 = (-k2 * z20 - (j00 * z10 + j10 * z11) + rho1 * (j00 * jy0 + j10 * jy1) - rho1 * (j00 * sh0 + j10 * sh1)
-           - xi20 + ddqf0)  # fmt: skip
-    in1 = (-k2 * z21 - (j01 * z10 + j11 * z11) + rho1 * (j01 * jy0 + j11 * jy1) - rho1 * (j01 * sh0 + j11 * sh1)
-           - xi21 + ddqf1)  # fmt: skip
+    in0 = (
+        -k2 * z20
+        - (j00 * z10 + j10 * z11)
+        + rho1 * (j00 * jy0 + j10 * jy1)
+        - rho1 * (j00 * sh0 + j10 * sh1)
+        - xi20
+        + ddqf0
+    )
+    in1 = (
+        -k2 * z21
+        - (j01 * z10 + j11 * z11)
+        + rho1 * (j01 * jy0 + j11 * jy1)
+        - rho1 * (j01 * sh0 + j11 * sh1)
+        - xi21
+        + ddqf1
+    )
     taubar0, taubar1 = v0 + (b00 * in0 + b01 * in1), v1 + (b10 * in0 + b11 * in1)  # (6)
     if start:  # tau_f(0) = taubar(0)  (8)
         tauf[i, 0], tauf[i, 1] = taubar0, taubar1
@@ -354,8 +412,20 @@ def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndar
     # Adaptation (12)-(13), with the measured sliding variable s = dx - dx_d + k1 z1.
     if neural:
         s0, s1 = dx0 - dxd0 + k1 * z10, dx1 - dxd1 + k1 * z11
-        _adapt(W[0, i], eps_hat[0, i], theta[i, 0], p, 0, z10 + 2.0 * rho1 * (s0 - jy0), z11 + 2.0 * rho1 * (s1 - jy1),
-               z10, z11, xi10, xi11, 2.0 * rho1)  # (12)
+        _adapt(
+            W[0, i],
+            eps_hat[0, i],
+            theta[i, 0],
+            p,
+            0,
+            z10 + 2.0 * rho1 * (s0 - jy0),
+            z11 + 2.0 * rho1 * (s1 - jy1),
+            z10,
+            z11,
+            xi10,
+            xi11,
+            2.0 * rho1,
+        )  # (12)
         _adapt(W[1, i], eps_hat[1, i], theta[i, 1], p, 1, z20, z21, z20, z21, xi20, xi21, 0.0)  # (13)
         _adapt(W[2, i], eps_hat[2, i], theta[i, 2], p, 2, z30, z31, z30, z31, xi30, xi31, 0.0)  # (13)
 
@@ -383,7 +453,7 @@ def _period(i: int, obs: np.ndarray, episode_start: np.ndarray, started: np.ndar
 
 
 @njit(cache=True, error_model="numpy")
-def step_serial(obs, episode_start, started, last_time, p, W, eps_hat, qf, tauf, eps, theta, sig, action) -> int:  # noqa: ANN001
+def step_serial(obs, episode_start, started, last_time, p, W, eps_hat, qf, tauf, eps, theta, sig, action) -> int:
     """One control period of every environment (rows of ``obs``), one after the other; returns the count of non-finite actions."""
     bad = 0
     for i in range(obs.shape[0]):
@@ -392,7 +462,7 @@ def step_serial(obs, episode_start, started, last_time, p, W, eps_hat, qf, tauf,
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def step_parallel(obs, episode_start, started, last_time, p, W, eps_hat, qf, tauf, eps, theta, sig, action) -> int:  # noqa: ANN001
+def step_parallel(obs, episode_start, started, last_time, p, W, eps_hat, qf, tauf, eps, theta, sig, action) -> int:
     """:func:`step_serial` with the environments shared among numba's threads (bit-identical results)."""
     bad = 0
     for i in prange(obs.shape[0]):

@@ -20,8 +20,14 @@ import numpy as np
 from ffarm.physics.plant import MotorParams
 
 
-def torque_voltage(motor: MotorParams, tau_d: np.ndarray, tau: np.ndarray, dq: np.ndarray, k_torque: float,
-                   dtau_d: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def torque_voltage(
+    motor: MotorParams,
+    tau_d: np.ndarray,
+    tau: np.ndarray,
+    dq: np.ndarray,
+    k_torque: float,
+    dtau_d: np.ndarray | None = None,
+) -> np.ndarray:
     """Volts ``(n, 2)`` that drive the nominal ``motor`` to the torque ``tau_d`` (N m) (module docstring).
 
     ``tau`` (N m): the measured torque; ``dq`` (rad/s): the joint rates; ``k_torque`` (1/s):

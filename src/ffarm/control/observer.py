@@ -58,8 +58,12 @@ from ffarm.physics.layout import OBSERVATION_KEYS
 from ffarm.physics.nominal import NominalModel
 
 # Observed channels, in the order of the observer's state: (key, its estimated rate key, acceleration key or None).
-CHANNELS = (("ee_pos", "ee_vel", None), ("base_pose", "base_vel", None), ("joint_pos", "joint_vel", "joint_acc"),
-            ("torque", "torque_rate", None))  # fmt: skip
+CHANNELS = (
+    ("ee_pos", "ee_vel", None),
+    ("base_pose", "base_vel", None),
+    ("joint_pos", "joint_vel", "joint_acc"),
+    ("torque", "torque_rate", None),
+)
 _SIZES = [OBSERVATION_KEYS[key] for key, _, _ in CHANNELS]
 _SLICES = {key: slice(a, a + n) for (key, _, _), a, n in zip(CHANNELS, itertools.accumulate(_SIZES, initial=0), _SIZES)}
 N_CHANNELS = sum(_SIZES)  # 9
@@ -101,9 +105,15 @@ class DSCObserverController(Policy):
 
     observation_keys = ("ee_pos", "target_pos", "target_vel", "base_pose", "joint_pos", "torque", "time")
 
-    def __init__(self, model: NominalModel, n_envs: int = 1, gains: DSCGains | None = None,
-                 options: DSCOptions | None = None, observer: ObserverGains | None = None,
-                 backend: Backend = "numba") -> None:  # fmt: skip
+    def __init__(
+        self,
+        model: NominalModel,
+        n_envs: int = 1,
+        gains: DSCGains | None = None,
+        options: DSCOptions | None = None,
+        observer: ObserverGains | None = None,
+        backend: Backend = "numba",
+    ) -> None:
         self.observer = ObserverGains() if observer is None else observer
         if not isinstance(self.observer, ObserverGains):
             raise TypeError(f"observer must be ObserverGains, got {type(self.observer).__name__}")

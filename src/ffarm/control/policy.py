@@ -34,8 +34,10 @@ def missing_keys_message(what: str, missing: list[str]) -> str:
     """The error of ``what`` (a policy) reading the absent observation keys ``missing``, with the way out for velocities."""
     text = f"{what} reads the observation key(s) {missing}, which this environment does not observe"
     if set(missing) & set(VELOCITY_KEYS):
-        text += ("; it needs measured velocities: on a positions-only observation (observation='positions', "
-                 "FreeFloatingArmNoVelocity-v0) use the 'dsc-observer' baseline, the DSC fed by a velocity observer")  # fmt: skip
+        text += (
+            "; it needs measured velocities: on a positions-only observation (observation='positions', "
+            "FreeFloatingArmNoVelocity-v0) use the 'dsc-observer' baseline, the DSC fed by a velocity observer"
+        )
     return text
 
 
@@ -84,8 +86,10 @@ class Policy:
         observation ``space`` (an environment's ``observation_space``) lacks; nothing if it has them all."""
         keys = getattr(space, "spaces", None)
         if not isinstance(keys, Mapping):
-            raise TypeError(f"{type(self).__name__} acts on the env's Dict observation, got the observation space {space}; "
-                            "a FlatObservation-wrapped env cannot drive this controller")  # fmt: skip
+            raise TypeError(
+                f"{type(self).__name__} acts on the env's Dict observation, got the observation space {space}; "
+                "a FlatObservation-wrapped env cannot drive this controller"
+            )
         missing = [key for key in self.observation_keys if key not in keys]
         if missing:
             raise MissingObservation(missing_keys_message(type(self).__name__, missing))
@@ -137,7 +141,9 @@ class Policy:
             values = [observation[key] for key in self.observation_keys]
         except KeyError:
             missing = [k for k in self.observation_keys if k not in observation]
-            raise KeyError(f"observation lacks the key(s) {missing}: {missing_keys_message(type(self).__name__, missing)}") from None
+            raise KeyError(
+                f"observation lacks the key(s) {missing}: {missing_keys_message(type(self).__name__, missing)}"
+            ) from None
         batched = np.ndim(observation["time"]) == 2
         try:
             rows = np.concatenate(values, axis=-1, dtype=np.float64)
@@ -147,8 +153,10 @@ class Policy:
             rows = rows[None]
         if rows is None or rows.ndim != 2 or rows.shape[1] != self._width:
             sizes = ", ".join(f"{k} {OBSERVATION_KEYS[k]}" for k in self.observation_keys)
-            raise ValueError(f"observation values must be float arrays of shape (k,) or (n_envs, k) with k: {sizes}; "
-                             f"got shapes {[np.shape(v) for v in values]}")
+            raise ValueError(
+                f"observation values must be float arrays of shape (k,) or (n_envs, k) with k: {sizes}; "
+                f"got shapes {[np.shape(v) for v in values]}"
+            )
         return rows, batched
 
     def _act(self, rows: np.ndarray, episode_start: np.ndarray | None) -> np.ndarray:
@@ -185,7 +193,6 @@ class ZeroPolicy(Policy):
 
     def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         return np.zeros((obs["time"].shape[0], 2))
-
 
 
 def coordinates(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

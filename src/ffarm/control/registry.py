@@ -31,14 +31,28 @@ from ffarm.control.computed_torque import ComputedTorqueController, ComputedTorq
 from ffarm.control.dsc import DSCController, DSCGains, DSCOptions
 from ffarm.control.observer import DSCObserverController, ObserverGains
 from ffarm.control.policy import Policy, ZeroPolicy
-from ffarm.control.task_space import (ApproximateJacobianController, ApproximateJacobianGains,
-                                      InverseJacobianController, InverseJacobianGains, TransposeJacobianController,
-                                      TransposeJacobianGains)
+from ffarm.control.task_space import (
+    ApproximateJacobianController,
+    ApproximateJacobianGains,
+    InverseJacobianController,
+    InverseJacobianGains,
+    TransposeJacobianController,
+    TransposeJacobianGains,
+)
 from ffarm.physics.nominal import NominalModel
 from ffarm.tasks.scenarios import data_dir
 
-BASELINE_NAMES: tuple[str, ...] = ("dsc", "dsc-conventional", "dsc-no-nn", "computed-torque", "zero",
-                                   "transpose-jacobian", "approximate-jacobian", "inverse-jacobian", "dsc-observer")
+BASELINE_NAMES: tuple[str, ...] = (
+    "dsc",
+    "dsc-conventional",
+    "dsc-no-nn",
+    "computed-torque",
+    "zero",
+    "transpose-jacobian",
+    "approximate-jacobian",
+    "inverse-jacobian",
+    "dsc-observer",
+)
 
 
 @dataclass(frozen=True)
@@ -102,8 +116,15 @@ def load_baseline_config(name_or_path: str | Path) -> BaselineConfig:
     controller = data.get("controller")
     if controller not in CONTROLLERS:
         raise ValueError(f"baseline config {path}: controller must be one of {CONTROLLER_KINDS}, got {controller!r}")
-    config = BaselineConfig(path.stem, controller, data.get("description", ""), dict(data.get("gains", {})),
-                            dict(data.get("options", {})), path, dict(data.get("search", {})))  # fmt: skip
+    config = BaselineConfig(
+        path.stem,
+        controller,
+        data.get("description", ""),
+        dict(data.get("gains", {})),
+        dict(data.get("options", {})),
+        path,
+        dict(data.get("search", {})),
+    )
     _check_names(config, set(config.gains) | set(config.options))
     known_keys(f"baseline config {path}: [search]", config.search, CONTROLLERS[controller].names())
     return config
@@ -140,8 +161,9 @@ def make_baseline(name: str, model: NominalModel, n_envs: int = 1, **overrides: 
     return build_policy(load_baseline_config(name), model, n_envs, **overrides)
 
 
-def configured_policy(env: gym.Env, directory: Path | None = None, *, controller: str, description: str = "",
-                      **parameters: Any) -> Policy:  # fmt: skip
+def configured_policy(
+    env: gym.Env, directory: Path | None = None, *, controller: str, description: str = "", **parameters: Any
+) -> Policy:
     """A ``policy.toml`` factory: the ``controller`` kind with exactly ``parameters`` (its gains and options).
 
     ``ffarm tune`` writes its result as such a file (``loader = "ffarm.control:configured_policy"``,

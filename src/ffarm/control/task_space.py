@@ -38,8 +38,18 @@ from ffarm.control.policy import Policy, coordinates
 from ffarm.physics.nominal import NominalModel
 
 # Observation keys the three laws read (a subset of ffarm.physics.layout.OBSERVATION_KEYS).
-_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel", "base_pose", "base_vel", "joint_pos", "joint_vel",
-         "torque", "time")  # fmt: skip
+_KEYS = (
+    "ee_pos",
+    "ee_vel",
+    "target_pos",
+    "target_vel",
+    "base_pose",
+    "base_vel",
+    "joint_pos",
+    "joint_vel",
+    "torque",
+    "time",
+)
 
 
 def _positive(gains: object, nonnegative: tuple[str, ...] = ()) -> None:

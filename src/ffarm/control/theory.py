@@ -46,7 +46,11 @@ class NominalBounds:
     def __post_init__(self) -> None:
         for name in ("delta_j0", "delta_b0_inv"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value >= 0)
+            ):
                 raise ValueError(f"NominalBounds.{name} must be a non-negative finite number, got {value!r}")
 
 
@@ -124,8 +128,9 @@ class Theorem1Report:
         """Right-hand sides of (17) and (18): bounds on ``||x - x_d||_L2`` (m s^1/2) and
         ``||dx - dx_d||_L2`` given ``V(0)`` and the bounds ``Delta_P2``, ``Delta_P3`` of the proof."""
         if not self.holds:
-            raise ValueError("the L2 bounds need every condition of Theorem 1; failing: "
-                             + "; ".join(c.name for c in self.failures))  # fmt: skip
+            raise ValueError(
+                "the L2 bounds need every condition of Theorem 1; failing: " + "; ".join(c.name for c in self.failures)
+            )
         rho = self.delta_integral
         residual = rho * delta_p2**2 + rho * delta_p3**2
         pos = math.sqrt(self.kappa_p * v0 + residual / 2.0)
@@ -140,8 +145,9 @@ class Theorem1Report:
 
 def _per_network(name: str, value: float | Sequence[float]) -> tuple[float, float, float]:
     values = (value,) * 3 if isinstance(value, (int, float)) and not isinstance(value, bool) else tuple(value)
-    if len(values) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
-                                   for v in values):  # fmt: skip
+    if len(values) != 3 or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in values
+    ):
         raise ValueError(f"{name} must be a non-negative number or three of them (networks 1, 2, 3), got {value!r}")
     return tuple(float(v) for v in values)  # type: ignore[return-value]
 
@@ -151,14 +157,27 @@ def _lemma1(options: DSCOptions) -> tuple[bool, float, str]:
     if options.schedule == "constant":
         return False, math.inf, "delta(t) = 1 does not decay (conventional DSC: only uniform ultimate boundedness)"
     if options.eps_floor > 0:
-        return False, math.inf, (f"eps_floor = {options.eps_floor:g} s stops eps(t) from decaying to zero "
-                                 "(Remark 4's compromise: the filter gains stop shrinking)")  # fmt: skip
+        return (
+            False,
+            math.inf,
+            (
+                f"eps_floor = {options.eps_floor:g} s stops eps(t) from decaying to zero "
+                "(Remark 4's compromise: the filter gains stop shrinking)"
+            ),
+        )
     if options.schedule == "exp":
         return True, 1.0 / options.decay, f"delta(t) = exp(-{options.decay:g} t), integral {1.0 / options.decay:.4g} s"
     if options.decay > 1.0:
-        return True, 1.0 / (options.decay - 1.0), (f"delta(t) = (1 + t)^-{options.decay:g}, "
-                                                   f"integral {1.0 / (options.decay - 1.0):.4g} s")  # fmt: skip
-    return False, math.inf, f"delta(t) = (1 + t)^-{options.decay:g} has an infinite integral (Remark 1 needs an exponent > 1)"
+        return (
+            True,
+            1.0 / (options.decay - 1.0),
+            (f"delta(t) = (1 + t)^-{options.decay:g}, integral {1.0 / (options.decay - 1.0):.4g} s"),
+        )
+    return (
+        False,
+        math.inf,
+        f"delta(t) = (1 + t)^-{options.decay:g} has an infinite integral (Remark 1 needs an exponent > 1)",
+    )
 
 
 def check_theorem1(
@@ -201,18 +220,43 @@ def check_theorem1(
     lemma_ok, integral, lemma_note = _lemma1(options)
     rho2_max, rho3_max = 2.0 / (d0 + dj), 2.0 / (d0 + db)
     conditions = (
-        Condition("(14) k1", eta[0] > 0, k.k1, need[0],
-                  f"k1 = {k.k1:g} > Delta_J0/2 + alpha1 Delta_W1^2/4 + nu1 Delta_eps1^2/4 = {need[0]:.4g}"),
-        Condition("(14) k2", eta[1] > 0, k.k2, need[1],
-                  f"k2 = {k.k2:g} > Delta_B0^-1/2 + alpha2 Delta_W2^2/4 + nu2 Delta_eps2^2/4 = {need[1]:.4g}"),
-        Condition("(14) k3", eta[2] > 0, k.k3, need[2],
-                  f"k3 = {k.k3:g} > alpha3 Delta_W3^2/4 + nu3 Delta_eps3^2/4 = {need[2]:.4g}"),
-        Condition("(16) rho2", k.rho2 <= rho2_max, k.rho2, rho2_max,
-                  f"rho2 = {k.rho2:g} <= 2 / (delta_2(0) + Delta_J0) = {rho2_max:.4g}"),
-        Condition("(16) rho3", k.rho3 <= rho3_max, k.rho3, rho3_max,
-                  f"rho3 = {k.rho3:g} <= 2 / (delta_3(0) + Delta_B0^-1) = {rho3_max:.4g}"),
+        Condition(
+            "(14) k1",
+            eta[0] > 0,
+            k.k1,
+            need[0],
+            f"k1 = {k.k1:g} > Delta_J0/2 + alpha1 Delta_W1^2/4 + nu1 Delta_eps1^2/4 = {need[0]:.4g}",
+        ),
+        Condition(
+            "(14) k2",
+            eta[1] > 0,
+            k.k2,
+            need[1],
+            f"k2 = {k.k2:g} > Delta_B0^-1/2 + alpha2 Delta_W2^2/4 + nu2 Delta_eps2^2/4 = {need[1]:.4g}",
+        ),
+        Condition(
+            "(14) k3",
+            eta[2] > 0,
+            k.k3,
+            need[2],
+            f"k3 = {k.k3:g} > alpha3 Delta_W3^2/4 + nu3 Delta_eps3^2/4 = {need[2]:.4g}",
+        ),
+        Condition(
+            "(16) rho2",
+            k.rho2 <= rho2_max,
+            k.rho2,
+            rho2_max,
+            f"rho2 = {k.rho2:g} <= 2 / (delta_2(0) + Delta_J0) = {rho2_max:.4g}",
+        ),
+        Condition(
+            "(16) rho3",
+            k.rho3 <= rho3_max,
+            k.rho3,
+            rho3_max,
+            f"rho3 = {k.rho3:g} <= 2 / (delta_3(0) + Delta_B0^-1) = {rho3_max:.4g}",
+        ),
         Condition("Lemma 1 delta(t)", lemma_ok, integral, math.inf, lemma_note),
-    )  # fmt: skip
+    )
     positive = all(e > 0 for e in eta[:5])
     kappa_p = 1.0 / eta[0] if positive else math.nan
     kappa_d = (4 * k.k1**2 / eta[0] + 4 * dj**2 / eta[1] + 4 * dj**2 / eta[3] + 4 / k.rho1) if positive else math.nan

@@ -32,10 +32,10 @@ import numpy as np
 
 from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.policies import PolicySource
 from ffarm.evaluation.rollout import action_array, target_rows, true_kinematics
 from ffarm.evaluation.seeds import check_split
 from ffarm.physics import plant
+from ffarm.policies.sources import PolicySource
 from ffarm.tasks.scenarios import Scenario
 
 DATA_EXTRA = "pip install 'ffarm[data]'"
@@ -44,8 +44,11 @@ DATA_EXTRA = "pip install 'ffarm[data]'"
 def true_state_info(env: Any) -> dict[str, np.ndarray]:
     """What a dataset's ``infos`` hold at one sample: the true state and kinematics of ``env``."""
     base = env.unwrapped
-    kinematics = true_kinematics(plant.ee_lever(base.plant_params.robot)[None], base.state[None],
-                                 target_rows([base.trajectory], np.array([base.time])))[0]  # fmt: skip
+    kinematics = true_kinematics(
+        plant.ee_lever(base.plant_params.robot)[None],
+        base.state[None],
+        target_rows([base.trajectory], np.array([base.time])),
+    )[0]
     return {"state": np.array(base.state, dtype=np.float64), "ee_pos": kinematics[0:2], "target_pos": kinematics[4:6]}
 
 
@@ -63,13 +66,19 @@ def _step_callback():
 
 def dataset_id(policy: str, scenario: str) -> str:
     """The default id: ``ffarm/<scenario>/<policy>-v0`` (Minari's ``namespace/env/name-vN``)."""
-    from ffarm.evaluation.store import slug
+    from ffarm.scoring.store import slug
 
     return f"ffarm/{slug(scenario)}/{slug(policy)}-v0"
 
 
-def record_dataset(source: PolicySource, scenario: Scenario, seeds: Sequence[int], out: str | Path,
-                   name: str | None = None, overrides: dict[str, Any] | None = None) -> Path:  # fmt: skip
+def record_dataset(
+    source: PolicySource,
+    scenario: Scenario,
+    seeds: Sequence[int],
+    out: str | Path,
+    name: str | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Path:
     """Run ``source`` on ``scenario`` once per seed and write the Minari dataset ``name``
     (default :func:`dataset_id`) under the datasets folder ``out``; the dataset's folder.
 
@@ -94,11 +103,17 @@ def record_dataset(source: PolicySource, scenario: Scenario, seeds: Sequence[int
     os.environ["MINARI_DATASETS_PATH"] = str(out.resolve())  # where Minari writes (and load_dataset reads)
     try:
         if (out / name).exists():
-            raise UsageError(f"--out {out}: dataset {name!r} exists already ({out / name}); remove it or choose another --out")
+            raise UsageError(
+                f"--out {out}: dataset {name!r} exists already ({out / name}); remove it or choose another --out"
+            )
         raw = scenario.make(**(overrides or {}))
         box = raw.action_space  # kept in float64: the policy's actions exactly, so that they replay the episode exactly
-        collector = minari.DataCollector(raw, step_data_callback=_step_callback(), record_infos=True,
-                                         action_space=gym.spaces.Box(box.low.astype(np.float64), box.high.astype(np.float64), box.shape, np.float64))  # fmt: skip
+        collector = minari.DataCollector(
+            raw,
+            step_data_callback=_step_callback(),
+            record_infos=True,
+            action_space=gym.spaces.Box(box.low.astype(np.float64), box.high.astype(np.float64), box.shape, np.float64),
+        )
         try:
             policy, env = source.build(collector)
         except MissingObservation as err:
@@ -115,10 +130,15 @@ def record_dataset(source: PolicySource, scenario: Scenario, seeds: Sequence[int
                 first, done = False, terminated or truncated
         with warnings.catch_warnings():  # Minari's advice to name an author, an e-mail and a code link
             warnings.simplefilter("ignore", UserWarning)
-            collector.create_dataset(dataset_id=name, algorithm_name=f"ffarm {source.kind} policy {source.name}",
-                                     description=f"{source.name} on ffarm's {scenario.name} scenario ({scenario.description}), "
-                                     f"training seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes)",
-                                     requirements=["ffarm"], ref_min_score=0.0, ref_max_score=0.0)  # fmt: skip
+            collector.create_dataset(
+                dataset_id=name,
+                algorithm_name=f"ffarm {source.kind} policy {source.name}",
+                description=f"{source.name} on ffarm's {scenario.name} scenario ({scenario.description}), "
+                f"training seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} episodes)",
+                requirements=["ffarm"],
+                ref_min_score=0.0,
+                ref_max_score=0.0,
+            )
         collector.close()
     finally:
         if previous is None:

@@ -20,8 +20,13 @@ if TYPE_CHECKING:
     from ffarm.environments.vector import FreeFloatingArmVectorEnv
     from ffarm.environments.wrappers import ActionRepeat, FlatObservation
 
-_HOMES = {"ActionRepeat": "wrappers", "EnvConfig": "config", "FlatObservation": "wrappers",
-          "FreeFloatingArmEnv": "arm", "FreeFloatingArmVectorEnv": "vector"}  # fmt: skip
+_HOMES = {
+    "ActionRepeat": "wrappers",
+    "EnvConfig": "config",
+    "FlatObservation": "wrappers",
+    "FreeFloatingArmEnv": "arm",
+    "FreeFloatingArmVectorEnv": "vector",
+}
 
 
 def __getattr__(name: str) -> Any:

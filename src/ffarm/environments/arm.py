@@ -17,7 +17,13 @@ import numpy as np
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
 from ffarm.environments.mixture import make_batch
-from ffarm.environments.outputs import action_space, check_observation_format, make_observation, observation_space, step_info
+from ffarm.environments.outputs import (
+    action_space,
+    check_observation_format,
+    make_observation,
+    observation_space,
+    step_info,
+)
 from ffarm.environments.render import HUMAN_NEEDS, Renderer, pygame_installed
 from ffarm.physics import plant
 from ffarm.physics.layout import NOT_DONE, REASONS
@@ -288,13 +294,31 @@ class FreeFloatingArmEnv(gym.Env):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
         self.config = EnvConfig(
-            true_params=true_params, nominal_params=nominal_params, trajectory=trajectory, initial_config=initial_config,
-            disturbance=disturbance, param_spread=param_spread, joint_angle_noise=joint_angle_noise, base_spin=base_spin,
-            obs_noise=obs_noise, observation=observation, encoder_resolution=encoder_resolution,
-            measurement_delay=measurement_delay, dt=dt, substeps=substeps, max_voltage=max_voltage, duration=duration,
-            error_weight=error_weight, voltage_weight=voltage_weight, max_tracking_error=max_tracking_error,
-            max_rate=max_rate, max_current=max_current, payload=payload, current_limit=current_limit, mixture=mixture,
-        )  # fmt: skip
+            true_params=true_params,
+            nominal_params=nominal_params,
+            trajectory=trajectory,
+            initial_config=initial_config,
+            disturbance=disturbance,
+            param_spread=param_spread,
+            joint_angle_noise=joint_angle_noise,
+            base_spin=base_spin,
+            obs_noise=obs_noise,
+            observation=observation,
+            encoder_resolution=encoder_resolution,
+            measurement_delay=measurement_delay,
+            dt=dt,
+            substeps=substeps,
+            max_voltage=max_voltage,
+            duration=duration,
+            error_weight=error_weight,
+            voltage_weight=voltage_weight,
+            max_tracking_error=max_tracking_error,
+            max_rate=max_rate,
+            max_current=max_current,
+            payload=payload,
+            current_limit=current_limit,
+            mixture=mixture,
+        )
         self.observation_format = check_observation_format(observation_format)
         self.action_space = action_space()
         self.observation_space = observation_space(self.config.observation_keys, self.observation_format)
@@ -418,7 +442,9 @@ class FreeFloatingArmEnv(gym.Env):
     # ------------------------------------------------------------------------------------------
     def render(self):
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make.")
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or 'human' to gym.make."
+            )
             return None
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, self.metadata["render_fps"])

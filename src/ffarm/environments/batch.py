@@ -37,8 +37,16 @@ from ffarm.physics.payload import Payload, capture
 PARALLEL_MIN = 64
 
 
-_KINDS = {"b": "booleans", "c": "complex numbers", "O": "Python objects", "U": "strings", "S": "bytes",
-          "M": "datetimes", "m": "timedeltas", "V": "structured values"}  # numpy dtype kinds an action may not be
+_KINDS = {
+    "b": "booleans",
+    "c": "complex numbers",
+    "O": "Python objects",
+    "U": "strings",
+    "S": "bytes",
+    "M": "datetimes",
+    "m": "timedeltas",
+    "V": "structured values",
+}  # numpy dtype kinds an action may not be
 
 
 def real_array(value: Any) -> np.ndarray:
@@ -72,7 +80,7 @@ def actions_array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
 
 def _short(value: Any, length: int = 60) -> str:
     text = repr(value)
-    return text if len(text) <= length else text[:length - 3] + "..."
+    return text if len(text) <= length else text[: length - 3] + "..."
 
 
 class FastestOf:
@@ -146,7 +154,9 @@ class ArmBatch:
         self._grasp_step = -1 if config.payload is None else config.payload.capture_step(config.dt)
         self._fixed_payload = None if config.payload is None or config.payload.random else config.payload.draw(None)
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
-        self._step_kernel = FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
+        self._step_kernel = (
+            FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
+        )
         self._tabulate(config.max_steps + 2)
         if share is not None:
             self.P, self.S, self.U, self.steps = share.P, share.S, share.U, share.steps
@@ -179,8 +189,9 @@ class ArmBatch:
                 rng.standard_normal(out=self.noise[i])
 
     # ------------------------------------------------------------------------------------------
-    def reset_rows(self, rows: np.ndarray, rngs: Sequence[np.random.Generator],
-                   states: Sequence[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def reset_rows(
+        self, rows: np.ndarray, rngs: Sequence[np.random.Generator], states: Sequence[np.ndarray | None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Start new episodes in ``rows``, drawing from ``rngs`` (one generator per row).
 
         ``states[j]``, if given and not None, is a 12-vector start for ``rows[j]``, validated by
@@ -257,15 +268,31 @@ class ArmBatch:
     def _refuse(self, actions: np.ndarray) -> None:
         raise ValueError(f"action must be finite, got {actions if self.n > 1 else actions[0]!r}")
 
-    def _step_rows(self, rows: np.ndarray, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray) -> int:
+    def _step_rows(
+        self, rows: np.ndarray, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray
+    ) -> int:
         """The step kernel on ``rows`` only, gathered into a compact batch and scattered back (each
         row's numbers are those of a whole-batch step: the kernel computes every row alike)."""
         P, S, U, steps, m = self.P[rows], self.S[rows], self.U[rows], self.steps[rows], len(rows)
         o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
         kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
         noise = self.noise[rows] if self.config.obs_noise else self.noise[:m]  # read only with noise
-        status = kernel(P, S, U, steps, actions[rows], np.ones(m, dtype=np.bool_), self.targets, self.disturbances,
-                        self.cfg, noise, o, a, c, self._threads)  # fmt: skip
+        status = kernel(
+            P,
+            S,
+            U,
+            steps,
+            actions[rows],
+            np.ones(m, dtype=np.bool_),
+            self.targets,
+            self.disturbances,
+            self.cfg,
+            noise,
+            o,
+            a,
+            c,
+            self._threads,
+        )
         if status == kernels.STEP_OK:
             self.S[rows], self.U[rows], self.steps[rows] = S, U, steps
             obs[rows], aux[rows] = o, a
@@ -273,8 +300,13 @@ class ArmBatch:
             codes[rows] = c
         return status
 
-    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray | None = None,
-             out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(
+        self,
+        actions: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+        active: np.ndarray | None = None,
+        out: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the ``active`` rows (all by default) by one control period under normalized ``actions`` (n, 2).
 
         Returns fresh arrays ``obs`` (n, 27), ``aux`` (n, 14) and termination codes (n,)
@@ -301,8 +333,22 @@ class ArmBatch:
         few = np.flatnonzero(active) if active is not self._all and 2 * np.count_nonzero(active) < self.n else None
         while True:
             if few is None:
-                status = self._step_kernel(self.P, self.S, self.U, self.steps, actions, active, self.targets,
-                                           self.disturbances, self.cfg, self.noise, obs, aux, codes, self._threads)  # fmt: skip
+                status = self._step_kernel(
+                    self.P,
+                    self.S,
+                    self.U,
+                    self.steps,
+                    actions,
+                    active,
+                    self.targets,
+                    self.disturbances,
+                    self.cfg,
+                    self.noise,
+                    obs,
+                    aux,
+                    codes,
+                    self._threads,
+                )
             else:
                 status = self._step_rows(few, actions, obs, aux, codes)
             if status == kernels.STEP_OK:

@@ -51,8 +51,16 @@ STATE_NAMES = ("x0", "y0", "th0", "q1", "q2", "dx0", "dy0", "dth0", "dq1", "dq2"
 _STATE_UNITS = ("m", "m", "rad", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s", "rad/s", "A", "A")
 # What every member of a mixture shares (module docstring): fixed for the agent (spaces, time
 # step, horizon, action scale, nominal model) and for the metrics and returns (bounds, weights).
-SHARED_KEYS = ("dt", "duration", "observation", "nominal_params", "max_voltage", "max_tracking_error", "error_weight",
-               "voltage_weight")  # fmt: skip
+SHARED_KEYS = (
+    "dt",
+    "duration",
+    "observation",
+    "nominal_params",
+    "max_voltage",
+    "max_tracking_error",
+    "error_weight",
+    "voltage_weight",
+)
 
 
 def _params(name: str, value: PlantParams | str | dict) -> PlantParams:
@@ -60,7 +68,9 @@ def _params(name: str, value: PlantParams | str | dict) -> PlantParams:
         return value
     if isinstance(value, str):
         if value not in plant.PRESETS:
-            raise ValueError(f"{name} must be one of the presets {sorted(plant.PRESETS)} or a PlantParams, got {value!r}")
+            raise ValueError(
+                f"{name} must be one of the presets {sorted(plant.PRESETS)} or a PlantParams, got {value!r}"
+            )
         return plant.PRESETS[value]
     if isinstance(value, dict):
         return PlantParams.from_dict(value)
@@ -123,7 +133,9 @@ class EnvConfig:
         put("trajectory", make_trajectory(self.trajectory))
         g = np.array(self.initial_config, dtype=float) if _is_numeric_sequence(self.initial_config) else None
         if g is None or g.shape != (5,) or not np.all(np.isfinite(g)):
-            raise ValueError(f"initial_config must be 5 finite numbers (x0, y0, th0, q1, q2), got {self.initial_config!r}")
+            raise ValueError(
+                f"initial_config must be 5 finite numbers (x0, y0, th0, q1, q2), got {self.initial_config!r}"
+            )
         for k in range(5):
             _within(f"initial_config[{k}]", k, g[k], START_BOUND, "START_BOUND")
         put("initial_config", tuple(float(v) for v in g))
@@ -135,24 +147,40 @@ class EnvConfig:
         put("obs_noise", number("obs_noise", self.obs_noise, low=0.0, high=MAX_SETTING))
         if not isinstance(self.observation, str) or self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {sorted(OBSERVATIONS)}, got {self.observation!r}")
-        put("encoder_resolution", number("encoder_resolution (counts per revolution, 0: ideal)", self.encoder_resolution,
-                                         low=0, high=MAX_RESOLUTION, integer=True))  # fmt: skip
-        put("measurement_delay", number("measurement_delay (control periods)", self.measurement_delay, low=0,
-                                        high=MAX_DELAY, integer=True))  # fmt: skip
+        put(
+            "encoder_resolution",
+            number(
+                "encoder_resolution (counts per revolution, 0: ideal)",
+                self.encoder_resolution,
+                low=0,
+                high=MAX_RESOLUTION,
+                integer=True,
+            ),
+        )
+        put(
+            "measurement_delay",
+            number("measurement_delay (control periods)", self.measurement_delay, low=0, high=MAX_DELAY, integer=True),
+        )
         put("dt", number("dt", self.dt, low=MIN_DT, high=1.0))
         put("substeps", number("substeps", self.substeps, low=1, high=1000, integer=True))
         put("max_voltage", number("max_voltage", self.max_voltage, low=0.0, high=MAX_SETTING, low_open=True))
         put("duration", number("duration", self.duration, low=self.dt))
         if round(self.duration / self.dt) > MAX_STEPS:
-            raise ValueError(f"duration must be at most {MAX_STEPS} control periods (duration / dt <= {MAX_STEPS}; "
-                             f"with dt = {self.dt} s: duration <= {MAX_STEPS * self.dt:g} s), got {self.duration!r}")
+            raise ValueError(
+                f"duration must be at most {MAX_STEPS} control periods (duration / dt <= {MAX_STEPS}; "
+                f"with dt = {self.dt} s: duration <= {MAX_STEPS * self.dt:g} s), got {self.duration!r}"
+            )
         for name in ("error_weight", "voltage_weight"):
             put(name, number(name, getattr(self, name), low=0.0, high=MAX_SETTING))
         for name in ("max_tracking_error", "max_rate", "max_current"):
             put(name, number(name, getattr(self, name), low=0.0, high=MAX_SETTING, low_open=True))
         limit = self.current_limit  # None or inf: no limit (stored as inf, as the kernels read it)
-        put("current_limit", math.inf if limit is None or limit == math.inf else
-            number("current_limit (A)", limit, low=0.0, high=MAX_SETTING, low_open=True))
+        put(
+            "current_limit",
+            math.inf
+            if limit is None or limit == math.inf
+            else number("current_limit (A)", limit, low=0.0, high=MAX_SETTING, low_open=True),
+        )
         self._check_payload()
         self._check_mixture()
         put("nominal_model", NominalModel(self.nominal_params, self.dt, self.max_voltage))
@@ -169,18 +197,24 @@ class EnvConfig:
         top = {f.name: getattr(self, f.name) for f in fields(self) if f.init and f.name != "mixture"}
         members = tuple(MixtureMember.of(k, item, top) for k, item in enumerate(value))
         if not math.isfinite(sum(m.weight for m in members)):  # what the draws divide by
-            raise ValueError(f"mixture weights must have a finite sum (they are relative: scale them down), got "
-                             f"{', '.join(repr(m.weight) for m in members)}")  # fmt: skip
+            raise ValueError(
+                f"mixture weights must have a finite sum (they are relative: scale them down), got "
+                f"{', '.join(repr(m.weight) for m in members)}"
+            )
         names = [m.name for m in members]
         for k, member in enumerate(members):
             if names.index(member.name) != k:
-                raise ValueError(f"mixture[{k}]: name {member.name!r} is mixture[{names.index(member.name)}]'s too; "
-                                 "members need distinct names")  # fmt: skip
+                raise ValueError(
+                    f"mixture[{k}]: name {member.name!r} is mixture[{names.index(member.name)}]'s too; "
+                    "members need distinct names"
+                )
             for key in SHARED_KEYS:
                 mine, first = getattr(member.config, key), getattr(members[0].config, key)
                 if mine != first:
-                    raise ValueError(f"mixture[{k}] ({member.name}): {key} = {mine!r} differs from mixture[0]'s {first!r}; "
-                                     f"the members of a mixture must agree on {', '.join(SHARED_KEYS)}")  # fmt: skip
+                    raise ValueError(
+                        f"mixture[{k}] ({member.name}): {key} = {mine!r} differs from mixture[0]'s {first!r}; "
+                        f"the members of a mixture must agree on {', '.join(SHARED_KEYS)}"
+                    )
         object.__setattr__(self, "mixture", members)
         for key in SHARED_KEYS:
             object.__setattr__(self, key, getattr(members[0].config, key))
@@ -193,12 +227,16 @@ class EnvConfig:
         if spec is None:
             return
         if spec.capture_step(self.dt) > self.max_steps:
-            raise ValueError(f"payload capture_time must be within the episode (at most duration = {self.duration:g} s), "
-                             f"got {spec.capture_time!r}")  # fmt: skip
+            raise ValueError(
+                f"payload capture_time must be within the episode (at most duration = {self.duration:g} s), "
+                f"got {spec.capture_time!r}"
+            )
         robot, low = self.true_params.robot, (1.0 - self.param_spread) ** 2  # the smallest m2 b2 a draw can have
         if not spec.largest_moment() < robot.m2 * robot.b2 * low:
-            raise ValueError(f"payload mass * offset must stay below m2 b2 = {robot.m2 * robot.b2 * low:.4g} kg m "
-                             f"(with param_spread), got up to {spec.largest_moment():.4g} kg m")  # fmt: skip
+            raise ValueError(
+                f"payload mass * offset must stay below m2 b2 = {robot.m2 * robot.b2 * low:.4g} kg m "
+                f"(with param_spread), got up to {spec.largest_moment():.4g} kg m"
+            )
 
     @property
     def members(self) -> tuple[EnvConfig, ...]:
@@ -224,13 +262,18 @@ class EnvConfig:
             raise ValueError(f"{name} must be 12 finite real numbers (g, dg, i), got {value!r}")
         state = array.astype(np.float64)
         for k in range(plant.N_STATE):
-            bound, what = ((self.max_current, "max_current") if k >= 10 else (self.max_rate, "max_rate") if k >= 7
-                           else (START_BOUND, "START_BOUND"))  # fmt: skip
+            bound, what = (
+                (self.max_current, "max_current")
+                if k >= 10
+                else (self.max_rate, "max_rate")
+                if k >= 7
+                else (START_BOUND, "START_BOUND")
+            )
             _within(f"{name}[{k}]", k, state[k], bound, what)
         return state
 
     @property
-    def disturbance_fn(self):  # noqa: ANN201
+    def disturbance_fn(self):
         """``d(t)`` (V) of :attr:`disturbance`, or None for none."""
         return DISTURBANCES[self.disturbance]
 
@@ -271,7 +314,9 @@ class EnvConfig:
         several members draws its member)."""
         if self.mixture is not None:
             return len(self.mixture) > 1 or self.members[0].stochastic
-        return bool(self.param_spread or self.joint_angle_noise or self.obs_noise or (self.payload and self.payload.random))
+        return bool(
+            self.param_spread or self.joint_angle_noise or self.obs_noise or (self.payload and self.payload.random)
+        )
 
 
 @dataclass(frozen=True)
@@ -298,7 +343,9 @@ class MixtureMember:
         if not isinstance(name, str) or not name:
             raise ValueError(f"mixture[{k}] name must be a non-empty string, got {name!r}")
         if "mixture" in arguments:
-            raise ValueError(f"mixture[{k}] ({name}): a member cannot be a mixture itself (nested mixtures are refused)")
+            raise ValueError(
+                f"mixture[{k}] ({name}): a member cannot be a mixture itself (nested mixtures are refused)"
+            )
         allowed = set(top) | {"weight", "name"}
         unknown = sorted(set(arguments) - allowed)
         if unknown:
@@ -321,8 +368,20 @@ def _is_numeric_sequence(value: Any) -> bool:
 def _within(name: str, k: int, value: float, bound: float, what: str) -> None:
     """``ValueError`` naming state entry ``k`` (``name``), ``value`` and the bound ``what = bound`` unless ``|value| <= bound``."""
     if not abs(value) <= bound:
-        raise ValueError(f"{name} ({STATE_NAMES[k]}, {_STATE_UNITS[k]}) must be within +-{what} = {bound:g}, got {float(value)!r}")
+        raise ValueError(
+            f"{name} ({STATE_NAMES[k]}, {_STATE_UNITS[k]}) must be within +-{what} = {bound:g}, got {float(value)!r}"
+        )
 
 
-__all__ = ["EnvConfig", "MAX_SETTING", "MAX_STEPS", "MIN_DT", "MixtureMember", "PAPER_INITIAL_G", "SHARED_KEYS", "START_BOUND",
-           "STATE_NAMES", "Trajectory"]
+__all__ = [
+    "EnvConfig",
+    "MAX_SETTING",
+    "MAX_STEPS",
+    "MIN_DT",
+    "MixtureMember",
+    "PAPER_INITIAL_G",
+    "SHARED_KEYS",
+    "START_BOUND",
+    "STATE_NAMES",
+    "Trajectory",
+]

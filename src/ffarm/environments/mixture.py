@@ -78,8 +78,9 @@ class MixtureBatch:
         for batch in self.batches:
             batch.set_max_steps(max_steps)
 
-    def reset_rows(self, rows: np.ndarray, rngs: Sequence[np.random.Generator],
-                   states: Sequence[np.ndarray | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def reset_rows(
+        self, rows: np.ndarray, rngs: Sequence[np.random.Generator], states: Sequence[np.ndarray | None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Draw each row's member, then start its episode in that member's batch (:meth:`ArmBatch.reset_rows`)."""
         rows = np.asarray(rows, dtype=np.int64)
         if len(self.batches) > 1:
@@ -89,12 +90,14 @@ class MixtureBatch:
         for k, batch in enumerate(self.batches):
             mine = np.flatnonzero(self.member[rows] == k)
             if mine.size:
-                obs[mine], aux[mine] = batch.reset_rows(rows[mine], [rngs[j] for j in mine],
-                                                        None if states is None else [states[j] for j in mine])  # fmt: skip
+                obs[mine], aux[mine] = batch.reset_rows(
+                    rows[mine], [rngs[j] for j in mine], None if states is None else [states[j] for j in mine]
+                )
         return obs, aux
 
-    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator],
-             active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def step(
+        self, actions: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance the ``active`` rows (all by default), each in its member's batch (:meth:`ArmBatch.step`)."""
         actions = actions_array(actions, (self.n, 2), "actions")
         active = np.ones(self.n, dtype=np.bool_) if active is None else active

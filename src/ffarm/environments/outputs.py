@@ -32,7 +32,9 @@ def check_observation_format(value: Any) -> str:
     return value
 
 
-def observation_space(keys: tuple[str, ...] = tuple(OBSERVATION_KEYS), observation_format: str = "dict") -> spaces.Space:
+def observation_space(
+    keys: tuple[str, ...] = tuple(OBSERVATION_KEYS), observation_format: str = "dict"
+) -> spaces.Space:
     """The Dict observation of ``keys`` (of :data:`ffarm.physics.layout.OBSERVATION_KEYS`), unbounded ``float64``
     boxes; with ``observation_format="flat"`` the ``float32`` Box of its flat view (``FlatObservation``'s)."""
     space = spaces.Dict({k: spaces.Box(-np.inf, np.inf, shape=(OBSERVATION_KEYS[k],), dtype=np.float64) for k in keys})
@@ -46,7 +48,9 @@ def observation_dict(obs: np.ndarray, keys: tuple[str, ...] = tuple(OBSERVATION_
     return {key: obs[..., OBS_SLICES[key]] for key in keys}
 
 
-def make_observation(obs: np.ndarray, keys: tuple[str, ...], observation_format: str) -> dict[str, np.ndarray] | np.ndarray:
+def make_observation(
+    obs: np.ndarray, keys: tuple[str, ...], observation_format: str
+) -> dict[str, np.ndarray] | np.ndarray:
     """The observation of ``observation_format`` from observation rows ``(..., 27)``: the Dict of
     :func:`observation_dict` (views of ``obs``) or, ``"flat"``, its flat view (a new array)."""
     obs_dict = observation_dict(obs, keys)
@@ -55,10 +59,24 @@ def make_observation(obs: np.ndarray, keys: tuple[str, ...], observation_format:
 
 # The info quantities of a step in the order of the docstring's Info section: (key, where in the
 # aux row, kind) from ffarm.physics.layout.
-_INFO_ORDER = ("time", "voltage", "disturbance", "saturated", "action_clipped", "tracking_error", "momentum",
-               "reward_tracking", "reward_voltage", "reward_termination")  # fmt: skip
+_INFO_ORDER = (
+    "time",
+    "voltage",
+    "disturbance",
+    "saturated",
+    "action_clipped",
+    "tracking_error",
+    "momentum",
+    "reward_tracking",
+    "reward_voltage",
+    "reward_termination",
+)
 INFO_LAYOUT: tuple[tuple[str, int | slice, str], ...] = tuple(
-    (key, layout.AUX_SLICES[key].start if INFO_KEYS[key][1] in ("float", "bool") else layout.AUX_SLICES[key], INFO_KEYS[key][1])
+    (
+        key,
+        layout.AUX_SLICES[key].start if INFO_KEYS[key][1] in ("float", "bool") else layout.AUX_SLICES[key],
+        INFO_KEYS[key][1],
+    )
     for key in _INFO_ORDER
 )
 

@@ -42,8 +42,8 @@ class Canvas:
         x0, y0, x1, y1 = max(int(x0), 0), max(int(y0), 0), min(int(x1), SIZE - 1), min(int(y1), SIZE - 1)
         if x0 > x1 or y0 > y1:
             return  # outside the frame
-        y, x = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(float)
-        self.frame[y0:y1 + 1, x0:x1 + 1][inside(x, y)] = color
+        y, x = np.mgrid[y0 : y1 + 1, x0 : x1 + 1].astype(float)
+        self.frame[y0 : y1 + 1, x0 : x1 + 1][inside(x, y)] = color
 
     def disc(self, centre: np.ndarray, radius: float, color: tuple[int, int, int], width: float = 0.0) -> None:
         """A filled disc, or with ``width`` a ring of that thickness (px)."""
@@ -101,7 +101,10 @@ def draw_frame(base_pose, base_size, joints, trace, desired, target) -> np.ndarr
     # Base: a square of side 2 b0 centred on its centre of mass, turned by th0.
     x0, y0, th0 = base_pose
     c, s = math.cos(th0), math.sin(th0)
-    corners = [(x0 + base_size * (c * u - s * v), y0 + base_size * (s * u + c * v)) for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    corners = [
+        (x0 + base_size * (c * u - s * v), y0 + base_size * (s * u + c * v))
+        for u, v in ((-1, -1), (1, -1), (1, 1), (-1, 1))
+    ]
     canvas.polygon(_px(corners), (90, 90, 110))
     chain = _px(np.asarray(joints[:3]))
     for a, b in zip(chain[:-1], chain[1:]):

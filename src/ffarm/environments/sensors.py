@@ -89,4 +89,12 @@ class Sensors:
             self.past[rows, slots] = now
 
 
-__all__ = ["MAX_DELAY", "MAX_RESOLUTION", "OBSERVATIONS", "POSITION_KEYS", "VELOCITY_KEYS", "Sensors", "quantisation_step"]
+__all__ = [
+    "MAX_DELAY",
+    "MAX_RESOLUTION",
+    "OBSERVATIONS",
+    "POSITION_KEYS",
+    "VELOCITY_KEYS",
+    "Sensors",
+    "quantisation_step",
+]

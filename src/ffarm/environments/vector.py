@@ -53,7 +53,13 @@ from ffarm.environments.arm import check_reset_options
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.mixture import make_batch
-from ffarm.environments.outputs import action_space, check_observation_format, info_values, make_observation, observation_space
+from ffarm.environments.outputs import (
+    action_space,
+    check_observation_format,
+    info_values,
+    make_observation,
+    observation_space,
+)
 from ffarm.physics import layout
 
 
@@ -82,8 +88,14 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 max_episode_steps: int | None = None, observation_format: str = "dict", **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        max_episode_steps: int | None = None,
+        observation_format: str = "dict",
+        **kwargs: Any,
+    ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if kwargs.get("render_mode") is not None:
@@ -149,8 +161,12 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             given = np.broadcast_to(given, (n, *given.shape[-1:])) if shared else given
             if given.ndim != 2 or given.shape[0] != n:
                 raise ValueError(f"options['state'] must be a 12-vector or ({n}, 12), got shape {given.shape}")
-            states = [check_reset_options({"state": s}, self.config, "options['state']" if shared else f"options['state'][{i}]")
-                      for i, s in enumerate(given)]  # fmt: skip
+            states = [
+                check_reset_options(
+                    {"state": s}, self.config, "options['state']" if shared else f"options['state'][{i}]"
+                )
+                for i, s in enumerate(given)
+            ]
         check_reset_options(options, self.config)  # anything left is unknown
         super().reset(seed=seed if isinstance(seed, int) else None)  # after the checks: a refused reset changes nothing
         rows = np.flatnonzero(mask)
@@ -174,7 +190,11 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         terminated = codes != layout.NOT_DONE
         truncated = ~resetting & ~terminated & (self.sim.steps >= self.max_steps)
         done = terminated | truncated
-        rewards = aux[:, layout.AUX_REWARD_TRACKING] + aux[:, layout.AUX_REWARD_VOLTAGE] + aux[:, layout.AUX_REWARD_TERMINATION]
+        rewards = (
+            aux[:, layout.AUX_REWARD_TRACKING]
+            + aux[:, layout.AUX_REWARD_VOLTAGE]
+            + aux[:, layout.AUX_REWARD_TERMINATION]
+        )
         rewards[resetting] = 0.0
         extra: dict[str, Any] = {}
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
@@ -182,8 +202,12 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
                 final_obs = np.full(self.num_envs, None, dtype=object)
                 for i in np.flatnonzero(done):
                     final_obs[i] = self._observation(obs[i].copy())
-                extra = {"final_obs": final_obs, "_final_obs": done.copy(),  # before the resets overwrite rows
-                         "final_info": self._info(aux.copy(), codes, done.copy()), "_final_info": done.copy()}
+                extra = {
+                    "final_obs": final_obs,
+                    "_final_obs": done.copy(),  # before the resets overwrite rows
+                    "final_info": self._info(aux.copy(), codes, done.copy()),
+                    "_final_info": done.copy(),
+                }
             resetting = done
         rows = np.flatnonzero(resetting)
         if len(rows):

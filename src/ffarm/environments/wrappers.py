@@ -44,9 +44,11 @@ FEATURE_SOURCES: dict[str, tuple[tuple[str, ...], Any]] = {
     "ee_vel_error": (("ee_vel", "target_vel"), lambda obs: obs["ee_vel"] - obs["target_vel"]),
     "sin_angles": (("base_pose", "joint_pos"), lambda obs: np.sin(_angles(obs))),
     "cos_angles": (("base_pose", "joint_pos"), lambda obs: np.cos(_angles(obs))),
-    **{key: ((key,), lambda obs, key=key: obs[key])
-       for key in ("target_pos", "target_vel", "base_vel", "joint_vel", "joint_acc", "torque", "torque_rate")},
-}  # fmt: skip
+    **{
+        key: ((key,), lambda obs, key=key: obs[key])
+        for key in ("target_pos", "target_vel", "base_vel", "joint_vel", "joint_acc", "torque", "torque_rate")
+    },
+}
 
 
 def flat_features(keys: Any) -> tuple[tuple[str, int, float], ...]:
@@ -80,7 +82,9 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(flat_size(env.observation_space),), dtype=np.float32)
+        self.observation_space = spaces.Box(
+            -np.inf, np.inf, shape=(flat_size(env.observation_space),), dtype=np.float32
+        )
 
     def observation(self, observation: dict[str, np.ndarray]) -> np.ndarray:
         return flatten_observation(observation)
@@ -156,8 +160,9 @@ class BatchedAgent:
 
     def ask(self, observation: Any, episode_start: np.ndarray, deterministic: bool) -> np.ndarray:
         """``agent``'s actions ``(n, *action_shape)`` in ``float64``, as the episode loop casts an agent's action."""
-        action, self._state = self.agent.predict(observation, state=self._state, episode_start=episode_start,
-                                                 deterministic=deterministic)  # fmt: skip
+        action, self._state = self.agent.predict(
+            observation, state=self._state, episode_start=episode_start, deterministic=deterministic
+        )
         return np.asarray(action, dtype=np.float64).reshape(len(episode_start), *self.action_shape)
 
 
@@ -170,8 +175,13 @@ def starts(observation: Any, episode_start: Any) -> np.ndarray:
 class FlattenedAgent(BatchedAgent):
     """:meth:`FlatObservation.batched_policy`: ``agent`` on :func:`flatten_observation` of each row."""
 
-    def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
         return self.ask(flatten_observation(observation), starts(observation, episode_start), deterministic), None
 
 
@@ -194,8 +204,9 @@ class RepeatedAgent(BatchedAgent):
         super().reset()
         self._age = self._held = None
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, None]:
         start = starts(observation, episode_start)
         if self._age is None or len(self._age) != len(start):
             self._age, self._held, start = np.zeros(len(start), dtype=np.int64), None, np.ones(len(start), dtype=bool)
@@ -203,11 +214,27 @@ class RepeatedAgent(BatchedAgent):
         decide = self._age % self.repeat == 0
         if decide.any():
             action = self.ask(observation, start, deterministic)
-            self._held = action if self._held is None else np.where(decide.reshape(-1, *[1] * len(self.action_shape)),
-                                                                     action, self._held)  # fmt: skip
+            self._held = (
+                action
+                if self._held is None
+                else np.where(decide.reshape(-1, *[1] * len(self.action_shape)), action, self._held)
+            )
         self._age += 1
         return self._held.copy(), None
 
 
-__all__ = ["FEATURE_SOURCES", "FLAT_FEATURES", "FLAT_SIZE", "ActionRepeat", "BatchedAgent", "FlatObservation", "FlattenedAgent",
-           "RepeatedAgent", "batch_rows", "flat_features", "flat_size", "flatten_observation", "starts"]
+__all__ = [
+    "FEATURE_SOURCES",
+    "FLAT_FEATURES",
+    "FLAT_SIZE",
+    "ActionRepeat",
+    "BatchedAgent",
+    "FlatObservation",
+    "FlattenedAgent",
+    "RepeatedAgent",
+    "batch_rows",
+    "flat_features",
+    "flat_size",
+    "flatten_observation",
+    "starts",
+]

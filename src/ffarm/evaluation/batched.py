@@ -35,7 +35,7 @@ episodes are not those of ``rollout``.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -43,13 +43,25 @@ import numpy as np
 
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
-from ffarm.evaluation.rollout import (NON_FINITE_ACTION, PROGRESS_PERIODS, Build, Episode, InvalidAction, Progress,
-                                      SupportsPredict, action_array, make_env, make_episode, rollout, target_rows,
-                                      true_kinematics)  # fmt: skip
-from ffarm.physics import plant
+from ffarm.evaluation.rollout import (
+    NON_FINITE_ACTION,
+    PROGRESS_PERIODS,
+    Build,
+    Episode,
+    InvalidAction,
+    Progress,
+    SupportsPredict,
+    action_array,
+    make_env,
+    make_episode,
+    rollout,
+    target_rows,
+    true_kinematics,
+)
 from ffarm.evaluation.rowexact import is_sb3, row_exact
-from ffarm.physics.layout import REASONS
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.physics import plant
+from ffarm.physics.layout import REASONS
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
 
@@ -151,9 +163,16 @@ def _batch_action(action: Any, n: int) -> np.ndarray:
         raise
 
 
-def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds: Sequence[int], *,
-                  record: Sequence[str] = (), deterministic: bool = True,
-                  progress: Progress | None = None, timeout: float | None = None) -> list[Episode]:  # fmt: skip
+def rollout_batch(
+    policy: SupportsPredict,
+    env_kwargs: Mapping[str, Any],
+    seeds: Sequence[int],
+    *,
+    record: Sequence[str] = (),
+    deterministic: bool = True,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+) -> list[Episode]:
     """Run the episodes of ``seeds`` on ``FreeFloatingArmEnv(**env_kwargs)`` as one batch (module docstring).
 
     ``policy`` acts on batches of ``len(seeds)`` rows of the Dict observation (e.g. from
@@ -201,15 +220,19 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
                 every = bool(running.all())
                 if not (every or running.any()):
                     break
-                obs, rewards, term, trunc, info = venv.step(action if every else np.where(running[:, None], action, 0.0))
+                obs, rewards, term, trunc, info = venv.step(
+                    action if every else np.where(running[:, None], action, 0.0)
+                )
                 rows = slice(None) if every else np.flatnonzero(running)
                 samples.voltage[k, rows] = info["voltage"][rows]
                 samples.saturated[k, rows] = info["saturated"][rows]
                 samples.rewards[k, rows] = rewards[rows]
                 k += 1
                 if not every:  # new arrays (the policy may keep the previous ones), finished rows as they were
-                    obs = {key: np.where(running.reshape(-1, *[1] * (value.ndim - 1)), value, seen[key])
-                           for key, value in obs.items()}  # fmt: skip
+                    obs = {
+                        key: np.where(running.reshape(-1, *[1] * (value.ndim - 1)), value, seen[key])
+                        for key, value in obs.items()
+                    }
                 seen = obs
                 samples.sample(k, rows, seen)
                 steps[rows] = k  # after the samples: a row cut short by a timeout keeps whole periods only
@@ -233,11 +256,22 @@ def rollout_batch(policy: SupportsPredict, env_kwargs: Mapping[str, Any], seeds:
         venv.close()
     if progress is not None and credited < n:
         progress(n - credited)
-    return [make_episode(venv.config, horizon, samples.kinematics[:m + 1, i], samples.voltage[:m, i],
-                         samples.saturated[:m, i], samples.rewards[:m, i],
-                         {key: value[:m + 1, i] for key, value in samples.observed.items()}, {},
-                         bool(terminated[i]), reasons[i], members[i])
-            for i, m in enumerate(steps)]  # fmt: skip
+    return [
+        make_episode(
+            venv.config,
+            horizon,
+            samples.kinematics[: m + 1, i],
+            samples.voltage[:m, i],
+            samples.saturated[:m, i],
+            samples.rewards[:m, i],
+            {key: value[: m + 1, i] for key, value in samples.observed.items()},
+            {},
+            bool(terminated[i]),
+            reasons[i],
+            members[i],
+        )
+        for i, m in enumerate(steps)
+    ]
 
 
 def run_episodes(build: Build, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> list[Episode]:

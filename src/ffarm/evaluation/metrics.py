@@ -73,12 +73,33 @@ import numpy as np
 from scipy import integrate, stats
 
 METRIC_KEYS = (
-    "rms_error", "l2_error", "l2_velocity_error", "p_pos", "p_velo", "p_pos_last5", "p_velo_last5",
-    "final_error", "settling_time", "max_voltage", "energy", "saturation_fraction", "failed", "failure_time",
+    "rms_error",
+    "l2_error",
+    "l2_velocity_error",
+    "p_pos",
+    "p_velo",
+    "p_pos_last5",
+    "p_velo_last5",
+    "final_error",
+    "settling_time",
+    "max_voltage",
+    "energy",
+    "saturation_fraction",
+    "failed",
+    "failure_time",
     "return",
-)  # fmt: skip
+)
 # Metrics where larger is worse and the worst 10% (CVaR) is reported.
-ERROR_METRICS = ("rms_error", "l2_error", "l2_velocity_error", "p_pos", "p_velo", "p_pos_last5", "p_velo_last5", "final_error")
+ERROR_METRICS = (
+    "rms_error",
+    "l2_error",
+    "l2_velocity_error",
+    "p_pos",
+    "p_velo",
+    "p_pos_last5",
+    "p_velo_last5",
+    "final_error",
+)
 SETTLING_TOLERANCE = 0.01  # m
 LAST_WINDOW = 5.0  # s
 CVAR_FRACTION = 0.1
@@ -117,14 +138,23 @@ class EpisodeSignals:
         n = len(self.voltage)
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise ValueError(f"dt must be a positive number, got {self.dt!r}")
-        expected = {"position_error": (n + 1,), "velocity_error": (n + 1,), "voltage": (n, 2),
-                    "saturated": (n, 2), "rewards": (n,)}  # fmt: skip
+        expected = {
+            "position_error": (n + 1,),
+            "velocity_error": (n + 1,),
+            "voltage": (n, 2),
+            "saturated": (n, 2),
+            "rewards": (n,),
+        }
         for name, shape in expected.items():
             got = np.shape(getattr(self, name))
             if got != shape:
                 raise ValueError(f"{name} must have shape {shape} for {n} control periods, got {got}")
-        if self.horizon_steps is not None and not (isinstance(self.horizon_steps, (int, np.integer)) and self.horizon_steps >= n):
-            raise ValueError(f"horizon_steps must be None or an integer of at least the {n} periods run, got {self.horizon_steps!r}")
+        if self.horizon_steps is not None and not (
+            isinstance(self.horizon_steps, (int, np.integer)) and self.horizon_steps >= n
+        ):
+            raise ValueError(
+                f"horizon_steps must be None or an integer of at least the {n} periods run, got {self.horizon_steps!r}"
+            )
         for name in ("error_bound", "voltage_bound"):
             value = getattr(self, name)
             if value is not None and not (value > 0 and math.isfinite(value)):
@@ -142,8 +172,12 @@ class EpisodeSignals:
     @property
     def penalized(self) -> bool:
         """Whether this episode is scored at the bounds: it failed, and its horizon and bounds are known."""
-        return (self.failed and self.horizon_steps is not None and self.error_bound is not None
-                and self.voltage_bound is not None)  # fmt: skip
+        return (
+            self.failed
+            and self.horizon_steps is not None
+            and self.error_bound is not None
+            and self.voltage_bound is not None
+        )
 
     def scored(self) -> EpisodeSignals:
         """The signals the metrics are computed from: these, or for a failed episode the whole

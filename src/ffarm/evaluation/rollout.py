@@ -29,8 +29,12 @@ from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
 
 NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
-INVALID_ACTION = "invalid action"  # the start of the termination reason of an episode whose action is not numbers of the right shape
-CANNOT_RUN = "cannot run"  # the start of the termination reason of a policy that cannot act on the scenario's observation
+INVALID_ACTION = (
+    "invalid action"  # the start of the termination reason of an episode whose action is not numbers of the right shape
+)
+CANNOT_RUN = (
+    "cannot run"  # the start of the termination reason of a policy that cannot act on the scenario's observation
+)
 
 
 class InvalidAction(ValueError):
@@ -54,8 +58,9 @@ def action_array(action: Any, shape: tuple[int, ...]) -> np.ndarray:
 class SupportsPredict(Protocol):
     """What a policy needs: Stable-Baselines3's ``predict`` (a ``reset()`` is called before each episode if it has one)."""
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]: ...  # fmt: skip
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]: ...
 
 
 Build = Callable[[gym.Env], tuple[SupportsPredict, gym.Env]]
@@ -114,8 +119,11 @@ class _Recorder(gym.Wrapper):
     def _sample(self, obs: dict[str, np.ndarray]) -> None:
         base = self.env.unwrapped
         if not base.config.true_kinematics_observed:
-            row = true_kinematics(plant.ee_lever(base.plant_params.robot)[None], base.state[None],
-                                  target_rows([base.trajectory], np.array([base.time])))[0]  # fmt: skip
+            row = true_kinematics(
+                plant.ee_lever(base.plant_params.robot)[None],
+                base.state[None],
+                target_rows([base.trajectory], np.array([base.time])),
+            )[0]
         else:
             row = np.concatenate((obs["ee_pos"], obs["ee_vel"], obs["target_pos"], obs["target_vel"]))
         self.kinematics.append(row)  # a copy: the env may reuse its buffers
@@ -155,17 +163,33 @@ class _Recorder(gym.Wrapper):
         list as long as the periods completed), resetting from ``seed`` first if it never was."""
         if not hasattr(self, "kinematics"):
             self.reset(seed=seed)
-        n = min(len(self.voltage), len(self.saturated), len(self.rewards), len(self.kinematics) - 1,
-                *(len(rows) - 1 for rows in self.observed.values()))  # fmt: skip
-        del self.voltage[n:], self.saturated[n:], self.rewards[n:], self.kinematics[n + 1:]
+        n = min(
+            len(self.voltage),
+            len(self.saturated),
+            len(self.rewards),
+            len(self.kinematics) - 1,
+            *(len(rows) - 1 for rows in self.observed.values()),
+        )
+        del self.voltage[n:], self.saturated[n:], self.rewards[n:], self.kinematics[n + 1 :]
         for rows in self.observed.values():
-            del rows[n + 1:]
+            del rows[n + 1 :]
         self.termination_reason = reason
 
     def episode(self, terminated: bool, probed: dict[str, list[np.ndarray]]) -> Episode:
         base = self.env.unwrapped
-        return make_episode(base.config, base.max_steps, self.kinematics, self.voltage, self.saturated, self.rewards,
-                            self.observed, probed, terminated, self.termination_reason, self.member)  # fmt: skip
+        return make_episode(
+            base.config,
+            base.max_steps,
+            self.kinematics,
+            self.voltage,
+            self.saturated,
+            self.rewards,
+            self.observed,
+            probed,
+            terminated,
+            self.termination_reason,
+            self.member,
+        )
 
 
 def true_kinematics(levers: np.ndarray, states: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -182,10 +206,19 @@ def true_kinematics(levers: np.ndarray, states: np.ndarray, targets: np.ndarray)
     w2 = w1 + states[:, 9]
     c0, c1, c2, s0, s1, s2 = np.cos(psi0), np.cos(psi1), np.cos(psi2), np.sin(psi0), np.sin(psi1), np.sin(psi2)
     l0, l1, l2 = levers[:, 0], levers[:, 1], levers[:, 2]
-    return np.stack((states[:, 0] + (l0 * c0 + l1 * c1 + l2 * c2), states[:, 1] + (l0 * s0 + l1 * s1 + l2 * s2),
-                     states[:, 5] - (l0 * w0 * s0 + l1 * w1 * s1 + l2 * w2 * s2),
-                     states[:, 6] + (l0 * w0 * c0 + l1 * w1 * c1 + l2 * w2 * c2),
-                     targets[:, 0], targets[:, 1], targets[:, 2], targets[:, 3]), axis=1)  # fmt: skip
+    return np.stack(
+        (
+            states[:, 0] + (l0 * c0 + l1 * c1 + l2 * c2),
+            states[:, 1] + (l0 * s0 + l1 * s1 + l2 * s2),
+            states[:, 5] - (l0 * w0 * s0 + l1 * w1 * s1 + l2 * w2 * s2),
+            states[:, 6] + (l0 * w0 * c0 + l1 * w1 * c1 + l2 * w2 * c2),
+            targets[:, 0],
+            targets[:, 1],
+            targets[:, 2],
+            targets[:, 3],
+        ),
+        axis=1,
+    )
 
 
 def target_rows(trajectories: Sequence[Any], times: np.ndarray) -> np.ndarray:
@@ -201,11 +234,19 @@ def target_rows(trajectories: Sequence[Any], times: np.ndarray) -> np.ndarray:
     return out
 
 
-def make_episode(config: EnvConfig, horizon_steps: int, kinematics: Sequence[np.ndarray] | np.ndarray,
-                 voltage: Sequence[np.ndarray] | np.ndarray, saturated: Sequence[np.ndarray] | np.ndarray,
-                 rewards: Sequence[float] | np.ndarray, observed: Mapping[str, Sequence[np.ndarray] | np.ndarray],
-                 probed: Mapping[str, Sequence[np.ndarray]], terminated: bool,
-                 termination_reason: str | None, member: str | None = None) -> Episode:  # fmt: skip
+def make_episode(
+    config: EnvConfig,
+    horizon_steps: int,
+    kinematics: Sequence[np.ndarray] | np.ndarray,
+    voltage: Sequence[np.ndarray] | np.ndarray,
+    saturated: Sequence[np.ndarray] | np.ndarray,
+    rewards: Sequence[float] | np.ndarray,
+    observed: Mapping[str, Sequence[np.ndarray] | np.ndarray],
+    probed: Mapping[str, Sequence[np.ndarray]],
+    terminated: bool,
+    termination_reason: str | None,
+    member: str | None = None,
+) -> Episode:
     """The :class:`Episode` of one run's samples (the per-episode and the batched loops share it).
 
     ``kinematics``: per sample ``t_0 .. t_N``, ``(x, dx, x_d, dx_d)`` (8); ``voltage`` (V) and
@@ -238,9 +279,17 @@ def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
     return FreeFloatingArmEnv(**env_kwargs)
 
 
-def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: Sequence[str] = (),
-            probe: Probe | None = None, deterministic: bool = True,
-            progress: Progress | None = None, timeout: float | None = None) -> Episode:  # fmt: skip
+def rollout(
+    build: Build,
+    env_kwargs: Mapping[str, Any],
+    seed: int,
+    *,
+    record: Sequence[str] = (),
+    probe: Probe | None = None,
+    deterministic: bool = True,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+) -> Episode:
     """Run one episode on ``FreeFloatingArmEnv(**env_kwargs)`` from ``reset(seed=seed)``.
 
     ``build(env)`` gets the innermost (recording) env and returns ``(policy, env_the_policy_acts_on)``:
@@ -296,7 +345,9 @@ def rollout(build: Build, env_kwargs: Mapping[str, Any], seed: int, *, record: S
             state, first, truncated = None, True, False
             shape = env.action_space.shape
             while not (terminated or truncated):
-                action, state = policy.predict(obs, state=state, episode_start=np.array([first]), deterministic=deterministic)
+                action, state = policy.predict(
+                    obs, state=state, episode_start=np.array([first]), deterministic=deterministic
+                )
                 try:
                     action = action_array(action, shape)
                 except InvalidAction as err:  # the episode ends unstepped, as a failure, as for a NaN action

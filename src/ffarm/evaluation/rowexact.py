@@ -72,7 +72,7 @@ def _bmm_is_row_exact(layer: Any) -> bool:
     with torch.no_grad():
         for n in CHECK_BATCHES:
             x = 3.0 * torch.randn(n, layer.in_features, generator=generator, dtype=layer.weight.dtype)
-            rows = torch.cat([F.linear(x[i:i + 1], layer.weight, layer.bias) for i in range(n)])
+            rows = torch.cat([F.linear(x[i : i + 1], layer.weight, layer.bias) for i in range(n)])
             if not torch.equal(_bmm_rows(layer, x), rows):
                 return False
     return True
@@ -116,12 +116,17 @@ class RowExactSB3:
             for layer in self._forwards:
                 layer.__dict__.pop("forward", None)
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:  # fmt: skip
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]:
         if _rows(observation) == 1:  # a batch of one is a one-row product already
-            return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+            return self.model.predict(
+                observation, state=state, episode_start=episode_start, deterministic=deterministic
+            )
         with self._per_row():
-            return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+            return self.model.predict(
+                observation, state=state, episode_start=episode_start, deterministic=deterministic
+            )
 
 
 def _probe_observations(space: Any, n: int, rng: np.random.Generator) -> Any:
@@ -153,8 +158,10 @@ def _batch_equals_rows(wrapped: RowExactSB3, model: Any) -> bool:
         if observation is None:
             return False
         batch, _ = wrapped.predict(observation, episode_start=np.ones(n, dtype=bool), deterministic=True)
-        rows = [model.predict(_row(observation, i), episode_start=np.ones(1, dtype=bool), deterministic=True)[0]
-                for i in range(n)]  # fmt: skip
+        rows = [
+            model.predict(_row(observation, i), episode_start=np.ones(1, dtype=bool), deterministic=True)[0]
+            for i in range(n)
+        ]
         if not np.array_equal(np.asarray(batch), np.stack([np.asarray(r) for r in rows])):
             return False
     return True
@@ -170,7 +177,10 @@ def row_exact(model: Any) -> RowExactSB3 | None:
     network = _network(model)
     if not isinstance(network, torch.nn.Module):
         return None
-    layers = {module: _bmm_rows if _bmm_is_row_exact(module) else _loop_rows
-              for module in network.modules() if isinstance(module, torch.nn.Linear)}  # fmt: skip
+    layers = {
+        module: _bmm_rows if _bmm_is_row_exact(module) else _loop_rows
+        for module in network.modules()
+        if isinstance(module, torch.nn.Linear)
+    }
     wrapped = RowExactSB3(model, layers)
     return wrapped if _batch_equals_rows(wrapped, model) else None

@@ -23,7 +23,9 @@ from contextlib import contextmanager
 from typing import Any
 
 TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
-POLICY_EXIT = "policy raised"  # the start of the termination reason of a policy that raised SystemExit or KeyboardInterrupt
+POLICY_EXIT = (
+    "policy raised"  # the start of the termination reason of a policy that raised SystemExit or KeyboardInterrupt
+)
 DEFAULT_EPISODE_TIMEOUT = 600.0  # s of wall time per episode (per batch of episodes run together)
 
 
@@ -65,8 +67,9 @@ def time_limit(seconds: float | None) -> Iterator[None]:
 
 def policy_exit(err: BaseException) -> bool:
     """Whether ``err`` is a ``SystemExit`` or a ``KeyboardInterrupt`` that policy code raised (not a signal's)."""
-    return isinstance(err, SystemExit) or (isinstance(err, KeyboardInterrupt) and _guarded.is_set()
-                                           and not _signalled.is_set())  # fmt: skip
+    return isinstance(err, SystemExit) or (
+        isinstance(err, KeyboardInterrupt) and _guarded.is_set() and not _signalled.is_set()
+    )
 
 
 def policy_error(err: BaseException) -> bool:

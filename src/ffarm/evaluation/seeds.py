@@ -56,8 +56,10 @@ def check_split(seeds: Sequence[int], split: str, what: str) -> None:
     wrong = [s for s in seeds if split_of(s) != split]
     if wrong:
         ranges = {"test": "0-9999", "training": "10000-19999 or >= 30000", "validation": "20000-29999"}
-        raise ValueError(f"{what}: seed {wrong[0]} is a {split_of(wrong[0])} seed; {what} takes {split} seeds "
-                         f"({ranges[split]}); test seeds (0-9999) are for scoring only (docs/protocol.md)")  # fmt: skip
+        raise ValueError(
+            f"{what}: seed {wrong[0]} is a {split_of(wrong[0])} seed; {what} takes {split} seeds "
+            f"({ranges[split]}); test seeds (0-9999) are for scoring only (docs/protocol.md)"
+        )
 
 
 def parse_seeds(text: str, option: str = "--seeds") -> list[int] | None:
@@ -71,8 +73,10 @@ def parse_seeds(text: str, option: str = "--seeds") -> list[int] | None:
         part = part.strip()
         match = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
         if not match:
-            raise UsageError(f"{option}: {part!r} is not a seed or a range; expected a seed (5), a range (0-49), "
-                             "a list of them (3,7,9001-9010) or 'auto'")  # fmt: skip
+            raise UsageError(
+                f"{option}: {part!r} is not a seed or a range; expected a seed (5), a range (0-49), "
+                "a list of them (3,7,9001-9010) or 'auto'"
+            )
         low, high = int(match[1]), int(match[2] or match[1])
         if high < low:
             raise UsageError(f"{option}: the range {part!r} is empty (write low-high)")
@@ -96,10 +100,14 @@ def check_selectable(scenario: Any, what: str) -> None:
     validation seed of it is unseen by the test (docs/protocol.md)."""
     for part in scenario.members() or [scenario]:
         if not is_stochastic(part.kwargs):
-            where = f"member {part.name!r} of {scenario.name!r}" if part is not scenario else f"scenario {scenario.name!r}"
-            raise ValueError(f"{what}: {where} draws nothing at random: every seed gives the same episode, its test "
-                             "episode; use a randomized scenario or member (e.g. paper-spread, or param_spread and "
-                             "joint_angle_noise in the member's env) (docs/protocol.md)")  # fmt: skip
+            where = (
+                f"member {part.name!r} of {scenario.name!r}" if part is not scenario else f"scenario {scenario.name!r}"
+            )
+            raise ValueError(
+                f"{what}: {where} draws nothing at random: every seed gives the same episode, its test "
+                "episode; use a randomized scenario or member (e.g. paper-spread, or param_spread and "
+                "joint_angle_noise in the member's env) (docs/protocol.md)"
+            )
 
 
 def seeds_for(env_kwargs: Mapping[str, Any], seeds: list[int] | None) -> list[int]:

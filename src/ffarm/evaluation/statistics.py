@@ -1,6 +1,6 @@
 """The leaderboard's statistics: interquartile mean, probability of improvement, stratified bootstrap, Pareto front.
 
-Pure numpy functions of score arrays (no episode, no file); :mod:`ffarm.evaluation.ranking`
+Pure numpy functions of score arrays (no episode, no file); :mod:`ffarm.scoring.ranking`
 applies them to the normalised scores. They follow Agarwal et al. (2021), "Deep RL at the edge
 of the statistical precipice" (the ``rliable`` library), with lower scores better (errors).
 
@@ -70,7 +70,9 @@ def _finite(values: np.ndarray, name: str) -> np.ndarray:
     return values
 
 
-def iqm(values: np.ndarray | Sequence[float], weights: np.ndarray | Sequence[float] | None = None) -> np.ndarray | float:
+def iqm(
+    values: np.ndarray | Sequence[float], weights: np.ndarray | Sequence[float] | None = None
+) -> np.ndarray | float:
     """Interquartile mean along the last axis of ``values`` (module docstring), with optional
     ``weights`` (one per value along that axis, non-negative, not all zero; default equal).
     A float for 1-d ``values``, else an array of the leading shape."""
@@ -99,12 +101,13 @@ def stratum_weights(sizes: Sequence[int]) -> np.ndarray:
 def pooled_iqm(strata: Sequence[np.ndarray]) -> float:
     """The IQM of "pick a stratum uniformly, then one of its values uniformly": :func:`iqm` of all
     values with :func:`stratum_weights`. Not the leaderboard's aggregate (see
-    :mod:`ffarm.evaluation.ranking` for why); kept to show the difference in the tests."""
+    :mod:`ffarm.scoring.ranking` for why); kept to show the difference in the tests."""
     return iqm(np.concatenate([np.asarray(s, dtype=float) for s in strata]), stratum_weights([len(s) for s in strata]))
 
 
-def paired_improvement(x: np.ndarray | Sequence[float], y: np.ndarray | Sequence[float],
-                       tie: float = TIE_TOLERANCE) -> np.ndarray | float:  # fmt: skip
+def paired_improvement(
+    x: np.ndarray | Sequence[float], y: np.ndarray | Sequence[float], tie: float = TIE_TOLERANCE
+) -> np.ndarray | float:
     """The share of paired scores (last axis; ``x`` and ``y`` of one shape, ``y > 0``) on which ``x``
     is lower than ``y`` by more than ``tie`` relative to ``y``, a tie (``|x / y - 1| <= tie``) counting
     one half (module docstring)."""
@@ -126,9 +129,13 @@ def resample_indices(n: int, stratum: int, n_resamples: int = N_RESAMPLES, seed:
     return np.random.default_rng([seed, stratum, n]).integers(0, n, size=(n_resamples, n))
 
 
-def bootstrap_strata(strata: Sequence[np.ndarray], statistic: Callable[[np.ndarray], np.ndarray],
-                     n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED,
-                     ids: Sequence[int] | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def bootstrap_strata(
+    strata: Sequence[np.ndarray],
+    statistic: Callable[[np.ndarray], np.ndarray],
+    n_resamples: int = N_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    ids: Sequence[int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Per stratum, ``statistic`` on the data and on its stratified-bootstrap resamples.
 
     ``strata[s]`` has shape ``(k, n_s)``: ``k`` paired rows (e.g. a policy's and the reference's

@@ -146,5 +146,6 @@ def build_model(plan: Plan, env: Any, tensorboard_log: str | None = None) -> Any
 
 def load_model(plan: Plan, path: Any, env: Any, tensorboard_log: str | None = None) -> Any:
     """A checkpoint of ``plan``'s run, loaded into the class that trains it (warm-up, burn-in)."""
-    return algorithm_class(plan.config.algo, plan.warmup, plan.actor_burn_in).load(path, env=env, device="cpu",
-                                                                                   tensorboard_log=tensorboard_log)  # fmt: skip
+    return algorithm_class(plan.config.algo, plan.warmup, plan.actor_burn_in).load(
+        path, env=env, device="cpu", tensorboard_log=tensorboard_log
+    )

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from ffarm.evaluation import apply_wrappers, episode_metrics
+from ffarm.evaluation import episode_metrics
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.rollout import Build
 from ffarm.files import atomic_write, json_bytes
-
+from ffarm.policies import apply_wrappers
 
 KEEP_BUFFERS = 2  # replay buffers kept: the newest checkpoint's and the previous one's
 
@@ -46,8 +46,12 @@ def evaluate(build: Build, env_kwargs: dict[str, Any], seeds: Sequence[int]) -> 
     """One episode of ``build``'s policy per seed: the mean return and, per episode, ``p_pos``
     (m s), energy (V^2 s) and failure."""
     episodes = [episode_metrics(episode.signals) for episode in run_episodes(build, env_kwargs, seeds)]
-    return {"mean_reward": float(np.mean([e["return"] for e in episodes])), "p_pos": [e["p_pos"] for e in episodes],
-            "energy": [e["energy"] for e in episodes], "failed": [e["failed"] for e in episodes]}  # fmt: skip
+    return {
+        "mean_reward": float(np.mean([e["return"] for e in episodes])),
+        "p_pos": [e["p_pos"] for e in episodes],
+        "energy": [e["energy"] for e in episodes],
+        "failed": [e["failed"] for e in episodes],
+    }
 
 
 def ratios(entry: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]:
@@ -56,7 +60,10 @@ def ratios(entry: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]
     normalisation), and ``energy_ratio``, the median energy over the reference's (as ``ffarm seeds``)."""
     p_pos = float(np.mean(np.divide(entry["p_pos"], reference["p_pos"])))
     ref_energy = float(np.median(reference["energy"]))
-    return {"p_pos_ratio": p_pos, "energy_ratio": float(np.median(entry["energy"])) / ref_energy if ref_energy else math.nan}
+    return {
+        "p_pos_ratio": p_pos,
+        "energy_ratio": float(np.median(entry["energy"])) / ref_energy if ref_energy else math.nan,
+    }
 
 
 def model_build(model: Any, chain: Sequence[tuple[str, dict[str, Any]]]) -> Build:
@@ -81,9 +88,15 @@ class Evaluations:
     given, the evaluation at timestep 0 becomes it (a zero-initialized residual agent is the
     base alone)."""
 
-    def __init__(self, episodes: Callable[[Any], dict[str, Any]], log_file: Path, best_path: Path,
-                 history: Sequence[dict[str, Any]] = (), reference: dict[str, Any] | None = None,
-                 base_name: str = "base") -> None:  # fmt: skip
+    def __init__(
+        self,
+        episodes: Callable[[Any], dict[str, Any]],
+        log_file: Path,
+        best_path: Path,
+        history: Sequence[dict[str, Any]] = (),
+        reference: dict[str, Any] | None = None,
+        base_name: str = "base",
+    ) -> None:
         self.episodes, self.log_file, self.best_path = episodes, log_file, best_path
         self.history = list(history)
         self.reference, self.base_name = reference, base_name
@@ -93,11 +106,18 @@ class Evaluations:
     def evaluate(self, model: Any) -> dict[str, Any]:
         start = time.perf_counter()
         results = self.episodes(model)
-        entry = {"timesteps": int(model.num_timesteps), **results, "wall_time": time.perf_counter() - start,
-                 "elapsed": time.perf_counter() - self.started}
+        entry = {
+            "timesteps": int(model.num_timesteps),
+            **results,
+            "wall_time": time.perf_counter() - start,
+            "elapsed": time.perf_counter() - self.started,
+        }
         self.history = [h for h in self.history if h["timesteps"] != entry["timesteps"]] + [entry]
         if self.reference is None and entry["timesteps"] == 0:
-            self.reference = {"policy": self.base_name, **{k: entry[k] for k in ("mean_reward", "p_pos", "energy", "failed")}}
+            self.reference = {
+                "policy": self.base_name,
+                **{k: entry[k] for k in ("mean_reward", "p_pos", "energy", "failed")},
+            }
         if entry["mean_reward"] > self.best_mean_reward:
             self.best_mean_reward = entry["mean_reward"]
             save_model(model, self.best_path)
@@ -123,7 +143,8 @@ class EvaluationCallback(BaseCallback):
         if reference is not None:
             for key, value in ratios(entry, reference).items():
                 self.logger.record(f"eval/{key}", value)
-        self.logger.dump(self.num_timesteps)  # as SB3's EvalCallback: each evaluation at its own step (else the next overwrites it)
+        # as SB3's EvalCallback: each evaluation at its own step (else the next overwrites it)
+        self.logger.dump(self.num_timesteps)
 
     def _on_training_start(self) -> None:
         if self.model.num_timesteps == 0 and not self.evaluations.history:

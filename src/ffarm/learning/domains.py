@@ -40,8 +40,15 @@ class Interval:
 
     def contains(self, value: Any) -> bool:
         try:
-            number("value", value, low=self.low, high=self.high, low_open=self.low_open, high_open=self.high_open,
-                   integer=self.integer)  # fmt: skip
+            number(
+                "value",
+                value,
+                low=self.low,
+                high=self.high,
+                low_open=self.low_open,
+                high_open=self.high_open,
+                integer=self.integer,
+            )
         except ValueError:
             return False
         return True
@@ -108,8 +115,13 @@ DOMAINS: dict[str, tuple[tuple[str, ...], Check]] = {
     "buffer_size": (("sac", "td3"), COUNT),
     "learning_starts": (("sac", "td3"), NONNEGATIVE_COUNT),
     "train_freq": (("sac", "td3"), (_is_train_freq, 'an integer >= 1 or [n, "step" | "episode"]')),
-    "gradient_steps": (("sac", "td3"), (lambda v: COUNT.contains(v) or (v == -1 and not isinstance(v, bool)),
-                                        "an integer >= 1, or -1 (as many as environment steps)")),
+    "gradient_steps": (
+        ("sac", "td3"),
+        (
+            lambda v: COUNT.contains(v) or (v == -1 and not isinstance(v, bool)),
+            "an integer >= 1, or -1 (as many as environment steps)",
+        ),
+    ),
     "target_update_interval": (("sac",), COUNT),
     "ent_coef": (("sac", "ppo"), (_is_ent_coef, 'a finite number >= 0, "auto" or "auto_<initial value>"')),
     "target_entropy": (("sac",), (lambda v: v == "auto" or Interval().contains(v), 'a finite number or "auto"')),
@@ -131,13 +143,18 @@ DOMAINS: dict[str, tuple[tuple[str, ...], Check]] = {
     "normalize_advantage": (("ppo",), BOOL),
     "optimize_memory_usage": (("sac", "td3"), BOOL),
     "policy": (ALL, (lambda v: v == "MlpPolicy", '"MlpPolicy" (the training environments observe a flat vector)')),
-    "policy_kwargs.net_arch": (ALL, (_is_net_arch, "a list of layer widths >= 1, e.g. [128, 128], "
-                                                   "or { pi = [...], vf = [...] } ({ pi, qf } off-policy)")),
+    "policy_kwargs.net_arch": (
+        ALL,
+        (
+            _is_net_arch,
+            "a list of layer widths >= 1, e.g. [128, 128], or { pi = [...], vf = [...] } ({ pi, qf } off-policy)",
+        ),
+    ),
     "policy_kwargs.n_critics": (("sac", "td3"), COUNT),
     "policy_kwargs.log_std_init": (ALL, Interval()),
     "policy_kwargs.ortho_init": (("ppo",), BOOL),
     "policy_kwargs.share_features_extractor": (ALL, BOOL),
-}  # fmt: skip
+}
 # PPO's narrower domains: batch_size > 1 (SB3's advantage normalization), ent_coef a plain number.
 PPO_DOMAINS: dict[str, Check] = {"batch_size": Interval(2, integer=True), "ent_coef": NONNEGATIVE}
 

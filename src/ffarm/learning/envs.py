@@ -3,7 +3,7 @@ the agent, and the SB3 ``VecEnv`` the agent trains on.
 
 The chain is written to the trained folder's ``policy.toml`` (``[[wrappers]]``), so
 ``ffarm score`` and the periodic evaluations put exactly the training wrappers around the
-scenario's environment (:func:`ffarm.evaluation.policies.apply_wrappers`).
+scenario's environment (:func:`ffarm.policies.sources.apply_wrappers`).
 
 ``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.learning.sb3`): the vector
 environment and, for a residual agent, the base controller batched as well
@@ -20,8 +20,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from ffarm.evaluation import apply_wrappers
 from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
+from ffarm.policies import apply_wrappers
 from ffarm.tasks.scenarios import Scenario
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
@@ -32,7 +32,9 @@ Chain = list[tuple[str, dict[str, Any]]]  # (module:attribute, kwargs) pairs, in
 def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None, action_repeat: int = 1) -> Chain:
     """The wrappers, innermost first, between the scenario's env and the agent: the residual
     wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1."""
-    chain = [(FLAT_OBSERVATION, {})] if base is None else [(RESIDUAL_WRAPPER, {"base": base, **(residual_kwargs or {})})]
+    chain = (
+        [(FLAT_OBSERVATION, {})] if base is None else [(RESIDUAL_WRAPPER, {"base": base, **(residual_kwargs or {})})]
+    )
     if action_repeat > 1:
         chain.append((ACTION_REPEAT, {"repeat": action_repeat}))
     return chain
@@ -43,17 +45,30 @@ def policy_wrappers(plan: Plan) -> Chain:
     return wrapper_chain(plan.config.base, plan.residual_kwargs, plan.action_repeat)
 
 
-def build_env(scenario: Scenario, env_kwargs: dict[str, Any], chain: Sequence[tuple[str, dict[str, Any]]],
-              reward_terms: dict[str, float] | None = None) -> gym.Env:  # fmt: skip
+def build_env(
+    scenario: Scenario,
+    env_kwargs: dict[str, Any],
+    chain: Sequence[tuple[str, dict[str, Any]]],
+    reward_terms: dict[str, float] | None = None,
+) -> gym.Env:
     """One training environment: the scenario's env inside ``chain``; ``reward_terms`` are the
     residual wrapper's training-only reward terms."""
-    chain = [(target, {**kwargs, **(reward_terms or {})} if target == RESIDUAL_WRAPPER else kwargs)
-             for target, kwargs in chain]  # fmt: skip
+    chain = [
+        (target, {**kwargs, **(reward_terms or {})} if target == RESIDUAL_WRAPPER else kwargs)
+        for target, kwargs in chain
+    ]
     return apply_wrappers(scenario.make(**env_kwargs), chain)
 
 
-def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain: Sequence[tuple[str, dict[str, Any]]],
-             monitor_dir: Path | None = None, vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
+def make_vec(
+    scenario: Scenario,
+    env_kwargs: dict[str, Any],
+    n_envs: int,
+    chain: Sequence[tuple[str, dict[str, Any]]],
+    monitor_dir: Path | None = None,
+    vec_env: str = "dummy",
+    reward_terms: dict[str, float] | None = None,
+):
     """An SB3 ``VecEnv`` of ``n_envs`` Monitor-wrapped :func:`build_env` environments (unseeded:
     the algorithm seeds it), or with ``vec_env = "native"`` the same as one compiled batch."""
     from stable_baselines3.common.env_util import make_vec_env
@@ -65,7 +80,8 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain:
         from ffarm.environments.registered import make_vector_env
         from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv
 
-        batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})  # as gym.make_vec
+        # as gym.make_vec
+        batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
         repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
         if RESIDUAL_WRAPPER in kwargs:
@@ -75,12 +91,22 @@ def make_vec(scenario: Scenario, env_kwargs: dict[str, Any], n_envs: int, chain:
             venv = FreeFloatingArmSB3VecEnv(batch, repeat=repeat, **log_terms)
         return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
     thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)
-    return make_vec_env(thunk, n_envs=n_envs, monitor_dir=None if monitor_dir is None else str(monitor_dir),
-                        vec_env_cls=SubprocVecEnv if vec_env == "subproc" else DummyVecEnv)  # fmt: skip
+    return make_vec_env(
+        thunk,
+        n_envs=n_envs,
+        monitor_dir=None if monitor_dir is None else str(monitor_dir),
+        vec_env_cls=SubprocVecEnv if vec_env == "subproc" else DummyVecEnv,
+    )
 
 
-def plan_vec(plan: Plan, env_kwargs: dict[str, Any], n_envs: int, monitor_dir: Path | None = None,
-             vec_env: str = "dummy", reward_terms: dict[str, float] | None = None):  # fmt: skip
+def plan_vec(
+    plan: Plan,
+    env_kwargs: dict[str, Any],
+    n_envs: int,
+    monitor_dir: Path | None = None,
+    vec_env: str = "dummy",
+    reward_terms: dict[str, float] | None = None,
+):
     """:func:`make_vec` with the plan's scenario and wrappers."""
     return make_vec(plan.scenario, env_kwargs, n_envs, policy_wrappers(plan), monitor_dir, vec_env, reward_terms)
 
@@ -90,8 +116,14 @@ def training_vec(plan: Plan, monitor_dir: Path | None = None):
     ``VecNormalize`` (rewards only) with ``normalize_reward``. Training only: the policy never sees
     rewards, so the saved model needs no statistics to be scored. (Its running statistics are not
     checkpointed: a resumed run starts them afresh.)"""
-    venv = plan_vec(plan, plan.train_env_kwargs, plan.n_envs, monitor_dir, plan.vec_env,
-                    plan.reward_terms if plan.config.residual or plan.vec_env == "native" else None)  # fmt: skip
+    venv = plan_vec(
+        plan,
+        plan.train_env_kwargs,
+        plan.n_envs,
+        monitor_dir,
+        plan.vec_env,
+        plan.reward_terms if plan.config.residual or plan.vec_env == "native" else None,
+    )
     if plan.normalize_reward:
         from stable_baselines3.common.vec_env import VecNormalize
 

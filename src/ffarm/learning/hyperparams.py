@@ -94,7 +94,7 @@ FFARM_KEYS = {
     "eval_freq": "evaluate every this many agent steps",
     "n_eval_episodes": "episodes per evaluation (the scenario's full horizon; --eval-seeds overrides)",
     "checkpoint_freq": "checkpoint every this many agent steps",
-}  # fmt: skip
+}
 
 
 class TrainingError(ValueError):
@@ -132,8 +132,9 @@ def check_algorithm(algo: Any) -> str:
     return algo.lower()
 
 
-def load_hyperparams(algo: str, residual: bool, path: str | Path | None = None,
-                     overrides: Sequence[str] = ()) -> dict[str, Any]:  # fmt: skip
+def load_hyperparams(
+    algo: str, residual: bool, path: str | Path | None = None, overrides: Sequence[str] = ()
+) -> dict[str, Any]:
     """The table ``[residual.<algo>]`` (or ``[scratch.<algo>]``) of the hyperparameter file, with
     ``overrides``, without its ``search`` sub-table."""
     table = _read_table(algo, residual, path)
@@ -254,9 +255,11 @@ def training_seed(seed: int, n_envs: int = SEED_STRIDE) -> int:
     low_blocks = (TRAINING_SEEDS.stop - TRAIN_SEED_BASE) // block  # whole blocks in 10_000-19_999
     first = TRAIN_SEED_BASE + block * seed if seed < low_blocks else TRAINING_FROM + block * (seed - low_blocks)
     if first + n_envs - 1 > MAX_ENV_SEED:
-        raise TrainingError(f"--seed {seed} with n_envs = {n_envs} would seed the training environments up to "
-                            f"{first + n_envs - 1}, above {MAX_ENV_SEED} (numpy's largest seed): give a smaller "
-                            "--seed or fewer environments")  # fmt: skip
+        raise TrainingError(
+            f"--seed {seed} with n_envs = {n_envs} would seed the training environments up to "
+            f"{first + n_envs - 1}, above {MAX_ENV_SEED} (numpy's largest seed): give a smaller "
+            "--seed or fewer environments"
+        )
     return first
 
 
@@ -300,11 +303,20 @@ def _check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
     import stable_baselines3
 
     cls = getattr(stable_baselines3, algo.upper())
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "env", "seed", "device", "verbose", "tensorboard_log"}
+    accepted = set(inspect.signature(cls.__init__).parameters) - {
+        "self",
+        "env",
+        "seed",
+        "device",
+        "verbose",
+        "tensorboard_log",
+    }
     unknown = sorted(set(algo_kwargs) - accepted)
     if unknown:
-        raise TrainingError(f"hyperparameter(s) {unknown} are neither ffarm keys ({', '.join(FFARM_KEYS)}) "
-                            f"nor arguments of {cls.__name__}")  # fmt: skip
+        raise TrainingError(
+            f"hyperparameter(s) {unknown} are neither ffarm keys ({', '.join(FFARM_KEYS)}) "
+            f"nor arguments of {cls.__name__}"
+        )
 
 
 def _residual_kwargs(scenario: Scenario, ffarm_keys: dict[str, Any]) -> dict[str, Any]:
@@ -312,8 +324,13 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: dict[str, Any]) -> dict[str
     completed with its defaults by building one."""
     from ffarm.learning.residual import ResidualWrapper
 
-    given = {"target": "residual_target", "scale": "residual_scale", "include_base_action": "include_base_action",
-             "include_time": "include_time", "fade_out": "fade_out"}  # wrapper argument: hyperparameter
+    given = {
+        "target": "residual_target",
+        "scale": "residual_scale",
+        "include_base_action": "include_base_action",
+        "include_time": "include_time",
+        "fade_out": "fade_out",
+    }  # wrapper argument: hyperparameter
     present = {arg: key for arg, key in given.items() if key in ffarm_keys}
     try:  # the wrapper's own checks and defaults (None has no TOML spelling: a key is given or absent)
         probe = ResidualWrapper(scenario.make(), base="zero", **{arg: ffarm_keys[key] for arg, key in present.items()})
@@ -321,8 +338,12 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: dict[str, Any]) -> dict[str
         # The wrapper's messages start with its argument's name: say which hyperparameter that is.
         key = next((key for arg, key in present.items() if str(err).startswith(arg)), "of the residual wrapper")
         raise TrainingError(f"hyperparameter {key}: {err}") from None
-    kwargs = {"target": probe.target, "scale": probe.scale, "include_base_action": probe.include_base_action,
-              "include_time": probe.include_time}  # fmt: skip
+    kwargs = {
+        "target": probe.target,
+        "scale": probe.scale,
+        "include_base_action": probe.include_base_action,
+        "include_time": probe.include_time,
+    }
     if probe.fade_out is not None:
         kwargs["fade_out"] = list(probe.fade_out)
     probe.close()
@@ -356,7 +377,9 @@ def make_plan(config: TrainConfig) -> Plan:
     residual_kwargs = _residual_kwargs(scenario, ffarm_keys) if config.residual else None
     action_repeat = _positive_int(ffarm_keys, "action_repeat", 1)
     if not config.residual and vec_env != "native" and ffarm_keys.get("log_error_weight"):
-        raise TrainingError("hyperparameter log_error_weight needs a base controller or vec_env 'native' with --base none")
+        raise TrainingError(
+            "hyperparameter log_error_weight needs a base controller or vec_env 'native' with --base none"
+        )
     normalize_reward = ffarm_keys.get("normalize_reward", False)
     if not isinstance(normalize_reward, bool):
         raise TrainingError(f"hyperparameter normalize_reward must be true or false, got {normalize_reward!r}")
@@ -374,20 +397,37 @@ def make_plan(config: TrainConfig) -> Plan:
         except (TypeError, ValueError) as err:
             raise TrainingError(f"hyperparameter env ({what} environment): {err}") from None
     noise = ffarm_keys.get("action_noise")
-    if noise is not None and not (isinstance(noise, dict) and noise.get("kind", "normal") == "normal"
-                                  and isinstance(noise.get("sigma"), (int, float))):  # fmt: skip
+    if noise is not None and not (
+        isinstance(noise, dict)
+        and noise.get("kind", "normal") == "normal"
+        and isinstance(noise.get("sigma"), (int, float))
+    ):
         raise TrainingError(f"hyperparameter action_noise must be {{ kind = 'normal', sigma = number }}, got {noise!r}")
     eval_seeds = _eval_seeds(config, _positive_int(ffarm_keys, "n_eval_episodes", 4))
     return Plan(
-        config=config, scenario=scenario, timesteps=timesteps, n_envs=n_envs, vec_env=vec_env,
-        residual_kwargs=residual_kwargs, action_repeat=action_repeat, normalize_reward=normalize_reward,
-        reward_terms={key: _nonnegative_number(ffarm_keys, key, default) for key, default in
-                      (("residual_penalty", 0.0), ("log_error_weight", 0.0), ("log_error_scale", 0.01))},
-        zero_init=bool(ffarm_keys.get("zero_init", config.residual)), log_std_init=log_std_init, warmup=warmup,
+        config=config,
+        scenario=scenario,
+        timesteps=timesteps,
+        n_envs=n_envs,
+        vec_env=vec_env,
+        residual_kwargs=residual_kwargs,
+        action_repeat=action_repeat,
+        normalize_reward=normalize_reward,
+        reward_terms={
+            key: _nonnegative_number(ffarm_keys, key, default)
+            for key, default in (("residual_penalty", 0.0), ("log_error_weight", 0.0), ("log_error_scale", 0.01))
+        },
+        zero_init=bool(ffarm_keys.get("zero_init", config.residual)),
+        log_std_init=log_std_init,
+        warmup=warmup,
         actor_burn_in=_nonnegative_int(ffarm_keys, "actor_burn_in", 0),
-        action_noise=noise, train_env_kwargs=train_env_kwargs, eval_env_kwargs=eval_env_kwargs,
+        action_noise=noise,
+        train_env_kwargs=train_env_kwargs,
+        eval_env_kwargs=eval_env_kwargs,
         eval_freq=_positive_int(ffarm_keys, "eval_freq", 10_000),
-        n_eval_episodes=len(eval_seeds), eval_seeds=eval_seeds,
+        n_eval_episodes=len(eval_seeds),
+        eval_seeds=eval_seeds,
         checkpoint_freq=_positive_int(ffarm_keys, "checkpoint_freq", 10_000),
-        algo_kwargs=algo_kwargs, hyperparams=table,
-    )  # fmt: skip
+        algo_kwargs=algo_kwargs,
+        hyperparams=table,
+    )

@@ -80,20 +80,27 @@ class BasePolicy(Protocol):
     """What a base policy must offer: SB3's ``predict`` on the Dict observation, returning the
     normalized action ``u / max_voltage`` (like :func:`ffarm.control.make_baseline`'s)."""
 
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]: ...  # fmt: skip
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]: ...
 
 
 def _check_weight(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(value) and value >= 0.0):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.integer, np.floating))
+        or not (math.isfinite(value) and value >= 0.0)
+    ):
         raise ValueError(f"{name} must be a non-negative number, got {value!r}")
     return float(value)
 
 
 def _check_scale(scale: Any, unit: str) -> float:
-    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)) \
-            or not (math.isfinite(scale) and scale > 0.0):
+    if (
+        isinstance(scale, bool)
+        or not isinstance(scale, (int, float, np.integer, np.floating))
+        or not (math.isfinite(scale) and scale > 0.0)
+    ):
         raise ValueError(f"scale must be a positive finite number ({unit}), got {scale!r}")
     return float(scale)
 
@@ -119,8 +126,9 @@ def fade(t: float | np.ndarray, fade_out: tuple[float, float] | None) -> float |
     return value if isinstance(t, np.ndarray) else float(value)
 
 
-def agent_observation(obs: dict[str, np.ndarray], base_action: np.ndarray, include_base_action: bool,
-                      include_time: bool) -> np.ndarray:  # fmt: skip
+def agent_observation(
+    obs: dict[str, np.ndarray], base_action: np.ndarray, include_base_action: bool, include_time: bool
+) -> np.ndarray:
     """The agent's ``float32`` observation (see the module docstring) from the env's Dict
     observation and the base's normalized command, single ``(2,)`` or batched ``(n, 2)``."""
     parts = [flatten_observation(obs)]
@@ -137,12 +145,19 @@ def shifted_reference(obs: dict[str, np.ndarray], shift: np.ndarray) -> dict[str
     return {**obs, "target_vel": obs["target_vel"] + shift}
 
 
-def shaping_terms(a: np.ndarray, tracking_error: float | np.ndarray, residual_penalty: float,
-                  log_error_weight: float, log_error_scale: float) -> tuple[Any, Any]:  # fmt: skip
+def shaping_terms(
+    a: np.ndarray,
+    tracking_error: float | np.ndarray,
+    residual_penalty: float,
+    log_error_weight: float,
+    log_error_scale: float,
+) -> tuple[Any, Any]:
     """The training-only reward terms ``(residual_penalty ||a||^2, log_error_weight log(1 + e /
     log_error_scale))`` (both subtracted from the reward), single or batched."""
-    return (residual_penalty * np.sum(a * a, axis=-1),
-            log_error_weight * np.log1p(np.asarray(tracking_error) / log_error_scale))
+    return (
+        residual_penalty * np.sum(a * a, axis=-1),
+        log_error_weight * np.log1p(np.asarray(tracking_error) / log_error_scale),
+    )
 
 
 class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -186,10 +201,18 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         log_error_scale: float = 0.01,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
-            self, base=base, target=target, scale=scale, include_base_action=include_base_action,
-            include_time=include_time, fade_out=fade_out, base_kwargs=base_kwargs, residual_penalty=residual_penalty,
-            log_error_weight=log_error_weight, log_error_scale=log_error_scale,
-        )  # fmt: skip
+            self,
+            base=base,
+            target=target,
+            scale=scale,
+            include_base_action=include_base_action,
+            include_time=include_time,
+            fade_out=fade_out,
+            base_kwargs=base_kwargs,
+            residual_penalty=residual_penalty,
+            log_error_weight=log_error_weight,
+            log_error_scale=log_error_scale,
+        )
         gym.Wrapper.__init__(self, env)
         core = env.unwrapped
         if not isinstance(env.observation_space, spaces.Dict) or not hasattr(core, "nominal_model"):
@@ -209,8 +232,10 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if not isinstance(flag, (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {flag!r}")
         if include_base_action and target == "velocity":
-            raise ValueError("include_base_action needs target='voltage': under a velocity residual the base's "
-                             "command depends on the agent's action")  # fmt: skip
+            raise ValueError(
+                "include_base_action needs target='voltage': under a velocity residual the base's "
+                "command depends on the agent's action"
+            )
         self.scale = _check_scale(DEFAULT_SCALE[target] if scale is None else scale, UNITS[target])
         self.fade_out = _check_fade_out(fade_out)
         self.residual_penalty = _check_weight("residual_penalty", residual_penalty)
@@ -259,7 +284,9 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._base_action = self._query_base(obs)
         return agent_observation(obs, self._base_action, self.include_base_action, self.include_time)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         if callable(getattr(self.base, "reset", None)):
             self.base.reset()
@@ -282,10 +309,19 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             command = self._base_action
         base_voltage = self._base_action * self.max_voltage
         obs, reward, terminated, truncated, info = self.env.step(command)
-        penalty, log_error = (float(v) for v in shaping_terms(a, info["tracking_error"], self.residual_penalty,
-                                                              self.log_error_weight, self.log_error_scale))  # fmt: skip
-        info = {**info, "base_voltage": base_voltage, f"residual_{self.target}": residual,
-                "reward_residual": -penalty, "reward_log_error": -log_error}  # fmt: skip
+        penalty, log_error = (
+            float(v)
+            for v in shaping_terms(
+                a, info["tracking_error"], self.residual_penalty, self.log_error_weight, self.log_error_scale
+            )
+        )
+        info = {
+            **info,
+            "base_voltage": base_voltage,
+            f"residual_{self.target}": residual,
+            "reward_residual": -penalty,
+            "reward_log_error": -log_error,
+        }
         return self._observe(obs, start=False), float(reward) - penalty - log_error, terminated, truncated, info
 
     # ------------------------------------------------------------------------------------------
@@ -326,10 +362,16 @@ class ResidualAgent(BatchedAgent):
 
     def _query_base(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         action, _ = self.base.predict(obs, episode_start=start, deterministic=True)
-        return np.asarray(action, dtype=np.float64).reshape(len(start), BASE_ACTION_SIZE)  # as ResidualWrapper._query_base
+        # as ResidualWrapper._query_base
+        return np.asarray(action, dtype=np.float64).reshape(len(start), BASE_ACTION_SIZE)
 
-    def predict(self, observation: dict[str, np.ndarray], state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:  # fmt: skip
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
         w, start = self.wrapper, starts(observation, episode_start)
         if w.target == "voltage":
             self._base_action = self._query_base(observation, start)
@@ -341,7 +383,8 @@ class ResidualAgent(BatchedAgent):
             rows = np.flatnonzero(~np.all(np.isfinite(a), axis=1)).tolist()
             raise ValueError(f"action must be finite, got {a[rows].tolist()} in row(s) {rows}")
         a = np.clip(a, -1.0, 1.0)
-        residual = w.scale * fade(np.asarray(observation["time"], dtype=float)[:, 0], w.fade_out)[:, None] * a  # V or m/s
+        # V or m/s
+        residual = w.scale * fade(np.asarray(observation["time"], dtype=float)[:, 0], w.fade_out)[:, None] * a
         if w.target == "voltage":
             return self._base_action + residual / w.max_voltage, None
         self._base_action = self._query_base(shifted_reference(observation, residual), start)

@@ -57,7 +57,9 @@ def _check_batch(venv: Any) -> None:
     if not isinstance(venv, FreeFloatingArmVectorEnv):
         raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
     if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
-        raise ValueError(f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}")
+        raise ValueError(
+            f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}"
+        )
 
 
 class FreeFloatingArmSB3VecEnv(VecEnv):
@@ -69,17 +71,27 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
     training-only reward term (module docstring).
     """
 
-    def __init__(self, venv: FreeFloatingArmVectorEnv, info_keys: Sequence[str] = (), repeat: int = 1,
-                 log_error_weight: float = 0.0, log_error_scale: float = 0.01) -> None:  # fmt: skip
+    def __init__(
+        self,
+        venv: FreeFloatingArmVectorEnv,
+        info_keys: Sequence[str] = (),
+        repeat: int = 1,
+        log_error_weight: float = 0.0,
+        log_error_scale: float = 0.01,
+    ) -> None:
         _check_batch(venv)
         self.venv = venv
         self.info_keys = tuple(info_keys)
         self.repeat = check_repeat(repeat)  # ActionRepeat's check
         if not (log_error_weight >= 0 and log_error_scale > 0):
-            raise ValueError(f"log_error_weight must be >= 0 and log_error_scale > 0 (m), got {log_error_weight!r}, "
-                             f"{log_error_scale!r}")  # fmt: skip
+            raise ValueError(
+                f"log_error_weight must be >= 0 and log_error_scale > 0 (m), got {log_error_weight!r}, "
+                f"{log_error_scale!r}"
+            )
         self.log_error_weight, self.log_error_scale = float(log_error_weight), float(log_error_scale)
-        observation_space = spaces.Box(-np.inf, np.inf, shape=(flat_size(venv.single_observation_space),), dtype=np.float32)
+        observation_space = spaces.Box(
+            -np.inf, np.inf, shape=(flat_size(venv.single_observation_space),), dtype=np.float32
+        )
         super().__init__(venv.num_envs, observation_space, venv.single_action_space)
         self._actions = np.zeros((venv.num_envs, 2))
 
@@ -113,19 +125,25 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
                 from ffarm.learning.residual import shaping_terms
 
                 done = terminated | truncated  # a finished row's last step is in final_info
-                error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() \
+                error = (
+                    np.where(done, info["final_info"]["tracking_error"], info["tracking_error"])
+                    if done.any()
                     else info["tracking_error"]
+                )
                 reward = reward - shaping_terms(actions, error, 0.0, self.log_error_weight, self.log_error_scale)[1]
             rewards += np.where(acting, reward, 0.0)
-            infos = [row if act else kept for row, act, kept in
-                     zip(self._infos(terminated, truncated, info, ended), acting, infos)]  # fmt: skip
+            infos = [
+                row if act else kept
+                for row, act, kept in zip(self._infos(terminated, truncated, info, ended), acting, infos)
+            ]
             acting &= ~ended
             if not acting.any():
                 break
         return flatten_observation(obs), rewards, ~acting, infos
 
-    def _infos(self, terminated: np.ndarray, truncated: np.ndarray, info: dict[str, Any],
-               ended: np.ndarray) -> list[dict[str, Any]]:  # fmt: skip
+    def _infos(
+        self, terminated: np.ndarray, truncated: np.ndarray, info: dict[str, Any], ended: np.ndarray
+    ) -> list[dict[str, Any]]:
         """One period's SB3 info dicts: ``info_keys``, and for the ``ended`` rows the terminal
         observation and whether the time limit (not a termination) ended the episode."""
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -154,18 +172,26 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
 
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
         raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         return [False] * self._count(indices)
 
 
-def make_sb3_vec_env(env_id: str = "FreeFloatingArm-v0", n_envs: int = 1, info_keys: Sequence[str] = (),
-                     **kwargs: Any) -> FreeFloatingArmSB3VecEnv:
+def make_sb3_vec_env(
+    env_id: str = "FreeFloatingArm-v0", n_envs: int = 1, info_keys: Sequence[str] = (), **kwargs: Any
+) -> FreeFloatingArmSB3VecEnv:
     """An SB3 ``VecEnv`` of ``n_envs`` environments of the registered ``env_id`` (``kwargs`` override its spec)."""
-    venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point",
-                        autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+    venv = gym.make_vec(
+        env_id,
+        num_envs=n_envs,
+        vectorization_mode="vector_entry_point",
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        **kwargs,
+    )
     return FreeFloatingArmSB3VecEnv(venv.unwrapped, info_keys)
 
 
@@ -188,10 +214,12 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
       (the batched base cannot be queried for one row without advancing all the others).
     """
 
-    def __init__(self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
+    def __init__(
+        self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any
+    ) -> None:
         from ffarm.control import make_baseline
-        from ffarm.learning.residual import ResidualWrapper
         from ffarm.environments.arm import FreeFloatingArmEnv
+        from ffarm.learning.residual import ResidualWrapper
 
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
@@ -203,8 +231,9 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         self.wrapper = ResidualWrapper(env, base=base, **wrapper_kwargs)
         super().__init__(venv, repeat=repeat)  # checks repeat
         self.observation_space = self.wrapper.observation_space
-        self.base = make_baseline(base, venv.nominal_model, n_envs=venv.num_envs,
-                                  **(wrapper_kwargs.get("base_kwargs") or {}))  # fmt: skip
+        self.base = make_baseline(
+            base, venv.nominal_model, n_envs=venv.num_envs, **(wrapper_kwargs.get("base_kwargs") or {})
+        )
         self._base_action = np.zeros((venv.num_envs, 2))
         self._obs: dict[str, np.ndarray] = {}
         self._start = np.ones(venv.num_envs, dtype=bool)
@@ -248,14 +277,18 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
             obs, reward, terminated, truncated, info = self.venv.step(command)
             done = terminated | truncated
             # A finished row's info holds its next episode's reset values; its last step's are in final_info.
-            error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() \
+            error = (
+                np.where(done, info["final_info"]["tracking_error"], info["tracking_error"])
+                if done.any()
                 else info["tracking_error"]
+            )
             penalty, log_error = shaping_terms(a, error, w.residual_penalty, w.log_error_weight, w.log_error_scale)
             rewards += np.where(acting, reward - penalty - log_error, 0.0)
             for i in np.flatnonzero(done & acting):
                 final = {key: value[None] for key, value in info["final_obs"][i].items()}
-                infos[i]["terminal_observation"] = agent_observation(final, last_base[i:i + 1], w.include_base_action,
-                                                                     w.include_time)[0]  # fmt: skip
+                infos[i]["terminal_observation"] = agent_observation(
+                    final, last_base[i : i + 1], w.include_base_action, w.include_time
+                )[0]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
             acting &= ~done
             observation = self._observe(obs, done)

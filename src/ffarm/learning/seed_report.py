@@ -37,13 +37,13 @@ from typing import Any
 import numpy as np
 
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.ranking import DEFAULT_REFERENCE
-from ffarm.evaluation.report import ScoreResult, markdown_table
-from ffarm.evaluation.scoring import score
 from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
 from ffarm.files import atomic_write, json_bytes
+from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.pipeline import score
+from ffarm.scoring.ranking import DEFAULT_REFERENCE
+from ffarm.scoring.report import ScoreResult, markdown_table
 from ffarm.tasks.scenarios import Scenario
 
 N_RESAMPLES = 10_000  # over a handful of training seeds the resamples are cheap
@@ -72,11 +72,15 @@ def find_runs(sweep: Path) -> list[Run]:
         status = json.loads(meta.read_text()).get("status") if meta.is_file() else None
         (runs if status == FINISHED else unfinished).append(Run(int(suffix), folder))
     if unfinished:
-        raise UsageError(f"runs not finished in {sweep}: {', '.join(r.path.name for r in unfinished)} "
-                         "(rerun the sweep's command: it resumes them)")  # fmt: skip
+        raise UsageError(
+            f"runs not finished in {sweep}: {', '.join(r.path.name for r in unfinished)} "
+            "(rerun the sweep's command: it resumes them)"
+        )
     if len(runs) < 2:
-        raise UsageError(f"SWEEP {sweep} holds {len(runs)} finished run(s) seed-S with a policy.toml; "
-                         "a report over training seeds needs at least 2")  # fmt: skip
+        raise UsageError(
+            f"SWEEP {sweep} holds {len(runs)} finished run(s) seed-S with a policy.toml; "
+            "a report over training seeds needs at least 2"
+        )
     return sorted(runs, key=lambda r: r.seed)
 
 
@@ -111,16 +115,28 @@ def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, di
         out.setdefault(names[cell["policy"]], {})[cell["scenario"]] = {
             "normalized_p_pos": None if cell["normalized_p_pos"] is None else cell["normalized_p_pos"]["value"],
             "p_pos": cell["metrics"]["p_pos"]["mean"],
-            "n_failed": cell["n_failed"], "n_episodes": cell["n_episodes"],
-            "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy if ref_energy else None,
-        }  # fmt: skip
+            "n_failed": cell["n_failed"],
+            "n_episodes": cell["n_episodes"],
+            "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy
+            if ref_energy
+            else None,
+        }
     return out
 
 
-def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Sequence[Scenario],
-           validation_seeds: list[int], test_seeds: list[int] | None = None, max_energy: float | None = None,
-           workers: int | None = 1,
-           progress: bool = False, log: Callable[[str], None] = lambda message: None) -> dict[str, Any]:  # fmt: skip
+def report(
+    sweep: Path,
+    out: Path,
+    *,
+    select: Sequence[Scenario],
+    scenarios: Sequence[Scenario],
+    validation_seeds: list[int],
+    test_seeds: list[int] | None = None,
+    max_energy: float | None = None,
+    workers: int | None = 1,
+    progress: bool = False,
+    log: Callable[[str], None] = lambda message: None,
+) -> dict[str, Any]:
     """Select on ``validation_seeds`` of ``select``, report on ``test_seeds`` (None: the
     leaderboard's auto rule) of ``scenarios``; write ``OUT/seeds.json`` and ``OUT/seeds.md`` and
     return the content of the json (module docstring)."""
@@ -141,16 +157,27 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     out = Path(out)
 
     def score_runs(scenarios: Sequence[Scenario], seeds: list[int] | None, folder: str) -> ScoreResult:
-        return score(sources, scenarios, seeds, out / folder, workers=workers, progress=progress, plots=False, log=log,
-                     command=f"ffarm seeds ({folder})")  # fmt: skip
+        return score(
+            sources,
+            scenarios,
+            seeds,
+            out / folder,
+            workers=workers,
+            progress=progress,
+            plots=False,
+            log=log,
+            command=f"ffarm seeds ({folder})",
+        )
 
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
     board = {row["policy"]: row for row in chosen.aggregate()}
     blind = [n for n in names if board[n]["normalized_p_pos"] is None]
     if blind:  # it cannot act on a selection scenario's observation: nothing to select on
-        raise UsageError(f"--select: run {blind[0]} cannot run on every selection scenario (it needs an observation key "
-                         "one lacks); select on scenarios of its track")  # fmt: skip
+        raise UsageError(
+            f"--select: run {blind[0]} cannot run on every selection scenario (it needs an observation key "
+            "one lacks); select on scenarios of its track"
+        )
     energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
     if not eligible:
@@ -162,21 +189,35 @@ def report(sweep: Path, out: Path, *, select: Sequence[Scenario], scenarios: Seq
     tested = score_runs(scenarios, test_seeds, "test")
     cells = _cells(tested, names)
     scenario_names = list(tested.scenario_names)
-    tracks = {b.track.name: {names[r.policy]: r.score.value for r in b.rows if r.policy in names and r.score}
-              for b in tested.leaderboard.boards}  # fmt: skip
+    tracks = {
+        b.track.name: {names[r.policy]: r.score.value for r in b.rows if r.policy in names and r.score}
+        for b in tested.leaderboard.boards
+    }
     tracks = {name: scores for name, scores in tracks.items() if len(scores) == len(runs)}  # tracks every run runs in
     content = {
-        "sweep": str(sweep), "training_seeds": [r.seed for r in runs], "selected_seed": selected,
-        "selection": {"scenarios": [s.name for s in select], "seeds": chosen.seeds,
-                      "max_energy": max_energy, "energy_ratios": {str(seed): value for seed, value in energy.items()},
-                      "eligible": sorted(names[n] for n in eligible),
-                      "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names}},
-        "test": {"seeds": tested.seeds, "reference": DEFAULT_REFERENCE,
-                 "scenario_references": dict(tested.ranking.scenario_references),
-                 "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
-                 "scenarios": {s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs]) for s in scenario_names
-                               if all(cells[r.seed][s]["normalized_p_pos"] is not None for r in runs)},
-                 "tracks": {name: across_seeds([scores[r.seed] for r in runs]) for name, scores in tracks.items()}},  # fmt: skip
+        "sweep": str(sweep),
+        "training_seeds": [r.seed for r in runs],
+        "selected_seed": selected,
+        "selection": {
+            "scenarios": [s.name for s in select],
+            "seeds": chosen.seeds,
+            "max_energy": max_energy,
+            "energy_ratios": {str(seed): value for seed, value in energy.items()},
+            "eligible": sorted(names[n] for n in eligible),
+            "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names},
+        },
+        "test": {
+            "seeds": tested.seeds,
+            "reference": DEFAULT_REFERENCE,
+            "scenario_references": dict(tested.ranking.scenario_references),
+            "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
+            "scenarios": {
+                s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs])
+                for s in scenario_names
+                if all(cells[r.seed][s]["normalized_p_pos"] is not None for r in runs)
+            },
+            "tracks": {name: across_seeds([scores[r.seed] for r in runs]) for name, scores in tracks.items()},
+        },
         "interval": f"{CONFIDENCE:.0%} percentile bootstrap over training seeds, {N_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}",
     }
     atomic_write(out / "seeds.json", json_bytes(content))
@@ -195,24 +236,41 @@ def markdown(content: dict[str, Any]) -> str:
     scenarios = list(test["scenarios"])  # the scenarios every run can run on
     selection = content["selection"]
     lines = [
-        f"# Training seeds of {content['sweep']}", "",
+        f"# Training seeds of {content['sweep']}",
+        "",
         f"Selected on validation seeds ({', '.join(selection['scenarios'])}; seeds {_seed_span(selection['seeds'])}): "
         f"**seed {content['selected_seed']}** (lowest p_pos / dsc"
-        + (f" of the runs whose median energy is within {selection['max_energy']}x the DSC's on each" if selection["max_energy"] else "")
-        + ": " + ", ".join(f"seed {s} {v:.3f} (E {selection['energy_ratios'][s]:.2f}x)" for s, v in selection["scores"].items())
-        + ").", "",
+        + (
+            f" of the runs whose median energy is within {selection['max_energy']}x the DSC's on each"
+            if selection["max_energy"]
+            else ""
+        )
+        + ": "
+        + ", ".join(
+            f"seed {s} {v:.3f} (E {selection['energy_ratios'][s]:.2f}x)" for s, v in selection["scores"].items()
+        )
+        + ").",
+        "",
         f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / dsc (IQM over the test seeds); "
         "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
-        f"[{content['interval']}].", "",
-    ]  # fmt: skip
+        f"[{content['interval']}].",
+        "",
+    ]
     tracks = test["tracks"]
     rows = []
     for i, seed in enumerate(content["training_seeds"]):
         cells = test["per_seed"][str(seed)]
         mark = " (shipped)" if seed == content["selected_seed"] else ""
-        rows.append([f"{seed}{mark}", *(_seed_cell(cells[s]) for s in scenarios),
-                     *(f"{tracks[t]['values'][i]:.3f}" for t in tracks)])  # fmt: skip
-    rows.append(["IQM [95% CI]", *(_interval(test["scenarios"][s]) for s in scenarios), *(_interval(tracks[t]) for t in tracks)])
+        rows.append(
+            [
+                f"{seed}{mark}",
+                *(_seed_cell(cells[s]) for s in scenarios),
+                *(f"{tracks[t]['values'][i]:.3f}" for t in tracks),
+            ]
+        )
+    rows.append(
+        ["IQM [95% CI]", *(_interval(test["scenarios"][s]) for s in scenarios), *(_interval(tracks[t]) for t in tracks)]
+    )
     lines.append(markdown_table(["Training seed", *scenarios, *(f"{t} track" for t in tracks)], rows))
     return "\n".join(lines) + "\n"
 

@@ -57,10 +57,10 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from ffarm.cluster import Done, RayTasks, check_backend, ray_session
-from ffarm.evaluation.store import code_fingerprint
 from ffarm.files import atomic_write, json_bytes, lock_folder, toml_value
 from ffarm.learning.hyperparams import TrainConfig, TrainingError, _parse_value, make_plan
 from ffarm.learning.training import OUT_FILES, train
+from ffarm.scoring.store import code_fingerprint
 
 SWEEP_FILE = "sweep.json"
 REPORT_INTERVAL = 0.5  # s between two progress reports of a run (and two looks at them)
@@ -128,8 +128,15 @@ def expand(base: TrainConfig, seeds: Sequence[int], sweeps: Sequence[tuple[str, 
         for seed in seeds:
             name = f"{group}/seed-{seed}" if group else f"seed-{seed}"
             tensorboard = None if base.tensorboard is None else str(Path(base.tensorboard) / name)  # one folder per run
-            config = dataclasses.replace(base, seed=seed, overrides=overrides, out=str(Path(base.out) / name),
-                                         tensorboard=tensorboard, resume=False, progress=False)  # fmt: skip
+            config = dataclasses.replace(
+                base,
+                seed=seed,
+                overrides=overrides,
+                out=str(Path(base.out) / name),
+                tensorboard=tensorboard,
+                resume=False,
+                progress=False,
+            )
             runs.append(SweepRun(name, config, dict(combo)))
     if len({run.name for run in runs}) < len(runs):
         raise TrainingError("--sweep: two values give the same folder name; write them differently")
@@ -160,20 +167,27 @@ def _progress_callback(report: Callable[[int], None]) -> Any:
     return Report()
 
 
-def run_one(config: TrainConfig, report: Callable[[int], None] | None = None, sweep_file: str | None = None,
-            token: str | None = None, code: str | None = None,
-            log: Callable[[str], None] = lambda message: None) -> RunOutcome:  # fmt: skip
+def run_one(
+    config: TrainConfig,
+    report: Callable[[int], None] | None = None,
+    sweep_file: str | None = None,
+    token: str | None = None,
+    code: str | None = None,
+    log: Callable[[str], None] = lambda message: None,
+) -> RunOutcome:
     """Train one run of a sweep, in its folder when this process sees the driver's ``sweep_file``
     holding ``token`` (or when no ``sweep_file`` is given), else in :func:`scratch_dir`; resume
     it from its newest checkpoint, or restart it over its own partial files; its files' bytes.
 
     ``report`` is told the run's agent steps now and then (:data:`REPORT_INTERVAL`). ``code``: the
-    driver's :func:`~ffarm.evaluation.store.code_fingerprint`, checked first (a node with
+    driver's :func:`~ffarm.scoring.store.code_fingerprint`, checked first (a node with
     another ffarm would train another run). The body of a sweep's Ray task.
     """
     if code is not None and code != code_fingerprint():
-        raise TrainingError(f"node {socket.gethostname()} runs another ffarm source than the driver; "
-                            "install the same ffarm on every node of the cluster")  # fmt: skip
+        raise TrainingError(
+            f"node {socket.gethostname()} runs another ffarm source than the driver; "
+            "install the same ffarm on every node of the cluster"
+        )
     out = Path(config.out)
     if sweep_file is not None and _token(Path(sweep_file)) != token:
         out = scratch_dir(config.out)
@@ -202,8 +216,11 @@ def _ray_task(index: int, config: TrainConfig, queue: Any, sweep_file: str, toke
 
 def _absolute(config: TrainConfig) -> TrainConfig:
     """``config`` with its folder and files as absolute paths: a Ray worker's working folder is not the driver's."""
-    files = {name: str(Path(value).resolve()) for name in ("scenario", "hyperparams")
-             if (value := getattr(config, name)) is not None and Path(value).is_file()}  # fmt: skip
+    files = {
+        name: str(Path(value).resolve())
+        for name in ("scenario", "hyperparams")
+        if (value := getattr(config, name)) is not None and Path(value).is_file()
+    }
     return dataclasses.replace(config, out=str(Path(config.out).resolve()), **files)
 
 
@@ -237,14 +254,28 @@ def _store(run: SweepRun, outcome: RunOutcome) -> None:
 class _Sweep:
     """The driver's bookkeeping: the progress bar over every run's agent steps, and ``sweep.json``."""
 
-    def __init__(self, runs: Sequence[SweepRun], timesteps: list[int], todo: Sequence[int], out: Path, command: str,
-                 progress: bool) -> None:  # fmt: skip
+    def __init__(
+        self,
+        runs: Sequence[SweepRun],
+        timesteps: list[int],
+        todo: Sequence[int],
+        out: Path,
+        command: str,
+        progress: bool,
+    ) -> None:
         self.runs, self.timesteps, self.file, self.command = runs, timesteps, out / SWEEP_FILE, command
         self.token = uuid.uuid4().hex  # tells a task whether its node sees this folder
         self.steps = [0 if i in todo else t for i, t in enumerate(timesteps)]
         self.failures: dict[str, str] = {}
-        self.bar = tqdm(total=sum(timesteps), initial=sum(self.steps), disable=not progress, unit="step",
-                        desc="ffarm train sweep", file=sys.stderr, dynamic_ncols=True)  # fmt: skip
+        self.bar = tqdm(
+            total=sum(timesteps),
+            initial=sum(self.steps),
+            disable=not progress,
+            unit="step",
+            desc="ffarm train sweep",
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
         self.write()
 
     def advance(self, index: int, steps: int) -> None:
@@ -264,19 +295,33 @@ class _Sweep:
         for run in self.runs:
             meta = _metadata(run) or {}
             final = meta.get("final_evaluation") or {}
-            rows.append({"name": run.name, "seed": run.config.seed, "values": run.values,
-                         "status": "failed" if run.name in self.failures else meta.get("status", "not started"),
-                         "error": self.failures.get(run.name), "timesteps": meta.get("timesteps"),
-                         "final_p_pos": final.get("p_pos"), "final_energy": final.get("energy")})  # fmt: skip
+            rows.append(
+                {
+                    "name": run.name,
+                    "seed": run.config.seed,
+                    "values": run.values,
+                    "status": "failed" if run.name in self.failures else meta.get("status", "not started"),
+                    "error": self.failures.get(run.name),
+                    "timesteps": meta.get("timesteps"),
+                    "final_p_pos": final.get("p_pos"),
+                    "final_energy": final.get("energy"),
+                }
+            )
         return rows
 
     def write(self) -> None:
         atomic_write(self.file, json_bytes({"command": self.command, "token": self.token, "runs": self.rows()}))
 
 
-def run_sweep(runs: Sequence[SweepRun], out: str | Path, backend: str = "local", address: str | None = None,
-              progress: bool = True, command: str = "",
-              log: Callable[[str], None] = lambda message: None) -> list[dict[str, Any]]:  # fmt: skip
+def run_sweep(
+    runs: Sequence[SweepRun],
+    out: str | Path,
+    backend: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+    command: str = "",
+    log: Callable[[str], None] = lambda message: None,
+) -> list[dict[str, Any]]:
     """Run (or resume) the sweep's ``runs`` (:func:`expand`) under ``out``; the rows of ``sweep.json``.
 
     Checks every run's arguments before any runs (:class:`TrainingError`, also for a folder that
@@ -291,11 +336,15 @@ def run_sweep(runs: Sequence[SweepRun], out: str | Path, backend: str = "local",
     states = [_state(run) for run in runs]
     other = [run.name for run, state in zip(runs, states) if state == "other" and not run.config.overwrite]
     if other:
-        raise TrainingError(f"--out {out}: {', '.join(other)} hold(s) a run of another command (see its metadata.json): "
-                            "give a new --out, or --overwrite to restart every run")  # fmt: skip
+        raise TrainingError(
+            f"--out {out}: {', '.join(other)} hold(s) a run of another command (see its metadata.json): "
+            "give a new --out, or --overwrite to restart every run"
+        )
     todo = [i for i, (run, state) in enumerate(zip(runs, states)) if run.config.overwrite or state != "finished"]
-    log(f"ffarm train: a sweep of {len(runs)} run(s): {len(runs) - len(todo)} finished already, "
-        f"{len(todo)} to run ({backend})")  # fmt: skip
+    log(
+        f"ffarm train: a sweep of {len(runs)} run(s): {len(runs) - len(todo)} finished already, "
+        f"{len(todo)} to run ({backend})"
+    )
     with lock_folder(Path(out), "ffarm train"):  # one sweep per folder: FolderError names the one running
         sweep = _Sweep(runs, timesteps, todo, Path(out), command, progress)
         try:
@@ -314,9 +363,12 @@ def _run_local(sweep: _Sweep, todo: Sequence[int], log: Callable[[str], None]) -
     for index in todo:
         run = sweep.runs[index]
         try:
-            outcome = run_one(run.config, lambda steps, i=index: sweep.advance(i, steps),
-                              log=lambda message, name=run.name: log(f"{name}: {message}"))  # fmt: skip
-        except Exception as err:  # noqa: BLE001 - the others go on; reported at the end
+            outcome = run_one(
+                run.config,
+                lambda steps, i=index: sweep.advance(i, steps),
+                log=lambda message, name=run.name: log(f"{name}: {message}"),
+            )
+        except Exception as err:
             sweep.done(index, None, f"{type(err).__name__}: {err}")
             continue
         sweep.done(index, outcome)

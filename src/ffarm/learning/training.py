@@ -56,15 +56,31 @@ import numpy as np
 
 from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, listing, toml_value
 from ffarm.learning.algorithms import build_model, load_model
-from ffarm.learning.callbacks import (AtomicCheckpointCallback, EvaluationCallback, Evaluations, base_build, evaluate,
-                                      model_build, save_model)  # fmt: skip
+from ffarm.learning.callbacks import (
+    AtomicCheckpointCallback,
+    EvaluationCallback,
+    Evaluations,
+    base_build,
+    evaluate,
+    model_build,
+    save_model,
+)
 from ffarm.learning.envs import policy_wrappers, training_vec
-from ffarm.learning.hyperparams import (EVAL_SEED, HYPERPARAMS_FILE, OFF_POLICY, RESUME_SEED_FLOOR, Plan, TrainConfig,
-                                        TrainingError, make_plan)  # fmt: skip
+from ffarm.learning.hyperparams import (
+    EVAL_SEED,
+    HYPERPARAMS_FILE,
+    OFF_POLICY,
+    RESUME_SEED_FLOOR,
+    Plan,
+    TrainConfig,
+    TrainingError,
+    make_plan,
+)
 from ffarm.tasks.scenarios import data_dir
 
 EPISODE_LOG = "evaluations.json"
-OUT_FILES = ("model.zip", "policy.toml", "metadata.json", EPISODE_LOG, "training_curve.png")  # what train writes to --out
+# what train writes to --out
+OUT_FILES = ("model.zip", "policy.toml", "metadata.json", EPISODE_LOG, "training_curve.png")
 WORK_ENTRIES = ("checkpoints", "best_model.zip", "monitor", "tensorboard")  # and to the work folder
 
 
@@ -78,8 +94,12 @@ class TrainResult:
 
 def policy_toml(plan: Plan, description: str) -> str:
     """The ``policy.toml`` that makes the output folder a policy ``ffarm score`` loads."""
-    lines = [f"description = {toml_value(description)}", 'loader = "sb3"', 'model = "model.zip"',
-             f"algorithm = {toml_value(plan.config.algo.upper())}"]  # fmt: skip
+    lines = [
+        f"description = {toml_value(description)}",
+        'loader = "sb3"',
+        'model = "model.zip"',
+        f"algorithm = {toml_value(plan.config.algo.upper())}",
+    ]
     for target, kwargs in policy_wrappers(plan):
         lines += ["", "[[wrappers]]", f"target = {toml_value(target)}", f"kwargs = {toml_value(kwargs)}"]
     return "\n".join(lines) + "\n"
@@ -93,8 +113,10 @@ def _description(plan: Plan) -> str:
         what = f"{config.algo.upper()} from scratch (no base controller)"
     else:
         target = plan.residual_kwargs["target"]
-        what = (f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
-                f"{plan.residual_scale:g} {UNITS[target]}")  # fmt: skip
+        what = (
+            f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
+            f"{plan.residual_scale:g} {UNITS[target]}"
+        )
     return f"{what}; trained on '{plan.scenario.name}' with ffarm train (see metadata.json)"
 
 
@@ -134,8 +156,9 @@ def latest_checkpoint(directory: Path, off_policy: bool) -> tuple[Path, Path | N
     return found[0] if found else None
 
 
-def load_checkpoint(plan: Plan, directory: Path, env: Any, tensorboard_log: str | None,
-                    log: Callable[[str], None]) -> tuple[Any, int] | None:  # fmt: skip
+def load_checkpoint(
+    plan: Plan, directory: Path, env: Any, tensorboard_log: str | None, log: Callable[[str], None]
+) -> tuple[Any, int] | None:
     """``(model, timesteps)`` of the newest checkpoint in ``directory`` that loads (its replay
     buffer too, off-policy), or None when there is none. A checkpoint that does not load (a
     truncated zip, a corrupt buffer) is logged and the previous one tried, so that a file
@@ -148,15 +171,17 @@ def load_checkpoint(plan: Plan, directory: Path, env: Any, tensorboard_log: str 
             model = load_model(plan, path, env, tensorboard_log)
             if buffer is not None:
                 model.load_replay_buffer(buffer)
-        except Exception as err:  # noqa: BLE001 -- zipfile, pickle, torch and SB3 each raise their own
+        except Exception as err:
             reason = f"{type(err).__name__}: {err}"
             failures.append(f"{path.name} ({reason})")
             log(f"ffarm train: --resume: {path.name} does not load ({reason}); trying the previous checkpoint")
             continue
         return model, steps
     if failures:
-        raise TrainingError(f"--resume: no checkpoint in {directory} loads: {'; '.join(failures)}; "
-                            "rerun with --overwrite to start afresh")  # fmt: skip
+        raise TrainingError(
+            f"--resume: no checkpoint in {directory} loads: {'; '.join(failures)}; "
+            "rerun with --overwrite to start afresh"
+        )
     return None
 
 
@@ -177,11 +202,15 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
     stale = sorted(p.name for p in (work / "checkpoints").iterdir()) if (work / "checkpoints").is_dir() else []
     if not config.overwrite:
         if present:
-            raise TrainingError(f"--out {out} is not empty ({listing(present)}): give a new folder, --resume to "
-                                "continue the run in it, or --overwrite to replace the files ffarm train wrote there")  # fmt: skip
+            raise TrainingError(
+                f"--out {out} is not empty ({listing(present)}): give a new folder, --resume to "
+                "continue the run in it, or --overwrite to replace the files ffarm train wrote there"
+            )
         if stale:
-            raise TrainingError(f"--work-dir {work} holds another run's checkpoints ({listing(stale)}): give a new "
-                                "folder, --resume to continue that run, or --overwrite to remove them")  # fmt: skip
+            raise TrainingError(
+                f"--work-dir {work} holds another run's checkpoints ({listing(stale)}): give a new "
+                "folder, --resume to continue that run, or --overwrite to remove them"
+            )
         return
     removed = []
     for path in [out / name for name in OUT_FILES] + [work / name for name in WORK_ENTRIES]:
@@ -196,9 +225,14 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         work.rmdir()
     kept = sorted(p.name for p in out.iterdir() if p.name not in BOOKKEEPING) if out.is_dir() else []
     if removed or kept:
-        log(f"ffarm train: --overwrite: removed {listing(removed) or 'nothing'} from {out}"
-            + (f"; kept {listing(kept)} (not written by ffarm train: check that it still describes this run)"
-               if kept else ""))  # fmt: skip
+        log(
+            f"ffarm train: --overwrite: removed {listing(removed) or 'nothing'} from {out}"
+            + (
+                f"; kept {listing(kept)} (not written by ffarm train: check that it still describes this run)"
+                if kept
+                else ""
+            )
+        )
 
 
 def reference_evaluation(plan: Plan) -> dict[str, Any]:
@@ -219,7 +253,9 @@ def _tensorboard_dir(config: TrainConfig) -> str | None:
         import tensorboard  # noqa: F401
     except ImportError:
         if config.tensorboard is not None:
-            raise TrainingError("--tensorboard needs the tensorboard package; install it with pip install 'ffarm[data]'") from None
+            raise TrainingError(
+                "--tensorboard needs the tensorboard package; install it with pip install 'ffarm[data]'"
+            ) from None
         return None
     return config.tensorboard or str(config.work / "tensorboard")
 
@@ -230,12 +266,17 @@ def _versions() -> dict[str, str]:
 
     from ffarm import __version__
 
-    return {"ffarm": __version__, "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
-            "gymnasium": gym.__version__, "numpy": np.__version__, "python": platform.python_version()}  # fmt: skip
+    return {
+        "ffarm": __version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gym.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
 
 
-def train(config: TrainConfig, log: Callable[[str], None] = print,
-          extra_callbacks: Sequence[Any] = ()) -> TrainResult:
+def train(config: TrainConfig, log: Callable[[str], None] = print, extra_callbacks: Sequence[Any] = ()) -> TrainResult:
     """Train (or resume) the run described by ``config``; write the model, policy file, metadata and curve.
 
     ``extra_callbacks``: more SB3 callbacks for ``learn`` (e.g. a sweep's progress report, :mod:`ffarm.learning.sweep`)."""
@@ -266,34 +307,47 @@ def train(config: TrainConfig, log: Callable[[str], None] = print,
         start_steps = 0
     else:
         model, start_steps = loaded
-        seed = int(np.random.SeedSequence([plan.sb3_seed, start_steps]).generate_state(1)[0]) % 2**30 + RESUME_SEED_FLOOR
+        seed = (
+            int(np.random.SeedSequence([plan.sb3_seed, start_steps]).generate_state(1)[0]) % 2**30 + RESUME_SEED_FLOOR
+        )
         model.set_random_seed(seed)
         log(f"ffarm train: resuming from model_{start_steps}_steps.zip at timestep {model.num_timesteps}")
     # A residual agent's first evaluation (zero residual) is the base alone: it becomes the
     # reference; a scratch agent's reference is run separately.
     env_kwargs, chain = eval_env_kwargs(plan), policy_wrappers(plan)
-    evaluations = Evaluations(lambda agent: evaluate(model_build(agent, chain), env_kwargs, plan.eval_seeds),
-                              history_path, work / "best_model.zip",
-                              history=[h for h in history.get("evaluations", []) if h["timesteps"] <= start_steps],
-                              reference=history.get("reference") or (None if config.residual else reference_evaluation(plan)),
-                              base_name=config.base or "dsc")  # fmt: skip
+    evaluations = Evaluations(
+        lambda agent: evaluate(model_build(agent, chain), env_kwargs, plan.eval_seeds),
+        history_path,
+        work / "best_model.zip",
+        history=[h for h in history.get("evaluations", []) if h["timesteps"] <= start_steps],
+        reference=history.get("reference") or (None if config.residual else reference_evaluation(plan)),
+        base_name=config.base or "dsc",
+    )
     # Callbacks count calls, one per step of all n_envs environments.
-    checkpoints = AtomicCheckpointCallback(max(plan.checkpoint_freq // plan.n_envs, 1), work / "checkpoints",
-                                           save_replay_buffer=config.algo in OFF_POLICY)  # fmt: skip
+    checkpoints = AtomicCheckpointCallback(
+        max(plan.checkpoint_freq // plan.n_envs, 1), work / "checkpoints", save_replay_buffer=config.algo in OFF_POLICY
+    )
     callbacks = [EvaluationCallback(evaluations, max(plan.eval_freq // plan.n_envs, 1)), checkpoints, *extra_callbacks]
     status = "finished"
     try:
         if plan.timesteps > start_steps:
-            model.learn(plan.timesteps - start_steps, callback=callbacks, reset_num_timesteps=start_steps == 0,
-                        progress_bar=config.progress, tb_log_name=f"{config.algo}_{config.seed}")  # fmt: skip
+            model.learn(
+                plan.timesteps - start_steps,
+                callback=callbacks,
+                reset_num_timesteps=start_steps == 0,
+                progress_bar=config.progress,
+                tb_log_name=f"{config.algo}_{config.seed}",
+            )
     except KeyboardInterrupt:
         status = "interrupted"
         checkpoints.save_now(model)
         log(f"ffarm train: interrupted at timestep {model.num_timesteps}; checkpoint saved, rerun with --resume")
     finally:
         train_env.close()
-    segments = [*previous.get("segments", []), {"from_timestep": start_steps, "to_timestep": int(model.num_timesteps),
-                                                 "wall_time_s": None, "status": status}]  # fmt: skip
+    segments = [
+        *previous.get("segments", []),
+        {"from_timestep": start_steps, "to_timestep": int(model.num_timesteps), "wall_time_s": None, "status": status},
+    ]
     if status == "finished":
         if not evaluations.history or evaluations.history[-1]["timesteps"] != model.num_timesteps:
             evaluations.evaluate(model)  # the final model's evaluation
@@ -314,8 +368,8 @@ def train(config: TrainConfig, log: Callable[[str], None] = print,
             "training_envs": [plan.sb3_seed + i for i in range(plan.n_envs)],
             "evaluation_episodes": plan.eval_seeds,
             "note": "training environments are seeded once and continue their own random streams; evaluation "
-                    f"episode j is reset with seed {EVAL_SEED} + j; ffarm score uses seeds 0..N-1, never used here",
-        },  # fmt: skip
+            f"episode j is reset with seed {EVAL_SEED} + j; ffarm score uses seeds 0..N-1, never used here",
+        },
         "timesteps": int(model.num_timesteps),
         "wall_time_s": float(sum(s["wall_time_s"] for s in segments)),
         "segments": segments,
@@ -332,13 +386,16 @@ def train(config: TrainConfig, log: Callable[[str], None] = print,
         "final_evaluation": evaluations.history[-1] if evaluations.history else None,
         "versions": _versions(),
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-        "finished_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "finished_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
     atomic_write(meta_path, json_bytes(metadata))
     if status == "finished":
         try:
-            plot_training_curve(history_path, out / "training_curve.png", title=f"{config.algo.upper()} "
-                                f"{metadata['mode']} on {plan.scenario.name}, seed {config.seed}")  # fmt: skip
+            plot_training_curve(
+                history_path,
+                out / "training_curve.png",
+                title=f"{config.algo.upper()} {metadata['mode']} on {plan.scenario.name}, seed {config.seed}",
+            )
         except ImportError as err:
             log(f"ffarm train: no training curve ({err}); install matplotlib")
     return TrainResult(out / "model.zip", int(model.num_timesteps), metadata["wall_time_s"], metadata)
@@ -359,7 +416,9 @@ def plot_training_curve(history_file: Path, png: Path, title: str = "") -> None:
     for ax, key, label in ((axes[0], "p_pos", "p_pos (m s)"), (axes[1], "energy", "energy (V² s)")):
         values = [np.asarray(h[key], dtype=float) for h in runs]
         ax.plot(steps, [v.mean() for v in values], "o-", ms=3, label="agent (mean)")
-        ax.fill_between(steps, [v.min() for v in values], [v.max() for v in values], alpha=0.2, lw=0, label="agent (range)")
+        ax.fill_between(
+            steps, [v.min() for v in values], [v.max() for v in values], alpha=0.2, lw=0, label="agent (range)"
+        )
         if data.get("reference"):
             ref = np.asarray(data["reference"][key], dtype=float)
             ax.axhline(ref.mean(), color="k", ls="--", lw=1, label=f"{data['reference']['policy']} alone")

@@ -73,11 +73,15 @@ def paper_experiments(duration: float = 30.0, long_duration: float = 120.0) -> d
         Experiment("no-nn", "DSC without neural compensators", "paper", "dsc-no-nn", duration, env=unclipped),
         Experiment("dsc", "improved DSC (with compensators)", "paper", "dsc", long_duration),
         # The exact case with Figure 5's disturbance (the ranked paper-disturbed draws a spread of plants).
-        Experiment("disturbed", "improved DSC, voltage disturbance", "paper", "dsc", duration, env={"disturbance": "paper"}),
+        Experiment(
+            "disturbed", "improved DSC, voltage disturbance", "paper", "dsc", duration, env={"disturbance": "paper"}
+        ),
         Experiment("conventional", "conventional DSC (eps = 0.05 s)", "paper", "dsc-conventional", long_duration),
     ]
-    exps += [Experiment(f"k1={k1:g}", f"k1 = {k1:g}, k2 = 3", "paper", "dsc", duration, {"k1": k1}, unclipped)
-             for k1 in K1_VALUES]  # fmt: skip
+    exps += [
+        Experiment(f"k1={k1:g}", f"k1 = {k1:g}, k2 = 3", "paper", "dsc", duration, {"k1": k1}, unclipped)
+        for k1 in K1_VALUES
+    ]
     return {e.key: e for e in exps}
 
 
@@ -177,15 +181,24 @@ class ExperimentRun:
         samples, periods = slice(0, n + 1), slice(0, n)
         ended = n == s.steps  # the prefix keeps a termination only if it ends where the run did
         signals = dataclasses.replace(
-            s, position_error=s.position_error[samples], velocity_error=s.velocity_error[samples],
-            voltage=s.voltage[periods], saturated=s.saturated[periods], rewards=s.rewards[periods],
-            failed=s.failed and ended, termination_reason=s.termination_reason if ended else None, horizon_steps=n,
-        )  # fmt: skip
+            s,
+            position_error=s.position_error[samples],
+            velocity_error=s.velocity_error[samples],
+            voltage=s.voltage[periods],
+            saturated=s.saturated[periods],
+            rewards=s.rewards[periods],
+            failed=s.failed and ended,
+            termination_reason=s.termination_reason if ended else None,
+            horizon_steps=n,
+        )
         episode = dataclasses.replace(
-            ep, signals=signals, observed={k: v[samples] for k, v in ep.observed.items()},
-            probed={k: v[periods] for k, v in ep.probed.items()}, ee_pos=ep.ee_pos[samples],
+            ep,
+            signals=signals,
+            observed={k: v[samples] for k, v in ep.observed.items()},
+            probed={k: v[periods] for k, v in ep.probed.items()},
+            ee_pos=ep.ee_pos[samples],
             target_pos=ep.target_pos[samples],
-        )  # fmt: skip
+        )
         return ExperimentRun(self.experiment, episode, self.nonfinite_actions)
 
 

@@ -141,20 +141,24 @@ def write_figures(runs: dict[str, ExperimentRun], numbers: dict[str, Any], out: 
     figures = {
         "fig3_no_nn.png": _tracking_figure(runs["no-nn"], "Fig. 3: without neural network compensators"),
         "fig4_dsc.png": _tracking_figure(dsc_short, "Fig. 4: with neural network compensators"),
-        "fig5_disturbed.png": _tracking_figure(runs["disturbed"], "Fig. 5: with compensators and voltage disturbance",
-                                               dsc_short),
+        "fig5_disturbed.png": _tracking_figure(
+            runs["disturbed"], "Fig. 5: with compensators and voltage disturbance", dsc_short
+        ),
         "fig6_voltage_torque.png": _fig6(dsc_short),
         "fig7_nn_norms.png": _fig7(dsc_short),
         "fig8_k1.png": _fig8([runs[f"k1={k1:g}"] for k1 in K1_VALUES]),
-        "fig9_p_pos.png": _window_figure(numbers["fig9_p_pos"], "Fig. 9: position tracking performance $p_{pos}$",
-                                         r"$\int\|x - x_d\|dt$ (m s)"),
-        "fig10_p_velo.png": _window_figure(numbers["fig10_p_velo"], "Fig. 10: velocity tracking performance $p_{velo}$",
-                                           r"$\int\|\dot x - \dot x_d\|dt$ (m)"),
-    }  # fmt: skip
+        "fig9_p_pos.png": _window_figure(
+            numbers["fig9_p_pos"], "Fig. 9: position tracking performance $p_{pos}$", r"$\int\|x - x_d\|dt$ (m s)"
+        ),
+        "fig10_p_velo.png": _window_figure(
+            numbers["fig10_p_velo"],
+            "Fig. 10: velocity tracking performance $p_{velo}$",
+            r"$\int\|\dot x - \dot x_d\|dt$ (m)",
+        ),
+    }
     for name, fig in figures.items():
         _save(fig, out / name)
     return [out / name for name in figures]
-
 
 
 def require_matplotlib() -> None:

@@ -28,8 +28,11 @@ def windowed(samples: np.ndarray, dt: float, width: float) -> list[tuple[float, 
     """``(t0, tf, int_{t0}^{tf} samples dt)`` over successive windows of ``width`` seconds from
     ``t = 0``, for samples at ``t_k = k dt``; the last window ends at or before the last sample."""
     end = (len(samples) - 1) * dt
-    return [(float(a), float(a + width), metrics.integral(metrics.window(samples, dt, a, a + width), dt))
-            for a in np.arange(0.0, end + 1e-9, width) if a + width <= end + 1e-9]  # fmt: skip
+    return [
+        (float(a), float(a + width), metrics.integral(metrics.window(samples, dt, a, a + width), dt))
+        for a in np.arange(0.0, end + 1e-9, width)
+        if a + width <= end + 1e-9
+    ]
 
 
 def tracking_summary(run: ExperimentRun, tail: float = TAIL) -> dict[str, Any]:
@@ -72,7 +75,8 @@ def summarize(runs: dict[str, ExperimentRun], duration: float, width: float) -> 
             "peak_voltage_V": np.abs(dsc_short.voltage).max(axis=0).tolist(),
             "peak_torque_Nm": np.abs(dsc_short.torque).max(axis=0).tolist(),
             "tail_peak_voltage_V": np.abs(after(dsc_short, dsc_short.voltage, dsc_short.signals.duration - TAIL))
-                                   .max(axis=0).tolist(),
+            .max(axis=0)
+            .tolist(),
         },
         "fig7": {
             "final_w_norms": dsc_short.w_norms[-1].tolist(),
@@ -91,14 +95,16 @@ def summarize(runs: dict[str, ExperimentRun], duration: float, width: float) -> 
         },
         "fig8": {f"{k1:g}": _gain_summary(runs[f"k1={k1:g}"]) for k1 in K1_VALUES},
         "fig9_p_pos": {name: windowed(run.error_norm, run.signals.dt, width) for name, run in compared.items()},
-        "fig10_p_velo": {name: windowed(run.velocity_error_norm, run.signals.dt, width) for name, run in compared.items()},
+        "fig10_p_velo": {
+            name: windowed(run.velocity_error_norm, run.signals.dt, width) for name, run in compared.items()
+        },
         "remark4": {
             "final_eps_s": float(improved.eps[-1, 0]),
             "tail_max_error_m": numbers["dsc"]["tail_max_error_m"],
             "peak_voltage_after_transient_V": float(np.abs(after(improved, improved.voltage, 10.0)).max(initial=0.0)),
             "all_finite": bool(np.all(np.isfinite(improved.voltage)) and improved.nonfinite_actions == 0),
         },
-    }  # fmt: skip
+    }
 
 
 def _gain_summary(run: ExperimentRun) -> dict[str, Any]:
@@ -219,8 +225,10 @@ def report_markdown(numbers: dict[str, Any], experiments: dict[str, Experiment])
         "|---|---|---|---|---|",
     ]
     for i in range(3):
-        lines.append(f"| {i + 1} | {_fmt(f7['max_w_norms'][i])} | {_fmt(f7['final_w_norms'][i])} | "
-                     f"{_fmt(f7['max_eps_hat_norms'][i])} | {_fmt(f7['final_eps_hat_norms'][i])} |")  # fmt: skip
+        lines.append(
+            f"| {i + 1} | {_fmt(f7['max_w_norms'][i])} | {_fmt(f7['final_w_norms'][i])} | "
+            f"{_fmt(f7['max_eps_hat_norms'][i])} | {_fmt(f7['final_eps_hat_norms'][i])} |"
+        )
     lines += [
         "",
         "## Fig. 8: larger k1 converges faster",
@@ -232,8 +240,10 @@ def report_markdown(numbers: dict[str, Any], experiments: dict[str, Experiment])
         "|---|---|---|---|---|---|---|",
     ]
     for k1, r in numbers["fig8"].items():
-        lines.append(f"| {k1} | {_fmt(r['settling_time_s'])} | {_fmt(r['error_at_2s_m'])} | {_fmt(r['p_pos_first_5s_ms'])} | "
-                     f"{_fmt(r['p_pos_total_ms'])} | {_fmt(r['peak_voltage_V'])} | {_fmt(r['clipped'])} |")  # fmt: skip
+        lines.append(
+            f"| {k1} | {_fmt(r['settling_time_s'])} | {_fmt(r['error_at_2s_m'])} | {_fmt(r['p_pos_first_5s_ms'])} | "
+            f"{_fmt(r['p_pos_total_ms'])} | {_fmt(r['peak_voltage_V'])} | {_fmt(r['clipped'])} |"
+        )
     for fig, key, name in ((9, "fig9_p_pos", "p_pos"), (10, "fig10_p_velo", "p_velo")):
         rows = numbers[key]
         lines += [
@@ -267,8 +277,9 @@ def report_markdown(numbers: dict[str, Any], experiments: dict[str, Experiment])
 # The whole reproduction
 
 
-def reproduce(out: Path, duration: float = 30.0, long_duration: float = 120.0, window: float = 10.0,
-              progress: bool = True) -> dict[str, Any]:  # fmt: skip
+def reproduce(
+    out: Path, duration: float = 30.0, long_duration: float = 120.0, window: float = 10.0, progress: bool = True
+) -> dict[str, Any]:
     """Run every experiment, write the figures, ``report.md`` and ``results.json`` into ``out``;
     returns the numbers. ``window`` (s) is the width of the windows of Figures 9-10."""
     if not window > 0:
@@ -277,8 +288,14 @@ def reproduce(out: Path, duration: float = 30.0, long_duration: float = 120.0, w
     experiments = paper_experiments(duration, long_duration)
     runs = {}
     # A tick per run, weighted by its length: runs take seconds each, the bar moves between them.
-    with tqdm(total=sum(e.steps for e in experiments.values()), unit="step", unit_scale=True, dynamic_ncols=True,
-              desc="ffarm reproduce", disable=not progress) as bar:  # fmt: skip
+    with tqdm(
+        total=sum(e.steps for e in experiments.values()),
+        unit="step",
+        unit_scale=True,
+        dynamic_ncols=True,
+        desc="ffarm reproduce",
+        disable=not progress,
+    ) as bar:
         for key, exp in experiments.items():
             bar.set_postfix_str(key)
             runs[key] = run_experiment(exp)

@@ -16,17 +16,88 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ffarm.physics.layout import (AUX_CLIPPED, AUX_DISTURBANCE, AUX_ERROR, AUX_MOMENTUM, AUX_REWARD_TRACKING,
-                                  AUX_REWARD_TERMINATION, AUX_REWARD_VOLTAGE, AUX_SATURATED, AUX_TIME, AUX_VOLTAGE,
-                                  CFG_CURRENT_LIMIT, CFG_DRIVE_SUPPLY, CFG_DT, CFG_ERROR_WEIGHT,
-                                  CFG_MAX_CURRENT, CFG_MAX_ERROR, CFG_MAX_RATE, CFG_MAX_STEPS, CFG_MAX_VOLTAGE, CFG_OBS_NOISE,
-                                  CFG_SUBSTEPS, CFG_VOLTAGE_WEIGHT, NON_FINITE, NOT_DONE, OBS_BASE_POSE, OBS_BASE_VEL,
-                                  OBS_EE_POS, OBS_JOINT_ACC, OBS_JOINT_POS, OBS_JOINT_VEL, OBS_TARGET, OBS_TIME,
-                                  OBS_TORQUE, OBS_TORQUE_RATE, RUNAWAY, TRACKING_BOUND)
-from ffarm.physics.lanes import (LANES, N_PARAMS, _A1, _A2, _B0, _B1, _B2, _BUFFER, _I0, _I1, _I2, _KTAU, _L, _M0,
-                                 _M1, _M2, _R_A00, _R_A11, _R_A22, _R_BAD, _R_D0, _R_D1, _R_D2, _R_EE, _R_INV_L,
-                                 _R_INV_M, _R_K01, _R_K02, _R_K1, _R_K12, _R_LEV1, _R_LEV2, _R_MOM, _R_S, _R_U,
-                                 _advance, _derivative, _kinematics, _rk4, PARAM_NAMES, pack_params, set_drive)  # PARAM_NAMES, pack_params: re-exported
+from ffarm.physics.lanes import (
+    _A1,
+    _A2,
+    _B0,
+    _B1,
+    _B2,
+    _BUFFER,
+    _I0,
+    _I1,
+    _I2,
+    _KTAU,
+    _L,
+    _M0,
+    _M1,
+    _M2,
+    _R_A00,
+    _R_A11,
+    _R_A22,
+    _R_BAD,
+    _R_D0,
+    _R_D1,
+    _R_D2,
+    _R_EE,
+    _R_INV_L,
+    _R_INV_M,
+    _R_K01,
+    _R_K02,
+    _R_K1,
+    _R_K12,
+    _R_LEV1,
+    _R_LEV2,
+    _R_MOM,
+    _R_S,
+    _R_U,
+    LANES,
+    N_PARAMS,
+    _advance,
+    _derivative,
+    _kinematics,
+    _rk4,
+    set_drive,
+)
+from ffarm.physics.lanes import PARAM_NAMES as PARAM_NAMES  # re-exported: the packed layout's names
+from ffarm.physics.lanes import pack_params as pack_params  # re-exported
+from ffarm.physics.layout import (
+    AUX_CLIPPED,
+    AUX_DISTURBANCE,
+    AUX_ERROR,
+    AUX_MOMENTUM,
+    AUX_REWARD_TERMINATION,
+    AUX_REWARD_TRACKING,
+    AUX_REWARD_VOLTAGE,
+    AUX_SATURATED,
+    AUX_TIME,
+    AUX_VOLTAGE,
+    CFG_CURRENT_LIMIT,
+    CFG_DRIVE_SUPPLY,
+    CFG_DT,
+    CFG_ERROR_WEIGHT,
+    CFG_MAX_CURRENT,
+    CFG_MAX_ERROR,
+    CFG_MAX_RATE,
+    CFG_MAX_STEPS,
+    CFG_MAX_VOLTAGE,
+    CFG_OBS_NOISE,
+    CFG_SUBSTEPS,
+    CFG_VOLTAGE_WEIGHT,
+    NON_FINITE,
+    NOT_DONE,
+    OBS_BASE_POSE,
+    OBS_BASE_VEL,
+    OBS_EE_POS,
+    OBS_JOINT_ACC,
+    OBS_JOINT_POS,
+    OBS_JOINT_VEL,
+    OBS_TARGET,
+    OBS_TIME,
+    OBS_TORQUE,
+    OBS_TORQUE_RATE,
+    RUNAWAY,
+    TRACKING_BOUND,
+)
 from ffarm.physics.plant import IDEAL_DRIVE, N_STATE, Drive
 
 # Return values of step_serial / step_parallel.
@@ -82,8 +153,19 @@ def _observe(b: np.ndarray) -> None:
 
 
 @njit(cache=True, error_model="numpy")
-def _write_observation(b: np.ndarray, j: int, k: int, targets: np.ndarray, dt: float, sigma: float,
-                       noise: np.ndarray, e: int, obs: np.ndarray, aux: np.ndarray, i: int) -> float:
+def _write_observation(
+    b: np.ndarray,
+    j: int,
+    k: int,
+    targets: np.ndarray,
+    dt: float,
+    sigma: float,
+    noise: np.ndarray,
+    e: int,
+    obs: np.ndarray,
+    aux: np.ndarray,
+    i: int,
+) -> float:
     """Lane ``j`` (after :func:`_observe`), environment ``e`` at step ``k``, into rows ``obs[i]`` and ``aux[i]``.
 
     The joint accelerations and the torque rate are those of the state derivative under the
@@ -121,8 +203,24 @@ def _write_observation(b: np.ndarray, j: int, k: int, targets: np.ndarray, dt: f
 
 
 @njit(cache=True, error_model="numpy")
-def _step_lanes(P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes,  # noqa: ANN001
-                first: int, last: int, b: np.ndarray) -> None:
+def _step_lanes(
+    P,
+    S,
+    U,
+    steps,
+    actions,
+    active,
+    targets,
+    disturbances,
+    cfg,
+    noise,
+    obs,
+    aux,
+    codes,
+    first: int,
+    last: int,
+    b: np.ndarray,
+) -> None:
     """One control period of rows ``first .. last - 1``, LANES at a time, in buffer ``b``."""
     W = LANES
     n_table = targets.shape[0]
@@ -154,8 +252,13 @@ def _step_lanes(P, S, U, steps, actions, active, targets, disturbances, cfg, noi
             code = NOT_DONE
             if b[_R_BAD * W + j] != 0.0:
                 code = NON_FINITE
-            elif (abs(S[i, 7]) > max_rate or abs(S[i, 8]) > max_rate or abs(S[i, 9]) > max_rate
-                  or abs(S[i, 10]) > max_current or abs(S[i, 11]) > max_current):
+            elif (
+                abs(S[i, 7]) > max_rate
+                or abs(S[i, 8]) > max_rate
+                or abs(S[i, 9]) > max_rate
+                or abs(S[i, 10]) > max_current
+                or abs(S[i, 11]) > max_current
+            ):
                 code = RUNAWAY
             else:
                 ex, ey = b[_R_EE * W + j] - targets[k, 0], b[(_R_EE + 1) * W + j] - targets[k, 1]
@@ -199,20 +302,24 @@ def _check(steps: np.ndarray, actions: np.ndarray, active: np.ndarray, n_table: 
 
 
 @njit(cache=True, error_model="numpy")
-def step_serial(P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes,  # noqa: ANN001
-                n_threads: int = 1) -> int:
+def step_serial(
+    P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, n_threads: int = 1
+) -> int:
     """Advance the active rows of a batch by one control period in this thread (see :func:`step_parallel`;
     ``n_threads`` is ignored)."""
     status = _check(steps, actions, active, targets.shape[0])
     if status == STEP_OK:
         b = np.empty(_BUFFER)
-        _step_lanes(P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, 0, S.shape[0], b)
+        _step_lanes(
+            P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, 0, S.shape[0], b
+        )
     return status
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def step_parallel(P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes,  # noqa: ANN001
-                  n_threads: int) -> int:
+def step_parallel(
+    P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, n_threads: int
+) -> int:
     """Advance the active rows of a batch by one control period, rows shared among numba's threads.
 
     ``P`` (N, 15) parameters, ``S`` (N, 12) states, ``U`` (N, 2) voltages of the last period
@@ -237,12 +344,14 @@ def step_parallel(P, S, U, steps, actions, active, targets, disturbances, cfg, n
             b = np.empty(_BUFFER)
             first = (n_groups * c // n_chunks) * LANES
             last = min(n, (n_groups * (c + 1) // n_chunks) * LANES)
-            _step_lanes(P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, first, last, b)
+            _step_lanes(
+                P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, first, last, b
+            )
     return status
 
 
 @njit(cache=True, error_model="numpy")
-def observe(P, S, U, steps, rows, targets, cfg, noise, obs, aux) -> None:  # noqa: ANN001
+def observe(P, S, U, steps, rows, targets, cfg, noise, obs, aux) -> None:
     """The observations of environments ``rows`` at their step counters, into ``obs[r]`` and ``aux[r]``
     (``r``-th of ``rows``; ``aux``'s error, momentum and time) (``obs`` and ``aux`` are ``(len(rows), .)``)."""
     b = np.empty(_BUFFER)
@@ -263,8 +372,16 @@ def observe(P, S, U, steps, rows, targets, cfg, noise, obs, aux) -> None:  # noq
 
 
 @njit(cache=True, error_model="numpy")
-def _states(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int, mode: int,
-            current_limit: float, supply: float) -> np.ndarray:
+def _states(
+    P: np.ndarray,
+    S: np.ndarray,
+    voltage: np.ndarray,
+    dt: float,
+    substeps: int,
+    mode: int,
+    current_limit: float,
+    supply: float,
+) -> np.ndarray:
     out = np.empty_like(S)
     b = np.empty(_BUFFER)
     set_drive(b, current_limit, supply)
@@ -292,13 +409,15 @@ def state_derivative(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, drive: D
     return _states(P, S, voltage, 0.0, 1, 0, drive.current_limit, drive.supply)
 
 
-def rk4_step(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int,
-             drive: Drive = IDEAL_DRIVE) -> np.ndarray:
+def rk4_step(
+    P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int, drive: Drive = IDEAL_DRIVE
+) -> np.ndarray:
     """States (N, 12) after ``dt`` (s) of ``substeps`` RK4 steps under held voltages (N, 2) (V): :func:`ffarm.physics.plant.rk4_step`."""
     return _states(P, S, voltage, dt, substeps, 1, drive.current_limit, drive.supply)
 
 
-def step_states(P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int,
-                drive: Drive = IDEAL_DRIVE) -> np.ndarray:
+def step_states(
+    P: np.ndarray, S: np.ndarray, voltage: np.ndarray, dt: float, substeps: int, drive: Drive = IDEAL_DRIVE
+) -> np.ndarray:
     """The environment's integrator on states (N, 12): :func:`ffarm.physics.plant.step` (RK4 + projection)."""
     return _states(P, S, voltage, dt, substeps, 2, drive.current_limit, drive.supply)

@@ -48,7 +48,7 @@ import dataclasses
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ffarm.physics.plant import N_STATE, MotorParams, PlantParams, RobotParams
 
@@ -64,8 +64,9 @@ LANES = 4
 # (see _gather), the held voltage, the state, its copy before the step, the RK4 stage state and
 # slopes, the invariants, the end-effector (x, y, dx, dy), a "state not finite" flag and the
 # drive's current limit (A) and supply (V) (:func:`set_drive`; infinite: the ideal drive).
-(_R_INV_M, _R_D0, _R_D1, _R_D2, _R_K01, _R_K02, _R_K12, _R_A00, _R_A11, _R_A22, _R_INV_L, _R_LEV1,
- _R_LEV2) = range(N_PARAMS, N_PARAMS + 13)  # fmt: skip
+(_R_INV_M, _R_D0, _R_D1, _R_D2, _R_K01, _R_K02, _R_K12, _R_A00, _R_A11, _R_A22, _R_INV_L, _R_LEV1, _R_LEV2) = range(
+    N_PARAMS, N_PARAMS + 13
+)
 _R_U = N_PARAMS + 13
 _R_S = _R_U + 2
 _R_PREV = _R_S + N_STATE
@@ -106,10 +107,54 @@ def _sincos(x: float) -> tuple[float, float]:
     k = math.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3  # x - k pi/2, in [-pi/4, pi/4]
     r2 = r * r
-    sin_r = r * (1.0 + r2 * (-1.0 / 6.0 + r2 * (1.0 / 120.0 + r2 * (-1.0 / 5040.0 + r2 * (1.0 / 362880.0 + r2 * (
-        -1.0 / 39916800.0 + r2 * (1.0 / 6227020800.0 + r2 * (-1.0 / 1307674368000.0 + r2 / 355687428096000.0))))))))
-    cos_r = 1.0 + r2 * (-0.5 + r2 * (1.0 / 24.0 + r2 * (-1.0 / 720.0 + r2 * (1.0 / 40320.0 + r2 * (-1.0 / 3628800.0 + r2 * (
-        1.0 / 479001600.0 + r2 * (-1.0 / 87178291200.0 + r2 * (1.0 / 20922789888000.0 - r2 / 6402373705728000.0))))))))
+    sin_r = r * (
+        1.0
+        + r2
+        * (
+            -1.0 / 6.0
+            + r2
+            * (
+                1.0 / 120.0
+                + r2
+                * (
+                    -1.0 / 5040.0
+                    + r2
+                    * (
+                        1.0 / 362880.0
+                        + r2
+                        * (
+                            -1.0 / 39916800.0
+                            + r2 * (1.0 / 6227020800.0 + r2 * (-1.0 / 1307674368000.0 + r2 / 355687428096000.0))
+                        )
+                    )
+                )
+            )
+        )
+    )
+    cos_r = 1.0 + r2 * (
+        -0.5
+        + r2
+        * (
+            1.0 / 24.0
+            + r2
+            * (
+                -1.0 / 720.0
+                + r2
+                * (
+                    1.0 / 40320.0
+                    + r2
+                    * (
+                        -1.0 / 3628800.0
+                        + r2
+                        * (
+                            1.0 / 479001600.0
+                            + r2 * (-1.0 / 87178291200.0 + r2 * (1.0 / 20922789888000.0 - r2 / 6402373705728000.0))
+                        )
+                    )
+                )
+            )
+        )
+    )
     # Quadrant k mod 4 from the fraction of k / 4 (exact in binary): sin(r + k pi/2), cos(r + k pi/2).
     quarter = k * 0.25 - math.floor(k * 0.25)
     odd = quarter == 0.25 or quarter == 0.75
@@ -220,7 +265,13 @@ def _kinematics(b: np.ndarray, momentum: bool) -> None:
     the centre of mass rows (m)."""
     W = LANES
     for j in range(W):
-        x0, y0, th0, q1, q2 = b[_R_S * W + j], b[(_R_S + 1) * W + j], b[(_R_S + 2) * W + j], b[(_R_S + 3) * W + j], b[(_R_S + 4) * W + j]
+        x0, y0, th0, q1, q2 = (
+            b[_R_S * W + j],
+            b[(_R_S + 1) * W + j],
+            b[(_R_S + 2) * W + j],
+            b[(_R_S + 3) * W + j],
+            b[(_R_S + 4) * W + j],
+        )
         vx0, vy0, dpsi0 = b[(_R_S + 5) * W + j], b[(_R_S + 6) * W + j], b[(_R_S + 7) * W + j]
         dpsi1 = dpsi0 + b[(_R_S + 8) * W + j]
         dpsi2 = dpsi1 + b[(_R_S + 9) * W + j]
@@ -247,8 +298,14 @@ def _kinematics(b: np.ndarray, momentum: bool) -> None:
             vx2, vy2 = jvx - l1 * s1 * dpsi1 - a2 * s2 * dpsi2, jvy + l1 * c1 * dpsi1 + a2 * c2 * dpsi2
             b[_R_MOM * W + j] = m0 * vx0 + m1 * vx1 + m2 * vx2
             b[(_R_MOM + 1) * W + j] = m0 * vy0 + m1 * vy1 + m2 * vy2
-            b[(_R_MOM + 2) * W + j] = (m0 * (x0 * vy0 - y0 * vx0) + m1 * (x1 * vy1 - y1 * vx1) + m2 * (x2 * vy2 - y2 * vx2)
-                                       + b[_I0 * W + j] * dpsi0 + b[_I1 * W + j] * dpsi1 + b[_I2 * W + j] * dpsi2)
+            b[(_R_MOM + 2) * W + j] = (
+                m0 * (x0 * vy0 - y0 * vx0)
+                + m1 * (x1 * vy1 - y1 * vx1)
+                + m2 * (x2 * vy2 - y2 * vx2)
+                + b[_I0 * W + j] * dpsi0
+                + b[_I1 * W + j] * dpsi1
+                + b[_I2 * W + j] * dpsi2
+            )
             inv_m = b[_R_INV_M * W + j]
             b[_R_COM * W + j] = (m0 * x0 + m1 * x1 + m2 * x2) * inv_m
             b[(_R_COM + 1) * W + j] = (m0 * y0 + m1 * y1 + m2 * y2) * inv_m
@@ -288,7 +345,8 @@ def _project(b: np.ndarray, dt: float) -> None:
         sig1 = b[(_R_S + 8) * W + j]  # dpsi_l - dth0
         sig2 = sig1 + b[(_R_S + 9) * W + j]
         dth0 = (p_th0 - (ex * px + ey * py) * inv_m - sig1 * (a01 + a11 + a12) - sig2 * (a02 + a12 + a22)) / (
-            a00 + a11 + a22 + 2.0 * (a01 + a02 + a12))
+            a00 + a11 + a22 + 2.0 * (a01 + a02 + a12)
+        )
         dpsi1 = dth0 + sig1
         dpsi2 = dth0 + sig2
         b[_R_S * W + j] = x0

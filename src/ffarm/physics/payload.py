@@ -69,9 +69,11 @@ def combined_robot(robot: RobotParams, payload: Payload) -> RobotParams:
     mass = robot.m2 + payload.mass
     a2 = (robot.m2 * robot.a2 + payload.mass * lever) / mass
     if not a2 < reach:
-        raise ValueError(f"the payload ({payload}) puts link 2's centre of mass at or beyond the end-effector "
-                         f"({a2:.4g} m from joint 2, the end-effector {reach:.4g} m): it needs mass * offset < m2 b2 "
-                         f"= {robot.m2 * robot.b2:.4g} kg m")  # fmt: skip
+        raise ValueError(
+            f"the payload ({payload}) puts link 2's centre of mass at or beyond the end-effector "
+            f"({a2:.4g} m from joint 2, the end-effector {reach:.4g} m): it needs mass * offset < m2 b2 "
+            f"= {robot.m2 * robot.b2:.4g} kg m"
+        )
     inertia = robot.I2 + robot.m2 * (a2 - robot.a2) ** 2 + payload.inertia + payload.mass * (lever - a2) ** 2
     return dataclasses.replace(robot, m2=mass, a2=a2, b2=reach - a2, I2=inertia)
 

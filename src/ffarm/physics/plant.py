@@ -46,9 +46,7 @@ def _check_positive(obj: object) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
             raise TypeError(f"{type(obj).__name__}.{field.name} must be a number, got {value!r}")
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(
-                f"{type(obj).__name__}.{field.name} must be a positive finite number, got {value!r}"
-            )
+            raise ValueError(f"{type(obj).__name__}.{field.name} must be a positive finite number, got {value!r}")
         object.__setattr__(obj, field.name, float(value))
 
 
@@ -159,14 +157,7 @@ PRESETS = {"true": TRUE_PARAMS, "nominal": NOMINAL_PARAMS}
 
 def _segments(p: RobotParams) -> np.ndarray:
     """Lever arms ``L[i, k]``: point i = r0 + sum_k L[i, k] e(psi_k); rows base, link 1, link 2, end-effector."""
-    return np.array(
-        [
-            [0.0, 0.0, 0.0],
-            [p.b0, p.a1, 0.0],
-            [p.b0, p.a1 + p.b1, p.a2],
-            [p.b0, p.a1 + p.b1, p.a2 + p.b2],
-        ]
-    )
+    return np.array([[0.0, 0.0, 0.0], [p.b0, p.a1, 0.0], [p.b0, p.a1 + p.b1, p.a2], [p.b0, p.a1 + p.b1, p.a2 + p.b2]])
 
 
 def _masses(p: RobotParams) -> np.ndarray:
@@ -415,8 +406,9 @@ def state_derivative(p: PlantParams, s: np.ndarray, voltage: np.ndarray, drive: 
     return np.concatenate([dg, ddg, di], axis=-1)
 
 
-def rk4_step(p: PlantParams, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int,
-             drive: Drive = IDEAL_DRIVE) -> np.ndarray:
+def rk4_step(
+    p: PlantParams, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int, drive: Drive = IDEAL_DRIVE
+) -> np.ndarray:
     """Advance ``s`` by ``dt`` seconds with the voltage held (zero-order hold), ``substeps`` RK4 steps."""
     h = dt / substeps
     for _ in range(substeps):
@@ -428,7 +420,9 @@ def rk4_step(p: PlantParams, s: np.ndarray, voltage: np.ndarray, dt: float, subs
     return s
 
 
-def project_invariants(p: RobotParams, s: np.ndarray, momentum_target: np.ndarray, com_target: np.ndarray) -> np.ndarray:
+def project_invariants(
+    p: RobotParams, s: np.ndarray, momentum_target: np.ndarray, com_target: np.ndarray
+) -> np.ndarray:
     """Put ``s`` back on the manifold of its conserved quantities (a projection method).
 
     With no external force the total momentum is constant and the centre of mass moves
@@ -449,8 +443,9 @@ def project_invariants(p: RobotParams, s: np.ndarray, momentum_target: np.ndarra
     return s
 
 
-def step(p: PlantParams, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int,
-         drive: Drive = IDEAL_DRIVE) -> np.ndarray:
+def step(
+    p: PlantParams, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int, drive: Drive = IDEAL_DRIVE
+) -> np.ndarray:
     """One control period: :func:`rk4_step` under the held voltage, then :func:`project_invariants`.
 
     The projection makes momentum and the centre of mass's motion exact to round-off and, by

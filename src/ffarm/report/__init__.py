@@ -26,29 +26,41 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ffarm.evaluation.policies import PolicySource
-from ffarm.evaluation.store import slug
+from ffarm.policies.sources import PolicySource
 from ffarm.report.data import ReportError, Results, styles
 from ffarm.report.replay import ReplayTask, run_replays
+from ffarm.scoring.store import slug
 
 __all__ = ["ReportError", "build_report"]
 
 
 def _key(policy: str, scenario: str, seed: int) -> str:
-    return f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.evaluation.store)
+    return f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.scoring.store)
 
 
 def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayTask:
     """The replay of one stored episode: its policy rebuilt from ``results.json``'s description."""
     description = next(p for p in data.results["policies"] if p["name"] == policy)
-    source = PolicySource(**{k: description[k] for k in ("name", "kind", "target", "algorithm", "fingerprint") if k in description})
+    source = PolicySource(
+        **{k: description[k] for k in ("name", "kind", "target", "algorithm", "fingerprint") if k in description}
+    )
     stored = data.series(policy, scenario, seed)
-    return ReplayTask(_key(policy, scenario, seed), (data.record(policy, scenario, seed) or {}).get("config_hash"), source,
-                      data.results["scenarios"][scenario]["env"], seed, None if stored is None else stored["ee_pos"])  # fmt: skip
+    return ReplayTask(
+        _key(policy, scenario, seed),
+        (data.record(policy, scenario, seed) or {}).get("config_hash"),
+        source,
+        data.results["scenarios"][scenario]["env"],
+        seed,
+        None if stored is None else stored["ee_pos"],
+    )
 
 
-def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda message: None,
-                 replays: bool = True, workers: int | None = None) -> Path:  # fmt: skip
+def build_report(
+    results_dir: str | Path,
+    log: Callable[[str], None] = lambda message: None,
+    replays: bool = True,
+    workers: int | None = None,
+) -> Path:
     """Write the site of ``results_dir`` into ``results_dir/report``; the index's path.
 
     ``replays=False`` skips rerunning episodes (the policy pages then say so); ``workers``:
@@ -74,8 +86,16 @@ def build_report(results_dir: str | Path, log: Callable[[str], None] = lambda me
         figures.pareto_svg(data, scenario, palette, out / f"{stem}-pareto.svg")
         figures.error_svg(data, scenario, palette, out / f"{stem}-error.svg")
         pages.scenario(scenario, f"{stem}-pareto.svg", f"{stem}-error.svg")
-    tasks = [replay_task(data, policy, scenario, seed) for policy in data.policy_names
-             for scenario in data.scenario_names for seed in data.chosen_seeds(policy, scenario).values()] if replays else []  # fmt: skip
+    tasks = (
+        [
+            replay_task(data, policy, scenario, seed)
+            for policy in data.policy_names
+            for scenario in data.scenario_names
+            for seed in data.chosen_seeds(policy, scenario).values()
+        ]
+        if replays
+        else []
+    )
     done = run_replays(tasks, out / "replays", workers, log)
 
     def replay(policy: str, scenario: str, seed: int) -> dict[str, Any] | None:

@@ -4,15 +4,14 @@ each policy's style (colour and marker) and configuration text."""
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ffarm.evaluation.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
-from ffarm.evaluation.store import slug
+from ffarm.scoring.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
+from ffarm.scoring.store import slug
 
 TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them
 
@@ -49,11 +48,16 @@ class Results:
         if not folder.is_dir():
             raise ReportError(f"{folder} is not a folder (expected the --out folder of ffarm score)")
         results = _read_json(folder / "results.json", "run ffarm score --out DIR first")
-        board = _read_json(folder / "leaderboard.json", "the per-track leaderboard that ffarm score writes beside "
-                           "results.json; rerun ffarm score with this --out to write it")  # fmt: skip
+        board = _read_json(
+            folder / "leaderboard.json",
+            "the per-track leaderboard that ffarm score writes beside "
+            "results.json; rerun ffarm score with this --out to write it",
+        )
         tracks = board.get("tracks")
         if not isinstance(tracks, dict) or not tracks:
-            raise ReportError(f"{folder / 'leaderboard.json'}: expected a non-empty object 'tracks', got {tracks!r:.80}")
+            raise ReportError(
+                f"{folder / 'leaderboard.json'}: expected a non-empty object 'tracks', got {tracks!r:.80}"
+            )
         for name, track in tracks.items():
             for key in ("scenarios", "ranking"):
                 if not isinstance(track.get(key), list):
@@ -76,13 +80,15 @@ class Results:
         return next((name for name, track in self.tracks.items() if scenario in track["scenarios"]), None)
 
     def aggregate(self, policy: str, scenario: str) -> dict[str, Any] | None:
-        return next((a for a in self.results["aggregates"] if a["policy"] == policy and a["scenario"] == scenario), None)
+        return next(
+            (a for a in self.results["aggregates"] if a["policy"] == policy and a["scenario"] == scenario), None
+        )
 
     def episodes(self, policy: str, scenario: str) -> list[dict[str, Any]]:
         return [e for e in self.results["episodes"] if e["policy"] == policy and e["scenario"] == scenario]
 
     def series_path(self, policy: str, scenario: str, seed: int) -> Path:
-        """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.evaluation.store.EpisodeTask.series_path`)."""
+        """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.scoring.store.EpisodeTask.series_path`)."""
         return self.folder / "episodes" / f"{slug(policy)}__{slug(scenario)}__{seed}.npz"
 
     def series(self, policy: str, scenario: str, seed: int) -> dict[str, np.ndarray] | None:
@@ -121,7 +127,9 @@ def policy_configuration(description: dict[str, Any]) -> tuple[str, str]:
     elif kind == "registered":
         path = Path(target)
     else:
-        what = {"sb3": f"SB3 model file ({description.get('algorithm')})", "object": "Python object"}.get(str(kind), str(kind))
+        what = {"sb3": f"SB3 model file ({description.get('algorithm')})", "object": "Python object"}.get(
+            str(kind), str(kind)
+        )
         return target, f"# {what}: {target}"
     try:
         return str(path), path.read_text()

@@ -23,7 +23,9 @@ def _pyplot():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.rcParams["svg.hashsalt"] = "ffarm"  # the same SVG for the same data: rebuilding a report changes no file needlessly
+    plt.rcParams["svg.hashsalt"] = (
+        "ffarm"  # the same SVG for the same data: rebuilding a report changes no file needlessly
+    )
     return plt
 
 
@@ -55,8 +57,17 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
         energy, p_pos = agg["metrics"]["energy"]["mean"], agg["metrics"]["p_pos"]["mean"]
         style = styles[policy]
         face = "none" if agg["n_failed"] else style.colour
-        ax.scatter([energy], [p_pos], s=55, marker=style.marker, facecolors=face, edgecolors=style.colour,
-                   linewidths=1.4, zorder=3, label=policy + (" (failures)" if agg["n_failed"] else ""))  # fmt: skip
+        ax.scatter(
+            [energy],
+            [p_pos],
+            s=55,
+            marker=style.marker,
+            facecolors=face,
+            edgecolors=style.colour,
+            linewidths=1.4,
+            zorder=3,
+            label=policy + (" (failures)" if agg["n_failed"] else ""),
+        )
         energies.append(energy)
     track = data.track_of(scenario)
     if track is not None:
@@ -65,7 +76,9 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
         budget = info.get("energy_budget")
         if reference is not None and isinstance(budget, (int, float)):
             line = budget * reference["metrics"]["energy"]["mean"]
-            ax.axvline(line, color="k", ls="--", lw=1, zorder=1, label=f"budget: {budget:g} x {info['reference']}'s energy")
+            ax.axvline(
+                line, color="k", ls="--", lw=1, zorder=1, label=f"budget: {budget:g} x {info['reference']}'s energy"
+            )
             energies.append(line)
     positive = [e for e in energies if e > 0]
     if positive:  # symmetric-log: the zero policy's 0 V^2 s shows beside the others
@@ -85,7 +98,9 @@ def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     for policy in data.policy_names:
-        runs = [s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e["seed"])) is not None]
+        runs = [
+            s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e["seed"])) is not None
+        ]
         runs = [r for r in runs if len(r["time"]) > 1]  # an unstepped episode (a policy that cannot run) has no curve
         if not runs:
             continue
@@ -95,10 +110,20 @@ def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path
         for i, r in enumerate(runs):
             errors[i, : len(r["position_error"])] = r["position_error"]
         style = styles[policy]
-        ax.semilogy(time, np.nanmedian(errors, axis=0), color=style.colour, marker=style.marker, markevery=max(1, length // 8),
-                    ms=5, lw=1.2, label=policy)  # fmt: skip
+        ax.semilogy(
+            time,
+            np.nanmedian(errors, axis=0),
+            color=style.colour,
+            marker=style.marker,
+            markevery=max(1, length // 8),
+            ms=5,
+            lw=1.2,
+            label=policy,
+        )
         if len(runs) > 1:
-            ax.fill_between(time, np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), color=style.colour, alpha=0.15, lw=0)
+            ax.fill_between(
+                time, np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), color=style.colour, alpha=0.15, lw=0
+            )
     ax.set_xlabel("t (s)")
     ax.set_ylabel("‖x − x_d‖ (m)")
     ax.set_title(f"{scenario}: position error (median over seeds, min-max band)")

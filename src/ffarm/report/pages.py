@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ffarm.evaluation.store import slug
 from ffarm.report.data import Results, Style, policy_configuration
+from ffarm.scoring.store import slug
 
 REPLAY_SECONDS = 10.0  # a replay plays a whole episode in about this long (s)
 
@@ -51,13 +51,19 @@ class Pages:
         from markupsafe import Markup
 
         self.data, self.styles, self.out, self.markup = data, styles, out, Markup
-        self.env = Environment(loader=PackageLoader("ffarm.report", "templates"), autoescape=select_autoescape(["html"]),
-                               trim_blocks=True, lstrip_blocks=True)  # fmt: skip
+        self.env = Environment(
+            loader=PackageLoader("ffarm.report", "templates"),
+            autoescape=select_autoescape(["html"]),
+            trim_blocks=True,
+            lstrip_blocks=True,
+        )
         self.common = {
             "scenarios": [{"name": s, "page": scenario_page(s)} for s in data.scenario_names],
-            "policy_pages": {p: policy_page(p) for p in data.policy_names}, "styles": styles,
-            "version": data.results.get("ffarm_version", "?"), "command": data.results.get("command", ""),
-        }  # fmt: skip
+            "policy_pages": {p: policy_page(p) for p in data.policy_names},
+            "styles": styles,
+            "version": data.results.get("ffarm_version", "?"),
+            "command": data.results.get("command", ""),
+        }
 
     def write(self, template: str, page: str, **context: Any) -> Path:
         from ffarm.files import atomic_write
@@ -68,8 +74,13 @@ class Pages:
 
     def policy_cell(self, name: str) -> Cell:
         colour = self.styles[name].colour if name in self.styles else "#000"
-        return Cell(self.markup('<span class="swatch" style="background: {}"></span><a href="{}">{}</a>').format(
-            colour, policy_page(name), name), name, True)  # fmt: skip
+        return Cell(
+            self.markup('<span class="swatch" style="background: {}"></span><a href="{}">{}</a>').format(
+                colour, policy_page(name), name
+            ),
+            name,
+            True,
+        )
 
     # -- the index --------------------------------------------------------------------------
 
@@ -77,44 +88,72 @@ class Pages:
         tracks = []
         for name, track in self.data.tracks.items():
             scenarios = list(track["scenarios"])
-            header = [{"label": "rank"}, {"label": "policy", "text": True},
-                      {"label": "score", "title": "mean over scenarios of the IQM of p_pos / reference p_pos (lower is better)"},
-                      {"label": "95% interval"}, {"label": "within budget", "text": True},
-                      {"label": "coverage", "title": "scenarios run / scenarios of the track"},
-                      {"label": "failure rate"}] + [{"label": f"energy ratio {s}"} for s in scenarios]  # fmt: skip
-            tracks.append({"name": name, "scenarios": [{"name": s, "page": scenario_page(s)} for s in scenarios],
-                           "reference": track.get("reference", "?"), "budget": track.get("energy_budget", "-"),
-                           "header": header, "rows": [self.track_row(r, scenarios) for r in track["ranking"]],
-                           "unconstrained": [self.track_row(r, scenarios) for r in track.get("unconstrained") or []]})  # fmt: skip
-        return self.write("index.html", "index.html", title="ffarm leaderboard", tracks=tracks, policies=self.data.policy_names)
+            header = [
+                {"label": "rank"},
+                {"label": "policy", "text": True},
+                {
+                    "label": "score",
+                    "title": "mean over scenarios of the IQM of p_pos / reference p_pos (lower is better)",
+                },
+                {"label": "95% interval"},
+                {"label": "within budget", "text": True},
+                {"label": "coverage", "title": "scenarios run / scenarios of the track"},
+                {"label": "failure rate"},
+            ] + [{"label": f"energy ratio {s}"} for s in scenarios]
+            tracks.append(
+                {
+                    "name": name,
+                    "scenarios": [{"name": s, "page": scenario_page(s)} for s in scenarios],
+                    "reference": track.get("reference", "?"),
+                    "budget": track.get("energy_budget", "-"),
+                    "header": header,
+                    "rows": [self.track_row(r, scenarios) for r in track["ranking"]],
+                    "unconstrained": [self.track_row(r, scenarios) for r in track.get("unconstrained") or []],
+                }
+            )
+        return self.write(
+            "index.html", "index.html", title="ffarm leaderboard", tracks=tracks, policies=self.data.policy_names
+        )
 
     def track_row(self, row: dict[str, Any], scenarios: list[str]) -> dict[str, Any]:
         ran, total = row.get("coverage") or (None, None)
         within = row.get("within_budget")
         ratios = row.get("energy_ratio") or {}
-        cells = [num(row.get("rank"), 4) if row.get("rank") is not None else Cell("-", ""), self.policy_cell(row["policy"]),
-                 num(row.get("score")), interval(row.get("ci")),
-                 Cell("yes" if within else "no" if within is not None else "-", str(within), True),
-                 Cell(f"{ran}/{total}", ran / total if ran is not None and total else ""),
-                 Cell(f"{100 * row['failure_rate']:.1f}%", row["failure_rate"]) if isinstance(row.get("failure_rate"), (int, float))
-                 else Cell("-", "")] + [num(ratios.get(s)) for s in scenarios]  # fmt: skip
+        cells = [
+            num(row.get("rank"), 4) if row.get("rank") is not None else Cell("-", ""),
+            self.policy_cell(row["policy"]),
+            num(row.get("score")),
+            interval(row.get("ci")),
+            Cell("yes" if within else "no" if within is not None else "-", str(within), True),
+            Cell(f"{ran}/{total}", ran / total if ran is not None and total else ""),
+            Cell(f"{100 * row['failure_rate']:.1f}%", row["failure_rate"])
+            if isinstance(row.get("failure_rate"), (int, float))
+            else Cell("-", ""),
+        ] + [num(ratios.get(s)) for s in scenarios]
         return {"cells": cells, "cls": "" if within or within is None else "over-budget"}
 
     # -- a scenario -------------------------------------------------------------------------
 
     def scenario(self, name: str, pareto: str, errors: str) -> Path:
         record, keys = self.data.results["scenarios"][name], self.data.results.get("metric_keys", [])
-        header = [{"label": "policy", "text": True}, {"label": "rank"}, {"label": "failures"},
-                  {"label": "normalised p_pos"}] + [{"label": k} for k in keys]  # fmt: skip
+        header = [
+            {"label": "policy", "text": True},
+            {"label": "rank"},
+            {"label": "failures"},
+            {"label": "normalised p_pos"},
+        ] + [{"label": k} for k in keys]
         rows = []
         for policy in self.data.policy_names:
             agg = self.data.aggregate(policy, name)
             if agg is None:
                 continue
             stats = agg.get("metrics", {})
-            cells = [self.policy_cell(policy), num(agg.get("rank"), 4),
-                     Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
-                     num((agg.get("normalized_p_pos") or {}).get("value"))]  # fmt: skip
+            cells = [
+                self.policy_cell(policy),
+                num(agg.get("rank"), 4),
+                Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
+                num((agg.get("normalized_p_pos") or {}).get("value")),
+            ]
             for key in keys:
                 stat = stats.get(key) or {}
                 mean, half = stat.get("mean"), stat.get("ci95")
@@ -126,48 +165,97 @@ class Pages:
         track = self.data.track_of(name)
         note = f"track: {track}" if track else "in no track of leaderboard.json"
         seeds = self.data.results["seeds"].get(name, [])
-        return self.write("scenario.html", scenario_page(name), title=f"scenario {name}", name=name, header=header,
-                          rows=rows, description=record.get("description", ""), path=record.get("path", ""),
-                          track_note=note, seeds=_seed_text(seeds), pareto=pareto, errors=errors)  # fmt: skip
+        return self.write(
+            "scenario.html",
+            scenario_page(name),
+            title=f"scenario {name}",
+            name=name,
+            header=header,
+            rows=rows,
+            description=record.get("description", ""),
+            path=record.get("path", ""),
+            track_note=note,
+            seeds=_seed_text(seeds),
+            pareto=pareto,
+            errors=errors,
+        )
 
     # -- a policy ---------------------------------------------------------------------------
 
     def policy(self, name: str, replay: Callable[[str, str, int], dict[str, Any] | None], note: str = "") -> Path:
         description = next(p for p in self.data.results["policies"] if p["name"] == name)
         where, text = policy_configuration(description)
-        header = [{"label": "scenario", "text": True}, {"label": "track", "text": True}, {"label": "failures"},
-                  {"label": "mean p_pos (m s)"}, {"label": "mean energy (V² s)"}, {"label": "normalised p_pos"},
-                  {"label": "rank in scenario"}]  # fmt: skip
+        header = [
+            {"label": "scenario", "text": True},
+            {"label": "track", "text": True},
+            {"label": "failures"},
+            {"label": "mean p_pos (m s)"},
+            {"label": "mean energy (V² s)"},
+            {"label": "normalised p_pos"},
+            {"label": "rank in scenario"},
+        ]
         rows, replays = [], []
         for scenario in self.data.scenario_names:
             agg = self.data.aggregate(name, scenario)
             if agg is None:
                 continue
             stats = agg.get("metrics", {})
-            rows.append({"cells": [
-                Cell(self.markup('<a href="{}">{}</a>').format(scenario_page(scenario), scenario), scenario, True),
-                Cell(self.data.track_of(scenario) or "-", None, True),
-                Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
-                num((stats.get("p_pos") or {}).get("mean")), num((stats.get("energy") or {}).get("mean")),
-                num((agg.get("normalized_p_pos") or {}).get("value")), num(agg.get("rank"), 4)]})  # fmt: skip
+            rows.append(
+                {
+                    "cells": [
+                        Cell(
+                            self.markup('<a href="{}">{}</a>').format(scenario_page(scenario), scenario), scenario, True
+                        ),
+                        Cell(self.data.track_of(scenario) or "-", None, True),
+                        Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
+                        num((stats.get("p_pos") or {}).get("mean")),
+                        num((stats.get("energy") or {}).get("mean")),
+                        num((agg.get("normalized_p_pos") or {}).get("value")),
+                        num(agg.get("rank"), 4),
+                    ]
+                }
+            )
             for which, seed in self.data.chosen_seeds(name, scenario).items():
                 frames = replay(name, scenario, seed)
                 replays.append(self.replay_context(name, scenario, which, seed, frames))
-        return self.write("policy.html", policy_page(name), title=f"policy {name}", where=where, configuration=text,
-                          header=header, rows=rows, replays=replays, replay_note=note)  # fmt: skip
+        return self.write(
+            "policy.html",
+            policy_page(name),
+            title=f"policy {name}",
+            where=where,
+            configuration=text,
+            header=header,
+            rows=rows,
+            replays=replays,
+            replay_note=note,
+        )
 
-    def replay_context(self, policy: str, scenario: str, which: str, seed: int, frames: dict[str, Any] | None) -> dict[str, Any]:
+    def replay_context(
+        self, policy: str, scenario: str, which: str, seed: int, frames: dict[str, Any] | None
+    ) -> dict[str, Any]:
         episode = next(e for e in self.data.episodes(policy, scenario) if e["seed"] == seed)
         reason = episode.get("termination_reason")
-        context = {"scenario": scenario, "page": scenario_page(scenario), "which": which, "seed": seed,
-                   "failed": episode["metrics"].get("failed"), "reason": reason, "frames": 0, "matches": None, "json": "{}"}  # fmt: skip
+        context = {
+            "scenario": scenario,
+            "page": scenario_page(scenario),
+            "which": which,
+            "seed": seed,
+            "failed": episode["metrics"].get("failed"),
+            "reason": reason,
+            "frames": 0,
+            "matches": None,
+            "json": "{}",
+        }
         if frames is None:
             context["reason"] = "this policy could not be rebuilt here to rerun the episode"
             return context
         duration = frames["t"][-1] if frames["t"] else 0.0
         payload = {**frames, "colour": self.styles[policy].colour, "speed": max(duration / REPLAY_SECONDS, 0.1)}
-        context.update(frames=len(frames["base"]), matches=frames.get("matches"),
-                       json=json.dumps(payload, separators=(",", ":")).replace("</", "<\\/"))  # fmt: skip
+        context.update(
+            frames=len(frames["base"]),
+            matches=frames.get("matches"),
+            json=json.dumps(payload, separators=(",", ":")).replace("</", "<\\/"),
+        )
         if not frames["base"]:
             context["reason"] = reason or "the episode ran no control period"
         return context

@@ -23,11 +23,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.evaluation.policies import PolicySource
 from ffarm.evaluation.rollout import rollout
-from ffarm.evaluation.store import series_stride
 from ffarm.files import atomic_write, json_bytes
 from ffarm.physics import plant
+from ffarm.policies.sources import PolicySource
+from ffarm.scoring.store import series_stride
 
 MAX_FRAMES = 400  # frames kept per replay (the page's animation and traces)
 
@@ -46,8 +46,9 @@ class _ConfigurationTap(gym.Wrapper):
         return result
 
 
-def run_replay(source: PolicySource, env_kwargs: dict[str, Any], seed: int,
-               stored_ee: np.ndarray | None = None) -> dict[str, Any]:  # fmt: skip
+def run_replay(
+    source: PolicySource, env_kwargs: dict[str, Any], seed: int, stored_ee: np.ndarray | None = None
+) -> dict[str, Any]:
     """Rerun one episode; its frames as JSON-ready lists (at most :data:`MAX_FRAMES`): ``t`` (s),
     ``base`` (x, y, th0), ``joints`` (joint 1, joint 2, end-effector; m), ``target`` (m),
     ``error`` (m), ``voltage`` (V, per period, so one fewer) and ``base_size`` (m);
@@ -71,13 +72,19 @@ def run_replay(source: PolicySource, env_kwargs: dict[str, Any], seed: int,
     keep = np.arange(0, n, step)
     voltage, frames = episode.signals.voltage, rows[keep[keep < len(rows)]]
     return {
-        "seed": seed, "t": np.round(episode.time[keep], 4).tolist(), "base": np.round(frames[:, :3], 5).tolist(),
+        "seed": seed,
+        "t": np.round(episode.time[keep], 4).tolist(),
+        "base": np.round(frames[:, :3], 5).tolist(),
         "joints": np.round(plant.joint_positions(robot, frames) if len(frames) else frames, 5).tolist(),
-        "target": np.round(episode.target_pos[keep], 5).tolist(), "error": np.round(episode.signals.position_error[keep], 6).tolist(),
-        "voltage": np.round(voltage[keep[keep < len(voltage)]], 3).tolist(), "voltage_bound": episode.signals.voltage_bound,
-        "base_size": float(robot.b0), "failed": episode.signals.failed,
-        "termination_reason": episode.signals.termination_reason, "matches": matches,
-    }  # fmt: skip
+        "target": np.round(episode.target_pos[keep], 5).tolist(),
+        "error": np.round(episode.signals.position_error[keep], 6).tolist(),
+        "voltage": np.round(voltage[keep[keep < len(voltage)]], 3).tolist(),
+        "voltage_bound": episode.signals.voltage_bound,
+        "base_size": float(robot.b0),
+        "failed": episode.signals.failed,
+        "termination_reason": episode.signals.termination_reason,
+        "matches": matches,
+    }
 
 
 @dataclass(frozen=True)
@@ -99,13 +106,16 @@ class ReplayTask:
 def _cached(cache: Path, task: ReplayTask) -> dict[str, Any] | None:
     try:
         cached = json.loads((cache / f"{task.key}.json").read_text())
-        return cached["replay"] if task.config_hash is not None and cached.get("config_hash") == task.config_hash else None
+        return (
+            cached["replay"] if task.config_hash is not None and cached.get("config_hash") == task.config_hash else None
+        )
     except (OSError, ValueError, AttributeError, KeyError, TypeError):
         return None
 
 
-def run_replays(tasks: Sequence[ReplayTask], cache: Path, workers: int = 1,
-                log: Callable[[str], None] = lambda message: None) -> dict[str, dict[str, Any] | None]:  # fmt: skip
+def run_replays(
+    tasks: Sequence[ReplayTask], cache: Path, workers: int = 1, log: Callable[[str], None] = lambda message: None
+) -> dict[str, dict[str, Any] | None]:
     """Each task's replay by ``key``: from ``cache`` when it holds one for the same episode, else
     rerun (in ``workers`` spawned processes when more than one) and cached; ``None`` for the
     episodes of a policy that cannot be rebuilt here (a missing model file or extra: ``log`` says why, once)."""
@@ -121,7 +131,7 @@ def run_replays(tasks: Sequence[ReplayTask], cache: Path, workers: int = 1,
             return
         try:
             replay = compute()
-        except Exception as err:  # noqa: BLE001 - such a policy loses its replays only
+        except Exception as err:
             broken.add(task.source.name)
             log(f"warning: no replays of {task.source.name}: {type(err).__name__}: {err}")
             return

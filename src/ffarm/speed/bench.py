@@ -43,6 +43,7 @@ ratios mean anything.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
 import importlib.util
 import os
@@ -194,7 +195,9 @@ def compile_times(num_envs: int = 64) -> tuple[float, float]:
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         cold, warm = (
-            float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout)
+            float(
+                subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True).stdout
+            )
             for _ in range(2)
         )
     return cold, warm
@@ -234,10 +237,8 @@ def machine_info() -> dict[str, str]:
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     versions = []
     for package in ("ffarm", "numpy", "numba", "gymnasium", "mujoco"):
-        try:
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
             versions.append(f"{package} {importlib.metadata.version(package)}")
-        except importlib.metadata.PackageNotFoundError:
-            pass
     import numba
 
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
@@ -263,45 +264,100 @@ def build_rows(n: int) -> list[Row]:
     if importlib.util.find_spec("stable_baselines3") is not None:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
+        from ffarm.environments.wrappers import FlatObservation
         from ffarm.learning.residual import ResidualWrapper
         from ffarm.learning.sb3 import ResidualSB3VecEnv, make_sb3_vec_env
-        from ffarm.environments.wrappers import FlatObservation
 
         def residual_batch() -> ResidualSB3VecEnv:
-            batch = gym.make_vec(DEFAULT_ID, num_envs=n_sb3, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
+            batch = gym.make_vec(
+                DEFAULT_ID, num_envs=n_sb3, vectorization_mode="vector_entry_point", autoreset_mode="same_step"
+            )
             return ResidualSB3VecEnv(batch.unwrapped)
 
         dummy = f"SB3 DummyVecEnv of single envs, N={n_sb3}"
         dummy_residual = f"SB3 DummyVecEnv of ResidualWrapper envs, N={n_sb3}"
         sb3_rows = [
-            Row(f"SB3 VecEnv adapter over the vector env, N={n_sb3}", "env-steps/s",
-                _sb3_rate(lambda: make_sb3_vec_env(DEFAULT_ID, n_sb3)), peers=(dummy,), note="flat observations"),
-            Row(dummy, "env-steps/s",
-                _sb3_rate(lambda: DummyVecEnv([lambda: FlatObservation(gym.make(DEFAULT_ID))] * n_sb3)), note="flat observations"),
-            Row(f"SB3 residual VecEnv (env and DSC batched), N={n_sb3}", "env-steps/s", _sb3_rate(residual_batch),
-                peers=(dummy_residual,), note="voltage residual on the dsc"),
-            Row(dummy_residual, "env-steps/s", _sb3_rate(lambda: DummyVecEnv([lambda: ResidualWrapper(gym.make(DEFAULT_ID))] * n_sb3)),
-                note="voltage residual on the dsc"),
+            Row(
+                f"SB3 VecEnv adapter over the vector env, N={n_sb3}",
+                "env-steps/s",
+                _sb3_rate(lambda: make_sb3_vec_env(DEFAULT_ID, n_sb3)),
+                peers=(dummy,),
+                note="flat observations",
+            ),
+            Row(
+                dummy,
+                "env-steps/s",
+                _sb3_rate(lambda: DummyVecEnv([lambda: FlatObservation(gym.make(DEFAULT_ID))] * n_sb3)),
+                note="flat observations",
+            ),
+            Row(
+                f"SB3 residual VecEnv (env and DSC batched), N={n_sb3}",
+                "env-steps/s",
+                _sb3_rate(residual_batch),
+                peers=(dummy_residual,),
+                note="voltage residual on the dsc",
+            ),
+            Row(
+                dummy_residual,
+                "env-steps/s",
+                _sb3_rate(lambda: DummyVecEnv([lambda: ResidualWrapper(gym.make(DEFAULT_ID))] * n_sb3)),
+                note="voltage residual on the dsc",
+            ),
         ]
     rows = [
-        Row(f"{DEFAULT_ID} (single, default accuracy)", "steps/s", _single_env_rate(lambda: gym.make(DEFAULT_ID)),
-            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"), note="substeps=4"),
-        Row(f"{DEFAULT_ID} (single, substeps=8)", "steps/s", _single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
-            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"), note="more accurate (the former default)"),
+        Row(
+            f"{DEFAULT_ID} (single, default accuracy)",
+            "steps/s",
+            _single_env_rate(lambda: gym.make(DEFAULT_ID)),
+            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
+            note="substeps=4",
+        ),
+        Row(
+            f"{DEFAULT_ID} (single, substeps=8)",
+            "steps/s",
+            _single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
+            peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
+            note="more accurate (the former default)",
+        ),
         Row("Pendulum-v1 (single)", "steps/s", _single_env_rate(lambda: gym.make("Pendulum-v1"))),
-        Row("Reacher-v5 (MuJoCo, single)", "steps/s", reacher,
-            note="" if reacher else "mujoco not installed: pip install ffarm[bench]"),
-        Row(f"{DEFAULT_ID} vector, N={n}", "env-steps/s", _vector_env_rate(make_vec()),
-            peers=(f"CartPoleVectorEnv, N={n}",), note="default substeps=4"),
-        Row(f"{DEFAULT_ID} vector, N={n}, substeps=8", "env-steps/s", _vector_env_rate(make_vec(substeps=8)),
-            peers=(f"CartPoleVectorEnv, N={n}",), note="more accurate (the former default)"),
-        Row(f"CartPoleVectorEnv, N={n}", "env-steps/s",
-            _vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point"))),
+        Row(
+            "Reacher-v5 (MuJoCo, single)",
+            "steps/s",
+            reacher,
+            note="" if reacher else "mujoco not installed: pip install ffarm[bench]",
+        ),
+        Row(
+            f"{DEFAULT_ID} vector, N={n}",
+            "env-steps/s",
+            _vector_env_rate(make_vec()),
+            peers=(f"CartPoleVectorEnv, N={n}",),
+            note="default substeps=4",
+        ),
+        Row(
+            f"{DEFAULT_ID} vector, N={n}, substeps=8",
+            "env-steps/s",
+            _vector_env_rate(make_vec(substeps=8)),
+            peers=(f"CartPoleVectorEnv, N={n}",),
+            note="more accurate (the former default)",
+        ),
+        Row(
+            f"CartPoleVectorEnv, N={n}",
+            "env-steps/s",
+            _vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")),
+        ),
         *sb3_rows,
-        Row("Closed loop: DSC + plant, 1 env", "sim s / wall s", _closed_loop_rate(DEFAULT_ID, 1),
-            note="policy.predict then env.step, gym.make's wrappers"),
-        Row(f"Closed loop: batched DSC + plant, N={n}", "sim s / wall s", _closed_loop_rate(DEFAULT_ID, n),
-            note="the batched DSC on the vector env"),
+        Row(
+            "Closed loop: DSC + plant, 1 env",
+            "sim s / wall s",
+            _closed_loop_rate(DEFAULT_ID, 1),
+            note="policy.predict then env.step, gym.make's wrappers",
+        ),
+        Row(
+            f"Closed loop: batched DSC + plant, N={n}",
+            "sim s / wall s",
+            _closed_loop_rate(DEFAULT_ID, n),
+            note="the batched DSC on the vector env",
+        ),
     ]
     previous = {name.format(n=PREVIOUS_N): rate for name, rate in PREVIOUS.items()}
     for row in rows:
@@ -313,13 +369,21 @@ def _format(rate: float) -> str:
     return f"{rate:,.0f}" if rate >= 100 else f"{rate:,.1f}"
 
 
-def report(rows: list[Row], info: dict[str, str], compile_s: tuple[float, float] | None, settings: str,
-           score_s: tuple[float, int] | None = None) -> str:
+def report(
+    rows: list[Row],
+    info: dict[str, str],
+    compile_s: tuple[float, float] | None,
+    settings: str,
+    score_s: tuple[float, int] | None = None,
+) -> str:
     """The Markdown report: machine, the table of rates, the ratios to peers, compile time."""
     by_name = {row.name: row for row in rows}
     rates = ["| Measurement | Rate | Unit | Previous release | Note |", "|---|---:|---|---:|---|"]
-    rates += [f"| {row.name} | {_format(row.rate) if row.measure else '-'} | {row.unit} | "
-              f"{'' if row.previous is None else _format(row.previous)} | {row.note} |" for row in rows]
+    rates += [
+        f"| {row.name} | {_format(row.rate) if row.measure else '-'} | {row.unit} | "
+        f"{'' if row.previous is None else _format(row.previous)} | {row.note} |"
+        for row in rows
+    ]
     ratios = ["| ffarm | Peer (same run) | Ratio |", "|---|---|---:|"]
     for row in rows:
         for name in row.peers:
@@ -327,29 +391,47 @@ def report(rows: list[Row], info: dict[str, str], compile_s: tuple[float, float]
             ratio = f"{row.rate / peer.rate:.2f}x" if row.measure and peer.measure and peer.rate else "not measured"
             ratios.append(f"| {row.name} | {name} | {ratio} |")
     against = ["| ffarm | Previous release | This run | Ratio |", "|---|---:|---:|---:|"]
-    against += [f"| {row.name} | {_format(row.previous)} | {_format(row.rate) if row.measure else '-'} | "
-                f"{f'{row.rate / row.previous:.2f}x' if row.measure else 'not measured'} |"
-                for row in rows if row.previous is not None]  # fmt: skip
+    against += [
+        f"| {row.name} | {_format(row.previous)} | {_format(row.rate) if row.measure else '-'} | "
+        f"{f'{row.rate / row.previous:.2f}x' if row.measure else 'not measured'} |"
+        for row in rows
+        if row.previous is not None
+    ]
     machine = [f"- {key}: {value}" for key, value in info.items()]
     lines = ["Measured on:", *machine, f"- Settings: {settings}", "", *rates, "", *ratios]
     if len(against) > 2:
-        lines += ["", "Against the previous release's figures (measured by this command before the compiled DSC "
-                      "and the 4-substep default, on the same machine; another run, so only large ratios count):",
-                  "", *against]
+        lines += [
+            "",
+            "Against the previous release's figures (measured by this command before the compiled DSC "
+            "and the 4-substep default, on the same machine; another run, so only large ratios count):",
+            "",
+            *against,
+        ]
     if compile_s:
-        lines += ["", f"Kernel compile time (import, then the first step of a single and a vector env): "
-                      f"{compile_s[0]:.1f} s with an empty numba cache (first use on a machine), {compile_s[1]:.1f} s cached."]
+        lines += [
+            "",
+            f"Kernel compile time (import, then the first step of a single and a vector env): "
+            f"{compile_s[0]:.1f} s with an empty numba cache (first use on a machine), {compile_s[1]:.1f} s cached.",
+        ]
     if score_s:
         (wall, episodes), (old_wall, old_episodes) = score_s, PREVIOUS_SCORE
-        lines += ["", f"Leaderboard (`ffarm score`, the default suite, {os.cpu_count()} worker processes, no plots): "
-                      f"{episodes} episodes in {wall:.1f} s, {episodes / wall:.1f} episodes/s; previous release "
-                      f"{old_episodes} episodes in {old_wall:.0f} s, {old_episodes / old_wall:.1f} episodes/s "
-                      f"({episodes / wall / (old_episodes / old_wall):.0f}x the episode rate)."]
+        lines += [
+            "",
+            f"Leaderboard (`ffarm score`, the default suite, {os.cpu_count()} worker processes, no plots): "
+            f"{episodes} episodes in {wall:.1f} s, {episodes / wall:.1f} episodes/s; previous release "
+            f"{old_episodes} episodes in {old_wall:.0f} s, {old_episodes / old_wall:.1f} episodes/s "
+            f"({episodes / wall / (old_episodes / old_wall):.0f}x the episode rate).",
+        ]
     return "\n".join(lines) + "\n"
 
 
-def run_bench(num_envs: int = 4096, seconds: float = 1.0, repeats: int = 3, measure_compile: bool = True,
-              measure_score: bool = True) -> str:
+def run_bench(
+    num_envs: int = 4096,
+    seconds: float = 1.0,
+    repeats: int = 3,
+    measure_compile: bool = True,
+    measure_score: bool = True,
+) -> str:
     """Measure every row (best of ``repeats`` rounds of ``seconds`` each) and return the Markdown report."""
     import ffarm  # noqa: F401  (registers the environments)
 

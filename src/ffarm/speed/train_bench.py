@@ -75,11 +75,14 @@ def ppo_scratch_row(n_envs: int, iterations: int = 3, warmup: bool = False) -> T
     plan = make_plan(TrainConfig(algo="ppo", base=None, overrides=[f"n_envs={n_envs}"], progress=False))
     model = build_model(plan, training_vec(plan))
     kwargs = plan.algo_kwargs
-    note = (f"action_repeat {plan.action_repeat}, n_steps {kwargs['n_steps']}, batch {kwargs['batch_size']}, "
-            f"{kwargs['n_epochs']} epochs, net {kwargs['policy_kwargs']['net_arch']}")  # fmt: skip
+    note = (
+        f"action_repeat {plan.action_repeat}, n_steps {kwargs['n_steps']}, batch {kwargs['batch_size']}, "
+        f"{kwargs['n_epochs']} epochs, net {kwargs['policy_kwargs']['net_arch']}"
+    )
     try:
-        return _timed_iterations(model, iterations, plan.action_repeat, f"ppo-scratch, native VecEnv, N={n_envs}", note,
-                                 warmup)  # fmt: skip
+        return _timed_iterations(
+            model, iterations, plan.action_repeat, f"ppo-scratch, native VecEnv, N={n_envs}", note, warmup
+        )
     finally:
         model.env.close()
 
@@ -92,8 +95,14 @@ def pendulum_row(n_envs: int, iterations: int = 1) -> TrainRow:
 
     model = PPO("MlpPolicy", DummyVecEnv([lambda: gym.make("Pendulum-v1")] * n_envs), seed=0, device="cpu")
     try:
-        return _timed_iterations(model, iterations, 1, f"SB3 default PPO, DummyVecEnv of Pendulum-v1, N={n_envs}",
-                                 "n_steps 2048, batch 64, 10 epochs, net [64, 64]", warmup=False)  # fmt: skip
+        return _timed_iterations(
+            model,
+            iterations,
+            1,
+            f"SB3 default PPO, DummyVecEnv of Pendulum-v1, N={n_envs}",
+            "n_steps 2048, batch 64, 10 epochs, net [64, 64]",
+            warmup=False,
+        )
     finally:
         model.env.close()
 
@@ -103,14 +112,23 @@ def training_report(train_envs: tuple[int, ...] = TRAIN_ENVS, threads: int = 1) 
     import torch
 
     torch.set_num_threads(threads)
-    rows = [ppo_scratch_row(n, warmup=k == 0) for k, n in enumerate(train_envs)] + [pendulum_row(n) for n in PENDULUM_ENVS]
-    lines = [f"Training throughput (PPO, updates included; {threads} torch thread(s); whole iterations):", "",
-             "| Run | Env-steps/s | Agent steps/s | Time in train() | Settings |", "|---|---:|---:|---:|---|"]  # fmt: skip
-    lines += [f"| {r.name} | {r.env_steps_per_s:,.0f} | {r.agent_steps_per_s:,.0f} | {100 * r.train_fraction:.0f}% | "
-              f"{r.note} |" for r in rows]  # fmt: skip
-    pendulum = {r.n_envs: r for r in rows[len(train_envs):]}
+    rows = [ppo_scratch_row(n, warmup=k == 0) for k, n in enumerate(train_envs)] + [
+        pendulum_row(n) for n in PENDULUM_ENVS
+    ]
+    lines = [
+        f"Training throughput (PPO, updates included; {threads} torch thread(s); whole iterations):",
+        "",
+        "| Run | Env-steps/s | Agent steps/s | Time in train() | Settings |",
+        "|---|---:|---:|---:|---|",
+    ]
+    lines += [
+        f"| {r.name} | {r.env_steps_per_s:,.0f} | {r.agent_steps_per_s:,.0f} | {100 * r.train_fraction:.0f}% | "
+        f"{r.note} |"
+        for r in rows
+    ]
+    pendulum = {r.n_envs: r for r in rows[len(train_envs) :]}
     lines += ["", "| ffarm | Peer (same run) | Env-steps/s ratio |", "|---|---|---:|"]
-    for row in rows[:len(train_envs)]:
+    for row in rows[: len(train_envs)]:
         peer = pendulum.get(row.n_envs) or pendulum[max(pendulum)]
         lines.append(f"| {row.name} | {peer.name} | {row.env_steps_per_s / peer.env_steps_per_s:.1f}x |")
     return "\n".join(lines) + "\n"

@@ -33,8 +33,9 @@ class ReachLimits:
     outer: float
 
     @classmethod
-    def of(cls, robot: RobotParams, outer_fraction: float = OUTER_FRACTION,
-           inner_fraction: float = INNER_FRACTION) -> ReachLimits:  # fmt: skip
+    def of(
+        cls, robot: RobotParams, outer_fraction: float = OUTER_FRACTION, inner_fraction: float = INNER_FRACTION
+    ) -> ReachLimits:
         """The limits of ``robot``'s arm with the stated margin fractions (each in [0, 1))."""
         for name, value in (("outer_fraction", outer_fraction), ("inner_fraction", inner_fraction)):
             if not (isinstance(value, (int, float)) and 0.0 <= value <= 1.0):
@@ -82,16 +83,19 @@ class Feasibility:
     def summary(self) -> str:
         """One line: the worst margin, when, the distance there and the limits."""
         k = int(np.argmin(self.margin))
-        text = (f"worst margin {self.worst:+.3f} m at t = {self.worst_time:.2f} s (shoulder-to-target "
-                f"{self.distance[k]:.3f} m; limits {self.limits.inner:.3f}-{self.limits.outer:.3f} m)")  # fmt: skip
+        text = (
+            f"worst margin {self.worst:+.3f} m at t = {self.worst_time:.2f} s (shoulder-to-target "
+            f"{self.distance[k]:.3f} m; limits {self.limits.inner:.3f}-{self.limits.outer:.3f} m)"
+        )
         span = self.outside_span
         if span is not None:
             text += f"; outside for {self.outside_time:.2f} s between {span[0]:.2f} and {span[1]:.2f} s"
         return text
 
 
-def reach_margin(robot: RobotParams, g: np.ndarray, target: np.ndarray, time: np.ndarray,
-                 limits: ReachLimits | None = None) -> Feasibility:  # fmt: skip
+def reach_margin(
+    robot: RobotParams, g: np.ndarray, target: np.ndarray, time: np.ndarray, limits: ReachLimits | None = None
+) -> Feasibility:
     """The reach check along a run: ``g`` the true generalized positions ``(x0, y0, th0, q1, q2)``
     per sample ``(N + 1, 5)`` (m, rad), ``target`` the desired end-effector positions ``(N + 1, 2)``
     (m), ``time`` the sample times ``(N + 1,)`` (s), ``robot`` the run's true geometry;
@@ -111,4 +115,3 @@ def reach_margin(robot: RobotParams, g: np.ndarray, target: np.ndarray, time: np
     distance = np.linalg.norm(target - shoulder, axis=1)
     margin = np.minimum(limits.outer - distance, distance - limits.inner)
     return Feasibility(time=time, distance=distance, margin=margin, limits=limits)
-

@@ -9,7 +9,7 @@ TOML, known keys, and ``[env]`` arguments the environment accepts (its limits:
 Every shipped scenario is registered with ``max_episode_steps = round(duration / dt)``.
 
 For the leaderboard a spec may also say ``track`` (one of :data:`TRACKS`; without it the
-scenario is placed by what it observes and drives, :mod:`ffarm.evaluation.tracks`),
+scenario is placed by what it observes and drives, :mod:`ffarm.scoring.tracks`),
 ``ranked = false`` (scored and shown, in no aggregate: the paper's exact case) and
 ``reference`` (the policy its scores are normalised by, when not its track's).
 
@@ -60,7 +60,7 @@ VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
 CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
 SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
 TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
-# The leaderboard's tracks (ffarm.evaluation.tracks): a spec may name its own; else its observation and drive place it.
+# The leaderboard's tracks (ffarm.scoring.tracks): a spec may name its own; else its observation and drive place it.
 TRACKS = ("state", "output-feedback", "hardware")
 MEMBER_KEYS = ("scenario", "weight", "name", "env")
 
@@ -92,7 +92,7 @@ class Scenario:
     track's (a scenario the DSC cannot run, e.g. without velocity sensors, names another),
     ``training``: a training distribution, outside the default suite, ``track``: the leaderboard
     track the spec names (:data:`TRACKS`; ``None``: placed by what it observes and drives,
-    :func:`ffarm.evaluation.tracks.track_of`), and ``ranked``: whether its scores enter its track's
+    :func:`ffarm.scoring.tracks.track_of`), and ``ranked``: whether its scores enter its track's
     aggregate (``ranked = false``: scored and shown beside the ranking, e.g. the paper's exact case)."""
 
     name: str
@@ -124,14 +124,26 @@ class Scenario:
         """A mixture's members as scenarios of their own (the common arguments under each member's),
         or ``[]`` when this is not a mixture."""
         common = {k: v for k, v in self.kwargs.items() if k != "mixture"}
-        return [Scenario(str(m.get("name", k)), "", f"member {k} of {self.name} (weight {m['weight']:g})",
-                         {**common, **{key: v for key, v in m.items() if key not in ("weight", "name")}}, self.path,
-                         self.reference, track=self.track)
-                for k, m in enumerate(self.kwargs.get("mixture") or ())]  # fmt: skip
+        return [
+            Scenario(
+                str(m.get("name", k)),
+                "",
+                f"member {k} of {self.name} (weight {m['weight']:g})",
+                {**common, **{key: v for key, v in m.items() if key not in ("weight", "name")}},
+                self.path,
+                self.reference,
+                track=self.track,
+            )
+            for k, m in enumerate(self.kwargs.get("mixture") or ())
+        ]
 
     def env_spec(self) -> gym.envs.registration.EnvSpec:
-        return gym.envs.registration.EnvSpec(id=self.id or f"ffarm-{self.name}-v0", entry_point=ENTRY_POINT,
-                                             kwargs=self.kwargs, max_episode_steps=self.max_episode_steps)  # fmt: skip
+        return gym.envs.registration.EnvSpec(
+            id=self.id or f"ffarm-{self.name}-v0",
+            entry_point=ENTRY_POINT,
+            kwargs=self.kwargs,
+            max_episode_steps=self.max_episode_steps,
+        )
 
 
 _parsing: list[Path] = []  # the specs being read, outermost first: a mixture whose members lead back to one is refused
@@ -139,7 +151,7 @@ _parsing: list[Path] = []  # the specs being read, outermost first: a mixture wh
 
 def _parse(path: Path) -> Scenario:
     if path.resolve() in _parsing:
-        chain = " -> ".join(str(p) for p in [*_parsing[_parsing.index(path.resolve()):], path.resolve()])
+        chain = " -> ".join(str(p) for p in [*_parsing[_parsing.index(path.resolve()) :], path.resolve()])
         raise ValueError(f"scenario spec {path}: its mixture members lead back to itself ({chain})")
     _parsing.append(path.resolve())
     try:
@@ -161,7 +173,9 @@ def _parse_text(path: Path) -> Scenario:
         raise ValueError(f"scenario spec {path} is not valid TOML: {err}") from err
     unknown = set(data) - set(TOP_KEYS)
     if unknown:
-        raise ValueError(f"scenario spec {path}: unknown top-level keys {sorted(unknown)}; allowed: {', '.join(TOP_KEYS)}")
+        raise ValueError(
+            f"scenario spec {path}: unknown top-level keys {sorted(unknown)}; allowed: {', '.join(TOP_KEYS)}"
+        )
     for key in ("id", "description", "reference", "track"):
         if not isinstance(data.get(key, ""), str):
             raise ValueError(f"scenario spec {path}: {key} must be a string, got {data[key]!r}")
@@ -172,8 +186,10 @@ def _parse_text(path: Path) -> Scenario:
     if not isinstance(env, dict):
         raise ValueError(f"scenario spec {path}: [env] must be a table of environment arguments")
     if "render_mode" in env:
-        raise ValueError(f"scenario spec {path}: [env] render_mode is not a scenario setting; "
-                         "pass it when making the env (gym.make(id, render_mode='human'))")  # fmt: skip
+        raise ValueError(
+            f"scenario spec {path}: [env] render_mode is not a scenario setting; "
+            "pass it when making the env (gym.make(id, render_mode='human'))"
+        )
     if "mixture" in env:
         raise ValueError(f"scenario spec {path}: [env] mixture: write a mixture as [[mixture.member]] tables")
     training, ranked = data.get("training", False), data.get("ranked", True)
@@ -188,8 +204,17 @@ def _parse_text(path: Path) -> Scenario:
         raise ValueError(f"scenario spec {path}: [env] {err}") from None
     if "mixture" in data:
         env = _mixture_kwargs(path, data["mixture"], env)
-    return Scenario(path.stem, data.get("id", ""), data.get("description", ""), env, path, data.get("reference") or None,
-                    training, track, ranked)  # fmt: skip
+    return Scenario(
+        path.stem,
+        data.get("id", ""),
+        data.get("description", ""),
+        env,
+        path,
+        data.get("reference") or None,
+        training,
+        track,
+        ranked,
+    )
 
 
 def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, Any]:
@@ -231,7 +256,8 @@ def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, An
         given = [m.pop(key) for m in members if key in m]
         if given:
             env = {**env, key: given[0]}
-    shared = pkgutil.resolve_name(SHARED_KEYS)  # the members hold the others in full: at the top they would be overrides
+    # the members hold the others in full: at the top they would be overrides
+    shared = pkgutil.resolve_name(SHARED_KEYS)
     return {**{key: value for key, value in env.items() if key in shared}, "mixture": members}
 
 
@@ -262,7 +288,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return _parse(path)
     shipped = data_dir("envs") / f"{name_or_path}.toml"
     if not shipped.is_file():
-        raise ValueError(f"unknown scenario {str(name_or_path)!r}; available: {', '.join(spec_names())} or a .toml path")
+        raise ValueError(
+            f"unknown scenario {str(name_or_path)!r}; available: {', '.join(spec_names())} or a .toml path"
+        )
     return _parse(shipped)
 
 
@@ -279,5 +307,10 @@ def register_all() -> None:
     for name in spec_names():
         scenario = load_scenario(name)
         if scenario.id and scenario.id not in gym.registry:
-            gym.register(id=scenario.id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
-                         max_episode_steps=scenario.max_episode_steps, kwargs=scenario.kwargs)
+            gym.register(
+                id=scenario.id,
+                entry_point=ENTRY_POINT,
+                vector_entry_point=VECTOR_ENTRY_POINT,
+                max_episode_steps=scenario.max_episode_steps,
+                kwargs=scenario.kwargs,
+            )

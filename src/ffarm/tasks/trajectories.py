@@ -104,7 +104,9 @@ class Rotating:
     def __post_init__(self) -> None:
         path = make_trajectory(self.path)
         if isinstance(path, Rotating):
-            raise ValueError("trajectory 'rotating' path must be a circle, figure8 or setpoint, not another rotating one")
+            raise ValueError(
+                "trajectory 'rotating' path must be a circle, figure8 or setpoint, not another rotating one"
+            )
         object.__setattr__(self, "path", path)
         object.__setattr__(self, "pivot", _point("pivot", self.pivot))
         object.__setattr__(self, "rate", _finite("rate", self.rate))
@@ -119,8 +121,7 @@ class Rotating:
         angle = w * t + self.phase
         c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
         turn = lambda v: c * v + s * quarter(v)  # noqa: E731  R(angle) v
-        return (pivot + turn(u), turn(vel + w * quarter(u)),
-                turn(acc + 2 * w * quarter(vel) - w * w * u))  # fmt: skip
+        return (pivot + turn(u), turn(vel + w * quarter(u)), turn(acc + 2 * w * quarter(vel) - w * w * u))
 
 
 TRAJECTORIES = {"circle": Circle, "figure8": FigureEight, "setpoint": SetPoint, "rotating": Rotating}
@@ -136,9 +137,7 @@ def make_trajectory(spec: str | dict | Trajectory) -> Trajectory:
     if isinstance(spec, str):
         spec = {"kind": spec}
     if not isinstance(spec, dict) or spec.get("kind") not in TRAJECTORIES:
-        raise ValueError(
-            f"trajectory must be one of {sorted(TRAJECTORIES)} (or a table with 'kind'), got {spec!r}"
-        )
+        raise ValueError(f"trajectory must be one of {sorted(TRAJECTORIES)} (or a table with 'kind'), got {spec!r}")
     cls = TRAJECTORIES[spec["kind"]]
     args = {k: v for k, v in spec.items() if k != "kind"}
     allowed = {f.name for f in fields(cls)}

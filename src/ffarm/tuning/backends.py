@@ -78,7 +78,8 @@ class RayBackend:
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         if fn not in self._remote:
-            self._remote[fn] = self.ray.remote(num_cpus=1, max_retries=0)(fn)  # a deterministic failure would fail again
+            # a deterministic failure would fail again
+            self._remote[fn] = self.ray.remote(num_cpus=1, max_retries=0)(fn)
         ref = self._remote[fn].remote(*args)
         self._tasks.add(ref, ref)
         return ref

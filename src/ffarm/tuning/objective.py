@@ -9,7 +9,7 @@ score`` writes: a failed episode is scored at the bounds (the whole horizon at t
 bound, :meth:`~ffarm.evaluation.metrics.EpisodeSignals.scored`), worse than any survivor.
 
 Its value is the leaderboard's aggregate, computed by the leaderboard's own function
-(:func:`ffarm.evaluation.ranking.aggregate_results`): per episode ``p_pos`` over the scenario's
+(:func:`ffarm.scoring.ranking.aggregate_results`): per episode ``p_pos`` over the scenario's
 reference's ``p_pos`` on the same scenario and seed, the IQM over each scenario's seeds, the mean
 over scenarios (lower is better). Each scenario's reference is the one ``ffarm score`` normalises
 it by: the policy its spec names (``reference``, e.g. ``dsc-observer`` on ``no-velocity``, where
@@ -36,10 +36,10 @@ import gymnasium as gym
 from ffarm.control import configured_policy
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.metrics import episode_metrics
-from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.evaluation.rollout import Build, SupportsPredict
-from ffarm.evaluation.tracks import energy_ratios
+from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
+from ffarm.scoring.tracks import energy_ratios
 
 TUNED = "tuned"  # the policy name of a trial's episodes in its records
 
@@ -56,8 +56,10 @@ class EvalTask:
 
     def __post_init__(self) -> None:
         if not set(self.references) <= set(self.scenarios) or not all(self.references.values()):
-            raise ValueError(f"references must map scenarios of the task ({', '.join(self.scenarios)}) to policy names, "
-                             f"got {dict(self.references)!r}")  # fmt: skip
+            raise ValueError(
+                f"references must map scenarios of the task ({', '.join(self.scenarios)}) to policy names, "
+                f"got {dict(self.references)!r}"
+            )
 
     @property
     def episodes(self) -> int:
@@ -95,7 +97,9 @@ def episode_records(build: Build, name: str, task: EvalTask) -> list[dict[str, A
     records = []
     for scenario, env_kwargs in task.scenarios.items():
         for seed, episode in zip(task.seeds, run_episodes(build, env_kwargs, task.seeds)):
-            records.append({"policy": name, "scenario": scenario, "seed": seed, "metrics": episode_metrics(episode.signals)})
+            records.append(
+                {"policy": name, "scenario": scenario, "seed": seed, "metrics": episode_metrics(episode.signals)}
+            )
     return records
 
 
@@ -116,19 +120,24 @@ def summarize(records: list[dict[str, Any]], reference: list[dict[str, Any]], ta
     each scenario's reference on ``task``): ``score`` (the aggregate normalised ``p_pos``), ``per_scenario``
     (its IQM per scenario), ``n_failed``, ``n_episodes``, ``mean_p_pos`` (m s, per scenario) and
     ``energy_ratio`` (per scenario, the median energy over the reference's on the same seeds:
-    :func:`ffarm.evaluation.tracks.energy_ratio`)."""
+    :func:`ffarm.scoring.tracks.energy_ratio`)."""
     # Only the tuned policy is ranked: a reference ran only the scenarios it normalises, and a
     # policy's score depends on its own episodes and its references' alone, not on the others ranked.
     aggregates, (row,) = aggregate_results([*records, *reference], [TUNED], list(task.scenarios), task.ranking())
     mine = [a for a in aggregates if a["policy"] == TUNED]
-    return {"score": row["normalized_p_pos"]["value"], "n_failed": row["n_failed"], "n_episodes": row["n_episodes"],
-            "per_scenario": {a["scenario"]: a["normalized_p_pos"]["value"] for a in mine},
-            "mean_p_pos": {a["scenario"]: a["metrics"]["p_pos"]["mean"] for a in mine},
-            "energy_ratio": energy_ratios([*records, *reference], TUNED, task.reference_map())}  # fmt: skip
+    return {
+        "score": row["normalized_p_pos"]["value"],
+        "n_failed": row["n_failed"],
+        "n_episodes": row["n_episodes"],
+        "per_scenario": {a["scenario"]: a["normalized_p_pos"]["value"] for a in mine},
+        "mean_p_pos": {a["scenario"]: a["metrics"]["p_pos"]["mean"] for a in mine},
+        "energy_ratio": energy_ratios([*records, *reference], TUNED, task.reference_map()),
+    }
 
 
-def evaluate(controller: str, parameters: Mapping[str, Any], task: EvalTask,
-             reference: list[dict[str, Any]]) -> dict[str, Any]:  # fmt: skip
+def evaluate(
+    controller: str, parameters: Mapping[str, Any], task: EvalTask, reference: list[dict[str, Any]]
+) -> dict[str, Any]:
     """One trial: :func:`summarize` of the controller's episodes with ``parameters`` on ``task``,
     plus ``wall_seconds``, the evaluation's wall time (s)."""
     return _evaluate(lambda: configured_build(controller, parameters), task, reference)
@@ -136,7 +145,7 @@ def evaluate(controller: str, parameters: Mapping[str, Any], task: EvalTask,
 
 def evaluate_policy(spec: str, task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
     """:func:`evaluate` of any ``ffarm score --policies`` item ``spec`` (e.g. the folder an RL trial trained),
-    built as ``ffarm score`` builds it (:func:`ffarm.evaluation.policies.resolve_policy`)."""
+    built as ``ffarm score`` builds it (:func:`ffarm.policies.sources.resolve_policy`)."""
     return _evaluate(lambda: resolve_policy(spec).build, task, reference)
 
 

@@ -39,10 +39,17 @@ SUMMARY_FILE, README_FILE, HISTORY_PLOT, IMPORTANCE_PLOT = "tune.json", "README.
 def policy_toml(summary: dict[str, Any]) -> str:
     """The ``policy.toml`` of the best trial (module docstring)."""
     baseline = summary["baseline"]
-    description = (f"{baseline['name']} tuned by ffarm tune (trial {summary['best']['trial']} of {summary['budget']['trials']}) "
-                   f"on training seeds {seed_text(summary['seeds'])} of {', '.join(summary['scenarios'])}; see tune.json")  # fmt: skip
-    lines = [f"description = {toml_value(description)}", f"loader = {toml_value(LOADER)}", "", "[options]",
-             f"controller = {toml_value(baseline['controller'])}"]  # fmt: skip
+    description = (
+        f"{baseline['name']} tuned by ffarm tune (trial {summary['best']['trial']} of {summary['budget']['trials']}) "
+        f"on training seeds {seed_text(summary['seeds'])} of {', '.join(summary['scenarios'])}; see tune.json"
+    )
+    lines = [
+        f"description = {toml_value(description)}",
+        f"loader = {toml_value(LOADER)}",
+        "",
+        "[options]",
+        f"controller = {toml_value(baseline['controller'])}",
+    ]
     lines += [f"{name} = {toml_value(value)}" for name, value in summary["parameters"].items()]
     return "\n".join(lines) + "\n"
 
@@ -62,7 +69,11 @@ def reference_text(references: dict[str, str]) -> str:
     """Whose ``p_pos`` divides the score: ``the `dsc` reference's``, or per scenario when they differ."""
     if (name := single_reference(references)) is not None:
         return f"the `{name}` reference's"
-    return "the scenario's reference's (" + ", ".join(f"`{ref}` on {scenario}" for scenario, ref in references.items()) + ")"
+    return (
+        "the scenario's reference's ("
+        + ", ".join(f"`{ref}` on {scenario}" for scenario, ref in references.items())
+        + ")"
+    )
 
 
 def _energy(result: dict[str, Any]) -> str:
@@ -72,15 +83,19 @@ def _energy(result: dict[str, Any]) -> str:
 def studies_table(summaries: dict[str, dict[str, Any]]) -> str:
     """The README's table of shipped tuned folders (name -> its ``tune.json``): what each study searched,
     on what, with which budget, and what it found (``tests/test_readme.py`` keeps it the shipped files')."""
-    lines = ["| Folder | Scenarios | Budget | Wall time | Score, training / validation (untuned) | "
-             "Energy / reference, validation (untuned) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        "| Folder | Scenarios | Budget | Wall time | Score, training / validation (untuned) | "
+        "Energy / reference, validation (untuned) |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, summary in summaries.items():
         budget, best, untuned = summary["budget"], summary["best"], summary["untuned"]
         lines.append(
             f"| [`{name}`](baselines/{name}/README.md) | {', '.join(summary['scenarios'])} | {budget['trials']} trials x "
             f"{budget['episodes_per_trial']} episodes, {budget['env_steps']:,} env steps | {budget['wall_seconds']:.0f} s | "
             f"{_score(best['training'])} / {_score(best['validation'])} ({_score(untuned['training'])} / "
-            f"{_score(untuned['validation'])}) | {_energy(best['validation'])} ({_energy(untuned['validation'])}) |")  # fmt: skip
+            f"{_score(untuned['validation'])}) | {_energy(best['validation'])} ({_energy(untuned['validation'])}) |"
+        )
     return "\n".join(lines)
 
 
@@ -92,37 +107,47 @@ def readme(summary: dict[str, Any], notes: list[str]) -> str:
     """A short generated README of the folder."""
     best, untuned, budget, baseline = summary["best"], summary["untuned"], summary["budget"], summary["baseline"]
     trials = ", `trials/<number>/` (each trial's training run)" if "model.zip" in summary["policy_files"] else ""
-    rows = [f"| `{name}` | {value_text(untuned['parameters'][name])} | {value_text(value)} |"
-            for name, value in best["parameters"].items()]  # fmt: skip
+    rows = [
+        f"| `{name}` | {value_text(untuned['parameters'][name])} | {value_text(value)} |"
+        for name, value in best["parameters"].items()
+    ]
     text = [
-        f"# {baseline['name']}, tuned", "",
+        f"# {baseline['name']}, tuned",
+        "",
         f"Made by `{summary['command']}` (ffarm {summary['ffarm_version']}): {budget['trials']} trials of "
         f"{summary['sampler']['kind']} (seed {summary['sampler']['seed']}) over {baseline['search_table']}, "
         f"each trial {baseline['trial']} on training seeds {seed_text(summary['seeds'])} of "
         f"{', '.join(summary['scenarios'])}. Budget: {budget['trials']} trials, {budget['env_steps']:,} environment "
-        f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time running trials.", "",
+        f"steps (control periods) in all, {budget['wall_seconds']:.0f} s of wall time running trials.",
+        "",
         f"Objective: the leaderboard's score, `p_pos` / {reference_text(summary['objective']['references'])} on the "
         "same seed, IQM over the seeds, "
         "mean over the scenarios (lower is better), among the feasible trials: no failed episode, and on every scenario "
         f"a median energy at most {summary['objective']['energy_budget']:g}x the reference's on the same seeds (the "
         "leaderboard's actuation budget). Trial 0 is the untuned config, so the result is never worse than it on the "
-        "training seeds (unless the untuned config is infeasible).", "",
+        "training seeds (unless the untuned config is infeasible).",
+        "",
         *([baseline["note"], ""] if baseline.get("note") else []),
-        "| | untuned | tuned |", "|---|---|---|", *rows,
+        "| | untuned | tuned |",
+        "|---|---|---|",
+        *rows,
         f"| score, training seeds | {_score(untuned['training'])} | {_score(best['training'])} |",
         f"| score, validation seeds {seed_text(summary['validation_seeds'])} | {_score(untuned['validation'])} | "
         f"{_score(best['validation'])} |",
         f"| energy / reference (largest over scenarios), validation seeds | {_energy(untuned['validation'])} | "
-        f"{_energy(best['validation'])} |", "",
-        "Confirmed on the validation seeds." if summary["confirmed"] else
-        "**Not confirmed**: on the validation seeds the tuned parameters do no better than the untuned config (or fail, "
+        f"{_energy(best['validation'])} |",
+        "",
+        "Confirmed on the validation seeds."
+        if summary["confirmed"]
+        else "**Not confirmed**: on the validation seeds the tuned parameters do no better than the untuned config (or fail, "
         "or exceed the energy budget).",
-        "", "Score it on test seeds with `ffarm score --policies <this folder>`. Files: "
+        "",
+        "Score it on test seeds with `ffarm score --policies <this folder>`. Files: "
         f"{' and '.join(f'`{name}`' for name in summary['policy_files'])} (the tuned policy), `tune.json` (everything "
         "above), `history.png`, `importances.png`; the command's `--out` folder also keeps `study.db` (the Optuna study: "
         "rerun the command to resume or extend it), `reference.json` (the references' episodes)"
         f"{trials}.",
-    ]  # fmt: skip
+    ]
     return "\n".join(text + ([""] + notes if notes else [])) + "\n"
 
 
@@ -149,6 +174,7 @@ def write_plots(out: Path, study: optuna.Study, notes: list[str], references: di
 
     label = f"score: p_pos / {single_reference(references) or 'the reference'}'s, IQM over seeds"
     written = [out / HISTORY_PLOT]
+
     def history() -> Any:
         ax = vis.plot_optimization_history(study)
         ax.set_yscale("log")  # a trial with failures scores tens of times the others
@@ -166,8 +192,14 @@ def write_plots(out: Path, study: optuna.Study, notes: list[str], references: di
     return written
 
 
-def write_outputs(out: Path, summary: dict[str, Any], study: optuna.Study, policy: dict[str, str | bytes], plots: bool,
-                  log: Callable[[str], None] = lambda message: None) -> list[Path]:  # fmt: skip
+def write_outputs(
+    out: Path,
+    summary: dict[str, Any],
+    study: optuna.Study,
+    policy: dict[str, str | bytes],
+    plots: bool,
+    log: Callable[[str], None] = lambda message: None,
+) -> list[Path]:
     """Write the folder's files (module docstring), ``policy`` (name -> content) first; the paths written."""
     summary["policy_files"] = list(policy)
     for name, content in policy.items():

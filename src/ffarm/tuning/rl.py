@@ -54,11 +54,17 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ffarm.evaluation.errors import UsageError
-from ffarm.evaluation.policies import POLICY_FILE
 from ffarm.files import atomic_write, toml_value
-from ffarm.learning.hyperparams import TrainConfig, TrainingError, load_hyperparams, load_search, make_plan, training_seed
+from ffarm.learning.hyperparams import (
+    TrainConfig,
+    TrainingError,
+    load_hyperparams,
+    load_search,
+    make_plan,
+    training_seed,
+)
+from ffarm.policies.sources import POLICY_FILE
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
-from ffarm.tuning import report
 from ffarm.tuning.objective import EvalTask, evaluate_policy
 from ffarm.tuning.space import SearchSpaceError, rl_search_space, space_json
 from ffarm.tuning.subject import Call, Report, Subject, objective_steps
@@ -88,9 +94,19 @@ class RLSpec:
 
     def config(self, params: dict[str, Any], out: str | Path, command: str = "") -> TrainConfig:
         """The :class:`TrainConfig` of a trial with ``params`` writing to ``out``."""
-        return TrainConfig(algo=self.algo, scenario=self.scenario, timesteps=self.timesteps, seed=self.seed, out=str(out),
-                           base=self.base, hyperparams=self.hyperparams, overrides=self.items(params),
-                           threads=self.threads, progress=False, command=command)  # fmt: skip
+        return TrainConfig(
+            algo=self.algo,
+            scenario=self.scenario,
+            timesteps=self.timesteps,
+            seed=self.seed,
+            out=str(out),
+            base=self.base,
+            hyperparams=self.hyperparams,
+            overrides=self.items(params),
+            threads=self.threads,
+            progress=False,
+            command=command,
+        )
 
     def items(self, params: dict[str, Any]) -> list[str]:
         """The ``--set`` items of a trial: the study's, :data:`TRIAL_OVERRIDES`, then the trial's values."""
@@ -98,8 +114,22 @@ class RLSpec:
 
     def command(self, params: dict[str, Any], out: str) -> str:
         """The ``ffarm train`` command that repeats a trial into ``out``."""
-        words = ["ffarm", "train", "--algo", self.algo, "--scenario", self.scenario, "--timesteps", str(self.timesteps),
-                 "--seed", str(self.seed), "--base", self.base or "none", "--threads", str(self.threads)]  # fmt: skip
+        words = [
+            "ffarm",
+            "train",
+            "--algo",
+            self.algo,
+            "--scenario",
+            self.scenario,
+            "--timesteps",
+            str(self.timesteps),
+            "--seed",
+            str(self.seed),
+            "--base",
+            self.base or "none",
+            "--threads",
+            str(self.threads),
+        ]
         words += ["--hyperparams", self.hyperparams] if self.hyperparams else []
         for item in self.items(params):
             words += ["--set", item]
@@ -124,8 +154,14 @@ def _progress(report_fraction: Report, total: int) -> Any:
     return Progress()
 
 
-def run_trial(spec: RLSpec, params: dict[str, Any], task: EvalTask, reference: list[dict[str, Any]], label: str,
-              report_fraction: Report | None = None) -> dict[str, Any]:  # fmt: skip
+def run_trial(
+    spec: RLSpec,
+    params: dict[str, Any],
+    task: EvalTask,
+    reference: list[dict[str, Any]],
+    label: str,
+    report_fraction: Report | None = None,
+) -> dict[str, Any]:
     """One trial (module docstring): :func:`evaluate_policy`'s dict of the trained folder, its steps
     (``agent_steps``, ``training_env_steps``, ``env_steps``), ``wall_seconds`` and ``files`` (name -> bytes).
     ``label``: the folder the driver keeps it in (for the command in ``metadata.json``)."""
@@ -141,12 +177,18 @@ def run_trial(spec: RLSpec, params: dict[str, Any], task: EvalTask, reference: l
         scores = evaluate_policy(folder, task, reference)
         files = {name: (Path(folder) / name).read_bytes() for name in OUT_FILES if (Path(folder) / name).is_file()}
     meta = trained.metadata
-    runs = len(json.loads(files[CURVE_LOG])["evaluations"]) + (0 if spec.base else 1)  # a scratch run adds the dsc alone
+    # a scratch run adds the dsc alone
+    runs = len(json.loads(files[CURVE_LOG])["evaluations"]) + (0 if spec.base else 1)
     evaluation_steps = runs * len(meta["seeds"]["evaluation_episodes"]) * load_scenario(spec.scenario).max_episode_steps
     training_steps = trained.timesteps * meta["action_repeat"]
-    return {**scores, "agent_steps": trained.timesteps, "training_env_steps": training_steps,
-            "env_steps": training_steps + evaluation_steps + objective_steps(task),
-            "wall_seconds": time.perf_counter() - start, "files": files}  # fmt: skip
+    return {
+        **scores,
+        "agent_steps": trained.timesteps,
+        "training_env_steps": training_steps,
+        "env_steps": training_steps + evaluation_steps + objective_steps(task),
+        "wall_seconds": time.perf_counter() - start,
+        "files": files,
+    }
 
 
 def evaluate_files(files: dict[str, bytes], task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
@@ -162,7 +204,11 @@ def _scenario_arg(scenario: Scenario) -> str:
     if scenario.path is None:
         raise UsageError(f"scenario {scenario.name!r} has no spec file for ffarm train")
     shipped = data_dir("envs") / f"{scenario.name}.toml"
-    return scenario.name if shipped.is_file() and shipped.resolve() == scenario.path.resolve() else str(scenario.path.resolve())
+    return (
+        scenario.name
+        if shipped.is_file() and shipped.resolve() == scenario.path.resolve()
+        else str(scenario.path.resolve())
+    )
 
 
 def rl_name(algo: str, base: str | None) -> str:
@@ -174,11 +220,20 @@ class RLSubject(Subject):
     """The ``search`` ranges of an RL hyperparameter table (module docstring); :class:`UsageError`
     for a bad table, option or search space, before anything trains."""
 
-    def __init__(self, algo: str, scenarios: Sequence[Scenario], timesteps: int | None = None,
-                 seed: int = DEFAULT_TRAIN_SEED, base: str | None = "dsc", hyperparams: str | None = None,
-                 overrides: Sequence[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        algo: str,
+        scenarios: Sequence[Scenario],
+        timesteps: int | None = None,
+        seed: int = DEFAULT_TRAIN_SEED,
+        base: str | None = "dsc",
+        hyperparams: str | None = None,
+        overrides: Sequence[str] = (),
+    ) -> None:
         if len(scenarios) != 1:
-            raise UsageError(f"rl:{algo}: give one --scenario, the one it trains and is scored on; got {len(scenarios)}")
+            raise UsageError(
+                f"rl:{algo}: give one --scenario, the one it trains and is scored on; got {len(scenarios)}"
+            )
         hyperparams = str(Path(hyperparams).resolve()) if hyperparams else None
         try:
             spec = RLSpec(algo, _scenario_arg(scenarios[0]), timesteps, seed, base, hyperparams, tuple(overrides))
@@ -207,28 +262,49 @@ class RLSubject(Subject):
             raise SearchSpaceError(f"{self.where} {name}: {value!r} is refused by ffarm train: {err}") from None
 
     def defaults(self) -> dict[str, Any]:
-        return {name: float(self.table[name]) if isinstance(dist, optuna.distributions.FloatDistribution) else self.table[name]
-                for name, dist in self.space.items()}  # fmt: skip
+        return {
+            name: float(self.table[name])
+            if isinstance(dist, optuna.distributions.FloatDistribution)
+            else self.table[name]
+            for name, dist in self.space.items()
+        }
 
     def identity(self) -> dict[str, Any]:
         spec = self.spec
-        return {"algorithm": spec.algo, "base": spec.base, "train_scenario": load_scenario(spec.scenario).kwargs,
-                "hyperparams": self.table, "search_space": space_json(self.space), "timesteps": spec.timesteps,
-                "train_seed": spec.seed, "threads": spec.threads, "trial_overrides": list(TRIAL_OVERRIDES)}  # fmt: skip
+        return {
+            "algorithm": spec.algo,
+            "base": spec.base,
+            "train_scenario": load_scenario(spec.scenario).kwargs,
+            "hyperparams": self.table,
+            "search_space": space_json(self.space),
+            "timesteps": spec.timesteps,
+            "train_seed": spec.seed,
+            "threads": spec.threads,
+            "trial_overrides": list(TRIAL_OVERRIDES),
+        }
 
     def describe(self, task: EvalTask) -> dict[str, Any]:
         spec, envs = self.spec, self.n_envs
         first = training_seed(spec.seed, envs)
-        return {"name": self.name, "kind": "rl", "algorithm": spec.algo.upper(), "base": spec.base,
-                "scenario": spec.scenario, "hyperparams": spec.hyperparams or "baselines/hyperparams.toml",
-                "overrides": list(spec.overrides), "trial_overrides": list(TRIAL_OVERRIDES), "timesteps": spec.timesteps,
-                "train_seed": spec.seed, "training_env_seeds": [first, first + envs - 1],
-                "search_table": f"the `{self.table_name}` ranges of `{self.file}`",
-                "trial": f"one `ffarm train` run of {spec.timesteps:,} agent steps ({self.action_repeat} control periods "
-                         f"each; `--seed {spec.seed}`: training environments seeded {first}-{first + envs - 1}), "
-                         f"then its final model's {task.episodes} episodes",
-                "note": "Untuned: trial 0, the table's own hyperparameters trained with the same steps and seed "
-                        "(a shipped model of the same table may have been trained longer)."}  # fmt: skip
+        return {
+            "name": self.name,
+            "kind": "rl",
+            "algorithm": spec.algo.upper(),
+            "base": spec.base,
+            "scenario": spec.scenario,
+            "hyperparams": spec.hyperparams or "baselines/hyperparams.toml",
+            "overrides": list(spec.overrides),
+            "trial_overrides": list(TRIAL_OVERRIDES),
+            "timesteps": spec.timesteps,
+            "train_seed": spec.seed,
+            "training_env_seeds": [first, first + envs - 1],
+            "search_table": f"the `{self.table_name}` ranges of `{self.file}`",
+            "trial": f"one `ffarm train` run of {spec.timesteps:,} agent steps ({self.action_repeat} control periods "
+            f"each; `--seed {spec.seed}`: training environments seeded {first}-{first + envs - 1}), "
+            f"then its final model's {task.episodes} episodes",
+            "note": "Untuned: trial 0, the table's own hyperparameters trained with the same steps and seed "
+            "(a shipped model of the same table may have been trained longer).",
+        }
 
     def opened(self, out: Path, study: optuna.Study) -> None:
         """Remove a ``trials/<number>/`` left by a trial that is not complete (killed after its files were written)."""
@@ -237,13 +313,16 @@ class RLSubject(Subject):
             if not (folder.name.isdigit() and int(folder.name) in complete):
                 shutil.rmtree(folder) if folder.is_dir() else folder.unlink()
 
-    def trial_call(self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any,
-                   progress: Report | None) -> Call:  # fmt: skip
+    def trial_call(
+        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+    ) -> Call:
         return run_trial, (self.spec, params, task, reference, str(out / TRIALS_DIR / str(number)), progress)
 
     def kept(self, out: Path, number: int, result: dict[str, Any]) -> dict[str, Any]:
         files = result.pop("files")
-        for name in sorted(files, key=lambda name: name == METADATA_FILE):  # metadata.json last, as ffarm train writes it
+        for name in sorted(
+            files, key=lambda name: name == METADATA_FILE
+        ):  # metadata.json last, as ffarm train writes it
             atomic_write(out / TRIALS_DIR / str(number) / name, files[name])
         return result
 
@@ -258,9 +337,12 @@ class RLSubject(Subject):
 
     def budget(self, trials: Sequence[FrozenTrial]) -> dict[str, Any]:
         results = [t.user_attrs["result"] for t in trials]
-        return {"agent_steps_per_trial": self.spec.timesteps, "action_repeat": self.action_repeat,
-                "agent_steps": sum(r["agent_steps"] for r in results),
-                "training_env_steps": sum(r["training_env_steps"] for r in results)}  # fmt: skip
+        return {
+            "agent_steps_per_trial": self.spec.timesteps,
+            "action_repeat": self.action_repeat,
+            "agent_steps": sum(r["agent_steps"] for r in results),
+            "training_env_steps": sum(r["training_env_steps"] for r in results),
+        }
 
     def parameters(self, out: Path, trial: FrozenTrial) -> dict[str, Any]:
         return json.loads((out / TRIALS_DIR / str(trial.number) / METADATA_FILE).read_text())["hyperparams"]
@@ -270,5 +352,7 @@ class RLSubject(Subject):
         text = files[POLICY_FILE].decode()
         old = tomllib.loads(text)["description"]
         new = f"{old.removesuffix(' (see metadata.json)')}; trial {summary['best']['trial']} of ffarm tune (see tune.json)"
-        return {POLICY_FILE: text.replace(f"description = {toml_value(old)}", f"description = {toml_value(new)}", 1),
-                MODEL_FILE: files[MODEL_FILE]}  # fmt: skip
+        return {
+            POLICY_FILE: text.replace(f"description = {toml_value(old)}", f"description = {toml_value(new)}", 1),
+            MODEL_FILE: files[MODEL_FILE],
+        }

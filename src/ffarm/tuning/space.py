@@ -32,12 +32,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from collections.abc import Callable, Mapping
-
-from optuna.distributions import (BaseDistribution, CategoricalDistribution, FloatDistribution, IntDistribution,
-                                  distribution_to_json)  # fmt: skip
+from optuna.distributions import (
+    BaseDistribution,
+    CategoricalDistribution,
+    FloatDistribution,
+    IntDistribution,
+    distribution_to_json,
+)
 
 from ffarm.checks import known_keys
 from ffarm.control import CONTROLLERS, BaselineConfig
@@ -73,14 +77,17 @@ def parse_range(config: BaselineConfig, name: str, table: Any) -> FloatDistribut
     where = f"baseline config {config.path or config.name}: [search] {name}"
     default = config.parameters()[name]
     if not _real(default):
-        raise SearchSpaceError(f"{where}: only real-valued parameters can be searched; {name} is "
-                               f"{type(default).__name__} {default!r} (a structural option)")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: only real-valued parameters can be searched; {name} is "
+            f"{type(default).__name__} {default!r} (a structural option)"
+        )
     accept = lambda value: _check_accepted(config, name, value, where)  # noqa: E731
     return parse_table(where, table, float(default), accept, choices=False)  # type: ignore[return-value]
 
 
-def parse_table(where: str, table: Any, default: Any, accept: Callable[[Any], None], *,
-                choices: bool) -> BaseDistribution:  # fmt: skip
+def parse_table(
+    where: str, table: Any, default: Any, accept: Callable[[Any], None], *, choices: bool
+) -> BaseDistribution:
     """A range table (``choices``: or a ``{ choices = [...] }`` table) holding ``default``, each bound
     or choice passed to ``accept`` (which raises :class:`SearchSpaceError`); an integer ``default``
     gives an integer range (module docstring)."""
@@ -97,16 +104,20 @@ def parse_table(where: str, table: Any, default: Any, accept: Callable[[Any], No
     if missing:
         raise SearchSpaceError(f"{where}: needs {' and '.join(missing)}")
     if not _real(default):
-        raise SearchSpaceError(f"{where}: a range needs a number; the value is {type(default).__name__} {default!r} "
-                               "(give { choices = [...] })")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: a range needs a number; the value is {type(default).__name__} {default!r} "
+            "(give { choices = [...] })"
+        )
     low, high, log = table["low"], table["high"], table.get("log", False)
     for key, value in (("low", low), ("high", high)):
         if not (_real(value) and math.isfinite(value)):
             raise SearchSpaceError(f"{where}: {key} must be a finite number, got {value!r}")
     integer = isinstance(default, int)
     if integer and not (isinstance(low, int) and isinstance(high, int)):
-        raise SearchSpaceError(f"{where}: the value {default!r} is an integer, so low and high must be integers, "
-                               f"got low = {low!r}, high = {high!r}")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: the value {default!r} is an integer, so low and high must be integers, "
+            f"got low = {low!r}, high = {high!r}"
+        )
     if not isinstance(log, bool):
         raise SearchSpaceError(f"{where}: log must be true or false, got {log!r}")
     if not low < high:
@@ -116,8 +127,10 @@ def parse_table(where: str, table: Any, default: Any, accept: Callable[[Any], No
     for value in (low, high):
         accept(value if integer else float(value))
     if not low <= default <= high:
-        raise SearchSpaceError(f"{where}: the range [{low!r}, {high!r}] leaves out the config's own value "
-                               f"{default!r}, which the study evaluates first")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: the range [{low!r}, {high!r}] leaves out the config's own value "
+            f"{default!r}, which the study evaluates first"
+        )
     return IntDistribution(low, high, log=log) if integer else FloatDistribution(float(low), float(high), log=log)
 
 
@@ -135,8 +148,10 @@ def _choices(where: str, table: dict[str, Any], default: Any, accept: Callable[[
     if len({(type(v), v) for v in values}) < len(values):
         raise SearchSpaceError(f"{where}: choices repeat a value: {values!r}")
     if not any(v == default and isinstance(v, bool) == isinstance(default, bool) for v in values):
-        raise SearchSpaceError(f"{where}: the choices {values!r} leave out the config's own value {default!r}, "
-                               "which the study evaluates first")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: the choices {values!r} leave out the config's own value {default!r}, "
+            "which the study evaluates first"
+        )
     for value in values:
         accept(value)
     return CategoricalDistribution(values)
@@ -145,13 +160,17 @@ def _choices(where: str, table: dict[str, Any], default: Any, accept: Callable[[
 def search_space(config: BaselineConfig) -> dict[str, FloatDistribution]:
     """The distributions of ``config.search``, in the table's order; :class:`SearchSpaceError` if it is empty or bad."""
     if not config.search:
-        raise SearchSpaceError(f"baseline {config.name!r} has no [search] table: nothing to tune "
-                               f"(add one to {config.path or 'its config'}, see ffarm.tuning.space)")  # fmt: skip
+        raise SearchSpaceError(
+            f"baseline {config.name!r} has no [search] table: nothing to tune "
+            f"(add one to {config.path or 'its config'}, see ffarm.tuning.space)"
+        )
     known = CONTROLLERS[config.controller].names()
     unknown = sorted(set(config.search) - known)
     if unknown:  # load_baseline_config checks this too; a config built in code may not have been loaded
-        raise SearchSpaceError(f"baseline {config.name!r} ({config.controller}): [search] has no parameter(s) {unknown}; "
-                               f"allowed: {', '.join(sorted(known))}")  # fmt: skip
+        raise SearchSpaceError(
+            f"baseline {config.name!r} ({config.controller}): [search] has no parameter(s) {unknown}; "
+            f"allowed: {', '.join(sorted(known))}"
+        )
     return {name: parse_range(config, name, table) for name, table in config.search.items()}
 
 
@@ -160,14 +179,16 @@ def space_json(space: dict[str, FloatDistribution]) -> dict[str, str]:
     return {name: distribution_to_json(distribution) for name, distribution in space.items()}
 
 
-def rl_search_space(where: str, table: Mapping[str, Any], search: Mapping[str, Any],
-                    accept: Callable[[str, Any], None]) -> dict[str, BaseDistribution]:  # fmt: skip
+def rl_search_space(
+    where: str, table: Mapping[str, Any], search: Mapping[str, Any], accept: Callable[[str, Any], None]
+) -> dict[str, BaseDistribution]:
     """The distributions of the ``search`` sub-table ``search`` of the hyperparameter table ``table``
     (named ``where``, e.g. ``baselines/hyperparams.toml: [residual.ppo.search]``), in its order;
     ``accept(name, value)`` raises :class:`SearchSpaceError` for a value ``ffarm train`` refuses."""
     if not search:
-        raise SearchSpaceError(f"{where}: no such table, or it is empty: nothing to tune "
-                               "(see ffarm.tuning.space for its ranges)")  # fmt: skip
+        raise SearchSpaceError(
+            f"{where}: no such table, or it is empty: nothing to tune (see ffarm.tuning.space for its ranges)"
+        )
     space: dict[str, BaseDistribution] = {}
     for name, entry in search.items():
         at = f"{where} {name}"
@@ -175,8 +196,10 @@ def rl_search_space(where: str, table: Mapping[str, Any], search: Mapping[str, A
             raise SearchSpaceError(f"{at}: {name} is the study's budget (--timesteps), the same for every trial")
         if name not in table:
             settable = ", ".join(k for k, v in table.items() if not isinstance(v, (dict, list)))
-            raise SearchSpaceError(f"{at}: no hyperparameter {name!r} in the table (trial 0 runs the table's own "
-                                   f"values, so a searched hyperparameter must be set there); it sets {settable}")  # fmt: skip
+            raise SearchSpaceError(
+                f"{at}: no hyperparameter {name!r} in the table (trial 0 runs the table's own "
+                f"values, so a searched hyperparameter must be set there); it sets {settable}"
+            )
         default = table[name]
         if isinstance(default, (dict, list)):
             raise SearchSpaceError(f"{at}: only a number, string or boolean can be searched; {name} is {default!r}")

@@ -50,11 +50,10 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import sqlite3
 import sys
 import warnings
 from collections.abc import Callable, Sequence
-from contextlib import ExitStack, closing
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,25 +66,36 @@ from tqdm.auto import tqdm
 from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError
-from ffarm.evaluation.policies import resolve_policy
-from ffarm.evaluation.ranking import RANKING_RULE
 from ffarm.evaluation.seeds import check_selectable, check_split
-from ffarm.evaluation.tracks import ENERGY_BUDGET, reference_of
-from ffarm.evaluation.store import code_fingerprint
 from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
+from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.ranking import RANKING_RULE
+from ffarm.scoring.store import code_fingerprint
+from ffarm.scoring.tracks import ENERGY_BUDGET, reference_of
 from ffarm.tasks.scenarios import Scenario
 from ffarm.tuning import DEFAULT_SEEDS, DEFAULT_TRIALS, DEFAULT_VALIDATION_SEEDS, SAMPLERS, report
 from ffarm.tuning.backends import LocalBackend, RayBackend, open_backend, run_all
 from ffarm.tuning.objective import EvalTask, reference_records
 from ffarm.tuning.space import SearchSpaceError
+from ffarm.tuning.storage import STUDY_FILE, best_trial, complete_trials, open_study
 from ffarm.tuning.subject import ControllerSubject, Report, Subject
 
-STUDY_FILE, REFERENCE_FILE = "study.db", "reference.json"
+REFERENCE_FILE = "reference.json"
 # What ffarm tune writes to --out (--overwrite removes these, and only these): the study, the
 # references, the report, the policy (policy.toml, and an RL study's model.zip) and an RL study's trials.
-OUT_ENTRIES = (STUDY_FILE, f"{STUDY_FILE}-wal", f"{STUDY_FILE}-shm", REFERENCE_FILE, report.SUMMARY_FILE, report.README_FILE,
-               report.HISTORY_PLOT, report.IMPORTANCE_PLOT, "policy.toml", "model.zip", "trials")  # fmt: skip
-STUDY_NAME = "ffarm-tune"
+OUT_ENTRIES = (
+    STUDY_FILE,
+    f"{STUDY_FILE}-wal",
+    f"{STUDY_FILE}-shm",
+    REFERENCE_FILE,
+    report.SUMMARY_FILE,
+    report.README_FILE,
+    report.HISTORY_PLOT,
+    report.IMPORTANCE_PLOT,
+    "policy.toml",
+    "model.zip",
+    "trials",
+)
 CONSTRAINT = "failed_episodes"
 BUDGET_CONSTRAINT = "energy_over_budget"  # max over scenarios of energy ratio / budget - 1: feasible at <= 0
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total_fmt} trials [{elapsed}<{remaining}{postfix}]"
@@ -112,7 +122,10 @@ class TuneSettings:
             raise ValueError(f"--sampler-seed must be a non-negative integer, got {self.sampler_seed!r}")
         if self.duration is not None and not (self.duration > 0 and math.isfinite(self.duration)):
             raise ValueError(f"--duration must be a positive number of seconds, got {self.duration!r}")
-        for name, seeds, split in (("--seeds", self.seeds, "training"), ("--validation-seeds", self.validation_seeds, "validation")):
+        for name, seeds, split in (
+            ("--seeds", self.seeds, "training"),
+            ("--validation-seeds", self.validation_seeds, "validation"),
+        ):
             if not seeds:
                 raise ValueError(f"{name} must hold at least one seed")
             check_split(seeds, split, name)
@@ -168,71 +181,24 @@ def reference_identity(task: EvalTask) -> dict[str, Any]:
 
 def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[str, Any]:
     """What a study's trial values depend on, besides ffarm's code: a resumed study must match it."""
-    return _normal({**subject.identity(), "scenarios": task.scenarios, "seeds": task.seeds,
-                    "references": reference_identity(task), "rule": RANKING_RULE,
-                    "constraint": [CONSTRAINT, BUDGET_CONSTRAINT], "energy_budget": ENERGY_BUDGET,
-                    "sampler": settings.sampler, "sampler_seed": settings.sampler_seed})  # fmt: skip
+    return _normal(
+        {
+            **subject.identity(),
+            "scenarios": task.scenarios,
+            "seeds": task.seeds,
+            "references": reference_identity(task),
+            "rule": RANKING_RULE,
+            "constraint": [CONSTRAINT, BUDGET_CONSTRAINT],
+            "energy_budget": ENERGY_BUDGET,
+            "sampler": settings.sampler,
+            "sampler_seed": settings.sampler_seed,
+        }
+    )
 
 
-def open_study(out: Path, subject: Subject, ident: dict[str, Any], log: Callable[[str], None]) -> optuna.Study:
-    """The study in ``out/study.db``: new (trial 0, the config, enqueued) or resumed (module docstring)."""
-    path = out / STUDY_FILE
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    if path.is_file() and path.stat().st_size == 0 and (out / report.SUMMARY_FILE).is_file():
-        raise UsageError(f"--out {out}: {path} is empty, but {report.SUMMARY_FILE} says a study ran here; restore "
-                         "study.db from a copy, or --overwrite to start afresh")  # fmt: skip
-    try:
-        with closing(sqlite3.connect(path)) as db:  # persistent: a commit then syncs once, not three times (4x faster here)
-            db.execute("PRAGMA journal_mode=WAL")
-            check = db.execute("PRAGMA quick_check").fetchall()
-            if check != [("ok",)]:
-                raise sqlite3.DatabaseError(check[0][0])
-    except sqlite3.DatabaseError as err:
-        raise UsageError(f"--out {out}: {path} is not a readable SQLite study ({err}): truncated or not ffarm tune's; "
-                         "restore it from a copy, or --overwrite to start afresh") from None  # fmt: skip
-    study = optuna.create_study(storage=f"sqlite:///{path}", study_name=STUDY_NAME, direction="minimize", load_if_exists=True)
-    stored = study.user_attrs.get("identity")
-    if stored is None and study.trials:
-        raise UsageError(f"--out {out}: {path} holds a study ffarm tune did not start; use another --out, or --overwrite")
-    if stored is not None and stored != ident:
-        changed = sorted(key for key in ident.keys() | stored.keys() if ident.get(key) != stored.get(key))
-        raise UsageError(f"--out {out} holds a study whose {', '.join(changed)} differ from this command's: its trials "
-                         "do not apply; use another --out, or --overwrite to start afresh")  # fmt: skip
-    if stored is None:
-        study.set_user_attr("identity", ident)
-        study.set_user_attr("code", code_fingerprint())
-    elif study.user_attrs.get("code") != code_fingerprint():
-        log("note: ffarm's code changed since this study began; its earlier trials were run with the old code")
-    if not study.trials:
-        study.enqueue_trial(subject.defaults(), user_attrs={"untuned": True})
-    for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        study.tell(trial.number, state=TrialState.FAIL)  # left by a killed or interrupted run
-        study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number, **_untuned(trial)})
-        log(f"trial {trial.number} did not finish in an earlier run; asking its parameters again")
-    subject.opened(out, study)
-    return study
-
-
-def _untuned(trial: FrozenTrial) -> dict[str, Any]:
-    return {"untuned": True} if trial.user_attrs.get("untuned") else {}
-
-
-def complete_trials(study: optuna.Study) -> list[FrozenTrial]:
-    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-
-
-def best_trial(study: optuna.Study, log: Callable[[str], None] = lambda message: None) -> FrozenTrial:
-    """The best feasible trial (no failed episode, within the energy budget: Optuna's constrained
-    ``best_trial``), else the best of all."""
-    try:
-        return study.best_trial
-    except ValueError:
-        log("warning: every trial has failed episodes or is over the energy budget on the training seeds; "
-            "the best of them is kept")
-        return min(complete_trials(study), key=lambda t: t.value)
-
-
-def references(out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | RayBackend) -> dict[str, list[dict[str, Any]]]:
+def references(
+    out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | RayBackend
+) -> dict[str, list[dict[str, Any]]]:
     """The references' episode records per split of ``tasks`` (each scenario's reference on it), from
     ``out/reference.json`` when it holds them for the same references, scenarios, seeds and code; the
     others are run (each reference of each split side by side) and stored."""
@@ -243,17 +209,36 @@ def references(out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | Ra
         stored = {}
     if not isinstance(stored, dict):  # e.g. [] or null: a damaged cache, recomputed
         stored = {}
-    keys = {split: hashlib.sha256(json_bytes({"references": reference_identity(task), "scenarios": task.scenarios,
-                                              "seeds": task.seeds, "code": code_fingerprint()}, sort_keys=True)).hexdigest()
-            for split, task in tasks.items()}  # fmt: skip
-    missing = [split for split in tasks if not (isinstance(stored.get(split), dict) and stored[split].get("key") == keys[split])]
+    keys = {
+        split: hashlib.sha256(
+            json_bytes(
+                {
+                    "references": reference_identity(task),
+                    "scenarios": task.scenarios,
+                    "seeds": task.seeds,
+                    "code": code_fingerprint(),
+                },
+                sort_keys=True,
+            )
+        ).hexdigest()
+        for split, task in tasks.items()
+    }
+    missing = [
+        split
+        for split in tasks
+        if not (isinstance(stored.get(split), dict) and stored[split].get("key") == keys[split])
+    ]
     if missing:
         calls = [(split, name) for split in missing for name in tasks[split].reference_policies()]
         results = run_all(backend, [(reference_records, (tasks[split], name)) for split, name in calls])
         for split in missing:
             records = [r for (of, _), part in zip(calls, results) if of == split for r in part]
-            stored[split] = {"key": keys[split], "references": tasks[split].reference_map(), "seeds": tasks[split].seeds,
-                             "records": records}  # fmt: skip
+            stored[split] = {
+                "key": keys[split],
+                "references": tasks[split].reference_map(),
+                "seeds": tasks[split].seeds,
+                "records": records,
+            }
         atomic_write(path, json_bytes(stored))
     return {split: stored[split]["records"] for split in tasks}
 
@@ -277,15 +262,30 @@ def _postfix(study: optuna.Study) -> str:
     return f"best {best.value:.4g} (trial {best.number}{''.join(', ' + f for f in flags)})"
 
 
-def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject: Subject, out: Path, task: EvalTask,
-               reference: list[dict[str, Any]], settings: TuneSettings, progress: bool) -> None:  # fmt: skip
+def run_trials(
+    study: optuna.Study,
+    backend: LocalBackend | RayBackend,
+    subject: Subject,
+    out: Path,
+    task: EvalTask,
+    reference: list[dict[str, Any]],
+    settings: TuneSettings,
+    progress: bool,
+) -> None:
     """Ask, run (up to ``backend.slots`` at a time) and tell trials until ``settings.trials`` are complete."""
     complete = len(complete_trials(study))
     reference_ref = backend.put(reference)
     pending: dict[Any, optuna.Trial] = {}
     done: dict[int, float] = {}  # fraction of each running trial
-    bar = tqdm(total=settings.trials, initial=min(complete, settings.trials), desc=f"ffarm tune {subject.name}",
-               bar_format=BAR_FORMAT, disable=not progress, file=sys.stderr, dynamic_ncols=True)  # fmt: skip
+    bar = tqdm(
+        total=settings.trials,
+        initial=min(complete, settings.trials),
+        desc=f"ffarm tune {subject.name}",
+        bar_format=BAR_FORMAT,
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
 
     def show() -> None:  # set, not incremented: fractions summed up would drift past the total
         bar.n = min(complete + sum(done.values()), settings.trials)
@@ -298,6 +298,7 @@ def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject:
         def report(fraction: float) -> None:
             done[number] = fraction
             show()
+
         return report
 
     if complete:
@@ -305,13 +306,17 @@ def run_trials(study: optuna.Study, backend: LocalBackend | RayBackend, subject:
     try:
         while complete + len(pending) < settings.trials or pending:
             while len(pending) < backend.slots and complete + len(pending) < settings.trials:
-                study.sampler = make_sampler(settings.sampler, trial_seed(settings.sampler_seed, complete + len(pending)))
+                study.sampler = make_sampler(
+                    settings.sampler, trial_seed(settings.sampler_seed, complete + len(pending))
+                )
                 trial = study.ask(subject.space)
-                fn, args = subject.trial_call(out, trial.number, trial.params, task, reference_ref, reporter(trial.number))
+                fn, args = subject.trial_call(
+                    out, trial.number, trial.params, task, reference_ref, reporter(trial.number)
+                )
                 pending[backend.submit(fn, *args)] = trial
             try:
                 handle, result = backend.wait()
-            except Exception as err:  # noqa: BLE001 - reported with the trial; it stays RUNNING and is asked again
+            except Exception as err:
                 numbers = ", ".join(str(t.number) for t in pending.values())
                 raise EvaluationError(f"trial(s) {numbers} raised {type(err).__name__}: {err}") from err
             trial = pending.pop(handle)
@@ -329,20 +334,38 @@ def _budget(study: optuna.Study, subject: Subject, task: EvalTask, validation: E
     trials = complete_trials(study)
     seconds = {name: (env := EnvConfig(**kwargs)).max_steps * env.dt for name, kwargs in task.scenarios.items()}
     per_trial = sum(seconds.values()) * len(task.seeds)
-    return {"trials": len(trials), "seeds": len(task.seeds), "scenarios": len(task.scenarios),
-            "episodes_per_trial": task.episodes, "simulated_seconds_per_episode": seconds,
-            "simulated_seconds": len(trials) * per_trial, **subject.budget(trials),
-            "env_steps": sum(subject.env_steps(task, t) for t in trials), "wall_seconds": _busy_seconds(trials),
-            "evaluation_seconds": sum(t.user_attrs["result"]["wall_seconds"] for t in trials),
-            "unfinished_trials": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
-            "not_counted": "the references' episodes (once per split) and the two validation runs "
-                           f"({2 * validation.episodes} episodes)"}  # fmt: skip
+    return {
+        "trials": len(trials),
+        "seeds": len(task.seeds),
+        "scenarios": len(task.scenarios),
+        "episodes_per_trial": task.episodes,
+        "simulated_seconds_per_episode": seconds,
+        "simulated_seconds": len(trials) * per_trial,
+        **subject.budget(trials),
+        "env_steps": sum(subject.env_steps(task, t) for t in trials),
+        "wall_seconds": _busy_seconds(trials),
+        "evaluation_seconds": sum(t.user_attrs["result"]["wall_seconds"] for t in trials),
+        "unfinished_trials": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
+        "not_counted": "the references' episodes (once per split) and the two validation runs "
+        f"({2 * validation.episodes} episodes)",
+    }
 
 
-def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: Path, settings: TuneSettings = TuneSettings(),
-         *, backend: str = "local", address: str | None = None, jobs: int | None = None, overwrite: bool = False,
-         progress: bool = False, plots: bool = True, command: str = "ffarm tune",
-         log: Callable[[str], None] = lambda message: None) -> TuneResult:  # fmt: skip
+def tune(
+    subject: BaselineConfig | Subject,
+    scenarios: Sequence[Scenario],
+    out: Path,
+    settings: TuneSettings = TuneSettings(),
+    *,
+    backend: str = "local",
+    address: str | None = None,
+    jobs: int | None = None,
+    overwrite: bool = False,
+    progress: bool = False,
+    plots: bool = True,
+    command: str = "ffarm tune",
+    log: Callable[[str], None] = lambda message: None,
+) -> TuneResult:
     """Run (or resume) the study of ``subject`` (a baseline config, or a :class:`Subject` such as
     :class:`ffarm.tuning.rl.RLSubject`) on ``scenarios`` in ``out`` and write the tuned folder there.
 
@@ -362,8 +385,16 @@ def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: 
     out = Path(out)
     with ExitStack() as held:
         try:
-            held.enter_context(claim_folder(out, "ffarm tune", OUT_ENTRIES, overwrite=overwrite, log=log,
-                                            legacy=lambda out: (out / STUDY_FILE).is_file()))  # fmt: skip
+            held.enter_context(
+                claim_folder(
+                    out,
+                    "ffarm tune",
+                    OUT_ENTRIES,
+                    overwrite=overwrite,
+                    log=log,
+                    legacy=lambda out: (out / STUDY_FILE).is_file(),
+                )
+            )
         except FolderError as err:
             raise UsageError(str(err)) from None
         runner = held.enter_context(open_backend(backend, address, jobs))
@@ -372,31 +403,56 @@ def tune(subject: BaselineConfig | Subject, scenarios: Sequence[Scenario], out: 
         run_trials(study, runner, subject, out, task, refs["training"], settings, progress)
         best = best_trial(study, log)
         untuned = next(t for t in complete_trials(study) if t.user_attrs.get("untuned"))
-        tuned_validation, untuned_validation = run_all(runner, [
-            subject.validation_call(out, trial, validation, refs["validation"]) for trial in (best, untuned)])  # fmt: skip
+        tuned_validation, untuned_validation = run_all(
+            runner, [subject.validation_call(out, trial, validation, refs["validation"]) for trial in (best, untuned)]
+        )
         summary = {
-            "ffarm_version": __version__, "command": command, "baseline": subject.describe(task),
-            "scenarios": task.scenarios, "seeds": list(task.seeds), "validation_seeds": list(validation.seeds),
+            "ffarm_version": __version__,
+            "command": command,
+            "baseline": subject.describe(task),
+            "scenarios": task.scenarios,
+            "seeds": list(task.seeds),
+            "validation_seeds": list(validation.seeds),
             "sampler": {"kind": settings.sampler, "seed": settings.sampler_seed, "backend": backend},
-            "search_space": subject.search, "objective": {"rule": RANKING_RULE, "references": task.reference_map(),
-                                                          "constraint": f"{CONSTRAINT} = 0 and {BUDGET_CONSTRAINT} <= 0 on "
-                                                          "the training seeds: no failed episode, and on every scenario a "
-                                                          f"median energy at most {ENERGY_BUDGET:g}x the reference's",
-                                                          "energy_budget": ENERGY_BUDGET},
+            "search_space": subject.search,
+            "objective": {
+                "rule": RANKING_RULE,
+                "references": task.reference_map(),
+                "constraint": f"{CONSTRAINT} = 0 and {BUDGET_CONSTRAINT} <= 0 on "
+                "the training seeds: no failed episode, and on every scenario a "
+                f"median energy at most {ENERGY_BUDGET:g}x the reference's",
+                "energy_budget": ENERGY_BUDGET,
+            },
             "budget": _budget(study, subject, task, validation),
-            "best": {"trial": best.number, "parameters": best.params, "training": _trial_json(best), "validation": tuned_validation},
-            "untuned": {"trial": untuned.number, "parameters": untuned.params, "training": _trial_json(untuned),
-                        "validation": untuned_validation},
-            "confirmed": (tuned_validation["score"] <= untuned_validation["score"] and tuned_validation["n_failed"] == 0
-                          and over_budget(tuned_validation) <= 0),
+            "best": {
+                "trial": best.number,
+                "parameters": best.params,
+                "training": _trial_json(best),
+                "validation": tuned_validation,
+            },
+            "untuned": {
+                "trial": untuned.number,
+                "parameters": untuned.params,
+                "training": _trial_json(untuned),
+                "validation": untuned_validation,
+            },
+            "confirmed": (
+                tuned_validation["score"] <= untuned_validation["score"]
+                and tuned_validation["n_failed"] == 0
+                and over_budget(tuned_validation) <= 0
+            ),
             "reference": {split: _reference_json(records) for split, records in refs.items()},
             "parameters": subject.parameters(out, best),
-        }  # fmt: skip
+        }
         if not summary["confirmed"]:
-            log(f"warning: on the validation seeds the best trial scores {tuned_validation['score']:.4g} "
+            log(
+                f"warning: on the validation seeds the best trial scores {tuned_validation['score']:.4g} "
                 f"({tuned_validation['n_failed']} failed, energy up to {max(tuned_validation['energy_ratio'].values()):.3g}x "
-                f"the reference's) against the untuned config's {untuned_validation['score']:.4g}")  # fmt: skip
-        return TuneResult(summary, report.write_outputs(out, summary, study, subject.policy_files(out, summary), plots, log))
+                f"the reference's) against the untuned config's {untuned_validation['score']:.4g}"
+            )
+        return TuneResult(
+            summary, report.write_outputs(out, summary, study, subject.policy_files(out, summary), plots, log)
+        )
 
 
 def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:
@@ -411,7 +467,10 @@ def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:
 
 
 def _trial_json(trial: FrozenTrial) -> dict[str, Any]:
-    return {"score": trial.value, **{k: trial.user_attrs["result"][k] for k in ("n_failed", "per_scenario", "mean_p_pos", "energy_ratio")}}
+    return {
+        "score": trial.value,
+        **{k: trial.user_attrs["result"][k] for k in ("n_failed", "per_scenario", "mean_p_pos", "energy_ratio")},
+    }
 
 
 def _reference_json(records: list[dict[str, Any]]) -> dict[str, Any]:
@@ -419,6 +478,11 @@ def _reference_json(records: list[dict[str, Any]]) -> dict[str, Any]:
     scenarios: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for record in records:
         scenarios.setdefault((record["scenario"], record["policy"]), []).append(record["metrics"])
-    return {name: {"policy": policy, "mean_p_pos": float(np.mean([m["p_pos"] for m in ms])),
-                   "n_failed": sum(bool(m["failed"]) for m in ms)}
-            for (name, policy), ms in scenarios.items()}  # fmt: skip
+    return {
+        name: {
+            "policy": policy,
+            "mean_p_pos": float(np.mean([m["p_pos"] for m in ms])),
+            "n_failed": sum(bool(m["failed"]) for m in ms),
+        }
+        for (name, policy), ms in scenarios.items()
+    }

@@ -24,7 +24,7 @@ from optuna.trial import FrozenTrial
 
 from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
-from ffarm.evaluation.policies import POLICY_FILE
+from ffarm.policies.sources import POLICY_FILE
 from ffarm.tuning import report
 from ffarm.tuning.objective import EvalTask, evaluate
 from ffarm.tuning.space import search_space, space_json
@@ -61,8 +61,9 @@ class Subject:
     def opened(self, out: Path, study: optuna.Study) -> None:
         """Called once the study is open (and its unfinished trials marked FAIL)."""
 
-    def trial_call(self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any,
-                   progress: Report | None) -> Call:  # fmt: skip
+    def trial_call(
+        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+    ) -> Call:
         """The call of trial ``number`` with ``params``; it returns :func:`ffarm.tuning.objective.evaluate`'s dict
         (and may tell ``progress``, when given, the fraction of the trial done)."""
         raise NotImplementedError
@@ -104,17 +105,25 @@ class ControllerSubject(Subject):
         return {name: float(self.config.parameters()[name]) for name in self.space}
 
     def identity(self) -> dict[str, Any]:
-        return {"controller": self.config.controller, "parameters": self.config.parameters(),
-                "search_space": space_json(self.space)}  # fmt: skip
+        return {
+            "controller": self.config.controller,
+            "parameters": self.config.parameters(),
+            "search_space": space_json(self.space),
+        }
 
     def describe(self, task: EvalTask) -> dict[str, Any]:
         config = self.config
-        return {"name": config.name, "controller": config.controller, "path": config.path,
-                "search_table": f"the `[search]` table of `{config.name}`",
-                "trial": f"{task.episodes} episodes ({objective_steps(task):,} environment steps)"}  # fmt: skip
+        return {
+            "name": config.name,
+            "controller": config.controller,
+            "path": config.path,
+            "search_table": f"the `[search]` table of `{config.name}`",
+            "trial": f"{task.episodes} episodes ({objective_steps(task):,} environment steps)",
+        }
 
-    def trial_call(self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any,
-                   progress: Report | None) -> Call:  # fmt: skip
+    def trial_call(
+        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+    ) -> Call:
         return evaluate, (self.config.controller, {**self.config.parameters(), **params}, task, reference)
 
     def validation_call(self, out: Path, trial: FrozenTrial, task: EvalTask, reference: Any) -> Call:

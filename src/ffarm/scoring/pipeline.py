@@ -8,18 +8,18 @@ seeds of one (policy, scenario) not done yet run together, as the rows of one na
 env, when the policy can (:mod:`ffarm.evaluation.batched`: every shipped policy), with the
 same numbers. The metrics of :mod:`ffarm.evaluation.metrics` are computed from the simulator's
 true state (not the possibly noisy observation) and each episode is written as soon as it (or
-its batch) ends (:mod:`ffarm.evaluation.store`, which also says how a rerun resumes). The
-policies are those of :mod:`ffarm.evaluation.policies`, the seeds those of
-:mod:`ffarm.evaluation.seeds`, the ranking that of :mod:`ffarm.evaluation.ranking`, whose
+its batch) ends (:mod:`ffarm.scoring.store`, which also says how a rerun resumes). The
+policies are those of :mod:`ffarm.policies.sources`, the seeds those of
+:mod:`ffarm.evaluation.seeds`, the ranking that of :mod:`ffarm.scoring.ranking`, whose
 reference policies (``dsc``, and a scenario's own, e.g. ``dsc-observer`` on ``no-velocity``) join every run.
 
-``results.json``, ``results.csv`` and ``leaderboard.md`` (:mod:`ffarm.evaluation.report`)
+``results.json``, ``results.csv`` and ``leaderboard.md`` (:mod:`ffarm.scoring.report`)
 cover exactly the episodes asked for; other files in ``DIR/episodes`` are left alone. Episodes
 are independent and deterministic and the batches do not depend on the number of worker
 processes (spawned), which changes the wall time only, never a number; a worker ends as soon
 as its parent process is gone (e.g. SIGKILLed), so that a killed run leaves no process behind
 (rerun it to resume). ``backend="ray"`` runs the same batches as Ray tasks, on a local Ray or
-a cluster, with the same numbers (:mod:`ffarm.evaluation.ray_backend`). The progress bar counts
+a cluster, with the same numbers (:mod:`ffarm.scoring.ray_backend`). The progress bar counts
 whole episodes, a running batch's as the fractions it reports add up (reports every
 :data:`~ffarm.evaluation.rollout.PROGRESS_PERIODS` control periods, through a queue from the workers).
 """
@@ -46,20 +46,21 @@ from ffarm import cluster
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
-from ffarm.evaluation.policies import PolicySource, resolve_policy
-from ffarm.evaluation.leaderboard import rank_tracks
-from ffarm.evaluation.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
-from ffarm.evaluation.report import PLOTS, ScoreResult, write_outputs
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, ignore_interrupts, interrupts, policy_error
 from ffarm.evaluation.seeds import seeds_for
-from ffarm.evaluation.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
-from ffarm.evaluation.tracks import reference_of, tracks_of
 from ffarm.files import FolderError, WriteError, check_writable, claim_folder
+from ffarm.policies.sources import PolicySource, resolve_policy
+from ffarm.scoring.leaderboard import rank_tracks
+from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
+from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
+from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
+from ffarm.scoring.tracks import reference_of, tracks_of
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
 DEFAULT_OUT = "results/score"  # results/ is git-ignored
-OUT_ENTRIES = ("episodes", "results.json", "results.csv", "leaderboard.md", "leaderboard.json", "report", *PLOTS)  # what a run writes
+# what a run writes
+OUT_ENTRIES = ("episodes", "results.json", "results.csv", "leaderboard.md", "leaderboard.json", "report", *PLOTS)
 BATCH_SIZE = 64  # most seeds of one (policy, scenario) run as one batch; more run as several
 PROGRESS_INTERVAL = 0.2  # s between two looks at the workers' progress reports
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total_fmt} episodes [{elapsed}<{remaining}]"
@@ -94,9 +95,14 @@ def _scenario_record(scenario: Scenario, env_kwargs: dict[str, Any]) -> dict[str
     return {"id": scenario.id, "description": scenario.description, "path": path, "env": env_kwargs}
 
 
-def plan(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path,
-         duration: float | None = None, timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
-         ) -> tuple[list[EpisodeTask], dict[str, dict[str, Any]], dict[str, list[int]]]:  # fmt: skip
+def plan(
+    policies: Sequence[PolicySource],
+    scenarios: Sequence[Scenario],
+    seeds: list[int] | None,
+    out: Path,
+    duration: float | None = None,
+    timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
+) -> tuple[list[EpisodeTask], dict[str, dict[str, Any]], dict[str, list[int]]]:
     """The episode tasks (each with the wall-clock limit ``timeout``, s), the scenario records and the
     seeds per scenario; checks every scenario's arguments and that the policies' episode files have distinct names."""
     check_unique("policy file name", [slug(p.name) for p in policies])
@@ -111,13 +117,19 @@ def plan(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds:
                 EnvConfig(**scenario.kwargs)
             except (TypeError, ValueError):
                 raise UsageError(f"scenario {scenario.name!r}: {err}") from None
-            raise UsageError(f"--duration {duration:g} does not fit scenario {scenario.name!r} ({err}): give a longer "
-                             "--duration, or --scenarios without it") from None  # fmt: skip
+            raise UsageError(
+                f"--duration {duration:g} does not fit scenario {scenario.name!r} ({err}): give a longer "
+                "--duration, or --scenarios without it"
+            ) from None
         records[scenario.name] = _scenario_record(scenario, env_kwargs)
         seed_map[scenario.name] = seeds_for(env_kwargs, seeds)
     code = code_fingerprint()
-    tasks = [EpisodeTask(policy, s.name, records[s.name]["env"], seed, strides[s.name], episodes_dir, code, timeout)
-             for policy in policies for s in scenarios for seed in seed_map[s.name]]  # fmt: skip
+    tasks = [
+        EpisodeTask(policy, s.name, records[s.name]["env"], seed, strides[s.name], episodes_dir, code, timeout)
+        for policy in policies
+        for s in scenarios
+        for seed in seed_map[s.name]
+    ]
     return tasks, records, seed_map
 
 
@@ -127,7 +139,7 @@ def batches(tasks: Sequence[EpisodeTask], todo: Sequence[int]) -> list[list[int]
     groups: dict[tuple[str, str], list[int]] = {}
     for i in todo:
         groups.setdefault((tasks[i].policy.name, tasks[i].scenario), []).append(i)
-    return [group[k:k + BATCH_SIZE] for group in groups.values() for k in range(0, len(group), BATCH_SIZE)]
+    return [group[k : k + BATCH_SIZE] for group in groups.values() for k in range(0, len(group), BATCH_SIZE)]
 
 
 _progress_queue: Any = None  # a worker process's queue to the main process's progress bar
@@ -165,8 +177,16 @@ class _Bar:
     """The progress bar, in episodes: whole ones for finished batches, fractions reported by running ones."""
 
     def __init__(self, total: int, done: int, enabled: bool) -> None:
-        self.bar = tqdm(total=total, initial=done, disable=not enabled, unit="episode", desc="ffarm score",
-                        file=sys.stderr, dynamic_ncols=True, bar_format=BAR_FORMAT)  # fmt: skip
+        self.bar = tqdm(
+            total=total,
+            initial=done,
+            disable=not enabled,
+            unit="episode",
+            desc="ffarm score",
+            file=sys.stderr,
+            dynamic_ncols=True,
+            bar_format=BAR_FORMAT,
+        )
         self.whole = done  # episodes of finished batches (and of earlier runs)
         self.running: dict[int, float] = {}  # batch number -> episodes reported so far
         self.finished: set[int] = set()
@@ -190,12 +210,17 @@ class _Bar:
         self.bar.close()
 
 
-def run_tasks(tasks: Sequence[EpisodeTask], workers: int | None, progress: bool = True,
-              log: Callable[[str], None] = lambda message: None, backend: str = "local",
-              address: str | None = None) -> list[dict[str, Any]]:  # fmt: skip
+def run_tasks(
+    tasks: Sequence[EpisodeTask],
+    workers: int | None,
+    progress: bool = True,
+    log: Callable[[str], None] = lambda message: None,
+    backend: str = "local",
+    address: str | None = None,
+) -> list[dict[str, Any]]:
     """Run the tasks not done yet, batch by batch (:func:`batches`, :func:`execute_batch`):
     ``backend="local"`` serially or in ``workers`` spawned processes, ``"ray"`` as Ray tasks
-    (at most ``workers`` at once, ``None``: all; :mod:`ffarm.evaluation.ray_backend`, on the
+    (at most ``workers`` at once, ``None``: all; :mod:`ffarm.scoring.ray_backend`, on the
     cluster at ``address``); the records of all, in order."""
     check_backend(backend, address)
     records: dict[int, dict[str, Any]] = {}
@@ -210,7 +235,9 @@ def run_tasks(tasks: Sequence[EpisodeTask], workers: int | None, progress: bool 
     if records:
         log(f"resuming: {len(records)} of {len(tasks)} episodes already done")
     if counts["changed"]:
-        log(f"recomputing {counts['changed']} episode(s) whose policy, scenario or code changed since they were written")
+        log(
+            f"recomputing {counts['changed']} episode(s) whose policy, scenario or code changed since they were written"
+        )
     if counts["unreadable"]:
         log(f"recomputing {counts['unreadable']} episode(s) whose files are unreadable or incomplete")
     # Longest first (rows x periods), so that the last batch to start is a short one.
@@ -219,12 +246,14 @@ def run_tasks(tasks: Sequence[EpisodeTask], workers: int | None, progress: bool 
     try:
         with interrupts():  # SIGINT and SIGTERM stop the run; a policy's own KeyboardInterrupt fails its episode
             if backend == "ray" and jobs:  # nothing to do needs no Ray
-                from ffarm.evaluation.ray_backend import run_on_ray
+                from ffarm.scoring.ray_backend import run_on_ray
 
                 run_on_ray(tasks, jobs, records, bar, address, workers)
             elif workers is None or workers <= 1 or len(jobs) <= 1:
                 for number, job in enumerate(jobs):
-                    results = execute_batch([tasks[i] for i in job], lambda episodes, n=number: bar.advance(n, episodes))
+                    results = execute_batch(
+                        [tasks[i] for i in job], lambda episodes, n=number: bar.advance(n, episodes)
+                    )
                     records.update(zip(job, results))
                     bar.finish(number, len(job))
             else:
@@ -234,8 +263,9 @@ def run_tasks(tasks: Sequence[EpisodeTask], workers: int | None, progress: bool 
     return [records[i] for i in range(len(tasks))]
 
 
-def _run_in_workers(tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers: int,
-                    records: dict[int, dict[str, Any]], bar: _Bar) -> None:  # fmt: skip
+def _run_in_workers(
+    tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers: int, records: dict[int, dict[str, Any]], bar: _Bar
+) -> None:
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()
 
@@ -247,10 +277,12 @@ def _run_in_workers(tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers
                 return
             bar.advance(number, episodes)
 
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_init_worker,
-                             initargs=(queue,)) as pool:  # fmt: skip
-        futures = {pool.submit(_execute_in_worker, number, [tasks[i] for i in job]): number
-                   for number, job in enumerate(jobs)}  # fmt: skip
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=context, initializer=_init_worker, initargs=(queue,)
+    ) as pool:
+        futures = {
+            pool.submit(_execute_in_worker, number, [tasks[i] for i in job]): number for number, job in enumerate(jobs)
+        }
         pending = set(futures)
         try:
             while pending:
@@ -277,11 +309,23 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
         process.terminate()
 
 
-def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds: list[int] | None, out: Path, *,
-          workers: int | None = 1, duration: float | None = None, progress: bool = False, plots: bool = True,
-          command: str = "ffarm score", log: Callable[[str], None] = lambda message: None, backend: str = "local",
-          address: str | None = None, overwrite: bool = False,
-          episode_timeout: float | None = DEFAULT_EPISODE_TIMEOUT) -> ScoreResult:  # fmt: skip
+def score(
+    policies: Sequence[PolicySource],
+    scenarios: Sequence[Scenario],
+    seeds: list[int] | None,
+    out: Path,
+    *,
+    workers: int | None = 1,
+    duration: float | None = None,
+    progress: bool = False,
+    plots: bool = True,
+    command: str = "ffarm score",
+    log: Callable[[str], None] = lambda message: None,
+    backend: str = "local",
+    address: str | None = None,
+    overwrite: bool = False,
+    episode_timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
+) -> ScoreResult:
     """Run (or resume) the episodes and write ``results.json``, ``results.csv``, ``leaderboard.md`` and the plots to ``out``.
 
     ``out`` is held for the run (:func:`ffarm.files.claim_folder`): a second run on it is
@@ -304,8 +348,9 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
     check_backend(backend, address)  # before any policy is built
     out = Path(out)
     tracks = tracks_of(scenarios)  # UsageError for a track that mixes observations or references
-    ranking = RankingSettings(scenario_references={s.name: reference_of(s) for s in scenarios
-                                                   if reference_of(s) != DEFAULT_REFERENCE})  # fmt: skip
+    ranking = RankingSettings(
+        scenario_references={s.name: reference_of(s) for s in scenarios if reference_of(s) != DEFAULT_REFERENCE}
+    )
     for reference in ranking.references():
         if reference not in [p.name for p in policies]:
             policies = [*policies, resolve_policy(reference)]
@@ -322,14 +367,15 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
             pass  # it cannot act on this scenario's observation: its episodes there fail (rollout), the run goes on
         except UsageError:
             raise
-        except BaseException as err:  # noqa: BLE001 - also a policy's SystemExit, not a Ctrl-C
+        except BaseException as err:
             if not policy_error(err):
                 raise
             raise UsageError(f"policy {policy.name!r} cannot be built: {type(err).__name__}: {err}") from None
     with ExitStack() as held:
         try:
-            held.enter_context(claim_folder(out, "ffarm score", OUT_ENTRIES, overwrite=overwrite, legacy=made_by_score,
-                                            log=log))  # fmt: skip
+            held.enter_context(
+                claim_folder(out, "ffarm score", OUT_ENTRIES, overwrite=overwrite, legacy=made_by_score, log=log)
+            )
             check_writable(out / "episodes")  # a read-only folder fails now, not after the first batch
         except FolderError as err:
             raise UsageError(str(err)) from None
@@ -339,8 +385,17 @@ def score(policies: Sequence[PolicySource], scenarios: Sequence[Scenario], seeds
         names = [p.name for p in policies]
         aggregates, _ = aggregate_results(records, names, list(scenario_records), ranking)
         leaderboard = rank_tracks(records, names, tracks, ranking)
-        result = ScoreResult(__version__, command, [p.describe() for p in policies], scenario_records, seed_map,
-                             records, aggregates, leaderboard, ranking)  # fmt: skip
+        result = ScoreResult(
+            __version__,
+            command,
+            [p.describe() for p in policies],
+            scenario_records,
+            seed_map,
+            records,
+            aggregates,
+            leaderboard,
+            ranking,
+        )
         result.files = write_outputs(result, out, tasks, plots, log)
     return result
 

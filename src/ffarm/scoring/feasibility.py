@@ -22,9 +22,9 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
-from ffarm.evaluation.policies import PolicySource, resolve_policy
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
+from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.tasks.feasibility import Feasibility, reach_margin
 from ffarm.tasks.scenarios import Scenario
 
@@ -63,7 +63,9 @@ class RunCheck:
 
     def describe(self) -> str:
         ran = "" if not self.failed else f" (episode failed at t = {self.result.time[-1]:.2f} of {self.horizon:.2f} s)"
-        return f"{self.member + ': ' if self.member else ''}{self.policy}, seed {self.seed}: {self.result.summary()}{ran}"
+        return (
+            f"{self.member + ': ' if self.member else ''}{self.policy}, seed {self.seed}: {self.result.summary()}{ran}"
+        )
 
     @property
     def feasible(self) -> bool:
@@ -81,7 +83,9 @@ def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) ->
     episode = rollout(build, env_kwargs, seed)
     tap = taps[0]
     result = reach_margin(tap.robot, np.array(tap.g), episode.target_pos, episode.time)
-    return RunCheck(source.name, seed, result, episode.signals.failed, episode.signals.horizon_steps * episode.signals.dt)
+    return RunCheck(
+        source.name, seed, result, episode.signals.failed, episode.signals.horizon_steps * episode.signals.dt
+    )
 
 
 def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = None) -> list[int]:
@@ -91,8 +95,9 @@ def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = Non
     return list(range(CHECK_SEEDS)) if is_stochastic(dict(env_kwargs)) else [0]
 
 
-def check_scenario(scenario: Scenario, policies: Sequence[str] = CHECK_POLICIES,
-                   seeds: Sequence[int] | None = None) -> list[RunCheck]:  # fmt: skip
+def check_scenario(
+    scenario: Scenario, policies: Sequence[str] = CHECK_POLICIES, seeds: Sequence[int] | None = None
+) -> list[RunCheck]:
     """The reach check of every (policy, seed) run on ``scenario`` (:func:`check_seeds`), of every
     member of a mixture; a policy that cannot act on the scenario's observation is replaced by
     :data:`OUTPUT_FEEDBACK`."""
@@ -108,6 +113,9 @@ def check_scenario(scenario: Scenario, policies: Sequence[str] = CHECK_POLICIES,
                 source = resolve_policy(OUTPUT_FEEDBACK)
             if source.name not in [s.name for s in sources]:
                 sources.append(source)
-        checks += [dataclasses.replace(check_run(source, part.kwargs, seed), member=part.name if members else "")
-                   for source in sources for seed in check_seeds(part.kwargs, seeds)]  # fmt: skip
+        checks += [
+            dataclasses.replace(check_run(source, part.kwargs, seed), member=part.name if members else "")
+            for source in sources
+            for seed in check_seeds(part.kwargs, seeds)
+        ]
     return checks

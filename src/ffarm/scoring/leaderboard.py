@@ -1,7 +1,7 @@
 """Each track's ranking: within the actuation budget first, unconstrained beside it; ``leaderboard.json``.
 
-A track (:mod:`ffarm.evaluation.tracks`) is ranked by the aggregate of
-:func:`ffarm.evaluation.ranking.aggregate_results` over its ranked scenarios only, normalised by
+A track (:mod:`ffarm.scoring.tracks`) is ranked by the aggregate of
+:func:`ffarm.scoring.ranking.aggregate_results` over its ranked scenarios only, normalised by
 its reference. Every policy of the run gets one :class:`TrackRow` per track, in one of three states:
 
 - ``ranked``: it runs on every scenario of the track and keeps the energy budget on each;
@@ -23,9 +23,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ffarm.evaluation.ranking import RankingSettings, aggregate_results, rank_rows
 from ffarm.evaluation.statistics import TIE_TOLERANCE
-from ffarm.evaluation.tracks import Track, energy_ratios
+from ffarm.scoring.ranking import RankingSettings, aggregate_results, rank_rows
+from ffarm.scoring.tracks import Track, energy_ratios
 
 RANKED, OVER_BUDGET, CANNOT_RUN = "ranked", "over budget", "cannot run"
 
@@ -72,18 +72,38 @@ class TrackRow:
     @classmethod
     def from_json(cls, row: dict[str, Any], unconstrained_rank: int | None) -> TrackRow:
         """The row of :meth:`to_json` (a ``ranking`` entry), with its rank in the ``unconstrained`` list."""
-        score = None if row["score"] is None else Estimate(row["score"], None if row["ci"] is None else tuple(row["ci"]))
-        return cls(row["policy"], row["status"], row["rank"], unconstrained_rank, score,
-                   Estimate.of(row["improvement_probability"]), dict(row["energy_ratio"]), tuple(row["coverage"]),
-                   row["failure_rate"], row["n_failed"], row["n_episodes"])  # fmt: skip
+        score = (
+            None if row["score"] is None else Estimate(row["score"], None if row["ci"] is None else tuple(row["ci"]))
+        )
+        return cls(
+            row["policy"],
+            row["status"],
+            row["rank"],
+            unconstrained_rank,
+            score,
+            Estimate.of(row["improvement_probability"]),
+            dict(row["energy_ratio"]),
+            tuple(row["coverage"]),
+            row["failure_rate"],
+            row["n_failed"],
+            row["n_episodes"],
+        )
 
     def to_json(self, unconstrained: bool = False) -> dict[str, Any]:
-        return {"policy": self.policy, "rank": self.unconstrained_rank if unconstrained else self.rank,
-                "status": self.status, "score": None if self.score is None else self.score.value,
-                "ci": None if self.score is None or self.score.ci95 is None else list(self.score.ci95),
-                "within_budget": self.within_budget, "coverage": list(self.coverage), "energy_ratio": self.energy_ratio,
-                "failure_rate": self.failure_rate, "n_failed": self.n_failed, "n_episodes": self.n_episodes,
-                "improvement_probability": None if self.improvement is None else self.improvement.to_json()}  # fmt: skip
+        return {
+            "policy": self.policy,
+            "rank": self.unconstrained_rank if unconstrained else self.rank,
+            "status": self.status,
+            "score": None if self.score is None else self.score.value,
+            "ci": None if self.score is None or self.score.ci95 is None else list(self.score.ci95),
+            "within_budget": self.within_budget,
+            "coverage": list(self.coverage),
+            "energy_ratio": self.energy_ratio,
+            "failure_rate": self.failure_rate,
+            "n_failed": self.n_failed,
+            "n_episodes": self.n_episodes,
+            "improvement_probability": None if self.improvement is None else self.improvement.to_json(),
+        }
 
 
 @dataclass(frozen=True)
@@ -108,36 +128,61 @@ class TrackBoard:
 
     @classmethod
     def from_json(cls, name: str, data: dict[str, Any]) -> TrackBoard:
-        track = Track(name, tuple(data["scenarios"]), tuple(data["unranked_scenarios"]), data["reference"], data["energy_budget"])
+        track = Track(
+            name, tuple(data["scenarios"]), tuple(data["unranked_scenarios"]), data["reference"], data["energy_budget"]
+        )
         free = {row["policy"]: row["rank"] for row in data["unconstrained"]}
         return cls(track, tuple(TrackRow.from_json(row, free[row["policy"]]) for row in data["ranking"]))
 
     def to_json(self) -> dict[str, Any]:
         t = self.track
-        return {"description": t.description, "scenarios": list(t.scenarios), "unranked_scenarios": list(t.unranked),
-                "reference": t.reference, "energy_budget": t.energy_budget,
-                "ranking": [r.to_json() for r in self.rows],
-                "unconstrained": [r.to_json(unconstrained=True) for r in self.unconstrained()]}  # fmt: skip
+        return {
+            "description": t.description,
+            "scenarios": list(t.scenarios),
+            "unranked_scenarios": list(t.unranked),
+            "reference": t.reference,
+            "energy_budget": t.energy_budget,
+            "ranking": [r.to_json() for r in self.rows],
+            "unconstrained": [r.to_json(unconstrained=True) for r in self.unconstrained()],
+        }
 
 
-def rank_track(records: Sequence[dict[str, Any]], policies: Sequence[str], track: Track,
-               settings: RankingSettings) -> TrackBoard:  # fmt: skip
+def rank_track(
+    records: Sequence[dict[str, Any]], policies: Sequence[str], track: Track, settings: RankingSettings
+) -> TrackBoard:
     """The :class:`TrackBoard` of ``track`` from a run's episode records (module docstring)."""
     references = {s: settings.reference_for(s) for s in track.scenarios}
     _, rows = aggregate_results(records, policies, track.scenarios, settings)
     budgeted: dict[str, tuple[str, dict[str, float]]] = {}
     for row in rows:
         ratios = energy_ratios(records, row["policy"], references) if row["rank"] is not None else {}
-        status = CANNOT_RUN if row["rank"] is None else RANKED if max(ratios.values()) <= track.energy_budget else OVER_BUDGET
+        status = (
+            CANNOT_RUN
+            if row["rank"] is None
+            else RANKED
+            if max(ratios.values()) <= track.energy_budget
+            else OVER_BUDGET
+        )
         budgeted[row["policy"]] = status, ratios
     inside = rank_rows([row for row in rows if budgeted[row["policy"]][0] == RANKED])
     out = []
     for row in rows:  # ordered by the unconstrained rank: the budgeted order keeps it within each status
         status, ratios = budgeted[row["policy"]]
-        out.append(TrackRow(
-            row["policy"], status, inside.get(row["policy"]), row["rank"],
-            Estimate.of(row["normalized_p_pos"]), Estimate.of(row["improvement_probability"]), ratios,
-            tuple(row["coverage"]), row["failure_rate"], row["n_failed"], row["n_episodes"]))  # fmt: skip
+        out.append(
+            TrackRow(
+                row["policy"],
+                status,
+                inside.get(row["policy"]),
+                row["rank"],
+                Estimate.of(row["normalized_p_pos"]),
+                Estimate.of(row["improvement_probability"]),
+                ratios,
+                tuple(row["coverage"]),
+                row["failure_rate"],
+                row["n_failed"],
+                row["n_episodes"],
+            )
+        )
     order = (RANKED, OVER_BUDGET, CANNOT_RUN)
     return TrackBoard(track, tuple(sorted(out, key=lambda r: (order.index(r.status), r.rank or 0))))
 
@@ -160,8 +205,9 @@ class Leaderboard:
         return cls(tuple(TrackBoard.from_json(name, board) for name, board in data["tracks"].items()))
 
 
-def rank_tracks(records: Sequence[dict[str, Any]], policies: Sequence[str], tracks: Sequence[Track],
-                settings: RankingSettings) -> Leaderboard:  # fmt: skip
+def rank_tracks(
+    records: Sequence[dict[str, Any]], policies: Sequence[str], tracks: Sequence[Track], settings: RankingSettings
+) -> Leaderboard:
     """:func:`rank_track` of each track with ranked scenarios (a track of unranked ones only has no ranking)."""
     return Leaderboard(tuple(rank_track(records, policies, t, settings) for t in tracks if t.scenarios))
 
@@ -179,14 +225,20 @@ def readme_block(leaderboard: Leaderboard) -> str:
     lines = [f"- {headline(board)}." for board in leaderboard.boards]
     for board in leaderboard.boards[:1]:
         ref = board.track.reference
-        lines += ["", f"{board.track.name.capitalize()} track ({', '.join(board.track.scenarios)}):", "",
-                  f"| Rank | Policy | p_pos / {ref} [95% CI] | P(better than {ref}) | Energy / {ref}, largest | Failed episodes |",
-                  "|---|---|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "",
+            f"{board.track.name.capitalize()} track ({', '.join(board.track.scenarios)}):",
+            "",
+            f"| Rank | Policy | p_pos / {ref} [95% CI] | P(better than {ref}) | Energy / {ref}, largest | Failed episodes |",
+            "|---|---|---|---|---|---|",
+        ]
         for row in board.rows:
             energy = f"{max(row.energy_ratio.values()):.2f}x" if row.energy_ratio else "-"
             better = "-" if row.improvement is None else f"{row.improvement.value:.2f}"
-            lines.append(f"| {row.rank if row.rank is not None else row.status} | {row.policy} | {_score_text(row.score)} | "
-                         f"{better} | {energy} | {row.n_failed}/{row.n_episodes} |")  # fmt: skip
+            lines.append(
+                f"| {row.rank if row.rank is not None else row.status} | {row.policy} | {_score_text(row.score)} | "
+                f"{better} | {energy} | {row.n_failed}/{row.n_episodes} |"
+            )
     return "\n".join(lines)
 
 
@@ -197,14 +249,19 @@ def headline(board: TrackBoard) -> str:
     if best is None or best.score is None:
         return f"{scope}: no policy keeps the {t.energy_budget:g}x energy budget"
     change = best.score.value - 1.0
-    versus = (f"{abs(change):.0%} {'below' if change < 0 else 'above'} {t.reference}'s" if abs(change) >= 0.005
-              else f"as good as {t.reference}")  # fmt: skip
+    versus = (
+        f"{abs(change):.0%} {'below' if change < 0 else 'above'} {t.reference}'s"
+        if abs(change) >= 0.005
+        else f"as good as {t.reference}"
+    )
     tied = [r.policy for r in board.rows[1:] if r.rank == best.rank]
     name = best.policy + (f" (tied with {', '.join(tied)})" if tied else "")
-    close = [r for r in board.rows[1 + len(tied):] if r.status == RANKED and _overlap(best.score, r.score)]
+    close = [r for r in board.rows[1 + len(tied) :] if r.status == RANKED and _overlap(best.score, r.score)]
     within = "".join(f"; {r.policy} {_score_text(r.score)} is within its interval" for r in close)
-    return (f"{scope}: best within the {t.energy_budget:g}x energy budget is {name}, p_pos / {t.reference} "
-            f"{_score_text(best.score)} ({versus}){within}")  # fmt: skip
+    return (
+        f"{scope}: best within the {t.energy_budget:g}x energy budget is {name}, p_pos / {t.reference} "
+        f"{_score_text(best.score)} ({versus}){within}"
+    )
 
 
 def _overlap(a: Estimate, b: Estimate | None) -> bool:

@@ -27,7 +27,7 @@ scenarios, with its interval from the same resamples; ``None`` for the reference
 Scores within the tie tolerance, and equal scores (policies failing the same episodes score the
 same), are ordered by failure rate (mean over scenarios), then by mean failure time (later
 first); tied keys share a rank (:func:`rank_rows`). The leaderboard ranks each track this way
-over its own scenarios, within its energy budget (:mod:`ffarm.evaluation.leaderboard`).
+over its own scenarios, within its energy budget (:mod:`ffarm.scoring.leaderboard`).
 
 Why the IQM within each scenario and not the IQM of the pooled distribution "a scenario
 uniformly, then a seed" (:func:`~ffarm.evaluation.statistics.pooled_iqm`, rliable's practice
@@ -50,8 +50,7 @@ first); equal keys share a rank.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,14 +58,24 @@ import numpy as np
 
 from ffarm.evaluation import metrics
 from ffarm.evaluation.rollout import CANNOT_RUN
-from ffarm.evaluation.statistics import (BOOTSTRAP_SEED, CONFIDENCE, N_RESAMPLES, TIE_TOLERANCE, bootstrap_strata, iqm,
-                                         paired_improvement, percentile_interval)  # fmt: skip
+from ffarm.evaluation.statistics import (
+    BOOTSTRAP_SEED,
+    CONFIDENCE,
+    N_RESAMPLES,
+    TIE_TOLERANCE,
+    bootstrap_strata,
+    iqm,
+    paired_improvement,
+    percentile_interval,
+)
 
 RANKING_METRIC = "p_pos"
 DEFAULT_REFERENCE = "dsc"
-RANKING_RULE = (f"overall by the mean over scenarios of the IQM over seeds of {RANKING_METRIC} / the reference's "
-                f"{RANKING_METRIC} on the same seed (lower first), then failure rate, then later failures; per scenario by (failure rate, "
-                f"mean {RANKING_METRIC}, later failures)")  # fmt: skip
+RANKING_RULE = (
+    f"overall by the mean over scenarios of the IQM over seeds of {RANKING_METRIC} / the reference's "
+    f"{RANKING_METRIC} on the same seed (lower first), then failure rate, then later failures; per scenario by (failure rate, "
+    f"mean {RANKING_METRIC}, later failures)"
+)
 
 
 @dataclass(frozen=True)
@@ -94,9 +103,15 @@ class RankingSettings:
         return list(dict.fromkeys([self.reference, *self.scenario_references.values()]))
 
     def to_json(self) -> dict[str, Any]:
-        return {"rule": RANKING_RULE, "reference": self.reference, "scenario_references": dict(self.scenario_references), "statistic": "mean over scenarios of the IQM over seeds",
-                "interval": f"{CONFIDENCE:.0%} stratified bootstrap, percentile", "n_resamples": self.n_resamples,
-                "bootstrap_seed": self.seed}  # fmt: skip
+        return {
+            "rule": RANKING_RULE,
+            "reference": self.reference,
+            "scenario_references": dict(self.scenario_references),
+            "statistic": "mean over scenarios of the IQM over seeds",
+            "interval": f"{CONFIDENCE:.0%} stratified bootstrap, percentile",
+            "n_resamples": self.n_resamples,
+            "bootstrap_seed": self.seed,
+        }
 
 
 def _rank_by(keys: dict[str, Any]) -> dict[str, int]:
@@ -116,8 +131,10 @@ def rank_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
             return True
         return abs(q[0] - p[0]) <= TIE_TOLERANCE * p[0] and q[1:] < p[1:]
 
-    keys = {row["policy"]: (row["normalized_p_pos"]["value"], row["failure_rate"], -(row["mean_failure_time"] or 0.0))
-            for row in rows}  # fmt: skip
+    keys = {
+        row["policy"]: (row["normalized_p_pos"]["value"], row["failure_rate"], -(row["mean_failure_time"] or 0.0))
+        for row in rows
+    }
     return {name: 1 + sum(beats(other, key) for other in keys.values()) for name, key in keys.items()}
 
 
@@ -139,26 +156,39 @@ def cannot_run(record: Mapping[str, Any]) -> bool:
     return str(record.get("termination_reason") or "").startswith(CANNOT_RUN)
 
 
-def _paired(cells: dict[tuple[str, str], dict[int, dict[str, Any]]], policy: str, scenario: str,
-            reference: str) -> np.ndarray:  # fmt: skip
+def _paired(
+    cells: dict[tuple[str, str], dict[int, dict[str, Any]]], policy: str, scenario: str, reference: str
+) -> np.ndarray:
     """``(2, n)``: the policy's and the reference's ``p_pos`` over the reference's seeds of ``scenario``."""
     mine, ref = cells[policy, scenario], cells.get((reference, scenario))
     if not ref:
-        raise ValueError(f"the reference policy {reference!r} has no episode on scenario {scenario!r}: the normalised "
-                         "score divides by its p_pos on the same seed (ffarm score adds it to every run)")  # fmt: skip
+        raise ValueError(
+            f"the reference policy {reference!r} has no episode on scenario {scenario!r}: the normalised "
+            "score divides by its p_pos on the same seed (ffarm score adds it to every run)"
+        )
     if set(mine) != set(ref):
-        raise ValueError(f"policy {policy!r} ran seeds {sorted(mine)} on scenario {scenario!r}, the reference "
-                         f"{reference!r} ran {sorted(ref)}: the scores are paired by seed")  # fmt: skip
-    data = np.array([[cells[name, scenario][seed][RANKING_METRIC] for seed in sorted(ref)] for name in (policy, reference)],
-                    dtype=float)  # fmt: skip
+        raise ValueError(
+            f"policy {policy!r} ran seeds {sorted(mine)} on scenario {scenario!r}, the reference "
+            f"{reference!r} ran {sorted(ref)}: the scores are paired by seed"
+        )
+    data = np.array(
+        [[cells[name, scenario][seed][RANKING_METRIC] for seed in sorted(ref)] for name in (policy, reference)],
+        dtype=float,
+    )
     if not (np.all(np.isfinite(data)) and np.all(data[1] > 0)):
-        raise ValueError(f"{RANKING_METRIC} on scenario {scenario!r} must be finite (and the reference's positive) to "
-                         f"normalise, got {policy!r}: {data[0].tolist()}, {reference!r}: {data[1].tolist()}")  # fmt: skip
+        raise ValueError(
+            f"{RANKING_METRIC} on scenario {scenario!r} must be finite (and the reference's positive) to "
+            f"normalise, got {policy!r}: {data[0].tolist()}, {reference!r}: {data[1].tolist()}"
+        )
     return data
 
 
-def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str], scenarios: Sequence[str],
-                      settings: RankingSettings = RankingSettings()) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:  # fmt: skip
+def aggregate_results(
+    records: Sequence[dict[str, Any]],
+    policies: Sequence[str],
+    scenarios: Sequence[str],
+    settings: RankingSettings = RankingSettings(),
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """``(aggregates, leaderboard)`` of episode records (dicts with ``policy``, ``scenario``,
     ``seed``, ``metrics``, optionally ``termination_reason``): see the module docstring for the rule.
 
@@ -180,7 +210,9 @@ def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str]
     for r in records:
         seeds = cells.setdefault((r["policy"], r["scenario"]), {})
         if r["seed"] in seeds:
-            raise ValueError(f"two episodes of policy {r['policy']!r} on scenario {r['scenario']!r} with seed {r['seed']}")
+            raise ValueError(
+                f"two episodes of policy {r['policy']!r} on scenario {r['scenario']!r} with seed {r['seed']}"
+            )
         seeds[r["seed"]] = r["metrics"]
         if cannot_run(r):
             blocked.add((r["policy"], r["scenario"]))
@@ -203,16 +235,27 @@ def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str]
             episodes = [cells[policy, scenario][seed] for seed in sorted(cells[policy, scenario])]
             n_failed = sum(bool(m["failed"]) for m in episodes)
             k = ran.index(i) if i in ran else None
-            aggregates.append({
-                "policy": policy, "scenario": scenario, "n_episodes": len(episodes), "n_failed": n_failed,
-                "failure_rate": n_failed / len(episodes), "metrics": metrics.aggregate(episodes), "runs": k is not None,
-                "normalized_p_pos": None if k is None else _estimate(norm[0][k], norm[1][k], len(episodes)),
-                "improvement_probability": None if k is None or k not in compared else
-                _estimate(better[0][k], better[1][k], len(episodes)),
-            })  # fmt: skip
+            aggregates.append(
+                {
+                    "policy": policy,
+                    "scenario": scenario,
+                    "n_episodes": len(episodes),
+                    "n_failed": n_failed,
+                    "failure_rate": n_failed / len(episodes),
+                    "metrics": metrics.aggregate(episodes),
+                    "runs": k is not None,
+                    "normalized_p_pos": None if k is None else _estimate(norm[0][k], norm[1][k], len(episodes)),
+                    "improvement_probability": None
+                    if k is None or k not in compared
+                    else _estimate(better[0][k], better[1][k], len(episodes)),
+                }
+            )
     for scenario in run:
         here = [a for a in aggregates if a["scenario"] == scenario]
-        keys = {a["policy"]: (a["failure_rate"], _or_inf(a["metrics"][RANKING_METRIC]["mean"]), -_failure_time(a)) for a in here}
+        keys = {
+            a["policy"]: (a["failure_rate"], _or_inf(a["metrics"][RANKING_METRIC]["mean"]), -_failure_time(a))
+            for a in here
+        }
         ranks = _rank_by(keys)
         for a in here:
             a["rank"] = ranks[a["policy"]]
@@ -220,16 +263,22 @@ def aggregate_results(records: Sequence[dict[str, Any]], policies: Sequence[str]
     for policy, ((norm_point, norm_samples), (better_point, better_samples), ran) in scores.items():
         mine = [a for a in aggregates if a["policy"] == policy]
         covered = len(ran) == len(run)
-        rows.append({
-            "policy": policy,
-            "normalized_p_pos": _estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)) if covered else None,
-            "improvement_probability": _estimate(np.mean(better_point), np.mean(better_samples, axis=0))
-            if covered and len(better_point) else None,
-            "coverage": [len(ran), len(run)],
-            "failure_rate": float(np.mean([a["failure_rate"] for a in mine])),
-            "n_failed": sum(a["n_failed"] for a in mine), "n_episodes": sum(a["n_episodes"] for a in mine),
-            "mean_failure_time": float(np.mean(times)) if (times := [_failure_time(a) for a in mine if a["n_failed"]]) else None,
-        })  # fmt: skip
+        rows.append(
+            {
+                "policy": policy,
+                "normalized_p_pos": _estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)) if covered else None,
+                "improvement_probability": _estimate(np.mean(better_point), np.mean(better_samples, axis=0))
+                if covered and len(better_point)
+                else None,
+                "coverage": [len(ran), len(run)],
+                "failure_rate": float(np.mean([a["failure_rate"] for a in mine])),
+                "n_failed": sum(a["n_failed"] for a in mine),
+                "n_episodes": sum(a["n_episodes"] for a in mine),
+                "mean_failure_time": float(np.mean(times))
+                if (times := [_failure_time(a) for a in mine if a["n_failed"]])
+                else None,
+            }
+        )
     overall = rank_rows([row for row in rows if row["normalized_p_pos"] is not None])
     rows.sort(key=lambda row: (overall.get(row["policy"], len(rows) + 1), policies.index(row["policy"])))
     return aggregates, [{"rank": overall.get(row["policy"]), **row} for row in rows]

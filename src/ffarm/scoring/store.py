@@ -11,7 +11,7 @@ ended; on a mixture, ``member``: the name of the member the episode drew (its re
 series for the plots in a ``.npz`` beside it, atomically, as soon as it (or its batch) ends. Computing and writing are
 two steps (:func:`compute_batch`, :func:`write_episode`): a local worker process does both (it
 shares the disk); a Ray task only computes, and the driver writes what it returns
-(:mod:`ffarm.evaluation.ray_backend`).
+(:mod:`ffarm.scoring.ray_backend`).
 
 ## Resuming
 
@@ -47,12 +47,12 @@ import numpy as np
 
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation import metrics
-from ffarm.evaluation.errors import EvaluationError
-from ffarm.evaluation.policies import PolicySource
 from ffarm.evaluation.batched import build_batched, rollout_batch
+from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import Episode, Progress, rollout
 from ffarm.evaluation.run_control import policy_error
 from ffarm.files import atomic_write, json_bytes
+from ffarm.policies.sources import PolicySource
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
 # Subpackages of ffarm that scoring never runs: the command line, the other commands and the HTML report.
@@ -60,8 +60,13 @@ MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
 UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 # Modules that only summarize or schedule episodes or runs: changing the ranking, the tables,
 # the plots, the batching or where they run (Ray) never changes an episode's numbers, so it recomputes nothing.
-UNHASHED_MODULES = (*(f"evaluation/{name}.py" for name in ("ranking", "report", "statistics", "plots", "scoring", "seeds",
-                                                            "ray_backend")), "cluster.py", "learning/sweep.py")  # fmt: skip
+UNHASHED_MODULES = (
+    "evaluation/statistics.py",
+    "evaluation/seeds.py",
+    *(f"scoring/{name}.py" for name in ("ranking", "report", "plots", "pipeline", "ray_backend")),
+    "cluster.py",
+    "learning/sweep.py",
+)
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # src/ffarm
 
 
@@ -73,6 +78,7 @@ def slug(text: str) -> str:
 def fingerprint_files() -> list[Path]:
     """The source files :func:`code_fingerprint` hashes: every module of ffarm outside
     :data:`UNHASHED_PACKAGES` and :data:`UNHASHED_MODULES`."""
+
     def hashed(path: Path) -> bool:
         relative = path.relative_to(PACKAGE_ROOT)
         return relative.parts[0] not in UNHASHED_PACKAGES and relative.as_posix() not in UNHASHED_MODULES
@@ -108,8 +114,14 @@ class EpisodeOutcome:
     member: str | None = None  # the mixture member drawn (Episode.member)
 
 
-def run_episode(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int, stride: int = 1,
-                progress: Progress | None = None, timeout: float | None = None) -> EpisodeOutcome:  # fmt: skip
+def run_episode(
+    source: PolicySource,
+    env_kwargs: Mapping[str, Any],
+    seed: int,
+    stride: int = 1,
+    progress: Progress | None = None,
+    timeout: float | None = None,
+) -> EpisodeOutcome:
     """Run one episode of ``source`` on the environment of ``env_kwargs`` from ``seed`` (at most
     ``timeout`` s of wall time); keep every ``stride``-th sample of the time, the tracking error
     and the x-y paths (float32)."""
@@ -119,11 +131,20 @@ def run_episode(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int, 
 def outcome(episode: Episode, stride: int = 1) -> EpisodeOutcome:
     """An episode's metrics, how it ended, and every ``stride``-th sample of its series (float32)."""
     signals = episode.signals
-    series = {"time": episode.time, "position_error": signals.position_error,
-              "ee_pos": episode.ee_pos, "target_pos": episode.target_pos}  # fmt: skip
-    return EpisodeOutcome(metrics.episode_metrics(signals), signals.steps, signals.duration, signals.termination_reason,
-                          {key: value[::stride].astype(np.float32) for key, value in series.items()},
-                          episode.member)  # fmt: skip
+    series = {
+        "time": episode.time,
+        "position_error": signals.position_error,
+        "ee_pos": episode.ee_pos,
+        "target_pos": episode.target_pos,
+    }
+    return EpisodeOutcome(
+        metrics.episode_metrics(signals),
+        signals.steps,
+        signals.duration,
+        signals.termination_reason,
+        {key: value[::stride].astype(np.float32) for key, value in series.items()},
+        episode.member,
+    )
 
 
 @dataclass(frozen=True)
@@ -150,8 +171,13 @@ class EpisodeTask:
     @property
     def config(self) -> dict[str, Any]:
         """Everything the episode's numbers depend on."""
-        return {"policy": self.policy.describe(), "scenario": self.scenario, "env": self.env_kwargs,
-                "seed": self.seed, "code": self.code}  # fmt: skip
+        return {
+            "policy": self.policy.describe(),
+            "scenario": self.scenario,
+            "env": self.env_kwargs,
+            "seed": self.seed,
+            "code": self.code,
+        }
 
     @property
     def config_hash(self) -> str:
@@ -191,8 +217,16 @@ class EpisodeTask:
         return self.stored()[1]
 
 
-RECORD_FIELDS = {"policy": str, "scenario": str, "seed": int, "metrics": dict, "steps": int, "duration": (int, float),
-                 "termination_reason": (str, type(None)), "config_hash": str}  # what a run reads back  # fmt: skip
+RECORD_FIELDS = {
+    "policy": str,
+    "scenario": str,
+    "seed": int,
+    "metrics": dict,
+    "steps": int,
+    "duration": (int, float),
+    "termination_reason": (str, type(None)),
+    "config_hash": str,
+}  # what a run reads back
 OPTIONAL_FIELDS = {"member": str}  # only on some records (a mixture's), of this type when present
 SERIES_KEYS = ("time", "position_error", "ee_pos", "target_pos")
 
@@ -200,9 +234,12 @@ SERIES_KEYS = ("time", "position_error", "ee_pos", "target_pos")
 def _whole_record(record: Any) -> bool:
     """Whether an episode record has every field of :data:`RECORD_FIELDS` and every metric, and
     the fields of :data:`OPTIONAL_FIELDS` it has are of their type."""
-    return (isinstance(record, dict) and all(isinstance(record.get(k), t) for k, t in RECORD_FIELDS.items())
-            and all(isinstance(record[k], t) for k, t in OPTIONAL_FIELDS.items() if k in record)
-            and set(metrics.METRIC_KEYS) <= set(record["metrics"]))  # fmt: skip
+    return (
+        isinstance(record, dict)
+        and all(isinstance(record.get(k), t) for k, t in RECORD_FIELDS.items())
+        and all(isinstance(record[k], t) for k, t in OPTIONAL_FIELDS.items() if k in record)
+        and set(metrics.METRIC_KEYS) <= set(record["metrics"])
+    )
 
 
 def _whole_series(path: Path) -> bool:
@@ -230,10 +267,19 @@ def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, b
     """Write a finished task's files (series first, record last: the record marks it done); its record."""
     member = {} if result.member is None else {"member": result.member}  # no key off a mixture: records as before
     record = {
-        "policy": task.policy.name, "scenario": task.scenario, **member, "seed": task.seed, "metrics": result.metrics,
-        "steps": result.steps, "duration": result.duration, "termination_reason": result.termination_reason,
-        "config_hash": task.config_hash, "config": task.config, "wall_time": wall_time, "batch_size": batch_size,
-    }  # fmt: skip
+        "policy": task.policy.name,
+        "scenario": task.scenario,
+        **member,
+        "seed": task.seed,
+        "metrics": result.metrics,
+        "steps": result.steps,
+        "duration": result.duration,
+        "termination_reason": result.termination_reason,
+        "config_hash": task.config_hash,
+        "config": task.config,
+        "wall_time": wall_time,
+        "batch_size": batch_size,
+    }
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **result.series)
     atomic_write(task.series_path, buffer.getvalue())
@@ -257,7 +303,7 @@ def _run_alone(task: EpisodeTask, progress: Progress | None) -> Finished:
     start = time.perf_counter()
     try:
         result = run_episode(task.policy, task.env_kwargs, task.seed, task.stride, progress, task.timeout)
-    except BaseException as err:  # noqa: BLE001 - reported with the episode's identity
+    except BaseException as err:
         raise _failure([task], err) from None
     return task, result, time.perf_counter() - start, 1
 
@@ -275,18 +321,23 @@ def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None
     if not tasks:
         return
     first = tasks[0]
-    if any((t.policy, t.scenario, t.env_kwargs, t.stride) != (first.policy, first.scenario, first.env_kwargs, first.stride)
-           for t in tasks):  # fmt: skip
+    if any(
+        (t.policy, t.scenario, t.env_kwargs, t.stride) != (first.policy, first.scenario, first.env_kwargs, first.stride)
+        for t in tasks
+    ):
         raise ValueError("tasks of one batch must share the policy, the scenario and its environment arguments")
     start = time.perf_counter()
     try:
         policy = build_batched(first.policy.build, first.env_kwargs, len(tasks))
         seeds = [t.seed for t in tasks]
-        episodes = None if policy is None else rollout_batch(policy, first.env_kwargs, seeds, progress=progress,
-                                                             timeout=first.timeout)  # fmt: skip
+        episodes = (
+            None
+            if policy is None
+            else rollout_batch(policy, first.env_kwargs, seeds, progress=progress, timeout=first.timeout)
+        )
     except EvaluationError:
         raise
-    except BaseException as err:  # noqa: BLE001 - reported with the episodes' identity
+    except BaseException as err:
         raise _failure(tasks, err) from None
     if episodes is None:
         for task in tasks:

@@ -5,7 +5,7 @@
 (:func:`styles`, the HTML report's too; hollow for a policy with failed episodes), the Pareto front (the policies no
 other beats on both, :func:`ffarm.evaluation.statistics.pareto_front`) joined by a line, and on
 a ranked scenario the track's energy budget (its reference's median energy times the budget,
-:mod:`ffarm.evaluation.tracks`) as a dashed vertical line: a policy right of it is over budget. Energy is on a
+:mod:`ffarm.scoring.tracks`) as a dashed vertical line: a policy right of it is over budget. Energy is on a
 symmetric-log axis, linear from 0 to a decade below the smallest positive energy (so the
 zero policy's 0 V^2 s shows beside the others), ``p_pos`` on a log axis.
 """
@@ -21,15 +21,36 @@ from typing import Any
 import numpy as np
 
 from ffarm.evaluation.statistics import pareto_front
-from ffarm.evaluation.store import EpisodeTask
 from ffarm.files import atomic_write
+from ffarm.scoring.store import EpisodeTask
 
-ScoreResult = Any  # ffarm.evaluation.report.ScoreResult, which imports this module
+ScoreResult = Any  # ffarm.scoring.report.ScoreResult, which imports this module
 
 # 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
-COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
-           "#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5")  # fmt: skip
-MARKERS = ("o", "s", "^", "D", "v", "P", "X")  # 7 is prime to 20: policies i and i + 10 (dark, light shade) differ in marker
+COLOURS = (
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+    "#aec7e8",
+    "#ffbb78",
+    "#98df8a",
+    "#ff9896",
+    "#c5b0d5",
+    "#c49c94",
+    "#f7b6d2",
+    "#c7c7c7",
+    "#dbdb8d",
+    "#9edae5",
+)
+# 7 is prime to 20: policies i and i + 10 (dark, light shade) differ in marker
+MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 
 
 @dataclass(frozen=True)
@@ -112,15 +133,20 @@ def _draw_paths(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> No
 
 def median_energy(result: ScoreResult, policy: str, scenario: str) -> float:
     """A policy's median energy (V^2 s) over its episodes of ``scenario``."""
-    return float(np.median([r["metrics"]["energy"] for r in result.episodes if r["policy"] == policy and r["scenario"] == scenario]))
+    return float(
+        np.median(
+            [r["metrics"]["energy"] for r in result.episodes if r["policy"] == policy and r["scenario"] == scenario]
+        )
+    )
 
 
 def pareto_points(result: ScoreResult, scenario: str) -> tuple[list[str], np.ndarray, np.ndarray]:
     """``(policies, points, failed)`` of one scenario: the policies with episodes there, their
     ``(median energy (V^2 s), mean p_pos (m s))`` and whether any of their episodes failed."""
     cells = [a for a in result.aggregates if a["scenario"] == scenario]
-    points = np.array([[median_energy(result, a["policy"], scenario), a["metrics"]["p_pos"]["mean"]] for a in cells],
-                      dtype=float)  # fmt: skip
+    points = np.array(
+        [[median_energy(result, a["policy"], scenario), a["metrics"]["p_pos"]["mean"]] for a in cells], dtype=float
+    )
     return [a["policy"] for a in cells], points.reshape(-1, 2), np.array([a["n_failed"] > 0 for a in cells], dtype=bool)
 
 
@@ -153,8 +179,11 @@ def write_pareto(result: ScoreResult, path: Path, palette: dict[str, Style] | No
             ax.axvline(budget, color="tab:red", ls="--", lw=1.0, zorder=2)
         for name, (energy, p), fail in zip(names, points, failed):
             mark = palette[name]  # hollow where the policy failed episodes
-            style = {"facecolors": "none", "edgecolors": mark.colour, "marker": mark.marker, "linewidths": 1.2} if fail else \
-                    {"color": mark.colour, "marker": mark.marker}  # fmt: skip
+            style = (
+                {"facecolors": "none", "edgecolors": mark.colour, "marker": mark.marker, "linewidths": 1.2}
+                if fail
+                else {"color": mark.colour, "marker": mark.marker}
+            )
             ax.scatter([energy], [p], s=45, zorder=3, **style)
         positive = np.append(points[:, 0], budget or 0.0)
         positive = positive[positive > 0]
@@ -166,8 +195,12 @@ def write_pareto(result: ScoreResult, path: Path, palette: dict[str, Style] | No
         ax.set_xlabel("median energy ∫‖u‖² dt (V² s)")
         ax.set_ylabel("mean p_pos (m s)")
         ax.set_title(scenario)
-    handles = [Line2D([], [], color=palette[p].colour, marker=palette[p].marker, ls="", label=p) for p in result.policy_names]
-    handles += [Line2D([], [], color="k", marker="o", mfc="none", ls="", label="hollow: with failed episodes"),
-                Line2D([], [], color="k", lw=0.8, label="Pareto front"),
-                Line2D([], [], color="tab:red", ls="--", lw=1.0, label="energy budget")]  # fmt: skip
+    handles = [
+        Line2D([], [], color=palette[p].colour, marker=palette[p].marker, ls="", label=p) for p in result.policy_names
+    ]
+    handles += [
+        Line2D([], [], color="k", marker="o", mfc="none", ls="", label="hollow: with failed episodes"),
+        Line2D([], [], color="k", lw=0.8, label="Pareto front"),
+        Line2D([], [], color="tab:red", ls="--", lw=1.0, label="energy budget"),
+    ]
     return _save(fig, plt, path, handles, [h.get_label() for h in handles])

@@ -27,7 +27,7 @@ energy ``int ||u||^2 dt`` over the scenario's seeds must be at most twice the re
 on the same seeds (:func:`energy_ratio`). The medians are robust to a few outlying seeds; a
 failed episode counts at full voltage on both motors for the whole horizon
 (:mod:`ffarm.evaluation.metrics`), so failing never saves energy. The headline ranking of a
-track is within its budget (:mod:`ffarm.evaluation.leaderboard`); ``ffarm tune`` holds trials
+track is within its budget (:mod:`ffarm.scoring.leaderboard`); ``ffarm tune`` holds trials
 to the same bound (an Optuna constraint).
 """
 
@@ -77,8 +77,13 @@ def track_of(scenario: Scenario) -> str:
     config = EnvConfig(**scenario.kwargs)
     if config.observation != "full":
         return "output-feedback"
-    hardware = (config.current_limit != np.inf or config.encoder_resolution or config.measurement_delay
-                or config.obs_noise or config.max_voltage != DEFAULT_VOLTAGE)  # fmt: skip
+    hardware = (
+        config.current_limit != np.inf
+        or config.encoder_resolution
+        or config.measurement_delay
+        or config.obs_noise
+        or config.max_voltage != DEFAULT_VOLTAGE
+    )
     return "hardware" if hardware else "state"
 
 
@@ -103,9 +108,13 @@ def tracks_of(scenarios: Sequence[Scenario]) -> list[Track]:
                     raise UsageError(
                         f"scenario spec {scenario.path or scenario.name}: track {name!r} ranks scenarios of one {key}: "
                         f"{scenario.name} has {get(scenario)!r}, {first.name} has {get(first)!r}; set its track "
-                        f"(key 'track', one of {', '.join(TRACKS)}) or its {key}")  # fmt: skip
-        tracks.append(Track(name, tuple(s.name for s in ranked), tuple(s.name for s in members if not s.ranked),
-                            reference_of(first)))  # fmt: skip
+                        f"(key 'track', one of {', '.join(TRACKS)}) or its {key}"
+                    )
+        tracks.append(
+            Track(
+                name, tuple(s.name for s in ranked), tuple(s.name for s in members if not s.ranked), reference_of(first)
+            )
+        )
     return tracks
 
 
@@ -124,5 +133,8 @@ def energy_ratios(records: Sequence[Mapping[str, Any]], policy: str, references:
     energy: dict[tuple[str, str], list[float]] = {}
     for r in records:
         energy.setdefault((r["policy"], r["scenario"]), []).append(r["metrics"]["energy"])
-    return {scenario: energy_ratio(energy[policy, scenario], energy[reference, scenario])
-            for scenario, reference in references.items() if (policy, scenario) in energy}  # fmt: skip
+    return {
+        scenario: energy_ratio(energy[policy, scenario], energy[reference, scenario])
+        for scenario, reference in references.items()
+        if (policy, scenario) in energy
+    }

@@ -3,10 +3,10 @@
 ## ``results.json``
 
 - ``ffarm_version``, ``command``: the package version and the command line.
-- ``policies``: per policy, :meth:`ffarm.evaluation.policies.PolicySource.describe` (``name``, ...).
+- ``policies``: per policy, :meth:`ffarm.policies.sources.PolicySource.describe` (``name``, ...).
 - ``scenarios``: per scenario name, ``id``, ``description``, ``path``, ``env`` (the environment arguments).
 - ``seeds``: per scenario name, the seeds run. ``metric_keys``: :data:`ffarm.evaluation.metrics.METRIC_KEYS`.
-- ``ranking``: how the ranking was made, :meth:`ffarm.evaluation.ranking.RankingSettings.to_json`:
+- ``ranking``: how the ranking was made, :meth:`ffarm.scoring.ranking.RankingSettings.to_json`:
   ``rule``, ``reference`` (the default policy the scores are normalised by), ``scenario_references``
   (the scenarios of another), ``statistic``, ``interval``, ``n_resamples``, ``bootstrap_seed``.
 - ``episodes``: per episode, ``policy``, ``scenario``, on a mixture ``member`` (the member the
@@ -17,7 +17,7 @@
   and ``cvar10`` for the errors), ``rank`` (in the scenario), ``runs`` (false where the policy
   cannot act on the scenario), ``normalized_p_pos``, ``improvement_probability``.
 - ``tie_tolerance`` and ``tracks``: per track its scenarios, reference, energy budget and two
-  rankings, as in ``leaderboard.json`` (:mod:`ffarm.evaluation.leaderboard`; docs/protocol.md).
+  rankings, as in ``leaderboard.json`` (:mod:`ffarm.scoring.leaderboard`; docs/protocol.md).
 
 ``normalized_p_pos`` and ``improvement_probability`` are ``{"value", "ci95"}``, ``ci95`` the 95%
 stratified-bootstrap interval ``[low, high]`` (``None`` in a scenario of one seed): the IQM over
@@ -46,13 +46,13 @@ from pathlib import Path
 from typing import Any
 
 from ffarm.evaluation import metrics
-from ffarm.evaluation.plots import write_plots
-from ffarm.evaluation.leaderboard import CANNOT_RUN, OVER_BUDGET, Leaderboard, TrackBoard, TrackRow, headline
-from ffarm.evaluation.ranking import RANKING_METRIC, RankingSettings, aggregate_results
 from ffarm.evaluation.seeds import seed_text, split_text
 from ffarm.evaluation.statistics import TIE_TOLERANCE
-from ffarm.evaluation.store import EpisodeTask
 from ffarm.files import atomic_write, json_bytes
+from ffarm.scoring.leaderboard import CANNOT_RUN, OVER_BUDGET, Leaderboard, TrackBoard, TrackRow, headline
+from ffarm.scoring.plots import write_plots
+from ffarm.scoring.ranking import RANKING_METRIC, RankingSettings, aggregate_results
+from ffarm.scoring.store import EpisodeTask
 
 PLOTS = ("error_vs_time.png", "trajectories.png", "pareto.png")
 
@@ -82,7 +82,7 @@ class ScoreResult:
         return list(self.scenarios)
 
     def aggregate(self, scenarios: Sequence[str] | None = None) -> list[dict[str, Any]]:
-        """The leaderboard rows of :func:`ffarm.evaluation.ranking.aggregate_results` pooled over ``scenarios``
+        """The leaderboard rows of :func:`ffarm.scoring.ranking.aggregate_results` pooled over ``scenarios``
         (default: every scenario of the run), whatever their tracks: for a selection or a report of one's own."""
         names = self.scenario_names if scenarios is None else list(scenarios)
         return aggregate_results(self.episodes, self.policy_names, names, self.ranking)[1]
@@ -94,12 +94,19 @@ class ScoreResult:
     def to_json(self) -> dict[str, Any]:
         keep = ("policy", "scenario", "member", "seed", "metrics", "steps", "duration", "termination_reason")
         return {
-            "ffarm_version": self.version, "command": self.command, "policies": self.policies,
-            "scenarios": self.scenarios, "seeds": self.seeds, "metric_keys": list(metrics.METRIC_KEYS),
+            "ffarm_version": self.version,
+            "command": self.command,
+            "policies": self.policies,
+            "scenarios": self.scenarios,
+            "seeds": self.seeds,
+            "metric_keys": list(metrics.METRIC_KEYS),
             "ranking": self.ranking.to_json(),
-            "episodes": [{k: r[k] for k in keep if k in r} for r in self.episodes],  # every key but member is in every record
-            "aggregates": self.aggregates, **self.leaderboard.to_json(),
-        }  # fmt: skip
+            "episodes": [
+                {k: r[k] for k in keep if k in r} for r in self.episodes
+            ],  # every key but member is in every record
+            "aggregates": self.aggregates,
+            **self.leaderboard.to_json(),
+        }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -158,7 +165,11 @@ def _energy(row: TrackRow) -> str:
     if not row.energy_ratio:
         return "-"
     scenario = max(row.energy_ratio, key=row.energy_ratio.__getitem__)
-    return f"{_fmt(row.energy_ratio[scenario], 2)}x ({scenario})" if len(row.energy_ratio) > 1 else f"{_fmt(row.energy_ratio[scenario], 2)}x"
+    return (
+        f"{_fmt(row.energy_ratio[scenario], 2)}x ({scenario})"
+        if len(row.energy_ratio) > 1
+        else f"{_fmt(row.energy_ratio[scenario], 2)}x"
+    )
 
 
 def _estimate(estimate: Any, fmt: Callable[[float], str] = _fmt) -> str:
@@ -171,14 +182,30 @@ def track_rows(result: ScoreResult, board: TrackBoard) -> tuple[list[str], list[
     largest energy ratio, failure rate, the aggregate score and the probability of beating the reference."""
     cells = {(a["policy"], a["scenario"]): a for a in result.aggregates}
     t = board.track
-    header = ["Rank", "Policy", *(_column(result, s) for s in t.scenarios), *(f"{s} case (unranked)" for s in t.unranked),
-              f"Energy / {t.reference} (max)", "Failure rate", f"{RANKING_METRIC} / {t.reference} [95% CI]",
-              f"P(better than {t.reference}) [95% CI]"]  # fmt: skip
+    header = [
+        "Rank",
+        "Policy",
+        *(_column(result, s) for s in t.scenarios),
+        *(f"{s} case (unranked)" for s in t.unranked),
+        f"Energy / {t.reference} (max)",
+        "Failure rate",
+        f"{RANKING_METRIC} / {t.reference} [95% CI]",
+        f"P(better than {t.reference}) [95% CI]",
+    ]
     rows = []
     for row in board.rows:
         scenario_cells = [_scenario_cell(cells[row.policy, s]) for s in (*t.scenarios, *t.unranked)]
-        rows.append([_rank(row), row.policy, *scenario_cells, _energy(row), _percent(row.failure_rate),
-                     _estimate(row.score), _estimate(row.improvement, _probability)])  # fmt: skip
+        rows.append(
+            [
+                _rank(row),
+                row.policy,
+                *scenario_cells,
+                _energy(row),
+                _percent(row.failure_rate),
+                _estimate(row.score),
+                _estimate(row.improvement, _probability),
+            ]
+        )
     return header, rows
 
 
@@ -191,11 +218,23 @@ def _scenario_cell(agg: dict[str, Any]) -> str:
 def unconstrained_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a track's unconstrained ranking: by score alone, the budget shown beside it."""
     t = board.track
-    header = ["Rank", "Policy", f"{RANKING_METRIC} / {t.reference} [95% CI]", f"Energy / {t.reference} (max)",
-              f"Within {t.energy_budget:g}x budget"]  # fmt: skip
-    rows = [[str(r.unconstrained_rank) if r.unconstrained_rank is not None else CANNOT_RUN, r.policy, _estimate(r.score),
-             _energy(r), "-" if r.status == CANNOT_RUN else "no" if r.status == OVER_BUDGET else "yes"]
-            for r in board.unconstrained()]  # fmt: skip
+    header = [
+        "Rank",
+        "Policy",
+        f"{RANKING_METRIC} / {t.reference} [95% CI]",
+        f"Energy / {t.reference} (max)",
+        f"Within {t.energy_budget:g}x budget",
+    ]
+    rows = [
+        [
+            str(r.unconstrained_rank) if r.unconstrained_rank is not None else CANNOT_RUN,
+            r.policy,
+            _estimate(r.score),
+            _energy(r),
+            "-" if r.status == CANNOT_RUN else "no" if r.status == OVER_BUDGET else "yes",
+        ]
+        for r in board.unconstrained()
+    ]
     return header, rows
 
 
@@ -203,13 +242,23 @@ def summary_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a track's table without the per-scenario columns (for a terminal)."""
     t = board.track
     header = ["Rank", "Policy", f"{RANKING_METRIC}/{t.reference} [95% CI]", "P(better)", "Energy", "Failed"]
-    rows = [[_rank(r), r.policy, _estimate(r.score), "-" if r.improvement is None else _probability(r.improvement.value),
-             f"{_fmt(max(r.energy_ratio.values()), 2)}x" if r.energy_ratio else "-", f"{r.n_failed}/{r.n_episodes}"]
-            for r in board.rows]  # fmt: skip
+    rows = [
+        [
+            _rank(r),
+            r.policy,
+            _estimate(r.score),
+            "-" if r.improvement is None else _probability(r.improvement.value),
+            f"{_fmt(max(r.energy_ratio.values()), 2)}x" if r.energy_ratio else "-",
+            f"{r.n_failed}/{r.n_episodes}",
+        ]
+        for r in board.rows
+    ]
     return header, rows
 
 
-def format_table(header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None, shrink: int = 1) -> str:
+def format_table(
+    header: Sequence[str], rows: Sequence[Sequence[str]], width: int | None = None, shrink: int = 1
+) -> str:
     """A plain-text table with aligned columns; with ``width``, column ``shrink`` (the policy
     names) is cut (ending in ``…``) as far as needed for the lines to fit ``width`` characters."""
     widths = [max(len(str(c)) for c in column) for column in zip(header, *rows)]
@@ -217,7 +266,7 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[str]], width: in
         excess = sum(widths) + 2 * (len(widths) - 1) - width
         if excess > 0:
             widths[shrink] = max(len(header[shrink]), widths[shrink] - excess)
-    cut = lambda text, w: text if len(text) <= w else text[:w - 1] + "…"  # noqa: E731
+    cut = lambda text, w: text if len(text) <= w else text[: w - 1] + "…"  # noqa: E731
     line = lambda cells: "  ".join(cut(str(c), w).ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
     return "\n".join([line(header), line("-" * w for w in widths), *(line(r) for r in rows)])
 
@@ -228,19 +277,34 @@ def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 DETAIL_COLUMNS = (  # (metric, heading) of the per-scenario tables of leaderboard.md, after the normalised score
-    ("p_pos", "p_pos (m s)"), ("p_pos_last5", "p_pos last 5 s (m s)"), ("final_error", "final error (m)"),
-    ("settling_time", "settling time (s)"), ("max_voltage", "peak voltage (V)"), ("energy", "energy (V² s)"),
-    ("p_velo", "p_velo (m)"), ("rms_error", "RMS error (m)"), ("saturation_fraction", "saturated"),
-)  # fmt: skip
+    ("p_pos", "p_pos (m s)"),
+    ("p_pos_last5", "p_pos last 5 s (m s)"),
+    ("final_error", "final error (m)"),
+    ("settling_time", "settling time (s)"),
+    ("max_voltage", "peak voltage (V)"),
+    ("energy", "energy (V² s)"),
+    ("p_velo", "p_velo (m)"),
+    ("rms_error", "RMS error (m)"),
+    ("saturation_fraction", "saturated"),
+)
 
 
 def detail_rows(result: ScoreResult, scenario: str) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a scenario's table, by its rank: the normalised score (IQM over seeds
     [95% CI]), the metrics (mean ± 95% CI half width), failures, mean failure time, worst 10% of p_pos."""
-    header = ["Rank", "Policy", f"p_pos / {result.ranking.reference_for(scenario)} (IQM)", *(h for _, h in DETAIL_COLUMNS), "failed",
-              "failure time (s)", "p_pos worst 10%"]  # fmt: skip
-    cells = sorted((a for a in result.aggregates if a["scenario"] == scenario),
-                   key=lambda a: (a["rank"], result.policy_names.index(a["policy"])))  # fmt: skip
+    header = [
+        "Rank",
+        "Policy",
+        f"p_pos / {result.ranking.reference_for(scenario)} (IQM)",
+        *(h for _, h in DETAIL_COLUMNS),
+        "failed",
+        "failure time (s)",
+        "p_pos worst 10%",
+    ]
+    cells = sorted(
+        (a for a in result.aggregates if a["scenario"] == scenario),
+        key=lambda a: (a["rank"], result.policy_names.index(a["policy"])),
+    )
     rows = []
     for a in cells:
         stats = a["metrics"]
@@ -251,19 +315,30 @@ def detail_rows(result: ScoreResult, scenario: str) -> tuple[list[str], list[lis
                 text += f" ({stats[m]['n']}/{a['n_episodes']})"
             values.append(text)
         score = CANNOT_RUN if a["normalized_p_pos"] is None else _interval(a["normalized_p_pos"])
-        rows.append([str(a["rank"]), a["policy"], score, *values,
-                     f"{a['n_failed']}/{a['n_episodes']}", _fmt(stats["failure_time"]["mean"]),
-                     _fmt(stats[RANKING_METRIC]["cvar10"])])  # fmt: skip
+        rows.append(
+            [
+                str(a["rank"]),
+                a["policy"],
+                score,
+                *values,
+                f"{a['n_failed']}/{a['n_episodes']}",
+                _fmt(stats["failure_time"]["mean"]),
+                _fmt(stats[RANKING_METRIC]["cvar10"]),
+            ]
+        )
     return header, rows
 
 
 def leaderboard_markdown(result: ScoreResult) -> str:
     seeds = "; ".join(f"{s}: {seed_text(result.seeds[s])}" for s in result.scenario_names)
     parts = [
-        "# ffarm leaderboard", "",
+        "# ffarm leaderboard",
+        "",
         f"`{result.command}` (ffarm {result.version}). Seeds ({split_text([x for v in result.seeds.values() for x in v])}): "
-        f"{seeds}.", "",
-        *(f"- {headline(board)}." for board in result.leaderboard.boards), "",
+        f"{seeds}.",
+        "",
+        *(f"- {headline(board)}." for board in result.leaderboard.boards),
+        "",
         "Each track ranks the policies that get its sensors and drive, by `p_pos / reference`, lower first: each "
         f"episode's {RANKING_METRIC} (∫‖x − x_d‖ dt over the horizon, m s) over the track reference's on the same "
         "scenario and seed, its interquartile mean (IQM) over each scenario's seeds, then the mean over the track's "
@@ -274,21 +349,39 @@ def leaderboard_markdown(result: ScoreResult) -> str:
         f"seeds on which an episode beats the reference's on the same seed, ties (within a relative "
         f"{TIE_TOLERANCE:g}) counting half, averaged over the scenarios. Intervals: 95% stratified bootstrap (seeds "
         f"resampled within each scenario, {result.ranking.n_resamples} resamples, seed {result.ranking.seed}, percentile "
-        "interval). Equal scores go to fewer, then later, failures. Rules and why: docs/protocol.md.", "",
-    ]  # fmt: skip
+        "interval). Equal scores go to fewer, then later, failures. Rules and why: docs/protocol.md.",
+        "",
+    ]
     for board in result.leaderboard.boards:
         t = board.track
-        parts += [f"## Track {t.name}: {t.description}", "",
-                  f"Reference {t.reference}; energy budget {t.energy_budget:g}x its median energy on each scenario.", "",
-                  markdown_table(*track_rows(result, board)), "",
-                  "Unconstrained: by score alone.", "", markdown_table(*unconstrained_rows(board)), ""]  # fmt: skip
+        parts += [
+            f"## Track {t.name}: {t.description}",
+            "",
+            f"Reference {t.reference}; energy budget {t.energy_budget:g}x its median energy on each scenario.",
+            "",
+            markdown_table(*track_rows(result, board)),
+            "",
+            "Unconstrained: by score alone.",
+            "",
+            markdown_table(*unconstrained_rows(board)),
+            "",
+        ]
     for scenario in result.scenario_names:
-        parts += [f"## {scenario}", "", result.scenarios[scenario]["description"], "",
-                  "Ranked by failed episodes (fewer first), mean p_pos, then later failures; cells: mean ± the half width of its 95% "
-                  "confidence interval (Student t; none with one episode).", ""]  # fmt: skip
+        parts += [
+            f"## {scenario}",
+            "",
+            result.scenarios[scenario]["description"],
+            "",
+            "Ranked by failed episodes (fewer first), mean p_pos, then later failures; cells: mean ± the half width of its 95% "
+            "confidence interval (Student t; none with one episode).",
+            "",
+        ]
         parts += [markdown_table(*detail_rows(result, scenario)), ""]
-    parts += ["Plots: [tracking error](error_vs_time.png), [x-y trajectories](trajectories.png), "
-              "[tracking vs energy, Pareto front and budget](pareto.png).", ""]  # fmt: skip
+    parts += [
+        "Plots: [tracking error](error_vs_time.png), [x-y trajectories](trajectories.png), "
+        "[tracking vs energy, Pareto front and budget](pareto.png).",
+        "",
+    ]
     return "\n".join(parts)
 
 
@@ -298,13 +391,25 @@ def write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
     writer.writerow(["policy", "scenario", "member", "seed", "termination_reason", "duration", *metrics.METRIC_KEYS])
     for r in records:
         values = [r["metrics"][k] for k in metrics.METRIC_KEYS]
-        cells = [r["policy"], r["scenario"], r.get("member", ""), r["seed"], r["termination_reason"] or "", r["duration"]]
+        cells = [
+            r["policy"],
+            r["scenario"],
+            r.get("member", ""),
+            r["seed"],
+            r["termination_reason"] or "",
+            r["duration"],
+        ]
         writer.writerow([*cells, *("" if v is None else repr(v) if isinstance(v, float) else v for v in values)])
     atomic_write(path, buffer.getvalue())
 
 
-def write_outputs(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask], plots: bool = True,
-                  log: Callable[[str], None] = lambda message: None) -> list[Path]:  # fmt: skip
+def write_outputs(
+    result: ScoreResult,
+    out: Path,
+    tasks: Sequence[EpisodeTask],
+    plots: bool = True,
+    log: Callable[[str], None] = lambda message: None,
+) -> list[Path]:
     """Write ``results.json``, ``results.csv``, ``leaderboard.md`` and (with ``plots``) the PNG
     plots of :data:`PLOTS` to ``out``; the files written (without matplotlib, no plots, and ``log`` says so)."""
     written = [out / "results.json", out / "results.csv", out / "leaderboard.md", out / "leaderboard.json"]

@@ -21,7 +21,7 @@ stable-baselines3 and torch, ``pip install 'ffarm[rl]'``); asked for by name, a 
 or package is an error saying the same. The algorithm of a bare ``path.zip`` is read from the
 file (:func:`algorithm_from_data`: SB3 records none by name).
 
-An SB3 model is loaded without unpickling anything from its file (:mod:`ffarm.evaluation.sb3_files`);
+An SB3 model is loaded without unpickling anything from its file (:mod:`ffarm.policies.sb3_files`);
 a file that would need it is refused unless ``trust`` (``ffarm score --trust``). A
 ``module:attribute`` policy, a ``policy.toml``'s ``loader`` and its ``[[wrappers]]`` targets are
 imported: that runs installed code (or the current folder's, for ``module:attribute``).
@@ -57,12 +57,12 @@ from typing import Any
 
 import gymnasium as gym
 
-from ffarm.control import BASELINE_NAMES, make_baseline
+from ffarm.control import BASELINE_NAMES
 from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError, check_unique
 from ffarm.evaluation.rollout import SupportsPredict
 from ffarm.evaluation.run_control import policy_error
-from ffarm.evaluation.sb3_files import check_model, load_model, read_data
+from ffarm.policies.sb3_files import check_model, load_model, read_data
 from ffarm.tasks.scenarios import data_dir
 
 POLICY_FILE = "policy.toml"
@@ -75,7 +75,7 @@ def import_object(target: str) -> Any:
         raise UsageError(f"{target!r} is not of the form module:attribute")
     try:
         return pkgutil.resolve_name(target)
-    except BaseException as err:  # noqa: BLE001 - also a module that raises or calls sys.exit() at import
+    except BaseException as err:
         if not policy_error(err):
             raise
         raise UsageError(f"cannot import {target!r}: {type(err).__name__}: {err}") from None
@@ -158,7 +158,7 @@ def load_policy_file(path: str | Path) -> PolicyFile:
     if loader != "sb3" and ":" not in loader:
         raise UsageError(f"policy file {path}: loader must be 'sb3' or 'module:attribute', got {loader!r}")
     if loader == "sb3" and "model" not in data:
-        raise UsageError(f"policy file {path}: the sb3 loader needs model = \"file.zip\"")
+        raise UsageError(f'policy file {path}: the sb3 loader needs model = "file.zip"')
     wrappers = None
     if "wrappers" in data:
         items = data["wrappers"]
@@ -192,10 +192,14 @@ def _sb3_class(algorithm: str) -> type:
 # SB3 saves no algorithm name. The off-policy algorithms have their own policy classes, whose
 # module names them (``stable_baselines3.sac.policies``); the on-policy ones share
 # ``stable_baselines3.common.policies`` and differ in the hyperparameters the file keeps.
-ON_POLICY_KEYS = (("TRPO", {"cg_max_steps", "n_critic_updates"}), ("PPO", {"clip_range", "n_epochs"}),
-                  ("A2C", {"n_steps", "gae_lambda"}))  # fmt: skip
+ON_POLICY_KEYS = (
+    ("TRPO", {"cg_max_steps", "n_critic_updates"}),
+    ("PPO", {"clip_range", "n_epochs"}),
+    ("A2C", {"n_steps", "gae_lambda"}),
+)
 SHARED_MODULES = {"recurrent": "RecurrentPPO", "maskable": "MaskablePPO"}  # sb3_contrib.common.<x>.policies
-DDPG_SETTINGS = {"policy_delay": 1, "target_noise_clip": 0.0}  # TD3's policy class with what DDPG sets (noise clipped to 0)
+# TD3's policy class with what DDPG sets (noise clipped to 0)
+DDPG_SETTINGS = {"policy_delay": 1, "target_noise_clip": 0.0}
 
 
 def algorithm_from_data(data: dict[str, Any]) -> str | None:
@@ -224,8 +228,9 @@ def detect_algorithm(path: str | Path) -> str:
             raise ValueError(f"policy class {data['policy_class'].get('__module__')} of no known algorithm")
         return algorithm
     except (KeyError, IndexError, ValueError, AttributeError, TypeError) as err:
-        raise UsageError(f"cannot detect the algorithm of {path} ({type(err).__name__}: {err}); "
-                         f"name it, e.g. SAC:{path}") from None  # fmt: skip
+        raise UsageError(
+            f"cannot detect the algorithm of {path} ({type(err).__name__}: {err}); name it, e.g. SAC:{path}"
+        ) from None
 
 
 def _check_model(path: str | Path, trust: bool) -> None:
@@ -239,7 +244,7 @@ def _check_model(path: str | Path, trust: bool) -> None:
 @functools.lru_cache(maxsize=8)
 def _load_sb3(path: str, algorithm: str, digest: str, trust: bool = False) -> Any:
     """Load (once per process and file content) an SB3 model on the CPU, without unpickling
-    (:mod:`ffarm.evaluation.sb3_files`) unless ``trust``; single-threaded torch, so that results
+    (:mod:`ffarm.policies.sb3_files`) unless ``trust``; single-threaded torch, so that results
     do not depend on the number of worker processes."""
     import torch
 
@@ -257,8 +262,10 @@ def _observation_adapter(env: gym.Env, space: gym.Space | None, what: str) -> gy
         return env
     if isinstance(space, spaces.Box) and space.shape == (FLAT_SIZE,):
         return FlatObservation(env)
-    raise UsageError(f"{what}: observation space {space} is neither the Dict observation nor the flat "
-                     f"{FLAT_SIZE}-vector of ffarm.environments.wrappers.FlatObservation; give a policy.toml with its wrappers")  # fmt: skip
+    raise UsageError(
+        f"{what}: observation space {space} is neither the Dict observation nor the flat "
+        f"{FLAT_SIZE}-vector of ffarm.environments.wrappers.FlatObservation; give a policy.toml with its wrappers"
+    )
 
 
 def _fitting(model: Any, env: gym.Env, name: str) -> gym.Env:
@@ -267,8 +274,10 @@ def _fitting(model: Any, env: gym.Env, name: str) -> gym.Env:
     want, have = model.observation_space, env.observation_space
     keys = lambda space: sorted(getattr(space, "spaces", {}))  # noqa: E731
     if want.shape != have.shape or keys(want) != keys(have):
-        raise MissingObservation(f"policy {name!r}: its model takes observations {want}, this environment gives {have} "
-                                 f"(observing {sorted(env.unwrapped.observation_space.spaces)})")  # fmt: skip
+        raise MissingObservation(
+            f"policy {name!r}: its model takes observations {want}, this environment gives {have} "
+            f"(observing {sorted(env.unwrapped.observation_space.spaces)})"
+        )
     return env
 
 
@@ -311,7 +320,9 @@ class PolicySource:
             obj = import_object(self.target)
             policy = obj if hasattr(obj, "predict") and not isinstance(obj, type) else obj(env)
             if not hasattr(policy, "predict"):
-                raise UsageError(f"policy {self.name!r}: {self.target} has no predict method and does not return an object with one")
+                raise UsageError(
+                    f"policy {self.name!r}: {self.target} has no predict method and does not return an object with one"
+                )
             return policy, _observation_adapter(env, getattr(policy, "observation_space", None), self.name)
         spec = load_policy_file(self.target)
         env = apply_wrappers(env, spec.wrappers or ())
@@ -332,7 +343,9 @@ class MissingExtra(UsageError):
 
     def __init__(self, name: str, err: ImportError) -> None:
         self.reason = f"{type(err).__name__}: {err}"
-        super().__init__(f"policy {name!r} needs stable-baselines3 and torch ({self.reason}); install them with {RL_EXTRA}")
+        super().__init__(
+            f"policy {name!r} needs stable-baselines3 and torch ({self.reason}); install them with {RL_EXTRA}"
+        )
 
 
 def _require_sb3(name: str) -> None:
@@ -353,22 +366,27 @@ def _registered_source(name: str, path: Path, trust: bool = False) -> PolicySour
     digest = hashlib.sha256(path.read_bytes())
     if spec.model is not None:
         digest.update(_file_digest(spec.model).encode())
-    for what, target in [("loader", spec.loader if spec.loader != "sb3" else None), *(("wrapper", t) for t, _ in spec.wrappers or ())]:
+    for what, target in [
+        ("loader", spec.loader if spec.loader != "sb3" else None),
+        *(("wrapper", t) for t, _ in spec.wrappers or ()),
+    ]:
         if target:
             try:
                 digest.update(_module_digest(target.partition(":")[0]).encode())
-            except BaseException as err:  # noqa: BLE001 - also a module that raises or calls sys.exit() at import
+            except BaseException as err:
                 if isinstance(err, ImportError) and err.name in RL_MODULES:
                     raise MissingExtra(name, err) from None
                 if not policy_error(err):
                     raise
-                raise UsageError(f"policy file {path}: cannot import the {what} {target!r}: {type(err).__name__}: {err}") from None
+                raise UsageError(
+                    f"policy file {path}: cannot import the {what} {target!r}: {type(err).__name__}: {err}"
+                ) from None
     return PolicySource(name, "registered", str(path), spec.algorithm, digest.hexdigest(), trust)
 
 
 def _baseline_digest(name: str) -> str:
     """Hash of the baseline's configuration file ``baselines/<name>.toml``, if any (its code is
-    ffarm's own, in :func:`ffarm.evaluation.store.code_fingerprint`)."""
+    ffarm's own, in :func:`ffarm.scoring.store.code_fingerprint`)."""
     try:
         config = data_dir("baselines") / f"{name}.toml"
     except FileNotFoundError:
@@ -382,13 +400,15 @@ def available_policies() -> list[str]:
 
 
 def _unknown_policy(spec: str) -> UsageError:
-    return UsageError(f"unknown policy {spec!r}; available: {', '.join(available_policies())}; or an SB3 model file "
-                      "(path.zip or ALGO:path.zip), a folder with a policy.toml, or module:attribute")  # fmt: skip
+    return UsageError(
+        f"unknown policy {spec!r}; available: {', '.join(available_policies())}; or an SB3 model file "
+        "(path.zip or ALGO:path.zip), a folder with a policy.toml, or module:attribute"
+    )
 
 
 def resolve_policy(spec: str, trust: bool = False) -> PolicySource:
     """A :class:`PolicySource` from a ``--policies`` item (see the module docstring); ``trust``: its SB3
-    model may be unpickled (:mod:`ffarm.evaluation.sb3_files`), else one that needs it is refused."""
+    model may be unpickled (:mod:`ffarm.policies.sb3_files`), else one that needs it is refused."""
     if spec in BASELINE_NAMES:
         return PolicySource(spec, "baseline", spec, None, _baseline_digest(spec))
     registered = registered_policies()
@@ -436,12 +456,16 @@ def default_policies(warn: Callable[[str], None]) -> list[PolicySource]:
             need_rl.append(name)
             why = err.reason
     if need_rl:
-        warn(f"skipping the learned policies {', '.join(need_rl)}: they need stable-baselines3 and torch ({why}); "
-             f"install them with {RL_EXTRA}")  # fmt: skip
+        warn(
+            f"skipping the learned policies {', '.join(need_rl)}: they need stable-baselines3 and torch ({why}); "
+            f"install them with {RL_EXTRA}"
+        )
     return sources
 
 
-def resolve_policies(specs: Sequence[str] | None, warn: Callable[[str], None], trust: bool = False) -> list[PolicySource]:
+def resolve_policies(
+    specs: Sequence[str] | None, warn: Callable[[str], None], trust: bool = False
+) -> list[PolicySource]:
     """Policies from ``--policies`` items (``trust``: as for :func:`resolve_policy`), or :func:`default_policies`."""
     sources = [resolve_policy(s, trust) for s in specs] if specs else default_policies(warn)
     check_unique("policy", [s.name for s in sources])

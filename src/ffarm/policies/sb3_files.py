@@ -38,8 +38,14 @@ SERIALIZED = ":serialized:"
 CLASS_KEYS = ("policy_class", "rollout_buffer_class", "replay_buffer_class")
 SPACE_KEYS = ("observation_space", "action_space")
 SCHEDULE_KEYS = ("lr_schedule", "clip_range", "clip_range_vf")
-STATE_KEYS = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer", "ep_success_buffer",
-              "action_noise")  # fmt: skip  # a training run's state: None (learn() would rebuild it)
+STATE_KEYS = (
+    "_last_obs",
+    "_last_episode_starts",
+    "_last_original_obs",
+    "ep_info_buffer",
+    "ep_success_buffer",
+    "action_noise",
+)  # a training run's state: None (learn() would rebuild it)
 SB3_PACKAGES = ("stable_baselines3", "sb3_contrib")
 TRUST_HINT = "--trust loads it as Stable-Baselines3 does, running that code: only for a file you trust"
 
@@ -56,11 +62,14 @@ def read_data(path: str | Path) -> dict[str, Any]:
                 try:
                     archive.read(name)
                 except (zipfile.BadZipFile, zlib.error, EOFError) as err:
-                    raise ValueError(f"{path} is damaged: {name} fails its CRC check ({err}; download or copy it "
-                                     "again)") from None  # fmt: skip
+                    raise ValueError(
+                        f"{path} is damaged: {name} fails its CRC check ({err}; download or copy it again)"
+                    ) from None
             data = json.loads(archive.read("data"))
     except zipfile.BadZipFile as err:
-        raise ValueError(f"{path} is not a zip file ({err}); an SB3 model is the .zip that model.save() writes") from None
+        raise ValueError(
+            f"{path} is not a zip file ({err}); an SB3 model is the .zip that model.save() writes"
+        ) from None
     except KeyError:
         raise ValueError(f"{path} has no 'data' member: not a Stable-Baselines3 model file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -74,7 +83,9 @@ def _class(key: str, item: dict[str, Any]) -> type:
     module, init = item.get("__module__", ""), str(item.get("__init__", ""))
     match = re.match(r"<function (\w+)\.__init__ at ", init)
     if module.partition(".")[0] not in SB3_PACKAGES or not match:
-        raise UnsafeModel(f"{key} is a class of {module or 'an unnamed module'}, not of stable-baselines3 or sb3-contrib")
+        raise UnsafeModel(
+            f"{key} is a class of {module or 'an unnamed module'}, not of stable-baselines3 or sb3-contrib"
+        )
     try:
         cls = getattr(importlib.import_module(module), match[1])
     except (ImportError, AttributeError) as err:
@@ -144,8 +155,10 @@ def _check_weights(path: str | Path) -> None:
         for name in (n for n in archive.namelist() if n.endswith(".pth")):
             try:
                 torch.load(io.BytesIO(archive.read(name)), map_location="cpu", weights_only=True)
-            except Exception as err:  # noqa: BLE001 - torch raises UnpicklingError, RuntimeError, ...
-                raise UnsafeModel(f"{name} is not plain weights ({type(err).__name__}: {str(err).splitlines()[0]})") from None
+            except Exception as err:
+                raise UnsafeModel(
+                    f"{name} is not plain weights ({type(err).__name__}: {str(err).splitlines()[0]})"
+                ) from None
 
 
 def safe_objects(path: str | Path) -> dict[str, Any]:
@@ -155,8 +168,10 @@ def safe_objects(path: str | Path) -> dict[str, Any]:
         objects = safe_custom_objects(read_data(path))
         _check_weights(path)
     except UnsafeModel as err:
-        raise UnsafeModel(f"model file {path} holds pickled Python objects that loading would run ({err}); "
-                          f"ffarm loads models without them; {TRUST_HINT}") from None
+        raise UnsafeModel(
+            f"model file {path} holds pickled Python objects that loading would run ({err}); "
+            f"ffarm loads models without them; {TRUST_HINT}"
+        ) from None
     return objects
 
 
