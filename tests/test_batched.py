@@ -307,22 +307,6 @@ def test_progress_adds_up_to_the_episodes_as_they_run():
     assert failing == [1.0]  # an episode that ends early counts whole
 
 
-def test_the_progress_bar_counts_reports_of_running_batches_and_whole_finished_ones():
-    from ffarm.scoring.pipeline import _Bar
-
-    bar = _Bar(total=7, done=2, enabled=False)
-    bar.advance(0, 0.1)
-    bar.advance(1, 0.7)
-    bar.advance(0, 0.2)
-    assert bar.bar.n == 3  # 0.1 + 0.7 + 0.2: one whole episode
-    bar.finish(0, 3)  # batch 0 (3 episodes) done: counts 3, whatever it reported
-    bar.advance(0, 0.5)  # a report that arrives after its batch's result is ignored
-    assert bar.bar.n == 5  # whole episodes: batch 1's 0.7 reported is not one yet
-    bar.finish(1, 2)
-    assert bar.bar.n == 7  # exactly the total (no rounding of float increments)
-    bar.close()
-
-
 def test_a_resumed_batch_runs_only_its_missing_seeds_with_the_same_numbers(tmp_path):
     def run(out: str, seeds: str) -> dict:
         args = ["--policies", "dsc", "--scenarios", "uncertain", "--seeds", seeds, "--duration", "0.5"]

@@ -35,20 +35,6 @@ def test_the_zoo_command_writes_under_a_git_ignored_folder_and_says_its_time():
     assert steps == 1e6 and "1M steps" in README and quick * 50 == steps and "runs a fiftieth of it" in README
 
 
-def test_the_progress_bar_counts_whole_episodes():
-    from ffarm.scoring.pipeline import BAR_FORMAT, _Bar
-
-    assert "{n}/" in BAR_FORMAT
-    bar = _Bar(total=4, done=1, enabled=False)
-    bar.advance(0, 0.6)
-    assert bar.bar.n == 1
-    for _ in range(4):
-        bar.advance(0, 0.1)
-    assert bar.bar.n == 2 and isinstance(bar.bar.n, int)
-    bar.finish(0, 2)
-    assert bar.bar.n == 3
-
-
 def test_the_tune_readme_reports_the_terminals_wall_time(tmp_path, capsys):
     pytest.importorskip("optuna")
     out = tmp_path / "t"

@@ -15,10 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ffarm import cli
+from ffarm import cli, jobs
 from ffarm.learning.hyperparams import TrainConfig, TrainingError
 from ffarm.learning.sweep import expand, parse_sweep
-from ffarm.scoring import pipeline as scoring
 from ffarm.tasks.scenarios import data_dir
 
 SUITE = [
@@ -86,17 +85,17 @@ def test_ray_scores_equal_the_local_backend(ray_module, local_scores, tmp_path):
 def test_an_interrupted_ray_run_resumes_recomputing_and_duplicating_nothing(
     ray_module, local_scores, tmp_path, monkeypatch, capsys
 ):
-    finish = scoring._Bar.finish
+    finish = jobs.Progress.finish
 
-    def interrupt_after_the_first(self, number, size):  # Ctrl-C as soon as the first batch is written
-        finish(self, number, size)
+    def interrupt_after_the_first(self, key, size):  # Ctrl-C as soon as the first batch is written
+        finish(self, key, size)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scoring._Bar, "finish", interrupt_after_the_first)
+    monkeypatch.setattr(jobs.Progress, "finish", interrupt_after_the_first)
     assert score(tmp_path, "--seeds", "0-2", "--backend", "ray") == 130
     kept = episode_files(tmp_path)
     assert len(kept) == 6 and records(tmp_path) == {name: records(local_scores)[name] for name in records(tmp_path)}
-    monkeypatch.setattr(scoring._Bar, "finish", finish)
+    monkeypatch.setattr(jobs.Progress, "finish", finish)
     assert score(tmp_path, "--seeds", "0-2", "--backend", "ray") == 0
     assert "resuming: 3 of 12 episodes already done" in capsys.readouterr().err
     after = episode_files(tmp_path)

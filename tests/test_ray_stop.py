@@ -1,4 +1,4 @@
-"""Ray tasks in flight (:class:`ffarm.cluster.RayTasks`, the one loop of ``ffarm score``, ``tune``
+"""Ray tasks in flight (:class:`ffarm.jobs.RayTasks`, under the job runner of ``ffarm score``, ``tune``
 and ``train --seeds`` on Ray), and SIGINT to a Ray run: the run cancels its tasks, stops the Ray it
 started, leaves no process behind, exits 130, and its rerun resumes.
 
@@ -22,7 +22,7 @@ import pytest
 from processes import alive, assert_all_gone, command_lines, descendants, needs_proc, running
 from test_ray import TINY, episode_files, records, short_scenario  # noqa: F401  (short_scenario: a fixture)
 
-from ffarm.cluster import Done, RayTasks
+from ffarm.jobs import Done, RayTasks
 from ffarm.tasks.scenarios import data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,40 +101,30 @@ def wait_until(condition: Callable[[], bool], what: str, deadline: float = START
 @pytest.mark.xdist_group("ray")
 def test_results_come_in_the_order_the_tasks_finish_with_their_keys(ray_module, remotes):
     Gate, gated, _, _ = remotes
-    gate, ticks = Gate.remote(), []
-    tasks = RayTasks(ray_module)  # no limit: the last task submitted can finish first
-    results = tasks.as_completed(
-        [1, 2, 3], lambda key: gated.remote(gate, key), timeout=0.1, tick=lambda: ticks.append(len(tasks))
-    )
+    gate = Gate.remote()
+    tasks = RayTasks(ray_module)
+    for key in (1, 2, 3):
+        tasks.add(key, gated.remote(gate, key))
+    assert tasks.wait(timeout=0.1) == []  # none can finish before the gate opens: the wait returns empty-handed
     for key in (3, 1, 2):  # only the task let through can finish
         gate.open.remote(key)
-        assert next(results) == Done(key, 2 * key, None)
-    assert next(results, None) is None and len(tasks) == 0
-    assert len(ticks) >= 3  # the caller is called back after every wait, at least one per result
+        assert tasks.wait() == [Done(key, 2 * key, None)]
+    assert tasks.wait() == [] and len(tasks) == 0
 
 
 @pytest.mark.xdist_group("ray")
-def test_at_most_limit_tasks_are_in_flight_and_a_failed_task_stops_only_itself(ray_module, remotes):
+def test_a_failed_task_stops_only_itself(ray_module, remotes):
     _, _, square, _ = remotes
-    tasks = RayTasks(ray_module, limit=2)
-    submitted, finished, in_flight = [], [], []
-
-    def submit(key):
-        in_flight.append(len(submitted) - len(finished))  # submitted and not yet returned, before this one
-        submitted.append(key)
-        return square.remote(key)
-
-    for done in tasks.as_completed(range(6), submit, timeout=0.1):
-        finished.append(done)
-    assert submitted == list(range(6)) and max(in_flight) == 1  # never a third; two side by side
+    tasks = RayTasks(ray_module)
+    for key in range(6):
+        tasks.add(key, square.remote(key))
+    finished = [done for _ in range(6) for done in tasks.wait()]
     assert sorted(done.key for done in finished) == list(range(6))
     for key, value, error in finished:
         if key == 3:
             assert value is None and isinstance(error, ValueError) and "three is not squared" in str(error)
         else:
             assert (value, error) == (key * key, None)
-    with pytest.raises(ValueError, match="limit must be None or at least 1, got 0"):
-        RayTasks(ray_module, limit=0)
 
 
 @needs_proc

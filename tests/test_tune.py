@@ -17,12 +17,13 @@ from optuna.trial import TrialState
 from ffarm import cli
 from ffarm.control import BaselineConfig, load_baseline_config
 from ffarm.evaluation.errors import EvaluationError, UsageError
+from ffarm.jobs import Runner
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.tasks.scenarios import data_dir, load_scenario
 from ffarm.tuning import study as study_module
 from ffarm.tuning import subject as subject_module
-from ffarm.tuning.backends import RayBackend, run_all
+from ffarm.tuning.backends import run_all
 from ffarm.tuning.objective import TUNED, EvalTask, configured_build, episode_records, evaluate, reference_records
 from ffarm.tuning.space import SearchSpaceError, search_space
 from ffarm.tuning.storage import STUDY_FILE, STUDY_NAME, best_trial
@@ -343,7 +344,8 @@ def test_a_trial_has_the_same_value_on_both_backends(ray_module):
     reference = reference_records(task)
     parameters = {**load_baseline_config("computed-torque").parameters(), "kp": 40.0}
     here = evaluate("computed-torque", parameters, task, reference)
-    (there,) = run_all(RayBackend(ray_module, 2), [(evaluate, ("computed-torque", parameters, task, reference))])
+    with Runner("ray", 2) as runner:  # joins the module's Ray
+        (there,) = run_all(runner, [(evaluate, ("computed-torque", parameters, task, reference))])
     assert {k: there[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")} == {
         k: here[k] for k in ("score", "per_scenario", "mean_p_pos", "n_failed")
     }

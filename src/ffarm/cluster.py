@@ -10,41 +10,20 @@ A ``host:port`` address is first probed with one TCP connection (:data:`PROBE_TI
 that a wrong address fails in seconds with :class:`ConnectionError` naming it: ``ray.init``
 itself retries an unreachable GCS for minutes and then exits the process.
 
-## Tasks in flight, and Ctrl-C
-
-:class:`RayTasks` is the one loop of the three: it submits tasks by the caller's key (at most
-``limit`` in flight), yields each one's result or Ray error as it finishes, waking every
-``timeout`` s so that the caller's progress bar moves, and :meth:`RayTasks.cancel` ends the
-rest: ``ray.cancel`` raises ``KeyboardInterrupt`` in a running task (``train`` then saves a
-checkpoint), and after a short ``grace`` ``ray.cancel(force=True)`` kills the workers of those
-still running: an interrupt reaches a task only when it runs Python code and its worker
-handles SIGINT. Ray's own helpers were weighed and not used: ``ray.util.as_completed`` and
-``map_unordered`` yield bare results (not which task), do not return to the caller on a
-timeout, end at the first failed task and cannot cancel; ``ray.util.ActorPool`` keeps actors
-alive (their tasks cannot be interrupted, only the actor killed) and gives every task the same
-resources, where a sweep's runs ask for ``--threads`` CPUs each. ``ray.wait`` keeps its default
-``fetch_local=True``: a task counts as finished once its result is on the driver, which gets
-it next; the tasks' progress reports go through a ``ray.util.queue.Queue`` of the caller's.
-
-A process started ignoring SIGINT (a job put in the background by a non-interactive shell,
-``ffarm ... &``) keeps ignoring it, as Python itself does (the shell's way of keeping Ctrl-C
-in the terminal away from background jobs); such a run stops on SIGTERM.
+The jobs that run on it, and how they are stopped: :mod:`ffarm.jobs`.
 """
 
 from __future__ import annotations
 
 import importlib
 import socket
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any, Generic, NamedTuple, TypeVar
+from typing import Any
 
 RAY_EXTRA = "pip install 'ffarm[ray]'"
 BACKENDS = ("local", "ray")  # the --backend choices: this machine (no Ray needed), or Ray
 PROBE_TIMEOUT = 5.0  # s to open a TCP connection to a cluster's address
-
-K = TypeVar("K")
-_END = object()
 
 
 def require_ray() -> Any:
@@ -123,86 +102,3 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         yield ray
     finally:  # also after a Ctrl-C within ray.init, which may have started processes already
         ray.shutdown()
-
-
-class Done(NamedTuple, Generic[K]):
-    """A finished Ray task: the caller's ``key``, and its return ``value`` or the Ray ``error``
-    that ``ray.get`` raised (the task raised: ``RayTaskError``; it was cancelled or its worker died)."""
-
-    key: K
-    value: Any
-    error: Exception | None
-
-
-class RayTasks(Generic[K]):
-    """Ray tasks in flight by key, at most ``limit`` (``None``: no limit; Ray queues the tasks for
-    which the cluster has no free resources). ``ray``: the ``ray`` module (:func:`ray_session`)."""
-
-    def __init__(self, ray: Any, limit: int | None = None) -> None:
-        if limit is not None and limit < 1:
-            raise ValueError(f"limit must be None or at least 1, got {limit!r}")
-        self.ray, self.limit = ray, limit
-        self._running: dict[Any, K] = {}  # ObjectRef -> key
-
-    def __len__(self) -> int:
-        return len(self._running)
-
-    def add(self, key: K, ref: Any) -> None:
-        """Track the task of ObjectRef ``ref`` under ``key`` (the caller keeps to ``limit``)."""
-        self._running[ref] = key
-
-    def wait(self, timeout: float | None = None) -> list[Done[K]]:
-        """The task that finishes first, within ``timeout`` s (``None``: however long it takes);
-        ``[]`` when none did, or none is in flight. Ctrl-C interrupts the wait."""
-        if not self._running:
-            return []
-        ready, _ = self.ray.wait(list(self._running), num_returns=1, timeout=timeout)
-        return [self._collect(ref) for ref in ready]
-
-    def as_completed(
-        self,
-        keys: Iterable[K],
-        submit: Callable[[K], Any],
-        timeout: float | None = None,
-        tick: Callable[[], None] = lambda: None,
-    ) -> Iterator[Done[K]]:
-        """Submit ``submit(key)`` (an ObjectRef) for each of ``keys`` in order, at most ``limit`` in
-        flight, and yield each task's :class:`Done` as it finishes (in finishing order); ``tick()``
-        after every wait, so at least every ``timeout`` s. A task's error does not stop the others.
-        On an exception (or Ctrl-C) the tasks stay in flight for the caller's :meth:`cancel`."""
-        pending = iter(keys)
-        while True:
-            while (self.limit is None or len(self._running) < self.limit) and (key := next(pending, _END)) is not _END:
-                self.add(key, submit(key))
-            if not self._running:
-                return
-            done = self.wait(timeout)
-            tick()
-            yield from done
-
-    def cancel(self, grace: float = 0.0) -> list[Done[K]]:
-        """End every task in flight: with a ``grace`` (s), interrupt them (``ray.cancel``: a
-        ``KeyboardInterrupt`` in a running task) and wait for them that long; then kill the workers
-        of those still running (``force=True``). Returns the :class:`Done` of the tasks that ended
-        within the grace: a value when a task caught the interrupt and returned (e.g. a training
-        run that saved its checkpoint). A second Ctrl-C during the grace kills them at once."""
-        ended: list[Done[K]] = []
-        try:
-            if grace > 0 and self._running:
-                refs = list(self._running)
-                for ref in refs:
-                    self.ray.cancel(ref)
-                ready, _ = self.ray.wait(refs, num_returns=len(refs), timeout=grace)
-                ended = [self._collect(ref) for ref in ready]
-        finally:
-            for ref in self._running:
-                self.ray.cancel(ref, force=True)
-            self._running.clear()
-        return ended
-
-    def _collect(self, ref: Any) -> Done[K]:
-        key = self._running.pop(ref)
-        try:
-            return Done(key, self.ray.get(ref), None)
-        except self.ray.exceptions.RayError as err:
-            return Done(key, None, err)

@@ -8,7 +8,7 @@ What ``--policies`` accepts: :mod:`ffarm.policies.sources`; ``--seeds``:
 :mod:`ffarm.evaluation.seeds`; how a rerun with the same ``--out`` resumes:
 :mod:`ffarm.scoring.store`; the ranking: :mod:`ffarm.scoring.ranking`. ``--workers``
 changes the wall time only, never a number, and so does ``--backend ray`` (the same batches
-as Ray tasks, :mod:`ffarm.scoring.ray_backend`; ``--address`` joins a running cluster).
+as Ray tasks, :func:`ffarm.scoring.pipeline.compute_remote`, :mod:`ffarm.jobs`; ``--address`` joins a running cluster).
 
 ## Exit status
 

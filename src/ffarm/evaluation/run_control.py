@@ -11,7 +11,8 @@
   taken for a Ctrl-C) fails the episode with :func:`exit_reason` (:func:`policy_error`).
 * **Signals.** :func:`interrupts` makes SIGINT raise ``KeyboardInterrupt`` and SIGTERM
   :class:`Terminated` (one, so that ``ffarm score`` exits 130 or 143 with one line); worker
-  processes ignore SIGINT (:func:`ignore_interrupts`): the parent ends them.
+  processes ignore SIGINT (:func:`ignore_interrupts`): the parent ends them. Both are the job
+  runner's (:mod:`ffarm.jobs`, the one interrupt rule of score, tune and train), imported here.
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
+
+from ffarm.jobs import GUARDED, SIGNALLED
+from ffarm.jobs import Terminated as Terminated  # re-exported: where a scoring run's callers find them
+from ffarm.jobs import ignore_interrupts as ignore_interrupts
+from ffarm.jobs import interrupts as interrupts
 
 TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
 POLICY_EXIT = (
@@ -32,14 +38,6 @@ DEFAULT_EPISODE_TIMEOUT = 600.0  # s of wall time per episode (per batch of epis
 class EpisodeTimeout(BaseException):
     """An episode (or batch) ran past its wall-clock limit; a ``BaseException``, so that a policy's
     ``except Exception`` does not swallow it. The message is the termination reason."""
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised as an interrupt (:func:`interrupts`)."""
-
-
-_signalled = threading.Event()  # set by a real SIGINT or SIGTERM
-_guarded = threading.Event()  # set while signals are told from a policy's own KeyboardInterrupt
 
 
 def _main_thread() -> bool:
@@ -68,7 +66,7 @@ def time_limit(seconds: float | None) -> Iterator[None]:
 def policy_exit(err: BaseException) -> bool:
     """Whether ``err`` is a ``SystemExit`` or a ``KeyboardInterrupt`` that policy code raised (not a signal's)."""
     return isinstance(err, SystemExit) or (
-        isinstance(err, KeyboardInterrupt) and _guarded.is_set() and not _signalled.is_set()
+        isinstance(err, KeyboardInterrupt) and GUARDED.is_set() and not SIGNALLED.is_set()
     )
 
 
@@ -81,35 +79,3 @@ def policy_error(err: BaseException) -> bool:
 def exit_reason(err: BaseException) -> str:
     """The termination reason of an episode whose policy raised ``err`` (:func:`policy_exit`)."""
     return f"{POLICY_EXIT} {type(err).__name__}({', '.join(map(repr, err.args))})"
-
-
-@contextmanager
-def interrupts() -> Iterator[None]:
-    """For the ``with`` block (in the main thread): SIGINT raises ``KeyboardInterrupt`` and SIGTERM
-    :class:`Terminated`, both marked as signals, so that :func:`policy_exit` tells them from a policy's."""
-    if not _main_thread() or _guarded.is_set():  # no signals here, or an outer block handles them
-        yield
-        return
-
-    def on_signal(signum: int, frame: Any) -> None:
-        _signalled.set()
-        raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
-
-    _signalled.clear()
-    _guarded.set()
-    previous = {}
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(signum) is not signal.SIG_IGN:  # a background job's ignored SIGINT stays ignored
-            previous[signum] = signal.signal(signum, on_signal)
-    try:
-        yield
-    finally:
-        _guarded.clear()
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-
-
-def ignore_interrupts() -> None:
-    """In a worker process: SIGINT (a Ctrl-C reaches the whole process group) is the parent's to handle."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _guarded.set()  # so a KeyboardInterrupt here is the policy's

@@ -12,9 +12,9 @@ sweep's options with its own ``--seed`` and ``--set KEY=VALUE`` items, in its ow
 takes TOML values (``policy_kwargs.net_arch=[64,64],[256,256]`` is two lists; a value that is
 no TOML is a string); repeated ``--sweep`` options give every combination, each with every seed.
 
-``backend="local"`` runs the runs one after the other in this process; ``backend="ray"`` runs
-each as one Ray task of ``--threads`` CPUs (:func:`ffarm.cluster.ray_session`: a local Ray,
-or the cluster at ``address``). One progress bar counts the agent steps of the whole sweep.
+Every run is one job of the job runner (:mod:`ffarm.jobs`): ``backend="local"`` runs them one
+after the other in this process; ``backend="ray"`` runs each as one Ray task of ``--threads``
+CPUs (a local Ray, or the cluster at ``address``). One progress bar counts the agent steps of the whole sweep.
 
 ## Resuming, and where the files are
 
@@ -31,33 +31,31 @@ that node (:func:`scratch_dir`), and an interrupted run resumes from its checkpo
 its rerun lands on the same node (else it restarts). ``OUT/sweep.json`` lists the runs, their
 status and final evaluation. A run that fails is reported and the others go on (exit status 1);
 Ctrl-C cancels the tasks: a running one saves a checkpoint first, as ``ffarm train`` does,
-within :data:`CANCEL_GRACE`, after which its worker is killed (:meth:`ffarm.cluster.RayTasks.cancel`;
+within :data:`CANCEL_GRACE`, after which its worker is killed (:mod:`ffarm.jobs`;
 the run then resumes from its previous checkpoint, every checkpoint being written atomically).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
 import re
 import socket
-import sys
 import tempfile
 import time
 import tomllib
 import uuid
 from collections.abc import Callable, Sequence
-from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
-
-from ffarm.cluster import Done, RayTasks, check_backend, ray_session
+from ffarm.cluster import check_backend
 from ffarm.files import atomic_write, json_bytes, lock_folder, toml_value
+from ffarm.jobs import Done, Job, Progress, Report, Runner, resume
 from ffarm.learning.hyperparams import TrainConfig, TrainingError, _parse_value, make_plan
 from ffarm.learning.training import OUT_FILES, train
 from ffarm.scoring.store import code_fingerprint
@@ -209,11 +207,6 @@ def _token(sweep_file: Path) -> str | None:
         return None
 
 
-def _ray_task(index: int, config: TrainConfig, queue: Any, sweep_file: str, token: str, code: str) -> RunOutcome:
-    """:func:`run_one` in a Ray task, reporting ``(run index, agent steps)`` to ``queue``."""
-    return run_one(config, lambda steps: queue.put_nowait((index, steps)), sweep_file, token, code)
-
-
 def _absolute(config: TrainConfig) -> TrainConfig:
     """``config`` with its folder and files as absolute paths: a Ray worker's working folder is not the driver's."""
     files = {
@@ -232,14 +225,16 @@ def _metadata(run: SweepRun) -> dict[str, Any] | None:
     return meta if isinstance(meta, dict) else None
 
 
-def _state(run: SweepRun) -> str:
-    """``"finished"``, ``"other"`` (its folder holds a run of another command) or ``"todo"``, as the driver's disk says."""
+def _state(run: SweepRun) -> tuple[str, None]:
+    """The run's result as the resume rule reads it (:func:`ffarm.jobs.resume`), from the driver's disk: ``"done"``
+    (finished, with the same command), ``"other"`` (its folder holds a run of another command) or ``"todo"``."""
     meta = _metadata(run)
     if meta is None:
-        return "todo"
+        return "todo", None
     if meta.get("command") != run.config.command:
-        return "other"
-    return "finished" if meta.get("status") == "finished" and (Path(run.config.out) / "model.zip").is_file() else "todo"
+        return "other", None
+    finished = meta.get("status") == "finished" and (Path(run.config.out) / "model.zip").is_file()
+    return "done" if finished else "todo", None
 
 
 def _store(run: SweepRun, outcome: RunOutcome) -> None:
@@ -252,42 +247,12 @@ def _store(run: SweepRun, outcome: RunOutcome) -> None:
 
 
 class _Sweep:
-    """The driver's bookkeeping: the progress bar over every run's agent steps, and ``sweep.json``."""
+    """The driver's bookkeeping: the runs' failures, and ``sweep.json``."""
 
-    def __init__(
-        self,
-        runs: Sequence[SweepRun],
-        timesteps: list[int],
-        todo: Sequence[int],
-        out: Path,
-        command: str,
-        progress: bool,
-    ) -> None:
-        self.runs, self.timesteps, self.file, self.command = runs, timesteps, out / SWEEP_FILE, command
+    def __init__(self, runs: Sequence[SweepRun], out: Path, command: str) -> None:
+        self.runs, self.file, self.command = runs, out / SWEEP_FILE, command
         self.token = uuid.uuid4().hex  # tells a task whether its node sees this folder
-        self.steps = [0 if i in todo else t for i, t in enumerate(timesteps)]
         self.failures: dict[str, str] = {}
-        self.bar = tqdm(
-            total=sum(timesteps),
-            initial=sum(self.steps),
-            disable=not progress,
-            unit="step",
-            desc="ffarm train sweep",
-            file=sys.stderr,
-            dynamic_ncols=True,
-        )
-        self.write()
-
-    def advance(self, index: int, steps: int) -> None:
-        self.steps[index] = min(steps, self.timesteps[index])
-        self.bar.n = sum(self.steps)
-        self.bar.update(0)
-
-    def done(self, index: int, outcome: RunOutcome | None, failure: str | None = None) -> None:
-        if failure is not None:
-            self.failures[self.runs[index].name] = failure
-        elif outcome is not None and outcome.status == "finished":
-            self.advance(index, self.timesteps[index])
         self.write()
 
     def rows(self) -> list[dict[str, Any]]:
@@ -333,89 +298,89 @@ def run_sweep(
     except ValueError as err:
         raise TrainingError(str(err)) from None
     timesteps = [make_plan(run.config).timesteps for run in runs]
-    states = [_state(run) for run in runs]
-    other = [run.name for run, state in zip(runs, states) if state == "other" and not run.config.overwrite]
+    _, todo, _ = resume(range(len(runs)), lambda i: _state(runs[i]))
+    other = [runs[i].name for i in todo if _state(runs[i])[0] == "other" and not runs[i].config.overwrite]
     if other:
         raise TrainingError(
             f"--out {out}: {', '.join(other)} hold(s) a run of another command (see its metadata.json): "
             "give a new --out, or --overwrite to restart every run"
         )
-    todo = [i for i, (run, state) in enumerate(zip(runs, states)) if run.config.overwrite or state != "finished"]
+    todo = [i for i in range(len(runs)) if runs[i].config.overwrite or i in todo]
     log(
         f"ffarm train: a sweep of {len(runs)} run(s): {len(runs) - len(todo)} finished already, "
         f"{len(todo)} to run ({backend})"
     )
     with lock_folder(Path(out), "ffarm train"):  # one sweep per folder: FolderError names the one running
-        sweep = _Sweep(runs, timesteps, todo, Path(out), command, progress)
+        sweep = _Sweep(runs, Path(out), command)
+        done = sum(t for i, t in enumerate(timesteps) if i not in todo)
+        bar = Progress(sum(timesteps), done, desc="ffarm train sweep", unit="step", enabled=progress)
         try:
             if backend == "local":
-                _run_local(sweep, todo, log)
+                _run_local(sweep, todo, timesteps, bar, log)
             elif todo:
-                _run_ray(sweep, todo, address)
+                _run_ray(sweep, todo, timesteps, bar, address)
         finally:
-            sweep.bar.close()
+            bar.close()
     if sweep.failures:
         raise SweepError("; ".join(f"{name}: {why}" for name, why in sweep.failures.items()))
     return sweep.rows()
 
 
-def _run_local(sweep: _Sweep, todo: Sequence[int], log: Callable[[str], None]) -> None:
-    for index in todo:
-        run = sweep.runs[index]
-        try:
-            outcome = run_one(
-                run.config,
-                lambda steps, i=index: sweep.advance(i, steps),
-                log=lambda message, name=run.name: log(f"{name}: {message}"),
-            )
-        except Exception as err:
-            sweep.done(index, None, f"{type(err).__name__}: {err}")
-            continue
-        sweep.done(index, outcome)
-        if outcome.status == "interrupted":  # train caught Ctrl-C and saved a checkpoint
+def _run_local(
+    sweep: _Sweep, todo: Sequence[int], timesteps: list[int], bar: Progress, log: Callable[[str], None]
+) -> None:
+    def finish(done: Done[int]) -> None:
+        _finish(sweep, done, store=False)
+        if done.error is None and done.value.status == "interrupted":  # train caught Ctrl-C and saved a checkpoint
             raise KeyboardInterrupt
 
+    def job(index: int) -> Job[int]:
+        name = sweep.runs[index].name
+        one = functools.partial(run_one, log=lambda message: log(f"{name}: {message}"))
+        return Job(index, one, (sweep.runs[index].config,), size=timesteps[index], reports=True)
 
-def _run_ray(sweep: _Sweep, todo: Sequence[int], address: str | None) -> None:
-    with ExitStack() as stack:
-        try:
-            ray = stack.enter_context(ray_session(address))
-        except ConnectionError as err:
-            raise TrainingError(str(err)) from None
-        from ray.util.queue import Queue
+    with Runner("serial") as runner:
+        runner.run([job(i) for i in todo], finish, bar)
 
-        threads, cpus = max(sweep.runs[i].config.threads for i in todo), ray.cluster_resources().get("CPU", 0)
-        if address is None and threads > cpus:  # (a cluster's autoscaler may add CPUs)
-            raise TrainingError(f"--threads {threads}: this Ray has {cpus:g} CPUs, so no run could start")
-        queue = Queue(actor_options={"num_cpus": 0})
-        stack.callback(queue.shutdown)
-        remote, code, sweep_file = ray.remote(_ray_task), code_fingerprint(), str(sweep.file.resolve())
-        running: RayTasks[int] = RayTasks(ray)  # all at once: Ray starts those for which it has --threads CPUs free
 
-        def submit(index: int) -> Any:
-            config = _absolute(sweep.runs[index].config)
-            return remote.options(num_cpus=config.threads).remote(index, config, queue, sweep_file, sweep.token, code)
+def _ray_task(config: TrainConfig, sweep_file: str, token: str, code: str, report: Report) -> RunOutcome:
+    """:func:`run_one` in a Ray task, reporting its agent steps."""
+    return run_one(config, report, sweep_file, token, code)
 
-        def report() -> None:
-            for index, steps in queue.get_nowait_batch(queue.qsize()):
-                sweep.advance(index, steps)
 
-        try:
-            for done in running.as_completed(todo, submit, REPORT_INTERVAL, report):
-                _finish(sweep, done)
+def _run_ray(sweep: _Sweep, todo: Sequence[int], timesteps: list[int], bar: Progress, address: str | None) -> None:
+    runner = Runner("ray", address=address)  # all at once: Ray starts those for which it has --threads CPUs free
+    try:
+        runner.__enter__()
+    except ConnectionError as err:
+        raise TrainingError(str(err)) from None
+    with runner:
+        threads = max(sweep.runs[i].config.threads for i in todo)
+        if address is None and threads > runner.cpus():  # (a cluster's autoscaler may add CPUs)
+            raise TrainingError(f"--threads {threads}: this Ray has {runner.cpus():g} CPUs, so no run could start")
+        code, sweep_file = code_fingerprint(), str(sweep.file.resolve())
+        jobs = [
+            Job(
+                i,
+                _ray_task,
+                (_absolute(sweep.runs[i].config), sweep_file, sweep.token, code),
+                size=timesteps[i],
+                cpus=sweep.runs[i].config.threads,
+                reports=True,
+            )
+            for i in todo
+        ]
+        try:  # on Ctrl-C a running train() saves a checkpoint within the grace, as ffarm train does
+            runner.run(jobs, lambda done: _finish(sweep, done, store=True), bar, grace=CANCEL_GRACE)
         except BaseException:
-            for done in running.cancel(CANCEL_GRACE):  # a running train() saves a checkpoint, as on Ctrl-C
-                if done.error is None:
-                    _finish(sweep, done)
             sweep.write()  # the statuses the interrupted runs wrote in place
             raise
 
 
-def _finish(sweep: _Sweep, done: Done[int]) -> None:
-    """Store a finished task's run (its files, ``sweep.json``), or record its failure."""
+def _finish(sweep: _Sweep, done: Done[int], store: bool) -> None:
+    """Store a finished run (its files when ``store``: a Ray task returns them; ``sweep.json``), or record its failure."""
     if done.error is not None:
-        cause = getattr(done.error, "cause", None) or done.error
-        sweep.done(done.key, None, f"{type(cause).__name__}: {cause}")
-    else:
+        sweep.failures[sweep.runs[done.key].name] = f"{type(done.cause).__name__}: {done.cause}"
+    elif store:
         _store(sweep.runs[done.key], done.value)
-        sweep.done(done.key, done.value)
+    sweep.write()

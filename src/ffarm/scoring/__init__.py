@@ -7,8 +7,8 @@
 * :mod:`~ffarm.scoring.report`: ``results.json``, ``results.csv``, ``leaderboard.md``;
 * :mod:`~ffarm.scoring.plots`: the plots, with the Pareto plot (tracking vs energy);
 * :mod:`~ffarm.scoring.feasibility`: ``ffarm check-task``'s feasibility check of a scenario;
-* :mod:`~ffarm.scoring.ray_backend`: the episodes as Ray tasks (``--backend ray``);
-* :mod:`~ffarm.scoring.pipeline`: a whole run (:func:`score`), with the worker pool.
+* :mod:`~ffarm.scoring.pipeline`: a whole run (:func:`score`), its batches as jobs of :mod:`ffarm.jobs` (here, in
+  worker processes or as Ray tasks).
 """
 
 from ffarm.scoring.pipeline import score

@@ -16,45 +16,52 @@ reference policies (``dsc``, and a scenario's own, e.g. ``dsc-observer`` on ``no
 ``results.json``, ``results.csv`` and ``leaderboard.md`` (:mod:`ffarm.scoring.report`)
 cover exactly the episodes asked for; other files in ``DIR/episodes`` are left alone. Episodes
 are independent and deterministic and the batches do not depend on the number of worker
-processes (spawned), which changes the wall time only, never a number; a worker ends as soon
-as its parent process is gone (e.g. SIGKILLed), so that a killed run leaves no process behind
-(rerun it to resume). ``backend="ray"`` runs the same batches as Ray tasks, on a local Ray or
-a cluster, with the same numbers (:mod:`ffarm.scoring.ray_backend`). The progress bar counts
-whole episodes, a running batch's as the fractions it reports add up (reports every
-:data:`~ffarm.evaluation.rollout.PROGRESS_PERIODS` control periods, through a queue from the workers).
+processes (spawned), which changes the wall time only, never a number. Each batch is one job of
+the job runner (:mod:`ffarm.jobs`: where jobs run, the resume rule, the progress bar and what a
+Ctrl-C or SIGTERM stops). ``backend="ray"`` runs the same batches as Ray tasks, on a local Ray
+or a cluster, with the same numbers: a task *computes* its episodes (:func:`compute_remote`)
+and the driver writes each episode's files as its task finishes, so ``--out`` needs no shared
+filesystem; a task that fails returns the episodes it finished before the failure, which the
+driver writes before raising it, as the local backend keeps them. Policy files (``.zip``,
+``policy.toml`` folders, modules) are read by Ray workers at the driver's paths: on a cluster,
+they must be installed or on a shared filesystem there (the shipped baselines always are). The
+progress bar counts whole episodes, a running batch's as the fractions it reports add up
+(reports every :data:`~ffarm.evaluation.rollout.PROGRESS_PERIODS` control periods).
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing
-import multiprocessing.connection
-import os
-import sys
-import threading
+import socket
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import ExitStack
 from pathlib import Path
-from queue import Empty
 from typing import Any
-
-from tqdm.auto import tqdm
 
 from ffarm import cluster
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
-from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, ignore_interrupts, interrupts, policy_error
+from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, interrupts, policy_error
 from ffarm.evaluation.seeds import seeds_for
 from ffarm.files import FolderError, WriteError, check_writable, claim_folder
+from ffarm.jobs import Done, Job, Progress, Report, Runner, resume
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
-from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
+from ffarm.scoring.store import (
+    EpisodeTask,
+    Finished,
+    code_fingerprint,
+    compute_batch,
+    execute_batch,
+    series_stride,
+    slug,
+    write_episode,
+)
 from ffarm.scoring.tracks import reference_of, tracks_of
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
@@ -62,7 +69,6 @@ DEFAULT_OUT = "results/score"  # results/ is git-ignored
 # what a run writes
 OUT_ENTRIES = ("episodes", "results.json", "results.csv", "leaderboard.md", "leaderboard.json", "report", *PLOTS)
 BATCH_SIZE = 64  # most seeds of one (policy, scenario) run as one batch; more run as several
-PROGRESS_INTERVAL = 0.2  # s between two looks at the workers' progress reports
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total_fmt} episodes [{elapsed}<{remaining}]"
 
 
@@ -142,72 +148,48 @@ def batches(tasks: Sequence[EpisodeTask], todo: Sequence[int]) -> list[list[int]
     return [group[k : k + BATCH_SIZE] for group in groups.values() for k in range(0, len(group), BATCH_SIZE)]
 
 
-_progress_queue: Any = None  # a worker process's queue to the main process's progress bar
+def _accumulate(report: Report) -> Callable[[float], None]:
+    """:func:`execute_batch`'s progress (episodes more) as the job runner's (episodes so far)."""
+    total = 0.0
+
+    def advance(episodes: float) -> None:
+        nonlocal total
+        total += episodes
+        report(total)
+
+    return advance
 
 
-def _init_worker(queue: Any) -> None:
-    global _progress_queue
-    _progress_queue = queue
-    ignore_interrupts()  # a Ctrl-C reaches the process group: the parent stops the run, and ends this worker
-    parent = multiprocessing.parent_process()
-    if parent is not None:
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True, name="ffarm-parent-watch").start()
+def _execute(tasks: Sequence[EpisodeTask], report: Report) -> list[dict[str, Any]]:
+    """A batch's job on this machine: :func:`execute_batch`, writing its episodes (processes share this disk)."""
+    return execute_batch(tasks, _accumulate(report))
 
 
-def _exit_with(sentinel: int) -> None:
-    """End this worker process as soon as its parent is gone (e.g. SIGKILLed: no shutdown reaches the pool).
+def compute_remote(tasks: Sequence[EpisodeTask], report: Report) -> tuple[list[Finished], EvaluationError | None]:
+    """A batch's job on Ray: its finished episodes, and the error that stopped it (or ``None``); the driver writes them.
 
-    ``sentinel`` is the spawned process's end of a pipe from its parent (multiprocessing's
-    ``parent_process().sentinel``), readable once the parent has died: no polling, on every OS
-    (unlike Linux's ``PR_SET_PDEATHSIG``, which also fires when the *thread* that started the
-    worker ends, and needs ctypes). Finished episodes are on disk already; the running one's
-    files, written atomically, are simply absent, so a rerun resumes.
-    """
-    multiprocessing.connection.wait([sentinel])
-    os._exit(1)
-
-
-def _execute_in_worker(number: int, tasks: Sequence[EpisodeTask]) -> list[dict[str, Any]]:
-    """:func:`execute_batch` in a worker process, reporting progress as ``(batch number, episodes)``."""
-    queue = _progress_queue
-    return execute_batch(tasks, None if queue is None else lambda episodes: queue.put((number, episodes)))
-
-
-class _Bar:
-    """The progress bar, in episodes: whole ones for finished batches, fractions reported by running ones."""
-
-    def __init__(self, total: int, done: int, enabled: bool) -> None:
-        self.bar = tqdm(
-            total=total,
-            initial=done,
-            disable=not enabled,
-            unit="episode",
-            desc="ffarm score",
-            file=sys.stderr,
-            dynamic_ncols=True,
-            bar_format=BAR_FORMAT,
+    So a worker on another node never needs the driver's disk. A node that runs another ffarm
+    source than the driver (:func:`code_fingerprint`) would give numbers under the wrong hash: refused."""
+    if code_fingerprint() != tasks[0].code:
+        return [], EvaluationError(
+            f"node {socket.gethostname()} runs another ffarm source than the driver; "
+            "install the same ffarm on every node of the cluster"
         )
-        self.whole = done  # episodes of finished batches (and of earlier runs)
-        self.running: dict[int, float] = {}  # batch number -> episodes reported so far
-        self.finished: set[int] = set()
+    finished: list[Finished] = []
+    try:
+        for item in compute_batch(tasks, _accumulate(report)):
+            finished.append(item)
+    except EvaluationError as err:
+        return finished, err
+    return finished, None
 
-    def _show(self) -> None:  # whole episodes: those of running batches counted as the fractions reported add up
-        self.bar.n = self.whole + int(sum(self.running.values()) + 1e-9)  # a sum, not increments: ends at total exactly
-        self.bar.update(0)  # redraws at most every mininterval
 
-    def advance(self, number: int, episodes: float) -> None:
-        if number not in self.finished:  # a report can arrive after its batch's result
-            self.running[number] = self.running.get(number, 0.0) + episodes
-            self._show()
-
-    def finish(self, number: int, size: int) -> None:
-        self.running.pop(number, None)
-        self.finished.add(number)
-        self.whole += size
-        self._show()
-
-    def close(self) -> None:
-        self.bar.close()
+def _runner(backend: str, workers: int | None, address: str | None, jobs: int) -> Runner:
+    if backend == "ray":
+        return Runner("ray", workers, address)
+    if workers is None or workers <= 1 or jobs <= 1:
+        return Runner("serial")
+    return Runner("processes", min(workers, jobs))
 
 
 def run_tasks(
@@ -218,95 +200,54 @@ def run_tasks(
     backend: str = "local",
     address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the tasks not done yet, batch by batch (:func:`batches`, :func:`execute_batch`):
-    ``backend="local"`` serially or in ``workers`` spawned processes, ``"ray"`` as Ray tasks
-    (at most ``workers`` at once, ``None``: all; :mod:`ffarm.scoring.ray_backend`, on the
-    cluster at ``address``); the records of all, in order."""
+    """Run the tasks not done yet (:func:`ffarm.jobs.resume` over :meth:`EpisodeTask.stored`), one job
+    of the job runner (:mod:`ffarm.jobs`) per batch (:func:`batches`): ``backend="local"`` serially or
+    in ``workers`` spawned processes, ``"ray"`` as Ray tasks (at most ``workers`` at once, ``None``:
+    all; on the cluster at ``address``), computed there and written here; the records of all, in order."""
     check_backend(backend, address)
-    records: dict[int, dict[str, Any]] = {}
-    counts = {"changed": 0, "unreadable": 0}
-    for i, task in enumerate(tasks):
-        status, done = task.stored()
-        if done is not None:
-            records[i] = done
-        elif status in counts:
-            counts[status] += 1
-    todo = [i for i in range(len(tasks)) if i not in records]
+    records, todo, why = resume(range(len(tasks)), lambda i: tasks[i].stored())
     if records:
         log(f"resuming: {len(records)} of {len(tasks)} episodes already done")
-    if counts["changed"]:
-        log(
-            f"recomputing {counts['changed']} episode(s) whose policy, scenario or code changed since they were written"
-        )
-    if counts["unreadable"]:
-        log(f"recomputing {counts['unreadable']} episode(s) whose files are unreadable or incomplete")
+    if why.get("changed"):
+        log(f"recomputing {why['changed']} episode(s) whose policy, scenario or code changed since they were written")
+    if why.get("unreadable"):
+        log(f"recomputing {why['unreadable']} episode(s) whose files are unreadable or incomplete")
     # Longest first (rows x periods), so that the last batch to start is a short one.
-    jobs = sorted(batches(tasks, todo), key=lambda job: -len(job) * EnvConfig(**tasks[job[0]].env_kwargs).max_steps)
-    bar = _Bar(len(tasks), len(records), progress)
-    try:
-        with interrupts():  # SIGINT and SIGTERM stop the run; a policy's own KeyboardInterrupt fails its episode
-            if backend == "ray" and jobs:  # nothing to do needs no Ray
-                from ffarm.scoring.ray_backend import run_on_ray
+    groups = sorted(batches(tasks, todo), key=lambda job: -len(job) * EnvConfig(**tasks[job[0]].env_kwargs).max_steps)
+    on_ray = backend == "ray"
+    fn = compute_remote if on_ray else _execute
+    jobs = [Job(n, fn, ([tasks[i] for i in group],), size=len(group), reports=True) for n, group in enumerate(groups)]
 
-                run_on_ray(tasks, jobs, records, bar, address, workers)
-            elif workers is None or workers <= 1 or len(jobs) <= 1:
-                for number, job in enumerate(jobs):
-                    results = execute_batch(
-                        [tasks[i] for i in job], lambda episodes, n=number: bar.advance(n, episodes)
-                    )
-                    records.update(zip(job, results))
-                    bar.finish(number, len(job))
-            else:
-                _run_in_workers(tasks, jobs, workers, records, bar)
-    finally:
-        bar.close()
-    return [records[i] for i in range(len(tasks))]
+    def keep(done: Done[int]) -> None:
+        group = groups[done.key]
+        if isinstance(done.error, BrokenProcessPool):
+            raise EvaluationError(f"a worker process died ({done.error}); rerun with --workers 1 to see why") from None
+        if on_ray and done.error is not None:
+            raise EvaluationError(
+                f"a Ray task died ({type(done.error).__name__}: {done.error}); is the same ffarm installed on every node?"
+            ) from None
+        if done.error is not None:
+            raise done.error
+        if not on_ray:
+            records.update(zip(group, done.value))
+            return
+        finished, error = done.value
+        records.update((group[k], write_episode(*item)) for k, item in enumerate(finished))
+        if error is not None:
+            raise error
 
-
-def _run_in_workers(
-    tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers: int, records: dict[int, dict[str, Any]], bar: _Bar
-) -> None:
-    context = multiprocessing.get_context("spawn")
-    queue = context.Queue()
-
-    def drain() -> None:
-        while True:
+    bar = Progress(
+        len(tasks), len(records), desc="ffarm score", unit="episode", enabled=progress, bar_format=BAR_FORMAT
+    )
+    with ExitStack() as held:
+        held.callback(bar.close)
+        if jobs:  # nothing to do needs no Ray
             try:
-                number, episodes = queue.get_nowait()
-            except Empty:
-                return
-            bar.advance(number, episodes)
-
-    with ProcessPoolExecutor(
-        max_workers=min(workers, len(jobs)), mp_context=context, initializer=_init_worker, initargs=(queue,)
-    ) as pool:
-        futures = {
-            pool.submit(_execute_in_worker, number, [tasks[i] for i in job]): number for number, job in enumerate(jobs)
-        }
-        pending = set(futures)
-        try:
-            while pending:
-                finished, pending = wait(pending, timeout=PROGRESS_INTERVAL, return_when=FIRST_EXCEPTION)
-                drain()
-                for future in finished:
-                    number = futures[future]
-                    records.update(zip(jobs[number], future.result()))
-                    bar.finish(number, len(jobs[number]))
-        except BrokenProcessPool as err:
-            raise EvaluationError(f"a worker process died ({err}); rerun with --workers 1 to see why") from None
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            _terminate(pool)
-            raise
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    """End the pool's workers now (a Ctrl-C, SIGTERM or failure): leaving the ``with`` block would wait
-    for their batches, forever for a stuck policy. ``_processes`` is private; Python 3.14's
-    ``terminate_workers()`` does the same."""
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
-        process.terminate()
+                runner = held.enter_context(_runner(backend, workers, address, len(jobs)))
+            except ConnectionError as err:
+                raise UsageError(str(err)) from None
+            runner.run(jobs, keep, bar)
+    return [records[i] for i in range(len(tasks))]
 
 
 def score(

@@ -11,7 +11,7 @@ ended; on a mixture, ``member``: the name of the member the episode drew (its re
 series for the plots in a ``.npz`` beside it, atomically, as soon as it (or its batch) ends. Computing and writing are
 two steps (:func:`compute_batch`, :func:`write_episode`): a local worker process does both (it
 shares the disk); a Ray task only computes, and the driver writes what it returns
-(:mod:`ffarm.scoring.ray_backend`).
+(:func:`ffarm.scoring.pipeline.compute_remote`).
 
 ## Resuming
 
@@ -63,7 +63,8 @@ UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 UNHASHED_MODULES = (
     "evaluation/statistics.py",
     "evaluation/seeds.py",
-    *(f"scoring/{name}.py" for name in ("ranking", "report", "plots", "pipeline", "ray_backend")),
+    *(f"scoring/{name}.py" for name in ("ranking", "report", "plots", "pipeline")),
+    *(f"jobs/{name}.py" for name in ("__init__", "executors", "signals")),
     "cluster.py",
     "learning/sweep.py",
 )

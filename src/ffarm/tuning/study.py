@@ -50,9 +50,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import sys
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,20 +60,20 @@ from typing import Any
 import numpy as np
 import optuna
 from optuna.trial import FrozenTrial, TrialState
-from tqdm.auto import tqdm
 
 from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split
 from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
+from ffarm.jobs import Done, Job, Progress, Runner
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import RANKING_RULE
 from ffarm.scoring.store import code_fingerprint
 from ffarm.scoring.tracks import ENERGY_BUDGET, reference_of
 from ffarm.tasks.scenarios import Scenario
 from ffarm.tuning import DEFAULT_SEEDS, DEFAULT_TRIALS, DEFAULT_VALIDATION_SEEDS, SAMPLERS, report
-from ffarm.tuning.backends import LocalBackend, RayBackend, open_backend, run_all
+from ffarm.tuning.backends import open_backend, run_all
 from ffarm.tuning.objective import EvalTask, reference_records
 from ffarm.tuning.space import SearchSpaceError
 from ffarm.tuning.storage import STUDY_FILE, best_trial, complete_trials, open_study
@@ -196,9 +195,7 @@ def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[s
     )
 
 
-def references(
-    out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | RayBackend
-) -> dict[str, list[dict[str, Any]]]:
+def references(out: Path, tasks: dict[str, EvalTask], backend: Runner) -> dict[str, list[dict[str, Any]]]:
     """The references' episode records per split of ``tasks`` (each scenario's reference on it), from
     ``out/reference.json`` when it holds them for the same references, scenarios, seeds and code; the
     others are run (each reference of each split side by side) and stored."""
@@ -264,7 +261,7 @@ def _postfix(study: optuna.Study) -> str:
 
 def run_trials(
     study: optuna.Study,
-    backend: LocalBackend | RayBackend,
+    runner: Runner,
     subject: Subject,
     out: Path,
     task: EvalTask,
@@ -272,61 +269,51 @@ def run_trials(
     settings: TuneSettings,
     progress: bool,
 ) -> None:
-    """Ask, run (up to ``backend.slots`` at a time) and tell trials until ``settings.trials`` are complete."""
+    """Ask, run (up to ``runner.limit`` at a time, as jobs of :mod:`ffarm.jobs`) and tell trials until
+    ``settings.trials`` are complete; a trial is asked only when it can start."""
     complete = len(complete_trials(study))
-    reference_ref = backend.put(reference)
-    pending: dict[Any, optuna.Trial] = {}
-    done: dict[int, float] = {}  # fraction of each running trial
-    bar = tqdm(
-        total=settings.trials,
-        initial=min(complete, settings.trials),
+    reference_ref = runner.put(reference)
+    pending: dict[int, optuna.Trial] = {}
+    bar = Progress(
+        settings.trials,
+        min(complete, settings.trials),
         desc=f"ffarm tune {subject.name}",
+        unit="trial",
+        enabled=progress,
         bar_format=BAR_FORMAT,
-        disable=not progress,
-        file=sys.stderr,
-        dynamic_ncols=True,
+        whole=False,
     )
 
-    def show() -> None:  # set, not incremented: fractions summed up would drift past the total
-        bar.n = min(complete + sum(done.values()), settings.trials)
-        bar.refresh()
-
     def reporter(number: int) -> Report | None:
-        if not isinstance(backend, LocalBackend):
+        if runner.ray is not None:
             return None  # a Ray task cannot call back; the bar moves when it ends
+        return lambda fraction: bar.advance(number, fraction)
 
-        def report(fraction: float) -> None:
-            done[number] = fraction
-            show()
+    def trials() -> Iterator[Job[int]]:
+        while complete + len(pending) < settings.trials:
+            study.sampler = make_sampler(settings.sampler, trial_seed(settings.sampler_seed, complete + len(pending)))
+            trial = study.ask(subject.space)
+            fn, args = subject.trial_call(out, trial.number, trial.params, task, reference_ref, reporter(trial.number))
+            pending[trial.number] = trial
+            yield Job(trial.number, fn, args)
 
-        return report
+    def tell(done: Done[int]) -> None:
+        nonlocal complete
+        if done.error is not None:
+            numbers = ", ".join(str(number) for number in pending)
+            raise EvaluationError(
+                f"trial(s) {numbers} raised {type(done.error).__name__}: {done.error}"
+            ) from done.error
+        trial = pending.pop(done.key)
+        _tell(study, trial, subject.kept(out, trial.number, done.value))
+        complete += 1
+        bar.bar.set_postfix_str(_postfix(study), refresh=False)
 
     if complete:
-        bar.set_postfix_str(_postfix(study))
-    try:
-        while complete + len(pending) < settings.trials or pending:
-            while len(pending) < backend.slots and complete + len(pending) < settings.trials:
-                study.sampler = make_sampler(
-                    settings.sampler, trial_seed(settings.sampler_seed, complete + len(pending))
-                )
-                trial = study.ask(subject.space)
-                fn, args = subject.trial_call(
-                    out, trial.number, trial.params, task, reference_ref, reporter(trial.number)
-                )
-                pending[backend.submit(fn, *args)] = trial
-            try:
-                handle, result = backend.wait()
-            except Exception as err:
-                numbers = ", ".join(str(t.number) for t in pending.values())
-                raise EvaluationError(f"trial(s) {numbers} raised {type(err).__name__}: {err}") from err
-            trial = pending.pop(handle)
-            _tell(study, trial, subject.kept(out, trial.number, result))
-            complete += 1
-            done.pop(trial.number, None)
-            bar.set_postfix_str(_postfix(study), refresh=False)
-            show()
+        bar.bar.set_postfix_str(_postfix(study))
+    try:  # interrupted, the pending trials stay RUNNING: the next run fails them and asks them again
+        runner.run(trials(), tell, bar)
     finally:
-        backend.cancel()  # the pending trials stay RUNNING: the next run fails them and asks them again
         bar.close()
 
 
