@@ -123,9 +123,9 @@ def test_sigint_and_sigterm_stop_the_run_and_restore_the_handlers(executor, sign
         seen.append(done.key)
         threading.Timer(0.3, os.kill, (os.getpid(), signum)).start()
 
-    with Runner(executor, 2) as runner:
-        with pytest.raises(Terminated if signum == signal.SIGTERM else KeyboardInterrupt) as raised:
-            runner.run(jobs, on_done)
+    expected = Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+    with Runner(executor, 2) as runner, pytest.raises(expected) as raised:
+        runner.run(jobs, on_done)
     assert isinstance(raised.value, Terminated) == (signum == signal.SIGTERM)
     assert seen == [0] and (tmp_path / "0.txt").read_text() == "0"
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
