@@ -194,6 +194,7 @@ def test_on_ray_a_failing_job_is_reported_with_its_key_and_its_cause(ray_module,
         done = collect(runner, jobs)
         assert runner.cpus() == 2 and runner.limit is None
         finished = collect(runner, write_jobs(tmp_path, [0, 1]))
+        assert runner.map([Job("stored", len, (runner.put([1, 2, 3]),))]) == [3]  # an ObjectRef argument resolved
     assert {key: d.value for key, d in done.items()} == {"four": 2.0, "minus one": None, "nine": 3.0}
     assert isinstance(done["minus one"].error, ray_module.exceptions.RayTaskError)
     assert isinstance(done["minus one"].cause, ValueError) and "math domain error" in str(done["minus one"].cause)

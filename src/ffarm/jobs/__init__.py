@@ -12,7 +12,7 @@ done with its result, is the caller's.
   bar by a plain callback).
 * ``processes``: ``workers`` spawned processes (:class:`concurrent.futures.ProcessPoolExecutor`),
   on this machine's disk. A worker ignores SIGINT (the parent stops the run and ends it) and
-  ends as soon as its parent is gone, e.g. SIGKILLed (:func:`_exit_with`): a killed run leaves no
+  ends as soon as its parent is gone, e.g. SIGKILLed (:func:`ffarm.jobs.executors._exit_with`): a killed run leaves no
   process behind.
 * ``ray``: one Ray task per job of :attr:`Job.cpus` CPUs (a local Ray for the run, or the cluster
   at ``address``: :func:`ffarm.cluster.ray_session`), tracked by :class:`RayTasks`; a task is
@@ -43,9 +43,9 @@ trials): a job's share moves as it reports how much of it is done, absolute, in 
 (``report(done)``, through a queue from processes and Ray tasks, looked at every
 :data:`PROGRESS_INTERVAL` s), and counts whole once it finished.
 
-While :meth:`Runner.run` runs, SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`Terminated`
-(:func:`interrupts`); so does an exception in the caller's ``on_done``. Then the jobs in flight are
-stopped: Ray tasks are interrupted (``KeyboardInterrupt`` in the task), given ``grace`` s, and
+While a :class:`Runner` is open (its ``with`` block), SIGINT raises ``KeyboardInterrupt`` and
+SIGTERM :class:`Terminated` (:func:`interrupts`). Such an interrupt, or any exception that the
+caller's ``on_done`` raises, stops the jobs in flight: Ray tasks are interrupted (``KeyboardInterrupt`` in the task), given ``grace`` s, and
 killed; worker processes are terminated. The results of the jobs finished before are the
 caller's already (written by then), those that ended within the grace are handed to
 ``on_done`` too (a training run that caught the interrupt and saved a checkpoint), and the
@@ -55,16 +55,17 @@ stops on SIGTERM.
 
 ## Why this loop, not joblib or Ray alone
 
-``joblib.Parallel`` (also with its Ray backend) was weighed: it stops every job at the first
-error (a sweep's failed run must not stop the others), yields bare results in submission order
-or unordered without the job (no key for the progress bar or the error), gives every job the
-same resources (a sweep's run takes ``--threads`` CPUs), has no grace for a job to save a
-checkpoint when interrupted, and its Ray backend needs the driver's files on every node. Ray
-alone (also for the local case) would make Ray a dependency of every install and start a Ray
-(seconds, and gigabytes of shared memory) for a 10-second score. So this module keeps a small
-loop over the standard library's process pool and Ray's core API (``ray.wait``, ``ray.cancel``);
-Ray's own helpers were weighed too (:class:`RayTasks`). The loop's overhead is one
-``wait`` per finished job (or per :data:`PROGRESS_INTERVAL`): nothing beside episodes of seconds.
+``joblib.Parallel`` (also with its Ray backend, ``ray.util.joblib``) was weighed and not used:
+it ends every job at the first error (a sweep's failed run must not stop the others), gives
+every job the same resources (a sweep's run takes ``--threads`` CPUs), cannot give a running
+job a grace to save a checkpoint before it is killed, and has no channel for a running job's
+progress (one would be needed beside it anyway). Ray alone, also on one machine, would make Ray
+a dependency of every install and start a Ray (seconds, and its object store) for every
+10-second score. So this package keeps a small loop over the standard library's process pool
+and Ray's core API (``ray.wait``, ``ray.cancel``; Ray's own helpers: :class:`RayTasks`). Its
+cost is one ``wait`` per finished job or per :data:`PROGRESS_INTERVAL`, nothing beside jobs
+that run episodes or training for seconds; what a job computes is the same on every executor,
+so its numbers are too (tests/test_ray.py compares Ray's scores with the local ones).
 """
 
 from __future__ import annotations

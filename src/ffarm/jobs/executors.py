@@ -163,7 +163,8 @@ class Processes:
             self.pool = None
 
 
-def _call_in_ray(index: int, fn: Callable[..., Any], args: tuple[Any, ...], reports: bool, queue: Any) -> Any:
+def _call_in_ray(index: int, fn: Callable[..., Any], reports: bool, queue: Any, *args: Any) -> Any:
+    """The body of a job's Ray task; ``args`` as the task's own, so that Ray resolves ObjectRefs among them."""
     return fn(*args, lambda done: queue.put_nowait((index, done))) if reports else fn(*args)
 
 
@@ -182,7 +183,7 @@ class RayExecutor:
     def submit(self, index: int, job: Job[Any]) -> None:
         name = getattr(job.fn, "__name__", "job")  # the worker's process title: ray::NAME
         options = self.remote.options(num_cpus=job.cpus, max_retries=0, name=name)
-        self.tasks.add(index, options.remote(index, job.fn, job.args, job.reports, self.queue))
+        self.tasks.add(index, options.remote(index, job.fn, job.reports, self.queue, *job.args))
 
     def wait(self, timeout: float) -> list[Finished]:
         done = self.tasks.wait(timeout)
