@@ -2,17 +2,23 @@
 
 Tolerances: the mass matrix, the bias forces and the accelerations of the two libraries agree to
 1e-9 relative to their size (both are exact recursive algorithms, so only rounding separates
-them); a 10-s open-loop trajectory integrated with the same RK4 agrees to 1e-8 m at the
-end-effector; momentum is conserved to 1e-8 relative over 10 s of voltages up to 40 V at the
-default step; the integrator converges at fourth order (error ratio at halved step 16, required > 12).
+them); a 10-s open-loop trajectory integrated with the same RK4 agrees to within 1e-7 m at the
+end-effector (rounding, 1e-13 relative in the accelerations, grows to about 1e-8 m); with the
+projection, momentum is conserved to 1e-10 relative over 10 s; the default 4 substeps are within
+1e-7 m of 16 over 10 s of joint rates up to 8 rad/s; the integrator converges at fourth order
+(error ratio at halved step about 16, required > 12).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
+
+if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # before mujoco is imported: its offscreen renderer, headless
 
 mujoco = pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 pin = pytest.importorskip("pinocchio", reason="the spatial extra is not installed (pip install ffarm[spatial])")
@@ -49,7 +55,7 @@ def pinocchio_qacc(model: pin.Model, data: pin.Data, plant: SpatialPlant, s: np.
 @pytest.mark.parametrize(("preset", "n"), VARIANTS)
 def test_mass_matrix_and_bias_match_pinocchio(preset: str, n: int) -> None:
     plant = SpatialPlant(spatial_preset(preset, n))
-    model = build_model(plant.params.robot)
+    model = build_model(plant.params.robot, plant.params.motor.armature)
     data = model.createData()
     rng = np.random.default_rng(10_000 + n)
     for _ in range(5):
@@ -75,7 +81,7 @@ def test_mass_matrix_and_bias_match_pinocchio(preset: str, n: int) -> None:
 @pytest.mark.parametrize(("preset", "n"), VARIANTS)
 def test_momentum_and_tip_match_pinocchio(preset: str, n: int) -> None:
     plant = SpatialPlant(spatial_preset(preset, n))
-    model = build_model(plant.params.robot)
+    model = build_model(plant.params.robot, plant.params.motor.armature)
     data = model.createData()
     s = random_state(plant, np.random.default_rng(10_100 + n))
     qpos, qvel, _ = plant.split(s)
@@ -95,9 +101,9 @@ def test_momentum_and_tip_match_pinocchio(preset: str, n: int) -> None:
 
 
 def open_loop(t: float, n: int) -> np.ndarray:
-    """A smooth voltage profile of up to 40 V that turns every joint back and forth."""
+    """A smooth voltage profile of up to 10 V that turns every joint back and forth (up to 8 rad/s)."""
     k = np.arange(1, n + 1)
-    return 40.0 * np.sin(0.7 * k * t + k) * np.exp(-0.05 * t)
+    return 10.0 * np.sin(0.7 * k * t + k) * np.exp(-0.05 * t)
 
 
 def rk4_run(derivative, s: np.ndarray, n: int, duration: float, dt: float, substeps: int) -> np.ndarray:
@@ -118,7 +124,7 @@ def rk4_run(derivative, s: np.ndarray, n: int, duration: float, dt: float, subst
 def test_ten_second_trajectory_matches_pinocchio() -> None:
     """10 s of open-loop voltages from rest: MuJoCo's plant and the same ODE with Pinocchio's ABA."""
     plant = SpatialPlant(spatial_preset("true", 7))
-    model = build_model(plant.params.robot)
+    model = build_model(plant.params.robot, plant.params.motor.armature)
     data = model.createData()
     s0 = plant.state(np.array([0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0]))
 
@@ -135,17 +141,20 @@ def test_ten_second_trajectory_matches_pinocchio() -> None:
     s_pin = rk4_run(pin_derivative, s0.copy(), 7, 10.0, 0.01, 4)
     moved = np.abs(plant.split(s_mj)[0][7:] - s0[7:14]).max()
     assert moved > 0.5  # the arm really moved
-    assert np.linalg.norm(plant.tip(s_mj)[0] - plant.tip(s_pin)[0]) < 1e-8
-    assert np.abs(s_mj - s_pin).max() < 1e-7
-    # Plain RK4 lets momentum drift a little (8e-5 kg m/s, the centre of mass 6e-6 m); the
-    # projection removes that and moves the end-effector by less than RK4's own error here
-    # (3e-4 m after 10 s against 32 substeps: joint rates reach 20 rad/s under this profile).
+    # The accelerations agree to 1e-13 relative; over 10 s rounding grows to about 1e-8 m.
+    assert np.linalg.norm(plant.tip(s_mj)[0] - plant.tip(s_pin)[0]) < 1e-7
+    assert np.abs(s_mj - s_pin).max() < 1e-6
+    # Plain RK4 lets momentum drift a little (5e-8 kg m/s, the centre of mass 4e-9 m); the
+    # projection removes that, and the default 4 substeps are within 1e-7 m of 16 (2e-8 m measured).
     p, angular = plant.momentum(s_mj)
-    assert np.linalg.norm(p) < 3e-4 and np.linalg.norm(angular) < 3e-4
-    assert np.linalg.norm(plant.centre_of_mass(s_mj) - plant.centre_of_mass(s0)) < 2e-5
+    assert np.linalg.norm(p) < 3e-7 and np.linalg.norm(angular) < 3e-7
+    assert np.linalg.norm(plant.centre_of_mass(s_mj) - plant.centre_of_mass(s0)) < 3e-8
     p, angular = plant.momentum(s_projected)
     assert np.linalg.norm(p) < 1e-12 and np.linalg.norm(angular) < 1e-12
-    assert np.linalg.norm(plant.tip(s_projected)[0] - plant.tip(s_mj)[0]) < 1e-3
+    s_fine = s0.copy()
+    for k in range(1000):
+        s_fine = plant.step(s_fine, open_loop(k * 0.01, 7), 0.01, 16)
+    assert np.linalg.norm(plant.tip(s_projected)[0] - plant.tip(s_fine)[0]) < 1e-7
 
 
 @pytest.mark.parametrize("n", [7, 6])
@@ -232,7 +241,9 @@ def test_nominal_set_differs_from_the_true_one_as_documented() -> None:
     assert nominal.robot.base_mass == pytest.approx(0.9 * true.robot.base_mass)
     assert nominal.robot.links[1].mass == pytest.approx(1.1 * true.robot.links[1].mass)
     assert nominal.robot.links[2].pos[1] == pytest.approx(1.05 * true.robot.links[2].pos[1])
-    assert (nominal.motor.k_tau, nominal.motor.R, true.motor.k_tau, true.motor.R) == (3.0, 7.0, 2.0, 5.0)
+    joint_side = [m.gear * m.k_tau for m in (nominal.motor, true.motor)] + [nominal.motor.R, true.motor.R]
+    assert joint_side == pytest.approx([3.0, 2.0, 7.0, 5.0])  # Table I's
+    assert true.motor.armature == pytest.approx(40.0**2 * 3.4e-6)
     assert true.robot.total_mass == pytest.approx(100.0 + 25.61)
     assert true.robot is not iiwa14_robot()
 

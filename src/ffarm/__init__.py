@@ -1,6 +1,7 @@
 """ffarm: a benchmark for controlling a free-floating space manipulator with DC-motor joints.
 
-Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``envs/``.
+Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``envs/``, and the spatial
+``FreeFloatingArm3D-v0`` (which needs the ``spatial`` extra to be made).
 ``TERMINATION_REASONS[info["termination_code"]]`` is why an episode terminated (None: it did not).
 """
 
@@ -8,6 +9,7 @@ from importlib.metadata import PackageNotFoundError, version
 
 from ffarm.physics.layout import REASONS as TERMINATION_REASONS
 from ffarm.tasks.scenarios import register_all
+from ffarm.tasks.spatial import register_spatial
 
 try:
     __version__ = version("ffarm")
@@ -15,5 +17,6 @@ except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0"
 
 register_all()
+register_spatial()
 
 __all__ = ["TERMINATION_REASONS", "__version__"]

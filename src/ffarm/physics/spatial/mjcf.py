@@ -17,9 +17,10 @@ def _num(values: tuple[float, ...] | np.ndarray) -> str:
     return " ".join(repr(float(v)) for v in values)
 
 
-def mjcf(robot: SpatialRobotParams) -> str:
+def mjcf(robot: SpatialRobotParams, armature: float = 0.0) -> str:
     """The robot as an MJCF document: body ``base`` (free joint ``base``), bodies ``link1..n``
-    (hinges ``joint1..n`` about each link's z axis) and site ``tip`` on the last link."""
+    (hinges ``joint1..n`` about each link's z axis, each with the motor's reflected inertia
+    ``armature`` (kg m^2)) and site ``tip`` on the last link."""
     half = robot.base_size / 2
     ixx, iyy, izz = robot.base_inertia
     lines = [
@@ -27,7 +28,7 @@ def mjcf(robot: SpatialRobotParams) -> str:
         '  <compiler angle="radian" inertiafromgeom="false"/>',
         '  <option gravity="0 0 0"><flag contact="disable" gravity="disable"/></option>',
         '  <visual><global offwidth="640" offheight="480"/></visual>',
-        '  <default><geom contype="0" conaffinity="0"/><joint damping="0" armature="0"/></default>',
+        f'  <default><geom contype="0" conaffinity="0"/><joint damping="0" armature="{armature!r}"/></default>',
         "  <worldbody>",
         '    <light pos="0 -3 4" dir="0 0.6 -0.8" directional="true"/>',
         '    <body name="base">',

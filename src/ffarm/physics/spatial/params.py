@@ -126,17 +126,31 @@ class SpatialRobotParams:
 class GearedMotorParams:
     """One DC motor per joint, all alike, each behind a gear of ratio ``gear`` (3):
     ``tau = gear k_tau i`` at the joint and ``L di/dt + R i + k_e gear dq = u``.
-    ``k_tau`` (N m/A) and ``k_e`` (V s/rad) are the motor shaft's, ``L`` (H), ``R`` (ohm)."""
+    ``k_tau`` (N m/A) and ``k_e`` (V s/rad) are the motor shaft's, ``L`` (H), ``R`` (ohm);
+    ``rotor_inertia`` (kg m^2, the rotor's about its axis, >= 0) adds ``gear^2 rotor_inertia`` to
+    each joint's diagonal of the mass matrix (the usual reflected inertia; the rotors' gyroscopic
+    coupling to the links' rotation is neglected)."""
 
     k_tau: float
     L: float
     R: float
     k_e: float
     gear: float = 1.0
+    rotor_inertia: float = 0.0
 
     def __post_init__(self) -> None:
+        name = type(self).__name__
         for field in dataclasses.fields(self):
-            object.__setattr__(self, field.name, _positive(type(self).__name__, field.name, getattr(self, field.name)))
+            value = getattr(self, field.name)
+            if field.name == "rotor_inertia" and value == 0:
+                object.__setattr__(self, field.name, 0.0)
+            else:
+                object.__setattr__(self, field.name, _positive(name, field.name, value))
+
+    @property
+    def armature(self) -> float:
+        """The rotor's inertia reflected to the joint, ``gear^2 rotor_inertia`` (kg m^2)."""
+        return self.gear**2 * self.rotor_inertia
 
 
 @dataclass(frozen=True)
@@ -178,10 +192,18 @@ BASE_MASS, BASE_SIZE = 100.0, 1.0
 # inertias 20% low and every length (joint offsets, centres of mass, tip) 5% long: a systematic
 # misidentification, as the planar Table I's nominal set is (its lengths are off by 10%).
 NOMINAL_FACTORS = {"base_mass": 0.9, "link_mass": 1.1, "link_inertia": 0.8, "length": 1.05}
-# Table I's motors (true and nominal), direct drive: their joint-side constants are Table I's.
+# Table I's motors (true and nominal) behind a 40:1 gear: the shaft constants are Table I's k_tau
+# and k_e divided by 40, so that the joint-side ones (gear k_tau, gear k_e) are Table I's, as for the
+# planar plant (docs/model.md, section 8: a maxon RE 30, 53.8 mN m/A, through about 37:1). Table I
+# has no rotor inertia; 3.4e-6 kg m^2 is of the order of the RE 30's rotor (about 34 g cm^2), which
+# the gear makes 5.4e-3 kg m^2 at each joint: without it the iiwa's light wrist (link 7: 0.001
+# kg m^2) would have a mechanical time constant of about 1 ms, far below the control period.
+GEAR, ROTOR_INERTIA = 40.0, 3.4e-6
 MOTORS = {
-    "true": GearedMotorParams(k_tau=2.0, L=0.2, R=5.0, k_e=2.0, gear=1.0),
-    "nominal": GearedMotorParams(k_tau=3.0, L=0.3, R=7.0, k_e=3.0, gear=1.0),
+    "true": GearedMotorParams(k_tau=2.0 / GEAR, L=0.2, R=5.0, k_e=2.0 / GEAR, gear=GEAR, rotor_inertia=ROTOR_INERTIA),
+    "nominal": GearedMotorParams(
+        k_tau=3.0 / GEAR, L=0.3, R=7.0, k_e=3.0 / GEAR, gear=GEAR, rotor_inertia=ROTOR_INERTIA
+    ),
 }
 N_JOINT_VARIANTS = (6, 7)
 

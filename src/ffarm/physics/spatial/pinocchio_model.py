@@ -14,8 +14,9 @@ import pinocchio as pin
 from ffarm.physics.spatial.params import SpatialRobotParams, inertia_matrix, quat_to_matrix
 
 
-def build_model(robot: SpatialRobotParams) -> pin.Model:
-    """The robot as a ``pin.Model`` with an operational frame ``"tip"`` at the end-effector."""
+def build_model(robot: SpatialRobotParams, armature: float = 0.0) -> pin.Model:
+    """The robot as a ``pin.Model`` with an operational frame ``"tip"`` at the end-effector and
+    ``armature`` (kg m^2, the motors' reflected inertia) on every joint."""
     model = pin.Model()
     model.gravity = pin.Motion.Zero()
     parent = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
@@ -27,6 +28,7 @@ def build_model(robot: SpatialRobotParams) -> pin.Model:
         inertia = pin.Inertia(link.mass, np.asarray(link.com), inertia_matrix(link.inertia))
         model.appendBodyToJoint(parent, inertia, pin.SE3.Identity())
     model.addFrame(pin.Frame("tip", parent, pin.SE3(np.eye(3), np.asarray(robot.tip)), pin.FrameType.OP_FRAME))
+    model.armature = np.concatenate((np.zeros(6), np.full(robot.n_joints, armature)))
     return model
 
 

@@ -56,7 +56,7 @@ class SpatialPlant:
         self.n = params.n_joints
         self.nq, self.nv = BASE_QPOS + self.n, BASE_QVEL + self.n
         self.state_size = self.nq + self.nv + self.n
-        self.model = mujoco.MjModel.from_xml_string(mjcf(params.robot))
+        self.model = mujoco.MjModel.from_xml_string(mjcf(params.robot, params.motor.armature))
         self.data = mujoco.MjData(self.model)
         self.tip_site = self.model.site("tip").id
         self.total_mass = float(mujoco.mj_getTotalmass(self.model))

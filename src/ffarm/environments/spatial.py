@@ -1,0 +1,306 @@
+"""``FreeFloatingArm3D-v0``: the spatial free-floating robot as a Gymnasium environment (needs the ``spatial`` extra)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ffarm.environments.batch import actions_array
+from ffarm.physics.layout import NON_FINITE, NOT_DONE, REASONS, RUNAWAY, TRACKING_BOUND
+from ffarm.physics.spatial.params import N_JOINT_VARIANTS, SpatialPlantParams, spatial_preset
+from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
+from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, Circle3D
+
+# The start pose: the iiwa's elbow bent, the flange in front of the arm, 0.25-0.3 m from the circle's start.
+HOME_7 = (0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0)
+
+
+def observation_sizes(n: int) -> dict[str, int]:
+    """The keys of the Dict observation and their sizes, for ``n`` joints (the docstring table's order)."""
+    return {
+        "ee_pos": 3,
+        "ee_vel": 3,
+        "target_pos": 3,
+        "target_vel": 3,
+        "target_acc": 3,
+        "base_pos": 3,
+        "base_quat": 4,
+        "base_vel": 3,
+        "base_ang_vel": 3,
+        "joint_pos": n,
+        "joint_vel": n,
+        "torque": n,
+        "time": 1,
+    }
+
+
+def _params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
+    if isinstance(value, str):
+        return spatial_preset(value, n_joints)
+    if not isinstance(value, SpatialPlantParams):
+        raise TypeError(f"{name} must be a SpatialPlantParams or a preset name ('true', 'nominal'), got {value!r}")
+    if value.n_joints != n_joints:
+        raise ValueError(f"{name} has {value.n_joints} joints but n_joints is {n_joints}")
+    return value
+
+
+def _positive(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+class FreeFloatingArm3DEnv(gym.Env):
+    """A spatial free-floating space robot (a 100 kg cube spacecraft and a KUKA iiwa 14 arm) tracking a 3-D circle.
+
+    The base has six unactuated degrees of freedom; a DC motor drives each of the ``n_joints``
+    joints (7, or 6 with the iiwa's joint 7 locked). Actions are armature voltages. The simulated
+    plant is the *true* parameter set; ``nominal_params`` (``env.unwrapped.nominal_params``) is
+    all a controller may know. Model and conventions: docs/model.md, section 9. Each control
+    period integrates the mechanics (MuJoCo) and the motors (3) with ``substeps`` RK4 steps under
+    the held voltage (:class:`ffarm.physics.spatial.plant.SpatialPlant`).
+
+    ## Action Space
+
+    ``Box(-1, 1, (n_joints,), float32)``: normalized armature voltages, scaled by ``max_voltage``;
+    out-of-range actions are clipped (``info["action_clipped"]``); NaN, infinities or the wrong
+    shape raise ``ValueError``, what is not real numbers ``TypeError``, before the step.
+
+    ## Observation Space
+
+    A ``Dict`` of ``float64`` boxes (n = ``n_joints``):
+
+    | Key | Size | Unit | Meaning |
+    |-----|------|------|---------|
+    | ee_pos | 3 | m | end-effector position x (inertial frame) |
+    | ee_vel | 3 | m/s | end-effector velocity dx |
+    | target_pos | 3 | m | desired position x_d(t) |
+    | target_vel | 3 | m/s | desired velocity |
+    | target_acc | 3 | m/s^2 | desired acceleration |
+    | base_pos | 3 | m | base centre of mass r0 |
+    | base_quat | 4 | - | base attitude, unit quaternion (w, x, y, z), base to inertial |
+    | base_vel | 3 | m/s | base velocity, inertial frame |
+    | base_ang_vel | 3 | rad/s | base angular velocity, base frame |
+    | joint_pos | n | rad | joint angles q |
+    | joint_vel | n | rad/s | joint rates dq |
+    | torque | n | N m | joint torques tau = gear k_tau i |
+    | time | 1 | s | time since reset |
+
+    ## Rewards
+
+    The planar environment's rule: per step ``-(error_weight * min(||x - x_d||, max_tracking_error)
+    + voltage_weight * ||u / max_voltage||^2)``, plus on termination ``-(error_weight *
+    max_tracking_error + n voltage_weight) * (max_steps - k)`` at step ``k``: every step not run
+    is charged the worst reward a step can pay, so failing never raises the return.
+
+    ## Starting State
+
+    The base at the origin, unrotated, at rest; joint angles ``initial_joint_pos`` (by default
+    ``HOME_7``, its first 6 for 6 joints) plus a uniform offset of half width
+    ``joint_angle_noise`` (rad) drawn from the seed; zero rates and currents.
+
+    ## Episode End
+
+    Truncation after ``duration`` s (registered with ``max_episode_steps = 2000``: 20 s at 100 Hz).
+    Termination (``info["termination_code"]``, ``ffarm.TERMINATION_REASONS``): 1 a non-finite
+    state (the state before the period is kept), 2 a runaway state (a joint rate or a base
+    angular rate over ``max_rate`` rad/s, a current over ``max_current`` A), 3 the end-effector
+    farther than ``max_tracking_error`` m from the target.
+
+    ## Info
+
+    ``voltage`` (V, applied), ``action_clipped``, ``tracking_error`` (m), ``momentum`` (linear
+    kg m/s, then angular about the inertial origin kg m^2/s), ``reward_tracking``,
+    ``reward_voltage``, ``reward_termination``, ``time`` (s), ``termination_code``; every key in
+    every ``reset`` and ``step``.
+
+    ## Arguments
+
+    | Argument | Default | Meaning |
+    |----------|---------|---------|
+    | render_mode | None | "rgb_array" (MuJoCo's offscreen renderer) |
+    | n_joints | 7 | 7, or 6 (joint 7 locked) |
+    | true_params | "true" | simulated plant: SpatialPlantParams or preset name |
+    | nominal_params | "nominal" | model given to controllers: SpatialPlantParams or preset name |
+    | trajectory | None | a Circle3D (None: its default) |
+    | initial_joint_pos | HOME_7 | start joint angles (rad) |
+    | joint_angle_noise | 0.0 | half width of the uniform start offsets (rad) |
+    | dt | 0.01 | control period (s) |
+    | substeps | 4 | RK4 steps per control period |
+    | max_voltage | 48.0 | voltage of a unit action (V): the maxon RE 30 supply of the planar "realistic" scenario |
+    | duration | 20.0 | episode length before truncation (s) |
+    | error_weight | 1.0 | reward weight of the tracking error (1/m) |
+    | voltage_weight | 0.01 | reward weight of the squared normalized voltage |
+    | max_tracking_error | 1.5 | termination bound on the tracking error (m) |
+    | max_rate | 30.0 | termination bound on joint and base angular rates (rad/s), above the motors' no-load 24 rad/s at 48 V |
+    | max_current | 1000.0 | termination bound on motor currents (A) |
+
+    ## Version History
+
+    * v0, ffarm 0.6: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        n_joints: int = 7,
+        true_params: SpatialPlantParams | str = "true",
+        nominal_params: SpatialPlantParams | str = "nominal",
+        trajectory: Circle3D | None = None,
+        initial_joint_pos: tuple[float, ...] | None = None,
+        joint_angle_noise: float = 0.0,
+        dt: float = SPATIAL_DT,
+        substeps: int = 4,
+        max_voltage: float = 48.0,
+        duration: float = SPATIAL_DURATION,
+        error_weight: float = 1.0,
+        voltage_weight: float = 0.01,
+        max_tracking_error: float = 1.5,
+        max_rate: float = 30.0,
+        max_current: float = 1000.0,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if n_joints not in N_JOINT_VARIANTS:
+            raise ValueError(f"n_joints must be one of {N_JOINT_VARIANTS}, got {n_joints!r}")
+        if trajectory is not None and not isinstance(trajectory, Circle3D):
+            raise TypeError(f"trajectory must be a Circle3D or None, got {type(trajectory).__name__}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+        if isinstance(joint_angle_noise, bool) or not (0.0 <= joint_angle_noise <= np.pi):
+            raise ValueError(f"joint_angle_noise must be in [0, pi] rad, got {joint_angle_noise!r}")
+        self.render_mode = render_mode
+        self.n = n_joints
+        self.true_params = _params(true_params, n_joints, "true_params")
+        self.nominal_params = _params(nominal_params, n_joints, "nominal_params")
+        self.trajectory = Circle3D() if trajectory is None else trajectory
+        start = HOME_7[:n_joints] if initial_joint_pos is None else initial_joint_pos
+        self.initial_joint_pos = np.asarray(start, dtype=float)
+        if self.initial_joint_pos.shape != (n_joints,) or not np.all(np.isfinite(self.initial_joint_pos)):
+            raise ValueError(f"initial_joint_pos must be {n_joints} finite angles (rad), got {initial_joint_pos!r}")
+        self.joint_angle_noise = float(joint_angle_noise)
+        self.dt, self.substeps = _positive("dt", dt), substeps
+        self.max_voltage, self.duration = _positive("max_voltage", max_voltage), _positive("duration", duration)
+        self.error_weight = _positive("error_weight", error_weight)
+        self.voltage_weight = _positive("voltage_weight", voltage_weight)
+        self.max_tracking_error = _positive("max_tracking_error", max_tracking_error)
+        self.max_rate, self.max_current = _positive("max_rate", max_rate), _positive("max_current", max_current)
+        self.max_steps = round(self.duration / self.dt)
+        self.plant = SpatialPlant(self.true_params)
+        self.action_space = spaces.Box(-1.0, 1.0, (n_joints,), np.float32)
+        bounds = {"base_quat": 1.0}
+        self.observation_space = spaces.Dict(
+            {
+                key: spaces.Box(-bounds.get(key, np.inf), bounds.get(key, np.inf), (size,), np.float64)
+                for key, size in observation_sizes(n_joints).items()
+            }
+        )
+        self.state = self.plant.state(self.initial_joint_pos)
+        self.steps = 0
+        self._code = NOT_DONE
+        self._renderer: Any = None
+
+    @property
+    def time(self) -> float:
+        return self.steps * self.dt
+
+    @property
+    def termination_reason(self) -> str | None:
+        """Why the last step terminated (``ffarm.TERMINATION_REASONS``), else None."""
+        return REASONS[self._code]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
+        if options:
+            raise ValueError(f"reset takes no options, got {sorted(options)}")
+        super().reset(seed=seed)
+        offset = self.np_random.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
+        self.state = self.plant.state(self.initial_joint_pos + offset)
+        self.steps = 0
+        self._code = NOT_DONE
+        obs, error = self._observe()
+        return obs, self._info(np.zeros(self.n), False, error, 0.0, 0.0, 0.0)
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        action = actions_array(action, (self.n,), "action")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite normalized voltages, got {action!r}")
+        clipped = np.clip(action, -1.0, 1.0)
+        voltage = clipped * self.max_voltage
+        new = self.plant.step(self.state, voltage, self.dt, self.substeps)
+        self.steps += 1
+        if not np.all(np.isfinite(new)):
+            self._code = NON_FINITE
+        else:
+            self.state = new
+            _, qvel, current = self.plant.split(new)
+            runaway = np.max(np.abs(qvel[3:])) > self.max_rate or np.max(np.abs(current)) > self.max_current
+            self._code = RUNAWAY if runaway else NOT_DONE
+        obs, error = self._observe()
+        if self._code == NOT_DONE and error > self.max_tracking_error:
+            self._code = TRACKING_BOUND
+        terminated = self._code != NOT_DONE
+        truncated = not terminated and self.steps >= self.max_steps
+        r_track = -self.error_weight * min(error, self.max_tracking_error)
+        r_volt = -self.voltage_weight * float(clipped @ clipped)
+        worst = self.error_weight * self.max_tracking_error + self.n * self.voltage_weight
+        r_end = -worst * max(self.max_steps - self.steps, 0) if terminated else 0.0
+        info = self._info(voltage, bool(np.any(np.abs(action) > 1.0)), error, r_track, r_volt, r_end)
+        return obs, r_track + r_volt + r_end, terminated, truncated, info
+
+    def _observe(self) -> tuple[dict[str, np.ndarray], float]:
+        qpos, qvel, current = self.plant.split(self.state)
+        ee_pos, ee_vel = self.plant.tip(self.state)
+        pos, vel, acc = self.trajectory(self.time)
+        values = {
+            "ee_pos": ee_pos,
+            "ee_vel": ee_vel,
+            "target_pos": pos,
+            "target_vel": vel,
+            "target_acc": acc,
+            "base_pos": qpos[:3],
+            "base_quat": qpos[3:7],
+            "base_vel": qvel[:3],
+            "base_ang_vel": qvel[3:BASE_QVEL],
+            "joint_pos": qpos[7:],
+            "joint_vel": qvel[BASE_QVEL:],
+            "torque": self.plant.torque(current),
+            "time": np.array([self.time]),
+        }
+        obs = {key: np.array(value, dtype=np.float64) for key, value in values.items()}
+        return obs, float(np.linalg.norm(ee_pos - pos))
+
+    def _info(self, voltage: np.ndarray, clipped: bool, error: float, track: float, volt: float, end: float) -> dict:
+        p, angular = self.plant.momentum(self.state)
+        return {
+            "voltage": np.array(voltage, dtype=np.float64),
+            "action_clipped": clipped,
+            "tracking_error": error,
+            "momentum": np.concatenate((p, angular)),
+            "reward_tracking": track,
+            "reward_voltage": volt,
+            "reward_termination": end,
+            "time": self.time,
+            "termination_code": self._code,
+        }
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' to gym.make.")
+            return None
+        from ffarm.environments.spatial_render import SpatialRenderer
+
+        if self._renderer is None:
+            self._renderer = SpatialRenderer(self.plant)
+        qpos, qvel, _ = self.plant.split(self.state)
+        path = self.trajectory(np.linspace(0.0, 2 * np.pi / abs(self.trajectory.omega or 1.0), 60))[0]
+        return self._renderer.draw(qpos, qvel, path, self.trajectory(self.time)[0])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
