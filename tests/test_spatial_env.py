@@ -142,9 +142,8 @@ def test_render_draws_the_robot() -> None:
     env.reset(seed=20_005)
     frame = env.render()
     assert frame is not None and frame.shape == (360, 480, 3) and frame.dtype == np.uint8
-    env.step(np.ones(7))
     for _ in range(30):
-        env.step(np.ones(7))
+        assert not env.step(np.full(7, 0.2))[2]
     moved = env.render()
     assert moved is not None and np.abs(moved.astype(int) - frame.astype(int)).sum() > 0
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 20  # not a blank image
@@ -169,6 +168,16 @@ def test_bad_arguments_and_actions_raise_clear_errors() -> None:
     with pytest.raises(ValueError, match=r"Circle3D.axis1 and axis2 must be independent"):
         Circle3D(axis1=(1.0, 0.0, 0.0), axis2=(2.0, 0.0, 0.0))
     assert re.search("render_mode must be None", str(pytest.raises(ValueError, FreeFloatingArm3DEnv, "human").value))
+
+
+def test_gymnasium_vectorizes_it() -> None:
+    """Gymnasium's synchronous vector env runs it (the native batched one is not built yet)."""
+    envs = gym.make_vec(SPATIAL_ID, num_envs=2, vectorization_mode="sync", n_joints=6)
+    obs, _ = envs.reset(seed=[20_007, 20_008])
+    assert obs["joint_pos"].shape == (2, 6)
+    obs, reward, terminated, truncated, info = envs.step(np.zeros((2, 6), dtype=np.float32))
+    assert reward.shape == (2,) and not terminated.any() and info["momentum"].shape == (2, 6)
+    envs.close()
 
 
 def test_circle_derivatives_are_consistent() -> None:

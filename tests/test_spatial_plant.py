@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 
 import numpy as np
 import pytest
@@ -265,3 +266,28 @@ def test_bad_parameters_raise_clear_errors() -> None:
     with pytest.raises(TypeError, match=r"params must be a SpatialPlantParams"):
         SpatialPlant("true")  # type: ignore[arg-type]
     assert isinstance(link, SpatialLink)
+
+
+def test_docs_parameter_table_is_the_preset() -> None:
+    """docs/model.md section 9: its iiwa table and the numbers quoted around it are the code's."""
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "docs" / "model.md").read_text().split("## 9.", 1)[1]
+    robot, motor = spatial_preset("true", 7).robot, spatial_preset("true", 7).motor
+    rows = [line for line in text.splitlines() if re.match(r"\s*\| [1-7] \|", line)]
+    assert len(rows) == 7
+    numbers = lambda cell: [float(v) for v in re.findall(r"-?\d+(?:\.\d+)?", cell)]  # noqa: E731
+    for row, link in zip(rows, robot.links):
+        cells = [c.strip() for c in row.strip().strip("|").split("|")]
+        pos = np.array(link.pos) - (0.0, 0.0, robot.base_size / 2 if row.strip().startswith("| 1 ") else 0.0)
+        assert numbers(cells[1])[:3] == pytest.approx(pos)
+        assert float(cells[2]) == link.mass
+        assert numbers(cells[3]) == pytest.approx(link.com)
+        assert numbers(cells[4]) == pytest.approx(link.inertia[:3])
+    assert f"{robot.total_mass - robot.base_mass:.2f} kg in all" in text
+    assert f"{robot.base_inertia[0]:.2f}$ kg m²" in text and f"{robot.base_mass:.0f} kg" in text
+    assert f"{motor.armature / 1e-3:.2f}" + r"\times10^{-3}$ kg m²" in text
+    assert motor.gear * motor.k_tau == pytest.approx(2.0) and f"N = {motor.gear:.0f}" in text
+    assert 48.0 / (motor.gear * motor.k_e) == pytest.approx(24.0)  # the no-load speed quoted
+    assert 1e-3 < 0.001 * motor.R / (motor.gear**2 * motor.k_tau * motor.k_e) < 1.5e-3  # "about 1 ms"
+    assert robot.tip == (0.0, 0.0, 0.045) and "(0, 0, 0.045) m in link 7's frame" in text
