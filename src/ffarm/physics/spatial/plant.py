@@ -43,6 +43,11 @@ def quat_rate(quat: np.ndarray, omega: np.ndarray) -> np.ndarray:
     return 0.5 * np.array([-x * a - y * b - z * c, w * a + y * c - z * b, w * b + z * a - x * c, w * c + x * b - y * a])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of two 3-vectors (numpy's ``np.cross`` costs ten times more on one pair)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 class SpatialPlant:
     """One parameter set's MuJoCo model and the integrator of its state ``s``.
 
@@ -144,7 +149,7 @@ class SpatialPlant:
         qpos, qvel, _ = self.split(s)
         qpos[:3] += com - self._invariants(s)[2]
         M = self.mass_matrix(qpos)
-        rows = np.concatenate((p, quat_to_matrix(qpos[3:7]).T @ (angular - np.cross(qpos[:3], p))))
+        rows = np.concatenate((p, quat_to_matrix(qpos[3:7]).T @ (angular - cross(qpos[:3], p))))
         qvel[:BASE_QVEL] = np.linalg.solve(
             M[:BASE_QVEL, :BASE_QVEL], rows - M[:BASE_QVEL, BASE_QVEL:] @ qvel[BASE_QVEL:]
         )
@@ -156,7 +161,7 @@ class SpatialPlant:
         d = self.load(qpos, qvel)
         mujoco.mj_subtreeVel(self.model, d)
         p = self.total_mass * d.subtree_linvel[0]
-        return p, d.subtree_angmom[0] + np.cross(d.subtree_com[0], p), d.subtree_com[0].copy()
+        return p, d.subtree_angmom[0] + cross(d.subtree_com[0], p), d.subtree_com[0].copy()
 
     # ------------------------------------------------------------------------------------------
     # Measurements
