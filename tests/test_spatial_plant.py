@@ -291,3 +291,13 @@ def test_docs_parameter_table_is_the_preset() -> None:
     assert 48.0 / (motor.gear * motor.k_e) == pytest.approx(24.0)  # the no-load speed quoted
     assert 1e-3 < 0.001 * motor.R / (motor.gear**2 * motor.k_tau * motor.k_e) < 1.5e-3  # "about 1 ms"
     assert robot.tip == (0.0, 0.0, 0.045) and "(0, 0, 0.045) m in link 7's frame" in text
+
+
+def test_without_mujoco_the_plant_says_which_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    monkeypatch.delitem(sys.modules, "ffarm.physics.spatial.plant")
+    with pytest.raises(ImportError, match=r"the spatial plant needs MuJoCo: pip install 'ffarm\[spatial\]'"):
+        importlib.import_module("ffarm.physics.spatial.plant")

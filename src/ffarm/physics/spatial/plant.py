@@ -26,8 +26,12 @@ import os
 if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"  # headless: MuJoCo's offscreen renderer needs EGL (read when mujoco is imported)
 
-import mujoco
 import numpy as np
+
+try:
+    import mujoco
+except ImportError as err:
+    raise ImportError(f"the spatial plant needs MuJoCo: pip install 'ffarm[spatial]' ({err})") from err
 
 from ffarm.physics.spatial.mjcf import mjcf
 from ffarm.physics.spatial.params import SpatialPlantParams, quat_to_matrix
