@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 EXTRAS ?= rl,render,test,zoo,tune,ray,report,data,clients
 
-.PHONY: score test reproduce bench mutate clean-venv
+.PHONY: score test lint reproduce bench mutate clean-venv
 
 $(BIN)/.installed: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -16,8 +16,14 @@ $(BIN)/.installed: pyproject.toml constraints.txt
 score: $(BIN)/.installed  ## score every baseline on the suite, print the leaderboard
 	$(BIN)/ffarm score $(ARGS)
 
-test: $(BIN)/.installed  ## the whole test suite
+test: $(BIN)/.installed lint  ## make lint, then the whole test suite
 	$(BIN)/python -m pytest -n 2 --dist loadgroup $(ARGS)
+
+lint: $(BIN)/.installed  ## ruff's linter and formatter check, mypy on src/, the import layers (config: pyproject.toml)
+	$(BIN)/ruff check src tests scripts examples
+	$(BIN)/ruff format --check src tests scripts examples
+	$(BIN)/mypy src/ffarm
+	$(BIN)/lint-imports
 
 reproduce: $(BIN)/.installed  ## the paper's Section 5: figures and report
 	$(BIN)/ffarm reproduce $(ARGS)

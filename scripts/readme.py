@@ -1,12 +1,12 @@
 #!/usr/bin/env python
-"""``python scripts/readme.py [--check]``: write (or check) the README's generated blocks from the shipped files.
+"""``python scripts/readme.py [--check]``: write (or check) the generated blocks of the README and docs/.
 
-- ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``: :func:`ffarm.scoring.leaderboard.readme_block`
-  of ``baselines/leaderboard/leaderboard.json``;
-- ``<!-- tuning:start -->`` ... ``<!-- tuning:end -->``: :func:`ffarm.tuning.report.studies_table` of the
-  shipped tuned controllers' ``baselines/*/tune.json``.
+- README.md, ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``:
+  :func:`ffarm.scoring.leaderboard.readme_block` of ``baselines/leaderboard/leaderboard.json``;
+- docs/tuning.md, ``<!-- tuning:start -->`` ... ``<!-- tuning:end -->``: :func:`ffarm.tuning.report.studies_table`
+  of the shipped tuned controllers' ``baselines/*/tune.json``.
 
-With ``--check`` nothing is written: exit 1, naming the stale blocks, if the README differs
+With ``--check`` nothing is written: exit 1, naming the stale files, if a file differs
 (``tests/test_readme.py`` runs it). Run it after ``ffarm score --out baselines/leaderboard`` or after
 shipping a tuned folder.
 """
@@ -31,31 +31,37 @@ def _tuning() -> str:
     summaries = {}
     for path in sorted((ROOT / "baselines").glob("*/tune.json")):
         summary = json.loads(path.read_text())
-        if "controller" in summary["baseline"]:  # the classical studies; an RL study has its own README section
+        if "controller" in summary["baseline"]:  # the classical studies; an RL study has its own section
             summaries[path.parent.name] = summary
-    return studies_table(summaries)
+    return studies_table(summaries, folders="../baselines")  # linked from docs/
 
 
-BLOCKS: dict[str, Callable[[], str]] = {"leaderboard": _leaderboard, "tuning": _tuning}
+# (file, block name) -> what fills the block
+BLOCKS: dict[tuple[str, str], Callable[[], str]] = {
+    ("README.md", "leaderboard"): _leaderboard,
+    ("docs/tuning.md", "tuning"): _tuning,
+}
 
 
 def main(argv: list[str]) -> int:
-    readme = ROOT / "README.md"
-    text = original = readme.read_text()
-    for name, render in BLOCKS.items():
-        start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
-        if start not in text or end not in text:
-            print(f"{readme}: no {start} ... {end} block to fill", file=sys.stderr)
+    texts = {name: (ROOT / name).read_text() for name, _ in BLOCKS}
+    originals = dict(texts)
+    for (name, block), render in BLOCKS.items():
+        start, end = f"<!-- {block}:start -->", f"<!-- {block}:end -->"
+        if start not in texts[name] or end not in texts[name]:
+            print(f"{name}: no {start} ... {end} block to fill", file=sys.stderr)
             return 2
-        head, rest = text.split(start, 1)
+        head, rest = texts[name].split(start, 1)
         _, tail = rest.split(end, 1)
-        text = f"{head}{start}\n{render()}\n{end}{tail}"
+        texts[name] = f"{head}{start}\n{render()}\n{end}{tail}"
+    stale = [name for name in texts if texts[name] != originals[name]]
     if "--check" in argv:
-        if text != original:
-            print(f"{readme}: generated blocks are stale; run python scripts/readme.py", file=sys.stderr)
+        if stale:
+            print(f"{', '.join(stale)}: generated blocks are stale; run python scripts/readme.py", file=sys.stderr)
             return 1
         return 0
-    readme.write_text(text)
+    for name in stale:
+        (ROOT / name).write_text(texts[name])
     return 0
 
 

@@ -16,6 +16,8 @@ from ffarm import __version__, cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+LEARNING = (ROOT / "docs" / "learning.md").read_text()  # the zoo command
+SCORING = (ROOT / "docs" / "scoring.md").read_text()  # the episode time limit
 
 
 def test_python_dash_m_ffarm_is_the_command():
@@ -24,7 +26,7 @@ def test_python_dash_m_ffarm_is_the_command():
 
 
 def test_the_zoo_command_writes_under_a_git_ignored_folder_and_says_its_time():
-    command = README[README.index("python -m rl_zoo3.train") :]
+    command = LEARNING[LEARNING.index("python -m rl_zoo3.train") :]
     command = command[: command.index("```")]
     folder = re.search(r"--log-folder (\S+)", command)[1]
     assert f"{folder.split('/')[0]}/" in (ROOT / ".gitignore").read_text().split()
@@ -32,7 +34,7 @@ def test_the_zoo_command_writes_under_a_git_ignored_folder_and_says_its_time():
 
     steps = yaml.safe_load((ROOT / "baselines/zoo/ppo.yml").read_text())["FreeFloatingArm-v0"]["n_timesteps"]
     quick = int(re.search(r"-n (\d+)", command)[1])
-    assert steps == 1e6 and "1M steps" in README and quick * 50 == steps and "runs a fiftieth of it" in README
+    assert steps == 1e6 and "1M steps" in LEARNING and quick * 50 == steps and "runs a fiftieth of it" in LEARNING
 
 
 def test_the_progress_bar_counts_whole_episodes():
@@ -88,7 +90,7 @@ def test_train_help_says_what_it_trains(capsys):
     )
 
 
-def test_the_readme_gives_the_default_episode_time_limit():
+def test_the_docs_give_the_default_episode_time_limit():
     from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT
 
-    assert f"`--episode-timeout` (default {DEFAULT_EPISODE_TIMEOUT:g} s of wall time;" in " ".join(README.split())
+    assert f"`--episode-timeout` (default {DEFAULT_EPISODE_TIMEOUT:g} s of wall time;" in " ".join(SCORING.split())

@@ -71,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--trust",
         action="store_true",
         help="load SB3 model files as Stable-Baselines3 does, unpickling the Python objects they hold "
-        "(which runs code from the file); without it such a file is refused (README, Security)",
+        "(which runs code from the file); without it such a file is refused (docs/scoring.md, Security)",
     )
     parser.add_argument(
         "--scenarios",

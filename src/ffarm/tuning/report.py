@@ -80,9 +80,10 @@ def _energy(result: dict[str, Any]) -> str:
     return f"{max(result['energy_ratio'].values()):.3g}x" if result.get("energy_ratio") else "-"
 
 
-def studies_table(summaries: dict[str, dict[str, Any]]) -> str:
-    """The README's table of shipped tuned folders (name -> its ``tune.json``): what each study searched,
-    on what, with which budget, and what it found (``tests/test_readme.py`` keeps it the shipped files')."""
+def studies_table(summaries: dict[str, dict[str, Any]], folders: str = "baselines") -> str:
+    """docs/tuning.md's table of shipped tuned folders (name -> its ``tune.json``): what each study searched,
+    on what, with which budget, and what it found (``tests/test_readme.py`` keeps it the shipped files');
+    ``folders``: the link to the folders' parent, from the page."""
     lines = [
         "| Folder | Scenarios | Budget | Wall time | Score, training / validation (untuned) | "
         "Energy / reference, validation (untuned) |",
@@ -91,7 +92,7 @@ def studies_table(summaries: dict[str, dict[str, Any]]) -> str:
     for name, summary in summaries.items():
         budget, best, untuned = summary["budget"], summary["best"], summary["untuned"]
         lines.append(
-            f"| [`{name}`](baselines/{name}/README.md) | {', '.join(summary['scenarios'])} | {budget['trials']} trials x "
+            f"| [`{name}`]({folders}/{name}/README.md) | {', '.join(summary['scenarios'])} | {budget['trials']} trials x "
             f"{budget['episodes_per_trial']} episodes, {budget['env_steps']:,} env steps | {budget['wall_seconds']:.0f} s | "
             f"{_score(best['training'])} / {_score(best['validation'])} ({_score(untuned['training'])} / "
             f"{_score(untuned['validation'])}) | {_energy(best['validation'])} ({_energy(untuned['validation'])}) |"
