@@ -170,6 +170,17 @@ def test_bad_arguments_and_actions_raise_clear_errors() -> None:
     assert re.search("render_mode must be None", str(pytest.raises(ValueError, FreeFloatingArm3DEnv, "human").value))
 
 
+def test_controllers_get_the_nominal_model_only() -> None:
+    env = FreeFloatingArm3DEnv()
+    env.reset(seed=20_009)
+    nominal, true = env.nominal_plant, env.plant
+    assert nominal.params == env.nominal_params != env.true_params == true.params
+    qpos = env.state[: true.nq]
+    M_true, M_nominal = true.mass_matrix(qpos), nominal.mass_matrix(qpos)
+    assert np.abs(M_nominal - M_true).max() > 0.05 * np.abs(M_true).max()  # a real model error
+    assert np.linalg.norm(nominal.tip(env.state)[0] - true.tip(env.state)[0]) > 0.02  # lengths 5% long
+
+
 def test_gymnasium_vectorizes_it() -> None:
     """Gymnasium's synchronous vector env runs it (the native batched one is not built yet)."""
     envs = gym.make_vec(SPATIAL_ID, num_envs=2, vectorization_mode="sync", n_joints=6)
@@ -187,3 +198,24 @@ def test_circle_derivatives_are_consistent() -> None:
     assert np.allclose((circle(t + h)[0] - circle(t - h)[0]) / (2 * h), vel, atol=1e-8)
     assert np.allclose((circle(t + h)[1] - circle(t - h)[1]) / (2 * h), acc, atol=1e-8)
     assert np.allclose(np.linalg.norm(pos - np.array(circle.center), axis=-1), 0.2)
+
+
+def test_docs_environment_paragraph_is_the_code() -> None:
+    """The numbers of docs/model.md section 9's environment paragraph are the defaults."""
+    from pathlib import Path
+
+    from ffarm.physics.spatial.params import NOMINAL_FACTORS
+
+    text = " ".join((Path(__file__).parents[1] / "docs" / "model.md").read_text().split("## 9.", 1)[1].split())
+    env, circle = FreeFloatingArm3DEnv(), Circle3D()
+    assert f"`max_voltage` = {env.max_voltage:.0f} V" in text and f"{env.max_rate:.0f} rad/s runaway bound" in text
+    assert (
+        f"{env.duration:.0f}-s episodes at {1 / env.dt:.0f} Hz" in text
+        and f"`max_episode_steps = {env.max_steps}`" in text
+    )
+    assert f"radius {circle.radius} m at {circle.omega} rad/s about (0.6, 0, 1.0) m" in text
+    assert circle.center == (0.6, 0.0, 1.0) and circle(0.0)[0][2] == pytest.approx(1.0 + circle.radius)  # its top
+    assert "$q = (0, 0.6, 0, -1.5, 0, 0.6, 0)$" in text and HOME_7 == (0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0)
+    assert NOMINAL_FACTORS == {"base_mass": 0.9, "link_mass": 1.1, "link_inertia": 0.8, "length": 1.05}
+    assert "10% low, the links' masses 10% high, their inertias 20% low and every length" in text
+    assert "5% long" in text

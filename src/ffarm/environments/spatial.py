@@ -58,8 +58,8 @@ class FreeFloatingArm3DEnv(gym.Env):
 
     The base has six unactuated degrees of freedom; a DC motor drives each of the ``n_joints``
     joints (7, or 6 with the iiwa's joint 7 locked). Actions are armature voltages. The simulated
-    plant is the *true* parameter set; ``nominal_params`` (``env.unwrapped.nominal_params``) is
-    all a controller may know. Model and conventions: docs/model.md, section 9. Each control
+    plant is the *true* parameter set; ``nominal_params`` (``env.unwrapped.nominal_params``, and
+    its dynamics ``env.unwrapped.nominal_plant``) is all a controller may know. Model and conventions: docs/model.md, section 9. Each control
     period integrates the mechanics (MuJoCo) and the motors (3) with ``substeps`` RK4 steps under
     the held voltage (:class:`ffarm.physics.spatial.plant.SpatialPlant`).
 
@@ -204,10 +204,18 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.steps = 0
         self._code = NOT_DONE
         self._renderer: Any = None
+        self._nominal_plant: SpatialPlant | None = None
 
     @property
     def time(self) -> float:
         return self.steps * self.dt
+
+    @property
+    def nominal_plant(self) -> SpatialPlant:
+        """The nominal model's own plant (its ``mass_matrix``, ``bias``, ``tip_jacobian``): all a controller may use."""
+        if self._nominal_plant is None:
+            self._nominal_plant = SpatialPlant(self.nominal_params)
+        return self._nominal_plant
 
     @property
     def termination_reason(self) -> str | None:
