@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# MuJoCo picks its OpenGL backend when first imported, by any test module of a worker (Reacher-v5 in
+# test_bench.py, the spatial plant): headless, only EGL gives FreeFloatingArm3D-v0 its rgb_array frames.
+if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"
 
 
 @pytest.fixture(scope="module")

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import os
 import re
 
 import gymnasium as gym
 import numpy as np
 import pytest
-
-if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # before mujoco is imported: its offscreen renderer, headless
 
 pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 

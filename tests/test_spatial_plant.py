@@ -12,14 +12,10 @@ projection, momentum is conserved to 1e-10 relative over 10 s; the default 4 sub
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 
 import numpy as np
 import pytest
-
-if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"  # before mujoco is imported: its offscreen renderer, headless
 
 mujoco = pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 pin = pytest.importorskip("pinocchio", reason="the spatial extra is not installed (pip install ffarm[spatial])")
