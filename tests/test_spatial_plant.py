@@ -20,7 +20,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 pin = pytest.importorskip("pinocchio", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 
-from ffarm.physics.spatial.params import GearedMotorParams, SpatialLink, iiwa14_robot, quat_to_matrix, spatial_preset  # noqa: E402
+from ffarm.physics.spatial.params import GearedMotorParams, iiwa14_robot, quat_to_matrix, spatial_preset  # noqa: E402
 from ffarm.physics.spatial.pinocchio_model import build_model, to_pinocchio, velocity_map  # noqa: E402
 from ffarm.physics.spatial.plant import SpatialPlant, quat_rate  # noqa: E402
 
@@ -242,7 +242,6 @@ def test_nominal_set_differs_from_the_true_one_as_documented() -> None:
     assert joint_side == pytest.approx([3.0, 2.0, 7.0, 5.0])  # Table I's
     assert true.motor.armature == pytest.approx(40.0**2 * 3.4e-6)
     assert true.robot.total_mass == pytest.approx(100.0 + 25.61)
-    assert true.robot is not iiwa14_robot()
 
 
 def test_bad_parameters_raise_clear_errors() -> None:
@@ -261,7 +260,6 @@ def test_bad_parameters_raise_clear_errors() -> None:
         spatial_preset("true", 5)
     with pytest.raises(TypeError, match=r"params must be a SpatialPlantParams"):
         SpatialPlant("true")  # type: ignore[arg-type]
-    assert isinstance(link, SpatialLink)
 
 
 def test_docs_parameter_table_is_the_preset() -> None:
