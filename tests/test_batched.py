@@ -238,15 +238,18 @@ def test_execute_batch_writes_the_records_execute_writes(tmp_path, policy, batch
     batch = execute_batch(tasks_for(policy, kwargs, [0, 1, 2], tmp_path / "batch"))
     alone = [execute(task) for task in tasks_for(policy, kwargs, [0, 1, 2], tmp_path / "alone")]
     for b, a in zip(batch, alone):
-        assert b["batch_size"] == batch_size and a["batch_size"] == 1
-        assert {k: b[k] for k in ("seed", "steps", "termination_reason", "config_hash")} == {
-            k: a[k] for k in ("seed", "steps", "termination_reason", "config_hash")
-        }
-        for key, value in b["metrics"].items():
+        assert b.batch_size == batch_size and a.batch_size == 1
+        assert (b.seed, b.steps, b.termination_reason, b.config_hash) == (
+            a.seed,
+            a.steps,
+            a.termination_reason,
+            a.config_hash,
+        )
+        for key, value in b.metrics.items():
             assert value == (
-                pytest.approx(a["metrics"][key], rel=TOLERANCE, abs=TOLERANCE)
+                pytest.approx(a.metrics[key], rel=TOLERANCE, abs=TOLERANCE)
                 if isinstance(value, float)
-                else a["metrics"][key]
+                else a.metrics[key]
             ), key
     with (
         np.load(tmp_path / "batch" / f"{HERE.replace(':', '_')}_{policy.split(':')[1]}__uncertain__2.npz") as b,

@@ -17,6 +17,7 @@ import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm import cli
 from ffarm.policies import resolve_policy
 from ffarm.scoring.pipeline import plan
+from ffarm.scoring.records import StoredEpisode
 from ffarm.tasks.scenarios import data_dir, load_scenario
 
 HERE = __name__  # the module name the policy below is imported under
@@ -115,6 +116,7 @@ def test_a_record_without_member_is_whole_and_a_non_string_member_is_not(scored)
             assert task.stored() == ("unreadable", None), member
         del record["member"]  # as records were written before they had one
         task.record_path.write_text(json.dumps(record))
-        assert task.stored() == ("done", record)
+        assert task.stored() == ("done", StoredEpisode.from_json(record))
+        assert task.stored()[1].member is None and StoredEpisode.from_json(json.loads(text)).member is not None
     finally:
         task.record_path.write_bytes(text)  # the module's other tests read it

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from ffarm.evaluation import statistics
-from ffarm.evaluation.metrics import EpisodeSignals, episode_metrics
+from ffarm.evaluation.metrics import METRIC_KEYS, EpisodeSignals, episode_metrics
 from ffarm.evaluation.statistics import (
     TIE_TOLERANCE,
     bootstrap_strata,
@@ -24,6 +24,7 @@ from ffarm.evaluation.statistics import (
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.plots import pareto_points, write_pareto
 from ffarm.scoring.ranking import RankingSettings, aggregate_results
+from ffarm.scoring.records import EpisodeRecord, Estimate
 from ffarm.scoring.report import ScoreResult, leaderboard_markdown, track_rows, unconstrained_rows
 from ffarm.scoring.tracks import Track
 
@@ -155,16 +156,21 @@ def test_stratified_bootstrap_agrees_with_scipy_and_leaves_a_single_seed_fixed()
 
 # ----------------------------------------------------------------------------------------------
 # Ranking
-def record(policy, scenario, seed, p_pos, failed=False, energy=1.0):
-    return {
-        "policy": policy,
-        "scenario": scenario,
-        "seed": seed,
-        "metrics": {"p_pos": p_pos, "failed": failed, "energy": energy},
-    }
+def record(policy, scenario, seed, p_pos=None, failed=False, energy=1.0, metrics=None) -> EpisodeRecord:
+    return EpisodeRecord(
+        policy=policy,
+        scenario=scenario,
+        seed=seed,
+        metrics={"p_pos": p_pos, "failed": failed, "energy": energy} if metrics is None else metrics,
+        steps=1,
+        duration=0.01,
+        termination_reason=None,
+    )
 
 
-def run(table: dict[str, dict[str, list[float]]], reference: dict[str, list[float]] | None = None) -> list[dict]:
+def run(
+    table: dict[str, dict[str, list[float]]], reference: dict[str, list[float]] | None = None
+) -> list[EpisodeRecord]:
     """Records from ``{policy: {scenario: [p_pos per seed]}}``; ``reference``: dsc's (default 1.0 per seed)."""
     scenarios = next(iter(table.values()))
     ref = reference or {s: [1.0] * len(v) for s, v in scenarios.items()}
@@ -180,15 +186,15 @@ def test_the_reference_scores_one_and_is_not_compared_with_itself():
     ref = {"s": list(RNG.uniform(1, 2, size=10)), "d": [1.7]}
     records = run({"a": {"s": [2 * v for v in ref["s"]], "d": [3.4]}}, reference=ref)
     aggregates, board = aggregate_results(records, ["dsc", "a"], ["s", "d"])
-    dsc = next(row for row in board if row["policy"] == "dsc")
-    assert dsc["normalized_p_pos"] == {"value": 1.0, "ci95": [1.0, 1.0]}
-    assert dsc["improvement_probability"] is None  # no comparison with itself, in the row and in its cells
-    assert all(c["improvement_probability"] is None for c in aggregates if c["policy"] == "dsc")
-    a = next(row for row in board if row["policy"] == "a")
-    assert a["normalized_p_pos"]["value"] == pytest.approx(2.0, rel=1e-12)  # paired: twice dsc's on every seed
-    assert a["improvement_probability"]["value"] < 0.5
-    cell = next(c for c in aggregates if c["policy"] == "a" and c["scenario"] == "d")
-    assert cell["normalized_p_pos"] == {"value": 2.0, "ci95": None}  # one seed: no interval
+    dsc = next(row for row in board if row.policy == "dsc")
+    assert dsc.normalized_p_pos == Estimate(1.0, (1.0, 1.0))
+    assert dsc.improvement_probability is None  # no comparison with itself, in the row and in its cells
+    assert all(c.improvement_probability is None for c in aggregates if c.policy == "dsc")
+    a = next(row for row in board if row.policy == "a")
+    assert a.normalized_p_pos.value == pytest.approx(2.0, rel=1e-12)  # paired: twice dsc's on every seed
+    assert a.improvement_probability.value < 0.5
+    cell = next(c for c in aggregates if c.policy == "a" and c.scenario == "d")
+    assert cell.normalized_p_pos == Estimate(2.0, None)  # one seed: no interval
 
 
 def test_a_small_difference_on_a_deterministic_scenario_cannot_outweigh_a_clear_one_on_the_stochastic_one():
@@ -198,7 +204,7 @@ def test_a_small_difference_on_a_deterministic_scenario_cannot_outweigh_a_clear_
     a = {"d1": [1.0], "d2": [1.0016], "d3": [1.1], "d4": [1.2], "s": a_stochastic}  # ...and 0.16% worse on d2
     b = {"d1": [1.0], "d2": [1.0], "d3": [1.1], "d4": [1.2], "s": b_stochastic}
     _, board = aggregate_results(run({"a": a, "b": b}), ["dsc", "a", "b"], list(a))
-    rank = {row["policy"]: row["rank"] for row in board}
+    rank = {row.policy: row.rank for row in board}
     assert rank["a"] < rank["b"]
     # The pooled IQM ("a scenario uniformly, then a seed") cuts the stochastic scenario of both and so ranks b first:
     # why the ranking takes the IQM within each scenario instead (ffarm.scoring.ranking).
@@ -225,7 +231,7 @@ def test_episodes_that_all_fail_early_rank_below_the_zero_policy():
 
     rows = {"dsc": (0.05, horizon, 20.0, False), "zero": (1.0, horizon, 0.0, False), "crash": (0.2, 50, 100.0, True)}
     records = [
-        {"policy": p, "scenario": s, "seed": k, "metrics": metrics_of(e * (1 + 0.01 * k), n, v, f)}
+        record(p, s, k, metrics=metrics_of(e * (1 + 0.01 * k), n, v, f))
         for p, (e, n, v, f) in rows.items()
         for s, seeds in (("paper", 1), ("uncertain", 6))
         for k in range(seeds)
@@ -234,31 +240,25 @@ def test_episodes_that_all_fail_early_rank_below_the_zero_policy():
     assert unpenalized < metrics_of(1.0, horizon, 0.0, False)["p_pos"]  # the part run is shorter...
     aggregates, board = aggregate_results(records, list(rows), ["paper", "uncertain"])
     # ...but it ranks last
-    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("zero", 2), ("crash", 3)]
-    assert board[2]["failure_rate"] == 1.0 and board[2]["n_failed"] == 7
-    assert all(a["rank"] == 3 for a in aggregates if a["policy"] == "crash")
+    assert [(row.policy, row.rank) for row in board] == [("dsc", 1), ("zero", 2), ("crash", 3)]
+    assert board[2].failure_rate == 1.0 and board[2].n_failed == 7
+    assert all(a.rank == 3 for a in aggregates if a.policy == "crash")
 
 
 def test_policies_failing_the_same_episodes_are_ordered_by_when_they_fail():
     def failure(policy, scenario, seed, time):
-        return {
-            "policy": policy,
-            "scenario": scenario,
-            "seed": seed,
-            "metrics": {"p_pos": 90.0, "failed": True, "failure_time": time},
-        }
+        return record(policy, scenario, seed, metrics={"p_pos": 90.0, "failed": True, "failure_time": time})
 
     records = [record("dsc", s, k, 1.0) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     records += [failure("early", s, k, 0.3) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     records += [failure("late", s, k, 17.0 + k) for s, n in (("d", 1), ("s", 4)) for k in range(n)]
     aggregates, board = aggregate_results(records, ["dsc", "early", "late"], ["d", "s"])
-    assert board[1]["normalized_p_pos"] == board[2]["normalized_p_pos"]  # every failure scores the bound...
+    assert board[1].normalized_p_pos == board[2].normalized_p_pos  # every failure scores the bound...
     # ...later is better
-    assert [(row["policy"], row["rank"]) for row in board] == [("dsc", 1), ("late", 2), ("early", 3)]
-    assert board[1]["mean_failure_time"] == pytest.approx((17.0 + 18.5) / 2) and board[2][
-        "mean_failure_time"
-    ] == pytest.approx(0.3)
-    assert {(a["policy"], a["scenario"]): a["rank"] for a in aggregates if a["policy"] != "dsc"} == {
+    assert [(row.policy, row.rank) for row in board] == [("dsc", 1), ("late", 2), ("early", 3)]
+    assert board[1].mean_failure_time == pytest.approx((17.0 + 18.5) / 2)
+    assert board[2].mean_failure_time == pytest.approx(0.3)
+    assert {(a.policy, a.scenario): a.rank for a in aggregates if a.policy != "dsc"} == {
         ("late", "d"): 2,
         ("late", "s"): 2,
         ("early", "d"): 3,
@@ -272,13 +272,8 @@ def test_per_scenario_ranks_put_failures_first_and_equal_scores_share_a_rank():
     records.append(record("f", "s", 1, 0.1))
     aggregates, board = aggregate_results(records, ["dsc", "a", "b", "c", "f"], ["s"])
     # f failed once: last in the scenario despite the smallest p_pos (these synthetic p_pos carry no failure charge).
-    assert {a["policy"]: a["rank"] for a in aggregates} == {"b": 1, "dsc": 2, "a": 2, "c": 2, "f": 5}
-    assert [(row["policy"], row["rank"]) for row in board if row["policy"] != "f"] == [
-        ("b", 2),
-        ("dsc", 3),
-        ("a", 3),
-        ("c", 3),
-    ]
+    assert {a.policy: a.rank for a in aggregates} == {"b": 1, "dsc": 2, "a": 2, "c": 2, "f": 5}
+    assert [(row.policy, row.rank) for row in board if row.policy != "f"] == [("b", 2), ("dsc", 3), ("a", 3), ("c", 3)]
 
 
 def test_ranking_needs_the_reference_on_the_same_seeds():
@@ -291,7 +286,7 @@ def test_ranking_needs_the_reference_on_the_same_seeds():
     _, board = aggregate_results(
         [record("ref", "s", 0, 2.0), record("a", "s", 0, 1.0)], ["ref", "a"], ["s"], RankingSettings(reference="ref")
     )
-    assert [(row["policy"], row["normalized_p_pos"]["value"]) for row in board] == [("a", 0.5), ("ref", 1.0)]
+    assert [(row.policy, row.normalized_p_pos.value) for row in board] == [("a", 0.5), ("ref", 1.0)]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -311,8 +306,10 @@ def test_pareto_front_keeps_exactly_the_non_dominated_points():
 def synthetic_result() -> ScoreResult:
     records = run({"cheap": {"s": [3.0, 3.2, 2.9], "d": [2.0]}, "costly": {"s": [0.5, 0.6, 0.55], "d": [0.4]}})
     for r in records:
-        r["metrics"]["energy"] = {"dsc": 10.0, "cheap": 0.0, "costly": 100.0}[r["policy"]] + r["seed"]
-    records[-1]["metrics"]["failed"] = True  # costly fails on d
+        r.metrics["energy"] = {"dsc": 10.0, "cheap": 0.0, "costly": 100.0}[r.policy] + r.seed
+    records[-1].metrics["failed"] = True  # costly fails on d
+    for r in records:  # every metric a record has (results.json, read back, needs them); unknown here
+        r.metrics.update({key: r.metrics.get(key) for key in METRIC_KEYS})
     policies, scenarios = ["dsc", "cheap", "costly"], ["s", "d"]
     aggregates, _ = aggregate_results(records, policies, scenarios)
     board = rank_tracks(records, policies, [Track("state", ("s", "d"), (), "dsc")], RankingSettings())
@@ -322,7 +319,7 @@ def synthetic_result() -> ScoreResult:
         [{"name": p} for p in policies],
         {s: {"description": f"scenario {s}"} for s in scenarios},
         {"s": [0, 1, 2], "d": [0]},
-        [{**r, "steps": 1, "duration": 0.01, "termination_reason": None} for r in records],
+        records,
         aggregates,
         board,
     )

@@ -70,6 +70,16 @@ def test_a_missing_leaderboard_json_is_one_clear_error(tmp_path, site, capsys):
         build_report(tmp_path)
 
 
+def test_a_malformed_results_json_is_one_clear_error_naming_the_field(tmp_path, site):
+    for name in ("results.json", "leaderboard.json"):
+        shutil.copy(site / name, tmp_path / name)
+    results = json.loads((tmp_path / "results.json").read_text())
+    results["aggregates"][0]["rank"] = "1"
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    with pytest.raises(ReportError, match=r"results\.json, aggregate 0: field 'rank' must be int, got '1'"):
+        build_report(tmp_path)
+
+
 def test_styles_stay_distinct_for_many_policies():
     names = [f"p{i}" for i in range(40)]
     palette = styles(names)

@@ -170,7 +170,7 @@ def test_stored_tells_missing_changed_and_unreadable_files_apart(tmp_path):
         resolve_policy("zero"), "paper", {"duration": 0.2}, 0, 1, str(tmp_path), store.code_fingerprint()
     )
     assert other.stored() == ("changed", None)  # another horizon, the same file name
-    task.record_path.write_text(json.dumps({**record, "steps": "ten"}))
+    task.record_path.write_text(json.dumps({**record.to_json(), "steps": "ten"}))
     assert task.stored() == ("unreadable", None)
 
 

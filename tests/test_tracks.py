@@ -19,6 +19,7 @@ from ffarm.evaluation.seeds import check_selectable
 from ffarm.scoring.leaderboard import CANNOT_RUN, OVER_BUDGET, RANKED, rank_track
 from ffarm.scoring.pipeline import resolve_scenarios
 from ffarm.scoring.ranking import RankingSettings
+from ffarm.scoring.records import EpisodeRecord
 from ffarm.scoring.tracks import ENERGY_BUDGET, Track, energy_ratio, reference_of, track_of, tracks_of
 from ffarm.tasks.scenarios import load_scenario, scenario_names
 
@@ -89,13 +90,15 @@ def records(table: dict[str, dict[str, list[tuple[float, float]]]], blocked: tup
             for seed, (p_pos, energy) in enumerate(values):
                 reason = f"{CANNOT_RUN_REASON}: no joint_vel" if (policy, scenario) in blocked else None
                 out.append(
-                    {
-                        "policy": policy,
-                        "scenario": scenario,
-                        "seed": seed,
-                        "termination_reason": reason,
-                        "metrics": {"p_pos": p_pos, "energy": energy, "failed": reason is not None},
-                    }
+                    EpisodeRecord(
+                        policy=policy,
+                        scenario=scenario,
+                        seed=seed,
+                        metrics={"p_pos": p_pos, "energy": energy, "failed": reason is not None},
+                        steps=0 if reason else 1,
+                        duration=0.0 if reason else 0.01,
+                        termination_reason=reason,
+                    )
                 )
     return out
 

@@ -130,9 +130,9 @@ def test_a_crashing_parameter_set_scores_at_the_bound_and_worse_than_a_survivor(
     config = load_baseline_config("dsc")
     crash = {**config.parameters(), **CRASH}
     records = episode_records(configured_build("dsc", crash), TUNED, task)
-    assert all(r["metrics"]["failed"] for r in records)
+    assert all(r.metrics["failed"] for r in records)
     bound = UNCERTAIN.kwargs.get("max_tracking_error", 3.0) * 1.0  # m x s: the whole horizon at the error bound
-    assert [r["metrics"]["p_pos"] for r in records] == pytest.approx([bound] * len(records))
+    assert [r.metrics["p_pos"] for r in records] == pytest.approx([bound] * len(records))
     crashed, survived = evaluate("dsc", crash, task, reference), evaluate("dsc", config.parameters(), task, reference)
     assert crashed["n_failed"] == len(SEEDS) and survived["n_failed"] == 0
     assert crashed["score"] > survived["score"]
@@ -181,8 +181,8 @@ def test_the_tuned_folder_scores_with_ffarm_score_as_its_objective_said(tmp_path
     policy = resolve_policy(str(out))
     for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
         result = score([policy], [UNCERTAIN], seeds, tmp_path / f"score-{which}", duration=1.0, plots=False)
-        row = next(r for r in result.aggregate() if r["policy"] == str(out))
-        assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
+        row = next(r for r in result.aggregate() if r.policy == str(out))
+        assert row.normalized_p_pos.value == pytest.approx(summary["best"][which]["score"], rel=1e-12)
     assert summary["untuned"]["training"]["score"] >= summary["best"]["training"]["score"]
     # Another objective in the same folder is refused; --overwrite starts afresh.
     capsys.readouterr()
@@ -228,11 +228,11 @@ def test_a_scenario_is_normalised_by_its_own_reference_as_ffarm_score_ranks_it(t
     for seeds, which in ((list(SEEDS), "training"), (list(VALIDATION), "validation")):
         assert summary["reference"][which]["no-velocity"]["policy"] == "dsc-observer"
         result = score([policy], [scenario], seeds, tmp_path / f"score-{which}", duration=1.0, plots=False)
-        row = next(r for r in result.aggregate() if r["policy"] == str(out))
-        assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
-        assert row["normalized_p_pos"]["value"] != pytest.approx(1.0, abs=1e-6)
+        row = next(r for r in result.aggregate() if r.policy == str(out))
+        assert row.normalized_p_pos.value == pytest.approx(summary["best"][which]["score"], rel=1e-12)
+        assert row.normalized_p_pos.value != pytest.approx(1.0, abs=1e-6)
         p_pos = {
-            name: {r["seed"]: r["metrics"]["p_pos"] for r in result.episodes if r["policy"] == name}
+            name: {r.seed: r.metrics["p_pos"] for r in result.episodes if r.policy == name}
             for name in ("dsc-observer", "dsc")
         }
         assert {r["policy"] for r in stored[which]["records"]} == {"dsc-observer"}
@@ -270,7 +270,7 @@ def test_the_references_are_run_each_on_the_scenarios_it_normalises():
         {"no-velocity": "dsc-observer"},
     )
     assert task.reference_map() == {"uncertain": "dsc", "no-velocity": "dsc-observer"}
-    assert {(r["policy"], r["scenario"]) for r in reference_records(task)} == {
+    assert {(r.policy, r.scenario) for r in reference_records(task)} == {
         ("dsc", "uncertain"),
         ("dsc-observer", "no-velocity"),
     }

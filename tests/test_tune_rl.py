@@ -116,8 +116,8 @@ def test_a_tiny_rl_study_writes_a_folder_that_scores_as_its_objective_said(whole
     policy = resolve_policy(str(whole))
     for seeds, which in ((SEEDS, "training"), (VALIDATION, "validation")):
         result = score([policy], [scenario], seeds, tmp_path / which, plots=False)
-        row = next(r for r in result.aggregate() if r["policy"] == str(whole))
-        assert row["normalized_p_pos"]["value"] == pytest.approx(summary["best"][which]["score"], rel=1e-12)
+        row = next(r for r in result.aggregate() if r.policy == str(whole))
+        assert row.normalized_p_pos.value == pytest.approx(summary["best"][which]["score"], rel=1e-12)
     # Trial 0 is the table as it stands; every trial trained the asked steps with the study's seed.
     table = tomllib.loads(TABLE)["residual"]["ppo"]
     assert summary["untuned"]["trial"] == 0

@@ -240,9 +240,7 @@ def run(args: argparse.Namespace) -> int:
         s for s in result.scenario_names if s not in ranked
     ):  # unranked, with no ranked scenario beside it
         cells = ", ".join(
-            f"{a['policy']} {a['metrics'][RANKING_METRIC]['mean']:.3g}"
-            for a in result.aggregates
-            if a["scenario"] == scenario
+            f"{a.policy} {a.mean(RANKING_METRIC):.3g}" for a in result.aggregates if a.scenario == scenario
         )
         print(fill(f"\n{scenario} (unranked): mean {RANKING_METRIC} (m s) {cells}"))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]

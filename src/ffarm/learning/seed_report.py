@@ -29,8 +29,9 @@ episode stores in ``OUT/validation`` and ``OUT/test``, so an interrupted report 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from ffarm.files import atomic_write, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
+from ffarm.scoring.records import Estimate
 from ffarm.scoring.report import ScoreResult, markdown_table
 from ffarm.tasks.scenarios import Scenario
 
@@ -101,27 +103,48 @@ def selection_scenarios(scenarios: Sequence[Scenario]) -> list[Scenario]:
     return out
 
 
-def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, dict[str, Any]]]:
-    """Per training seed and scenario: the normalised score, failures and median energy over the reference's."""
+@dataclass(frozen=True)
+class SeedCell:
+    """A training seed's run on a scenario of the test: its normalised score (``None`` where it cannot
+    run), mean ``p_pos`` (m s), failures and median energy over the reference's (``None`` for a reference of 0 V² s)."""
+
+    normalized_p_pos: float | None
+    p_pos: float | None
+    n_failed: int
+    n_episodes: int
+    energy_ratio: float | None
+
+
+def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, SeedCell]]:
+    """Per training seed and scenario: its :class:`SeedCell`."""
     energy: dict[tuple[str, str], list[float]] = {}
     for record in result.episodes:
-        energy.setdefault((record["policy"], record["scenario"]), []).append(record["metrics"]["energy"])
-    out: dict[int, dict[str, dict[str, Any]]] = {}
+        energy.setdefault((record.policy, record.scenario), []).append(record.number("energy"))
+    out: dict[int, dict[str, SeedCell]] = {}
     for cell in result.aggregates:
-        if cell["policy"] not in names:
+        if cell.policy not in names:
             continue
-        reference = result.ranking.reference_for(cell["scenario"])
-        ref_energy = float(np.median(energy[reference, cell["scenario"]]))
-        out.setdefault(names[cell["policy"]], {})[cell["scenario"]] = {
-            "normalized_p_pos": None if cell["normalized_p_pos"] is None else cell["normalized_p_pos"]["value"],
-            "p_pos": cell["metrics"]["p_pos"]["mean"],
-            "n_failed": cell["n_failed"],
-            "n_episodes": cell["n_episodes"],
-            "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy
-            if ref_energy
-            else None,
-        }
+        reference = result.ranking.reference_for(cell.scenario)
+        ref_energy = float(np.median(energy[reference, cell.scenario]))
+        out.setdefault(names[cell.policy], {})[cell.scenario] = SeedCell(
+            None if cell.normalized_p_pos is None else cell.normalized_p_pos.value,
+            cell.mean("p_pos"),
+            cell.n_failed,
+            cell.n_episodes,
+            float(np.median(energy[cell.policy, cell.scenario])) / ref_energy if ref_energy else None,
+        )
     return out
+
+
+def _ratio(cell: SeedCell) -> float:
+    """The cell's energy ratio; infinite over a reference that spends nothing (:func:`ffarm.scoring.tracks.energy_ratio`)."""
+    return math.inf if cell.energy_ratio is None else cell.energy_ratio
+
+
+def _value(score: Estimate | float | None) -> float:
+    if score is None:
+        raise ValueError("a run without a score (it cannot run on the scenario) has no value to select or report")
+    return score if isinstance(score, float) else score.value
 
 
 def report(
@@ -171,19 +194,21 @@ def report(
 
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
-    board = {row["policy"]: row for row in chosen.aggregate()}
-    blind = [n for n in names if board[n]["normalized_p_pos"] is None]
+    board = {row.policy: row.normalized_p_pos for row in chosen.aggregate()}
+    blind = [n for n in names if board[n] is None]
     if blind:  # it cannot act on a selection scenario's observation: nothing to select on
         raise UsageError(
             f"--select: run {blind[0]} cannot run on every selection scenario (it needs an observation key "
             "one lacks); select on scenarios of its track"
         )
-    energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
+    energy = {seed: max(_ratio(c) for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
+    scores = {n: _value(board[n]) for n in names}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
     if not eligible:
         eligible = [min(names, key=lambda n: energy[names[n]])]
         log(f"no run has a median energy within {max_energy}x the DSC's on every selection scenario: taking the lowest")
-    ranked = sorted(eligible, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
+    rows = {row.policy: row for row in chosen.aggregate()}
+    ranked = sorted(eligible, key=lambda n: (scores[n], rows[n].failure_rate, names[n]))
     selected = names[ranked[0]]
     log(f"selected seed {selected}; scoring every seed on the test seeds of {', '.join(s.name for s in scenarios)}")
     tested = score_runs(scenarios, test_seeds, "test")
@@ -204,17 +229,17 @@ def report(
             "max_energy": max_energy,
             "energy_ratios": {str(seed): value for seed, value in energy.items()},
             "eligible": sorted(names[n] for n in eligible),
-            "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names},
+            "scores": {str(names[n]): scores[n] for n in names},
         },
         "test": {
             "seeds": tested.seeds,
             "reference": DEFAULT_REFERENCE,
             "scenario_references": dict(tested.ranking.scenario_references),
-            "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
+            "per_seed": {str(seed): {s: asdict(c) for s, c in cells[seed].items()} for seed in sorted(cells)},
             "scenarios": {
-                s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs])
+                s: across_seeds([_value(cells[r.seed][s].normalized_p_pos) for r in runs])
                 for s in scenario_names
-                if all(cells[r.seed][s]["normalized_p_pos"] is not None for r in runs)
+                if all(cells[r.seed][s].normalized_p_pos is not None for r in runs)
             },
             "tracks": {name: across_seeds([scores[r.seed] for r in runs]) for name, scores in tracks.items()},
         },

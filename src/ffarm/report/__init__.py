@@ -40,16 +40,16 @@ def _key(policy: str, scenario: str, seed: int) -> str:
 
 def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayTask:
     """The replay of one stored episode: its policy rebuilt from ``results.json``'s description."""
-    description = next(p for p in data.results["policies"] if p["name"] == policy)
+    description = next(p for p in data.results.policies if p["name"] == policy)
     source = PolicySource(
         **{k: description[k] for k in ("name", "kind", "target", "algorithm", "fingerprint") if k in description}
     )
     stored = data.series(policy, scenario, seed)
     return ReplayTask(
         _key(policy, scenario, seed),
-        (data.record(policy, scenario, seed) or {}).get("config_hash"),
+        None if (record := data.record(policy, scenario, seed)) is None else record.config_hash,
         source,
-        data.results["scenarios"][scenario]["env"],
+        data.results.scenarios[scenario]["env"],
         seed,
         None if stored is None else stored["ee_pos"],
     )

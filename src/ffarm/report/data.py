@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 
 from ffarm.scoring.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
+from ffarm.scoring.records import Cell, EpisodeRecord, Json, RecordError, StoredEpisode
+from ffarm.scoring.report import ScoreResult
 from ffarm.scoring.store import slug
 
 TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them
@@ -37,8 +39,8 @@ class Results:
     """A results folder: ``results.json`` (``results``), ``leaderboard.json``'s tracks (``tracks``) and the episodes' folder."""
 
     folder: Path
-    results: dict[str, Any]
-    tracks: dict[str, dict[str, Any]]
+    results: ScoreResult  # results.json, its records typed (ScoreResult.from_json)
+    tracks: dict[str, Json]  # leaderboard.json's tracks: JSON, shown as they are
 
     @classmethod
     def load(cls, folder: str | Path) -> Results:
@@ -62,30 +64,29 @@ class Results:
             for key in ("scenarios", "ranking"):
                 if not isinstance(track.get(key), list):
                     raise ReportError(f"{folder / 'leaderboard.json'}: track {name!r} has no list {key!r}")
-        for key in ("policies", "scenarios", "seeds", "episodes", "aggregates"):
-            if key not in results:
-                raise ReportError(f"{folder / 'results.json'}: no {key!r} (written by another ffarm?)")
+        try:
+            parsed = ScoreResult.from_json(results, str(folder / "results.json"))
+        except RecordError as err:
+            raise ReportError(str(err)) from None
         order = [t for t in TRACKS if t in tracks] + [t for t in tracks if t not in TRACKS]
-        return cls(folder, results, {t: tracks[t] for t in order})
+        return cls(folder, parsed, {t: tracks[t] for t in order})
 
     @property
     def policy_names(self) -> list[str]:
-        return [p["name"] for p in self.results["policies"]]
+        return self.results.policy_names
 
     @property
     def scenario_names(self) -> list[str]:
-        return list(self.results["scenarios"])
+        return self.results.scenario_names
 
     def track_of(self, scenario: str) -> str | None:
         return next((name for name, track in self.tracks.items() if scenario in track["scenarios"]), None)
 
-    def aggregate(self, policy: str, scenario: str) -> dict[str, Any] | None:
-        return next(
-            (a for a in self.results["aggregates"] if a["policy"] == policy and a["scenario"] == scenario), None
-        )
+    def aggregate(self, policy: str, scenario: str) -> Cell | None:
+        return self.results.cell(policy, scenario)
 
-    def episodes(self, policy: str, scenario: str) -> list[dict[str, Any]]:
-        return [e for e in self.results["episodes"] if e["policy"] == policy and e["scenario"] == scenario]
+    def episodes(self, policy: str, scenario: str) -> list[EpisodeRecord]:
+        return self.results.episodes_of(policy, scenario)
 
     def series_path(self, policy: str, scenario: str, seed: int) -> Path:
         """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.scoring.store.EpisodeTask.series_path`)."""
@@ -99,25 +100,25 @@ class Results:
         except (OSError, ValueError):
             return None
 
-    def record(self, policy: str, scenario: str, seed: int) -> dict[str, Any] | None:
-        """The episode's stored record (``config_hash`` names exactly what it ran), ``None`` if absent."""
+    def record(self, policy: str, scenario: str, seed: int) -> StoredEpisode | None:
+        """The episode's stored record (``config_hash`` names exactly what it ran), ``None`` if absent or malformed."""
         path = self.series_path(policy, scenario, seed).with_suffix(".json")
         try:
-            return json.loads(path.read_text())
-        except (OSError, ValueError):
+            return StoredEpisode.from_json(json.loads(path.read_text()), str(path))
+        except (OSError, ValueError):  # RecordError is a ValueError
             return None
 
     def chosen_seeds(self, policy: str, scenario: str) -> dict[str, int]:
         """The episodes a policy page replays: the median and the worst seed by ``p_pos`` (only the median when the worst is as good)."""
-        ranked = sorted(self.episodes(policy, scenario), key=lambda e: (e["metrics"]["p_pos"], e["seed"]))
+        ranked = sorted(self.episodes(policy, scenario), key=lambda e: (e.number("p_pos"), e.seed))
         if not ranked:
             return {}
         median, worst = ranked[(len(ranked) - 1) // 2], ranked[-1]
-        same = median["metrics"]["p_pos"] == worst["metrics"]["p_pos"]  # e.g. a deterministic scenario's seeds
-        return {"median": median["seed"]} if same else {"median": median["seed"], "worst": worst["seed"]}
+        same = median.metrics["p_pos"] == worst.metrics["p_pos"]  # e.g. a deterministic scenario's seeds
+        return {"median": median.seed} if same else {"median": median.seed, "worst": worst.seed}
 
 
-def policy_configuration(description: dict[str, Any]) -> tuple[str, str]:
+def policy_configuration(description: Json) -> tuple[str, str]:
     """``(where, text)``: the file a policy came from and its text (its TOML), or what it is when it has no such file."""
     from ffarm.tasks.scenarios import data_dir
 

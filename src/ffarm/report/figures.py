@@ -54,9 +54,11 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
         agg = data.aggregate(policy, scenario)
         if agg is None:
             continue
-        energy, p_pos = agg["metrics"]["energy"]["mean"], agg["metrics"]["p_pos"]["mean"]
+        energy, p_pos = agg.mean("energy"), agg.mean("p_pos")
+        if energy is None or p_pos is None:  # no episode with a value: no point
+            continue
         style = styles[policy]
-        face = "none" if agg["n_failed"] else style.colour
+        face = "none" if agg.n_failed else style.colour
         ax.scatter(
             [energy],
             [p_pos],
@@ -66,7 +68,7 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
             edgecolors=style.colour,
             linewidths=1.4,
             zorder=3,
-            label=policy + (" (failures)" if agg["n_failed"] else ""),
+            label=policy + (" (failures)" if agg.n_failed else ""),
         )
         energies.append(energy)
     track = data.track_of(scenario)
@@ -74,8 +76,12 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
         info = data.tracks[track]
         reference = data.aggregate(str(info.get("reference")), scenario)
         budget = info.get("energy_budget")
-        if reference is not None and isinstance(budget, (int, float)):
-            line = budget * reference["metrics"]["energy"]["mean"]
+        if (
+            reference is not None
+            and isinstance(budget, (int, float))
+            and (mean := reference.mean("energy")) is not None
+        ):
+            line = budget * mean
             ax.axvline(
                 line, color="k", ls="--", lw=1, zorder=1, label=f"budget: {budget:g} x {info['reference']}'s energy"
             )
@@ -98,9 +104,7 @@ def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     for policy in data.policy_names:
-        runs = [
-            s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e["seed"])) is not None
-        ]
+        runs = [s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e.seed)) is not None]
         runs = [r for r in runs if len(r["time"]) > 1]  # an unstepped episode (a policy that cannot run) has no curve
         if not runs:
             continue

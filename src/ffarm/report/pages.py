@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ffarm.report.data import Results, Style, policy_configuration
+from ffarm.scoring.records import Estimate
 from ffarm.scoring.store import slug
 
 REPLAY_SECONDS = 10.0  # a replay plays a whole episode in about this long (s)
@@ -20,6 +21,10 @@ class Cell:
     html: Any  # text (escaped) or markupsafe.Markup
     value: float | str | None = None  # the sort key (data-value); None: the text
     text: bool = False  # left-aligned
+
+
+def _value(estimate: Estimate | None) -> float | None:
+    return None if estimate is None else estimate.value
 
 
 def num(value: Any, digits: int = 3) -> Cell:
@@ -61,8 +66,8 @@ class Pages:
             "scenarios": [{"name": s, "page": scenario_page(s)} for s in data.scenario_names],
             "policy_pages": {p: policy_page(p) for p in data.policy_names},
             "styles": styles,
-            "version": data.results.get("ffarm_version", "?"),
-            "command": data.results.get("command", ""),
+            "version": data.results.version,
+            "command": data.results.command,
         }
 
     def write(self, template: str, page: str, **context: Any) -> Path:
@@ -135,7 +140,10 @@ class Pages:
     # -- a scenario -------------------------------------------------------------------------
 
     def scenario(self, name: str, pareto: str, errors: str) -> Path:
-        record, keys = self.data.results["scenarios"][name], self.data.results.get("metric_keys", [])
+        record = self.data.results.scenarios[name]
+        keys = list(
+            dict.fromkeys(k for a in self.data.results.aggregates for k in a.metrics)
+        )  # results.json's metric_keys
         header = [
             {"label": "policy", "text": True},
             {"label": "rank"},
@@ -147,16 +155,15 @@ class Pages:
             agg = self.data.aggregate(policy, name)
             if agg is None:
                 continue
-            stats = agg.get("metrics", {})
             cells = [
                 self.policy_cell(policy),
-                num(agg.get("rank"), 4),
-                Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
-                num((agg.get("normalized_p_pos") or {}).get("value")),
+                num(agg.rank, 4),
+                Cell(f"{agg.n_failed}/{agg.n_episodes}", agg.failure_rate),
+                num(_value(agg.normalized_p_pos)),
             ]
             for key in keys:
-                stat = stats.get(key) or {}
-                mean, half = stat.get("mean"), stat.get("ci95")
+                stat = agg.metrics.get(key)
+                mean, half = (None, None) if stat is None else (stat.mean, stat.ci95)
                 cell = num(mean)
                 if half is not None and mean is not None:
                     cell.html = f"{mean:.3g} ± {half:.2g}"
@@ -164,7 +171,7 @@ class Pages:
             rows.append({"cells": cells})
         track = self.data.track_of(name)
         note = f"track: {track}" if track else "in no track of leaderboard.json"
-        seeds = self.data.results["seeds"].get(name, [])
+        seeds = self.data.results.seeds.get(name, [])
         return self.write(
             "scenario.html",
             scenario_page(name),
@@ -183,7 +190,7 @@ class Pages:
     # -- a policy ---------------------------------------------------------------------------
 
     def policy(self, name: str, replay: Callable[[str, str, int], dict[str, Any] | None], note: str = "") -> Path:
-        description = next(p for p in self.data.results["policies"] if p["name"] == name)
+        description = next(p for p in self.data.results.policies if p["name"] == name)
         where, text = policy_configuration(description)
         header = [
             {"label": "scenario", "text": True},
@@ -199,7 +206,6 @@ class Pages:
             agg = self.data.aggregate(name, scenario)
             if agg is None:
                 continue
-            stats = agg.get("metrics", {})
             rows.append(
                 {
                     "cells": [
@@ -207,11 +213,11 @@ class Pages:
                             self.markup('<a href="{}">{}</a>').format(scenario_page(scenario), scenario), scenario, True
                         ),
                         Cell(self.data.track_of(scenario) or "-", None, True),
-                        Cell(f"{agg['n_failed']}/{agg['n_episodes']}", agg["failure_rate"]),
-                        num((stats.get("p_pos") or {}).get("mean")),
-                        num((stats.get("energy") or {}).get("mean")),
-                        num((agg.get("normalized_p_pos") or {}).get("value")),
-                        num(agg.get("rank"), 4),
+                        Cell(f"{agg.n_failed}/{agg.n_episodes}", agg.failure_rate),
+                        num(agg.mean("p_pos")),
+                        num(agg.mean("energy")),
+                        num(_value(agg.normalized_p_pos)),
+                        num(agg.rank, 4),
                     ]
                 }
             )
@@ -233,14 +239,14 @@ class Pages:
     def replay_context(
         self, policy: str, scenario: str, which: str, seed: int, frames: dict[str, Any] | None
     ) -> dict[str, Any]:
-        episode = next(e for e in self.data.episodes(policy, scenario) if e["seed"] == seed)
-        reason = episode.get("termination_reason")
+        episode = next(e for e in self.data.episodes(policy, scenario) if e.seed == seed)
+        reason = episode.termination_reason
         context = {
             "scenario": scenario,
             "page": scenario_page(scenario),
             "which": which,
             "seed": seed,
-            "failed": episode["metrics"].get("failed"),
+            "failed": episode.metrics.get("failed"),
             "reason": reason,
             "frames": 0,
             "matches": None,

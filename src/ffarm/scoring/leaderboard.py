@@ -21,28 +21,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 from ffarm.evaluation.statistics import TIE_TOLERANCE
 from ffarm.scoring.ranking import RankingSettings, aggregate_results, rank_rows
+from ffarm.scoring.records import EpisodeRecord, Estimate, Json
 from ffarm.scoring.tracks import Track, energy_ratios
 
 RANKED, OVER_BUDGET, CANNOT_RUN = "ranked", "over budget", "cannot run"
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A point value and its 95% stratified-bootstrap interval (``None``: no variance, one episode)."""
-
-    value: float
-    ci95: tuple[float, float] | None
-
-    @classmethod
-    def of(cls, data: dict[str, Any] | None) -> Estimate | None:
-        return None if data is None else cls(data["value"], None if data["ci95"] is None else tuple(data["ci95"]))
-
-    def to_json(self) -> dict[str, Any]:
-        return {"value": self.value, "ci95": None if self.ci95 is None else list(self.ci95)}
 
 
 @dataclass(frozen=True)
@@ -70,11 +55,9 @@ class TrackRow:
         return self.status == RANKED
 
     @classmethod
-    def from_json(cls, row: dict[str, Any], unconstrained_rank: int | None) -> TrackRow:
+    def from_json(cls, row: Json, unconstrained_rank: int | None) -> TrackRow:
         """The row of :meth:`to_json` (a ``ranking`` entry), with its rank in the ``unconstrained`` list."""
-        score = (
-            None if row["score"] is None else Estimate(row["score"], None if row["ci"] is None else tuple(row["ci"]))
-        )
+        score = None if row["score"] is None else Estimate.of({"value": row["score"], "ci95": row["ci"]}, "score")
         return cls(
             row["policy"],
             row["status"],
@@ -89,7 +72,7 @@ class TrackRow:
             row["n_episodes"],
         )
 
-    def to_json(self, unconstrained: bool = False) -> dict[str, Any]:
+    def to_json(self, unconstrained: bool = False) -> Json:
         return {
             "policy": self.policy,
             "rank": self.unconstrained_rank if unconstrained else self.rank,
@@ -127,14 +110,14 @@ class TrackBoard:
         return sorted(self.rows, key=lambda r: last if r.unconstrained_rank is None else r.unconstrained_rank)
 
     @classmethod
-    def from_json(cls, name: str, data: dict[str, Any]) -> TrackBoard:
+    def from_json(cls, name: str, data: Json) -> TrackBoard:
         track = Track(
             name, tuple(data["scenarios"]), tuple(data["unranked_scenarios"]), data["reference"], data["energy_budget"]
         )
         free = {row["policy"]: row["rank"] for row in data["unconstrained"]}
         return cls(track, tuple(TrackRow.from_json(row, free[row["policy"]]) for row in data["ranking"]))
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> Json:
         t = self.track
         return {
             "description": t.description,
@@ -148,39 +131,35 @@ class TrackBoard:
 
 
 def rank_track(
-    records: Sequence[dict[str, Any]], policies: Sequence[str], track: Track, settings: RankingSettings
+    records: Sequence[EpisodeRecord], policies: Sequence[str], track: Track, settings: RankingSettings
 ) -> TrackBoard:
     """The :class:`TrackBoard` of ``track`` from a run's episode records (module docstring)."""
     references = {s: settings.reference_for(s) for s in track.scenarios}
     _, rows = aggregate_results(records, policies, track.scenarios, settings)
     budgeted: dict[str, tuple[str, dict[str, float]]] = {}
     for row in rows:
-        ratios = energy_ratios(records, row["policy"], references) if row["rank"] is not None else {}
+        ratios = energy_ratios(records, row.policy, references) if row.rank is not None else {}
         status = (
-            CANNOT_RUN
-            if row["rank"] is None
-            else RANKED
-            if max(ratios.values()) <= track.energy_budget
-            else OVER_BUDGET
+            CANNOT_RUN if row.rank is None else RANKED if max(ratios.values()) <= track.energy_budget else OVER_BUDGET
         )
-        budgeted[row["policy"]] = status, ratios
-    inside = rank_rows([row for row in rows if budgeted[row["policy"]][0] == RANKED])
+        budgeted[row.policy] = status, ratios
+    inside = rank_rows([row for row in rows if budgeted[row.policy][0] == RANKED])
     out = []
     for row in rows:  # ordered by the unconstrained rank: the budgeted order keeps it within each status
-        status, ratios = budgeted[row["policy"]]
+        status, ratios = budgeted[row.policy]
         out.append(
             TrackRow(
-                row["policy"],
+                row.policy,
                 status,
-                inside.get(row["policy"]),
-                row["rank"],
-                Estimate.of(row["normalized_p_pos"]),
-                Estimate.of(row["improvement_probability"]),
+                inside.get(row.policy),
+                row.rank,
+                row.normalized_p_pos,
+                row.improvement_probability,
                 ratios,
-                tuple(row["coverage"]),
-                row["failure_rate"],
-                row["n_failed"],
-                row["n_episodes"],
+                row.coverage,
+                row.failure_rate,
+                row.n_failed,
+                row.n_episodes,
             )
         )
     order = (RANKED, OVER_BUDGET, CANNOT_RUN)
@@ -196,17 +175,17 @@ class Leaderboard:
     def board(self, track: str) -> TrackBoard:
         return next(b for b in self.boards if b.track.name == track)
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> Json:
         return {"tie_tolerance": TIE_TOLERANCE, "tracks": {b.track.name: b.to_json() for b in self.boards}}
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> Leaderboard:
+    def from_json(cls, data: Json) -> Leaderboard:
         """The leaderboard of a ``leaderboard.json`` (or ``results.json``) file's content."""
         return cls(tuple(TrackBoard.from_json(name, board) for name, board in data["tracks"].items()))
 
 
 def rank_tracks(
-    records: Sequence[dict[str, Any]], policies: Sequence[str], tracks: Sequence[Track], settings: RankingSettings
+    records: Sequence[EpisodeRecord], policies: Sequence[str], tracks: Sequence[Track], settings: RankingSettings
 ) -> Leaderboard:
     """:func:`rank_track` of each track with ranked scenarios (a track of unranked ones only has no ranking)."""
     return Leaderboard(tuple(rank_track(records, policies, t, settings) for t in tracks if t.scenarios))

@@ -53,6 +53,7 @@ from ffarm.files import FolderError, WriteError, check_writable, claim_folder
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
+from ffarm.scoring.records import StoredEpisode
 from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
 from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
 from ffarm.scoring.tracks import reference_of, tracks_of
@@ -167,7 +168,7 @@ def _exit_with(sentinel: int) -> None:
     os._exit(1)
 
 
-def _execute_in_worker(number: int, tasks: Sequence[EpisodeTask]) -> list[dict[str, Any]]:
+def _execute_in_worker(number: int, tasks: Sequence[EpisodeTask]) -> list[StoredEpisode]:
     """:func:`execute_batch` in a worker process, reporting progress as ``(batch number, episodes)``."""
     queue = _progress_queue
     return execute_batch(tasks, None if queue is None else lambda episodes: queue.put((number, episodes)))
@@ -217,13 +218,13 @@ def run_tasks(
     log: Callable[[str], None] = lambda message: None,
     backend: str = "local",
     address: str | None = None,
-) -> list[dict[str, Any]]:
+) -> list[StoredEpisode]:
     """Run the tasks not done yet, batch by batch (:func:`batches`, :func:`execute_batch`):
     ``backend="local"`` serially or in ``workers`` spawned processes, ``"ray"`` as Ray tasks
     (at most ``workers`` at once, ``None``: all; :mod:`ffarm.scoring.ray_backend`, on the
     cluster at ``address``); the records of all, in order."""
     check_backend(backend, address)
-    records: dict[int, dict[str, Any]] = {}
+    records: dict[int, StoredEpisode] = {}
     counts = {"changed": 0, "unreadable": 0}
     for i, task in enumerate(tasks):
         status, done = task.stored()
@@ -264,7 +265,7 @@ def run_tasks(
 
 
 def _run_in_workers(
-    tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers: int, records: dict[int, dict[str, Any]], bar: _Bar
+    tasks: Sequence[EpisodeTask], jobs: list[list[int]], workers: int, records: dict[int, StoredEpisode], bar: _Bar
 ) -> None:
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()

@@ -16,7 +16,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,7 +24,8 @@ from ffarm.evaluation.statistics import pareto_front
 from ffarm.files import atomic_write
 from ffarm.scoring.store import EpisodeTask
 
-ScoreResult = Any  # ffarm.scoring.report.ScoreResult, which imports this module
+if TYPE_CHECKING:  # ffarm.scoring.report imports this module
+    from ffarm.scoring.report import ScoreResult
 
 # 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
 COLOURS = (
@@ -134,20 +135,16 @@ def _draw_paths(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> No
 def median_energy(result: ScoreResult, policy: str, scenario: str) -> float:
     """A policy's median energy (V^2 s) over its episodes of ``scenario``."""
     return float(
-        np.median(
-            [r["metrics"]["energy"] for r in result.episodes if r["policy"] == policy and r["scenario"] == scenario]
-        )
+        np.median([r.number("energy") for r in result.episodes if r.policy == policy and r.scenario == scenario])
     )
 
 
 def pareto_points(result: ScoreResult, scenario: str) -> tuple[list[str], np.ndarray, np.ndarray]:
     """``(policies, points, failed)`` of one scenario: the policies with episodes there, their
     ``(median energy (V^2 s), mean p_pos (m s))`` and whether any of their episodes failed."""
-    cells = [a for a in result.aggregates if a["scenario"] == scenario]
-    points = np.array(
-        [[median_energy(result, a["policy"], scenario), a["metrics"]["p_pos"]["mean"]] for a in cells], dtype=float
-    )
-    return [a["policy"] for a in cells], points.reshape(-1, 2), np.array([a["n_failed"] > 0 for a in cells], dtype=bool)
+    cells = [a for a in result.aggregates if a.scenario == scenario]
+    points = np.array([[median_energy(result, a.policy, scenario), a.mean("p_pos")] for a in cells], dtype=float)
+    return [a.policy for a in cells], points.reshape(-1, 2), np.array([a.n_failed > 0 for a in cells], dtype=bool)
 
 
 def budget_line(result: ScoreResult, scenario: str) -> float | None:

@@ -10,7 +10,7 @@ difficulty cancels; 1 is "as good as the reference", lower is better. A failed e
 the whole horizon at the error bound (:mod:`ffarm.evaluation.metrics`: 90 m s on a 30-s
 scenario), worse than any survivor. Every policy must have run exactly the reference's seeds on
 every scenario. An episode of a policy that *cannot run* on the scenario (it lacked an
-observation key when built for it: :func:`cannot_run`) is not a score: the cell has none, and a
+observation key when built for it: :attr:`~ffarm.scoring.records.EpisodeRecord.cannot_run`) is not a score: the cell has none, and a
 policy with such a cell has no aggregate over those scenarios (its ``coverage`` says where it runs).
 
 ## The ranking over scenarios
@@ -51,13 +51,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ffarm.evaluation import metrics
-from ffarm.evaluation.rollout import CANNOT_RUN
 from ffarm.evaluation.statistics import (
     BOOTSTRAP_SEED,
     CONFIDENCE,
@@ -68,6 +66,7 @@ from ffarm.evaluation.statistics import (
     paired_improvement,
     percentile_interval,
 )
+from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, Json, MetricValue, PolicyRow, Stat
 
 RANKING_METRIC = "p_pos"
 DEFAULT_REFERENCE = "dsc"
@@ -102,7 +101,7 @@ class RankingSettings:
         """Every reference policy of the run, the default first."""
         return list(dict.fromkeys([self.reference, *self.scenario_references.values()]))
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> Json:
         return {
             "rule": RANKING_RULE,
             "reference": self.reference,
@@ -114,12 +113,12 @@ class RankingSettings:
         }
 
 
-def _rank_by(keys: dict[str, Any]) -> dict[str, int]:
+def _rank_by(keys: Mapping[str, tuple[float, float, float]]) -> dict[str, int]:
     """Competition ranking (1, 2, 2, 4): equal keys share the best rank."""
     return {name: 1 + sum(other < key for other in keys.values()) for name, key in keys.items()}
 
 
-def rank_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+def rank_rows(rows: Sequence[PolicyRow]) -> dict[str, int]:
     """Ranks of leaderboard rows (with a score) by ``(score, failure rate, -failure time)``: a policy's rank is 1 + the number of policies
     that beat it, by a score lower beyond the tie tolerance (:data:`~ffarm.evaluation.statistics.TIE_TOLERANCE`,
     relative), or by a tied score and fewer, then later, failures (e.g. policies failing the same
@@ -131,16 +130,20 @@ def rank_rows(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
             return True
         return abs(q[0] - p[0]) <= TIE_TOLERANCE * p[0] and q[1:] < p[1:]
 
-    keys = {
-        row["policy"]: (row["normalized_p_pos"]["value"], row["failure_rate"], -(row["mean_failure_time"] or 0.0))
-        for row in rows
-    }
+    keys = {row.policy: (_score(row), row.failure_rate, -(row.mean_failure_time or 0.0)) for row in rows}
     return {name: 1 + sum(beats(other, key) for other in keys.values()) for name, key in keys.items()}
 
 
-def _estimate(value: float, resampled: np.ndarray, seeds: int | None = None) -> dict[str, Any]:
-    """``{"value", "ci95"}``; ``ci95`` is ``[low, high]``, or ``None`` when a single seed leaves no variance."""
-    return {"value": float(value), "ci95": None if seeds == 1 else list(percentile_interval(resampled, CONFIDENCE))}
+def _score(row: PolicyRow) -> float:
+    if row.normalized_p_pos is None:
+        raise ValueError(f"policy {row.policy!r} has no score to rank (it cannot run on every scenario)")
+    return row.normalized_p_pos.value
+
+
+def _estimate(value: float, resampled: np.ndarray, seeds: int | None = None) -> Estimate:
+    """The value and its interval ``(low, high)``, or ``None`` when a single seed leaves no variance."""
+    low, high = percentile_interval(resampled, CONFIDENCE)
+    return Estimate(float(value), None if seeds == 1 else (low, high))
 
 
 def _normalized_iqm(data: np.ndarray) -> np.ndarray:
@@ -151,13 +154,8 @@ def _improvement(data: np.ndarray) -> np.ndarray:
     return paired_improvement(data[..., 0, :], data[..., 1, :])
 
 
-def cannot_run(record: Mapping[str, Any]) -> bool:
-    """Whether an episode record is of a policy that cannot act on the scenario (built for it, it lacked an observation key)."""
-    return str(record.get("termination_reason") or "").startswith(CANNOT_RUN)
-
-
 def _paired(
-    cells: dict[tuple[str, str], dict[int, dict[str, Any]]], policy: str, scenario: str, reference: str
+    cells: dict[tuple[str, str], dict[int, Mapping[str, MetricValue]]], policy: str, scenario: str, reference: str
 ) -> np.ndarray:
     """``(2, n)``: the policy's and the reference's ``p_pos`` over the reference's seeds of ``scenario``."""
     mine, ref = cells[policy, scenario], cells.get((reference, scenario))
@@ -184,40 +182,31 @@ def _paired(
 
 
 def aggregate_results(
-    records: Sequence[dict[str, Any]],
+    records: Sequence[EpisodeRecord],
     policies: Sequence[str],
     scenarios: Sequence[str],
     settings: RankingSettings = RankingSettings(),
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """``(aggregates, leaderboard)`` of episode records (dicts with ``policy``, ``scenario``,
-    ``seed``, ``metrics``, optionally ``termination_reason``): see the module docstring for the rule.
+) -> tuple[list[Cell], list[PolicyRow]]:
+    """``(aggregates, leaderboard)`` of episode records: see the module docstring for the rule.
 
-    ``aggregates``: one dict per (policy, scenario) with episodes, in policy then scenario order:
-    ``policy``, ``scenario``, ``n_episodes``, ``n_failed``, ``failure_rate``, ``metrics``
-    (:func:`ffarm.evaluation.metrics.aggregate`), ``rank`` (in the scenario), ``runs`` (false
-    where the policy cannot act on the scenario: :func:`cannot_run`), ``normalized_p_pos``
-    (``{"value": IQM over seeds, "ci95": [low, high] or None}``; ``None`` where it cannot run) and
-    ``improvement_probability`` (same form; ``None`` also for the scenario's reference itself).
-    ``leaderboard``: one dict per policy, best first: ``rank``, ``policy``, ``normalized_p_pos``
-    (the aggregate score and its interval), ``improvement_probability``, ``coverage`` (``[scenarios
-    it runs on, scenarios]``), ``failure_rate`` (mean over scenarios), ``n_failed``, ``n_episodes``,
-    ``mean_failure_time`` (s: the mean over the scenarios with failures of the mean failure time
-    there; ``None`` without failures). A policy that cannot run on a scenario is not ranked:
-    ``rank``, ``normalized_p_pos`` and ``improvement_probability`` are ``None`` and it comes last.
+    ``aggregates``: one :class:`~ffarm.scoring.records.Cell` per (policy, scenario) with episodes, in policy
+    then scenario order, ``runs`` false where the policy cannot act on the scenario
+    (:attr:`~ffarm.scoring.records.EpisodeRecord.cannot_run`). ``leaderboard``: one
+    :class:`~ffarm.scoring.records.PolicyRow` per policy, best first. A policy that cannot run on a
+    scenario is not ranked: ``rank``, ``normalized_p_pos`` and ``improvement_probability`` are ``None``
+    and it comes last.
     """
-    cells: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
+    cells: dict[tuple[str, str], dict[int, Mapping[str, MetricValue]]] = {}
     blocked: set[tuple[str, str]] = set()
     for r in records:
-        seeds = cells.setdefault((r["policy"], r["scenario"]), {})
-        if r["seed"] in seeds:
-            raise ValueError(
-                f"two episodes of policy {r['policy']!r} on scenario {r['scenario']!r} with seed {r['seed']}"
-            )
-        seeds[r["seed"]] = r["metrics"]
-        if cannot_run(r):
-            blocked.add((r["policy"], r["scenario"]))
+        seeds = cells.setdefault((r.policy, r.scenario), {})
+        if r.seed in seeds:
+            raise ValueError(f"two episodes of policy {r.policy!r} on scenario {r.scenario!r} with seed {r.seed}")
+        seeds[r.seed] = r.metrics
+        if r.cannot_run:
+            blocked.add((r.policy, r.scenario))
     run = [s for s in scenarios if any((p, s) in cells for p in policies)]
-    aggregates: list[dict[str, Any]] = []
+    aggregates: list[Cell] = []
     scores: dict[str, tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], list[int]]] = {}
     for policy in policies:
         present = [s for s in run if (policy, s) in cells]
@@ -236,58 +225,57 @@ def aggregate_results(
             n_failed = sum(bool(m["failed"]) for m in episodes)
             k = ran.index(i) if i in ran else None
             aggregates.append(
-                {
-                    "policy": policy,
-                    "scenario": scenario,
-                    "n_episodes": len(episodes),
-                    "n_failed": n_failed,
-                    "failure_rate": n_failed / len(episodes),
-                    "metrics": metrics.aggregate(episodes),
-                    "runs": k is not None,
-                    "normalized_p_pos": None if k is None else _estimate(norm[0][k], norm[1][k], len(episodes)),
-                    "improvement_probability": None
+                Cell(
+                    policy=policy,
+                    scenario=scenario,
+                    n_episodes=len(episodes),
+                    n_failed=n_failed,
+                    failure_rate=n_failed / len(episodes),
+                    metrics={key: Stat(**stat) for key, stat in metrics.aggregate(episodes).items()},
+                    runs=k is not None,
+                    normalized_p_pos=None if k is None else _estimate(norm[0][k], norm[1][k], len(episodes)),
+                    improvement_probability=None
                     if k is None or k not in compared
                     else _estimate(better[0][k], better[1][k], len(episodes)),
-                }
+                )
             )
     for scenario in run:
-        here = [a for a in aggregates if a["scenario"] == scenario]
+        here = [i for i, a in enumerate(aggregates) if a.scenario == scenario]
         keys = {
-            a["policy"]: (a["failure_rate"], _or_inf(a["metrics"][RANKING_METRIC]["mean"]), -_failure_time(a))
-            for a in here
+            aggregates[i].policy: (
+                aggregates[i].failure_rate,
+                _or_inf(aggregates[i].mean(RANKING_METRIC)),
+                -aggregates[i].failure_time,
+            )
+            for i in here
         }
         ranks = _rank_by(keys)
-        for a in here:
-            a["rank"] = ranks[a["policy"]]
+        for i in here:
+            aggregates[i] = replace(aggregates[i], rank=ranks[aggregates[i].policy])
     rows = []
     for policy, ((norm_point, norm_samples), (better_point, better_samples), ran) in scores.items():
-        mine = [a for a in aggregates if a["policy"] == policy]
+        mine = [a for a in aggregates if a.policy == policy]
         covered = len(ran) == len(run)
         rows.append(
-            {
-                "policy": policy,
-                "normalized_p_pos": _estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)) if covered else None,
-                "improvement_probability": _estimate(np.mean(better_point), np.mean(better_samples, axis=0))
+            PolicyRow(
+                policy=policy,
+                normalized_p_pos=_estimate(np.mean(norm_point), np.mean(norm_samples, axis=0)) if covered else None,
+                improvement_probability=_estimate(np.mean(better_point), np.mean(better_samples, axis=0))
                 if covered and len(better_point)
                 else None,
-                "coverage": [len(ran), len(run)],
-                "failure_rate": float(np.mean([a["failure_rate"] for a in mine])),
-                "n_failed": sum(a["n_failed"] for a in mine),
-                "n_episodes": sum(a["n_episodes"] for a in mine),
-                "mean_failure_time": float(np.mean(times))
-                if (times := [_failure_time(a) for a in mine if a["n_failed"]])
+                coverage=(len(ran), len(run)),
+                failure_rate=float(np.mean([a.failure_rate for a in mine])),
+                n_failed=sum(a.n_failed for a in mine),
+                n_episodes=sum(a.n_episodes for a in mine),
+                mean_failure_time=float(np.mean(times))
+                if (times := [a.failure_time for a in mine if a.n_failed])
                 else None,
-            }
+            )
         )
-    overall = rank_rows([row for row in rows if row["normalized_p_pos"] is not None])
-    rows.sort(key=lambda row: (overall.get(row["policy"], len(rows) + 1), policies.index(row["policy"])))
-    return aggregates, [{"rank": overall.get(row["policy"]), **row} for row in rows]
+    overall = rank_rows([row for row in rows if row.normalized_p_pos is not None])
+    rows.sort(key=lambda row: (overall.get(row.policy, len(rows) + 1), policies.index(row.policy)))
+    return aggregates, [replace(row, rank=overall.get(row.policy)) for row in rows]
 
 
 def _or_inf(value: float | None) -> float:
     return math.inf if value is None else value
-
-
-def _failure_time(cell: dict[str, Any]) -> float:
-    """Mean ``failure_time`` (s) of a cell's failed episodes; 0 without failures (the key is then not needed)."""
-    return cell["metrics"]["failure_time"]["mean"] or 0.0

@@ -33,6 +33,7 @@ from typing import Any, Protocol
 
 from ffarm.cluster import RayTasks, ray_session
 from ffarm.evaluation.errors import EvaluationError, UsageError
+from ffarm.scoring.records import StoredEpisode
 from ffarm.scoring.store import EpisodeTask, Finished, code_fingerprint, compute_batch, write_episode
 
 PROGRESS_INTERVAL = 0.2  # s between two looks at the tasks' progress reports
@@ -67,7 +68,7 @@ def compute_remote(
 def run_on_ray(
     tasks: Sequence[EpisodeTask],
     jobs: list[list[int]],
-    records: dict[int, dict[str, Any]],
+    records: dict[int, StoredEpisode],
     bar: Bar,
     address: str | None = None,
     max_in_flight: int | None = None,
@@ -91,7 +92,7 @@ def _run(
     ray: Any,
     tasks: Sequence[EpisodeTask],
     jobs: list[list[int]],
-    records: dict[int, dict[str, Any]],
+    records: dict[int, StoredEpisode],
     bar: Bar,
     max_in_flight: int | None,
 ) -> None:

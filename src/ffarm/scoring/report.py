@@ -52,6 +52,7 @@ from ffarm.files import atomic_write, json_bytes
 from ffarm.scoring.leaderboard import CANNOT_RUN, OVER_BUDGET, Leaderboard, TrackBoard, TrackRow, headline
 from ffarm.scoring.plots import write_plots
 from ffarm.scoring.ranking import RANKING_METRIC, RankingSettings, aggregate_results
+from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, Json, PolicyRow, RecordError, Stat
 from ffarm.scoring.store import EpisodeTask
 
 PLOTS = ("error_vs_time.png", "trajectories.png", "pareto.png")
@@ -64,11 +65,11 @@ class ScoreResult:
 
     version: str
     command: str
-    policies: list[dict[str, Any]]
-    scenarios: dict[str, dict[str, Any]]
+    policies: list[Json]  # PolicySource.describe() of each: JSON, shown as it is
+    scenarios: dict[str, Json]  # per scenario name, id, description, path and env: JSON, shown as it is
     seeds: dict[str, list[int]]
-    episodes: list[dict[str, Any]]
-    aggregates: list[dict[str, Any]]
+    episodes: Sequence[EpisodeRecord]
+    aggregates: list[Cell]
     leaderboard: Leaderboard
     ranking: RankingSettings = field(default_factory=RankingSettings)
     files: list[Path] = field(default_factory=list)  # the files written (:func:`write_outputs`); not in results.json
@@ -81,18 +82,24 @@ class ScoreResult:
     def scenario_names(self) -> list[str]:
         return list(self.scenarios)
 
-    def aggregate(self, scenarios: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    def aggregate(self, scenarios: Sequence[str] | None = None) -> list[PolicyRow]:
         """The leaderboard rows of :func:`ffarm.scoring.ranking.aggregate_results` pooled over ``scenarios``
         (default: every scenario of the run), whatever their tracks: for a selection or a report of one's own."""
         names = self.scenario_names if scenarios is None else list(scenarios)
         return aggregate_results(self.episodes, self.policy_names, names, self.ranking)[1]
 
-    def leaderboard_json(self) -> dict[str, Any]:
+    def cell(self, policy: str, scenario: str) -> Cell | None:
+        """The aggregate of ``policy`` on ``scenario``, ``None`` when it has no episode there."""
+        return next((a for a in self.aggregates if a.policy == policy and a.scenario == scenario), None)
+
+    def episodes_of(self, policy: str, scenario: str) -> list[EpisodeRecord]:
+        return [e for e in self.episodes if e.policy == policy and e.scenario == scenario]
+
+    def leaderboard_json(self) -> Json:
         """The content of ``leaderboard.json`` (docs/protocol.md)."""
         return {"ffarm_version": self.version, "command": self.command, **self.leaderboard.to_json()}
 
-    def to_json(self) -> dict[str, Any]:
-        keep = ("policy", "scenario", "member", "seed", "metrics", "steps", "duration", "termination_reason")
+    def to_json(self) -> Json:
         return {
             "ffarm_version": self.version,
             "command": self.command,
@@ -101,12 +108,56 @@ class ScoreResult:
             "seeds": self.seeds,
             "metric_keys": list(metrics.METRIC_KEYS),
             "ranking": self.ranking.to_json(),
-            "episodes": [
-                {k: r[k] for k in keep if k in r} for r in self.episodes
-            ],  # every key but member is in every record
-            "aggregates": self.aggregates,
+            "episodes": [EpisodeRecord.to_json(r) for r in self.episodes],  # an episode file's record without its hash
+            "aggregates": [a.to_json() for a in self.aggregates],
             **self.leaderboard.to_json(),
         }
+
+    @classmethod
+    def from_json(cls, data: Any, where: str = "results.json") -> ScoreResult:
+        """The result of :meth:`to_json`'s content ``data`` (a ``results.json``), its records checked;
+        :class:`~ffarm.scoring.records.RecordError` naming ``where`` and the field. Keys it does not know are ignored."""
+        if not isinstance(data, dict):
+            raise RecordError(f"{where}: expected a JSON object, got {type(data).__name__}")
+        for key, kind in (
+            ("policies", list),
+            ("scenarios", dict),
+            ("seeds", dict),
+            ("episodes", list),
+            ("aggregates", list),
+            ("tracks", dict),
+        ):
+            if not isinstance(data.get(key), kind):
+                raise RecordError(
+                    f"{where}: field {key!r} must be a JSON {'array' if kind is list else 'object'} (written by another ffarm?)"
+                )
+        try:
+            leaderboard = Leaderboard.from_json(data)
+            ranking = (
+                RankingSettings(
+                    data["ranking"]["reference"],
+                    data["ranking"]["n_resamples"],
+                    data["ranking"]["bootstrap_seed"],
+                    dict(data["ranking"]["scenario_references"]),
+                )
+                if "ranking" in data
+                else RankingSettings()
+            )
+        except (KeyError, TypeError, ValueError) as err:
+            raise RecordError(
+                f"{where}: field 'tracks' or 'ranking' is not what ffarm score writes ({type(err).__name__}: {err})"
+            ) from None
+        return cls(
+            str(data.get("ffarm_version", "?")),
+            str(data.get("command", "")),
+            list(data["policies"]),
+            dict(data["scenarios"]),
+            {name: list(seeds) for name, seeds in data["seeds"].items()},
+            [EpisodeRecord.from_json(e, f"{where}, episode {i}") for i, e in enumerate(data["episodes"])],
+            [Cell.from_json(a, f"{where}, aggregate {i}") for i, a in enumerate(data["aggregates"])],
+            leaderboard,
+            ranking,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -125,22 +176,22 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return f"{value:.{digits - 1}e}"
 
 
-def _cell(stat: dict[str, Any]) -> str:
-    if stat["ci95"] is None:
-        return _fmt(stat["mean"])
-    return f"{_fmt(stat['mean'])} ± {_fmt(stat['ci95'], 2)}"
+def _cell(stat: Stat) -> str:
+    if stat.ci95 is None:
+        return _fmt(stat.mean)
+    return f"{_fmt(stat.mean)} ± {_fmt(stat.ci95, 2)}"
 
 
-def _failures(agg: dict[str, Any]) -> str:
-    return f" ({agg['n_failed']}/{agg['n_episodes']} failed)" if agg["n_failed"] else ""
+def _failures(agg: Cell) -> str:
+    return f" ({agg.n_failed}/{agg.n_episodes} failed)" if agg.n_failed else ""
 
 
-def _interval(estimate: dict[str, Any], fmt: Callable[[float], str] = _fmt) -> str:
+def _interval(estimate: Estimate, fmt: Callable[[float], str] = _fmt) -> str:
     """``value [low, high]``, or just the value without an interval."""
-    if estimate["ci95"] is None:
-        return fmt(estimate["value"])
-    low, high = estimate["ci95"]
-    return f"{fmt(estimate['value'])} [{fmt(low)}, {fmt(high)}]"
+    if estimate.ci95 is None:
+        return fmt(estimate.value)
+    low, high = estimate.ci95
+    return f"{fmt(estimate.value)} [{fmt(low)}, {fmt(high)}]"
 
 
 def _probability(value: float) -> str:
@@ -172,15 +223,15 @@ def _energy(row: TrackRow) -> str:
     )
 
 
-def _estimate(estimate: Any, fmt: Callable[[float], str] = _fmt) -> str:
-    return "-" if estimate is None else _interval(estimate.to_json(), fmt)
+def _estimate(estimate: Estimate | None, fmt: Callable[[float], str] = _fmt) -> str:
+    return "-" if estimate is None else _interval(estimate, fmt)
 
 
 def track_rows(result: ScoreResult, board: TrackBoard) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a track's table, in its budgeted order: rank (or "over budget", "cannot run"),
     policy, mean p_pos per ranked scenario (with failures) and per unranked one (the paper case), the
     largest energy ratio, failure rate, the aggregate score and the probability of beating the reference."""
-    cells = {(a["policy"], a["scenario"]): a for a in result.aggregates}
+    cells = {(a.policy, a.scenario): a for a in result.aggregates}
     t = board.track
     header = [
         "Rank",
@@ -209,10 +260,10 @@ def track_rows(result: ScoreResult, board: TrackBoard) -> tuple[list[str], list[
     return header, rows
 
 
-def _scenario_cell(agg: dict[str, Any]) -> str:
-    if not agg["runs"]:
+def _scenario_cell(agg: Cell) -> str:
+    if not agg.runs:
         return "cannot run"
-    return _fmt(agg["metrics"][RANKING_METRIC]["mean"]) + _failures(agg)
+    return _fmt(agg.mean(RANKING_METRIC)) + _failures(agg)
 
 
 def unconstrained_rows(board: TrackBoard) -> tuple[list[str], list[list[str]]]:
@@ -302,28 +353,28 @@ def detail_rows(result: ScoreResult, scenario: str) -> tuple[list[str], list[lis
         "p_pos worst 10%",
     ]
     cells = sorted(
-        (a for a in result.aggregates if a["scenario"] == scenario),
-        key=lambda a: (a["rank"], result.policy_names.index(a["policy"])),
+        (a for a in result.aggregates if a.scenario == scenario),
+        key=lambda a: (a.rank, result.policy_names.index(a.policy)),
     )
     rows = []
     for a in cells:
-        stats = a["metrics"]
+        stats = a.metrics
         values = []
         for m, _ in DETAIL_COLUMNS:
             text = _cell(stats[m])
-            if 0 < stats[m]["n"] < a["n_episodes"]:  # settling time: only the episodes that settled have one
-                text += f" ({stats[m]['n']}/{a['n_episodes']})"
+            if 0 < stats[m].n < a.n_episodes:  # settling time: only the episodes that settled have one
+                text += f" ({stats[m].n}/{a.n_episodes})"
             values.append(text)
-        score = CANNOT_RUN if a["normalized_p_pos"] is None else _interval(a["normalized_p_pos"])
+        score = CANNOT_RUN if a.normalized_p_pos is None else _interval(a.normalized_p_pos)
         rows.append(
             [
-                str(a["rank"]),
-                a["policy"],
+                str(a.rank),
+                a.policy,
                 score,
                 *values,
-                f"{a['n_failed']}/{a['n_episodes']}",
-                _fmt(stats["failure_time"]["mean"]),
-                _fmt(stats[RANKING_METRIC]["cvar10"]),
+                f"{a.n_failed}/{a.n_episodes}",
+                _fmt(stats["failure_time"].mean),
+                _fmt(stats[RANKING_METRIC].cvar10),
             ]
         )
     return header, rows
@@ -385,20 +436,13 @@ def leaderboard_markdown(result: ScoreResult) -> str:
     return "\n".join(parts)
 
 
-def write_csv(path: Path, records: Sequence[dict[str, Any]]) -> None:
+def write_csv(path: Path, records: Sequence[EpisodeRecord]) -> None:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["policy", "scenario", "member", "seed", "termination_reason", "duration", *metrics.METRIC_KEYS])
     for r in records:
-        values = [r["metrics"][k] for k in metrics.METRIC_KEYS]
-        cells = [
-            r["policy"],
-            r["scenario"],
-            r.get("member", ""),
-            r["seed"],
-            r["termination_reason"] or "",
-            r["duration"],
-        ]
+        values = [r.metrics[k] for k in metrics.METRIC_KEYS]
+        cells = [r.policy, r.scenario, r.member or "", r.seed, r.termination_reason or "", r.duration]
         writer.writerow([*cells, *("" if v is None else repr(v) if isinstance(v, float) else v for v in values)])
     atomic_write(path, buffer.getvalue())
 

@@ -53,6 +53,7 @@ from ffarm.evaluation.rollout import Episode, Progress, rollout
 from ffarm.evaluation.run_control import policy_error
 from ffarm.files import atomic_write, json_bytes
 from ffarm.policies.sources import PolicySource
+from ffarm.scoring.records import Json, MetricValue, RecordError, StoredEpisode
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
 # Subpackages of ffarm that scoring never runs: the command line, the other commands and the HTML report.
@@ -63,7 +64,7 @@ UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 UNHASHED_MODULES = (
     "evaluation/statistics.py",
     "evaluation/seeds.py",
-    *(f"scoring/{name}.py" for name in ("ranking", "report", "plots", "pipeline", "ray_backend")),
+    *(f"scoring/{name}.py" for name in ("ranking", "records", "report", "plots", "pipeline", "ray_backend")),
     "cluster.py",
     "learning/sweep.py",
 )
@@ -106,7 +107,7 @@ def series_stride(env_kwargs: Mapping[str, Any]) -> int:
 class EpisodeOutcome:
     """A finished episode: its metrics, how it ended, and the time series kept for the plots."""
 
-    metrics: dict[str, Any]
+    metrics: dict[str, MetricValue]
     steps: int
     duration: float
     termination_reason: str | None
@@ -169,7 +170,7 @@ class EpisodeTask:
         return f"{slug(self.policy.name)}__{slug(self.scenario)}__{self.seed}"
 
     @property
-    def config(self) -> dict[str, Any]:
+    def config(self) -> Json:
         """Everything the episode's numbers depend on."""
         return {
             "policy": self.policy.describe(),
@@ -191,11 +192,12 @@ class EpisodeTask:
     def series_path(self) -> Path:
         return Path(self.episodes_dir) / f"{self.key}.npz"
 
-    def stored(self) -> tuple[str, dict[str, Any] | None]:
+    def stored(self) -> tuple[str, StoredEpisode | None]:
         """What the episode's files hold: ``("done", record)`` when they are this exact episode,
         whole; else ``("missing", None)``, ``("changed", None)`` (written for another policy,
         scenario or code: another ``config_hash``) or ``("unreadable", None)`` (a truncated or
-        corrupt record or series, or one without the fields a run reads; e.g. after a disk error)."""
+        corrupt record or series, or one whose fields are not what ffarm writes (:class:`RecordError`,
+        :meth:`StoredEpisode.from_json`); e.g. after a disk error)."""
         try:
             text = self.record_path.read_bytes()
         except FileNotFoundError:
@@ -208,38 +210,20 @@ class EpisodeTask:
             return "unreadable", None
         if isinstance(record, dict) and "config_hash" in record and record["config_hash"] != self.config_hash:
             return "changed", None
-        if not (_whole_record(record) and _whole_series(self.series_path)):
+        try:
+            parsed = StoredEpisode.from_json(record, str(self.record_path))
+        except RecordError:
             return "unreadable", None
-        return "done", record
+        if not _whole_series(self.series_path):
+            return "unreadable", None
+        return "done", parsed
 
-    def load_done(self) -> dict[str, Any] | None:
+    def load_done(self) -> StoredEpisode | None:
         """The stored record if this exact episode is already done (:meth:`stored`), else ``None``."""
         return self.stored()[1]
 
 
-RECORD_FIELDS = {
-    "policy": str,
-    "scenario": str,
-    "seed": int,
-    "metrics": dict,
-    "steps": int,
-    "duration": (int, float),
-    "termination_reason": (str, type(None)),
-    "config_hash": str,
-}  # what a run reads back
-OPTIONAL_FIELDS = {"member": str}  # only on some records (a mixture's), of this type when present
 SERIES_KEYS = ("time", "position_error", "ee_pos", "target_pos")
-
-
-def _whole_record(record: Any) -> bool:
-    """Whether an episode record has every field of :data:`RECORD_FIELDS` and every metric, and
-    the fields of :data:`OPTIONAL_FIELDS` it has are of their type."""
-    return (
-        isinstance(record, dict)
-        and all(isinstance(record.get(k), t) for k, t in RECORD_FIELDS.items())
-        and all(isinstance(record[k], t) for k, t in OPTIONAL_FIELDS.items() if k in record)
-        and set(metrics.METRIC_KEYS) <= set(record["metrics"])
-    )
 
 
 def _whole_series(path: Path) -> bool:
@@ -263,35 +247,34 @@ def _failure(tasks: Sequence[EpisodeTask], err: BaseException) -> EvaluationErro
     return EvaluationError(f"{task.policy.name} on {task.scenario}, {seeds}: {type(err).__name__}: {err}\n{where}")
 
 
-def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, batch_size: int) -> dict[str, Any]:
+def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, batch_size: int) -> StoredEpisode:
     """Write a finished task's files (series first, record last: the record marks it done); its record."""
-    member = {} if result.member is None else {"member": result.member}  # no key off a mixture: records as before
-    record = {
-        "policy": task.policy.name,
-        "scenario": task.scenario,
-        **member,
-        "seed": task.seed,
-        "metrics": result.metrics,
-        "steps": result.steps,
-        "duration": result.duration,
-        "termination_reason": result.termination_reason,
-        "config_hash": task.config_hash,
-        "config": task.config,
-        "wall_time": wall_time,
-        "batch_size": batch_size,
-    }
+    record = StoredEpisode(
+        policy=task.policy.name,
+        scenario=task.scenario,
+        member=result.member,  # no key off a mixture: records as before
+        seed=task.seed,
+        metrics=result.metrics,
+        steps=result.steps,
+        duration=result.duration,
+        termination_reason=result.termination_reason,
+        config_hash=task.config_hash,
+        config=task.config,
+        wall_time=wall_time,
+        batch_size=batch_size,
+    )
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **result.series)
     atomic_write(task.series_path, buffer.getvalue())
-    data = json_bytes(record)
+    data = json_bytes(record.to_json())
     atomic_write(task.record_path, data)
-    return json.loads(data)  # exactly what a resumed run reads back
+    return StoredEpisode.from_json(json.loads(data), str(task.record_path))  # exactly what a resumed run reads back
 
 
 Finished = tuple[EpisodeTask, EpisodeOutcome, float, int]  # the arguments of write_episode
 
 
-def execute(task: EpisodeTask, progress: Progress | None = None) -> dict[str, Any]:
+def execute(task: EpisodeTask, progress: Progress | None = None) -> StoredEpisode:
     """Run a task alone (:func:`run_episode`) and write its files; its record.
 
     ``progress``: as for :func:`ffarm.evaluation.rollout.rollout`.
@@ -348,7 +331,7 @@ def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None
         yield task, outcome(episode, task.stride), share, len(tasks)
 
 
-def execute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None) -> list[dict[str, Any]]:
+def execute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None) -> list[StoredEpisode]:
     """:func:`compute_batch`, writing every episode's files as soon as it is known; their records.
 
     A top-level function, so that spawned worker processes can run it (they share this disk).

@@ -35,12 +35,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import UsageError
+from ffarm.scoring.records import EpisodeRecord
 from ffarm.tasks.scenarios import TRACKS, Scenario
 
 ENERGY_BUDGET = 2.0  # a policy's median energy per scenario, at most this times its track reference's
@@ -128,11 +128,11 @@ def energy_ratio(mine: Sequence[float], reference: Sequence[float]) -> float:
     return float(np.median(mine)) / ref if ref > 0 else float("inf")
 
 
-def energy_ratios(records: Sequence[Mapping[str, Any]], policy: str, references: Mapping[str, str]) -> dict[str, float]:
+def energy_ratios(records: Sequence[EpisodeRecord], policy: str, references: Mapping[str, str]) -> dict[str, float]:
     """Per scenario of ``references`` (scenario -> its reference policy) where ``policy`` ran: :func:`energy_ratio`."""
     energy: dict[tuple[str, str], list[float]] = {}
     for r in records:
-        energy.setdefault((r["policy"], r["scenario"]), []).append(r["metrics"]["energy"])
+        energy.setdefault((r.policy, r.scenario), []).append(r.number("energy"))
     return {
         scenario: energy_ratio(energy[policy, scenario], energy[reference, scenario])
         for scenario, reference in references.items()

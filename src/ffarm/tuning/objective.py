@@ -39,6 +39,7 @@ from ffarm.evaluation.metrics import episode_metrics
 from ffarm.evaluation.rollout import Build, SupportsPredict
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
+from ffarm.scoring.records import EpisodeRecord, Json
 from ffarm.scoring.tracks import energy_ratios
 
 TUNED = "tuned"  # the policy name of a trial's episodes in its records
@@ -92,18 +93,27 @@ def configured_build(controller: str, parameters: Mapping[str, Any]) -> Build:
     return functools.partial(_configured, controller, dict(parameters))
 
 
-def episode_records(build: Build, name: str, task: EvalTask) -> list[dict[str, Any]]:
-    """Records ``{"policy": name, "scenario", "seed", "metrics"}`` of ``build``'s episodes on ``task``."""
+def episode_records(build: Build, name: str, task: EvalTask) -> list[EpisodeRecord]:
+    """The records of ``build``'s episodes on ``task`` (policy ``name``), as ``ffarm score`` lists them."""
     records = []
     for scenario, env_kwargs in task.scenarios.items():
         for seed, episode in zip(task.seeds, run_episodes(build, env_kwargs, task.seeds)):
+            signals = episode.signals
             records.append(
-                {"policy": name, "scenario": scenario, "seed": seed, "metrics": episode_metrics(episode.signals)}
+                EpisodeRecord(
+                    policy=name,
+                    scenario=scenario,
+                    seed=seed,
+                    metrics=episode_metrics(signals),
+                    steps=signals.steps,
+                    duration=signals.duration,
+                    termination_reason=signals.termination_reason,
+                )
             )
     return records
 
 
-def reference_records(task: EvalTask, policy: str | None = None) -> list[dict[str, Any]]:
+def reference_records(task: EvalTask, policy: str | None = None) -> list[EpisodeRecord]:
     """The episode records of each reference policy of ``task`` (only ``policy``, when given), built as
     ``ffarm score`` builds it, on the scenarios it normalises."""
     records = []
@@ -115,41 +125,42 @@ def reference_records(task: EvalTask, policy: str | None = None) -> list[dict[st
     return records
 
 
-def summarize(records: list[dict[str, Any]], reference: list[dict[str, Any]], task: EvalTask) -> dict[str, Any]:
+def summarize(records: list[EpisodeRecord], reference: list[EpisodeRecord], task: EvalTask) -> Json:
     """The leaderboard's numbers for ``records`` (policy :data:`TUNED`) against ``reference`` (the records of
     each scenario's reference on ``task``): ``score`` (the aggregate normalised ``p_pos``), ``per_scenario``
     (its IQM per scenario), ``n_failed``, ``n_episodes``, ``mean_p_pos`` (m s, per scenario) and
     ``energy_ratio`` (per scenario, the median energy over the reference's on the same seeds:
-    :func:`ffarm.scoring.tracks.energy_ratio`)."""
+    :func:`ffarm.scoring.tracks.energy_ratio`): JSON, the trial's Optuna attribute."""
     # Only the tuned policy is ranked: a reference ran only the scenarios it normalises, and a
     # policy's score depends on its own episodes and its references' alone, not on the others ranked.
     aggregates, (row,) = aggregate_results([*records, *reference], [TUNED], list(task.scenarios), task.ranking())
-    mine = [a for a in aggregates if a["policy"] == TUNED]
+    mine = [a for a in aggregates if a.policy == TUNED]
+    if row.normalized_p_pos is None or any(a.normalized_p_pos is None for a in mine):
+        blocked = [a.scenario for a in mine if not a.runs]
+        raise ValueError(f"the tuned policy cannot act on scenario(s) {blocked}: it has no score there")
     return {
-        "score": row["normalized_p_pos"]["value"],
-        "n_failed": row["n_failed"],
-        "n_episodes": row["n_episodes"],
-        "per_scenario": {a["scenario"]: a["normalized_p_pos"]["value"] for a in mine},
-        "mean_p_pos": {a["scenario"]: a["metrics"]["p_pos"]["mean"] for a in mine},
+        "score": row.normalized_p_pos.value,
+        "n_failed": row.n_failed,
+        "n_episodes": row.n_episodes,
+        "per_scenario": {a.scenario: a.normalized_p_pos.value for a in mine if a.normalized_p_pos is not None},
+        "mean_p_pos": {a.scenario: a.mean("p_pos") for a in mine},
         "energy_ratio": energy_ratios([*records, *reference], TUNED, task.reference_map()),
     }
 
 
-def evaluate(
-    controller: str, parameters: Mapping[str, Any], task: EvalTask, reference: list[dict[str, Any]]
-) -> dict[str, Any]:
+def evaluate(controller: str, parameters: Mapping[str, Any], task: EvalTask, reference: list[EpisodeRecord]) -> Json:
     """One trial: :func:`summarize` of the controller's episodes with ``parameters`` on ``task``,
     plus ``wall_seconds``, the evaluation's wall time (s)."""
     return _evaluate(lambda: configured_build(controller, parameters), task, reference)
 
 
-def evaluate_policy(spec: str, task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
+def evaluate_policy(spec: str, task: EvalTask, reference: list[EpisodeRecord]) -> Json:
     """:func:`evaluate` of any ``ffarm score --policies`` item ``spec`` (e.g. the folder an RL trial trained),
     built as ``ffarm score`` builds it (:func:`ffarm.policies.sources.resolve_policy`)."""
     return _evaluate(lambda: resolve_policy(spec).build, task, reference)
 
 
-def _evaluate(build: Callable[[], Build], task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
+def _evaluate(build: Callable[[], Build], task: EvalTask, reference: list[EpisodeRecord]) -> Json:
     start = time.perf_counter()  # the policy's loading counts too
     records = episode_records(build(), TUNED, task)
     return {**summarize(records, reference, task), "wall_seconds": time.perf_counter() - start}

@@ -64,6 +64,7 @@ from ffarm.learning.hyperparams import (
     training_seed,
 )
 from ffarm.policies.sources import POLICY_FILE
+from ffarm.scoring.records import EpisodeRecord, Json
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 from ffarm.tuning.objective import EvalTask, evaluate_policy
 from ffarm.tuning.space import SearchSpaceError, rl_search_space, space_json
@@ -158,7 +159,7 @@ def run_trial(
     spec: RLSpec,
     params: dict[str, Any],
     task: EvalTask,
-    reference: list[dict[str, Any]],
+    reference: list[EpisodeRecord],
     label: str,
     report_fraction: Report | None = None,
 ) -> dict[str, Any]:
@@ -191,7 +192,7 @@ def run_trial(
     }
 
 
-def evaluate_files(files: dict[str, bytes], task: EvalTask, reference: list[dict[str, Any]]) -> dict[str, Any]:
+def evaluate_files(files: dict[str, bytes], task: EvalTask, reference: list[EpisodeRecord]) -> Json:
     """:func:`evaluate_policy` of a policy folder given as its files' bytes (runs on any node)."""
     with tempfile.TemporaryDirectory(prefix="ffarm-tune-") as folder:
         for name, content in files.items():

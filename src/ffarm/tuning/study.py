@@ -70,6 +70,7 @@ from ffarm.evaluation.seeds import check_selectable, check_split
 from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import RANKING_RULE
+from ffarm.scoring.records import EpisodeRecord, Json, RecordError
 from ffarm.scoring.store import code_fingerprint
 from ffarm.scoring.tracks import ENERGY_BUDGET, reference_of
 from ffarm.tasks.scenarios import Scenario
@@ -198,10 +199,11 @@ def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[s
 
 def references(
     out: Path, tasks: dict[str, EvalTask], backend: LocalBackend | RayBackend
-) -> dict[str, list[dict[str, Any]]]:
+) -> dict[str, list[EpisodeRecord]]:
     """The references' episode records per split of ``tasks`` (each scenario's reference on it), from
-    ``out/reference.json`` when it holds them for the same references, scenarios, seeds and code; the
-    others are run (each reference of each split side by side) and stored."""
+    ``out/reference.json`` when it holds them, whole (:meth:`~ffarm.scoring.records.EpisodeRecord.from_json`),
+    for the same references, scenarios, seeds and code; the others are run (each reference of each split
+    side by side) and stored."""
     path = out / REFERENCE_FILE
     try:
         stored = json.loads(path.read_text())
@@ -223,24 +225,32 @@ def references(
         ).hexdigest()
         for split, task in tasks.items()
     }
-    missing = [
-        split
-        for split in tasks
-        if not (isinstance(stored.get(split), dict) and stored[split].get("key") == keys[split])
-    ]
+    found = {split: _stored_records(stored.get(split), keys[split], f"{path}, {split}") for split in tasks}
+    records = {split: part for split, part in found.items() if part is not None}
+    missing = [split for split in tasks if split not in records]
     if missing:
         calls = [(split, name) for split in missing for name in tasks[split].reference_policies()]
         results = run_all(backend, [(reference_records, (tasks[split], name)) for split, name in calls])
         for split in missing:
-            records = [r for (of, _), part in zip(calls, results) if of == split for r in part]
+            records[split] = [r for (of, _), part in zip(calls, results) if of == split for r in part]
             stored[split] = {
                 "key": keys[split],
                 "references": tasks[split].reference_map(),
                 "seeds": tasks[split].seeds,
-                "records": records,
+                "records": [r.to_json() for r in records[split]],
             }
         atomic_write(path, json_bytes(stored))
-    return {split: stored[split]["records"] for split in tasks}
+    return {split: records[split] for split in tasks}
+
+
+def _stored_records(entry: Any, key: str, where: str) -> list[EpisodeRecord] | None:
+    """A split's records in ``reference.json`` if it holds them for ``key``, whole; else ``None`` (recomputed)."""
+    if not (isinstance(entry, dict) and entry.get("key") == key and isinstance(entry.get("records"), list)):
+        return None
+    try:
+        return [EpisodeRecord.from_json(r, f"{where}, record {i}") for i, r in enumerate(entry["records"])]
+    except RecordError:
+        return None
 
 
 def _tell(study: optuna.Study, trial: optuna.Trial, result: dict[str, Any]) -> None:
@@ -268,7 +278,7 @@ def run_trials(
     subject: Subject,
     out: Path,
     task: EvalTask,
-    reference: list[dict[str, Any]],
+    reference: list[EpisodeRecord],
     settings: TuneSettings,
     progress: bool,
 ) -> None:
@@ -473,16 +483,16 @@ def _trial_json(trial: FrozenTrial) -> dict[str, Any]:
     }
 
 
-def _reference_json(records: list[dict[str, Any]]) -> dict[str, Any]:
+def _reference_json(records: list[EpisodeRecord]) -> Json:
     """Per scenario, its reference (``policy``), the reference's mean ``p_pos`` (m s) and failures."""
-    scenarios: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    scenarios: dict[tuple[str, str], list[EpisodeRecord]] = {}
     for record in records:
-        scenarios.setdefault((record["scenario"], record["policy"]), []).append(record["metrics"])
+        scenarios.setdefault((record.scenario, record.policy), []).append(record)
     return {
         name: {
             "policy": policy,
-            "mean_p_pos": float(np.mean([m["p_pos"] for m in ms])),
-            "n_failed": sum(bool(m["failed"]) for m in ms),
+            "mean_p_pos": float(np.mean([r.number("p_pos") for r in rs])),
+            "n_failed": sum(bool(r.metrics["failed"]) for r in rs),
         }
-        for (name, policy), ms in scenarios.items()
+        for (name, policy), rs in scenarios.items()
     }
