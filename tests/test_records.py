@@ -14,7 +14,7 @@ from ffarm.evaluation import metrics
 from ffarm.files import json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, RecordError, Stat, StoredEpisode
-from ffarm.scoring.report import ScoreResult
+from ffarm.scoring.result import ScoreResult
 from ffarm.scoring.store import EpisodeTask, execute
 
 METRICS = {key: float(k) for k, key in enumerate(metrics.METRIC_KEYS)} | {"failed": False, "settling_time": None}

@@ -88,6 +88,11 @@ def atomic_write(path: str | Path, data: bytes | str | Callable[[Path], None]) -
         raise
 
 
+# Untyped objects at a boundary, named for what they hold (the typed results are ffarm.scoring.records):
+Json = dict[str, Any]  # a JSON object or TOML table as read from a file or about to be written; checked where read
+Kwargs = dict[str, Any]  # keyword arguments passed on to what checks them (EnvConfig, an SB3 algorithm, a wrapper)
+
+
 def jsonable(value: Any) -> Any:
     """``value`` with numpy scalars and arrays as Python numbers and lists, paths as strings,
     and NaN or infinite floats as ``None`` (strict JSON has no NaN). Other types raise

@@ -29,6 +29,7 @@ import torch
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
+from ffarm.files import Kwargs
 from ffarm.learning.hyperparams import OFF_POLICY, Plan, TrainingError, check_algorithm
 
 
@@ -74,7 +75,7 @@ def algorithm_class(algo: str, warmup: str = "uniform", actor_burn_in: int = 0) 
     return type(cls.__name__, (*mixins, cls), {"__module__": __name__, "actor_burn_in": int(actor_burn_in)})
 
 
-def _policy_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+def _policy_kwargs(kwargs: Kwargs) -> Kwargs:
     """Turn the readable ``policy_kwargs`` of the file into SB3's (``activation_fn = "ReLU"`` -> ``torch.nn.ReLU``)."""
     out = dict(kwargs)
     if isinstance(out.get("activation_fn"), str):

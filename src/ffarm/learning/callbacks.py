@@ -25,7 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from ffarm.evaluation import episode_metrics
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.rollout import Build
-from ffarm.files import atomic_write, json_bytes
+from ffarm.files import Json, Kwargs, atomic_write, json_bytes
 from ffarm.policies import apply_wrappers
 
 KEEP_BUFFERS = 2  # replay buffers kept: the newest checkpoint's and the previous one's
@@ -42,7 +42,7 @@ def save_model(model: Any, path: Path) -> None:
     atomic_write(path, model.save)
 
 
-def evaluate(build: Build, env_kwargs: dict[str, Any], seeds: Sequence[int]) -> dict[str, Any]:
+def evaluate(build: Build, env_kwargs: Kwargs, seeds: Sequence[int]) -> Json:
     """One episode of ``build``'s policy per seed: the mean return and, per episode, ``p_pos``
     (m s), energy (V^2 s) and failure."""
     episodes = [episode_metrics(episode.signals) for episode in run_episodes(build, env_kwargs, seeds)]
@@ -54,7 +54,7 @@ def evaluate(build: Build, env_kwargs: dict[str, Any], seeds: Sequence[int]) -> 
     }
 
 
-def ratios(entry: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]:
+def ratios(entry: Json, reference: Json) -> dict[str, float]:
     """An evaluation against the base alone on the same seeds: ``p_pos_ratio``, the mean over
     episodes of ``p_pos`` over the reference's on the same seed (the leaderboard's per-episode
     normalisation), and ``energy_ratio``, the median energy over the reference's (as ``ffarm seeds``)."""
@@ -66,7 +66,7 @@ def ratios(entry: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]
     }
 
 
-def model_build(model: Any, chain: Sequence[tuple[str, dict[str, Any]]]) -> Build:
+def model_build(model: Any, chain: Sequence[tuple[str, Kwargs]]) -> Build:
     """The ``build`` of :func:`ffarm.evaluation.rollout.rollout` for an SB3 model acting through ``chain``."""
     return lambda env: (model, apply_wrappers(env, chain))
 
@@ -90,11 +90,11 @@ class Evaluations:
 
     def __init__(
         self,
-        episodes: Callable[[Any], dict[str, Any]],
+        episodes: Callable[[Any], Json],
         log_file: Path,
         best_path: Path,
-        history: Sequence[dict[str, Any]] = (),
-        reference: dict[str, Any] | None = None,
+        history: Sequence[Json] = (),
+        reference: Json | None = None,
         base_name: str = "base",
     ) -> None:
         self.episodes, self.log_file, self.best_path = episodes, log_file, best_path
@@ -103,7 +103,7 @@ class Evaluations:
         self.best_mean_reward = max((h["mean_reward"] for h in self.history), default=-math.inf)
         self.started = time.perf_counter()
 
-    def evaluate(self, model: Any) -> dict[str, Any]:
+    def evaluate(self, model: Any) -> Json:
         start = time.perf_counter()
         results = self.episodes(model)
         entry = {

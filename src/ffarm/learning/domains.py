@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ffarm.checks import number
+from ffarm.files import Json
 
 
 class DomainError(ValueError):
@@ -179,7 +180,7 @@ def _non_finite(value: Any, key: str) -> str | None:
     return None
 
 
-def _lookup(table: dict[str, Any], dotted: str) -> tuple[bool, Any]:
+def _lookup(table: Json, dotted: str) -> tuple[bool, Any]:
     node: Any = table
     for part in dotted.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -188,7 +189,7 @@ def _lookup(table: dict[str, Any], dotted: str) -> tuple[bool, Any]:
     return True, node
 
 
-def check_domains(algo: str, table: dict[str, Any]) -> None:
+def check_domains(algo: str, table: Json) -> None:
     """Raise :class:`DomainError` for a key of :data:`DOMAINS` (PPO: :data:`PPO_DOMAINS`) outside
     its domain, or a non-finite number anywhere in ``table``."""
     for key, (algorithms, check) in DOMAINS.items():
@@ -206,7 +207,7 @@ def check_domains(algo: str, table: dict[str, Any]) -> None:
             raise DomainError(f"hyperparameter {found} must be finite, got {_value_at(table, found)!r}")
 
 
-def _value_at(table: dict[str, Any], found: str) -> Any:
+def _value_at(table: Json, found: str) -> Any:
     """The value at a key path of :func:`_non_finite` (``a.b[2]``)."""
     node: Any = table
     for part in found.replace("[", ".[").split("."):

@@ -16,20 +16,20 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 
+from ffarm.files import Kwargs
 from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
 from ffarm.policies import apply_wrappers
 from ffarm.tasks.scenarios import Scenario
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
 FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"
-Chain = list[tuple[str, dict[str, Any]]]  # (module:attribute, kwargs) pairs, innermost first
+Chain = list[tuple[str, Kwargs]]  # (module:attribute, kwargs) pairs, innermost first
 
 
-def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None, action_repeat: int = 1) -> Chain:
+def wrapper_chain(base: str | None, residual_kwargs: Kwargs | None, action_repeat: int = 1) -> Chain:
     """The wrappers, innermost first, between the scenario's env and the agent: the residual
     wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1."""
     chain = (
@@ -47,8 +47,8 @@ def policy_wrappers(plan: Plan) -> Chain:
 
 def build_env(
     scenario: Scenario,
-    env_kwargs: dict[str, Any],
-    chain: Sequence[tuple[str, dict[str, Any]]],
+    env_kwargs: Kwargs,
+    chain: Sequence[tuple[str, Kwargs]],
     reward_terms: dict[str, float] | None = None,
 ) -> gym.Env:
     """One training environment: the scenario's env inside ``chain``; ``reward_terms`` are the
@@ -62,9 +62,9 @@ def build_env(
 
 def make_vec(
     scenario: Scenario,
-    env_kwargs: dict[str, Any],
+    env_kwargs: Kwargs,
     n_envs: int,
-    chain: Sequence[tuple[str, dict[str, Any]]],
+    chain: Sequence[tuple[str, Kwargs]],
     monitor_dir: Path | None = None,
     vec_env: str = "dummy",
     reward_terms: dict[str, float] | None = None,
@@ -101,7 +101,7 @@ def make_vec(
 
 def plan_vec(
     plan: Plan,
-    env_kwargs: dict[str, Any],
+    env_kwargs: Kwargs,
     n_envs: int,
     monitor_dir: Path | None = None,
     vec_env: str = "dummy",

@@ -55,6 +55,7 @@ import numpy as np
 
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import TRAINING_FROM, TRAINING_SEEDS, check_split, parse_seeds
+from ffarm.files import Json, Kwargs
 from ffarm.learning.domains import DomainError, check_domains
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 
@@ -109,7 +110,7 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def apply_overrides(table: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+def apply_overrides(table: Json, overrides: Sequence[str]) -> Json:
     """``table`` with ``KEY=VALUE`` items applied (dotted keys reach into sub-tables)."""
     table = copy.deepcopy(table)
     for item in overrides:
@@ -132,21 +133,19 @@ def check_algorithm(algo: Any) -> str:
     return algo.lower()
 
 
-def load_hyperparams(
-    algo: str, residual: bool, path: str | Path | None = None, overrides: Sequence[str] = ()
-) -> dict[str, Any]:
+def load_hyperparams(algo: str, residual: bool, path: str | Path | None = None, overrides: Sequence[str] = ()) -> Json:
     """The table ``[residual.<algo>]`` (or ``[scratch.<algo>]``) of the hyperparameter file, with
     ``overrides``, without its ``search`` sub-table."""
     table = _read_table(algo, residual, path)
     return apply_overrides({key: value for key, value in table.items() if key != SEARCH_TABLE}, overrides)
 
 
-def load_search(algo: str, residual: bool, path: str | Path | None = None) -> dict[str, Any]:
+def load_search(algo: str, residual: bool, path: str | Path | None = None) -> Json:
     """The ``search`` sub-table of ``[residual.<algo>]`` (or ``[scratch.<algo>]``): ``ffarm tune``'s ranges, or ``{}``."""
     return dict(_read_table(algo, residual, path).get(SEARCH_TABLE, {}))
 
 
-def _read_table(algo: str, residual: bool, path: str | Path | None) -> dict[str, Any]:
+def _read_table(algo: str, residual: bool, path: str | Path | None) -> Json:
     algo = check_algorithm(algo)
     path = Path(path) if path is not None else data_dir("baselines") / HYPERPARAMS_FILE
     try:
@@ -216,7 +215,7 @@ class Plan:
     timesteps: int
     n_envs: int
     vec_env: str
-    residual_kwargs: dict[str, Any] | None  # the ResidualWrapper's arguments besides the base (None: from scratch)
+    residual_kwargs: Kwargs | None  # the ResidualWrapper's arguments besides the base (None: from scratch)
     action_repeat: int
     normalize_reward: bool
     reward_terms: dict[str, float]
@@ -224,14 +223,14 @@ class Plan:
     log_std_init: float | None
     warmup: str
     actor_burn_in: int
-    action_noise: dict[str, Any] | None
-    train_env_kwargs: dict[str, Any]
-    eval_env_kwargs: dict[str, Any]
+    action_noise: Kwargs | None
+    train_env_kwargs: Kwargs
+    eval_env_kwargs: Kwargs
     eval_freq: int
     n_eval_episodes: int
     checkpoint_freq: int
-    algo_kwargs: dict[str, Any]
-    hyperparams: dict[str, Any]
+    algo_kwargs: Kwargs
+    hyperparams: Json
 
     @property
     def residual_scale(self) -> float | None:
@@ -277,28 +276,28 @@ def _eval_seeds(config: TrainConfig, n_episodes: int) -> list[int]:
     return seeds
 
 
-def _positive_int(table: dict[str, Any], key: str, default: int) -> int:
+def _positive_int(table: Json, key: str, default: int) -> int:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise TrainingError(f"hyperparameter {key} must be a positive integer, got {value!r}")
     return value
 
 
-def _nonnegative_int(table: dict[str, Any], key: str, default: int) -> int:
+def _nonnegative_int(table: Json, key: str, default: int) -> int:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise TrainingError(f"hyperparameter {key} must be a non-negative integer, got {value!r}")
     return value
 
 
-def _nonnegative_number(table: dict[str, Any], key: str, default: float) -> float:
+def _nonnegative_number(table: Json, key: str, default: float) -> float:
     value = table.get(key, default)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
         raise TrainingError(f"hyperparameter {key} must be a non-negative number, got {value!r}")
     return float(value)
 
 
-def _check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
+def _check_algo_kwargs(algo: str, algo_kwargs: Kwargs) -> None:
     """Every key that is not ffarm's must be an argument of the SB3 algorithm's constructor."""
     import stable_baselines3
 
@@ -319,7 +318,7 @@ def _check_algo_kwargs(algo: str, algo_kwargs: dict[str, Any]) -> None:
         )
 
 
-def _residual_kwargs(scenario: Scenario, ffarm_keys: dict[str, Any]) -> dict[str, Any]:
+def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs) -> Kwargs:
     """The ResidualWrapper's arguments (besides the base and the reward terms), checked and
     completed with its defaults by building one."""
     from ffarm.learning.residual import ResidualWrapper

@@ -67,6 +67,7 @@ from gymnasium import spaces
 
 from ffarm.control.policy import MissingObservation, missing_keys_message
 from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, flatten_observation, starts
+from ffarm.files import Kwargs
 from ffarm.physics.layout import OBSERVATION_KEYS
 
 BASE_ACTION_SIZE = 2
@@ -195,7 +196,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         include_base_action: bool | None = None,
         include_time: bool = False,
         fade_out: tuple[float, float] | None = None,
-        base_kwargs: dict[str, Any] | None = None,
+        base_kwargs: Kwargs | None = None,
         residual_penalty: float = 0.0,
         log_error_weight: float = 0.0,
         log_error_scale: float = 0.01,

@@ -33,14 +33,13 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
-from ffarm.files import atomic_write, json_bytes
+from ffarm.files import Json, atomic_write, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
@@ -86,7 +85,7 @@ def find_runs(sweep: Path) -> list[Run]:
     return sorted(runs, key=lambda r: r.seed)
 
 
-def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
+def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Json:
     """``{"iqm", "ci95", "values"}`` of one number per training seed: the IQM and its percentile
     bootstrap interval (training seeds resampled with replacement)."""
     x = np.asarray(values, dtype=float)
@@ -159,7 +158,7 @@ def report(
     workers: int | None = 1,
     progress: bool = False,
     log: Callable[[str], None] = lambda message: None,
-) -> dict[str, Any]:
+) -> Json:
     """Select on ``validation_seeds`` of ``select``, report on ``test_seeds`` (None: the
     leaderboard's auto rule) of ``scenarios``; write ``OUT/seeds.json`` and ``OUT/seeds.md`` and
     return the content of the json (module docstring)."""
@@ -250,12 +249,12 @@ def report(
     return content
 
 
-def _interval(estimate: dict[str, Any]) -> str:
+def _interval(estimate: Json) -> str:
     low, high = estimate["ci95"]
     return f"{estimate['iqm']:.3g} [{low:.3g}, {high:.3g}]"
 
 
-def markdown(content: dict[str, Any]) -> str:
+def markdown(content: Json) -> str:
     """The report as Markdown: the selection, then one row per training seed and the IQM row."""
     test = content["test"]
     scenarios = list(test["scenarios"])  # the scenarios every run can run on
@@ -300,7 +299,7 @@ def markdown(content: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _seed_cell(cell: dict[str, Any]) -> str:
+def _seed_cell(cell: Json) -> str:
     return f"{cell['normalized_p_pos']:.3f} ({cell['n_failed']} failed, E {cell['energy_ratio']:.2f}x)"
 
 

@@ -57,7 +57,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from ffarm.cluster import Done, RayTasks, check_backend, ray_session
-from ffarm.files import atomic_write, json_bytes, lock_folder, toml_value
+from ffarm.files import Json, atomic_write, json_bytes, lock_folder, toml_value
 from ffarm.learning.hyperparams import TrainConfig, TrainingError, _parse_value, make_plan
 from ffarm.learning.training import OUT_FILES, train
 from ffarm.scoring.store import code_fingerprint
@@ -77,7 +77,7 @@ class SweepRun:
 
     name: str  # e.g. "seed-0" or "learning_rate=0.001/seed-0"
     config: TrainConfig
-    values: dict[str, Any]  # the --sweep values of this run
+    values: Json  # the --sweep values of this run
 
 
 @dataclass
@@ -224,7 +224,7 @@ def _absolute(config: TrainConfig) -> TrainConfig:
     return dataclasses.replace(config, out=str(Path(config.out).resolve()), **files)
 
 
-def _metadata(run: SweepRun) -> dict[str, Any] | None:
+def _metadata(run: SweepRun) -> Json | None:
     try:
         meta = json.loads((Path(run.config.out) / "metadata.json").read_text())
     except (OSError, ValueError):
@@ -290,7 +290,7 @@ class _Sweep:
             self.advance(index, self.timesteps[index])
         self.write()
 
-    def rows(self) -> list[dict[str, Any]]:
+    def rows(self) -> list[Json]:
         rows = []
         for run in self.runs:
             meta = _metadata(run) or {}
@@ -321,7 +321,7 @@ def run_sweep(
     progress: bool = True,
     command: str = "",
     log: Callable[[str], None] = lambda message: None,
-) -> list[dict[str, Any]]:
+) -> list[Json]:
     """Run (or resume) the sweep's ``runs`` (:func:`expand`) under ``out``; the rows of ``sweep.json``.
 
     Checks every run's arguments before any runs (:class:`TrainingError`, also for a folder that

@@ -54,7 +54,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, listing, toml_value
+from ffarm.files import BOOKKEEPING, Json, Kwargs, atomic_write, json_bytes, listing, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (
     AtomicCheckpointCallback,
@@ -89,7 +89,7 @@ class TrainResult:
     model_path: Path
     timesteps: int
     wall_time: float  # s, over every segment of the run
-    metadata: dict[str, Any]
+    metadata: Json
 
 
 def policy_toml(plan: Plan, description: str) -> str:
@@ -235,13 +235,13 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         )
 
 
-def reference_evaluation(plan: Plan) -> dict[str, Any]:
+def reference_evaluation(plan: Plan) -> Json:
     """The base controller alone (``dsc`` for a scratch agent) on the evaluation episodes."""
     base = plan.config.base or "dsc"
     return {"policy": base, **evaluate(base_build(base), eval_env_kwargs(plan), plan.eval_seeds)}
 
 
-def eval_env_kwargs(plan: Plan) -> dict[str, Any]:
+def eval_env_kwargs(plan: Plan) -> Kwargs:
     """The evaluation environment's arguments: the scenario's, with the training reward weights."""
     return {**plan.scenario.kwargs, **plan.eval_env_kwargs}
 

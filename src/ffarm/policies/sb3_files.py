@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.files import Json, Kwargs
+
 SERIALIZED = ":serialized:"
 CLASS_KEYS = ("policy_class", "rollout_buffer_class", "replay_buffer_class")
 SPACE_KEYS = ("observation_space", "action_space")
@@ -54,7 +56,7 @@ class UnsafeModel(ValueError):
     """An SB3 file that cannot be loaded without unpickling part of it."""
 
 
-def read_data(path: str | Path) -> dict[str, Any]:
+def read_data(path: str | Path) -> Json:
     """The ``data`` JSON of SB3 zip ``path``, after checking every member's CRC; ``ValueError`` saying what is wrong."""
     try:
         with zipfile.ZipFile(path) as archive:
@@ -79,7 +81,7 @@ def read_data(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _class(key: str, item: dict[str, Any]) -> type:
+def _class(key: str, item: Json) -> type:
     module, init = item.get("__module__", ""), str(item.get("__init__", ""))
     match = re.match(r"<function (\w+)\.__init__ at ", init)
     if module.partition(".")[0] not in SB3_PACKAGES or not match:
@@ -100,7 +102,7 @@ def _array(text: Any, shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
     return np.array([float(v) for v in values], dtype=dtype).reshape(shape)
 
 
-def _space(key: str, item: dict[str, Any]) -> Any:
+def _space(key: str, item: Json) -> Any:
     from gymnasium import spaces
 
     if item.get(":type:") != "<class 'gymnasium.spaces.box.Box'>":
@@ -112,17 +114,17 @@ def _space(key: str, item: dict[str, Any]) -> Any:
         raise UnsafeModel(f"{key}: its bounds do not read back ({type(err).__name__}: {err})") from None
 
 
-def _schedule(item: dict[str, Any]) -> Any:
+def _schedule(item: Json) -> Any:
     from stable_baselines3.common.utils import ConstantSchedule
 
     match = re.fullmatch(r"ConstantSchedule\(val=([-+0-9.eE]+|inf|nan)\)", str(item.get("value_schedule", "")))
     return ConstantSchedule(float(match[1]) if match else 0.0)
 
 
-def safe_custom_objects(data: dict[str, Any]) -> dict[str, Any]:
+def safe_custom_objects(data: Json) -> Kwargs:
     """SB3's ``custom_objects`` for every serialized key of ``data`` (module docstring); :class:`UnsafeModel`
     naming the keys that need unpickling."""
-    objects: dict[str, Any] = {}
+    objects: Kwargs = {}
     unsafe: list[str] = []
     for key, item in data.items():
         if not (isinstance(item, dict) and SERIALIZED in item):
@@ -161,7 +163,7 @@ def _check_weights(path: str | Path) -> None:
                 ) from None
 
 
-def safe_objects(path: str | Path) -> dict[str, Any]:
+def safe_objects(path: str | Path) -> Kwargs:
     """SB3's ``custom_objects`` for ``path`` (:func:`safe_custom_objects`), after checking its weights;
     :class:`UnsafeModel` naming ``--trust`` when the file holds code."""
     try:

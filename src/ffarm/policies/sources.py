@@ -62,6 +62,7 @@ from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError, check_unique
 from ffarm.evaluation.rollout import SupportsPredict
 from ffarm.evaluation.run_control import policy_error
+from ffarm.files import Json, Kwargs
 from ffarm.policies.sb3_files import check_model, load_model, read_data
 from ffarm.tasks.scenarios import data_dir
 
@@ -81,7 +82,7 @@ def import_object(target: str) -> Any:
         raise UsageError(f"cannot import {target!r}: {type(err).__name__}: {err}") from None
 
 
-def apply_wrappers(env: gym.Env, wrappers: Sequence[tuple[str, dict[str, Any]]]) -> gym.Env:
+def apply_wrappers(env: gym.Env, wrappers: Sequence[tuple[str, Kwargs]]) -> gym.Env:
     """``env`` inside ``wrappers``, innermost first: ``(module:attribute, kwargs)`` pairs, as in
     ``policy.toml``'s ``[[wrappers]]``."""
     for target, kwargs in wrappers:
@@ -136,8 +137,8 @@ class PolicyFile:
     loader: str = "sb3"
     model: Path | None = None
     algorithm: str | None = None
-    wrappers: tuple[tuple[str, dict[str, Any]], ...] | None = None
-    options: dict[str, Any] = field(default_factory=dict)
+    wrappers: tuple[tuple[str, Kwargs], ...] | None = None
+    options: Kwargs = field(default_factory=dict)
 
     @property
     def directory(self) -> Path:
@@ -202,7 +203,7 @@ SHARED_MODULES = {"recurrent": "RecurrentPPO", "maskable": "MaskablePPO"}  # sb3
 DDPG_SETTINGS = {"policy_delay": 1, "target_noise_clip": 0.0}
 
 
-def algorithm_from_data(data: dict[str, Any]) -> str | None:
+def algorithm_from_data(data: Json) -> str | None:
     """The algorithm of an SB3 model from its saved ``data`` (the JSON inside the ``.zip``), or ``None``."""
     package, *middle, last = data["policy_class"]["__module__"].split(".")  # e.g. stable_baselines3.sac.policies
     if package not in ("stable_baselines3", "sb3_contrib") or last != "policies" or not middle:
@@ -301,7 +302,7 @@ class PolicySource:
     fingerprint: str = ""
     trusted: bool = False
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> Json:
         return {key: value for key, value in asdict(self).items() if key != "trusted"}
 
     def build(self, env: gym.Env) -> tuple[SupportsPredict, gym.Env]:

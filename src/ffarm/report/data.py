@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.files import Json
 from ffarm.scoring.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
-from ffarm.scoring.records import Cell, EpisodeRecord, Json, RecordError, StoredEpisode
-from ffarm.scoring.report import ScoreResult
+from ffarm.scoring.records import Cell, EpisodeRecord, RecordError, StoredEpisode
+from ffarm.scoring.result import ScoreResult
 from ffarm.scoring.store import slug
 
 TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them

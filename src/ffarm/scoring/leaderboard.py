@@ -23,8 +23,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ffarm.evaluation.statistics import TIE_TOLERANCE
+from ffarm.files import Json
 from ffarm.scoring.ranking import RankingSettings, aggregate_results, rank_rows
-from ffarm.scoring.records import EpisodeRecord, Estimate, Json
+from ffarm.scoring.records import EpisodeRecord, Estimate
 from ffarm.scoring.tracks import Track, energy_ratios
 
 RANKED, OVER_BUDGET, CANNOT_RUN = "ranked", "over budget", "cannot run"

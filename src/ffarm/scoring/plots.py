@@ -16,16 +16,13 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ffarm.evaluation.statistics import pareto_front
 from ffarm.files import atomic_write
+from ffarm.scoring.result import ScoreResult
 from ffarm.scoring.store import EpisodeTask
-
-if TYPE_CHECKING:  # ffarm.scoring.report imports this module
-    from ffarm.scoring.report import ScoreResult
 
 # 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
 COLOURS = (

@@ -66,7 +66,8 @@ from ffarm.evaluation.statistics import (
     paired_improvement,
     percentile_interval,
 )
-from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, Json, MetricValue, PolicyRow, Stat
+from ffarm.files import Json
+from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, MetricValue, PolicyRow, Stat
 
 RANKING_METRIC = "p_pos"
 DEFAULT_REFERENCE = "dsc"

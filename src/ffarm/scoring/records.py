@@ -24,9 +24,9 @@ from typing import Any
 
 from ffarm.evaluation import metrics
 from ffarm.evaluation.rollout import CANNOT_RUN
+from ffarm.files import Json, Kwargs
 
 MetricValue = float | None  # a metric of one episode: a number (``failed`` a bool), ``None`` when unknown
-Json = dict[str, Any]  # a JSON object as json.loads returns it: the boundary these records are parsed from
 
 
 class RecordError(ValueError):
@@ -102,7 +102,7 @@ class EpisodeRecord:
         return data
 
     @classmethod
-    def parse(cls, data: Any, where: str) -> dict[str, Any]:
+    def parse(cls, data: Any, where: str) -> Kwargs:
         """The checked keyword arguments of :class:`EpisodeRecord` in ``data``; ``where`` names it in errors."""
         data = _object(data, where)
         return {
@@ -292,16 +292,3 @@ class PolicyRow:
             "improvement_probability": _estimate_json(self.improvement_probability),
             "coverage": list(self.coverage),
         }
-
-
-__all__ = [
-    "Cell",
-    "EpisodeRecord",
-    "Estimate",
-    "Json",
-    "MetricValue",
-    "PolicyRow",
-    "RecordError",
-    "Stat",
-    "StoredEpisode",
-]

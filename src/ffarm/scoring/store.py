@@ -51,9 +51,9 @@ from ffarm.evaluation.batched import build_batched, rollout_batch
 from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import Episode, Progress, rollout
 from ffarm.evaluation.run_control import policy_error
-from ffarm.files import atomic_write, json_bytes
+from ffarm.files import Json, Kwargs, atomic_write, json_bytes
 from ffarm.policies.sources import PolicySource
-from ffarm.scoring.records import Json, MetricValue, RecordError, StoredEpisode
+from ffarm.scoring.records import MetricValue, RecordError, StoredEpisode
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
 # Subpackages of ffarm that scoring never runs: the command line, the other commands and the HTML report.
@@ -64,7 +64,7 @@ UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 UNHASHED_MODULES = (
     "evaluation/statistics.py",
     "evaluation/seeds.py",
-    *(f"scoring/{name}.py" for name in ("ranking", "records", "report", "plots", "pipeline", "ray_backend")),
+    *(f"scoring/{name}.py" for name in ("ranking", "records", "result", "report", "plots", "pipeline", "ray_backend")),
     "cluster.py",
     "learning/sweep.py",
 )
@@ -158,7 +158,7 @@ class EpisodeTask:
 
     policy: PolicySource
     scenario: str
-    env_kwargs: dict[str, Any]
+    env_kwargs: Kwargs
     seed: int
     stride: int
     episodes_dir: str

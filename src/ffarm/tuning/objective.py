@@ -37,9 +37,10 @@ from ffarm.control import configured_policy
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.metrics import episode_metrics
 from ffarm.evaluation.rollout import Build, SupportsPredict
+from ffarm.files import Json
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
-from ffarm.scoring.records import EpisodeRecord, Json
+from ffarm.scoring.records import EpisodeRecord
 from ffarm.scoring.tracks import energy_ratios
 
 TUNED = "tuned"  # the policy name of a trial's episodes in its records

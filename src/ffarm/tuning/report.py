@@ -30,13 +30,13 @@ from typing import Any
 import optuna
 
 from ffarm.evaluation.seeds import seed_text
-from ffarm.files import atomic_write, json_bytes, toml_value
+from ffarm.files import Json, atomic_write, json_bytes, toml_value
 
 LOADER = "ffarm.control:configured_policy"
 SUMMARY_FILE, README_FILE, HISTORY_PLOT, IMPORTANCE_PLOT = "tune.json", "README.md", "history.png", "importances.png"
 
 
-def policy_toml(summary: dict[str, Any]) -> str:
+def policy_toml(summary: Json) -> str:
     """The ``policy.toml`` of the best trial (module docstring)."""
     baseline = summary["baseline"]
     description = (
@@ -76,11 +76,11 @@ def reference_text(references: dict[str, str]) -> str:
     )
 
 
-def _energy(result: dict[str, Any]) -> str:
+def _energy(result: Json) -> str:
     return f"{max(result['energy_ratio'].values()):.3g}x" if result.get("energy_ratio") else "-"
 
 
-def studies_table(summaries: dict[str, dict[str, Any]]) -> str:
+def studies_table(summaries: dict[str, Json]) -> str:
     """The README's table of shipped tuned folders (name -> its ``tune.json``): what each study searched,
     on what, with which budget, and what it found (``tests/test_readme.py`` keeps it the shipped files')."""
     lines = [
@@ -99,11 +99,11 @@ def studies_table(summaries: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _score(result: dict[str, Any]) -> str:
+def _score(result: Json) -> str:
     return f"{result['score']:.4g}" + (f" ({result['n_failed']} failed)" if result.get("n_failed") else "")
 
 
-def readme(summary: dict[str, Any], notes: list[str]) -> str:
+def readme(summary: Json, notes: list[str]) -> str:
     """A short generated README of the folder."""
     best, untuned, budget, baseline = summary["best"], summary["untuned"], summary["budget"], summary["baseline"]
     trials = ", `trials/<number>/` (each trial's training run)" if "model.zip" in summary["policy_files"] else ""
@@ -194,7 +194,7 @@ def write_plots(out: Path, study: optuna.Study, notes: list[str], references: di
 
 def write_outputs(
     out: Path,
-    summary: dict[str, Any],
+    summary: Json,
     study: optuna.Study,
     policy: dict[str, str | bytes],
     plots: bool,

@@ -54,7 +54,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ffarm.evaluation.errors import UsageError
-from ffarm.files import atomic_write, toml_value
+from ffarm.files import Json, atomic_write, toml_value
 from ffarm.learning.hyperparams import (
     TrainConfig,
     TrainingError,
@@ -64,7 +64,7 @@ from ffarm.learning.hyperparams import (
     training_seed,
 )
 from ffarm.policies.sources import POLICY_FILE
-from ffarm.scoring.records import EpisodeRecord, Json
+from ffarm.scoring.records import EpisodeRecord
 from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 from ffarm.tuning.objective import EvalTask, evaluate_policy
 from ffarm.tuning.space import SearchSpaceError, rl_search_space, space_json
@@ -93,7 +93,7 @@ class RLSpec:
     overrides: tuple[str, ...] = ()  # the study's own --set items
     threads: int = 1
 
-    def config(self, params: dict[str, Any], out: str | Path, command: str = "") -> TrainConfig:
+    def config(self, params: Json, out: str | Path, command: str = "") -> TrainConfig:
         """The :class:`TrainConfig` of a trial with ``params`` writing to ``out``."""
         return TrainConfig(
             algo=self.algo,
@@ -109,11 +109,11 @@ class RLSpec:
             command=command,
         )
 
-    def items(self, params: dict[str, Any]) -> list[str]:
+    def items(self, params: Json) -> list[str]:
         """The ``--set`` items of a trial: the study's, :data:`TRIAL_OVERRIDES`, then the trial's values."""
         return [*self.overrides, *TRIAL_OVERRIDES, *(f"{key}={toml_value(value)}" for key, value in params.items())]
 
-    def command(self, params: dict[str, Any], out: str) -> str:
+    def command(self, params: Json, out: str) -> str:
         """The ``ffarm train`` command that repeats a trial into ``out``."""
         words = [
             "ffarm",
@@ -157,12 +157,12 @@ def _progress(report_fraction: Report, total: int) -> Any:
 
 def run_trial(
     spec: RLSpec,
-    params: dict[str, Any],
+    params: Json,
     task: EvalTask,
     reference: list[EpisodeRecord],
     label: str,
     report_fraction: Report | None = None,
-) -> dict[str, Any]:
+) -> Json:
     """One trial (module docstring): :func:`evaluate_policy`'s dict of the trained folder, its steps
     (``agent_steps``, ``training_env_steps``, ``env_steps``), ``wall_seconds`` and ``files`` (name -> bytes).
     ``label``: the folder the driver keeps it in (for the command in ``metadata.json``)."""
@@ -262,7 +262,7 @@ class RLSubject(Subject):
         except TrainingError as err:
             raise SearchSpaceError(f"{self.where} {name}: {value!r} is refused by ffarm train: {err}") from None
 
-    def defaults(self) -> dict[str, Any]:
+    def defaults(self) -> Json:
         return {
             name: float(self.table[name])
             if isinstance(dist, optuna.distributions.FloatDistribution)
@@ -270,7 +270,7 @@ class RLSubject(Subject):
             for name, dist in self.space.items()
         }
 
-    def identity(self) -> dict[str, Any]:
+    def identity(self) -> Json:
         spec = self.spec
         return {
             "algorithm": spec.algo,
@@ -284,7 +284,7 @@ class RLSubject(Subject):
             "trial_overrides": list(TRIAL_OVERRIDES),
         }
 
-    def describe(self, task: EvalTask) -> dict[str, Any]:
+    def describe(self, task: EvalTask) -> Json:
         spec, envs = self.spec, self.n_envs
         first = training_seed(spec.seed, envs)
         return {
@@ -315,11 +315,11 @@ class RLSubject(Subject):
                 shutil.rmtree(folder) if folder.is_dir() else folder.unlink()
 
     def trial_call(
-        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+        self, out: Path, number: int, params: Json, task: EvalTask, reference: Any, progress: Report | None
     ) -> Call:
         return run_trial, (self.spec, params, task, reference, str(out / TRIALS_DIR / str(number)), progress)
 
-    def kept(self, out: Path, number: int, result: dict[str, Any]) -> dict[str, Any]:
+    def kept(self, out: Path, number: int, result: Json) -> Json:
         files = result.pop("files")
         for name in sorted(
             files, key=lambda name: name == METADATA_FILE
@@ -336,7 +336,7 @@ class RLSubject(Subject):
     def env_steps(self, task: EvalTask, trial: FrozenTrial) -> int:
         return trial.user_attrs["result"]["env_steps"]
 
-    def budget(self, trials: Sequence[FrozenTrial]) -> dict[str, Any]:
+    def budget(self, trials: Sequence[FrozenTrial]) -> Json:
         results = [t.user_attrs["result"] for t in trials]
         return {
             "agent_steps_per_trial": self.spec.timesteps,
@@ -345,10 +345,10 @@ class RLSubject(Subject):
             "training_env_steps": sum(r["training_env_steps"] for r in results),
         }
 
-    def parameters(self, out: Path, trial: FrozenTrial) -> dict[str, Any]:
+    def parameters(self, out: Path, trial: FrozenTrial) -> Json:
         return json.loads((out / TRIALS_DIR / str(trial.number) / METADATA_FILE).read_text())["hyperparams"]
 
-    def policy_files(self, out: Path, summary: dict[str, Any]) -> dict[str, str | bytes]:
+    def policy_files(self, out: Path, summary: Json) -> dict[str, str | bytes]:
         files = self._files(out, summary["best"]["trial"])
         text = files[POLICY_FILE].decode()
         old = tomllib.loads(text)["description"]

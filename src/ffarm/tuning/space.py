@@ -45,6 +45,7 @@ from optuna.distributions import (
 
 from ffarm.checks import known_keys
 from ffarm.control import CONTROLLERS, BaselineConfig
+from ffarm.files import Json
 
 RANGE_KEYS = ("low", "high", "log")
 CHOICES = "choices"
@@ -134,7 +135,7 @@ def parse_table(
     return IntDistribution(low, high, log=log) if integer else FloatDistribution(float(low), float(high), log=log)
 
 
-def _choices(where: str, table: dict[str, Any], default: Any, accept: Callable[[Any], None]) -> CategoricalDistribution:
+def _choices(where: str, table: Json, default: Any, accept: Callable[[Any], None]) -> CategoricalDistribution:
     try:
         known_keys(where, table, (CHOICES,))
     except ValueError as err:

@@ -14,12 +14,12 @@ import sqlite3
 from collections.abc import Callable
 from contextlib import closing
 from pathlib import Path
-from typing import Any
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ffarm.evaluation.errors import UsageError
+from ffarm.files import Json
 from ffarm.scoring.store import code_fingerprint
 from ffarm.tuning import report
 from ffarm.tuning.subject import Subject
@@ -27,7 +27,7 @@ from ffarm.tuning.subject import Subject
 STUDY_FILE, STUDY_NAME = "study.db", "ffarm-tune"
 
 
-def open_study(out: Path, subject: Subject, ident: dict[str, Any], log: Callable[[str], None]) -> optuna.Study:
+def open_study(out: Path, subject: Subject, ident: Json, log: Callable[[str], None]) -> optuna.Study:
     """The study in ``out/study.db``: new (trial 0, the config, enqueued) or resumed (module docstring)."""
     path = out / STUDY_FILE
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -77,7 +77,7 @@ def open_study(out: Path, subject: Subject, ident: dict[str, Any], log: Callable
     return study
 
 
-def _untuned(trial: FrozenTrial) -> dict[str, Any]:
+def _untuned(trial: FrozenTrial) -> Json:
     return {"untuned": True} if trial.user_attrs.get("untuned") else {}
 
 

@@ -67,10 +67,10 @@ from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split
-from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
+from ffarm.files import FolderError, Json, atomic_write, claim_folder, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import RANKING_RULE
-from ffarm.scoring.records import EpisodeRecord, Json, RecordError
+from ffarm.scoring.records import EpisodeRecord, RecordError
 from ffarm.scoring.store import code_fingerprint
 from ffarm.scoring.tracks import ENERGY_BUDGET, reference_of
 from ffarm.tasks.scenarios import Scenario
@@ -136,7 +136,7 @@ class TuneSettings:
 class TuneResult:
     """What a study produced: the content of ``tune.json`` and the files written."""
 
-    summary: dict[str, Any]
+    summary: Json
     files: list[Path] = field(default_factory=list)
 
 
@@ -174,13 +174,13 @@ def _normal(data: Any) -> Any:
     return json.loads(json_bytes(data))  # as a JSON round trip gives it back (tuples as lists, numpy as numbers)
 
 
-def reference_identity(task: EvalTask) -> dict[str, Any]:
+def reference_identity(task: EvalTask) -> Json:
     """Each scenario's reference policy, as ``ffarm score`` describes it (name, kind, fingerprint)."""
     described = {name: resolve_policy(name).describe() for name in task.reference_policies()}
     return {scenario: described[name] for scenario, name in task.reference_map().items()}
 
 
-def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> dict[str, Any]:
+def identity(subject: Subject, task: EvalTask, settings: TuneSettings) -> Json:
     """What a study's trial values depend on, besides ffarm's code: a resumed study must match it."""
     return _normal(
         {
@@ -253,14 +253,14 @@ def _stored_records(entry: Any, key: str, where: str) -> list[EpisodeRecord] | N
         return None
 
 
-def _tell(study: optuna.Study, trial: optuna.Trial, result: dict[str, Any]) -> None:
+def _tell(study: optuna.Study, trial: optuna.Trial, result: Json) -> None:
     trial.set_user_attr("result", {k: v for k, v in result.items() if k != "score"})  # one attribute: one SQLite commit
     trial.set_constraint(CONSTRAINT, result["n_failed"])
     trial.set_constraint(BUDGET_CONSTRAINT, over_budget(result))
     study.tell(trial, result["score"])
 
 
-def over_budget(result: dict[str, Any]) -> float:
+def over_budget(result: Json) -> float:
     """How far a trial's largest energy ratio over the scenarios is above the budget, as a fraction of it (<= 0: within)."""
     return max(result["energy_ratio"].values()) / ENERGY_BUDGET - 1.0
 
@@ -340,7 +340,7 @@ def run_trials(
         bar.close()
 
 
-def _budget(study: optuna.Study, subject: Subject, task: EvalTask, validation: EvalTask) -> dict[str, Any]:
+def _budget(study: optuna.Study, subject: Subject, task: EvalTask, validation: EvalTask) -> Json:
     trials = complete_trials(study)
     seconds = {name: (env := EnvConfig(**kwargs)).max_steps * env.dt for name, kwargs in task.scenarios.items()}
     per_trial = sum(seconds.values()) * len(task.seeds)
@@ -476,7 +476,7 @@ def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:
     return total
 
 
-def _trial_json(trial: FrozenTrial) -> dict[str, Any]:
+def _trial_json(trial: FrozenTrial) -> Json:
     return {
         "score": trial.value,
         **{k: trial.user_attrs["result"][k] for k in ("n_failed", "per_scenario", "mean_p_pos", "energy_ratio")},

@@ -24,6 +24,7 @@ from optuna.trial import FrozenTrial
 
 from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
+from ffarm.files import Json
 from ffarm.policies.sources import POLICY_FILE
 from ffarm.tuning import report
 from ffarm.tuning.objective import EvalTask, evaluate
@@ -43,17 +44,17 @@ class Subject:
 
     name: str  # the output's default folder name and the progress bar's label
     space: dict[str, BaseDistribution]  # the searched parameters, in the table's order
-    search: dict[str, Any]  # the [search] table as written (tune.json)
+    search: Json  # the [search] table as written (tune.json)
 
-    def defaults(self) -> dict[str, Any]:
+    def defaults(self) -> Json:
         """Trial 0's values: the untuned configuration's own values of the searched parameters."""
         raise NotImplementedError
 
-    def identity(self) -> dict[str, Any]:
+    def identity(self) -> Json:
         """What the trials' values depend on besides the scenarios, seeds, references and sampler (JSON)."""
         raise NotImplementedError
 
-    def describe(self, task: EvalTask) -> dict[str, Any]:
+    def describe(self, task: EvalTask) -> Json:
         """``tune.json``'s ``baseline``: ``name``, ``search_table`` (where the ranges are), ``trial`` (what one
         runs) and an optional ``note`` for the README."""
         raise NotImplementedError
@@ -62,13 +63,13 @@ class Subject:
         """Called once the study is open (and its unfinished trials marked FAIL)."""
 
     def trial_call(
-        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+        self, out: Path, number: int, params: Json, task: EvalTask, reference: Any, progress: Report | None
     ) -> Call:
         """The call of trial ``number`` with ``params``; it returns :func:`ffarm.tuning.objective.evaluate`'s dict
         (and may tell ``progress``, when given, the fraction of the trial done)."""
         raise NotImplementedError
 
-    def kept(self, out: Path, number: int, result: dict[str, Any]) -> dict[str, Any]:
+    def kept(self, out: Path, number: int, result: Json) -> Json:
         """Store what trial ``number`` made besides its numbers; the numbers, for the study."""
         return result
 
@@ -80,15 +81,15 @@ class Subject:
         """Environment steps (control periods) ``trial`` simulated: its evaluation's episodes."""
         return objective_steps(task)
 
-    def budget(self, trials: Sequence[FrozenTrial]) -> dict[str, Any]:
+    def budget(self, trials: Sequence[FrozenTrial]) -> Json:
         """The kind's own entries of ``tune.json``'s budget."""
         return {}
 
-    def parameters(self, out: Path, trial: FrozenTrial) -> dict[str, Any]:
+    def parameters(self, out: Path, trial: FrozenTrial) -> Json:
         """Every parameter of ``trial`` (the searched ones and the fixed ones): ``tune.json``'s ``parameters``."""
         raise NotImplementedError
 
-    def policy_files(self, out: Path, summary: dict[str, Any]) -> dict[str, str | bytes]:
+    def policy_files(self, out: Path, summary: Json) -> dict[str, str | bytes]:
         """The output folder's policy (``policy.toml`` and what it loads) for ``summary``'s best trial."""
         raise NotImplementedError
 
@@ -101,17 +102,17 @@ class ControllerSubject(Subject):
         self.config, self.name, self.search = config, config.name, config.search
         self.space = search_space(config)
 
-    def defaults(self) -> dict[str, Any]:
+    def defaults(self) -> Json:
         return {name: float(self.config.parameters()[name]) for name in self.space}
 
-    def identity(self) -> dict[str, Any]:
+    def identity(self) -> Json:
         return {
             "controller": self.config.controller,
             "parameters": self.config.parameters(),
             "search_space": space_json(self.space),
         }
 
-    def describe(self, task: EvalTask) -> dict[str, Any]:
+    def describe(self, task: EvalTask) -> Json:
         config = self.config
         return {
             "name": config.name,
@@ -122,15 +123,15 @@ class ControllerSubject(Subject):
         }
 
     def trial_call(
-        self, out: Path, number: int, params: dict[str, Any], task: EvalTask, reference: Any, progress: Report | None
+        self, out: Path, number: int, params: Json, task: EvalTask, reference: Any, progress: Report | None
     ) -> Call:
         return evaluate, (self.config.controller, {**self.config.parameters(), **params}, task, reference)
 
     def validation_call(self, out: Path, trial: FrozenTrial, task: EvalTask, reference: Any) -> Call:
         return self.trial_call(out, trial.number, trial.params, task, reference, None)
 
-    def parameters(self, out: Path, trial: FrozenTrial) -> dict[str, Any]:
+    def parameters(self, out: Path, trial: FrozenTrial) -> Json:
         return {**self.config.parameters(), **trial.params}
 
-    def policy_files(self, out: Path, summary: dict[str, Any]) -> dict[str, str | bytes]:
+    def policy_files(self, out: Path, summary: Json) -> dict[str, str | bytes]:
         return {POLICY_FILE: report.policy_toml(summary)}

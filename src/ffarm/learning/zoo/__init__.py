@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import Any
 
+from ffarm.files import Json
 from ffarm.tasks.scenarios import data_dir
 
 ZOO_ALGORITHMS = ("ppo", "sac", "td3")
@@ -30,7 +30,7 @@ def zoo_file(algo: str) -> Path:
     return data_dir("baselines") / "zoo" / f"{algo}.yml"
 
 
-def load(algo: str) -> dict[str, dict[str, Any]]:
+def load(algo: str) -> dict[str, Json]:
     """The zoo's ``hyperparams`` for ``algo``: the file's entries, and its ``default`` entry for
     every registered ffarm environment id that the file does not name."""
     import gymnasium as gym
