@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,3 +126,14 @@ def test_the_store_recomputes_an_episode_whose_record_is_malformed(tmp_path):
     again = execute(task)  # rewritten, with the same numbers (only the wall time differs)
     assert again == replace(written, wall_time=again.wall_time) and task.stored() == ("done", again)
     np.testing.assert_array_equal(np.load(task.series_path)["time"].shape, (6,))
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "baselines" / "leaderboard" / "results.json"
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped results.json")
+def test_the_shipped_results_of_the_previous_release_read_and_write_back_byte_for_byte():
+    text = SHIPPED.read_bytes()
+    result = ScoreResult.from_json(json.loads(text), str(SHIPPED))
+    assert len(result.episodes) == sum(len(seeds) * len(result.policies) for seeds in result.seeds.values())
+    assert json_bytes(result.to_json()) == text
