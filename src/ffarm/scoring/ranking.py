@@ -113,6 +113,11 @@ class RankingSettings:
             "bootstrap_seed": self.seed,
         }
 
+    @classmethod
+    def from_json(cls, data: Json) -> RankingSettings:
+        """The settings of :meth:`to_json`'s object (its ``rule``, ``statistic`` and ``interval`` are text)."""
+        return cls(data["reference"], data["n_resamples"], data["bootstrap_seed"], dict(data["scenario_references"]))
+
 
 def _rank_by(keys: Mapping[str, tuple[float, float, float]]) -> dict[str, int]:
     """Competition ranking (1, 2, 2, 4): equal keys share the best rank."""

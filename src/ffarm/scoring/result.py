@@ -93,16 +93,7 @@ class ScoreResult:
                 )
         try:
             leaderboard = Leaderboard.from_json(data)
-            ranking = (
-                RankingSettings(
-                    data["ranking"]["reference"],
-                    data["ranking"]["n_resamples"],
-                    data["ranking"]["bootstrap_seed"],
-                    dict(data["ranking"]["scenario_references"]),
-                )
-                if "ranking" in data
-                else RankingSettings()
-            )
+            ranking = RankingSettings.from_json(data["ranking"]) if "ranking" in data else RankingSettings()
         except (KeyError, TypeError, ValueError) as err:
             raise RecordError(
                 f"{where}: field 'tracks' or 'ranking' is not what ffarm score writes ({type(err).__name__}: {err})"
