@@ -43,7 +43,6 @@ from ffarm.files import Json, atomic_write, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
-from ffarm.scoring.records import Estimate
 from ffarm.scoring.report import ScoreResult, markdown_table
 from ffarm.tasks.scenarios import Scenario
 
@@ -140,10 +139,10 @@ def _ratio(cell: SeedCell) -> float:
     return math.inf if cell.energy_ratio is None else cell.energy_ratio
 
 
-def _value(score: Estimate | float | None) -> float:
+def _value(score: float | None) -> float:
     if score is None:
         raise ValueError("a run without a score (it cannot run on the scenario) has no value to select or report")
-    return score if isinstance(score, float) else score.value
+    return score
 
 
 def report(
@@ -193,7 +192,9 @@ def report(
 
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
-    board = {row.policy: row.normalized_p_pos for row in chosen.aggregate()}
+    board = {
+        row.policy: None if row.normalized_p_pos is None else row.normalized_p_pos.value for row in chosen.aggregate()
+    }
     blind = [n for n in names if board[n] is None]
     if blind:  # it cannot act on a selection scenario's observation: nothing to select on
         raise UsageError(
