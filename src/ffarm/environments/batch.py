@@ -138,10 +138,12 @@ class ArmBatch:
     def __init__(self, config: EnvConfig, n: int, share: ArmBatch | None = None) -> None:
         self.config = config
         self.n = n
-        self._packed = kernels.pack_params(config.true_params)  # the configured plant, unperturbed
+        true_params, spec = config.true_params, config.payload
+        assert isinstance(true_params, plant.PlantParams) and not isinstance(spec, dict)  # as EnvConfig converts them
+        self._packed = kernels.pack_params(true_params)  # the configured plant, unperturbed
         self._start = plant.initial_state(np.array(config.initial_config))  # the configured start, at rest
         self.P = np.tile(self._packed, (n, 1))
-        self.params: list[plant.PlantParams] = [config.true_params] * n
+        self.params: list[plant.PlantParams] = [true_params] * n
         self.S = np.tile(self._start, (n, 1))
         self.U = np.zeros((n, 2))
         self.steps = np.zeros(n, dtype=np.int64)
@@ -151,8 +153,8 @@ class ArmBatch:
         self._all = np.ones(n, dtype=np.bool_)
         self.payloads: list[Payload | None] = [None] * n
         self._grasp = np.zeros(n, dtype=np.bool_)  # rows whose payload is still to be grasped
-        self._grasp_step = -1 if config.payload is None else config.payload.capture_step(config.dt)
-        self._fixed_payload = None if config.payload is None or config.payload.random else config.payload.draw(None)
+        self._grasp_step = -1 if spec is None else spec.capture_step(config.dt)
+        self._fixed_payload = None if spec is None or spec.random else spec.draw(None)
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
         self._step_kernel = (
             FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
@@ -206,9 +208,10 @@ class ArmBatch:
         # others draw from their own generator in the single env's order: parameters, then joint offsets.
         self.P[rows] = self._packed
         self.S[rows] = self._start
-        spec = config.payload
+        true_params, spec = config.true_params, config.payload
+        assert isinstance(true_params, plant.PlantParams) and not isinstance(spec, dict)  # as EnvConfig converts them
         for i in rows:
-            self.params[i] = config.true_params
+            self.params[i] = true_params
             self.payloads[i] = self._fixed_payload  # or drawn below
         draws = config.stochastic  # a deterministic configuration leaves the generators alone
         spin = []
@@ -216,7 +219,7 @@ class ArmBatch:
         for j, (i, rng) in enumerate(zip(rows, rngs) if per_row else ()):
             state = None if states is None else states[j]
             if config.param_spread:
-                self.params[i] = config.true_params.perturbed(config.param_spread, rng)
+                self.params[i] = true_params.perturbed(config.param_spread, rng)
                 self.P[i] = kernels.pack_params(self.params[i])
             if spec is not None and spec.random:  # from a child generator: every other draw is as without a payload
                 self.payloads[i] = spec.draw(rng.spawn(1)[0])
@@ -233,7 +236,7 @@ class ArmBatch:
         self.U[rows] = 0.0
         self.steps[rows] = 0
         if spec is not None:
-            self._grasp[rows] = [self.payloads[i].mass > 0.0 for i in rows]
+            self._grasp[rows] = [self._payload(i).mass > 0.0 for i in rows]
         self._draw_noise(rows, rngs)
         obs = np.empty((len(rows), layout.OBS_SIZE))
         aux = np.zeros((len(rows), layout.AUX_SIZE))
@@ -241,6 +244,12 @@ class ArmBatch:
         if self.sensors is not None:
             self.sensors.reset(rows, obs)
         return obs, aux
+
+    def _payload(self, i: int | np.integer) -> Payload:
+        """Row ``i``'s payload, of a configuration with one (every row has a payload then)."""
+        payload = self.payloads[i]
+        assert payload is not None
+        return payload
 
     def _zero_linear_momentum(self, rows: np.ndarray) -> None:
         """Choose the base's linear velocity of ``rows`` so that the total linear momentum is zero."""
@@ -260,7 +269,7 @@ class ArmBatch:
         if not np.all(np.isfinite(actions[active])):  # a refused step changes nothing
             self._refuse(actions)
         for i in rows:
-            robot, self.S[i] = capture(self.params[i].robot, self.payloads[i], self.S[i])
+            robot, self.S[i] = capture(self.params[i].robot, self._payload(i), self.S[i])
             self.params[i] = plant.PlantParams(robot, self.params[i].motor)
             self.P[i] = kernels.pack_params(self.params[i])
         self._grasp[rows] = False
@@ -323,7 +332,7 @@ class ArmBatch:
             if not np.all(np.isfinite(actions[active])):  # before drawing: a refused step changes nothing
                 self._refuse(actions)
             rows = np.flatnonzero(active)
-            self._draw_noise(rows, [rngs[i] for i in rows])
+            self._draw_noise(rows, [rngs[int(i)] for i in rows])
         if self._grasp_step >= 0 and self._grasp.any():
             self._capture(actions, active)
         obs, aux = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE))) if out is None else out

@@ -39,12 +39,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import fields
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from ffarm.environments.batch import ArmBatch, actions_array
-from ffarm.environments.config import SHARED_KEYS, EnvConfig
+from ffarm.environments.config import SHARED_KEYS, EnvConfig, MixtureMember
 from ffarm.physics import layout
 
 
@@ -65,8 +65,9 @@ class MixtureBatch:
         self.P, self.S, self.U, self.steps = first.P, first.S, first.U, first.steps
         self.params, self.payloads = first.params, first.payloads
         self.member = np.zeros(n, dtype=np.int64)
-        self.names = tuple(m.name for m in config.mixture)
-        weights = np.array([m.weight for m in config.mixture])
+        mixture = cast(tuple[MixtureMember, ...], config.mixture)  # EnvConfig converts the mappings to members
+        self.names = tuple(m.name for m in mixture)
+        weights = np.array([m.weight for m in mixture])
         self.probabilities = weights / weights.sum()
 
     def config_of(self, i: int) -> EnvConfig:
@@ -91,7 +92,7 @@ class MixtureBatch:
             mine = np.flatnonzero(self.member[rows] == k)
             if mine.size:
                 obs[mine], aux[mine] = batch.reset_rows(
-                    rows[mine], [rngs[j] for j in mine], None if states is None else [states[j] for j in mine]
+                    rows[mine], [rngs[int(j)] for j in mine], None if states is None else [states[int(j)] for j in mine]
                 )
         return obs, aux
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -24,7 +25,7 @@ def pygame_installed() -> bool:
     return importlib.util.find_spec("pygame") is not None
 
 
-def _px(point: np.ndarray) -> np.ndarray:
+def _px(point: np.ndarray | Sequence[tuple[float, float]]) -> np.ndarray:
     """Pixel coordinates (column, row) of points in metres, ``(..., 2)``."""
     point = np.asarray(point, dtype=float)
     return np.stack([ORIGIN[0] + SCALE * point[..., 0], ORIGIN[1] - SCALE * point[..., 1]], axis=-1)

@@ -52,7 +52,7 @@ from ffarm.checks import number
 from ffarm.environments.arm import check_reset_options
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import EnvConfig
-from ffarm.environments.mixture import make_batch
+from ffarm.environments.mixture import MixtureBatch, make_batch
 from ffarm.environments.outputs import (
     action_space,
     check_observation_format,
@@ -108,7 +108,9 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         self.num_envs = int(num_envs)
         self.max_steps = self.config.max_steps
         if max_episode_steps is not None and max_episode_steps != -1:
-            self.max_steps = min(self.max_steps, number("max_episode_steps", max_episode_steps, low=1, integer=True))
+            self.max_steps = min(
+                self.max_steps, int(number("max_episode_steps", max_episode_steps, low=1, integer=True))
+            )
         self.nominal_model = self.config.nominal_model
         self.single_observation_space = observation_space(self.config.observation_keys, self.observation_format)
         self.single_action_space = action_space()
@@ -128,9 +130,11 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
 
     def sub_rng(self, i: int) -> np.random.Generator:
         """Sub-environment ``i``'s generator (created unseeded on first use, as ``gym.Env.np_random``)."""
-        if self._rngs[i] is None:
-            self._rngs[i], _ = seeding.np_random()
-        return self._rngs[i]
+        rng = self._rngs[i]
+        if rng is None:
+            rng, _ = seeding.np_random()
+            self._rngs[i] = rng
+        return rng
 
     # ------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
@@ -173,7 +177,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         for i in rows:
             if seeds[i] is not None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
-        obs, aux = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows], [states[i] for i in rows])
+        obs, aux = self.sim.reset_rows(rows, [self.sub_rng(int(i)) for i in rows], [states[i] for i in rows])
         self._obs = self._obs.copy()  # the rows returned before stay as they were: they are the caller's
         self._obs[rows] = obs
         self._autoreset[rows] = False
@@ -211,7 +215,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
             resetting = done
         rows = np.flatnonzero(resetting)
         if len(rows):
-            obs[rows], aux[rows] = self.sim.reset_rows(rows, [self.sub_rng(i) for i in rows])
+            obs[rows], aux[rows] = self.sim.reset_rows(rows, [self.sub_rng(int(i)) for i in rows])
             codes = np.where(resetting, layout.NOT_DONE, codes)  # a row reset returns its reset's info
         self._autoreset = done if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         self._obs = obs
@@ -235,6 +239,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         for key, value in values.items():
             info[key], info[f"_{key}"] = value, mask
         if self.config.mixture is not None:  # each row's member, read before a same-step reset draws the next
+            assert isinstance(self.sim, MixtureBatch)  # make_batch's for a mixture
             info["member"] = np.where(mask, self.sim.member, 0)
             info["_member"] = mask
         return info

@@ -82,6 +82,7 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.ObservationWrapper.__init__(self, env)
+        assert isinstance(env.observation_space, spaces.Dict)  # a FreeFloatingArm env's
         self.observation_space = spaces.Box(
             -np.inf, np.inf, shape=(flat_size(env.observation_space),), dtype=np.float32
         )
@@ -91,7 +92,7 @@ class FlatObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     def batched_policy(self, agent: Any, num_envs: int) -> BatchedAgent:
         """``agent`` (on flat observations) over batches of the Dict observation (module docstring)."""
-        return FlattenedAgent(agent, self.action_space.shape)
+        return FlattenedAgent(agent, action_shape(self))
 
 
 def check_repeat(repeat: Any) -> int:
@@ -130,7 +131,14 @@ class ActionRepeat(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def batched_policy(self, agent: Any, num_envs: int) -> BatchedAgent:
         """``agent`` asked every ``repeat`` control periods of each row, its action held in between (module docstring)."""
-        return RepeatedAgent(agent, self.action_space.shape, self.repeat)
+        return RepeatedAgent(agent, action_shape(self), self.repeat)
+
+
+def action_shape(env: gym.Env) -> tuple[int, ...]:
+    """The shape of one action of ``env`` (Gymnasium types a space's shape as optional; a Box has one)."""
+    shape = env.action_space.shape
+    assert shape is not None
+    return shape
 
 
 def batch_rows(observation: Any) -> int:
@@ -220,6 +228,7 @@ class RepeatedAgent(BatchedAgent):
                 else np.where(decide.reshape(-1, *[1] * len(self.action_shape)), action, self._held)
             )
         self._age += 1
+        assert self._held is not None  # set at every row's first decision
         return self._held.copy(), None
 
 
@@ -232,6 +241,7 @@ __all__ = [
     "FlatObservation",
     "FlattenedAgent",
     "RepeatedAgent",
+    "action_shape",
     "batch_rows",
     "flat_features",
     "flat_size",

@@ -185,6 +185,7 @@ class EpisodeSignals:
         if not self.penalized:
             return self
         h = self.horizon_steps
+        assert h is not None  # penalized
         return dataclasses.replace(
             self,
             position_error=np.full(h + 1, self.error_bound),

@@ -63,7 +63,7 @@ BOOTSTRAP_SEED = 0
 TRIM = 0.25  # weight cut at each end by the interquartile mean
 
 
-def _finite(values: np.ndarray, name: str) -> np.ndarray:
+def _finite(values: np.ndarray | Sequence[float], name: str) -> np.ndarray:
     values = np.asarray(values, dtype=float)
     if values.size == 0 or not np.all(np.isfinite(values)):
         raise ValueError(f"{name} must be a non-empty array of finite numbers, got {values!r}")
@@ -102,7 +102,11 @@ def pooled_iqm(strata: Sequence[np.ndarray]) -> float:
     """The IQM of "pick a stratum uniformly, then one of its values uniformly": :func:`iqm` of all
     values with :func:`stratum_weights`. Not the leaderboard's aggregate (see
     :mod:`ffarm.scoring.ranking` for why); kept to show the difference in the tests."""
-    return iqm(np.concatenate([np.asarray(s, dtype=float) for s in strata]), stratum_weights([len(s) for s in strata]))
+    pooled = iqm(
+        np.concatenate([np.asarray(s, dtype=float) for s in strata]), stratum_weights([len(s) for s in strata])
+    )
+    assert isinstance(pooled, float)  # iqm of 1-d values
+    return pooled
 
 
 def paired_improvement(

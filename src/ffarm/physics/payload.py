@@ -148,6 +148,7 @@ class PayloadSpec:
         """This episode's payload: mass, offset, radius from ``rng`` (three draws; none if not :attr:`random`)."""
         if not self.random:
             return Payload(self.mass[0], self.offset[0], self.radius[0])
+        assert rng is not None  # callers pass None only for a spec that is not random
         return Payload(*(float(rng.uniform(low, high)) for low, high in (self.mass, self.offset, self.radius)))
 
     def capture_step(self, dt: float) -> int:
