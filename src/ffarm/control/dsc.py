@@ -109,7 +109,7 @@ class DSCOptions:
             self, positive=("decay", "rbf_width", "singular_threshold", "max_damping"), nonnegative=("eps_floor",)
         )
 
-    def delta(self, t: np.ndarray) -> np.ndarray:
+    def delta(self, t: float | np.ndarray) -> np.ndarray:
         """``delta(t)`` of Lemma 1 / Remark 1 (dimensionless), for ``t`` in s."""
         t = np.asarray(t, dtype=float)
         if self.schedule == "exp":
@@ -347,6 +347,6 @@ class DSCController(Policy):
         self.qf += a2 * (qbar - self.qf)
         self.tauf += a3 * (taubar - self.tauf)
         self._eps[:] = np.stack([eps2, eps3], axis=-1)
-        for k, value in enumerate((z1, z2, z3, y2, y3, qbar, taubar, u)):  # in the order of dsc_kernel.SIGNALS
-            self._signals[:, k] = value
+        for j, value in enumerate((z1, z2, z3, y2, y3, qbar, taubar, u)):  # in the order of dsc_kernel.SIGNALS
+            self._signals[:, j] = value
         return u

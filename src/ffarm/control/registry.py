@@ -39,6 +39,7 @@ from ffarm.control.task_space import (
     TransposeJacobianController,
     TransposeJacobianGains,
 )
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.physics.nominal import NominalModel
 from ffarm.tasks.scenarios import data_dir
 
@@ -173,6 +174,8 @@ def configured_policy(
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLER_KINDS}, got {controller!r}")
     config = BaselineConfig(f"configured {controller}", controller, description, {}, {})
-    policy = build_policy(config, env.unwrapped.nominal_model, **parameters)
+    core = env.unwrapped
+    assert isinstance(core, FreeFloatingArmEnv)  # what a policy.toml's loader is given
+    policy = build_policy(config, core.nominal_model, **parameters)
     policy.check_observation_space(env.observation_space)  # e.g. a DSC on a positions-only observation
     return policy

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -58,14 +59,17 @@ def _positive(gains: object, nonnegative: tuple[str, ...] = ()) -> None:
     dataclass_numbers(gains, positive=[n for n in names if n not in nonnegative], nonnegative=nonnegative)
 
 
-class _TaskSpacePolicy(Policy):
+G = TypeVar("G")  # the gains dataclass of a controller
+
+
+class _TaskSpacePolicy(Policy, Generic[G]):
     """Shared set-up: the gains' type check and the nominal constants of ``J0``."""
 
     observation_keys = _KEYS
-    gains_class: type = object
+    gains_class: type[G]
 
-    def __init__(self, model: NominalModel, n_envs: int = 1, gains: object | None = None) -> None:
-        self.gains = self.gains_class() if gains is None else gains
+    def __init__(self, model: NominalModel, n_envs: int = 1, gains: G | None = None) -> None:
+        self.gains: G = self.gains_class() if gains is None else gains
         if not isinstance(self.gains, self.gains_class):
             raise TypeError(f"gains must be {self.gains_class.__name__}, got {type(self.gains).__name__}")
         super().__init__(model, n_envs)
@@ -75,8 +79,8 @@ class _TaskSpacePolicy(Policy):
         """Nominal ``(B0, J0, V0)`` at the measured ``(g, dg)``."""
         return dsc_kernel.generalized(self._constants, *coordinates(obs))
 
-    def _to_motors(self, tau_d: np.ndarray, obs: dict[str, np.ndarray]) -> np.ndarray:
-        return torque_voltage(self.model.motor, tau_d, obs["torque"], obs["joint_vel"], self.gains.k_torque)
+    def _to_motors(self, tau_d: np.ndarray, obs: dict[str, np.ndarray], k_torque: float) -> np.ndarray:
+        return torque_voltage(self.model.motor, tau_d, obs["torque"], obs["joint_vel"], k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -98,7 +102,7 @@ class TransposeJacobianGains:
         _positive(self)
 
 
-class TransposeJacobianController(_TaskSpacePolicy):
+class TransposeJacobianController(_TaskSpacePolicy[TransposeJacobianGains]):
     """Task-space PD through the transpose of the nominal generalized Jacobian.
 
     ``tau_d = -J0^T (kp (x - x_d) + kd (dx - dx_d))`` (N m): the PD force on the end-effector
@@ -116,7 +120,7 @@ class TransposeJacobianController(_TaskSpacePolicy):
         k = self.gains
         _, j0, _ = self._generalized(obs)
         force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kd * (obs["ee_vel"] - obs["target_vel"])
-        return self._to_motors(-mtv(j0, force), obs)
+        return self._to_motors(-mtv(j0, force), obs, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -139,7 +143,7 @@ class ApproximateJacobianGains:
         _positive(self, nonnegative=("joint_damping",))
 
 
-class ApproximateJacobianController(_TaskSpacePolicy):
+class ApproximateJacobianController(_TaskSpacePolicy[ApproximateJacobianGains]):
     """Approximate-Jacobian control with task-space damping (Cheah, Hirano, Kawamura and Arimoto 2004).
 
     ``tau_d = -J0^T (kp (x - x_d) + kv dx) - D dq`` (N m). The reference's setpoint law is
@@ -159,7 +163,7 @@ class ApproximateJacobianController(_TaskSpacePolicy):
         k = self.gains
         _, j0, _ = self._generalized(obs)
         force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kv * obs["ee_vel"]
-        return self._to_motors(-mtv(j0, force) - k.joint_damping * obs["joint_vel"], obs)
+        return self._to_motors(-mtv(j0, force) - k.joint_damping * obs["joint_vel"], obs, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -185,7 +189,7 @@ class InverseJacobianGains:
         _positive(self)
 
 
-class InverseJacobianController(_TaskSpacePolicy):
+class InverseJacobianController(_TaskSpacePolicy[InverseJacobianGains]):
     """Inverse-Jacobian kinematic loop, joint velocity loop, motor current loop (three cascaded loops).
 
     * kinematic loop: ``dq_r = J0^-1 (dx_d - k_task (x - x_d))`` (rad/s), resolved motion rate

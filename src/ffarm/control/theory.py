@@ -78,7 +78,9 @@ def nominal_bounds(
     b0, j0, _ = model.generalized(g, np.zeros_like(g))
     delta_j0 = float(np.linalg.svd(j0, compute_uv=False)[..., 0].max())
     delta_b0_inv = float((1.0 / np.linalg.eigvalsh(b0)[..., 0]).max())  # B0 is symmetric positive definite
-    return NominalBounds(delta_j0, delta_b0_inv, tuple(map(float, q1_range)), tuple(map(float, q2_range)), points)
+    low1, high1 = q1_range
+    low2, high2 = q2_range
+    return NominalBounds(delta_j0, delta_b0_inv, (float(low1), float(high1)), (float(low2), float(high2)), points)
 
 
 @dataclass(frozen=True)
@@ -144,7 +146,7 @@ class Theorem1Report:
 
 
 def _per_network(name: str, value: float | Sequence[float]) -> tuple[float, float, float]:
-    values = (value,) * 3 if isinstance(value, (int, float)) and not isinstance(value, bool) else tuple(value)
+    values = (value,) * 3 if isinstance(value, (int, float)) else tuple(value)  # a bool: refused below
     if len(values) != 3 or not all(
         isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in values
     ):
