@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.wrappers import action_shape
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.rollout import action_array, target_rows, true_kinematics
 from ffarm.evaluation.seeds import check_split
@@ -108,6 +109,7 @@ def record_dataset(
             )
         raw = scenario.make(**(overrides or {}))
         box = raw.action_space  # kept in float64: the policy's actions exactly, so that they replay the episode exactly
+        assert isinstance(box, gym.spaces.Box)  # a FreeFloatingArm env's
         collector = minari.DataCollector(
             raw,
             step_data_callback=_step_callback(),
@@ -118,10 +120,10 @@ def record_dataset(
             policy, env = source.build(collector)
         except MissingObservation as err:
             raise UsageError(f"policy {source.name!r} cannot act on scenario {scenario.name!r}: {err}") from None
-        shape = env.action_space.shape
+        shape, reset = action_shape(env), getattr(policy, "reset", None)
         for seed in seeds:
-            if callable(getattr(policy, "reset", None)):
-                policy.reset()
+            if callable(reset):
+                reset()
             obs, _ = env.reset(seed=seed)
             state, first, done = None, True, False
             while not done:

@@ -21,12 +21,13 @@ renames them, changes their parameters or stops calling them.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import stable_baselines3
 import torch
 from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 
 from ffarm.learning.hyperparams import OFF_POLICY, Plan, TrainingError, check_algorithm
@@ -58,7 +59,7 @@ class ActorBurnIn:
                 group["lr"] = 0.0
 
 
-def algorithm_class(algo: str, warmup: str = "uniform", actor_burn_in: int = 0) -> type:
+def algorithm_class(algo: str, warmup: str = "uniform", actor_burn_in: int = 0) -> type[BaseAlgorithm]:
     """The SB3 class of ``algo``, with :class:`PolicyWarmup` when ``warmup == "policy"`` and
     :class:`ActorBurnIn` when ``actor_burn_in > 0`` (off-policy algorithms only).
 
@@ -71,7 +72,11 @@ def algorithm_class(algo: str, warmup: str = "uniform", actor_burn_in: int = 0) 
     mixins = ((PolicyWarmup,) if warmup == "policy" else ()) + ((ActorBurnIn,) if actor_burn_in > 0 else ())
     if not mixins:
         return cls
-    return type(cls.__name__, (*mixins, cls), {"__module__": __name__, "actor_burn_in": int(actor_burn_in)})
+    # type() of three arguments is typed as returning a plain type; this one subclasses cls
+    return cast(
+        type[BaseAlgorithm],
+        type(cls.__name__, (*mixins, cls), {"__module__": __name__, "actor_burn_in": int(actor_burn_in)}),
+    )
 
 
 def _policy_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -119,8 +124,9 @@ def zero_final_layer(model: Any, log_std_init: float | None = None) -> None:
             last.bias.zero_()
             model.policy.actor_target.load_state_dict(model.policy.actor.state_dict())
         elif isinstance(model, PPO):
-            model.policy.action_net.weight.zero_()
-            model.policy.action_net.bias.zero_()
+            action_net = _last_linear(model.policy.action_net)  # itself: a Linear
+            action_net.weight.zero_()
+            action_net.bias.zero_()
             if log_std_init is not None:
                 model.policy.log_std.fill_(log_std_init)
         else:

@@ -19,12 +19,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation import episode_metrics
 from ffarm.evaluation.batched import run_episodes
-from ffarm.evaluation.rollout import Build
+from ffarm.evaluation.rollout import Build, SupportsPredict
 from ffarm.files import atomic_write, json_bytes
 from ffarm.policies import apply_wrappers
 
@@ -75,7 +77,12 @@ def base_build(base: str) -> Build:
     """The ``build`` of the shipped baseline ``base`` alone, on the raw observation."""
     from ffarm.control import make_baseline
 
-    return lambda env: (make_baseline(base, env.unwrapped.nominal_model), env)
+    def build(env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
+        core = env.unwrapped
+        assert isinstance(core, FreeFloatingArmEnv)  # the scenario's environment
+        return make_baseline(base, core.nominal_model), env
+
+    return build
 
 
 class Evaluations:

@@ -84,10 +84,12 @@ def make_vec(
         batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
         repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
+        terms: dict[str, Any] = reward_terms or {}  # keyword arguments (floats) of the wrappers
+        venv: FreeFloatingArmSB3VecEnv
         if RESIDUAL_WRAPPER in kwargs:
-            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **(reward_terms or {}))
+            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **terms)
         else:
-            log_terms = {k: v for k, v in (reward_terms or {}).items() if k.startswith("log_error")}
+            log_terms = {k: v for k, v in terms.items() if k.startswith("log_error")}
             venv = FreeFloatingArmSB3VecEnv(batch, repeat=repeat, **log_terms)
         return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
     thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)

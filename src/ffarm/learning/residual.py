@@ -59,14 +59,14 @@ Scoring a trained residual policy only needs this wrapper in its ``policy.toml``
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any, Protocol, overload
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from ffarm.control.policy import MissingObservation, missing_keys_message
-from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, flatten_observation, starts
+from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, action_shape, flatten_observation, starts
 from ffarm.physics.layout import OBSERVATION_KEYS
 
 BASE_ACTION_SIZE = 2
@@ -117,6 +117,10 @@ def _check_fade_out(fade_out: Any) -> tuple[float, float] | None:
     return t_full, t_zero
 
 
+@overload
+def fade(t: float, fade_out: tuple[float, float] | None) -> float: ...
+@overload
+def fade(t: np.ndarray, fade_out: tuple[float, float] | None) -> np.ndarray: ...
 def fade(t: float | np.ndarray, fade_out: tuple[float, float] | None) -> float | np.ndarray:
     """The residual's authority at time(s) ``t`` (s) as a fraction of ``scale`` (see the module docstring)."""
     if fade_out is None:
@@ -214,7 +218,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             log_error_scale=log_error_scale,
         )
         gym.Wrapper.__init__(self, env)
-        core = env.unwrapped
+        core: Any = env.unwrapped  # any env offering nominal_model and max_voltage (class docstring)
         if not isinstance(env.observation_space, spaces.Dict) or not hasattr(core, "nominal_model"):
             raise TypeError(
                 "env must be a FreeFloatingArm environment with its Dict observation (not FlatObservation-wrapped), "
@@ -249,7 +253,7 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if isinstance(base, str):
             from ffarm.control import make_baseline
 
-            self.base = make_baseline(base, core.nominal_model, **(base_kwargs or {}))
+            self.base: BasePolicy = make_baseline(base, core.nominal_model, **(base_kwargs or {}))
             self.base_name = base
         elif hasattr(base, "predict"):
             if base_kwargs:
@@ -288,8 +292,9 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        if callable(getattr(self.base, "reset", None)):
-            self.base.reset()
+        reset = getattr(self.base, "reset", None)  # optional (BasePolicy)
+        if callable(reset):
+            reset()
         return self._observe(obs, start=True), info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -349,7 +354,7 @@ class ResidualAgent(BatchedAgent):
     """
 
     def __init__(self, wrapper: ResidualWrapper, agent: Any) -> None:
-        super().__init__(agent, wrapper.action_space.shape)
+        super().__init__(agent, action_shape(wrapper))
         self.wrapper = wrapper
         self.base = wrapper.base
         self._base_action: np.ndarray | None = None
@@ -357,8 +362,9 @@ class ResidualAgent(BatchedAgent):
     def reset(self) -> None:
         super().reset()
         self._base_action = None
-        if callable(getattr(self.base, "reset", None)):
-            self.base.reset()
+        reset = getattr(self.base, "reset", None)  # optional (BasePolicy)
+        if callable(reset):
+            reset()
 
     def _query_base(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         action, _ = self.base.predict(obs, episode_start=start, deterministic=True)

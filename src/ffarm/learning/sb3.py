@@ -53,13 +53,15 @@ from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import check_repeat, flat_size, flatten_observation
 
 
-def _check_batch(venv: Any) -> None:
+def _check_batch(venv: Any) -> FreeFloatingArmVectorEnv:
+    """``venv`` if it is a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode, else an error."""
     if not isinstance(venv, FreeFloatingArmVectorEnv):
         raise TypeError(f"venv must be a FreeFloatingArmVectorEnv, got {type(venv).__name__}")
     if venv.autoreset_mode is not AutoresetMode.SAME_STEP:
         raise ValueError(
             f"venv must use autoreset_mode SAME_STEP (SB3 resets within the step), got {venv.autoreset_mode}"
         )
+    return venv
 
 
 class FreeFloatingArmSB3VecEnv(VecEnv):
@@ -73,13 +75,13 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
 
     def __init__(
         self,
-        venv: FreeFloatingArmVectorEnv,
+        venv: gym.vector.VectorEnv,
         info_keys: Sequence[str] = (),
         repeat: int = 1,
         log_error_weight: float = 0.0,
         log_error_scale: float = 0.01,
     ) -> None:
-        _check_batch(venv)
+        venv = _check_batch(venv)
         self.venv = venv
         self.info_keys = tuple(info_keys)
         self.repeat = check_repeat(repeat)  # ActionRepeat's check
@@ -89,6 +91,7 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
                 f"{log_error_scale!r}"
             )
         self.log_error_weight, self.log_error_scale = float(log_error_weight), float(log_error_scale)
+        assert isinstance(venv.single_observation_space, spaces.Dict)  # the default observation_format
         observation_space = spaces.Box(
             -np.inf, np.inf, shape=(flat_size(venv.single_observation_space),), dtype=np.float32
         )
@@ -164,7 +167,7 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
     # ------------------------------------------------------------------------------------------
     # Attribute access: every sub-environment shares the vector environment's configuration.
     def _count(self, indices: VecEnvIndices) -> int:
-        return len(self._get_indices(indices))
+        return len(list(self._get_indices(indices)))  # SB3 types the indices Iterable
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self.venv, attr_name)] * self._count(indices)
@@ -214,16 +217,14 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
       (the batched base cannot be queried for one row without advancing all the others).
     """
 
-    def __init__(
-        self, venv: FreeFloatingArmVectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any
-    ) -> None:
+    def __init__(self, venv: gym.vector.VectorEnv, base: str = "dsc", repeat: int = 1, **wrapper_kwargs: Any) -> None:
         from ffarm.control import make_baseline
         from ffarm.environments.arm import FreeFloatingArmEnv
         from ffarm.learning.residual import ResidualWrapper
 
         if not isinstance(base, str):
             raise ValueError(f"base must be the name of a shipped baseline (a batched controller), got {base!r}")
-        _check_batch(venv)
+        venv = _check_batch(venv)
         # One env of the batch's configuration, wrapped as a DummyVecEnv's would be: the wrappers
         # validate their arguments and define the agent's spaces (it is never stepped). Built
         # before VecEnv.__init__, which reads render_mode through get_attr, i.e. the wrapper.

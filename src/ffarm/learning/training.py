@@ -112,6 +112,7 @@ def _description(plan: Plan) -> str:
     if not config.residual:
         what = f"{config.algo.upper()} from scratch (no base controller)"
     else:
+        assert plan.residual_kwargs is not None  # set for a residual run
         target = plan.residual_kwargs["target"]
         what = (
             f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
@@ -344,7 +345,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print, extra_callbac
         log(f"ffarm train: interrupted at timestep {model.num_timesteps}; checkpoint saved, rerun with --resume")
     finally:
         train_env.close()
-    segments = [
+    segments: list[dict[str, Any]] = [
         *previous.get("segments", []),
         {"from_timestep": start_steps, "to_timestep": int(model.num_timesteps), "wall_time_s": None, "status": status},
     ]
@@ -354,7 +355,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print, extra_callbac
         save_model(model, out / "model.zip")
         atomic_write(out / "policy.toml", policy_toml(plan, _description(plan)))
     segments[-1]["wall_time_s"] = time.perf_counter() - started
-    metadata = {
+    metadata: dict[str, Any] = {
         "command": config.command or None,
         "status": status,
         "algorithm": config.algo.upper(),

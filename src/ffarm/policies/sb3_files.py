@@ -30,9 +30,12 @@ import re
 import zipfile
 import zlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:  # the rl extra; the loaders import it when they run
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 SERIALIZED = ":serialized:"
 CLASS_KEYS = ("policy_class", "rollout_buffer_class", "replay_buffer_class")
@@ -184,6 +187,6 @@ def check_model(path: str | Path, trust: bool) -> None:
         safe_objects(path)
 
 
-def load_model(cls: type, path: str | Path, trust: bool) -> Any:
+def load_model(cls: type[BaseAlgorithm], path: str | Path, trust: bool) -> Any:
     """``cls.load(path)`` on the CPU: without unpickling anything (module docstring) unless ``trust``."""
     return cls.load(path, device="cpu", custom_objects=None if trust else safe_objects(path))

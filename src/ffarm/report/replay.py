@@ -23,6 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation.rollout import rollout
 from ffarm.files import atomic_write, json_bytes
 from ffarm.physics import plant
@@ -32,17 +33,23 @@ from ffarm.scoring.store import series_stride
 MAX_FRAMES = 400  # frames kept per replay (the page's animation and traces)
 
 
+def _arm(env: gym.Env) -> FreeFloatingArmEnv:
+    core = env.unwrapped
+    assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
+    return core
+
+
 class _ConfigurationTap(gym.Wrapper):
     """Samples the true configuration ``g`` after the reset and after every control period."""
 
     def reset(self, **kwargs: Any):
         result = self.env.reset(**kwargs)
-        self.rows = [np.array(self.env.unwrapped.state[:5], dtype=float)]
+        self.rows = [np.array(_arm(self.env).state[:5], dtype=float)]
         return result
 
     def step(self, action):
         result = self.env.step(action)
-        self.rows.append(np.array(self.env.unwrapped.state[:5], dtype=float))
+        self.rows.append(np.array(_arm(self.env).state[:5], dtype=float))
         return result
 
 
@@ -61,7 +68,7 @@ def run_replay(
         return source.build(taps[-1])
 
     episode = rollout(build, env_kwargs, seed)  # it calls build first: taps has the one tap
-    n, robot = len(episode.ee_pos), taps[-1].unwrapped.plant_params.robot
+    n, robot = len(episode.ee_pos), _arm(taps[-1]).plant_params.robot
     sampled = getattr(taps[-1], "rows", [])  # none when the policy cannot run (unstepped)
     rows = np.array(sampled[:n]) if len(sampled) >= n else np.zeros((0, 5))
     matches = None

@@ -160,9 +160,13 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
     """Simulated seconds per wall second of the DSC and ``n`` plants (a single env when ``n == 1``)."""
     from ffarm.control import make_baseline
+    from ffarm.environments.arm import FreeFloatingArmEnv
+    from ffarm.environments.vector import FreeFloatingArmVectorEnv
 
     env = gym.make(env_id) if n == 1 else gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point")
-    model = env.unwrapped.nominal_model
+    core = env.unwrapped
+    assert isinstance(core, (FreeFloatingArmEnv, FreeFloatingArmVectorEnv))  # env_id is a FreeFloatingArm id
+    model = core.nominal_model
     policy = make_baseline("dsc", model, n_envs=n)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -247,7 +251,7 @@ def machine_info() -> dict[str, str]:
         "Load average (1, 5, 15 min) at the start": load,
         "System": f"{platform.system()} {platform.release()}, Python {platform.python_version()}",
         "Versions": ", ".join(versions),
-        "Numba threads": f"{numba.get_num_threads()} ({numba.config.THREADING_LAYER} threading layer requested)",
+        "Numba threads": f"{numba.get_num_threads()} ({numba.config.THREADING_LAYER} threading layer requested)",  # type: ignore[attr-defined]  # numba.config sets its options at import
     }
 
 

@@ -104,6 +104,7 @@ def pendulum_row(n_envs: int, iterations: int = 1) -> TrainRow:
             warmup=False,
         )
     finally:
+        assert model.env is not None  # built with one
         model.env.close()
 
 
