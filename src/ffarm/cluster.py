@@ -33,6 +33,7 @@ in the terminal away from background jobs); such a run stops on SIGTERM.
 
 from __future__ import annotations
 
+import enum
 import importlib
 import socket
 from collections.abc import Callable, Iterable, Iterator
@@ -44,7 +45,12 @@ BACKENDS = ("local", "ray")  # the --backend choices: this machine (no Ray neede
 PROBE_TIMEOUT = 5.0  # s to open a TCP connection to a cluster's address
 
 K = TypeVar("K")
-_END = object()
+
+
+class _End(enum.Enum):
+    """The end of the keys in :meth:`RayTasks.as_completed`; an enum member, so that ``is not`` narrows the type."""
+
+    END = enum.auto()
 
 
 def require_ray() -> Any:
@@ -172,7 +178,9 @@ class RayTasks(Generic[K]):
         On an exception (or Ctrl-C) the tasks stay in flight for the caller's :meth:`cancel`."""
         pending = iter(keys)
         while True:
-            while (self.limit is None or len(self._running) < self.limit) and (key := next(pending, _END)) is not _END:
+            while (self.limit is None or len(self._running) < self.limit) and (
+                key := next(pending, _End.END)
+            ) is not _End.END:
                 self.add(key, submit(key))
             if not self._running:
                 return

@@ -31,6 +31,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -158,6 +159,7 @@ def lock_folder(out: Path, command: str) -> Iterator[None]:
     except OSError as err:
         raise FolderError(f"--out {out} cannot be written: {err.strerror or err}") from None
     with handle:
+        fcntl: ModuleType | None
         try:
             import fcntl
         except ImportError:  # no advisory locks (Windows): one run per folder is then the user's care
