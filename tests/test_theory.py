@@ -117,6 +117,8 @@ def test_inputs_are_validated(bounds):
         check_theorem1(DSCGains(), bounds, delta_w=-1.0)
     with pytest.raises(ValueError, match="delta_eps"):
         check_theorem1(DSCGains(), bounds, delta_eps=(1.0, 2.0))
+    with pytest.raises(ValueError, match="delta_w must be a non-negative number"):  # a bool is not a bound
+        check_theorem1(DSCGains(), bounds, delta_w=True)
     with pytest.raises(TypeError, match="NominalBounds"):
         check_theorem1(DSCGains(), (1.3, 3.6))
     with pytest.raises(ValueError, match="NominalBounds.delta_j0"):
