@@ -3,7 +3,7 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS ?= rl,render,test,zoo,tune,ray,report,data,clients
+EXTRAS ?= rl,render,test,zoo,tune,ray,report,data,clients,lint
 
 .PHONY: score test reproduce bench mutate clean-venv
 
