@@ -26,13 +26,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation import episode_metrics
 from ffarm.evaluation.batched import run_episodes
-<<<<<<< HEAD
-from ffarm.evaluation.rollout import Build
-from ffarm.files import Json, Kwargs, atomic_write, json_bytes
-=======
 from ffarm.evaluation.rollout import Build, SupportsPredict
-from ffarm.files import atomic_write, json_bytes
->>>>>>> mypy
+from ffarm.files import Json, Kwargs, atomic_write, json_bytes
 from ffarm.policies import apply_wrappers
 
 KEEP_BUFFERS = 2  # replay buffers kept: the newest checkpoint's and the previous one's

@@ -84,7 +84,7 @@ def make_vec(
         batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
         repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
-        terms: dict[str, Any] = reward_terms or {}  # keyword arguments (floats) of the wrappers
+        terms: Kwargs = reward_terms or {}  # keyword arguments (floats) of the wrappers
         venv: FreeFloatingArmSB3VecEnv
         if RESIDUAL_WRAPPER in kwargs:
             venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **terms)

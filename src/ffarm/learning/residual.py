@@ -66,12 +66,8 @@ import numpy as np
 from gymnasium import spaces
 
 from ffarm.control.policy import MissingObservation, missing_keys_message
-<<<<<<< HEAD
-from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, flatten_observation, starts
-from ffarm.files import Kwargs
-=======
 from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, action_shape, flatten_observation, starts
->>>>>>> mypy
+from ffarm.files import Kwargs
 from ffarm.physics.layout import OBSERVATION_KEYS
 
 BASE_ACTION_SIZE = 2
