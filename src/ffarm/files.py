@@ -31,6 +31,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -86,6 +87,11 @@ def atomic_write(path: str | Path, data: bytes | str | Callable[[Path], None]) -
         if isinstance(err, OSError) and not isinstance(err, WriteError):
             raise WriteError(err.errno, err.strerror or str(err), str(path)) from None
         raise
+
+
+# Untyped objects at a boundary, named for what they hold (the typed results are ffarm.scoring.records):
+Json = dict[str, Any]  # a JSON object or TOML table as read from a file or about to be written; checked where read
+Kwargs = dict[str, Any]  # keyword arguments passed on to what checks them (EnvConfig, an SB3 algorithm, a wrapper)
 
 
 def jsonable(value: Any) -> Any:
@@ -158,6 +164,7 @@ def lock_folder(out: Path, command: str) -> Iterator[None]:
     except OSError as err:
         raise FolderError(f"--out {out} cannot be written: {err.strerror or err}") from None
     with handle:
+        fcntl: ModuleType | None
         try:
             import fcntl
         except ImportError:  # no advisory locks (Windows): one run per folder is then the user's care

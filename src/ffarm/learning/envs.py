@@ -16,20 +16,20 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 
+from ffarm.files import Kwargs
 from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
 from ffarm.policies import apply_wrappers
 from ffarm.tasks.scenarios import Scenario
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
 FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"
-Chain = list[tuple[str, dict[str, Any]]]  # (module:attribute, kwargs) pairs, innermost first
+Chain = list[tuple[str, Kwargs]]  # (module:attribute, kwargs) pairs, innermost first
 
 
-def wrapper_chain(base: str | None, residual_kwargs: dict[str, Any] | None, action_repeat: int = 1) -> Chain:
+def wrapper_chain(base: str | None, residual_kwargs: Kwargs | None, action_repeat: int = 1) -> Chain:
     """The wrappers, innermost first, between the scenario's env and the agent: the residual
     wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1."""
     chain = (
@@ -47,8 +47,8 @@ def policy_wrappers(plan: Plan) -> Chain:
 
 def build_env(
     scenario: Scenario,
-    env_kwargs: dict[str, Any],
-    chain: Sequence[tuple[str, dict[str, Any]]],
+    env_kwargs: Kwargs,
+    chain: Sequence[tuple[str, Kwargs]],
     reward_terms: dict[str, float] | None = None,
 ) -> gym.Env:
     """One training environment: the scenario's env inside ``chain``; ``reward_terms`` are the
@@ -62,9 +62,9 @@ def build_env(
 
 def make_vec(
     scenario: Scenario,
-    env_kwargs: dict[str, Any],
+    env_kwargs: Kwargs,
     n_envs: int,
-    chain: Sequence[tuple[str, dict[str, Any]]],
+    chain: Sequence[tuple[str, Kwargs]],
     monitor_dir: Path | None = None,
     vec_env: str = "dummy",
     reward_terms: dict[str, float] | None = None,
@@ -84,10 +84,12 @@ def make_vec(
         batch = make_vector_env(n_envs, autoreset_mode="same_step", **{**scenario.kwargs, **env_kwargs})
         kwargs = dict(chain)
         repeat = kwargs.get(ACTION_REPEAT, {}).get("repeat", 1)
+        terms: Kwargs = reward_terms or {}  # keyword arguments (floats) of the wrappers
+        venv: FreeFloatingArmSB3VecEnv
         if RESIDUAL_WRAPPER in kwargs:
-            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **(reward_terms or {}))
+            venv = ResidualSB3VecEnv(batch, repeat=repeat, **kwargs[RESIDUAL_WRAPPER], **terms)
         else:
-            log_terms = {k: v for k, v in (reward_terms or {}).items() if k.startswith("log_error")}
+            log_terms = {k: v for k, v in terms.items() if k.startswith("log_error")}
             venv = FreeFloatingArmSB3VecEnv(batch, repeat=repeat, **log_terms)
         return VecMonitor(venv, None if monitor_dir is None else str(monitor_dir / "native"))
     thunk = functools.partial(build_env, scenario, env_kwargs, chain, reward_terms)
@@ -101,7 +103,7 @@ def make_vec(
 
 def plan_vec(
     plan: Plan,
-    env_kwargs: dict[str, Any],
+    env_kwargs: Kwargs,
     n_envs: int,
     monitor_dir: Path | None = None,
     vec_env: str = "dummy",

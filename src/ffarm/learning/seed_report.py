@@ -29,17 +29,17 @@ episode stores in ``OUT/validation`` and ``OUT/test``, so an interrupted report 
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
-from ffarm.files import atomic_write, json_bytes
+from ffarm.files import Json, atomic_write, json_bytes
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
@@ -84,7 +84,7 @@ def find_runs(sweep: Path) -> list[Run]:
     return sorted(runs, key=lambda r: r.seed)
 
 
-def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> dict[str, Any]:
+def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: int = BOOTSTRAP_SEED) -> Json:
     """``{"iqm", "ci95", "values"}`` of one number per training seed: the IQM and its percentile
     bootstrap interval (training seeds resampled with replacement)."""
     x = np.asarray(values, dtype=float)
@@ -101,27 +101,48 @@ def selection_scenarios(scenarios: Sequence[Scenario]) -> list[Scenario]:
     return out
 
 
-def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, dict[str, Any]]]:
-    """Per training seed and scenario: the normalised score, failures and median energy over the reference's."""
+@dataclass(frozen=True)
+class SeedCell:
+    """A training seed's run on a scenario of the test: its normalised score (``None`` where it cannot
+    run), mean ``p_pos`` (m s), failures and median energy over the reference's (``None`` for a reference of 0 V² s)."""
+
+    normalized_p_pos: float | None
+    p_pos: float | None
+    n_failed: int
+    n_episodes: int
+    energy_ratio: float | None
+
+
+def _cells(result: ScoreResult, names: dict[str, int]) -> dict[int, dict[str, SeedCell]]:
+    """Per training seed and scenario: its :class:`SeedCell`."""
     energy: dict[tuple[str, str], list[float]] = {}
     for record in result.episodes:
-        energy.setdefault((record["policy"], record["scenario"]), []).append(record["metrics"]["energy"])
-    out: dict[int, dict[str, dict[str, Any]]] = {}
+        energy.setdefault((record.policy, record.scenario), []).append(record.number("energy"))
+    out: dict[int, dict[str, SeedCell]] = {}
     for cell in result.aggregates:
-        if cell["policy"] not in names:
+        if cell.policy not in names:
             continue
-        reference = result.ranking.reference_for(cell["scenario"])
-        ref_energy = float(np.median(energy[reference, cell["scenario"]]))
-        out.setdefault(names[cell["policy"]], {})[cell["scenario"]] = {
-            "normalized_p_pos": None if cell["normalized_p_pos"] is None else cell["normalized_p_pos"]["value"],
-            "p_pos": cell["metrics"]["p_pos"]["mean"],
-            "n_failed": cell["n_failed"],
-            "n_episodes": cell["n_episodes"],
-            "energy_ratio": float(np.median(energy[cell["policy"], cell["scenario"]])) / ref_energy
-            if ref_energy
-            else None,
-        }
+        reference = result.ranking.reference_for(cell.scenario)
+        ref_energy = float(np.median(energy[reference, cell.scenario]))
+        out.setdefault(names[cell.policy], {})[cell.scenario] = SeedCell(
+            None if cell.normalized_p_pos is None else cell.normalized_p_pos.value,
+            cell.mean("p_pos"),
+            cell.n_failed,
+            cell.n_episodes,
+            float(np.median(energy[cell.policy, cell.scenario])) / ref_energy if ref_energy else None,
+        )
     return out
+
+
+def _ratio(cell: SeedCell) -> float:
+    """The cell's energy ratio; infinite over a reference that spends nothing (:func:`ffarm.scoring.tracks.energy_ratio`)."""
+    return math.inf if cell.energy_ratio is None else cell.energy_ratio
+
+
+def _value(score: float | None) -> float:
+    if score is None:
+        raise ValueError("a run without a score (it cannot run on the scenario) has no value to select or report")
+    return score
 
 
 def report(
@@ -136,7 +157,7 @@ def report(
     workers: int | None = 1,
     progress: bool = False,
     log: Callable[[str], None] = lambda message: None,
-) -> dict[str, Any]:
+) -> Json:
     """Select on ``validation_seeds`` of ``select``, report on ``test_seeds`` (None: the
     leaderboard's auto rule) of ``scenarios``; write ``OUT/seeds.json`` and ``OUT/seeds.md`` and
     return the content of the json (module docstring)."""
@@ -171,19 +192,23 @@ def report(
 
     log(f"selecting among {len(runs)} training seeds on validation seeds of {', '.join(s.name for s in select)}")
     chosen = score_runs(select, validation_seeds, "validation")
-    board = {row["policy"]: row for row in chosen.aggregate()}
-    blind = [n for n in names if board[n]["normalized_p_pos"] is None]
+    board = {
+        row.policy: None if row.normalized_p_pos is None else row.normalized_p_pos.value for row in chosen.aggregate()
+    }
+    blind = [n for n in names if board[n] is None]
     if blind:  # it cannot act on a selection scenario's observation: nothing to select on
         raise UsageError(
             f"--select: run {blind[0]} cannot run on every selection scenario (it needs an observation key "
             "one lacks); select on scenarios of its track"
         )
-    energy = {seed: max(c["energy_ratio"] for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
+    energy = {seed: max(_ratio(c) for c in cells.values()) for seed, cells in _cells(chosen, names).items()}
+    scores = {n: _value(board[n]) for n in names}
     eligible = [n for n in names if max_energy is None or energy[names[n]] <= max_energy]
     if not eligible:
         eligible = [min(names, key=lambda n: energy[names[n]])]
         log(f"no run has a median energy within {max_energy}x the DSC's on every selection scenario: taking the lowest")
-    ranked = sorted(eligible, key=lambda n: (board[n]["normalized_p_pos"]["value"], board[n]["failure_rate"], names[n]))
+    rows = {row.policy: row for row in chosen.aggregate()}
+    ranked = sorted(eligible, key=lambda n: (scores[n], rows[n].failure_rate, names[n]))
     selected = names[ranked[0]]
     log(f"selected seed {selected}; scoring every seed on the test seeds of {', '.join(s.name for s in scenarios)}")
     tested = score_runs(scenarios, test_seeds, "test")
@@ -204,17 +229,17 @@ def report(
             "max_energy": max_energy,
             "energy_ratios": {str(seed): value for seed, value in energy.items()},
             "eligible": sorted(names[n] for n in eligible),
-            "scores": {str(names[n]): board[n]["normalized_p_pos"]["value"] for n in names},
+            "scores": {str(names[n]): scores[n] for n in names},
         },
         "test": {
             "seeds": tested.seeds,
             "reference": DEFAULT_REFERENCE,
             "scenario_references": dict(tested.ranking.scenario_references),
-            "per_seed": {str(seed): cells[seed] for seed in sorted(cells)},
+            "per_seed": {str(seed): {s: asdict(c) for s, c in cells[seed].items()} for seed in sorted(cells)},
             "scenarios": {
-                s: across_seeds([cells[r.seed][s]["normalized_p_pos"] for r in runs])
+                s: across_seeds([_value(cells[r.seed][s].normalized_p_pos) for r in runs])
                 for s in scenario_names
-                if all(cells[r.seed][s]["normalized_p_pos"] is not None for r in runs)
+                if all(cells[r.seed][s].normalized_p_pos is not None for r in runs)
             },
             "tracks": {name: across_seeds([scores[r.seed] for r in runs]) for name, scores in tracks.items()},
         },
@@ -225,12 +250,12 @@ def report(
     return content
 
 
-def _interval(estimate: dict[str, Any]) -> str:
+def _interval(estimate: Json) -> str:
     low, high = estimate["ci95"]
     return f"{estimate['iqm']:.3g} [{low:.3g}, {high:.3g}]"
 
 
-def markdown(content: dict[str, Any]) -> str:
+def markdown(content: Json) -> str:
     """The report as Markdown: the selection, then one row per training seed and the IQM row."""
     test = content["test"]
     scenarios = list(test["scenarios"])  # the scenarios every run can run on
@@ -275,7 +300,7 @@ def markdown(content: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _seed_cell(cell: dict[str, Any]) -> str:
+def _seed_cell(cell: Json) -> str:
     return f"{cell['normalized_p_pos']:.3f} ({cell['n_failed']} failed, E {cell['energy_ratio']:.2f}x)"
 
 

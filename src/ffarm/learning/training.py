@@ -54,7 +54,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, listing, toml_value
+from ffarm.files import BOOKKEEPING, Json, Kwargs, atomic_write, json_bytes, listing, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (
     AtomicCheckpointCallback,
@@ -89,7 +89,7 @@ class TrainResult:
     model_path: Path
     timesteps: int
     wall_time: float  # s, over every segment of the run
-    metadata: dict[str, Any]
+    metadata: Json
 
 
 def policy_toml(plan: Plan, description: str) -> str:
@@ -112,6 +112,7 @@ def _description(plan: Plan) -> str:
     if not config.residual:
         what = f"{config.algo.upper()} from scratch (no base controller)"
     else:
+        assert plan.residual_kwargs is not None  # set for a residual run
         target = plan.residual_kwargs["target"]
         what = (
             f"{config.algo.upper()} {target} residual on the '{config.base}' baseline, scale "
@@ -235,13 +236,13 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
         )
 
 
-def reference_evaluation(plan: Plan) -> dict[str, Any]:
+def reference_evaluation(plan: Plan) -> Json:
     """The base controller alone (``dsc`` for a scratch agent) on the evaluation episodes."""
     base = plan.config.base or "dsc"
     return {"policy": base, **evaluate(base_build(base), eval_env_kwargs(plan), plan.eval_seeds)}
 
 
-def eval_env_kwargs(plan: Plan) -> dict[str, Any]:
+def eval_env_kwargs(plan: Plan) -> Kwargs:
     """The evaluation environment's arguments: the scenario's, with the training reward weights."""
     return {**plan.scenario.kwargs, **plan.eval_env_kwargs}
 
@@ -344,7 +345,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print, extra_callbac
         log(f"ffarm train: interrupted at timestep {model.num_timesteps}; checkpoint saved, rerun with --resume")
     finally:
         train_env.close()
-    segments = [
+    segments: list[dict[str, Any]] = [
         *previous.get("segments", []),
         {"from_timestep": start_steps, "to_timestep": int(model.num_timesteps), "wall_time_s": None, "status": status},
     ]
@@ -354,7 +355,7 @@ def train(config: TrainConfig, log: Callable[[str], None] = print, extra_callbac
         save_model(model, out / "model.zip")
         atomic_write(out / "policy.toml", policy_toml(plan, _description(plan)))
     segments[-1]["wall_time_s"] = time.perf_counter() - started
-    metadata = {
+    metadata: dict[str, Any] = {
         "command": config.command or None,
         "status": status,
         "algorithm": config.algo.upper(),

@@ -51,6 +51,7 @@ from ffarm.jobs import Done, Job, Progress, Report, Runner, resume
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
+from ffarm.scoring.records import StoredEpisode
 from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
 from ffarm.scoring.store import (
     EpisodeTask,
@@ -160,7 +161,7 @@ def _accumulate(report: Report) -> Callable[[float], None]:
     return advance
 
 
-def _execute(tasks: Sequence[EpisodeTask], report: Report) -> list[dict[str, Any]]:
+def _execute(tasks: Sequence[EpisodeTask], report: Report) -> list[StoredEpisode]:
     """A batch's job on this machine: :func:`execute_batch`, writing its episodes (processes share this disk)."""
     return execute_batch(tasks, _accumulate(report))
 
@@ -199,12 +200,13 @@ def run_tasks(
     log: Callable[[str], None] = lambda message: None,
     backend: str = "local",
     address: str | None = None,
-) -> list[dict[str, Any]]:
+) -> list[StoredEpisode]:
     """Run the tasks not done yet (:func:`ffarm.jobs.resume` over :meth:`EpisodeTask.stored`), one job
     of the job runner (:mod:`ffarm.jobs`) per batch (:func:`batches`): ``backend="local"`` serially or
     in ``workers`` spawned processes, ``"ray"`` as Ray tasks (at most ``workers`` at once, ``None``:
     all; on the cluster at ``address``), computed there and written here; the records of all, in order."""
     check_backend(backend, address)
+    records: dict[int, StoredEpisode]
     records, todo, why = resume(range(len(tasks)), lambda i: tasks[i].stored())
     if records:
         log(f"resuming: {len(records)} of {len(tasks)} episodes already done")
