@@ -12,13 +12,14 @@ import pytest
 
 from ffarm import cli
 from ffarm.control import make_baseline
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation import episode_metrics, rollout
 from ffarm.evaluation.batched import batched_policy, build_batched, rollout_batch, takes_batches
 from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import NON_FINITE_ACTION, PROGRESS_PERIODS, make_env
+from ffarm.files import data_dir
 from ffarm.policies import resolve_policy
 from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute, execute_batch
-from ffarm.tasks.scenarios import data_dir, load_scenario
 
 TOLERANCE = 1e-9
 HERE = __name__

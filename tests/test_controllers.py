@@ -29,8 +29,9 @@ from ffarm.control import (
 from ffarm.control.dsc import rbf
 from ffarm.control.linalg import damped_solve, smallest_singular_value
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import load_scenario, scenario_names
+from ffarm.files import data_dir
 from ffarm.physics.plant import TRUE_PARAMS
-from ffarm.tasks.scenarios import data_dir, load_scenario, scenario_names
 
 
 def stack(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:

@@ -10,9 +10,9 @@ import pytest
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm.control import make_baseline
+from ffarm.environments.registration import load_scenario
 from ffarm.physics import kernels, plant
 from ffarm.physics.plant import IDEAL_DRIVE, MAXON_RE30_48V, TRUE_PARAMS, Drive
-from ffarm.tasks.scenarios import load_scenario
 
 LIMIT, SUPPLY = MAXON_RE30_48V.current_limit, MAXON_RE30_48V.supply  # A, V: a real motor class's
 

@@ -13,7 +13,7 @@ import pytest
 from ffarm.control import DSCController, dsc_kernel, make_baseline
 from ffarm.control.linalg import damped_solve
 from ffarm.environments.arm import FreeFloatingArmEnv
-from ffarm.tasks.scenarios import load_scenario
+from ffarm.environments.registration import load_scenario
 
 TOLERANCE = 1e-10  # of the largest magnitude each quantity reaches over the episode
 

@@ -13,11 +13,11 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import ffarm
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 from ffarm.physics import plant
 from ffarm.physics.layout import OBSERVATION_KEYS
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 SCENARIO_IDS = {
     "paper": "FreeFloatingArm-v0",

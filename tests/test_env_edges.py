@@ -18,8 +18,8 @@ import ffarm  # noqa: F401 - registers the ids
 from ffarm import TERMINATION_REASONS, cli
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.config import MAX_STEPS, START_BOUND, EnvConfig
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 IDS = [load_scenario(name).id for name in scenario_names()]
 

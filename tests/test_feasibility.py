@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from ffarm.cli import main
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.physics.plant import PRESETS
 from ffarm.scoring.feasibility import check_scenario
 from ffarm.tasks.feasibility import ReachLimits, reach_margin
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 from ffarm.tasks.trajectories import Circle, Rotating, make_trajectory
 
 ROBOT = PRESETS["true"].robot  # b0 = a_i = b_i = 0.5 m: reach 2 m, inner radius 0

@@ -24,9 +24,10 @@ from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.batch import ArmBatch
 from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.environments.outputs import observation_dict
+from ffarm.environments.registration import Scenario, load_scenario, scenario_names
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FlatObservation
-from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
+from ffarm.files import data_dir
 
 TRAIN_MIX = ("paper", "paper-disturbed", "uncertain", "tumbling", "figure8", "payload")
 # Four members covering every per-row path: parameter spread, base spin, sensors (noise,

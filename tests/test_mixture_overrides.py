@@ -11,7 +11,7 @@ import pytest
 import ffarm  # noqa: F401 - registers the ids
 from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.environments.mixture import MEMBER_KEYS, with_overrides
-from ffarm.tasks.scenarios import load_scenario
+from ffarm.environments.registration import load_scenario
 
 MIX = "FreeFloatingArmTrainMix-v0"
 VALUES = {  # a valid value of every argument a member can set, unlike the shipped members' own

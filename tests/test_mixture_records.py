@@ -15,9 +15,10 @@ import pytest
 
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm import cli
+from ffarm.environments.registration import load_scenario
+from ffarm.files import data_dir
 from ffarm.policies import resolve_policy
 from ffarm.scoring.pipeline import plan
-from ffarm.tasks.scenarios import data_dir, load_scenario
 
 HERE = __name__  # the module name the policy below is imported under
 SEEDS = range(20_000, 20_006)  # validation seeds; they draw five of train-mix's six members

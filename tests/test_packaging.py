@@ -13,7 +13,8 @@ REPO = Path(__file__).resolve().parents[1]
 CHECK = """
 import json, gymnasium as gym, ffarm
 from importlib import resources
-from ffarm.tasks.scenarios import data_dir, scenario_names
+from ffarm.files import data_dir
+from ffarm.environments.registration import scenario_names
 report = resources.files("ffarm.report")
 env = gym.make("FreeFloatingArm-v0")
 obs, _ = env.reset(seed=0)

@@ -37,11 +37,11 @@ import pytest
 from ffarm import cli
 from ffarm.control import DSCOptions
 from ffarm.control.linalg import smallest_singular_value
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.metrics import p_pos, p_velo, settling_time
 from ffarm.paper.experiments import ExperimentRun, paper_experiments, run_experiment
 from ffarm.paper.figures import FIGURES
 from ffarm.paper.report import windowed
-from ffarm.tasks.scenarios import load_scenario
 
 # One worker simulates the shared runs once when pytest-xdist runs with --dist loadgroup.
 pytestmark = pytest.mark.xdist_group("paper_claims")

@@ -13,11 +13,11 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from symbolic import lagrangian_model
 
 import ffarm  # noqa: F401  (registers the scenarios)
+from ffarm.environments.registration import load_scenario
 from ffarm.environments.wrappers import FlatObservation
 from ffarm.physics import plant
 from ffarm.physics.payload import Payload, PayloadSpec, capture, combined_robot
 from ffarm.physics.plant import TRUE_PARAMS
-from ffarm.tasks.scenarios import load_scenario
 
 ROBOT = TRUE_PARAMS.robot
 PAYLOADS = [Payload(1.5, 0.2, 0.1), Payload(0.4, 0.0, 0.0), Payload(2.0, 0.05, 0.3)]

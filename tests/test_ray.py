@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from ffarm import cli
+from ffarm.files import data_dir
 from ffarm.learning.hyperparams import TrainConfig, TrainingError
 from ffarm.learning.sweep import expand, parse_sweep
 from ffarm.scoring import pipeline as scoring
-from ffarm.tasks.scenarios import data_dir
 
 SUITE = [
     "--policies",

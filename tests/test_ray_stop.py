@@ -23,7 +23,7 @@ from processes import alive, assert_all_gone, command_lines, descendants, needs_
 from test_ray import TINY, episode_files, records, short_scenario  # noqa: F401  (short_scenario: a fixture)
 
 from ffarm.cluster import Done, RayTasks
-from ffarm.tasks.scenarios import data_dir
+from ffarm.files import data_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 FFARM = [sys.executable, "-c", "import sys; from ffarm.cli import main; sys.exit(main())"]

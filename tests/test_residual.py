@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ffarm.control import make_baseline
+from ffarm.environments.registration import load_scenario
 from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat, FlatObservation, flatten_observation
 from ffarm.learning.residual import ResidualWrapper, fade
-from ffarm.tasks.scenarios import load_scenario
 
 
 def make(duration: float = 1.0, **kwargs) -> ResidualWrapper:

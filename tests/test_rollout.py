@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from ffarm.control import make_baseline
+from ffarm.environments.registration import load_scenario
 from ffarm.environments.wrappers import ActionRepeat
 from ffarm.evaluation import episode_metrics, make_env, rollout
 from ffarm.policies import resolve_policy
-from ffarm.tasks.scenarios import load_scenario
 
 
 def dsc_build(env):

@@ -19,6 +19,7 @@ import pytest
 
 from ffarm import cli
 from ffarm.control import BASELINE_NAMES
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.evaluation import metrics
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.rollout import make_env
@@ -26,7 +27,6 @@ from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, seeds_for
 from ffarm.policies import sources as policies
 from ffarm.policies.sources import available_policies, default_policies, resolve_policy
 from ffarm.scoring import store
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 HERE = __name__  # the module name the fake policies are imported under
 

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from ffarm import cli
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.statistics import iqm
+from ffarm.files import data_dir
 from ffarm.learning.seed_report import across_seeds, selection_scenarios
 from ffarm.scoring.pipeline import _scenario_record
-from ffarm.tasks.scenarios import data_dir, load_scenario
 
 pytest.importorskip("stable_baselines3")
 

@@ -18,6 +18,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 import ffarm  # noqa: F401  (registers the scenarios)
 from ffarm.control import BASELINE_NAMES, DSCObserverController, MissingObservation, ObserverGains, make_baseline
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.environments.sensors import POSITION_KEYS, VELOCITY_KEYS, quantisation_step
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.environments.wrappers import FlatObservation
@@ -27,7 +28,6 @@ from ffarm.evaluation.rollout import CANNOT_RUN, make_env, rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import MEASURED_KEYS, OBSERVATION_KEYS
 from ffarm.policies.sources import resolve_policy
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 NO_VELOCITY = load_scenario("no-velocity").kwargs
 UNCERTAIN = load_scenario("uncertain").kwargs

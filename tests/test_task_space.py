@@ -24,10 +24,10 @@ from ffarm.control import (
 from ffarm.control.linalg import smallest_singular_value
 from ffarm.control.motor import torque_voltage
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.metrics import episode_metrics, p_pos
 from ffarm.physics.plant import NOMINAL_PARAMS, TRUE_PARAMS
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 NAMES = ("transpose-jacobian", "approximate-jacobian", "inverse-jacobian")
 CLASSES = {

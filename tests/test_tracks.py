@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from ffarm import cli
+from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.rollout import CANNOT_RUN as CANNOT_RUN_REASON
 from ffarm.evaluation.seeds import check_selectable
@@ -20,7 +21,6 @@ from ffarm.scoring.leaderboard import CANNOT_RUN, OVER_BUDGET, RANKED, rank_trac
 from ffarm.scoring.pipeline import resolve_scenarios
 from ffarm.scoring.ranking import RankingSettings
 from ffarm.scoring.tracks import ENERGY_BUDGET, Track, energy_ratio, reference_of, track_of, tracks_of
-from ffarm.tasks.scenarios import load_scenario, scenario_names
 
 LEADERBOARD = Path(__file__).resolve().parents[1] / "baselines" / "leaderboard"
 STATE = ("paper-spread", "paper-disturbed", "uncertain", "tumbling", "figure8", "payload")

@@ -17,10 +17,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from ffarm import cli, policies, scoring
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation import episode_metrics, rollout
+from ffarm.files import data_dir
 from ffarm.learning import algorithms, envs, hyperparams, training
 from ffarm.policies import apply_wrappers
-from ffarm.tasks.scenarios import data_dir, load_scenario
 
 # Every shipped learned model: the leaderboard's rows and the archived single-seed models of ffarm 0.2.
 SHIPPED = sorted(str(p.parent.relative_to(data_dir("baselines"))) for p in data_dir("baselines").glob("**/model.zip"))

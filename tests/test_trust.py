@@ -19,10 +19,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from ffarm import cli
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.rollout import make_env
 from ffarm.policies.sb3_files import load_model, safe_custom_objects
 from ffarm.policies.sources import load_policy_file, registered_policies, resolve_policy
-from ffarm.tasks.scenarios import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = "residual-ppo-tuned"

@@ -16,10 +16,11 @@ from optuna.trial import TrialState
 
 from ffarm import cli
 from ffarm.control import BaselineConfig, load_baseline_config
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.errors import EvaluationError, UsageError
+from ffarm.files import data_dir
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
-from ffarm.tasks.scenarios import data_dir, load_scenario
 from ffarm.tuning import study as study_module
 from ffarm.tuning import subject as subject_module
 from ffarm.tuning.backends import RayBackend, run_all

@@ -17,11 +17,12 @@ from optuna.trial import TrialState
 pytest.importorskip("stable_baselines3")
 
 from ffarm import cli
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.errors import UsageError
+from ffarm.files import data_dir
 from ffarm.learning import training
 from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
-from ffarm.tasks.scenarios import data_dir, load_scenario
 from ffarm.tuning.rl import RLSubject
 from ffarm.tuning.storage import STUDY_FILE, STUDY_NAME
 

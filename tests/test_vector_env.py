@@ -277,10 +277,10 @@ def test_residual_vec_env_equals_dummy_vec_env_of_residual_wrappers(target):
     the base's command in the terminal observation (documented)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from ffarm.environments.registration import load_scenario
     from ffarm.environments.wrappers import FLAT_SIZE, ActionRepeat
     from ffarm.learning.residual import ResidualWrapper
     from ffarm.learning.sb3 import ResidualSB3VecEnv
-    from ffarm.tasks.scenarios import load_scenario
 
     scenario, n, repeat, duration = load_scenario("uncertain"), 3, 5, 0.5
     kwargs = RESIDUAL_KWARGS[target]

@@ -12,7 +12,7 @@ import gymnasium as gym
 import pytest
 
 import ffarm  # noqa: F401  (registers the scenarios)
-from ffarm.tasks.scenarios import data_dir
+from ffarm.files import data_dir
 
 ALGOS = ("ppo", "sac", "td3")
 # A few hundred steps: smaller rollouts and warm-up than the file's (the command line's -params).

@@ -6,8 +6,8 @@ Importing ffarm registers ``FreeFloatingArm-v0`` and the other scenarios of ``en
 
 from importlib.metadata import PackageNotFoundError, version
 
+from ffarm.environments.registration import register_all
 from ffarm.physics.layout import REASONS as TERMINATION_REASONS
-from ffarm.tasks.scenarios import register_all
 
 try:
     __version__ = version("ffarm")

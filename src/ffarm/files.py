@@ -1,6 +1,7 @@
 """Result files: atomic writes (a reader, or a resumed run, never sees a half-written file),
 the one JSON encoding every result file of ffarm uses (strict JSON: NaN and infinities as
-``null``), the TOML literals of the ``policy.toml`` files ffarm writes, and output folders.
+``null``), the TOML literals of the ``policy.toml`` files ffarm writes, output folders, and the
+data folders ffarm ships (:func:`data_dir`).
 
 ## Output folders
 
@@ -30,6 +31,7 @@ import socket
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +43,21 @@ class WriteError(OSError):
 
     def __str__(self) -> str:
         return f"cannot write {self.filename}: {self.strerror}"
+
+
+def data_dir(name: str) -> Path:
+    """A data folder shipped with ffarm (``envs`` or ``baselines``).
+
+    A built wheel carries them inside the package (``ffarm/_data``); an editable install or a
+    source checkout reads them from the repository's top level.
+    """
+    packaged = Path(str(resources.files("ffarm"))) / "_data" / name
+    if packaged.is_dir():
+        return packaged
+    checkout = Path(__file__).resolve().parents[2] / name
+    if checkout.is_dir():
+        return checkout
+    raise FileNotFoundError(f"ffarm's {name}/ folder is missing: looked in {packaged} and {checkout}")
 
 
 def check_writable(folder: str | Path) -> None:

@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ffarm.tasks.scenarios import load_scenario
+    from ffarm.environments.registration import load_scenario
 
     try:
         scenario = load_scenario(args.scenario)

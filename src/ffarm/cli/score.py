@@ -46,6 +46,7 @@ from pathlib import Path
 from ffarm.cli import comma_list
 from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
+from ffarm.environments.registration import scenario_names, spec_names
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, Terminated
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
@@ -55,7 +56,6 @@ from ffarm.scoring.leaderboard import headline
 from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, resolve_scenarios, score
 from ffarm.scoring.ranking import RANKING_METRIC
 from ffarm.scoring.report import format_table, summary_rows, track_rows
-from ffarm.tasks.scenarios import scenario_names, spec_names
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -55,7 +55,7 @@ from ffarm.tuning import (
 )
 
 if TYPE_CHECKING:
-    from ffarm.tasks.scenarios import Scenario
+    from ffarm.environments.registration import Scenario
     from ffarm.tuning.rl import RLSubject
 
 RL_OPTIONS = ("timesteps", "train_seed", "base", "hyperparams", "overrides")  # rl:<algo> only

@@ -39,8 +39,8 @@ from ffarm.control.task_space import (
     TransposeJacobianController,
     TransposeJacobianGains,
 )
+from ffarm.files import data_dir
 from ffarm.physics.nominal import NominalModel
-from ffarm.tasks.scenarios import data_dir
 
 BASELINE_NAMES: tuple[str, ...] = (
     "dsc",

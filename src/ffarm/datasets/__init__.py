@@ -31,12 +31,12 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.rollout import action_array, target_rows, true_kinematics
 from ffarm.evaluation.seeds import check_split
 from ffarm.physics import plant
 from ffarm.policies.sources import PolicySource
-from ffarm.tasks.scenarios import Scenario
 
 DATA_EXTRA = "pip install 'ffarm[data]'"
 

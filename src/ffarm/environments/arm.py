@@ -155,7 +155,7 @@ class FreeFloatingArmEnv(gym.Env):
       truncates at the same step. Giving ``gym.make`` another ``duration`` or ``dt`` does not
       change that wrapper: a shorter episode ends first (the env truncates), but a longer one
       is cut at the registered step unless ``gym.make`` also gets ``max_episode_steps=round(duration
-      / dt)`` (as ``ffarm.tasks.scenarios.Scenario.make`` passes), which also gives
+      / dt)`` (as ``ffarm.environments.registration.Scenario.make`` passes), which also gives
       ``TimeAwareObservation`` and sb3-contrib's ``TimeFeatureWrapper`` the right horizon.
     * Termination: a runaway state (|joint rate| or |base rate| over ``max_rate`` rad/s,
       |current| over ``max_current`` A), a non-finite state (the integration diverged within a

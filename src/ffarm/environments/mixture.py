@@ -25,7 +25,7 @@ observations, auxiliary rows and termination codes: one kernel call per member p
 ## Overrides
 
 An argument given over a mixture's (``gym.make("FreeFloatingArmTrainMix-v0", param_spread=0)``,
-``gym.make_vec``, :meth:`ffarm.tasks.scenarios.Scenario.make`, ``ffarm train --set env.KEY=...``)
+``gym.make_vec``, :meth:`ffarm.environments.registration.Scenario.make`, ``ffarm train --set env.KEY=...``)
 applies to **every member**, over the member's own value (:func:`with_overrides`): without this
 rule the members that set ``param_spread`` themselves (every one of ``train-mix``) would keep
 theirs, and an override would reach only some members, silently. The shared settings

@@ -94,7 +94,7 @@ def is_stochastic(env_kwargs: Mapping[str, Any]) -> bool:
 
 
 def check_selectable(scenario: Any, what: str) -> None:
-    """``ValueError`` naming ``what`` if ``scenario`` (a :class:`ffarm.tasks.scenarios.Scenario`), or a
+    """``ValueError`` naming ``what`` if ``scenario`` (a :class:`ffarm.environments.registration.Scenario`), or a
     member of it when it is a mixture, draws nothing at random: each of its seeds gives the one
     episode that is, for a suite scenario (``paper``), its test episode, so no training or
     validation seed of it is unseen by the test (docs/protocol.md)."""

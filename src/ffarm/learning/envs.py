@@ -20,9 +20,9 @@ from typing import Any
 
 import gymnasium as gym
 
+from ffarm.environments.registration import Scenario
 from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
 from ffarm.policies import apply_wrappers
-from ffarm.tasks.scenarios import Scenario
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
 FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"

@@ -53,10 +53,11 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.environments.registration import Scenario, load_scenario
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import TRAINING_FROM, TRAINING_SEEDS, check_split, parse_seeds
+from ffarm.files import data_dir
 from ffarm.learning.domains import DomainError, check_domains
-from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 
 ALGORITHMS = ("sac", "td3", "ppo")
 OFF_POLICY = ("sac", "td3")

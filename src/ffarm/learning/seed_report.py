@@ -11,7 +11,7 @@ runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
    ``max_energy`` only runs whose median energy is at most that factor of the DSC's on every
    selection scenario compete (if none is, the one of the lowest such factor is chosen, and the
    report says so). A mixture among them is scored member by member, as scenarios
-   ``MIXTURE.MEMBER`` (:meth:`~ffarm.tasks.scenarios.Scenario.members`): a target per test
+   ``MIXTURE.MEMBER`` (:meth:`~ffarm.environments.registration.Scenario.members`): a target per test
    scenario, such as an energy bound, must hold on each member's validation episodes, which
    the mixture's pooled episodes can hide (one member above the bound, the others below);
 2. **reports** every run on the test seeds of the ``scenarios`` (the suite by default): per
@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
@@ -44,7 +45,6 @@ from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
 from ffarm.scoring.report import ScoreResult, markdown_table
-from ffarm.tasks.scenarios import Scenario
 
 N_RESAMPLES = 10_000  # over a handful of training seeds the resamples are cheap
 FINISHED = "finished"

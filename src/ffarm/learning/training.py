@@ -54,7 +54,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.files import BOOKKEEPING, atomic_write, json_bytes, listing, toml_value
+from ffarm.files import BOOKKEEPING, atomic_write, data_dir, json_bytes, listing, toml_value
 from ffarm.learning.algorithms import build_model, load_model
 from ffarm.learning.callbacks import (
     AtomicCheckpointCallback,
@@ -76,7 +76,6 @@ from ffarm.learning.hyperparams import (
     TrainingError,
     make_plan,
 )
-from ffarm.tasks.scenarios import data_dir
 
 EPISODE_LOG = "evaluations.json"
 # what train writes to --out

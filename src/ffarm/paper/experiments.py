@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 
 from ffarm.control import DSCController, Policy, make_baseline
+from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.evaluation.rollout import Episode, rollout
-from ffarm.tasks.scenarios import load_scenario
 
 UNCLIPPED_VOLTAGE = 1.0e4  # V: a voltage limit no run reaches ("raise the limit so nothing clips")
 K1_VALUES = (0.5, 1.0, 3.0)  # Figure 8 (k2 = 3 throughout)

@@ -62,8 +62,8 @@ from ffarm.control.policy import MissingObservation
 from ffarm.evaluation.errors import UsageError, check_unique
 from ffarm.evaluation.rollout import SupportsPredict
 from ffarm.evaluation.run_control import policy_error
+from ffarm.files import data_dir
 from ffarm.policies.sb3_files import check_model, load_model, read_data
-from ffarm.tasks.scenarios import data_dir
 
 POLICY_FILE = "policy.toml"
 

@@ -119,7 +119,7 @@ class Results:
 
 def policy_configuration(description: dict[str, Any]) -> tuple[str, str]:
     """``(where, text)``: the file a policy came from and its text (its TOML), or what it is when it has no such file."""
-    from ffarm.tasks.scenarios import data_dir
+    from ffarm.files import data_dir
 
     kind, target = description.get("kind"), str(description.get("target"))
     if kind == "baseline":

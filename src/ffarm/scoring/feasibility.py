@@ -8,7 +8,7 @@ on :data:`CHECK_SEEDS` seeds of a randomized one; where a policy cannot act on t
 observation (the DSC on positions only), :data:`OUTPUT_FEEDBACK` runs in its place. Each run is
 :func:`ffarm.evaluation.rollout.rollout` (the loop of every number of ffarm), whose episode holds
 the target; a wrapper samples the true state. A mixture is feasible when every member is: each
-member is checked as a scenario of its own (:meth:`ffarm.tasks.scenarios.Scenario.members`).
+member is checked as a scenario of its own (:meth:`ffarm.environments.registration.Scenario.members`).
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.tasks.feasibility import Feasibility, reach_margin
-from ffarm.tasks.scenarios import Scenario
 
 CHECK_POLICIES = ("dsc", "computed-torque")
 CHECK_SEEDS = 5  # seeds 0 .. 4 of a randomized scenario

@@ -45,18 +45,18 @@ from tqdm.auto import tqdm
 from ffarm import cluster
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import Scenario, load_scenario, scenario_names
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, ignore_interrupts, interrupts, policy_error
 from ffarm.evaluation.seeds import seeds_for
-from ffarm.files import FolderError, WriteError, check_writable, claim_folder
+from ffarm.files import FolderError, WriteError, check_writable, claim_folder, data_dir
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
 from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute_batch, series_stride, slug
 from ffarm.scoring.tracks import reference_of, tracks_of
-from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario, scenario_names
 
 DEFAULT_OUT = "results/score"  # results/ is git-ignored
 # what a run writes

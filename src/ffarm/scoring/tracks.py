@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import TRACKS, Scenario
 from ffarm.evaluation.errors import UsageError
-from ffarm.tasks.scenarios import TRACKS, Scenario
 
 ENERGY_BUDGET = 2.0  # a policy's median energy per scenario, at most this times its track reference's
 DEFAULT_VOLTAGE = EnvConfig().max_voltage  # V: the ideal drive of the state track
@@ -93,7 +93,7 @@ def reference_of(scenario: Scenario) -> str:
 
 
 def tracks_of(scenarios: Sequence[Scenario]) -> list[Track]:
-    """The tracks of ``scenarios`` in :data:`~ffarm.tasks.scenarios.TRACKS` order (only those with a
+    """The tracks of ``scenarios`` in :data:`~ffarm.environments.registration.TRACKS` order (only those with a
     scenario); :class:`UsageError` when a track's scenarios disagree on the observation or the reference."""
     tracks = []
     for name in TRACKS:

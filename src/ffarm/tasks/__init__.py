@@ -1,1 +1,2 @@
-"""What the robot is asked to do: desired trajectories, voltage disturbances, and the scenario specs of ``envs/``."""
+"""What the robot is asked to do: desired trajectories, voltage disturbances and their feasibility (the scenario specs of
+``envs/`` are registered by :mod:`ffarm.environments.registration`, which needs the environment's configuration)."""

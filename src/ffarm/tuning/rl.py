@@ -53,8 +53,9 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
+from ffarm.environments.registration import Scenario, load_scenario
 from ffarm.evaluation.errors import UsageError
-from ffarm.files import atomic_write, toml_value
+from ffarm.files import atomic_write, data_dir, toml_value
 from ffarm.learning.hyperparams import (
     TrainConfig,
     TrainingError,
@@ -64,7 +65,6 @@ from ffarm.learning.hyperparams import (
     training_seed,
 )
 from ffarm.policies.sources import POLICY_FILE
-from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 from ffarm.tuning.objective import EvalTask, evaluate_policy
 from ffarm.tuning.space import SearchSpaceError, rl_search_space, space_json
 from ffarm.tuning.subject import Call, Report, Subject, objective_steps

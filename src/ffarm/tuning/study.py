@@ -65,6 +65,7 @@ from tqdm.auto import tqdm
 
 from ffarm.control import BaselineConfig
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split
 from ffarm.files import FolderError, atomic_write, claim_folder, json_bytes
@@ -72,7 +73,6 @@ from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.ranking import RANKING_RULE
 from ffarm.scoring.store import code_fingerprint
 from ffarm.scoring.tracks import ENERGY_BUDGET, reference_of
-from ffarm.tasks.scenarios import Scenario
 from ffarm.tuning import DEFAULT_SEEDS, DEFAULT_TRIALS, DEFAULT_VALIDATION_SEEDS, SAMPLERS, report
 from ffarm.tuning.backends import LocalBackend, RayBackend, open_backend, run_all
 from ffarm.tuning.objective import EvalTask, reference_records

@@ -18,7 +18,7 @@ import copy
 from pathlib import Path
 from typing import Any
 
-from ffarm.tasks.scenarios import data_dir
+from ffarm.files import data_dir
 
 ZOO_ALGORITHMS = ("ppo", "sac", "td3")
 

@@ -1,4 +1,5 @@
-"""Scenario specs: one TOML file per registered environment id, in the repository's ``envs/``.
+"""Scenario registration: one TOML spec per registered environment id, in the repository's ``envs/``
+(the role of Gymnasium's ``envs/registration.py``).
 
 A spec names the environment id it registers, a short description, and the keyword
 arguments of :class:`ffarm.environments.arm.FreeFloatingArmEnv` (plant, nominal model, trajectory, initial
@@ -42,47 +43,30 @@ scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs whe
 from __future__ import annotations
 
 import dataclasses
-import pkgutil
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 
 from ffarm.checks import known_keys
+from ffarm.environments.config import SHARED_KEYS, EnvConfig
+from ffarm.files import data_dir
 
 # Through ffarm.environments.registered: an argument given over a mixture's reaches every member.
+# By name, as Gymnasium's entry points are: registering loads neither numba nor the kernels.
 ENTRY_POINT = "ffarm.environments.registered:make_env"
 VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
-# The environment's validated configuration, by name: the tasks layer sits below the environments.
-CONFIG_CLASS = "ffarm.environments.config:EnvConfig"
-SHARED_KEYS = "ffarm.environments.config:SHARED_KEYS"
 TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
 # The leaderboard's tracks (ffarm.scoring.tracks): a spec may name its own; else its observation and drive place it.
 TRACKS = ("state", "output-feedback", "hardware")
 MEMBER_KEYS = ("scenario", "weight", "name", "env")
 
 
-def env_config(kwargs: dict[str, Any]) -> Any:
+def env_config(kwargs: dict[str, Any]) -> EnvConfig:
     """The :class:`ffarm.environments.config.EnvConfig` of environment arguments (``render_mode`` aside)."""
-    return pkgutil.resolve_name(CONFIG_CLASS)(**{k: v for k, v in kwargs.items() if k != "render_mode"})
-
-
-def data_dir(name: str) -> Path:
-    """A data folder shipped with ffarm (``envs`` or ``baselines``).
-
-    A built wheel carries them inside the package (``ffarm/_data``); an editable install or a
-    source checkout reads them from the repository's top level.
-    """
-    packaged = Path(str(resources.files("ffarm"))) / "_data" / name
-    if packaged.is_dir():
-        return packaged
-    checkout = Path(__file__).resolve().parents[3] / name
-    if checkout.is_dir():
-        return checkout
-    raise FileNotFoundError(f"ffarm's {name}/ folder is missing: looked in {packaged} and {checkout}")
+    return EnvConfig(**{k: v for k, v in kwargs.items() if k != "render_mode"})
 
 
 @dataclass(frozen=True)
@@ -196,10 +180,9 @@ def _parse_text(path: Path) -> Scenario:
     for key, value in (("training", training), ("ranked", ranked)):
         if not isinstance(value, bool):
             raise ValueError(f"scenario spec {path}: {key} must be true or false, got {value!r}")
-    config_class = pkgutil.resolve_name(CONFIG_CLASS)
-    known_keys(f"scenario spec {path}: [env]", env, (f.name for f in dataclasses.fields(config_class) if f.init))
+    known_keys(f"scenario spec {path}: [env]", env, (f.name for f in dataclasses.fields(EnvConfig) if f.init))
     try:
-        config_class(**env)  # the environment's own checks and limits, before anything is allocated
+        EnvConfig(**env)  # the environment's own checks and limits, before anything is allocated
     except (TypeError, ValueError) as err:
         raise ValueError(f"scenario spec {path}: [env] {err}") from None
     if "mixture" in data:
@@ -252,13 +235,12 @@ def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, An
         env_config({**env, "mixture": members})
     except (TypeError, ValueError) as err:
         raise ValueError(f"scenario spec {path}: [mixture] {err}") from None
-    for key in pkgutil.resolve_name(SHARED_KEYS):  # every member agrees on them: state them once
+    for key in SHARED_KEYS:  # every member agrees on them: state them once
         given = [m.pop(key) for m in members if key in m]
         if given:
             env = {**env, key: given[0]}
     # the members hold the others in full: at the top they would be overrides
-    shared = pkgutil.resolve_name(SHARED_KEYS)
-    return {**{key: value for key, value in env.items() if key in shared}, "mixture": members}
+    return {**{key: value for key, value in env.items() if key in SHARED_KEYS}, "mixture": members}
 
 
 def spec_names() -> list[str]:
