@@ -1,6 +1,7 @@
 """FreeFloatingArm-v0 as a Gymnasium environment: API checks, seeding, errors, rendering,
 and the docstring's tables against the code."""
 
+import dataclasses
 import inspect
 import re
 import warnings
@@ -12,7 +13,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import ffarm
+from ffarm.environments.arguments import SHELL_ARGUMENTS, env_arguments, markdown_table
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import load_scenario, scenario_names
 from ffarm.environments.wrappers import FLAT_SIZE, FlatObservation
 from ffarm.physics import plant
@@ -347,19 +350,48 @@ def test_docstring_action_table_matches_the_space():
     np.testing.assert_array_equal([float(r[3]) for r in rows], space.high)
 
 
-def test_docstring_arguments_table_matches_the_signature():
+def test_arguments_tables_are_made_from_the_one_definition():
+    """The docstring's and docs/environment.md's Arguments tables are EnvConfig's fields (scripts/env_docs.py)."""
+    table = markdown_table(env_arguments())
+    doc = inspect.getdoc(FreeFloatingArmEnv).split("## Arguments\n\n")[1].split("\n\n## ")[0]
+    assert doc == table, "the docstring's Arguments table is stale: run python scripts/env_docs.py"
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "environment.md").read_text()
+    assert f"<!-- arguments:start -->\n{table}\n<!-- arguments:end -->" in docs, "run python scripts/env_docs.py"
     rows = _table("Arguments")
-    params = inspect.signature(FreeFloatingArmEnv.__init__).parameters
-    assert [r[0] for r in rows] == [p for p in params if p != "self"]
-    for name, default, _ in rows:
-        actual = params[name].default
-        documented = default.strip('"')
-        if isinstance(actual, tuple):
-            assert tuple(float(v) for v in re.findall(r"-?[\d.]+", documented)) == actual, name
-        elif isinstance(actual, (int, float)) and not isinstance(actual, bool):
-            assert float(documented) == actual, name
-        else:
-            assert documented == str(actual), name
+    assert [r[0] for r in rows] == [p for p in inspect.signature(FreeFloatingArmEnv.__init__).parameters if p != "self"]
+    config_names = {f.name for f in dataclasses.fields(EnvConfig) if f.init}
+    assert {r[0] for r in rows} == config_names | {a.name for a in SHELL_ARGUMENTS}
+    assert all(r[3] and r[4] for r in rows)  # every argument has a unit ("-": none) and a meaning
+
+
+def _drifted(change) -> object:
+    """A function whose signature is the environment's, with ``change`` applied to its parameter list."""
+
+    def drifted(*args, **kwargs):
+        pass
+
+    signature = inspect.signature(FreeFloatingArmEnv.__init__)
+    drifted.__signature__ = signature.replace(parameters=change(list(signature.parameters.values())))
+    return drifted
+
+
+def test_a_signature_that_drifts_from_envconfig_is_refused():
+    assert [a.name for a in env_arguments(_drifted(lambda ps: ps))][:2] == ["render_mode", "true_params"]
+    with pytest.raises(ValueError, match=r"lacks \['dt'\] and has \[\] besides"):
+        env_arguments(_drifted(lambda ps: [p for p in ps if p.name != "dt"]))
+    with pytest.raises(ValueError, match=r"lacks \[\] and has \['dt_s'\] besides"):
+        env_arguments(_drifted(lambda ps: [*ps, ps[1].replace(name="dt_s")]))
+    with pytest.raises(ValueError, match=r"dt: float = 0.02\) differs from its definition \(float = 0.01"):
+        env_arguments(_drifted(lambda ps: [p.replace(default=0.02) if p.name == "dt" else p for p in ps]))
+    with pytest.raises(ValueError, match=r"substeps: float = 4\) differs from its definition \(int = 4"):
+        env_arguments(_drifted(lambda ps: [p.replace(annotation="float") if p.name == "substeps" else p for p in ps]))
+
+
+def test_from_config_rebuilds_the_same_configuration():
+    config = EnvConfig(
+        dt=0.02, duration=1.0, param_spread=0.05, current_limit=2.0, payload={"capture_time": 0.5, "mass": 0.1}
+    )
+    assert FreeFloatingArmEnv.from_config(config).config == config
 
 
 def test_version_is_exposed():

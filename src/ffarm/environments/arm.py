@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 from ffarm.environments.batch import actions_array
-from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig
+from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig, MixtureMember
 from ffarm.environments.mixture import make_batch
 from ffarm.environments.outputs import (
     action_space,
@@ -31,6 +31,8 @@ from ffarm.physics.nominal import NominalModel
 from ffarm.physics.payload import Payload, PayloadSpec
 from ffarm.physics.plant import PlantParams
 from ffarm.tasks.trajectories import Trajectory
+
+CONFIG_ARGUMENTS = tuple(f.name for f in dataclasses.fields(EnvConfig) if f.init)  # what the env passes on
 
 
 def check_reset_options(options: dict | None, config: EnvConfig, name: str = "options['state']") -> np.ndarray | None:
@@ -189,34 +191,34 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Arguments
 
-    | Argument | Default | Meaning |
-    |----------|---------|---------|
-    | render_mode | None | "rgb_array" (numpy frames) or "human" (a window; needs the render extra) |
-    | true_params | "true" | simulated plant: PlantParams, preset name or dict |
-    | nominal_params | "nominal" | model given to controllers: PlantParams, preset name or dict |
-    | trajectory | "circle" | "circle", "figure8", "setpoint", a table (e.g. "rotating": a path on a turning body) or a trajectory object |
-    | initial_config | (0, 0, 0, -2, 2) | initial g = (x0, y0, th0, q1, q2) (m, m, rad, rad, rad) |
-    | disturbance | "none" | "none" or "paper" (Figure 5's voltage disturbance) |
-    | payload | None | a payload grasped mid-episode: a table of capture_time (s), mass (kg), offset (m), radius (m), each a number or [low, high] drawn per episode |
-    | param_spread | 0.0 | per-episode randomization of the true parameters, fraction in [0, 0.5] |
-    | joint_angle_noise | 0.0 | half width of the uniform initial joint angle offsets (rad) |
-    | base_spin | 0.0 | initial base angular rate (rad/s) |
-    | obs_noise | 0.0 | standard deviation of the sensor noise (SI units) |
-    | observation | "full" | observed keys: "full" (the table above) or "positions" (no velocities) |
-    | observation_format | "dict" | "dict" (the Dict above) or "flat" (FlatObservation's float32 Box of 25 numbers, 14 with positions) |
-    | encoder_resolution | 0 | encoder counts per revolution quantising th0, q1, q2 (0: ideal) |
-    | measurement_delay | 0 | sensor keys delayed by this many control periods (0 to 100) |
-    | dt | 0.01 | control period (s), 1e-6 to 1 |
-    | substeps | 4 | RK4 steps per control period (end-effector within 1e-6 m of DOP853 over 30 s) |
-    | max_voltage | 250.0 | voltage of a unit action (V) |
-    | current_limit | None | current limit of the motor drive (A): the drive lowers the voltage so that abs(i) stays within it and clips it to max_voltage (None: ideal drive; a maxon RE 30 48 V: 1.74 A at 48 V, ffarm.physics.plant.MAXON_RE30_48V) |
-    | duration | 30.0 | episode length before truncation (s), at most 10^6 periods |
-    | error_weight | 1.0 | reward weight of the tracking error (1/m) |
-    | voltage_weight | 0.01 | reward weight of the squared normalized voltage |
-    | max_tracking_error | 3.0 | termination bound on the tracking error (m) |
-    | max_rate | 100.0 | termination bound on joint and base rates (rad/s) |
-    | max_current | 1000.0 | termination bound on motor currents (A) |
-    | mixture | None | a distribution of tasks: members {"weight": w, "name": ..., **arguments}, one drawn per episode |
+    | Argument | Type | Default | Unit | Meaning |
+    |----------|------|---------|------|---------|
+    | render_mode | str or None | None | - | "rgb_array" (numpy frames) or "human" (a window; needs the render extra) |
+    | true_params | PlantParams or str or dict | "true" | - | simulated plant: PlantParams, preset name or dict |
+    | nominal_params | PlantParams or str or dict | "nominal" | - | model given to controllers: PlantParams, preset name or dict |
+    | trajectory | str or dict or Trajectory | "circle" | m | "circle", "figure8", "setpoint", a table (e.g. "rotating": a path on a turning body) or a trajectory object |
+    | initial_config | tuple[float, ...] | (0.0, 0.0, 0.0, -2.0, 2.0) | m, m, rad, rad, rad | initial g = (x0, y0, th0, q1, q2) |
+    | disturbance | str | "none" | V | "none" or "paper" (Figure 5's voltage disturbance) |
+    | payload | PayloadSpec or dict or None | None | s, kg, m | a payload grasped mid-episode: a table of capture_time (s), mass (kg), offset (m), radius (m), each a number or [low, high] drawn per episode |
+    | param_spread | float | 0.0 | - | per-episode randomization of the true parameters, fraction in [0, 0.5] |
+    | joint_angle_noise | float | 0.0 | rad | half width of the uniform initial joint angle offsets |
+    | base_spin | float | 0.0 | rad/s | initial base angular rate |
+    | obs_noise | float | 0.0 | SI | standard deviation of the sensor noise (in each sensor's unit) |
+    | observation | str | "full" | - | observed keys: "full" (the Observation Space table) or "positions" (no velocities) |
+    | observation_format | str | "dict" | - | "dict" (the Observation Space's Dict) or "flat" (FlatObservation's float32 Box of 25 numbers, 14 with positions) |
+    | encoder_resolution | int | 0 | counts/rev | encoder counts per revolution quantising th0, q1, q2 (0: ideal), at most 2^32 |
+    | measurement_delay | int | 0 | periods | sensor keys delayed by this many control periods (0 to 100) |
+    | dt | float | 0.01 | s | control period, 1e-6 to 1 |
+    | substeps | int | 4 | - | RK4 steps per control period (end-effector within 1e-6 m of DOP853 over 30 s) |
+    | max_voltage | float | 250.0 | V | voltage of a unit action |
+    | current_limit | float or None | None | A | current limit of the motor drive: the drive lowers the voltage so that abs(i) stays within it and clips it to max_voltage (None: ideal drive; a maxon RE 30 48 V: 1.74 A at 48 V, ffarm.physics.plant.MAXON_RE30_48V) |
+    | duration | float | 30.0 | s | episode length before truncation, at most 10^6 periods |
+    | error_weight | float | 1.0 | 1/m | reward weight of the tracking error |
+    | voltage_weight | float | 0.01 | - | reward weight of the squared normalized voltage |
+    | max_tracking_error | float | 3.0 | m | termination bound on the tracking error |
+    | max_rate | float | 100.0 | rad/s | termination bound on joint and base rates |
+    | max_current | float | 1000.0 | A | termination bound on motor currents |
+    | mixture | Sequence[Mapping[str, Any] or MixtureMember] or None | None | - | a distribution of tasks: members {"weight": w, "name": ..., **arguments}, one drawn per episode |
 
     ## Version History
 
@@ -286,39 +288,17 @@ class FreeFloatingArmEnv(gym.Env):
         max_tracking_error: float = 3.0,
         max_rate: float = 100.0,
         max_current: float = 1000.0,
-        mixture: Sequence[Mapping[str, Any]] | None = None,
+        mixture: Sequence[Mapping[str, Any] | MixtureMember] | None = None,
     ) -> None:
+        # The arguments are EnvConfig's fields (their one definition; ffarm.environments.arguments
+        # checks this signature against them) and the shell's render_mode and observation_format.
+        arguments = locals()
         if render_mode == "human" and not pygame_installed():
             raise ImportError(HUMAN_NEEDS)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
-        self.config = EnvConfig(
-            true_params=true_params,
-            nominal_params=nominal_params,
-            trajectory=trajectory,
-            initial_config=initial_config,
-            disturbance=disturbance,
-            param_spread=param_spread,
-            joint_angle_noise=joint_angle_noise,
-            base_spin=base_spin,
-            obs_noise=obs_noise,
-            observation=observation,
-            encoder_resolution=encoder_resolution,
-            measurement_delay=measurement_delay,
-            dt=dt,
-            substeps=substeps,
-            max_voltage=max_voltage,
-            duration=duration,
-            error_weight=error_weight,
-            voltage_weight=voltage_weight,
-            max_tracking_error=max_tracking_error,
-            max_rate=max_rate,
-            max_current=max_current,
-            payload=payload,
-            current_limit=current_limit,
-            mixture=mixture,
-        )
+        self.config = EnvConfig(**{name: arguments[name] for name in CONFIG_ARGUMENTS})
         self.observation_format = check_observation_format(observation_format)
         self.action_space = action_space()
         self.observation_space = observation_space(self.config.observation_keys, self.observation_format)
@@ -330,7 +310,7 @@ class FreeFloatingArmEnv(gym.Env):
     @classmethod
     def from_config(cls, config: EnvConfig, render_mode: str | None = None) -> FreeFloatingArmEnv:
         """The environment of an existing configuration (e.g. a vector environment's ``config``)."""
-        return cls(render_mode, **{f.name: getattr(config, f.name) for f in dataclasses.fields(config) if f.init})
+        return cls(render_mode, **{name: getattr(config, name) for name in CONFIG_ARGUMENTS})
 
     # ------------------------------------------------------------------------------------------
     # The settings users read most, from the config (all of them: ``env.unwrapped.config``).
@@ -372,7 +352,7 @@ class FreeFloatingArmEnv(gym.Env):
     @property
     def trajectory(self) -> Trajectory:
         """The desired end-effector trajectory ``x_d(t)`` (of this episode's member on a mixture)."""
-        return self.episode_config.trajectory
+        return cast(Trajectory, self.episode_config.trajectory)  # a Trajectory once EnvConfig has resolved its spec
 
     @property
     def true_params(self) -> PlantParams:

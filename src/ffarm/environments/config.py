@@ -77,15 +77,19 @@ def _params(name: str, value: PlantParams | str | dict) -> PlantParams:
     raise ValueError(f"{name} must be a PlantParams, a preset name or a dict, got {type(value).__name__}")
 
 
+def _argument(default: Any, unit: str, meaning: str) -> Any:
+    """A field of :class:`EnvConfig`: an argument of the environment with its ``default``, its ``unit``
+    and its one-line ``meaning`` (``field.metadata``)."""
+    return field(default=default, metadata={"unit": unit, "meaning": meaning})
+
+
 @dataclass(frozen=True)
 class EnvConfig:
-    """Validated settings of one environment configuration (see the environment's Arguments table).
+    """Validated settings of one environment configuration: the environment's arguments.
 
-    Units: ``dt``, ``duration`` (s); ``max_voltage`` (V); ``joint_angle_noise`` (rad);
-    ``base_spin`` (rad/s); ``obs_noise`` (SI units of each sensor); ``encoder_resolution``
-    (counts per revolution); ``measurement_delay`` (control periods); ``error_weight`` (1/m);
-    ``max_tracking_error`` (m); ``max_rate`` (rad/s); ``max_current``, ``current_limit`` (A);
-    ``payload``: a :class:`~ffarm.physics.payload.PayloadSpec` (s, kg, m).
+    Each field is one argument of the environment, defined here once: its type, its default and, in
+    ``field.metadata``, its ``unit`` (``"-"``: none) and ``meaning`` (the Arguments table of the environment's
+    docstring and of ``docs/environment.md`` are made from them: :mod:`ffarm.environments.arguments`).
 
     Limits: ``dt`` in [:data:`MIN_DT` = 1e-6 s, 1 s]; at most :data:`MAX_STEPS` = 10^6 control
     periods per episode (``duration / dt``; the target and disturbance tables hold 64 bytes a
@@ -98,30 +102,54 @@ class EnvConfig:
     distribution of tasks (the module's Mixtures section).
     """
 
-    true_params: PlantParams | str | dict = "true"
-    nominal_params: PlantParams | str | dict = "nominal"
-    trajectory: Any = "circle"
-    initial_config: tuple[float, ...] = PAPER_INITIAL_G
-    disturbance: str = "none"
-    payload: PayloadSpec | dict | None = None
-    param_spread: float = 0.0
-    joint_angle_noise: float = 0.0
-    base_spin: float = 0.0
-    obs_noise: float = 0.0
-    observation: str = "full"
-    encoder_resolution: int = 0
-    measurement_delay: int = 0
-    dt: float = 0.01
-    substeps: int = 4
-    max_voltage: float = 250.0
-    current_limit: float | None = None
-    duration: float = 30.0
-    error_weight: float = 1.0
-    voltage_weight: float = 0.01
-    max_tracking_error: float = 3.0
-    max_rate: float = 100.0
-    max_current: float = 1000.0
-    mixture: Sequence[Mapping[str, Any] | MixtureMember] | None = None
+    true_params: PlantParams | str | dict = _argument("true", "-", "simulated plant: PlantParams, preset name or dict")
+    nominal_params: PlantParams | str | dict = _argument(
+        "nominal", "-", "model given to controllers: PlantParams, preset name or dict"
+    )
+    trajectory: str | dict | Trajectory = _argument(
+        "circle",
+        "m",
+        '"circle", "figure8", "setpoint", a table (e.g. "rotating": a path on a turning body) or a trajectory object',
+    )
+    initial_config: tuple[float, ...] = _argument(
+        PAPER_INITIAL_G, "m, m, rad, rad, rad", "initial g = (x0, y0, th0, q1, q2)"
+    )
+    disturbance: str = _argument("none", "V", '"none" or "paper" (Figure 5\'s voltage disturbance)')
+    payload: PayloadSpec | dict | None = _argument(
+        None,
+        "s, kg, m",
+        "a payload grasped mid-episode: a table of capture_time (s), mass (kg), offset (m), radius (m), "
+        "each a number or [low, high] drawn per episode",
+    )
+    param_spread: float = _argument(0.0, "-", "per-episode randomization of the true parameters, fraction in [0, 0.5]")
+    joint_angle_noise: float = _argument(0.0, "rad", "half width of the uniform initial joint angle offsets")
+    base_spin: float = _argument(0.0, "rad/s", "initial base angular rate")
+    obs_noise: float = _argument(0.0, "SI", "standard deviation of the sensor noise (in each sensor's unit)")
+    observation: str = _argument(
+        "full", "-", 'observed keys: "full" (the Observation Space table) or "positions" (no velocities)'
+    )
+    encoder_resolution: int = _argument(
+        0, "counts/rev", "encoder counts per revolution quantising th0, q1, q2 (0: ideal), at most 2^32"
+    )
+    measurement_delay: int = _argument(0, "periods", "sensor keys delayed by this many control periods (0 to 100)")
+    dt: float = _argument(0.01, "s", "control period, 1e-6 to 1")
+    substeps: int = _argument(4, "-", "RK4 steps per control period (end-effector within 1e-6 m of DOP853 over 30 s)")
+    max_voltage: float = _argument(250.0, "V", "voltage of a unit action")
+    current_limit: float | None = _argument(
+        None,
+        "A",
+        "current limit of the motor drive: the drive lowers the voltage so that abs(i) stays within it and clips it "
+        "to max_voltage (None: ideal drive; a maxon RE 30 48 V: 1.74 A at 48 V, ffarm.physics.plant.MAXON_RE30_48V)",
+    )
+    duration: float = _argument(30.0, "s", "episode length before truncation, at most 10^6 periods")
+    error_weight: float = _argument(1.0, "1/m", "reward weight of the tracking error")
+    voltage_weight: float = _argument(0.01, "-", "reward weight of the squared normalized voltage")
+    max_tracking_error: float = _argument(3.0, "m", "termination bound on the tracking error")
+    max_rate: float = _argument(100.0, "rad/s", "termination bound on joint and base rates")
+    max_current: float = _argument(1000.0, "A", "termination bound on motor currents")
+    mixture: Sequence[Mapping[str, Any] | MixtureMember] | None = _argument(
+        None, "-", 'a distribution of tasks: members {"weight": w, "name": ..., **arguments}, one drawn per episode'
+    )
     nominal_model: NominalModel = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
