@@ -32,7 +32,7 @@ from ffarm.checks import dataclass_numbers
 from ffarm.control import dsc_kernel
 from ffarm.control.linalg import damped_solve, mtv, mv, spd_solve
 from ffarm.control.policy import Policy, coordinates
-from ffarm.environments.batch import PARALLEL_MIN, FastestOf
+from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
 from ffarm.physics.nominal import NominalModel
 
 Backend = Literal["numba", "numpy"]
@@ -196,7 +196,7 @@ class DSCController(Policy):
         self._signals = np.full((n, len(dsc_kernel.SIGNALS), 2), np.nan)
         self._theta = np.zeros((n, 3, self.NODES))  # the bases Theta_i of the last step (compiled backend)
         self._no_start = np.zeros(n, dtype=bool)
-        # Below PARALLEL_MIN a multithreaded launch costs more than it saves (as for the plant).
+        # The serial kernel, or the faster of the two lately (a race, not a threshold: ffarm.physics.dispatch).
         self._kernel = (
             FastestOf(dsc_kernel.step_serial, dsc_kernel.step_parallel) if n >= PARALLEL_MIN else dsc_kernel.step_serial
         )

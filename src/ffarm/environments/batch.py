@@ -20,9 +20,7 @@ copy, after the kernel; with ideal sensors it is skipped.
 
 from __future__ import annotations
 
-import math
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numba
@@ -31,11 +29,8 @@ import numpy as np
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.sensors import Sensors
 from ffarm.physics import kernels, layout, plant
+from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
 from ffarm.physics.payload import Payload, capture
-
-# Batches at least this large may use the multithreaded kernel; below it a parallel launch costs more than it saves.
-PARALLEL_MIN = 64
-
 
 _KINDS = {
     "b": "booleans",
@@ -81,43 +76,6 @@ def actions_array(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
 def _short(value: Any, length: int = 60) -> str:
     text = repr(value)
     return text if len(text) <= length else text[: length - 3] + "..."
-
-
-class FastestOf:
-    """Calls whichever of several equivalent functions has lately been the fastest.
-
-    The serial and the multithreaded step kernels compute bit-identical results, but which is
-    faster depends on the machine's load at the moment: two threads finish a batch in about
-    half the time on idle cores, yet take longer than one when other processes keep a core
-    busy (each parallel step waits for its slower thread). So both are timed: each is tried
-    first, then the faster one runs and the other is re-timed every :attr:`probe_every` calls.
-    """
-
-    probe_every = 64
-
-    def __init__(self, *functions: Callable[..., Any]) -> None:
-        self.functions = functions
-        self.cost = [math.inf] * len(functions)  # moving average of seconds per call
-        self.calls = [0] * len(functions)
-
-    def __call__(self, *args: Any) -> Any:
-        if len(self.functions) == 1:
-            return self.functions[0](*args)
-        untimed = [k for k, n in enumerate(self.calls) if n < 2]  # the first call of each is a warm-up
-        best = min(range(len(self.cost)), key=self.cost.__getitem__)
-        if untimed:
-            k = untimed[0]
-        elif sum(self.calls) % self.probe_every == 0:
-            k = min((k for k in range(len(self.cost)) if k != best), key=self.cost.__getitem__)
-        else:
-            k = best
-        start = time.perf_counter()
-        out = self.functions[k](*args)
-        elapsed = time.perf_counter() - start
-        if self.calls[k]:
-            self.cost[k] = elapsed if math.isinf(self.cost[k]) else 0.7 * self.cost[k] + 0.3 * elapsed
-        self.calls[k] += 1
-        return out
 
 
 class ArmBatch:
