@@ -7,6 +7,8 @@ The same layer check from a shell: ``lint-imports`` (its contract is in ``pyproj
 from __future__ import annotations
 
 import ast
+import re
+import tomllib
 from pathlib import Path
 
 import gymnasium as gym
@@ -38,6 +40,29 @@ def test_no_import_cycle():
             if back is not None:
                 cycles.append((module, *back))
     assert cycles == [], f"import cycles: {cycles}"
+
+
+def _layer(module: str, layers: list[list[str]]) -> int:
+    """The index of ``module``'s layer in the contract (0: the top)."""
+    top = ".".join(module.split(".")[:2])
+    return next(k for k, layer in enumerate(layers) if top in layer)
+
+
+def test_no_module_names_a_module_of_a_higher_layer():
+    """What the layer contract cannot see: a module named in a string (an entry point, ``pkgutil.resolve_name``,
+    ``importlib.import_module``) is on the naming module's layer or below."""
+    contract = tomllib.loads(PYPROJECT.read_text())["tool"]["importlinter"]["contracts"][0]
+    layers = [[name.strip() for name in entry.split("|")] for entry in contract["layers"]]
+    named = re.compile(r"^(ffarm(?:\.\w+)+)(?::[\w.]+)?$")
+    upward = []
+    for path in _modules():
+        importer = ".".join(("ffarm", *path.relative_to(PACKAGE).with_suffix("").parts))
+        for node in ast.walk(ast.parse(path.read_text())):
+            match = named.match(node.value) if isinstance(node, ast.Constant) and isinstance(node.value, str) else None
+            if match and _layer(match[1], layers) < _layer(importer, layers):
+                upward.append(f"{importer} names {node.value}")
+    assert upward == []
+    assert _layer("ffarm.environments.config", layers) < _layer("ffarm.tasks.trajectories", layers)
 
 
 def _modules() -> list[Path]:
