@@ -53,11 +53,14 @@ import gymnasium as gym
 from ffarm.checks import known_keys
 from ffarm.environments.config import SHARED_KEYS, EnvConfig
 from ffarm.files import data_dir
+from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION
 
 # Through ffarm.environments.registered: an argument given over a mixture's reaches every member.
 # By name, as Gymnasium's entry points are: registering loads neither numba nor the kernels.
 ENTRY_POINT = "ffarm.environments.registered:make_env"
 VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
+SPATIAL_ID = "FreeFloatingArm3D-v0"
+SPATIAL_ENTRY_POINT = "ffarm.environments.spatial:FreeFloatingArm3DEnv"  # made with the spatial extra (MuJoCo)
 TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
 # The leaderboard's tracks (ffarm.scoring.tracks): a spec may name its own; else its observation and drive place it.
 TRACKS = ("state", "output-feedback", "hardware")
@@ -296,3 +299,11 @@ def register_all() -> None:
                 max_episode_steps=scenario.max_episode_steps,
                 kwargs=scenario.kwargs,
             )
+
+
+def register_spatial() -> None:
+    """Register ``FreeFloatingArm3D-v0`` (idempotent). Making it needs the ``spatial`` extra (MuJoCo)."""
+    if SPATIAL_ID not in gym.registry:
+        gym.register(
+            id=SPATIAL_ID, entry_point=SPATIAL_ENTRY_POINT, max_episode_steps=round(SPATIAL_DURATION / SPATIAL_DT)
+        )
