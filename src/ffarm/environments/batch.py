@@ -21,7 +21,7 @@ copy, after the kernel; with ideal sensors it is skipped.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numba
 import numpy as np
@@ -31,6 +31,7 @@ from ffarm.environments.sensors import Sensors
 from ffarm.physics import kernels, layout, plant
 from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
 from ffarm.physics.payload import Payload, capture
+from ffarm.tasks.trajectories import Trajectory
 
 _KINDS = {
     "b": "booleans",
@@ -135,7 +136,7 @@ class ArmBatch:
         The clock is discrete, so the kernel looks these up instead of calling Python per step.
         """
         t = np.arange(length) * self.config.dt
-        pos, vel, acc = self.config.trajectory(t)
+        pos, vel, acc = cast(Trajectory, self.config.trajectory)(t)  # resolved from its spec by EnvConfig
         self.targets = np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1), dtype=np.float64)
         fn = self.config.disturbance_fn
         self.disturbances = np.zeros((length, 2)) if fn is None else np.ascontiguousarray(fn(t), dtype=np.float64)
