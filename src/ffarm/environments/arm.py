@@ -7,7 +7,6 @@ the vector environment of :mod:`ffarm.environments.vector`.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any, cast
 
@@ -15,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.environments.batch import actions_array
-from ffarm.environments.config import PAPER_INITIAL_G, EnvConfig, MixtureMember
+from ffarm.environments.config import CONFIG_ARGUMENTS, PAPER_INITIAL_G, EnvConfig, MixtureMember
 from ffarm.environments.mixture import make_batch
 from ffarm.environments.outputs import (
     action_space,
@@ -31,8 +30,6 @@ from ffarm.physics.nominal import NominalModel
 from ffarm.physics.payload import Payload, PayloadSpec
 from ffarm.physics.plant import PlantParams
 from ffarm.tasks.trajectories import Trajectory
-
-CONFIG_ARGUMENTS = tuple(f.name for f in dataclasses.fields(EnvConfig) if f.init)  # what the env passes on
 
 
 def check_reset_options(options: dict | None, config: EnvConfig, name: str = "options['state']") -> np.ndarray | None:

@@ -222,7 +222,7 @@ class EnvConfig:
         allowed = 'a non-empty sequence of members {"weight": w, "name": ..., **environment arguments}'
         if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Sequence) or not value:
             raise ValueError(f"mixture must be {allowed}, got {value!r}")
-        top = {f.name: getattr(self, f.name) for f in fields(self) if f.init and f.name != "mixture"}
+        top = {name: getattr(self, name) for name in CONFIG_ARGUMENTS if name != "mixture"}
         members = tuple(MixtureMember.of(k, item, top) for k, item in enumerate(value))
         if not math.isfinite(sum(m.weight for m in members)):  # what the draws divide by
             raise ValueError(
@@ -347,6 +347,9 @@ class EnvConfig:
         )
 
 
+CONFIG_ARGUMENTS = tuple(f.name for f in fields(EnvConfig) if f.init)  # the environment arguments it holds
+
+
 @dataclass(frozen=True)
 class MixtureMember:
     """One member of a mixture: its ``weight`` (> 0), ``name``, its own ``arguments`` (those it
@@ -402,6 +405,7 @@ def _within(name: str, k: int, value: float, bound: float, what: str) -> None:
 
 
 __all__ = [
+    "CONFIG_ARGUMENTS",
     "EnvConfig",
     "MAX_SETTING",
     "MAX_STEPS",

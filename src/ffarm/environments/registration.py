@@ -42,7 +42,6 @@ scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs whe
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +50,7 @@ from typing import Any
 import gymnasium as gym
 
 from ffarm.checks import known_keys
-from ffarm.environments.config import SHARED_KEYS, EnvConfig
+from ffarm.environments.config import CONFIG_ARGUMENTS, SHARED_KEYS, EnvConfig
 from ffarm.files import data_dir
 from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION
 
@@ -183,7 +182,7 @@ def _parse_text(path: Path) -> Scenario:
     for key, value in (("training", training), ("ranked", ranked)):
         if not isinstance(value, bool):
             raise ValueError(f"scenario spec {path}: {key} must be true or false, got {value!r}")
-    known_keys(f"scenario spec {path}: [env]", env, (f.name for f in dataclasses.fields(EnvConfig) if f.init))
+    known_keys(f"scenario spec {path}: [env]", env, CONFIG_ARGUMENTS)
     try:
         EnvConfig(**env)  # the environment's own checks and limits, before anything is allocated
     except (TypeError, ValueError) as err:
