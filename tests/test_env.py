@@ -364,6 +364,24 @@ def test_arguments_tables_are_made_from_the_one_definition():
     assert all(r[3] and r[4] for r in rows)  # every argument has a unit ("-": none) and a meaning
 
 
+@pytest.mark.parametrize(
+    ("name", "allowed", "refused"),
+    [
+        ("param_spread", 0.5, 0.51),  # "fraction in [0, 0.5]"
+        ("dt", 1.0, 1.01),  # "1e-6 to 1"
+        ("dt", 1e-6, 0.9e-6),  # (with duration = 1 ms: at most 10^6 periods)
+        ("measurement_delay", 100, 101),  # "0 to 100"
+        ("encoder_resolution", 2**32, 2**32 + 1),  # "at most 2^32"
+        ("duration", 1e6 * 0.01, 1.0001e6 * 0.01),  # "at most 10^6 periods" (of the default dt)
+    ],
+)
+def test_the_ranges_the_arguments_table_states_are_enforced(name, allowed, refused):
+    other = {"duration": 1e-3} if name == "dt" and allowed < 0.01 else {}
+    EnvConfig(**{name: allowed}, **other)
+    with pytest.raises(ValueError, match=name):
+        EnvConfig(**{name: refused}, **other)
+
+
 def _drifted(change) -> object:
     """A function whose signature is the environment's, with ``change`` applied to its parameter list."""
 
