@@ -19,6 +19,7 @@ from ffarm.environments.registration import load_scenario
 from ffarm.files import data_dir
 from ffarm.policies import resolve_policy
 from ffarm.scoring.pipeline import plan
+from ffarm.scoring.records import StoredEpisode
 
 HERE = __name__  # the module name the policy below is imported under
 SEEDS = range(20_000, 20_006)  # validation seeds; they draw five of train-mix's six members
@@ -116,6 +117,7 @@ def test_a_record_without_member_is_whole_and_a_non_string_member_is_not(scored)
             assert task.stored() == ("unreadable", None), member
         del record["member"]  # as records were written before they had one
         task.record_path.write_text(json.dumps(record))
-        assert task.stored() == ("done", record)
+        assert task.stored() == ("done", StoredEpisode.from_json(record))
+        assert task.stored()[1].member is None and StoredEpisode.from_json(json.loads(text)).member is not None
     finally:
         task.record_path.write_bytes(text)  # the module's other tests read it
