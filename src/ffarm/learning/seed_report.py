@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -63,7 +64,8 @@ def find_runs(sweep: Path) -> list[Run]:
     sweep = Path(sweep)
     if not sweep.is_dir():
         raise UsageError(f"SWEEP {sweep} is not a folder (give the --out folder of an `ffarm train --seeds` sweep)")
-    runs, unfinished = [], []
+    runs: list[Run] = []
+    unfinished: list[Run] = []
     for folder in sorted(sweep.glob("seed-*")):
         suffix = folder.name.removeprefix("seed-")
         if not (suffix.isdigit() and (folder / "policy.toml").is_file()):
@@ -88,7 +90,7 @@ def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: 
     """``{"iqm", "ci95", "values"}`` of one number per training seed: the IQM and its percentile
     bootstrap interval (training seeds resampled with replacement)."""
     x = np.asarray(values, dtype=float)
-    samples = iqm(x[resample_indices(len(x), 0, n_resamples, seed)])
+    samples = cast(np.ndarray, iqm(x[resample_indices(len(x), 0, n_resamples, seed)]))  # one IQM per resample
     return {"iqm": iqm(x), "ci95": list(percentile_interval(samples, CONFIDENCE)), "values": x.tolist()}
 
 

@@ -59,6 +59,7 @@ import gymnasium as gym
 
 from ffarm.control import BASELINE_NAMES
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation.errors import UsageError, check_unique
 from ffarm.evaluation.rollout import SupportsPredict
 from ffarm.evaluation.run_control import policy_error
@@ -277,7 +278,7 @@ def _fitting(model: Any, env: gym.Env, name: str) -> gym.Env:
     if want.shape != have.shape or keys(want) != keys(have):
         raise MissingObservation(
             f"policy {name!r}: its model takes observations {want}, this environment gives {have} "
-            f"(observing {sorted(env.unwrapped.observation_space.spaces)})"
+            f"(observing {keys(env.unwrapped.observation_space)})"
         )
     return env
 
@@ -311,7 +312,9 @@ class PolicySource:
         if self.kind == "baseline":
             from ffarm import control as controllers
 
-            policy = controllers.make_baseline(self.target, env.unwrapped.nominal_model)
+            core = env.unwrapped
+            assert isinstance(core, FreeFloatingArmEnv), f"policy {self.name!r} runs on ffarm's environments"
+            policy = controllers.make_baseline(self.target, core.nominal_model)
             policy.check_observation_space(env.observation_space)  # MissingObservation: scored as failures
             return policy, env
         if self.kind == "sb3":
@@ -328,6 +331,7 @@ class PolicySource:
         spec = load_policy_file(self.target)
         env = apply_wrappers(env, spec.wrappers or ())
         if spec.loader == "sb3":
+            assert spec.model is not None  # load_policy_file requires a model for the sb3 loader
             algorithm = spec.algorithm or detect_algorithm(spec.model)
             model = _load_sb3(str(spec.model), algorithm, self.fingerprint, self.trusted)
             env = env if spec.wrappers is not None else _observation_adapter(env, model.observation_space, self.name)
@@ -363,6 +367,7 @@ def _registered_source(name: str, path: Path, trust: bool = False) -> PolicySour
         raise FileNotFoundError(f"policy {name!r}: model file {spec.model} is missing")
     if spec.loader == "sb3":
         _require_sb3(name)
+        assert spec.model is not None  # load_policy_file requires a model for the sb3 loader
         _check_model(spec.model, trust)
     digest = hashlib.sha256(path.read_bytes())
     if spec.model is not None:

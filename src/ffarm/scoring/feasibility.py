@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
 from ffarm.policies.sources import PolicySource, resolve_policy
@@ -39,8 +40,10 @@ class _StateTap(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.robot = self.env.unwrapped.plant_params.robot  # drawn at reset on a randomized scenario
-        self.g: list[np.ndarray] = [self.env.unwrapped.state[:5]]
+        core = self.env.unwrapped
+        assert isinstance(core, FreeFloatingArmEnv)  # the planar scenarios' env
+        self.robot = core.plant_params.robot  # drawn at reset on a randomized scenario
+        self.g: list[np.ndarray] = [core.state[:5]]
         return obs, info
 
     def step(self, action):
@@ -82,6 +85,7 @@ def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) ->
 
     episode = rollout(build, env_kwargs, seed)
     tap = taps[0]
+    assert episode.signals.horizon_steps is not None  # rollout sets the configured horizon
     result = reach_margin(tap.robot, np.array(tap.g), episode.target_pos, episode.time)
     return RunCheck(
         source.name, seed, result, episode.signals.failed, episode.signals.horizon_steps * episode.signals.dt

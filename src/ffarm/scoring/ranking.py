@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import cast
 
 import numpy as np
 
@@ -153,11 +154,11 @@ def _estimate(value: float, resampled: np.ndarray, seeds: int | None = None) -> 
 
 
 def _normalized_iqm(data: np.ndarray) -> np.ndarray:
-    return iqm(data[..., 0, :] / data[..., 1, :])
+    return cast(np.ndarray, iqm(data[..., 0, :] / data[..., 1, :]))  # an array: data has resample axes
 
 
 def _improvement(data: np.ndarray) -> np.ndarray:
-    return paired_improvement(data[..., 0, :], data[..., 1, :])
+    return cast(np.ndarray, paired_improvement(data[..., 0, :], data[..., 1, :]))
 
 
 def _paired(

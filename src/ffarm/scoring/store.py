@@ -264,7 +264,7 @@ def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, b
         batch_size=batch_size,
     )
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **result.series)
+    np.savez_compressed(buffer, **result.series)  # type: ignore[arg-type]  # numpy's stub maps **kwds onto allow_pickle
     atomic_write(task.series_path, buffer.getvalue())
     data = json_bytes(record.to_json())
     atomic_write(task.record_path, data)

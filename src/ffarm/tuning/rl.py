@@ -171,6 +171,7 @@ def run_trial(
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ffarm-tune-") as folder:
         config = spec.config(params, folder, spec.command(params, label))
+        assert spec.timesteps is not None  # RLSubject resolves the table's n_timesteps
         callbacks = [] if report_fraction is None else [_progress(report_fraction, spec.timesteps)]
         trained = train(config, log=_quiet, extra_callbacks=callbacks)
         if trained.metadata["status"] != "finished":

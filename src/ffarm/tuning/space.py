@@ -31,6 +31,7 @@ the caller's ``accept``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -175,7 +176,7 @@ def search_space(config: BaselineConfig) -> dict[str, FloatDistribution]:
     return {name: parse_range(config, name, table) for name, table in config.search.items()}
 
 
-def space_json(space: dict[str, FloatDistribution]) -> dict[str, str]:
+def space_json(space: Mapping[str, BaseDistribution]) -> dict[str, str]:
     """The space as JSON strings (Optuna's own encoding): what a resumed study compares."""
     return {name: distribution_to_json(distribution) for name, distribution in space.items()}
 
@@ -204,5 +205,5 @@ def rl_search_space(
         default = table[name]
         if isinstance(default, (dict, list)):
             raise SearchSpaceError(f"{at}: only a number, string or boolean can be searched; {name} is {default!r}")
-        space[name] = parse_table(at, entry, default, lambda value, name=name: accept(name, value), choices=True)
+        space[name] = parse_table(at, entry, default, functools.partial(accept, name), choices=True)
     return space

@@ -14,6 +14,7 @@ import sqlite3
 from collections.abc import Callable
 from contextlib import closing
 from pathlib import Path
+from typing import cast
 
 import optuna
 from optuna.trial import FrozenTrial, TrialState
@@ -95,4 +96,4 @@ def best_trial(study: optuna.Study, log: Callable[[str], None] = lambda message:
             "warning: every trial has failed episodes or is over the energy budget on the training seeds; "
             "the best of them is kept"
         )
-        return min(complete_trials(study), key=lambda t: t.value)
+        return min(complete_trials(study), key=lambda t: cast(float, t.value))  # a complete trial has its value

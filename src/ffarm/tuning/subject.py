@@ -14,7 +14,7 @@ environment steps, and the policy files of the output folder. Two kinds:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,7 @@ class Subject:
     """The interface :func:`ffarm.tuning.study.tune` uses; the defaults suit a subject whose trials leave no files."""
 
     name: str  # the output's default folder name and the progress bar's label
-    space: dict[str, BaseDistribution]  # the searched parameters, in the table's order
+    space: Mapping[str, BaseDistribution]  # the searched parameters, in the table's order
     search: Json  # the [search] table as written (tune.json)
 
     def defaults(self) -> Json:
