@@ -15,7 +15,7 @@ import numpy as np
 
 from ffarm.environments.batch import actions_array
 from ffarm.environments.config import CONFIG_ARGUMENTS, PAPER_INITIAL_G, EnvConfig, MixtureMember
-from ffarm.environments.mixture import make_batch
+from ffarm.environments.mixture import MixtureBatch, make_batch
 from ffarm.environments.outputs import (
     action_space,
     check_observation_format,
@@ -344,7 +344,10 @@ class FreeFloatingArmEnv(gym.Env):
     @property
     def scenario(self) -> str | None:
         """The name of this episode's member on a mixture (``config.mixture[info["member"]].name``), else None."""
-        return None if self.config.mixture is None else self._sim.names[self._sim.member[0]]
+        if self.config.mixture is None:
+            return None
+        assert isinstance(self._sim, MixtureBatch)
+        return self._sim.names[self._sim.member[0]]
 
     @property
     def trajectory(self) -> Trajectory:
@@ -354,7 +357,7 @@ class FreeFloatingArmEnv(gym.Env):
     @property
     def true_params(self) -> PlantParams:
         """The configured true plant (before any per-episode randomization; of this episode's member on a mixture)."""
-        return self.episode_config.true_params
+        return cast(PlantParams, self.episode_config.true_params)  # resolved by EnvConfig
 
     @property
     def payload(self) -> Payload | None:
@@ -395,6 +398,7 @@ class FreeFloatingArmEnv(gym.Env):
             self.render()
         info = step_info(aux[0], NOT_DONE)
         if self.config.mixture is not None:
+            assert isinstance(self._sim, MixtureBatch)
             info["member"] = int(self._sim.member[0])
         return self._observation(obs[0]), info
 
@@ -407,6 +411,7 @@ class FreeFloatingArmEnv(gym.Env):
         truncated = not terminated and self.steps >= self.max_steps
         info = step_info(aux, self._code)
         if self.config.mixture is not None:
+            assert isinstance(self._sim, MixtureBatch)
             info["member"] = int(self._sim.member[0])
         if self.render_mode == "human":
             self.render()

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, cast  # cast: a field read after __post_init__ has resolved it
 
 import numpy as np
 
@@ -211,7 +211,9 @@ class EnvConfig:
         )
         self._check_payload()
         self._check_mixture()
-        put("nominal_model", NominalModel(self.nominal_params, self.dt, self.max_voltage))
+        put(
+            "nominal_model", NominalModel(cast(PlantParams, self.nominal_params), self.dt, self.max_voltage)
+        )  # resolved above
 
     def _check_mixture(self) -> None:
         """``mixture`` as a tuple of :class:`MixtureMember` (or None), each member's configuration
@@ -259,7 +261,10 @@ class EnvConfig:
                 f"payload capture_time must be within the episode (at most duration = {self.duration:g} s), "
                 f"got {spec.capture_time!r}"
             )
-        robot, low = self.true_params.robot, (1.0 - self.param_spread) ** 2  # the smallest m2 b2 a draw can have
+        robot, low = (
+            cast(PlantParams, self.true_params).robot,
+            (1.0 - self.param_spread) ** 2,
+        )  # the smallest m2 b2 a draw can have
         if not spec.largest_moment() < robot.m2 * robot.b2 * low:
             raise ValueError(
                 f"payload mass * offset must stay below m2 b2 = {robot.m2 * robot.b2 * low:.4g} kg m "
@@ -269,7 +274,7 @@ class EnvConfig:
     @property
     def members(self) -> tuple[EnvConfig, ...]:
         """The configurations an episode may run: the mixture's members', or this one alone."""
-        return (self,) if self.mixture is None else tuple(m.config for m in self.mixture)
+        return (self,) if self.mixture is None else tuple(cast(MixtureMember, m).config for m in self.mixture)
 
     @property
     def max_steps(self) -> int:
@@ -329,12 +334,12 @@ class EnvConfig:
     def drive_supply(self) -> float:
         """The supply (V) the motor drive clips to: ``max_voltage`` with a current limit, else inf
         (the ideal drive applies the action's voltage plus the disturbance unchanged)."""
-        return self.max_voltage if math.isfinite(self.current_limit) else math.inf
+        return self.max_voltage if math.isfinite(cast(float, self.current_limit)) else math.inf
 
     @property
     def drive(self) -> Drive:
         """The motor drive (:func:`ffarm.physics.plant.drive_voltage`) of :attr:`current_limit` and :attr:`drive_supply`."""
-        return Drive(self.current_limit, self.drive_supply)
+        return Drive(cast(float, self.current_limit), self.drive_supply)
 
     @property
     def stochastic(self) -> bool:
@@ -343,7 +348,10 @@ class EnvConfig:
         if self.mixture is not None:
             return len(self.mixture) > 1 or self.members[0].stochastic
         return bool(
-            self.param_spread or self.joint_angle_noise or self.obs_noise or (self.payload and self.payload.random)
+            self.param_spread
+            or self.joint_angle_noise
+            or self.obs_noise
+            or (self.payload and cast(PayloadSpec, self.payload).random)
         )
 
 
