@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from ffarm import cli, jobs
+from ffarm.files import data_dir
 from ffarm.learning.hyperparams import TrainConfig, TrainingError
 from ffarm.learning.sweep import expand, parse_sweep
-from ffarm.tasks.scenarios import data_dir
 
 SUITE = [
     "--policies",

@@ -8,7 +8,7 @@ on :data:`CHECK_SEEDS` seeds of a randomized one; where a policy cannot act on t
 observation (the DSC on positions only), :data:`OUTPUT_FEEDBACK` runs in its place. Each run is
 :func:`ffarm.evaluation.rollout.rollout` (the loop of every number of ffarm), whose episode holds
 the target; a wrapper samples the true state. A mixture is feasible when every member is: each
-member is checked as a scenario of its own (:meth:`ffarm.tasks.scenarios.Scenario.members`).
+member is checked as a scenario of its own (:meth:`ffarm.environments.registration.Scenario.members`).
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.tasks.feasibility import Feasibility, reach_margin
-from ffarm.tasks.scenarios import Scenario
 
 CHECK_POLICIES = ("dsc", "computed-torque")
 CHECK_SEEDS = 5  # seeds 0 .. 4 of a randomized scenario
@@ -39,8 +40,10 @@ class _StateTap(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.robot = self.env.unwrapped.plant_params.robot  # drawn at reset on a randomized scenario
-        self.g: list[np.ndarray] = [self.env.unwrapped.state[:5]]
+        core = self.env.unwrapped
+        assert isinstance(core, FreeFloatingArmEnv)  # the planar scenarios' env
+        self.robot = core.plant_params.robot  # drawn at reset on a randomized scenario
+        self.g: list[np.ndarray] = [core.state[:5]]
         return obs, info
 
     def step(self, action):
@@ -82,6 +85,7 @@ def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) ->
 
     episode = rollout(build, env_kwargs, seed)
     tap = taps[0]
+    assert episode.signals.horizon_steps is not None  # rollout sets the configured horizon
     result = reach_margin(tap.robot, np.array(tap.g), episode.target_pos, episode.time)
     return RunCheck(
         source.name, seed, result, episode.signals.failed, episode.signals.horizon_steps * episode.signals.dt

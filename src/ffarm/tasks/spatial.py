@@ -1,4 +1,5 @@
-"""The spatial task: a 3-D circle for the end-effector, and the registration of ``FreeFloatingArm3D-v0``.
+"""The spatial task: a 3-D circle for the end-effector and the registered episode's horizon (``FreeFloatingArm3D-v0``
+is registered by :func:`ffarm.environments.registration.register_spatial`).
 
 The circle's default lies in front of the arm's start pose, within the reach of the 7-joint and
 the 6-joint arm (tests/test_spatial_env.py solves the inverse kinematics on it).
@@ -9,11 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 
-SPATIAL_ID = "FreeFloatingArm3D-v0"
-SPATIAL_ENTRY_POINT = "ffarm.environments.spatial:FreeFloatingArm3DEnv"
 SPATIAL_DURATION, SPATIAL_DT = 20.0, 0.01  # s: the registered episode, 2000 control periods
 
 
@@ -58,11 +56,3 @@ class Circle3D:
         pos = np.asarray(self.center) + r * (c * e1 + s * e2)
         vel = r * w * (-s * e1 + c * e2)
         return pos, vel, -w * w * (pos - np.asarray(self.center))
-
-
-def register_spatial() -> None:
-    """Register ``FreeFloatingArm3D-v0`` (idempotent). Making it needs the ``spatial`` extra (MuJoCo)."""
-    if SPATIAL_ID not in gym.registry:
-        gym.register(
-            id=SPATIAL_ID, entry_point=SPATIAL_ENTRY_POINT, max_episode_steps=round(SPATIAL_DURATION / SPATIAL_DT)
-        )

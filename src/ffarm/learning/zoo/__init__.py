@@ -17,8 +17,7 @@ from __future__ import annotations
 import copy
 from pathlib import Path
 
-from ffarm.files import Json
-from ffarm.tasks.scenarios import data_dir
+from ffarm.files import Json, data_dir
 
 ZOO_ALGORITHMS = ("ppo", "sac", "td3")
 
