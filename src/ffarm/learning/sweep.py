@@ -209,12 +209,13 @@ def _token(sweep_file: Path) -> str | None:
 
 def _absolute(config: TrainConfig) -> TrainConfig:
     """``config`` with its folder and files as absolute paths: a Ray worker's working folder is not the driver's."""
-    files = {
-        name: str(Path(value).resolve())
-        for name in ("scenario", "hyperparams")
-        if (value := getattr(config, name)) is not None and Path(value).is_file()
-    }
-    return dataclasses.replace(config, out=str(Path(config.out).resolve()), **files)
+
+    def absolute(value: str) -> str:
+        return str(Path(value).resolve()) if Path(value).is_file() else value  # else a shipped name
+
+    hyperparams = None if config.hyperparams is None else absolute(config.hyperparams)
+    out = str(Path(config.out).resolve())
+    return dataclasses.replace(config, out=out, scenario=absolute(config.scenario), hyperparams=hyperparams)
 
 
 def _metadata(run: SweepRun) -> Json | None:

@@ -98,7 +98,7 @@ def check_backend(backend: str, address: str | None) -> None:
 
 def _scenario_record(scenario: Scenario, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     shipped = scenario.path is not None and scenario.path.parent == data_dir("envs")
-    path = f"envs/{scenario.path.name}" if shipped else str(scenario.path)
+    path = f"envs/{scenario.path.name}" if shipped and scenario.path is not None else str(scenario.path)
     return {"id": scenario.id, "description": scenario.description, "path": path, "env": env_kwargs}
 
 

@@ -54,8 +54,9 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import optuna
@@ -302,7 +303,7 @@ def run_trials(
     def trials() -> Iterator[Job[int]]:
         while complete + len(pending) < settings.trials:
             study.sampler = make_sampler(settings.sampler, trial_seed(settings.sampler_seed, complete + len(pending)))
-            trial = study.ask(subject.space)
+            trial = study.ask(dict(subject.space))
             fn, args = subject.trial_call(out, trial.number, trial.params, task, reference_ref, reporter(trial.number))
             pending[trial.number] = trial
             yield Job(trial.number, fn, args)
@@ -455,7 +456,9 @@ def tune(
 def _busy_seconds(trials: Sequence[FrozenTrial]) -> float:
     """Wall time (s) during which at least one of ``trials`` ran: the union of their start-to-end intervals."""
     total, end = 0.0, None
-    for start, stop in sorted((t.datetime_start, t.datetime_complete) for t in trials):
+    # a complete trial has both times
+    spans = [(t.datetime_start, t.datetime_complete) for t in trials]
+    for start, stop in sorted(cast(list[tuple[datetime, datetime]], spans)):
         if end is None or start > end:
             total, end = total + (stop - start).total_seconds(), stop
         elif stop > end:
