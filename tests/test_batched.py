@@ -21,6 +21,9 @@ from ffarm.scoring.store import EpisodeTask, code_fingerprint, execute, execute_
 from ffarm.tasks.scenarios import data_dir, load_scenario
 
 TOLERANCE = 1e-9
+# SB3 models: batched actions differ from one-row ones by float32 rounding (ffarm.evaluation.inference), which
+# the dynamics carry into the signals; docs/protocol.md states this tolerance and the leaderboard's measured differences.
+SB3_TOLERANCE = 1e-5
 HERE = __name__
 SIGNALS = ("position_error", "velocity_error", "voltage", "rewards")
 
@@ -29,8 +32,14 @@ def uncertain(duration: float) -> dict:
     return {**load_scenario("uncertain").kwargs, "duration": duration}
 
 
-def assert_same_episode(batched, single) -> None:
-    """Every signal, series and metric of two episodes agree to TOLERANCE (relative or absolute)."""
+def assert_same_episode(batched, single, tolerance: float = TOLERANCE) -> None:
+    """Every signal, series and metric of two episodes agree to ``tolerance`` (relative, or absolute of the
+    signal's largest magnitude, at least 1)."""
+
+    def close(actual, desired, **kwargs) -> None:
+        scale = max(1.0, float(np.abs(desired).max(initial=0.0)))
+        np.testing.assert_allclose(actual, desired, rtol=tolerance, atol=tolerance * scale, **kwargs)
+
     a, b = batched.signals, single.signals
     assert (a.steps, a.failed, a.termination_reason, a.horizon_steps, a.dt) == (
         b.steps,
@@ -40,30 +49,36 @@ def assert_same_episode(batched, single) -> None:
         b.dt,
     )
     for name in SIGNALS:
-        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=TOLERANCE, atol=TOLERANCE, err_msg=name)
+        close(getattr(a, name), getattr(b, name), err_msg=name)
     np.testing.assert_array_equal(a.saturated, b.saturated)
     for name in ("ee_pos", "target_pos", "time"):
-        np.testing.assert_allclose(getattr(batched, name), getattr(single, name), rtol=TOLERANCE, atol=TOLERANCE)
+        close(getattr(batched, name), getattr(single, name), err_msg=name)
     assert batched.observed.keys() == single.observed.keys()
     for key in batched.observed:
-        np.testing.assert_allclose(batched.observed[key], single.observed[key], rtol=TOLERANCE, atol=TOLERANCE)
+        close(batched.observed[key], single.observed[key], err_msg=key)
     ma, mb = episode_metrics(a), episode_metrics(b)
     assert ma.keys() == mb.keys()
     for key, value in ma.items():
         if isinstance(value, float) and isinstance(mb[key], float):
-            assert value == pytest.approx(mb[key], rel=TOLERANCE, abs=TOLERANCE), key
+            assert value == pytest.approx(mb[key], rel=tolerance, abs=tolerance), key
         else:
             assert value == mb[key], key
 
 
-def compare(build, kwargs: dict, seeds: list[int], record: tuple[str, ...] = ("joint_pos", "base_pose")) -> list:
-    """Run ``seeds`` batched and one by one; assert they agree; the batched episodes."""
+def compare(
+    build,
+    kwargs: dict,
+    seeds: list[int],
+    record: tuple[str, ...] = ("joint_pos", "base_pose"),
+    tolerance: float = TOLERANCE,
+) -> list:
+    """Run ``seeds`` batched and one by one; assert they agree to ``tolerance``; the batched episodes."""
     policy = build_batched(build, kwargs, len(seeds))
     assert policy is not None, "expected a batched form"
     episodes = rollout_batch(policy, kwargs, seeds, record=record)
     assert len(episodes) == len(seeds)
     for seed, episode in zip(seeds, episodes):
-        assert_same_episode(episode, rollout(build, kwargs, seed, record=record))
+        assert_same_episode(episode, rollout(build, kwargs, seed, record=record), tolerance)
     return episodes
 
 
@@ -169,17 +184,29 @@ ARCHIVE = data_dir("baselines") / "archive"
 )
 def test_shipped_sb3_policies_batched_equal_rollout(name, duration, seeds):
     pytest.importorskip("stable_baselines3")
-    episodes = compare(resolve_policy(str(ARCHIVE / name)).build, uncertain(duration), seeds)
-    if name == "sac-scratch":
-        assert all(e.signals.failed for e in episodes) and len({e.signals.steps for e in episodes}) > 1
+    build, kwargs = resolve_policy(str(ARCHIVE / name)).build, uncertain(duration)
+    if name != "sac-scratch":
+        compare(build, kwargs, seeds, tolerance=SB3_TOLERANCE)
+        return
+    # sac-scratch diverges: the rounding grows with the error (to 5e-3 m before the bound), so only
+    # how and when each episode ends is compared, and the tracking error over the first half of the episode.
+    episodes = rollout_batch(build_batched(build, kwargs, len(seeds)), kwargs, seeds)
+    for seed, episode in zip(seeds, episodes):
+        single = rollout(build, kwargs, seed)
+        a, b = episode.signals, single.signals
+        assert (a.steps, a.failed, a.termination_reason) == (b.steps, b.failed, b.termination_reason)
+        head = a.steps // 2
+        np.testing.assert_allclose(a.position_error[:head], b.position_error[:head], atol=SB3_TOLERANCE)
+    assert all(e.signals.failed for e in episodes) and len({e.signals.steps for e in episodes}) > 1
 
 
-def test_sb3_models_batched_actions_are_their_one_row_actions_bit_for_bit():
+def test_sb3_models_batched_actions_are_their_one_row_actions_to_the_tolerance():
     pytest.importorskip("stable_baselines3")
-    from ffarm.evaluation.rowexact import row_exact
+    from ffarm.evaluation.inference import ACTION_TOLERANCE, BatchedSB3
     from ffarm.policies.sources import _load_sb3, load_policy_file
 
     rng = np.random.default_rng(7)
+    worst = 0.0
     for folder in (
         ARCHIVE / "residual-sac",
         ARCHIVE / "residual-sac-voltage",
@@ -189,15 +216,15 @@ def test_sb3_models_batched_actions_are_their_one_row_actions_bit_for_bit():
         source = resolve_policy(str(folder))
         spec = load_policy_file(source.target)
         model = _load_sb3(str(spec.model), spec.algorithm or "SAC", source.fingerprint)
-        wrapped = row_exact(model)
-        assert wrapped is not None and takes_batches(wrapped)
+        wrapped = BatchedSB3(model)
+        assert takes_batches(wrapped)
         for n in (3, 17, 64):
             obs = (2.0 * rng.standard_normal((n, *model.observation_space.shape))).astype(np.float32)
             batch, _ = wrapped.predict(obs, deterministic=True)
             rows = np.stack([model.predict(o, deterministic=True)[0] for o in obs])
-            np.testing.assert_array_equal(batch, rows, err_msg=f"{folder}, {n} rows")
-        # The wrapper restores the layers: the model's own batched predict runs as before.
-        assert all("forward" not in layer.__dict__ for layer in model.policy.modules())
+            np.testing.assert_allclose(batch, rows, rtol=0, atol=ACTION_TOLERANCE, err_msg=f"{folder}, {n} rows")
+            worst = max(worst, float(np.abs(batch - rows).max()))
+    assert worst > 0.0  # float32 rounding does differ: the tolerance is needed (docs/protocol.md)
 
 
 # ----------------------------------------------------------------------------------------------

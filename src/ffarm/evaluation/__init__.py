@@ -3,7 +3,7 @@
 * :mod:`~ffarm.evaluation.metrics`: episode signals, the quadrature, per-episode metrics, aggregates;
 * :mod:`~ffarm.evaluation.rollout`: the episode loop (scoring, reproduction, training evaluations);
 * :mod:`~ffarm.evaluation.batched`: the same loop over the seeds of one scenario as one vector env (scoring);
-* :mod:`~ffarm.evaluation.rowexact`: SB3 models over a batch, each row exactly as alone;
+* :mod:`~ffarm.evaluation.inference`: SB3 models over a batch, one forward per control period;
 * :mod:`~ffarm.evaluation.run_control`: deadlines and interrupts of an episode loop;
 * :mod:`~ffarm.evaluation.seeds`: ``--seeds``, the protocol's seed splits and the ``auto`` rule;
 * :mod:`~ffarm.evaluation.statistics`: interquartile mean, probability of improvement, stratified bootstrap, Pareto front;

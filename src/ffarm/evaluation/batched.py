@@ -12,15 +12,16 @@ while the others go on; an action that is not numbers of the right shape, e.g. `
 every running row with ``rollout``'s "invalid action: ..." reason, see
 :func:`~ffarm.evaluation.rollout.action_array`). A finished row gets a zero action, and the policy keeps seeing its
 last observation, until every row has finished; its samples stop where its episode ended.
-``tests/test_batched.py`` checks every metric and series against ``rollout`` to 1e-9.
+``tests/test_batched.py`` checks every metric and series against ``rollout`` to 1e-9 (SB3 models: docs/protocol.md).
 
 ## Which policies run batched (:func:`batched_policy`)
 
 A policy runs batched when it *takes batches*, i.e. its ``predict`` treats the rows of a
 batched observation as independent environments (:func:`takes_batches`): ffarm's controllers
 (:class:`ffarm.control.Policy`), Stable-Baselines3 models and policies (run through
-:class:`ffarm.evaluation.rowexact.RowExactSB3`, so that each row's action is bit for bit the
-action of a one-row ``predict``), and any object with a true ``batched`` attribute. And when
+:class:`ffarm.evaluation.inference.BatchedSB3`: one forward for the batch, whose actions differ
+from one-row actions by float32 rounding, within
+:data:`~ffarm.evaluation.inference.ACTION_TOLERANCE`), and any object with a true ``batched`` attribute. And when
 every wrapper between it and the environment (a ``policy.toml``'s ``[[wrappers]]``, the flat
 adapter of an SB3 model) offers ``batched_policy(agent, num_envs)``: given a batched policy
 acting on the wrapper's outside, a batched policy acting on the env inside the wrapper, with
@@ -43,6 +44,7 @@ import numpy as np
 
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
+from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
     NON_FINITE_ACTION,
     PROGRESS_PERIODS,
@@ -55,15 +57,14 @@ from ffarm.evaluation.rollout import (
     make_env,
     make_episode,
     rollout,
-    target_rows,
     true_kinematics,
 )
-from ffarm.evaluation.rowexact import is_sb3, row_exact
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
-from ffarm.physics import plant
+from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
+_B0, _A1, _B1, _A2, _B2 = (PARAM_NAMES.index(name) for name in ("b0", "a1", "b1", "a2", "b2"))  # columns of ArmBatch.P
 
 
 def takes_batches(policy: Any) -> bool:
@@ -85,9 +86,7 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
     if not takes_batches(policy):
         return None
     if is_sb3(policy):
-        policy = row_exact(policy)
-        if policy is None:
-            return None
+        policy = BatchedSB3(policy)
     chain = []  # the wrappers, outermost first
     while env is not base:
         if not isinstance(env, gym.Wrapper):
@@ -129,23 +128,30 @@ class _Samples:
         self.voltage = np.empty((horizon, n, 2))
         self.saturated = np.empty((horizon, n, 2), dtype=bool)
         self.rewards = np.empty((horizon, n))
-        self._levers: dict[int, tuple[Any, np.ndarray]] = {}  # id(robot) -> (robot, its end-effector levers)
 
-    def _lever(self, robot: Any) -> np.ndarray:
-        """The end-effector levers of a row's true robot (a new robot object after a payload's grasp)."""
-        cached = self._levers.get(id(robot))
-        if cached is None or cached[0] is not robot:
-            cached = self._levers[id(robot)] = (robot, plant.ee_lever(robot))
-        return cached[1]
+    def _targets(self, index: np.ndarray) -> np.ndarray:
+        """``(x_d, dx_d)`` of ``index``'s rows now: each (member, time) pair evaluated once, as
+        :func:`~ffarm.evaluation.rollout.target_rows` (the same scalar calls, so the same numbers)."""
+        sim, out = self.venv.sim, np.empty((len(index), 4))
+        times = sim.steps[index] * self.venv.dt
+        members = getattr(sim, "member", np.zeros(sim.n, dtype=np.int64))[index]  # a mixture's rows run members
+        pairs, inverse = np.unique(np.stack((members, times), axis=1), axis=0, return_inverse=True)
+        for j, (member, time) in enumerate(pairs):
+            row = index[np.argmax(members == member)]  # a row of this member: its trajectory
+            pos, vel, _ = sim.config_of(int(row)).trajectory(float(time))
+            out[inverse.reshape(-1) == j] = np.concatenate((pos, vel))
+        return out
 
     def sample(self, k: int, rows: np.ndarray | slice, obs: dict[str, np.ndarray]) -> None:
         """Sample ``t_k`` of ``rows`` (true kinematics unless observed, as ``rollout``)."""
         venv = self.venv
         if not venv.config.true_kinematics_observed:
+            # The end-effector levers (b0, a1 + b1, a2 + b2) of plant.ee_lever, from the packed true parameters
+            # (the combined plant's after a payload's grasp): the same sums of the same numbers.
             sim, index = venv.sim, np.arange(venv.num_envs)[rows]
-            levers = np.array([self._lever(sim.params[i].robot) for i in index]).reshape(-1, 3)
-            targets = target_rows([sim.config_of(i).trajectory for i in index], sim.steps[index] * venv.dt)
-            self.kinematics[k, index] = true_kinematics(levers, sim.S[index], targets)
+            P = sim.P[index]
+            levers = np.stack((P[:, _B0], P[:, _A1] + P[:, _B1], P[:, _A2] + P[:, _B2]), axis=1)
+            self.kinematics[k, index] = true_kinematics(levers, sim.S[index], self._targets(index))
         else:
             self.kinematics[k, rows] = np.concatenate([obs[key][rows] for key in KINEMATIC_KEYS], axis=-1)
         for key in self.record:
