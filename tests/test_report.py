@@ -111,7 +111,7 @@ def test_a_replay_reruns_the_stored_episode(site):
             assert joints.shape == (len(stored["ee_pos"]), 3, 2) and len(replay["voltage"]) == len(replay["t"]) - 1
             # the drawn end-effector (from the rerun's joint angles) is at the stored end-effector positions
             assert np.allclose(joints[:, 2], stored["ee_pos"], atol=1e-5)
-            # rerun here: the worker's replay, exactly
+            # rerun here alone: the worker's batched replay, exactly
             assert replay_task(data, policy, "uncertain", seed).run() == replay
 
 
@@ -132,8 +132,8 @@ def test_a_policy_that_cannot_be_rebuilt_loses_its_replays_only(site, tmp_path):
     assert "could not be rebuilt here" in (copy / "report" / "policy-zero.html").read_text()
     assert "could not be rebuilt" not in (copy / "report" / "policy-dsc.html").read_text()  # from the cache
     assert [m for m in messages if m.startswith("rerunning")] == [
-        f"rerunning {len(removed)} episode(s) for the replays "
-        f"({len(list((site / 'report' / 'replays').iterdir())) - len(removed)} cached)"
+        f"rerunning {len(removed)} episode(s) for the replays in {len({f.name.split('__')[1] for f in removed})} "
+        f"batch(es) ({len(list((site / 'report' / 'replays').iterdir())) - len(removed)} cached)"
     ]
 
 
@@ -257,3 +257,17 @@ def test_screenshot_of_the_index(browser, site, tmp_path):
     shot = tmp_path / "index.png"
     page.screenshot(path=str(shot), full_page=True)
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_batched_replay_is_the_replay_alone_also_after_a_payload_grasp():
+    from ffarm.policies import resolve_policy
+    from ffarm.report.replay import run_replay, run_replays_batched
+    from ffarm.tasks.scenarios import load_scenario
+
+    source = resolve_policy("dsc")
+    kwargs = {**load_scenario("payload").kwargs, "duration": 10.5}  # the grasp at 10 s changes the robot
+    seeds = [0, 3]
+    batched = run_replays_batched(source, kwargs, seeds, [None, None])
+    alone = [run_replay(source, kwargs, seed) for seed in seeds]
+    assert batched == alone
+    assert batched[0]["base_size"] != batched[1]["base_size"] or batched[0]["joints"] != batched[1]["joints"]

@@ -116,7 +116,7 @@ def build_batched(build: Build, env_kwargs: Mapping[str, Any], num_envs: int) ->
 class _Samples:
     """Per-row sample buffers of a batch: ``(periods + 1, n, ...)`` arrays, filled row by row as rows run."""
 
-    def __init__(self, venv: FreeFloatingArmVectorEnv, record: Sequence[str]) -> None:
+    def __init__(self, venv: FreeFloatingArmVectorEnv, record: Sequence[str], configuration: bool = False) -> None:
         n, horizon = venv.num_envs, venv.max_steps
         spaces = venv.single_observation_space.spaces
         unknown = [key for key in record if key not in spaces]
@@ -128,6 +128,8 @@ class _Samples:
         self.voltage = np.empty((horizon, n, 2))
         self.saturated = np.empty((horizon, n, 2), dtype=bool)
         self.rewards = np.empty((horizon, n))
+        self.configuration = np.empty((horizon + 1, n, 5)) if configuration else None  # true g, for replays
+        self.robots: list[Any] = [None] * n  # with configuration: each row's robot at its last sample
 
     def _targets(self, index: np.ndarray) -> np.ndarray:
         """``(x_d, dx_d)`` of ``index``'s rows now: each (member, time) pair evaluated once, as
@@ -156,6 +158,10 @@ class _Samples:
             self.kinematics[k, rows] = np.concatenate([obs[key][rows] for key in KINEMATIC_KEYS], axis=-1)
         for key in self.record:
             self.observed[key][k, rows] = obs[key][rows]
+        if self.configuration is not None:
+            self.configuration[k, rows] = venv.sim.S[rows, :5]
+            for i in np.arange(venv.num_envs)[rows]:
+                self.robots[i] = venv.sim.params[i].robot
 
 
 def _batch_action(action: Any, n: int) -> np.ndarray:
@@ -178,6 +184,7 @@ def rollout_batch(
     deterministic: bool = True,
     progress: Progress | None = None,
     timeout: float | None = None,
+    configuration: bool = False,
 ) -> list[Episode]:
     """Run the episodes of ``seeds`` on ``FreeFloatingArmEnv(**env_kwargs)`` as one batch (module docstring).
 
@@ -188,6 +195,8 @@ def rollout_batch(
     seed, in order) and ``progress`` (fractions of episodes, in total ``len(seeds)``) are as for
     :func:`ffarm.evaluation.rollout.rollout`; so is ``timeout``, here of the whole batch (its rows
     run together), and a policy raising ``SystemExit``: the rows still running fail, with the reason.
+    ``configuration``: also record each row's true configuration and final robot
+    (:attr:`Episode.configuration`, :attr:`Episode.robot`).
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -195,7 +204,7 @@ def rollout_batch(
     n = len(seeds)
     venv = FreeFloatingArmVectorEnv(num_envs=n, autoreset_mode="disabled", **env_kwargs)
     horizon = venv.max_steps
-    samples = _Samples(venv, record)
+    samples = _Samples(venv, record, configuration)
     steps = np.zeros(n, dtype=np.int64)  # periods run per row (whose samples are all written)
     running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
     reasons: list[str | None] = [None] * n
@@ -262,7 +271,7 @@ def rollout_batch(
         venv.close()
     if progress is not None and credited < n:
         progress(n - credited)
-    return [
+    episodes = [
         make_episode(
             venv.config,
             horizon,
@@ -278,6 +287,10 @@ def rollout_batch(
         )
         for i, m in enumerate(steps)
     ]
+    if samples.configuration is not None:
+        for i, (episode, m) in enumerate(zip(episodes, steps)):
+            episode.configuration, episode.robot = samples.configuration[: m + 1, i].copy(), samples.robots[i]
+    return episodes
 
 
 def run_episodes(build: Build, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> list[Episode]:

@@ -79,6 +79,10 @@ class Episode:
     ``(N, ...)`` (empty if no period ran). ``ee_pos``, ``target_pos``: true end-effector and
     desired positions (m), ``(N + 1, 2)``. ``member``: on a mixture, the name of the member the
     episode drew (``config.mixture[info["member"]].name`` of the reset); ``None`` on any other scenario.
+    ``configuration``: the true ``g = (x0, y0, th0, q1, q2)`` at ``t_0 .. t_N``, ``(N + 1, 5)``, and
+    ``robot``: the episode's true robot at its end (the combined one after a payload's grasp), both
+    only when the batched loop is asked for them (:func:`ffarm.evaluation.batched.rollout_batch`'s
+    ``configuration``, for the report's replays); ``None`` otherwise.
     """
 
     signals: EpisodeSignals
@@ -87,6 +91,8 @@ class Episode:
     ee_pos: np.ndarray
     target_pos: np.ndarray
     member: str | None = None
+    configuration: np.ndarray | None = None
+    robot: Any = None
 
     @property
     def time(self) -> np.ndarray:
