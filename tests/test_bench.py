@@ -68,3 +68,20 @@ def test_the_leaderboard_line_gives_wall_time_episode_rate_and_the_ratio_to_the_
     assert (
         "486 episodes in 21.6 s, 22.5 episodes/s; previous release 216 episodes in 155 s, 1.4 episodes/s (16x" in text
     )
+
+
+def test_the_leaderboard_bench_times_a_score_run_per_policy_with_its_memory():
+    import os
+
+    from ffarm.speed.leaderboard import measure, tree_rss
+
+    assert tree_rss(os.getpid()) > 10 * 2**20  # this Python process alone holds more than 10 MB
+    args = ("--policies", "zero", "--scenarios", "paper,uncertain", "--seeds", "0-2", "--duration", "1", "--no-plots")
+    run = measure(args)
+    # zero and its reference dsc, on paper (deterministic: one seed) and uncertain (three seeds)
+    assert run.episodes == 8 and {name: n for name, (n, _) in run.per_policy.items()} == {"zero": 4, "dsc": 4}
+    assert 0 < sum(seconds for _, seconds in run.per_policy.values()) < run.wall
+    assert run.cpu > 0 and run.report is None  # --no-plots: no report
+    assert run.peak_rss is not None and 50 * 2**20 < run.peak_rss < 1.5 * 2**30
+    text = "\n".join(run.lines())
+    assert "8 episodes in" in text and "| zero | 4 |" in text and "| dsc | 4 |" in text

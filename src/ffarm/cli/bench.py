@@ -20,6 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-score", action="store_true", help="skip timing the default leaderboard (ffarm score, about 25 s)"
     )
     parser.add_argument(
+        "--leaderboard",
+        action="store_true",
+        help="measure the whole leaderboard instead: ffarm score with plots and report, wall and CPU time, "
+        "episodes/s per policy, peak memory (ffarm.speed.leaderboard; minutes)",
+    )
+    parser.add_argument(
         "--training",
         action="store_true",
         help="measure training throughput instead (PPO updates included: ppo-scratch's configuration "
@@ -37,7 +43,14 @@ def run(args: argparse.Namespace) -> int:
     if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
         print("ffarm bench: error: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
         return 2
-    if args.training:
+    if args.leaderboard and args.training:
+        print("ffarm bench: error: --leaderboard and --training measure different things: give one", file=sys.stderr)
+        return 2
+    if args.leaderboard:
+        from ffarm.speed.leaderboard import measure
+
+        text = "\n".join(measure().lines()) + "\n"
+    elif args.training:
         try:
             train_envs = tuple(int(n) for n in args.train_envs.split(","))
         except ValueError:

@@ -1,0 +1,135 @@
+"""``ffarm bench --leaderboard``: the whole leaderboard as a user runs it, timed, with its memory.
+
+One ``ffarm score`` (the default suite, every shipped policy, its plots and the HTML report with
+its replays: what ``make score`` runs) in a fresh folder, as a child process. Measured:
+
+* wall time, and CPU time (user + system, of the process and every worker it waited for), from
+  the start of the process to its end, and the part of it that the HTML report took (from the
+  line saying the scores are written to the line saying the report is);
+* episodes per second per policy: its episodes over the wall time its batches took in the
+  workers (each record's ``wall_time``, a batch's time shared among its episodes);
+* peak resident memory: the largest sum of ``VmRSS`` over the process and its descendants
+  (workers), sampled every :data:`SAMPLE_PERIOD` s from ``/proc`` (Linux; elsewhere not measured).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SAMPLE_PERIOD = 0.2  # s between two readings of the process tree's memory
+PROC = Path("/proc")
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for t in (PROC / str(pid) / "task").iterdir() for c in (t / "children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _rss(pid: int) -> int:
+    """``VmRSS`` of ``pid`` in bytes (0 once it is gone)."""
+    try:
+        for line in (PROC / str(pid) / "status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def tree_rss(pid: int) -> int:
+    """Resident bytes of ``pid`` and all its descendants now."""
+    total, todo = 0, [pid]
+    while todo:
+        current = todo.pop()
+        total += _rss(current)
+        todo += _children(current)
+    return total
+
+
+@dataclass
+class LeaderboardRun:
+    """What :func:`measure` measured."""
+
+    wall: float  # s, the whole ffarm score run
+    cpu: float  # s, user + system of the run and its workers
+    episodes: int
+    peak_rss: int | None  # bytes, None where /proc is missing
+    per_policy: dict[str, tuple[int, float]] = field(default_factory=dict)  # name -> (episodes, s in batches)
+    report: float | None = None  # s of the wall time spent on the HTML report
+
+    def lines(self) -> list[str]:
+        memory = "not measured" if self.peak_rss is None else f"{self.peak_rss / 2**30:.2f} GB"
+        report = "" if self.report is None else f" (of which the HTML report and its replays {self.report:.1f} s)"
+        rows = ["| Policy | Episodes | Batch time (s) | Episodes/s |", "|---|---:|---:|---:|"]
+        rows += [
+            f"| {name} | {n} | {seconds:.1f} | {n / seconds if seconds else float('inf'):,.1f} |"
+            for name, (n, seconds) in sorted(self.per_policy.items(), key=lambda item: -item[1][1])
+        ]
+        return [
+            f"Leaderboard (`ffarm score` on the default suite, plots and HTML report, {os.cpu_count()} CPUs): "
+            f"{self.episodes} episodes in {self.wall:.1f} s wall{report}, {self.cpu:.1f} s CPU (user + system), "
+            f"{self.episodes / self.wall:.1f} episodes/s; peak resident memory {memory} (all processes).",
+            "",
+            *rows,
+        ]
+
+
+def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
+    """Run ``ffarm score --out TMP --no-progress *args`` in a child process and measure it (module docstring)."""
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "score"
+        argv = ["score", "--out", str(out), "--no-progress", *args]
+        command = [sys.executable, "-c", f"import sys; from ffarm.cli import main; sys.exit(main({argv!r}))"]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        start = time.perf_counter()
+        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        peak, stop = [0], threading.Event()
+
+        def sample() -> None:
+            while not stop.wait(SAMPLE_PERIOD):
+                peak[0] = max(peak[0], tree_rss(child.pid))
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        written: dict[str, float] = {}  # when the child said it wrote the scores, then the report
+        assert child.stdout is not None
+        output = []
+        for line in child.stdout:
+            output.append(line)
+            for what, marker in (("scores", "results.json"), ("report", "index.html")):
+                if line.startswith("wrote ") and marker in line:
+                    written.setdefault(what, time.perf_counter())
+        code = child.wait()
+        wall = time.perf_counter() - start
+        stop.set()
+        sampler.join()
+        if code:
+            raise RuntimeError(f"ffarm score failed ({code}):\n{''.join(output[-20:])}")
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        per_policy: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
+        for path in (out / "episodes").glob("*.json"):
+            record = json.loads(path.read_text())
+            per_policy[record["policy"]][0] += 1
+            per_policy[record["policy"]][1] += record["wall_time"]
+        episodes = len(json.loads((out / "results.json").read_text())["episodes"])
+    return LeaderboardRun(
+        wall,
+        cpu,
+        episodes,
+        peak[0] if PROC.is_dir() else None,
+        {name: (int(n), seconds) for name, (n, seconds) in per_policy.items()},
+        written["report"] - written["scores"] if {"report", "scores"} <= set(written) else None,
+    )
