@@ -168,6 +168,13 @@ def test_with_noisy_sensors_the_batch_measures_the_true_state_as_rollout_does():
         assert np.abs(episode.observed["ee_pos"] - episode.ee_pos).max() > 0.02
 
 
+def test_on_a_noisy_mixture_each_row_measures_its_members_true_state_as_rollout_does():
+    spec = load_scenario("train-mix")  # members with other trajectories and spreads, drawn per seed
+    kwargs = {**spec.kwargs, "duration": 4.5, "obs_noise": 0.01}  # overrides every member; past the grasp at 4 s
+    episodes = compare(resolve_policy("dsc").build, kwargs, list(range(6)), record=("ee_pos",))
+    assert len({e.member for e in episodes}) > 1  # the batch holds rows of several members
+
+
 # ----------------------------------------------------------------------------------------------
 # Shipped SB3 policies: through ResidualWrapper, ActionRepeat and FlatObservation (the archived
 # single-seed models of ffarm 0.2 cover the wrapper chains the leaderboard's rows do not)

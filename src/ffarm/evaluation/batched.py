@@ -136,12 +136,17 @@ class _Samples:
         :func:`~ffarm.evaluation.rollout.target_rows` (the same scalar calls, so the same numbers)."""
         sim, out = self.venv.sim, np.empty((len(index), 4))
         times = sim.steps[index] * self.venv.dt
-        members = getattr(sim, "member", np.zeros(sim.n, dtype=np.int64))[index]  # a mixture's rows run members
-        pairs, inverse = np.unique(np.stack((members, times), axis=1), axis=0, return_inverse=True)
-        for j, (member, time) in enumerate(pairs):
-            row = index[np.argmax(members == member)]  # a row of this member: its trajectory
-            pos, vel, _ = sim.config_of(int(row)).trajectory(float(time))
-            out[inverse.reshape(-1) == j] = np.concatenate((pos, vel))
+        members = getattr(sim, "member", None)  # a mixture's rows run their members' trajectories
+        for mine in [slice(None)] if members is None else [members[index] == m for m in np.unique(members[index])]:
+            trajectory = sim.config_of(int(index[mine][0])).trajectory
+            now = times[mine]
+            if now.min() == now.max():  # the usual case: the rows run in step
+                pos, vel, _ = trajectory(float(now[0]))
+                out[mine] = np.concatenate((pos, vel))
+            else:
+                distinct, inverse = np.unique(now, return_inverse=True)
+                rows = [np.concatenate(trajectory(float(t))[:2]) for t in distinct]
+                out[mine] = np.array(rows)[inverse.reshape(-1)]
         return out
 
     def sample(self, k: int, rows: np.ndarray | slice, obs: dict[str, np.ndarray]) -> None:

@@ -119,17 +119,24 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
             raise RuntimeError(f"ffarm score failed ({code}):\n{''.join(output[-20:])}")
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        per_policy: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
-        for path in (out / "episodes").glob("*.json"):
-            record = json.loads(path.read_text())
-            per_policy[record["policy"]][0] += 1
-            per_policy[record["policy"]][1] += record["wall_time"]
         episodes = len(json.loads((out / "results.json").read_text())["episodes"])
+        times = policy_times(out / "episodes")
     return LeaderboardRun(
         wall,
         cpu,
         episodes,
         peak[0] if PROC.is_dir() else None,
-        {name: (int(n), seconds) for name, (n, seconds) in per_policy.items()},
+        times,
         written["report"] - written["scores"] if {"report", "scores"} <= set(written) else None,
     )
+
+
+def policy_times(episodes: Path) -> dict[str, tuple[int, float]]:
+    """Per policy, its episodes in a score run's ``episodes`` folder and the seconds their batches took (the
+    records' ``wall_time``)."""
+    totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
+    for path in episodes.glob("*.json"):
+        record = json.loads(path.read_text())
+        totals[record["policy"]][0] += 1
+        totals[record["policy"]][1] += record["wall_time"]
+    return {name: (int(n), seconds) for name, (n, seconds) in totals.items()}
