@@ -26,6 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.evaluation.batched import build_batched, rollout_batch
 from ffarm.evaluation.rollout import Episode, rollout
 from ffarm.files import atomic_write, json_bytes
@@ -36,17 +37,23 @@ from ffarm.scoring.store import series_stride
 MAX_FRAMES = 400  # frames kept per replay (the page's animation and traces)
 
 
+def _arm(env: gym.Env) -> FreeFloatingArmEnv:
+    core = env.unwrapped
+    assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
+    return core
+
+
 class _ConfigurationTap(gym.Wrapper):
     """Samples the true configuration ``g`` after the reset and after every control period."""
 
     def reset(self, **kwargs: Any):
         result = self.env.reset(**kwargs)
-        self.rows = [np.array(self.env.unwrapped.state[:5], dtype=float)]
+        self.rows = [np.array(_arm(self.env).state[:5], dtype=float)]
         return result
 
     def step(self, action):
         result = self.env.step(action)
-        self.rows.append(np.array(self.env.unwrapped.state[:5], dtype=float))
+        self.rows.append(np.array(_arm(self.env).state[:5], dtype=float))
         return result
 
 
@@ -64,7 +71,7 @@ def run_replay(
     n = len(episode.ee_pos)
     sampled = getattr(taps[-1], "rows", [])  # none when the policy cannot run (unstepped)
     rows = np.array(sampled[:n]) if len(sampled) >= n else np.zeros((0, 5))
-    return frames(episode, rows, taps[-1].unwrapped.plant_params.robot, env_kwargs, seed, stored_ee)
+    return frames(episode, rows, _arm(taps[-1]).plant_params.robot, env_kwargs, seed, stored_ee)
 
 
 def run_replays_batched(
