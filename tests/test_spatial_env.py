@@ -11,9 +11,10 @@ import pytest
 pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 
 import ffarm  # noqa: F401  (registers the ids)
+from ffarm.environments.registration import SPATIAL_ID
 from ffarm.environments.spatial import HOME_7, FreeFloatingArm3DEnv, observation_sizes
 from ffarm.physics.layout import RUNAWAY, TRACKING_BOUND
-from ffarm.tasks.spatial import SPATIAL_ID, Circle3D
+from ffarm.tasks.spatial import Circle3D
 
 
 @pytest.mark.parametrize("n", [7, 6])

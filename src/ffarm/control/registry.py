@@ -40,8 +40,8 @@ from ffarm.control.task_space import (
     TransposeJacobianGains,
 )
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.files import data_dir
 from ffarm.physics.nominal import NominalModel
-from ffarm.tasks.scenarios import data_dir
 
 BASELINE_NAMES: tuple[str, ...] = (
     "dsc",

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import gymnasium as gym
 
+from ffarm.environments.registration import Scenario
 from ffarm.files import Kwargs
 from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
 from ffarm.policies import apply_wrappers
-from ffarm.tasks.scenarios import Scenario
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
 FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"

@@ -11,7 +11,7 @@ runs ``SWEEP/seed-S``, :mod:`ffarm.learning.sweep`) and
    ``max_energy`` only runs whose median energy is at most that factor of the DSC's on every
    selection scenario compete (if none is, the one of the lowest such factor is chosen, and the
    report says so). A mixture among them is scored member by member, as scenarios
-   ``MIXTURE.MEMBER`` (:meth:`~ffarm.tasks.scenarios.Scenario.members`): a target per test
+   ``MIXTURE.MEMBER`` (:meth:`~ffarm.environments.registration.Scenario.members`): a target per test
    scenario, such as an energy bound, must hold on each member's validation episodes, which
    the mixture's pooled episodes can hide (one member above the bound, the others below);
 2. **reports** every run on the test seeds of the ``scenarios`` (the suite by default): per
@@ -33,9 +33,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
+from ffarm.environments.registration import Scenario
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split, seed_text
 from ffarm.evaluation.statistics import BOOTSTRAP_SEED, CONFIDENCE, iqm, percentile_interval, resample_indices
@@ -44,7 +46,6 @@ from ffarm.policies.sources import resolve_policy
 from ffarm.scoring.pipeline import score
 from ffarm.scoring.ranking import DEFAULT_REFERENCE
 from ffarm.scoring.report import ScoreResult, markdown_table
-from ffarm.tasks.scenarios import Scenario
 
 N_RESAMPLES = 10_000  # over a handful of training seeds the resamples are cheap
 FINISHED = "finished"
@@ -63,7 +64,8 @@ def find_runs(sweep: Path) -> list[Run]:
     sweep = Path(sweep)
     if not sweep.is_dir():
         raise UsageError(f"SWEEP {sweep} is not a folder (give the --out folder of an `ffarm train --seeds` sweep)")
-    runs, unfinished = [], []
+    runs: list[Run] = []
+    unfinished: list[Run] = []
     for folder in sorted(sweep.glob("seed-*")):
         suffix = folder.name.removeprefix("seed-")
         if not (suffix.isdigit() and (folder / "policy.toml").is_file()):
@@ -88,7 +90,7 @@ def across_seeds(values: Sequence[float], n_resamples: int = N_RESAMPLES, seed: 
     """``{"iqm", "ci95", "values"}`` of one number per training seed: the IQM and its percentile
     bootstrap interval (training seeds resampled with replacement)."""
     x = np.asarray(values, dtype=float)
-    samples = iqm(x[resample_indices(len(x), 0, n_resamples, seed)])
+    samples = cast(np.ndarray, iqm(x[resample_indices(len(x), 0, n_resamples, seed)]))  # one IQM per resample
     return {"iqm": iqm(x), "ci95": list(percentile_interval(samples, CONFIDENCE)), "values": x.tolist()}
 
 

@@ -53,8 +53,9 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
+from ffarm.environments.registration import Scenario, load_scenario
 from ffarm.evaluation.errors import UsageError
-from ffarm.files import Json, atomic_write, toml_value
+from ffarm.files import Json, atomic_write, data_dir, toml_value
 from ffarm.learning.hyperparams import (
     TrainConfig,
     TrainingError,
@@ -65,7 +66,6 @@ from ffarm.learning.hyperparams import (
 )
 from ffarm.policies.sources import POLICY_FILE
 from ffarm.scoring.records import EpisodeRecord
-from ffarm.tasks.scenarios import Scenario, data_dir, load_scenario
 from ffarm.tuning.objective import EvalTask, evaluate_policy
 from ffarm.tuning.space import SearchSpaceError, rl_search_space, space_json
 from ffarm.tuning.subject import Call, Report, Subject, objective_steps
@@ -171,6 +171,7 @@ def run_trial(
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ffarm-tune-") as folder:
         config = spec.config(params, folder, spec.command(params, label))
+        assert spec.timesteps is not None  # RLSubject resolves the table's n_timesteps
         callbacks = [] if report_fraction is None else [_progress(report_fraction, spec.timesteps)]
         trained = train(config, log=_quiet, extra_callbacks=callbacks)
         if trained.metadata["status"] != "finished":
