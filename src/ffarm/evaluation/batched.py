@@ -57,6 +57,7 @@ from ffarm.evaluation.rollout import (
     make_env,
     make_episode,
     rollout,
+    target_rows,
     true_kinematics,
 )
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
@@ -141,12 +142,10 @@ class _Samples:
             trajectory = sim.config_of(int(index[mine][0])).trajectory
             now = times[mine]
             if now.min() == now.max():  # the usual case: the rows run in step
-                pos, vel, _ = trajectory(float(now[0]))
-                out[mine] = np.concatenate((pos, vel))
+                out[mine] = target_rows([trajectory], now[:1])
             else:
                 distinct, inverse = np.unique(now, return_inverse=True)
-                rows = [np.concatenate(trajectory(float(t))[:2]) for t in distinct]
-                out[mine] = np.array(rows)[inverse.reshape(-1)]
+                out[mine] = target_rows([trajectory] * len(distinct), distinct)[inverse.reshape(-1)]
         return out
 
     def sample(self, k: int, rows: np.ndarray | slice, obs: dict[str, np.ndarray]) -> None:
@@ -293,8 +292,9 @@ def rollout_batch(
         for i, m in enumerate(steps)
     ]
     if samples.configuration is not None:
-        for i, (episode, m) in enumerate(zip(episodes, steps)):
-            episode.configuration, episode.robot = samples.configuration[: m + 1, i].copy(), samples.robots[i]
+        for row, episode in enumerate(episodes):
+            episode.configuration = samples.configuration[: int(steps[row]) + 1, row].copy()
+            episode.robot = samples.robots[row]
     return episodes
 
 
