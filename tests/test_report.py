@@ -270,9 +270,9 @@ def test_screenshot_of_the_index(browser, site, tmp_path):
 
 
 def test_a_batched_replay_is_the_replay_alone_also_after_a_payload_grasp():
+    from ffarm.environments.registration import load_scenario
     from ffarm.policies import resolve_policy
     from ffarm.report.replay import run_replay, run_replays_batched
-    from ffarm.environments.registration import load_scenario
 
     source = resolve_policy("dsc")
     kwargs = {**load_scenario("payload").kwargs, "duration": 10.5}  # the grasp at 10 s changes the robot
