@@ -12,15 +12,16 @@ while the others go on; an action that is not numbers of the right shape, e.g. `
 every running row with ``rollout``'s "invalid action: ..." reason, see
 :func:`~ffarm.evaluation.rollout.action_array`). A finished row gets a zero action, and the policy keeps seeing its
 last observation, until every row has finished; its samples stop where its episode ended.
-``tests/test_batched.py`` checks every metric and series against ``rollout`` to 1e-9.
+``tests/test_batched.py`` checks every metric and series against ``rollout`` to 1e-9 (SB3 models: docs/protocol.md).
 
 ## Which policies run batched (:func:`batched_policy`)
 
 A policy runs batched when it *takes batches*, i.e. its ``predict`` treats the rows of a
 batched observation as independent environments (:func:`takes_batches`): ffarm's controllers
 (:class:`ffarm.control.Policy`), Stable-Baselines3 models and policies (run through
-:class:`ffarm.evaluation.rowexact.RowExactSB3`, so that each row's action is bit for bit the
-action of a one-row ``predict``), and any object with a true ``batched`` attribute. And when
+:class:`ffarm.evaluation.inference.BatchedSB3`: one forward for the batch, whose actions differ
+from one-row actions by float32 rounding, within
+:data:`~ffarm.evaluation.inference.ACTION_TOLERANCE`), and any object with a true ``batched`` attribute. And when
 every wrapper between it and the environment (a ``policy.toml``'s ``[[wrappers]]``, the flat
 adapter of an SB3 model) offers ``batched_policy(agent, num_envs)``: given a batched policy
 acting on the wrapper's outside, a batched policy acting on the env inside the wrapper, with
@@ -43,6 +44,7 @@ import numpy as np
 
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
+from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
     NON_FINITE_ACTION,
     PROGRESS_PERIODS,
@@ -58,12 +60,12 @@ from ffarm.evaluation.rollout import (
     target_rows,
     true_kinematics,
 )
-from ffarm.evaluation.rowexact import is_sb3, row_exact
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
-from ffarm.physics import plant
+from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
 
 KINEMATIC_KEYS = ("ee_pos", "ee_vel", "target_pos", "target_vel")  # x, dx, x_d, dx_d: what the metrics need
+_B0, _A1, _B1, _A2, _B2 = (PARAM_NAMES.index(name) for name in ("b0", "a1", "b1", "a2", "b2"))  # columns of ArmBatch.P
 
 
 def takes_batches(policy: Any) -> bool:
@@ -85,9 +87,7 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
     if not takes_batches(policy):
         return None
     if is_sb3(policy):
-        policy = row_exact(policy)
-        if policy is None:
-            return None
+        policy = BatchedSB3(policy)
     chain = []  # the wrappers, outermost first
     while env is not base:
         if not isinstance(env, gym.Wrapper):
@@ -117,7 +117,7 @@ def build_batched(build: Build, env_kwargs: Mapping[str, Any], num_envs: int) ->
 class _Samples:
     """Per-row sample buffers of a batch: ``(periods + 1, n, ...)`` arrays, filled row by row as rows run."""
 
-    def __init__(self, venv: FreeFloatingArmVectorEnv, record: Sequence[str]) -> None:
+    def __init__(self, venv: FreeFloatingArmVectorEnv, record: Sequence[str], configuration: bool = False) -> None:
         n, horizon = venv.num_envs, venv.max_steps
         spaces = venv.single_observation_space.spaces
         unknown = [key for key in record if key not in spaces]
@@ -129,27 +129,43 @@ class _Samples:
         self.voltage = np.empty((horizon, n, 2))
         self.saturated = np.empty((horizon, n, 2), dtype=bool)
         self.rewards = np.empty((horizon, n))
-        self._levers: dict[int, tuple[Any, np.ndarray]] = {}  # id(robot) -> (robot, its end-effector levers)
+        self.configuration = np.empty((horizon + 1, n, 5)) if configuration else None  # true g, for replays
+        self.robots: list[Any] = [None] * n  # with configuration: each row's robot at its last sample
 
-    def _lever(self, robot: Any) -> np.ndarray:
-        """The end-effector levers of a row's true robot (a new robot object after a payload's grasp)."""
-        cached = self._levers.get(id(robot))
-        if cached is None or cached[0] is not robot:
-            cached = self._levers[id(robot)] = (robot, plant.ee_lever(robot))
-        return cached[1]
+    def _targets(self, index: np.ndarray) -> np.ndarray:
+        """``(x_d, dx_d)`` of ``index``'s rows now: each (member, time) pair evaluated once, as
+        :func:`~ffarm.evaluation.rollout.target_rows` (the same scalar calls, so the same numbers)."""
+        sim, out = self.venv.sim, np.empty((len(index), 4))
+        times = sim.steps[index] * self.venv.dt
+        members = getattr(sim, "member", None)  # a mixture's rows run their members' trajectories
+        for mine in [slice(None)] if members is None else [members[index] == m for m in np.unique(members[index])]:
+            trajectory = sim.config_of(int(index[mine][0])).trajectory
+            now = times[mine]
+            if now.min() == now.max():  # the usual case: the rows run in step
+                out[mine] = target_rows([trajectory], now[:1])
+            else:
+                distinct, inverse = np.unique(now, return_inverse=True)
+                out[mine] = target_rows([trajectory] * len(distinct), distinct)[inverse.reshape(-1)]
+        return out
 
     def sample(self, k: int, rows: np.ndarray | slice, obs: dict[str, np.ndarray]) -> None:
         """Sample ``t_k`` of ``rows`` (true kinematics unless observed, as ``rollout``)."""
         venv = self.venv
         if not venv.config.true_kinematics_observed:
+            # The end-effector levers (b0, a1 + b1, a2 + b2) of plant.ee_lever, from the packed true parameters
+            # (the combined plant's after a payload's grasp): the same sums of the same numbers.
             sim, index = venv.sim, np.arange(venv.num_envs)[rows]
-            levers = np.array([self._lever(sim.params[i].robot) for i in index]).reshape(-1, 3)
-            targets = target_rows([sim.config_of(i).trajectory for i in index], sim.steps[index] * venv.dt)
-            self.kinematics[k, index] = true_kinematics(levers, sim.S[index], targets)
+            P = sim.P[index]
+            levers = np.stack((P[:, _B0], P[:, _A1] + P[:, _B1], P[:, _A2] + P[:, _B2]), axis=1)
+            self.kinematics[k, index] = true_kinematics(levers, sim.S[index], self._targets(index))
         else:
             self.kinematics[k, rows] = np.concatenate([obs[key][rows] for key in KINEMATIC_KEYS], axis=-1)
         for key in self.record:
             self.observed[key][k, rows] = obs[key][rows]
+        if self.configuration is not None:
+            self.configuration[k, rows] = venv.sim.S[rows, :5]
+            for i in np.arange(venv.num_envs)[rows]:
+                self.robots[i] = venv.sim.params[i].robot
 
 
 def _batch_action(action: Any, n: int) -> np.ndarray:
@@ -172,6 +188,7 @@ def rollout_batch(
     deterministic: bool = True,
     progress: Progress | None = None,
     timeout: float | None = None,
+    configuration: bool = False,
 ) -> list[Episode]:
     """Run the episodes of ``seeds`` on ``FreeFloatingArmEnv(**env_kwargs)`` as one batch (module docstring).
 
@@ -182,6 +199,8 @@ def rollout_batch(
     seed, in order) and ``progress`` (fractions of episodes, in total ``len(seeds)``) are as for
     :func:`ffarm.evaluation.rollout.rollout`; so is ``timeout``, here of the whole batch (its rows
     run together), and a policy raising ``SystemExit``: the rows still running fail, with the reason.
+    ``configuration``: also record each row's true configuration and final robot
+    (:attr:`Episode.configuration`, :attr:`Episode.robot`).
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -189,7 +208,7 @@ def rollout_batch(
     n = len(seeds)
     venv = FreeFloatingArmVectorEnv(num_envs=n, autoreset_mode="disabled", **env_kwargs)
     horizon = venv.max_steps
-    samples = _Samples(venv, record)
+    samples = _Samples(venv, record, configuration)
     steps = np.zeros(n, dtype=np.int64)  # periods run per row (whose samples are all written)
     running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
     reasons: list[str | None] = [None] * n
@@ -256,7 +275,7 @@ def rollout_batch(
         venv.close()
     if progress is not None and credited < n:
         progress(n - credited)
-    return [
+    episodes = [
         make_episode(
             venv.config,
             horizon,
@@ -272,6 +291,11 @@ def rollout_batch(
         )
         for i, m in enumerate(steps)
     ]
+    if samples.configuration is not None:
+        for row, episode in enumerate(episodes):
+            episode.configuration = samples.configuration[: int(steps[row]) + 1, row].copy()
+            episode.robot = samples.robots[row]
+    return episodes
 
 
 def run_episodes(build: Build, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> list[Episode]:
