@@ -37,12 +37,13 @@ episodes are not those of ``rollout``.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
+from ffarm.environments.config import MixtureMember
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
@@ -96,9 +97,10 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
         env = env.env
     for wrapper in chain:
         make = getattr(wrapper, "batched_policy", None)
-        policy = make(policy, num_envs) if callable(make) else None
-        if policy is None:
+        wrapped: SupportsPredict | None = make(policy, num_envs) if callable(make) else None
+        if wrapped is None:
             return None
+        policy = wrapped
     return policy
 
 
@@ -119,13 +121,15 @@ class _Samples:
 
     def __init__(self, venv: FreeFloatingArmVectorEnv, record: Sequence[str], configuration: bool = False) -> None:
         n, horizon = venv.num_envs, venv.max_steps
-        spaces = venv.single_observation_space.spaces
+        space = venv.single_observation_space
+        assert isinstance(space, gym.spaces.Dict)
+        spaces = space.spaces
         unknown = [key for key in record if key not in spaces]
         if unknown:
             raise ValueError(f"record: unknown observation key(s) {unknown}; allowed: {list(spaces)}")
         self.venv, self.record = venv, tuple(record)
         self.kinematics = np.empty((horizon + 1, n, 8))
-        self.observed = {key: np.empty((horizon + 1, n, *spaces[key].shape)) for key in self.record}
+        self.observed = {key: np.empty((horizon + 1, n, *(spaces[key].shape or ()))) for key in self.record}
         self.voltage = np.empty((horizon, n, 2))
         self.saturated = np.empty((horizon, n, 2), dtype=bool)
         self.rewards = np.empty((horizon, n))
@@ -216,16 +220,19 @@ def rollout_batch(
     state, start, credited, k = None, np.ones(n, dtype=bool), 0.0, 0
     try:
         with time_limit(timeout):
-            if callable(getattr(policy, "reset", None)):
-                policy.reset()
-            obs, info = venv.reset(seed=seeds)
+            reset = getattr(policy, "reset", None)
+            if callable(reset):
+                reset()
+            obs, info = venv.reset(seed=list[int | None](seeds))
             if "member" in info:  # each row's member's name on a mixture (rollout's Episode.member)
-                members = [venv.config.mixture[j].name for j in info["member"]]
+                mixture = cast(Sequence[MixtureMember], venv.config.mixture)  # resolved by EnvConfig
+                members = [mixture[j].name for j in info["member"]]
             seen = obs  # what the policy sees: the rows' observations, a finished row's last one
             samples.sample(0, slice(None), seen)
             while True:
                 action, state = policy.predict(seen, state=state, episode_start=start, deterministic=deterministic)
                 start = np.zeros(n, dtype=bool)
+                invalid: str | None
                 try:
                     action = _batch_action(action, n)
                 except InvalidAction as err:  # as rollout: every running row ends unstepped, as a failure

@@ -115,15 +115,23 @@ class _Recorder(gym.Wrapper):
 
     def __init__(self, env: gym.Env, record: Sequence[str]) -> None:
         super().__init__(env)
-        keys = list(env.observation_space.spaces)
+        space = env.observation_space
+        assert isinstance(space, gym.spaces.Dict)  # ffarm's Dict observation, before any wrapper
+        keys = list(space.spaces)
         unknown = [key for key in record if key not in keys]
         if unknown:
             raise ValueError(f"record: unknown observation key(s) {unknown}; allowed: {keys}")
         self.record = tuple(record)
         self.on_period: Callable[[], None] | None = None
 
-    def _sample(self, obs: dict[str, np.ndarray]) -> None:
+    def core(self) -> FreeFloatingArmEnv:
+        """The environment inside every wrapper (a planar ffarm env)."""
         base = self.env.unwrapped
+        assert isinstance(base, FreeFloatingArmEnv)
+        return base
+
+    def _sample(self, obs: dict[str, np.ndarray]) -> None:
+        base = self.core()
         if not base.config.true_kinematics_observed:
             row = true_kinematics(
                 plant.ee_lever(base.plant_params.robot)[None],
@@ -138,7 +146,7 @@ class _Recorder(gym.Wrapper):
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        self.member: str | None = self.env.unwrapped.scenario  # None but on a mixture
+        self.member: str | None = self.core().scenario  # None but on a mixture
         self.kinematics: list[np.ndarray] = []  # per sample: x, dx, x_d, dx_d (8)
         self.observed: dict[str, list[np.ndarray]] = {key: [] for key in self.record}
         self.voltage: list[np.ndarray] = []
@@ -182,7 +190,7 @@ class _Recorder(gym.Wrapper):
         self.termination_reason = reason
 
     def episode(self, terminated: bool, probed: dict[str, list[np.ndarray]]) -> Episode:
-        base = self.env.unwrapped
+        base = self.core()
         return make_episode(
             base.config,
             base.max_steps,
@@ -326,7 +334,7 @@ def rollout(
             progress(1.0)
         return recorder.episode(True, {})
     probed: dict[str, list[np.ndarray]] = {}
-    horizon = recorder.unwrapped.max_steps
+    horizon = recorder.core().max_steps
     reported = 0  # periods reported to progress
 
     def on_period() -> None:
@@ -345,11 +353,13 @@ def rollout(
     terminated = False
     try:
         with time_limit(timeout):
-            if callable(getattr(policy, "reset", None)):  # the controllers' internal state (SB3 models have none)
-                policy.reset()
+            reset = getattr(policy, "reset", None)
+            if callable(reset):  # the controllers' internal state (SB3 models have none)
+                reset()
             obs, _ = env.reset(seed=seed)
             state, first, truncated = None, True, False
             shape = env.action_space.shape
+            assert shape is not None  # a Box
             while not (terminated or truncated):
                 action, state = policy.predict(
                     obs, state=state, episode_start=np.array([first]), deterministic=deterministic
