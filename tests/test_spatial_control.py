@@ -1,0 +1,162 @@
+"""The spatial arm's generalized quantities (J*, H*) and its three controllers on FreeFloatingArm3D-v0.
+
+Tolerances: along a zero-momentum trajectory sampled at 1 ms, ``J* dq`` agrees with the central
+difference of the end-effector position to 5e-4 relative (the difference's O(h^2) error, measured
+up to 9e-5 there); the identities that hold exactly (``J qvel = J* dq`` at zero momentum, the
+kinetic energy ``dq^T H* dq / 2``, ``H* ddq + c* = tau`` at any momentum) to 1e-9 relative.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
+
+from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
+from ffarm.environments.spatial import FreeFloatingArm3DEnv
+from ffarm.physics.spatial.generalized import generalized
+from ffarm.physics.spatial.params import SpatialPlantParams, scaled, spatial_preset
+from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
+
+HOME = np.array([0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0])
+
+
+def free_floating_trajectory(plant: SpatialPlant, dt: float, steps: int) -> list[np.ndarray]:
+    """States every ``dt`` s from rest (zero momentum) under smooth, distinct voltages on every joint."""
+    s = plant.state(HOME[: plant.n])
+    states = [s]
+    for k in range(steps):
+        s = plant.step(s, 20.0 * np.sin(np.arange(plant.n) + 3.0 * k * dt), dt, 2)
+        states.append(s)
+    return states
+
+
+@pytest.mark.parametrize("n", [7, 6])
+def test_generalized_jacobian_is_the_end_effector_velocity_at_zero_momentum(n: int) -> None:
+    plant = SpatialPlant(spatial_preset("nominal", n))
+    dt = 1e-3
+    states = free_floating_trajectory(plant, dt, 400)
+    assert np.linalg.norm(np.concatenate(plant.momentum(states[-1]))) < 1e-9  # still zero momentum
+    for k in (50, 200, 399):
+        qpos, qvel, current = plant.split(states[k])
+        g = generalized(plant, qpos, qvel)
+        velocity = g.jacobian @ qvel[BASE_QVEL:]
+        difference = (plant.tip(states[k + 1])[0] - plant.tip(states[k - 1])[0]) / (2 * dt)
+        assert np.linalg.norm(velocity) > 0.3  # a real motion, not a trivial agreement
+        assert np.linalg.norm(difference - velocity) < 5e-4 * np.linalg.norm(velocity)
+        assert np.allclose(plant.tip(states[k])[1], velocity, rtol=0, atol=1e-9 * np.linalg.norm(velocity))
+        energy = 0.5 * qvel[BASE_QVEL:] @ g.inertia @ qvel[BASE_QVEL:]
+        assert energy == pytest.approx(plant.kinetic_energy(states[k]), rel=1e-9)
+        assert np.all(np.linalg.eigvalsh(g.inertia) > 0)
+
+
+def test_generalized_dynamics_hold_at_any_momentum() -> None:
+    plant = SpatialPlant(spatial_preset("nominal", 7))
+    rng = np.random.default_rng(3)
+    s = plant.state(
+        rng.uniform(-2, 2, 7), base_quat=rng.normal(size=4), qvel=rng.normal(size=13), current=rng.normal(size=7)
+    )
+    qpos, qvel, current = plant.split(s)
+    ds = plant.derivative(s, np.zeros(7))
+    qacc = ds[plant.nq : plant.nq + plant.nv]
+    g = generalized(plant, qpos, qvel)
+    tau = plant.torque(current)
+    assert np.linalg.norm(g.inertia @ qacc[BASE_QVEL:] + g.bias - tau) < 1e-9 * np.linalg.norm(tau)
+    # ddx = J* ddq + a0: against the central difference of the end-effector velocity along ds.
+    h = 1e-6
+    ddx = (plant.tip(s + h * ds)[1] - plant.tip(s - h * ds)[1]) / (2 * h)
+    assert np.linalg.norm(g.jacobian @ qacc[BASE_QVEL:] + g.drift - ddx) < 1e-6 * np.linalg.norm(ddx)
+
+
+def run_circle(name: str, n: int) -> tuple[np.ndarray, bool]:
+    env = FreeFloatingArm3DEnv(n_joints=n)
+    policy = make_spatial_baseline(name, env)
+    obs, _ = env.reset(seed=0)
+    errors, terminated = [], False
+    for _ in range(env.max_steps):
+        action, _ = policy.predict(obs)
+        assert action.shape == (n,) and action.dtype == np.float32 and np.all(np.isfinite(action))
+        obs, _, terminated, truncated, info = env.step(action)
+        errors.append(info["tracking_error"])
+        if terminated or truncated:
+            break
+    return np.array(errors), terminated
+
+
+# Measured on seed 0 (20 s): final error, mean over the second 10 s, mean over the episode (m).
+#   computed-torque 7: 0.0005, 0.0007, 0.0071   transpose-jacobian 7: 0.0005, 0.0008, 0.0053
+#   dsc 7: 0.0007, 0.0025, 0.0144               dsc 6: 0.0008, 0.0025, 0.0144
+@pytest.mark.parametrize(("name", "n"), [("computed-torque", 7), ("transpose-jacobian", 7), ("dsc", 7), ("dsc", 6)])
+def test_each_controller_tracks_the_3d_circle(name: str, n: int) -> None:
+    errors, terminated = run_circle(name, n)
+    assert not terminated and len(errors) == 2000
+    assert errors[-1] < 2e-3
+    assert errors[1000:].mean() < 5e-3
+    assert errors.mean() < 2e-2
+    assert errors[0] > 0.2  # it starts 0.26 m off: the bounds measure convergence
+
+
+def observations(env: FreeFloatingArm3DEnv, steps: int) -> list[dict[str, np.ndarray]]:
+    obs, _ = env.reset(seed=0)
+    seen = [obs]
+    for k in range(steps):
+        obs, *_ = env.step(0.2 * np.sin(np.arange(env.n) + k).astype(np.float32))
+        seen.append(obs)
+    return seen
+
+
+@pytest.mark.parametrize("name", sorted(SPATIAL_CONTROLLERS))
+def test_controllers_read_the_nominal_model_only(name: str) -> None:
+    true = spatial_preset("true", 7)
+    perturbed = SpatialPlantParams(
+        scaled(true.robot, base_mass=1.5, link_mass=0.7, link_inertia=1.4, length=0.9),
+        dataclasses.replace(true.motor, R=9.0, L=0.1, k_tau=0.08),
+    )
+    seen = observations(FreeFloatingArm3DEnv(), 5)
+    actions = []
+    for params in (true, perturbed, true):
+        env = FreeFloatingArm3DEnv(true_params=params, nominal_params="nominal" if len(actions) < 2 else true)
+        policy = make_spatial_baseline(name, env)
+        actions.append(np.array([policy.predict(obs)[0] for obs in seen]))
+    np.testing.assert_array_equal(actions[0], actions[1])  # the true plant changed, nothing else: same actions
+    assert np.max(np.abs(actions[2] - actions[0])) > 1e-3  # the nominal model changed: the actions do
+
+
+def test_batched_predict_is_each_environment_alone() -> None:
+    env = FreeFloatingArm3DEnv()
+    seen = observations(env, 3)
+    alone = [make_spatial_baseline("dsc", env) for _ in range(2)]
+    batch = make_spatial_baseline("dsc", env, n_envs=2)
+    for obs in seen:
+        stacked = {k: np.stack([v, v * 1.001]) for k, v in obs.items()}
+        stacked["time"] = np.stack([obs["time"], obs["time"]])
+        out, _ = batch.predict(stacked)
+        one, _ = alone[0].predict(obs)
+        two, _ = alone[1].predict({k: stacked[k][1] for k in obs})
+        np.testing.assert_allclose(out, np.stack([one, two]), rtol=1e-6, atol=1e-7)
+
+
+def test_bad_arguments_raise_clear_errors() -> None:
+    env = FreeFloatingArm3DEnv()
+    with pytest.raises(ValueError, match="spatial controller must be one of"):
+        make_spatial_baseline("pid", env)
+    with pytest.raises(ValueError, match=r"unknown gain\(s\) \['k9'\].*allowed"):
+        make_spatial_baseline("dsc", env, k9=1.0)
+    with pytest.raises(ValueError, match="kp"):
+        make_spatial_baseline("computed-torque", env, kp=-1.0)
+    with pytest.raises(TypeError, match="FreeFloatingArm3D-v0"):
+        make_spatial_baseline("dsc", object())
+    policy = make_spatial_baseline("transpose-jacobian", env)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(KeyError, match="ee_vel"):
+        policy.predict({k: v for k, v in obs.items() if k != "ee_vel"})
+    six, _ = FreeFloatingArm3DEnv(n_joints=6).reset(seed=0)
+    with pytest.raises(ValueError, match="7 entries"):
+        policy.predict(six)
+    with pytest.raises(ValueError, match="episode_start must have 1 entries"):
+        policy.predict(obs, episode_start=np.array([True, False]))
+    with pytest.raises(TypeError, match="SpatialPlant"):
+        generalized(object(), np.zeros(14), np.zeros(13))  # type: ignore[arg-type]
