@@ -15,10 +15,20 @@ import pytest
 
 pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 
-from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
+from ffarm.control.dsc import DSCController, DSCOptions
+from ffarm.control.spatial import SPATIAL_CONTROLLERS, SpatialDSC, SpatialDSCGains, make_spatial_baseline
+from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.spatial import FreeFloatingArm3DEnv
+from ffarm.physics.plant import MotorParams, RobotParams
 from ffarm.physics.spatial.generalized import generalized
-from ffarm.physics.spatial.params import SpatialPlantParams, scaled, spatial_preset
+from ffarm.physics.spatial.params import (
+    GearedMotorParams,
+    SpatialLink,
+    SpatialPlantParams,
+    SpatialRobotParams,
+    scaled,
+    spatial_preset,
+)
 from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
 
 HOME = np.array([0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0])
@@ -160,3 +170,75 @@ def test_bad_arguments_raise_clear_errors() -> None:
         policy.predict(obs, episode_start=np.array([True, False]))
     with pytest.raises(TypeError, match="SpatialPlant"):
         generalized(object(), np.zeros(14), np.zeros(13))  # type: ignore[arg-type]
+
+
+def planar_as_spatial(robot: RobotParams, motor: MotorParams) -> SpatialPlantParams:
+    """The planar robot (Table I's geometry, docs/model.md) as a spatial one whose joints turn about z:
+    joint 1 at ``b0`` along the base's y axis, link frames' x along the links, every centre of mass in
+    the plane and the inertias principal (``I`` about z), so that a planar motion stays planar."""
+    rot_z90 = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
+    links = (
+        SpatialLink(
+            (0.0, robot.b0, 0.0), rot_z90, robot.m1, (robot.a1, 0, 0), (robot.I1 / 2, robot.I1 / 2, robot.I1, 0, 0, 0)
+        ),
+        SpatialLink(
+            (robot.a1 + robot.b1, 0, 0),
+            (1, 0, 0, 0),
+            robot.m2,
+            (robot.a2, 0, 0),
+            (robot.I2 / 2, robot.I2 / 2, robot.I2, 0, 0, 0),
+        ),
+    )
+    body = SpatialRobotParams(robot.m0, (robot.I0, robot.I0, robot.I0), links, (robot.a2 + robot.b2, 0, 0))
+    return SpatialPlantParams(body, GearedMotorParams(motor.k_tau, motor.L, motor.R, motor.k_e, gear=1.0))
+
+
+def spatial_observation(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A planar observation in the spatial environment's keys (z = 0, the base turned about z)."""
+
+    def pad(v: np.ndarray) -> np.ndarray:
+        return np.concatenate((v, [0.0]))
+
+    x, y, th = obs["base_pose"]
+    vx, vy, dth = obs["base_vel"]
+    spatial = {k: pad(obs[k]) for k in ("ee_pos", "ee_vel", "target_pos", "target_vel", "target_acc")}
+    spatial |= {
+        "base_pos": np.array([x, y, 0.0]),
+        "base_quat": np.array([np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)]),
+        "base_vel": np.array([vx, vy, 0.0]),
+        "base_ang_vel": np.array([0.0, 0.0, dth]),
+    }
+    spatial |= {k: obs[k] for k in ("joint_pos", "joint_vel", "torque", "time")}
+    return spatial
+
+
+def test_constrained_to_the_plane_the_spatial_model_and_dsc_are_the_planar_ones() -> None:
+    """The planar robot built as a spatial one: ``J*`` (x, y rows), ``H*`` and ``c*`` equal the planar
+    ``J0, B0, V0`` and the spatial DSC with the planar gains (30) and no null-space term gives the
+    planar DSC's voltages (its ``neural=False`` ablation: the spatial DSC has no neural terms), over
+    3 s of the planar episode it drives. Measured: the float32 actions identical; required within
+    1e-7 (a 10% change of ``gamma3`` moves them by 3e-5)."""
+    planar_env = FreeFloatingArmEnv(duration=5.0)
+    model = planar_env.nominal_model
+    plant = SpatialPlant(planar_as_spatial(model.robot, model.motor))
+    planar_dsc = DSCController(model, options=DSCOptions(neural=False), backend="numpy")
+    spatial_dsc = SpatialDSC(
+        plant, model.max_voltage, model.dt, gains=SpatialDSCGains(k2=3.0, k3=2.0, gamma3=1.0, d_null=0.0)
+    )
+    obs, _ = planar_env.reset(seed=0)
+    for _ in range(300):
+        s = spatial_observation(obs)
+        qpos = np.concatenate((s["base_pos"], s["base_quat"], s["joint_pos"]))
+        qvel = np.concatenate((s["base_vel"], s["base_ang_vel"], s["joint_vel"]))
+        g = generalized(plant, qpos, qvel)
+        g_planar = np.concatenate((obs["base_pose"], obs["joint_pos"]))[None]
+        b0, j0, v0 = model.generalized(g_planar, np.concatenate((obs["base_vel"], obs["joint_vel"]))[None])
+        np.testing.assert_allclose(g.jacobian[:2], j0[0], rtol=1e-9, atol=1e-12)
+        assert np.max(np.abs(g.jacobian[2])) < 1e-12
+        np.testing.assert_allclose(g.inertia, b0[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(g.bias, v0[0], rtol=1e-9, atol=1e-9)
+        planar_action, _ = planar_dsc.predict(obs)
+        spatial_action, _ = spatial_dsc.predict(s)
+        np.testing.assert_allclose(spatial_action, planar_action, rtol=0, atol=1e-7)
+        obs, _, terminated, _, _ = planar_env.step(planar_action)
+        assert not terminated

@@ -63,10 +63,13 @@ SPATIAL_KEYS = (
 
 
 def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
-    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j``, damped near singularities (module docstring)."""
-    sigma_min = np.linalg.svd(j, compute_uv=False)[-1]
-    lam2 = max_damping**2 * float(np.clip(1.0 - (sigma_min / threshold) ** 2, 0.0, 1.0))
-    return j.T @ np.linalg.inv(j @ j.T + lam2 * np.eye(j.shape[0]))
+    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j``, damped near singularities (module docstring).
+
+    Through the SVD ``J = U S V^T``, ``J# = V S (S^2 + lambda^2)^-1 U^T``: the same matrix, and the
+    Moore-Penrose inverse when ``lambda = 0`` even if ``J`` has fewer columns than rows."""
+    u, sigma, vt = np.linalg.svd(j, full_matrices=False)
+    lam2 = max_damping**2 * float(np.clip(1.0 - (sigma[-1] / threshold) ** 2, 0.0, 1.0))
+    return (vt.T * (sigma / (sigma**2 + lam2))) @ u.T
 
 
 def torque_voltage(
