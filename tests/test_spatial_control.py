@@ -96,10 +96,11 @@ def run_circle(name: str, n: int) -> tuple[np.ndarray, bool]:
     return np.array(errors), terminated
 
 
-# Measured on seed 0 (20 s): final error, mean over the second 10 s, mean over the episode (m).
-#   computed-torque 7: 0.0005, 0.0007, 0.0071   transpose-jacobian 7: 0.0005, 0.0008, 0.0053
-#   dsc 7: 0.0007, 0.0025, 0.0144               dsc 6: 0.0008, 0.0025, 0.0144
-@pytest.mark.parametrize(("name", "n"), [("computed-torque", 7), ("transpose-jacobian", 7), ("dsc", 7), ("dsc", 6)])
+# Measured on seed 0 (20 s), 7 joints and 6 alike: final error, mean over the second 10 s, mean (m).
+#   computed-torque: 0.0005, 0.0007, 0.0071   transpose-jacobian: 0.0009, 0.0009, 0.0055
+#   dsc: 0.0007 (6 joints: 0.0008), 0.0025, 0.0144
+@pytest.mark.parametrize("n", [7, 6])
+@pytest.mark.parametrize("name", sorted(SPATIAL_CONTROLLERS))
 def test_each_controller_tracks_the_3d_circle(name: str, n: int) -> None:
     errors, terminated = run_circle(name, n)
     assert not terminated and len(errors) == 2000
