@@ -27,9 +27,9 @@ DSC the virtual rate ``qbar = J# (...)`` has no null-space part either, so its j
 time ``H / d_null`` about 10 ms, the control period, on joint 7).
 
 **Motors.** Each torque-level law reaches the voltages through the nominal geared motor (3),
-``u = R0/K0 tau_d + Ke0 dq + L0/K0 (k_torque (tau_d - tau) + dtau_d)`` with ``K0 = N k_tau0`` and
-``Ke0 = N k_e0`` (as :func:`ffarm.control.motor.torque_voltage` for the planar motors); the
-DSC's last step (9) is its own voltage law. Equations: docs/model.md, section 9.
+``u = R0/K0 tau_d + Ke0 dq + L0/K0 k_torque (tau_d - tau)`` with ``K0 = N k_tau0`` and
+``Ke0 = N k_e0``: :func:`ffarm.control.motor.torque_voltage` of the planar laws, given the
+joint-side motor (``policy.motor``); the DSC's last step (9) is its own voltage law. Equations: docs/model.md, section 9.
 """
 
 from __future__ import annotations
@@ -41,8 +41,9 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 
 from ffarm.checks import dataclass_numbers
+from ffarm.control.motor import torque_voltage
+from ffarm.physics.plant import MotorParams
 from ffarm.physics.spatial.generalized import Generalized, generalized
-from ffarm.physics.spatial.params import GearedMotorParams
 from ffarm.physics.spatial.plant import SpatialPlant
 
 SPATIAL_KEYS = (
@@ -72,26 +73,31 @@ def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarr
     return (vt.T * (sigma / (sigma**2 + lam2))) @ u.T
 
 
-def torque_voltage(
-    motor: GearedMotorParams,
-    tau_d: np.ndarray,
-    tau: np.ndarray,
-    dq: np.ndarray,
-    k_torque: float,
-    dtau_d: np.ndarray | None = None,
-) -> np.ndarray:
-    """Volts that drive the nominal geared ``motor`` to the joint torque ``tau_d`` (N m) (module docstring)."""
-    k, ke = motor.gear * motor.k_tau, motor.gear * motor.k_e
-    extra = k_torque * (tau_d - tau) + (0.0 if dtau_d is None else dtau_d)
-    return motor.R / k * tau_d + ke * dq + motor.L / k * extra
-
-
-def _positive(gains: object, nonnegative: tuple[str, ...] = ()) -> None:
+def _positive(gains: object, nonnegative: tuple[str, ...]) -> None:
     names = [f.name for f in dataclasses.fields(gains)]  # type: ignore[arg-type]
-    dataclass_numbers(gains, positive=[n for n in names if n not in nonnegative], nonnegative=nonnegative)
+    zero_ok = tuple(n for n in nonnegative if n in names)
+    dataclass_numbers(gains, positive=[n for n in names if n not in zero_ok], nonnegative=zero_ok)
 
 
-G = TypeVar("G")  # the gains dataclass of a controller
+@dataclass(frozen=True)
+class NullSpaceGains:
+    """What every spatial law shares: ``d_null`` (N m s/rad, >= 0) the null-space joint damping,
+    ``singular_threshold`` and ``max_damping`` (m/rad) the damped pseudo-inverse ``J#``."""
+
+    d_null: float = 0.6
+    singular_threshold: float = 0.05
+    max_damping: float = 0.05
+
+    def __post_init__(self) -> None:
+        _positive(self, nonnegative=("d_null", "eps_floor"))
+
+
+def null_space_motion(pinv: np.ndarray, j: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """``N dq = dq - J# J dq``: the self-motion the task does not see."""
+    return dq - pinv @ (j @ dq)
+
+
+G = TypeVar("G", bound=NullSpaceGains)  # the gains dataclass of a controller
 
 
 class SpatialPolicy(Generic[G]):
@@ -121,7 +127,10 @@ class SpatialPolicy(Generic[G]):
         self.gains: G = self.gains_class() if gains is None else gains
         if not isinstance(self.gains, self.gains_class):
             raise TypeError(f"gains must be {self.gains_class.__name__}, got {type(self.gains).__name__}")
-        self.plant, self.motor = plant, plant.params.motor
+        geared = plant.params.motor
+        # The joint-side motor: torque constant N k_tau0 and back-EMF constant N k_e0 (3).
+        self.motor = MotorParams(geared.gear * geared.k_tau, geared.L, geared.R, geared.gear * geared.k_e)
+        self.plant = plant
         self.n, self.max_voltage, self.dt = plant.n, float(max_voltage), float(dt)
         self._allocate(int(n_envs))
 
@@ -181,19 +190,13 @@ class SpatialPolicy(Generic[G]):
 
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SpatialComputedTorqueGains:
+class SpatialComputedTorqueGains(NullSpaceGains):
     """``kp`` (1/s^2), ``kd`` (1/s): task-space PD; ``d_null`` (N m s/rad): null-space joint damping;
     ``k_torque`` (1/s): torque loop; ``singular_threshold``, ``max_damping`` (m/rad): ``J#``."""
 
     kp: float = 16.0
     kd: float = 8.0
-    d_null: float = 0.6
     k_torque: float = 20.0
-    singular_threshold: float = 0.05
-    max_damping: float = 0.05
-
-    def __post_init__(self) -> None:
-        _positive(self, nonnegative=("d_null",))
 
 
 class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
@@ -212,7 +215,7 @@ class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
         pinv = damped_pinv(g.jacobian, k.singular_threshold, k.max_damping)
         e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
-        null = dq - pinv @ (g.jacobian @ dq)
+        null = null_space_motion(pinv, g.jacobian, dq)
         ddq_d = pinv @ (obs["target_acc"] - k.kd * de - k.kp * e - g.drift)
         tau_d = g.inertia @ ddq_d + g.bias - k.d_null * null
         return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
@@ -220,19 +223,13 @@ class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
 
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SpatialTransposeJacobianGains:
+class SpatialTransposeJacobianGains(NullSpaceGains):
     """``kp`` (N/m), ``kd`` (N s/m): task-space PD force; ``d_null`` (N m s/rad): null-space joint
     damping; ``k_torque`` (1/s): torque loop; ``singular_threshold``, ``max_damping``: ``J#`` of ``N``."""
 
     kp: float = 400.0
     kd: float = 120.0
-    d_null: float = 0.6
     k_torque: float = 20.0
-    singular_threshold: float = 0.05
-    max_damping: float = 0.05
-
-    def __post_init__(self) -> None:
-        _positive(self, nonnegative=("d_null",))
 
 
 class SpatialTransposeJacobian(SpatialPolicy[SpatialTransposeJacobianGains]):
@@ -248,14 +245,14 @@ class SpatialTransposeJacobian(SpatialPolicy[SpatialTransposeJacobianGains]):
         k = self.gains
         j = self._generalized(obs).jacobian
         dq = obs["joint_vel"]
-        null = dq - damped_pinv(j, k.singular_threshold, k.max_damping) @ (j @ dq)
+        null = null_space_motion(damped_pinv(j, k.singular_threshold, k.max_damping), j, dq)
         force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kd * (obs["ee_vel"] - obs["target_vel"])
         return torque_voltage(self.motor, -j.T @ force - k.d_null * null, obs["torque"], dq, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class SpatialDSCGains:
+class SpatialDSCGains(NullSpaceGains):
     """The DSC's gains, names as :class:`ffarm.control.dsc.DSCGains`: ``k1`` (1/s) task error (4),
     ``k2`` (1/s) joint-rate error (6), ``k3`` (1/s) torque error (9), ``rho1`` the sliding
     variable's weight in (6), ``rho2``, ``rho3`` (s) the filter gains ``eps_i = rho_i e^{-decay t}``
@@ -278,12 +275,6 @@ class SpatialDSCGains:
     rho3: float = 0.05
     decay: float = 0.1
     eps_floor: float = 0.0
-    d_null: float = 0.6
-    singular_threshold: float = 0.05
-    max_damping: float = 0.05
-
-    def __post_init__(self) -> None:
-        _positive(self, nonnegative=("eps_floor", "d_null"))
 
 
 class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
@@ -326,15 +317,16 @@ class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
         qf = self.qf[env]
         ddqf, y2, z2 = (qbar - qf) * (a2 / dt), qf - qbar, dq - qf
         s_hat = j @ dq - obs["target_vel"] + k.k1 * z1  # (7)
-        null = dq - pinv @ (j @ dq)
+        null = null_space_motion(pinv, j, dq)
         inner = -k.k2 * z2 - j.T @ z1 + k.rho1 * j.T @ (j @ y2) - k.rho1 * j.T @ s_hat + ddqf
         taubar = g.bias + h @ inner - k.d_null * null  # (6), plus the null-space damping
         if start:
             self.tauf[env] = taubar  # tau_f(0) = taubar(0)  (8)
         tauf = self.tauf[env]
         dtauf, z3 = (taubar - tauf) * (a3 / dt), tau - tauf
-        kt, ke = m.gear * m.k_tau, m.gear * m.k_e
-        u = m.R / kt * tau + ke * dq + m.L / kt * (-k.k3 * z3 - np.linalg.solve(h, z2) / k.gamma3 + dtauf)  # (9)
+        u = (
+            m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-k.k3 * z3 - np.linalg.solve(h, z2) / k.gamma3 + dtauf)
+        )  # (9)
         self.qf[env] = qf + a2 * (qbar - qf)
         self.tauf[env] = tauf + a3 * (taubar - tauf)
         return u
