@@ -81,9 +81,9 @@ def test_generalized_dynamics_hold_at_any_momentum() -> None:
     assert np.linalg.norm(g.jacobian @ qacc[BASE_QVEL:] + g.drift - ddx) < 1e-6 * np.linalg.norm(ddx)
 
 
-def run_circle(name: str, n: int) -> tuple[np.ndarray, bool]:
+def run_circle(name: str, n: int, **gains: float) -> tuple[np.ndarray, bool]:
     env = FreeFloatingArm3DEnv(n_joints=n)
-    policy = make_spatial_baseline(name, env)
+    policy = make_spatial_baseline(name, env, **gains)
     obs, _ = env.reset(seed=0)
     errors, terminated = [], False
     for _ in range(env.max_steps):
@@ -108,6 +108,14 @@ def test_each_controller_tracks_the_3d_circle(name: str, n: int) -> None:
     assert errors[1000:].mean() < 5e-3
     assert errors.mean() < 2e-2
     assert errors[0] > 0.2  # it starts 0.26 m off: the bounds measure convergence
+
+
+@pytest.mark.parametrize("name", sorted(SPATIAL_CONTROLLERS))
+def test_without_the_null_space_damping_the_wrist_is_not_held(name: str) -> None:
+    """``d_null = 0``: computed torque runs away (at step 90), the transpose law and the DSC saturate
+    and track 10 times worse (second-half mean 0.12 m and 0.03 m measured): the term is needed."""
+    errors, terminated = run_circle(name, 7, d_null=0.0)
+    assert terminated or errors[1000:].mean() > 2e-2
 
 
 def observations(env: FreeFloatingArm3DEnv, steps: int) -> list[dict[str, np.ndarray]]:

@@ -29,14 +29,15 @@ time ``H / d_null`` about 10 ms, the control period, on joint 7).
 **Motors.** Each torque-level law reaches the voltages through the nominal geared motor (3),
 ``u = R0/K0 tau_d + Ke0 dq + L0/K0 k_torque (tau_d - tau)`` with ``K0 = N k_tau0`` and
 ``Ke0 = N k_e0``: :func:`ffarm.control.motor.torque_voltage` of the planar laws, given the
-joint-side motor (``policy.motor``); the DSC's last step (9) is its own voltage law. Equations: docs/model.md, section 9.
+joint-side motor (``policy.motor``); the DSC's last step (9) is its own voltage law.
+Equations: docs/model.md, section 9.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
@@ -73,12 +74,6 @@ def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarr
     return (vt.T * (sigma / (sigma**2 + lam2))) @ u.T
 
 
-def _positive(gains: object, nonnegative: tuple[str, ...]) -> None:
-    names = [f.name for f in dataclasses.fields(gains)]  # type: ignore[arg-type]
-    zero_ok = tuple(n for n in nonnegative if n in names)
-    dataclass_numbers(gains, positive=[n for n in names if n not in zero_ok], nonnegative=zero_ok)
-
-
 @dataclass(frozen=True)
 class NullSpaceGains:
     """What every spatial law shares: ``d_null`` (N m s/rad, >= 0) the null-space joint damping,
@@ -87,9 +82,11 @@ class NullSpaceGains:
     d_null: float = 0.6
     singular_threshold: float = 0.05
     max_damping: float = 0.05
+    nonnegative: ClassVar[tuple[str, ...]] = ("d_null",)  # the fields that may be 0; the others must be > 0
 
     def __post_init__(self) -> None:
-        _positive(self, nonnegative=("d_null", "eps_floor"))
+        names = [f.name for f in dataclasses.fields(self)]
+        dataclass_numbers(self, positive=[n for n in names if n not in self.nonnegative], nonnegative=self.nonnegative)
 
 
 def null_space_motion(pinv: np.ndarray, j: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -275,6 +272,7 @@ class SpatialDSCGains(NullSpaceGains):
     rho3: float = 0.05
     decay: float = 0.1
     eps_floor: float = 0.0
+    nonnegative: ClassVar[tuple[str, ...]] = ("d_null", "eps_floor")
 
 
 class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
