@@ -158,6 +158,20 @@ def test_batched_predict_is_each_environment_alone() -> None:
         np.testing.assert_allclose(out, np.stack([one, two]), rtol=1e-6, atol=1e-7)
 
 
+def test_a_new_episode_restarts_the_dsc_filters() -> None:
+    """The DSC's filter states start at the first virtual controls of each episode: replaying the same
+    observations (the time goes back) repeats the actions; without the restart they would differ."""
+    env = FreeFloatingArm3DEnv()
+    seen = observations(env, 5)
+    policy = make_spatial_baseline("dsc", env)
+    first = [policy.predict(obs)[0] for obs in seen]
+    again = [policy.predict(obs)[0] for obs in seen]
+    np.testing.assert_array_equal(first, again)
+    restarted = [policy.predict(obs, episode_start=np.array([True]))[0] for obs in seen]  # a restart at each
+    np.testing.assert_array_equal(restarted[0], first[0])
+    assert np.max(np.abs(np.array(restarted[1:]) - np.array(first[1:]))) > 1e-4
+
+
 def test_bad_arguments_raise_clear_errors() -> None:
     env = FreeFloatingArm3DEnv()
     with pytest.raises(ValueError, match="spatial controller must be one of"):

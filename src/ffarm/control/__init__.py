@@ -5,6 +5,9 @@ Every controller sees only the observation and the nominal model (``env.unwrappe
     from ffarm.control import make_baseline
     policy = make_baseline("dsc", env.unwrapped.nominal_model, n_envs=1, k1=3.0)
     action, _ = policy.predict(obs)
+
+The spatial arm's controllers (``FreeFloatingArm3D-v0``, the ``spatial`` extra) are in
+:mod:`ffarm.control.spatial`, not imported here: ``make_spatial_baseline("dsc", env)``.
 """
 
 from ffarm.control.computed_torque import ComputedTorqueController, ComputedTorqueGains
