@@ -4,10 +4,12 @@ corrupt checkpoint), errors (hyperparameter domains, an occupied --out), scoring
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import subprocess
 import sys
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -132,6 +134,26 @@ def test_untrained_agent_exploring_stays_close_to_the_dsc(tmp_path: Path) -> Non
     assert uniform_e / base_e - 1 > 1.5 * (explore_e / base_e - 1) > 0
 
 
+def test_base_kwargs_make_the_base_a_tuned_row(tmp_path: Path) -> None:
+    """``base_kwargs`` = computed-torque-tuned's options: the zero residual's episode is that row's, bit for
+    bit, and differs from the untuned computed torque's; the reference evaluation runs the tuned base."""
+    tuned = tomllib.loads((data_dir("baselines") / "computed-torque-tuned" / "policy.toml").read_text())["options"]
+    assert tuned.pop("controller") == "computed-torque"
+    extra = [f"base_kwargs={{{', '.join(f'{k} = {v!r}' for k, v in tuned.items())}}}"]
+    plan = hyperparams.make_plan(tiny_config(tmp_path, "paper-spread", "ppo", base="computed-torque", extra=extra))
+    assert plan.residual_kwargs is not None and plan.residual_kwargs["base_kwargs"] == tuned
+    env_kwargs = {**plan.scenario.kwargs, "duration": 2.0}
+    residual = episode(plan, env_kwargs, Act(lambda obs: np.zeros(2)))
+    row = rollout(policies.resolve_policy("computed-torque-tuned").build, env_kwargs, 12_345).signals
+    plain = rollout(policies.resolve_policy("computed-torque").build, env_kwargs, 12_345).signals
+    assert residual == (episode_metrics(row)["p_pos"], episode_metrics(row)["energy"])
+    assert residual[0] != episode_metrics(plain)["p_pos"]
+    evaluation = training.reference_evaluation(dataclasses.replace(plan, eval_seeds=[12_345]))
+    assert evaluation["policy"] == "computed-torque"
+    row_30s = rollout(policies.resolve_policy("computed-torque-tuned").build, plan.scenario.kwargs, 12_345).signals
+    assert evaluation["p_pos"] == [pytest.approx(episode_metrics(row_30s)["p_pos"])]
+
+
 def test_same_seed_same_model(short_scenario: str, tmp_path: Path) -> None:
     runs = [
         training.train(tiny_config(tmp_path / name, short_scenario, seed=seed), log=quiet)
@@ -238,6 +260,8 @@ def test_bad_arguments_give_clear_errors(tmp_path: Path, capsys) -> None:
         ("--set", "residual_target=torque"): "hyperparameter residual_target: target must be one of",
         ("--set", "fade_out=[5, 3]"): "hyperparameter fade_out: fade_out must satisfy",
         ("--set", "env.duration=-1"): "hyperparameter env (training environment): duration must be",
+        ("--set", "base_kwargs={kq=1.0}"): "hyperparameter base_kwargs: ",
+        ("--set", "base_kwargs=3"): "hyperparameter base_kwargs must be a table",
         ("--base", "none", "--set", "normalize_reward=yes"): "normalize_reward must be true or false",
         ("--hyperparams", str(tmp_path / "missing.toml")): "--hyperparams: cannot read",
     }

@@ -73,14 +73,14 @@ def model_build(model: Any, chain: Sequence[tuple[str, Kwargs]]) -> Build:
     return lambda env: (model, apply_wrappers(env, chain))
 
 
-def base_build(base: str) -> Build:
-    """The ``build`` of the shipped baseline ``base`` alone, on the raw observation."""
+def base_build(base: str, base_kwargs: Kwargs | None = None) -> Build:
+    """The ``build`` of the shipped baseline ``base`` (with ``base_kwargs`` over its gains) alone, on the raw observation."""
     from ffarm.control import make_baseline
 
     def build(env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
         core = env.unwrapped
         assert isinstance(core, FreeFloatingArmEnv)  # the scenario's environment
-        return make_baseline(base, core.nominal_model), env
+        return make_baseline(base, core.nominal_model, **(base_kwargs or {})), env
 
     return build
 

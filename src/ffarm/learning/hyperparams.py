@@ -81,6 +81,7 @@ FFARM_KEYS = {
     "include_base_action": "append the base's normalized voltage to the observation (residual mode)",
     "include_time": "append the time feature exp(-t / 1 s) to the observation (residual mode)",
     "fade_out": "[t_full, t_zero] (s): the residual's authority fades linearly to 0 over this window (residual mode)",
+    "base_kwargs": "the base's gains or options over its baselines/<base>.toml, e.g. a tuned row's (residual mode)",
     "normalize_reward": "scale the training rewards by a running std of the discounted return (SB3 VecNormalize, norm_obs off)",
     "action_repeat": "hold each agent action for this many control periods (ffarm.environments.wrappers.ActionRepeat); timesteps count agent steps",
     "residual_penalty": "training reward weight of ||a||^2 per step (residual mode; not used in scoring)",
@@ -318,7 +319,27 @@ def _check_algo_kwargs(algo: str, algo_kwargs: Kwargs) -> None:
         )
 
 
-def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs) -> Kwargs:
+def _base_kwargs(base: str, scenario: Scenario, value: Any) -> Kwargs:
+    """The ``base_kwargs`` table, checked by building the base with it."""
+    from ffarm.control import make_baseline
+
+    if not isinstance(value, dict):
+        raise TrainingError(f"hyperparameter base_kwargs must be a table of {base!r}'s gains or options, got {value!r}")
+    from ffarm.environments.arm import FreeFloatingArmEnv
+
+    env = scenario.make()
+    core = env.unwrapped
+    assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
+    try:
+        make_baseline(base, core.nominal_model, **value)
+    except (TypeError, ValueError) as err:
+        raise TrainingError(f"hyperparameter base_kwargs: {err}") from None
+    finally:
+        env.close()
+    return dict(value)
+
+
+def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwargs:
     """The ResidualWrapper's arguments (besides the base and the reward terms), checked and
     completed with its defaults by building one."""
     from ffarm.learning.residual import ResidualWrapper
@@ -346,6 +367,8 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs) -> Kwargs:
     if probe.fade_out is not None:
         kwargs["fade_out"] = list(probe.fade_out)
     probe.close()
+    if ffarm_keys.get("base_kwargs"):
+        kwargs["base_kwargs"] = _base_kwargs(base, scenario, ffarm_keys["base_kwargs"])
     return kwargs
 
 
@@ -373,7 +396,7 @@ def make_plan(config: TrainConfig) -> Plan:
     warmup = ffarm_keys.get("warmup", "policy" if config.residual else "uniform")
     if warmup not in ("policy", "uniform"):
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
-    residual_kwargs = _residual_kwargs(scenario, ffarm_keys) if config.residual else None
+    residual_kwargs = _residual_kwargs(scenario, ffarm_keys, config.base) if config.base is not None else None
     action_repeat = _positive_int(ffarm_keys, "action_repeat", 1)
     if not config.residual and vec_env != "native" and ffarm_keys.get("log_error_weight"):
         raise TrainingError(

@@ -238,7 +238,8 @@ def prepare_out(config: TrainConfig, log: Callable[[str], None]) -> None:
 def reference_evaluation(plan: Plan) -> Json:
     """The base controller alone (``dsc`` for a scratch agent) on the evaluation episodes."""
     base = plan.config.base or "dsc"
-    return {"policy": base, **evaluate(base_build(base), eval_env_kwargs(plan), plan.eval_seeds)}
+    base_kwargs = (plan.residual_kwargs or {}).get("base_kwargs", {})
+    return {"policy": base, **evaluate(base_build(base, base_kwargs), eval_env_kwargs(plan), plan.eval_seeds)}
 
 
 def eval_env_kwargs(plan: Plan) -> Kwargs:
