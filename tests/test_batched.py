@@ -381,3 +381,41 @@ class SingleObservationPD:
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         return np.clip(-0.5 * np.asarray(obs["joint_vel"]), -1, 1).astype(np.float32), None
+
+
+def test_scenarios_of_one_batch_key_share_a_batch_with_the_numbers_of_their_own(tmp_path):
+    """ffarm score runs a policy's scenarios that share their settings as one batch (rows given their
+    member): every record, metric for metric and series for series, is its scenario's batch alone."""
+    from ffarm.evaluation.batched import batch_key
+    from ffarm.scoring.pipeline import batches
+
+    short = {name: {**load_scenario(name).kwargs, "duration": 0.5} for name in ("paper", "uncertain", "payload")}
+    short["payload"]["payload"] = {**short["payload"]["payload"], "capture_time": 0.2}  # grasped within the batch
+    source = resolve_policy("dsc")
+
+    def tasks(folder, names):
+        return [
+            EpisodeTask(source, name, short[name], seed, 1, str(tmp_path / folder), code_fingerprint())
+            for name in names
+            for seed in ((0,) if name == "paper" else (0, 1, 2))
+        ]
+
+    merged = execute_batch(tasks("merged", short))
+    assert {r.batch_size for r in merged} == {7}
+    alone = [record for name in short for record in execute_batch(tasks(name, [name]))]
+    for m, a in zip(merged, alone):
+        assert (m.scenario, m.seed, m.member, m.config_hash) == (a.scenario, a.seed, None, a.config_hash)
+        assert m.metrics == a.metrics and (m.steps, m.termination_reason) == (a.steps, a.termination_reason)
+        stem = f"dsc__{m.scenario}__{m.seed}.npz"
+        with np.load(tmp_path / "merged" / stem) as x, np.load(tmp_path / m.scenario / stem) as y:
+            assert all(np.array_equal(x[key], y[key]) for key in y.files)
+    # which scenarios share a batch: the state track's; another observation or drive runs alone
+    assert batch_key(short["paper"]) == batch_key(short["payload"])
+    suite = {name: load_scenario(name).kwargs for name in ("paper", "uncertain", "no-velocity", "realistic")}
+    planned = [
+        EpisodeTask(source, name, kwargs, seed, 3, str(tmp_path), "code")
+        for name, kwargs in suite.items()
+        for seed in (0, 1)
+    ]
+    groups = [{planned[i].scenario for i in group} for group in batches(planned, range(len(planned)))]
+    assert groups == [{"paper", "uncertain"}, {"no-velocity"}, {"realistic"}]

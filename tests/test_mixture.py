@@ -424,3 +424,51 @@ def test_train_on_the_mixture(tmp_path):
     ]
     assert cli.main(argv) == 0
     assert (out / "model.zip").is_file() and "train-mix" in (out / "metadata.json").read_text()
+
+
+def test_rows_given_their_member_run_exactly_their_members_own_episodes():
+    """options["member"]: no member is drawn, so each row is its member's own environment seeded alike,
+    interleaved rows (copied, gathered) and contiguous ones (stepped in place) alike."""
+    names = ("uncertain", "payload", "tumbling")
+    kwargs = {name: {**load_scenario(name).kwargs, "duration": 0.6} for name in names}
+    kwargs["payload"]["payload"] = {
+        "capture_time": 0.2,
+        "mass": [0.5, 1.5],
+        "offset": [0.1, 0.2],
+        "radius": [0.05, 0.1],
+    }
+    mixed = {"mixture": [{"weight": 1.0, "name": name, **kwargs[name]} for name in names]}
+    seeds = [10_000, 10_001, 10_002, 10_003, 10_004, 10_005]
+    actions = np.random.default_rng(5).uniform(-0.2, 0.2, size=(60, len(seeds), 2))
+    for members in ([0, 0, 1, 1, 2, 2], [2, 0, 1, 0, 2, 1]):
+        vec = FreeFloatingArmVectorEnv(len(seeds), autoreset_mode="disabled", **mixed)
+        obs, info = vec.reset(seed=seeds, options={"member": np.array(members)})
+        assert list(info["member"]) == members
+        alone = [FreeFloatingArmVectorEnv(1, autoreset_mode="disabled", **kwargs[names[m]]) for m in members]
+        rows = [env.reset(seed=[seed])[0] for env, seed in zip(alone, seeds)]
+        assert all(np.array_equal(obs[key][i], rows[i][key][0]) for i in range(len(seeds)) for key in obs)
+        for action in actions:
+            obs, rewards, terminated, truncated, _ = vec.step(action)
+            for i, env in enumerate(alone):
+                one, reward, *_ = env.step(action[i : i + 1])
+                assert all(np.array_equal(obs[key][i], one[key][0]) for key in obs) and rewards[i] == reward[0]
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        (np.array([0, 1]), r"must be 3 integer member indices"),
+        (np.array([0.0, 1.0, 0.0]), r"must be 3 integer member indices"),
+        (np.array([0, 1, 2]), r"indices must be in \[0, 1\]"),
+        (np.array([-1, 0, 0]), r"indices must be in \[0, 1\]"),
+    ],
+)
+def test_a_bad_member_option_is_refused_clearly(short_mix, value, message):
+    vec = FreeFloatingArmVectorEnv(3, **{**short_mix.kwargs, "mixture": short_mix.kwargs["mixture"][:2]})
+    with pytest.raises(ValueError, match=message):
+        vec.reset(seed=0, options={"member": value})
+    plain = FreeFloatingArmVectorEnv(3, **load_scenario("uncertain").kwargs)
+    with pytest.raises(
+        ValueError, match=r"options\['member'\] picks each row's member of a mixture; this environment has no mixture"
+    ):
+        plain.reset(seed=0, options={"member": np.zeros(3, dtype=int)})

@@ -281,3 +281,38 @@ def test_a_batched_replay_is_the_replay_alone_also_after_a_payload_grasp():
     alone = [run_replay(source, kwargs, seed) for seed in seeds]
     assert batched == alone
     assert batched[0]["base_size"] != batched[1]["base_size"] or batched[0]["joints"] != batched[1]["joints"]
+
+
+def test_a_scoring_run_writes_the_replays_the_report_shows_and_they_are_the_reruns(tmp_path):
+    """The batch of a whole (policy, scenario) keeps the chosen episodes' frames as it runs: the report reruns
+    none of them, and each equals that episode rerun alone (also after a payload's grasp changed the robot)."""
+    out, logged = tmp_path / "scored", []
+    from ffarm.policies import resolve_policy
+    from ffarm.scoring.pipeline import resolve_scenarios, score
+
+    score([resolve_policy("dsc")], resolve_scenarios(["payload"]), [0, 1, 2], out, duration=10.5, replays=True)
+    data = Results.load(out)
+    chosen = data.chosen_seeds("dsc", "payload")
+    assert set(chosen) == {"median", "worst"}
+    written = {p.stem for p in (out / "report" / "replays").glob("*.json")}
+    assert written == {f"dsc__payload__{seed}" for seed in chosen.values()}
+    kept = {
+        seed: json.loads((out / "report" / "replays" / f"dsc__payload__{seed}.json").read_text())
+        for seed in chosen.values()
+    }
+    build_report(out, log=logged.append, workers=1)
+    assert not any("rerunning" in line for line in logged)  # every replay came from the scoring run
+    for seed, cached in kept.items():
+        assert cached["config_hash"] == data.record("dsc", "payload", seed).config_hash
+        assert cached["replay"]["matches"] is True
+        assert replay_task(data, "dsc", "payload", seed).run() == cached["replay"]  # the episode rerun alone
+
+
+def test_plots_drawn_in_worker_processes_are_the_plots_drawn_here(site, tmp_path):
+    copy = tmp_path / "scored"
+    shutil.copytree(site, copy)
+    build_report(copy, replays=False, workers=1)  # the site was built with two workers
+    drawn = sorted((site / "report" / "plots").glob("*.svg"))
+    assert len(drawn) == 2 * len(SCENARIOS)
+    for svg in drawn:
+        assert (copy / "report" / "plots" / svg.name).read_bytes() == svg.read_bytes(), svg.name

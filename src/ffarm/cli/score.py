@@ -200,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
             address=args.address,
             overwrite=args.overwrite,
             episode_timeout=args.episode_timeout or None,
+            replays=not (args.no_report or args.no_plots),  # the report's replays, from the run itself
         )
     except UsageError as err:
         _warn(f"error: {err}")

@@ -240,7 +240,10 @@ class ArmBatch:
         self, rows: np.ndarray, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray
     ) -> int:
         """The step kernel on ``rows`` only, gathered into a compact batch and scattered back (each
-        row's numbers are those of a whole-batch step: the kernel computes every row alike)."""
+        row's numbers are those of a whole-batch step: the kernel computes every row alike); on a
+        contiguous range of rows (a merged batch's scenario), in place on views of it, with no copy."""
+        if len(rows) and rows[-1] - rows[0] + 1 == len(rows):
+            return self._step_range(slice(int(rows[0]), int(rows[-1]) + 1), actions, obs, aux, codes)
         P, S, U, steps, m = self.P[rows], self.S[rows], self.U[rows], self.steps[rows], len(rows)
         o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
         kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
@@ -267,6 +270,29 @@ class ArmBatch:
             codes[:] = layout.NOT_DONE
             codes[rows] = c
         return status
+
+    def _step_range(self, rows: slice, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray) -> int:
+        """:meth:`_step_rows` on the rows of a slice: the kernel writes the views (it checks the actions
+        and tables before it writes anything, so a refused step changes nothing)."""
+        m = rows.stop - rows.start
+        kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
+        codes[:] = layout.NOT_DONE
+        return kernel(
+            self.P[rows],
+            self.S[rows],
+            self.U[rows],
+            self.steps[rows],
+            actions[rows],
+            np.ones(m, dtype=np.bool_),
+            self.targets,
+            self.disturbances,
+            self.cfg,
+            self.noise[rows] if self.config.obs_noise else self.noise[:m],
+            obs[rows],
+            aux[rows],
+            codes[rows],
+            self._threads,
+        )
 
     def step(
         self,

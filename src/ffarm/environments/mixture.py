@@ -18,6 +18,9 @@ the member's order (:mod:`ffarm.environments.batch`: parameter factors, payload,
 offsets, then observation noise at every step). A mixture of one member draws no member, so it
 runs exactly its member's episodes (``tests/test_mixture.py``). Row ``i`` seeded with ``s``
 thus reproduces a single environment seeded with ``s`` (the vector environment's equivalence).
+A reset that names each row's member (the vector environment's ``options["member"]``) draws
+none either: row ``i`` then runs exactly the episode of its member's own environment seeded
+alike (how ``ffarm score`` runs several scenarios of one policy as one batch).
 
 A step runs each member's batch on its own rows (``active & (member == k)``) and merges the
 observations, auxiliary rows and termination codes: one kernel call per member present.
@@ -80,11 +83,19 @@ class MixtureBatch:
             batch.set_max_steps(max_steps)
 
     def reset_rows(
-        self, rows: np.ndarray, rngs: Sequence[np.random.Generator], states: Sequence[np.ndarray | None] | None = None
+        self,
+        rows: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+        states: Sequence[np.ndarray | None] | None = None,
+        members: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Draw each row's member, then start its episode in that member's batch (:meth:`ArmBatch.reset_rows`)."""
+        """Draw each row's member (or take it from ``members``, one index per row of ``rows``: then
+        the row draws no member, and runs exactly its member's episode), then start its episode in
+        that member's batch (:meth:`ArmBatch.reset_rows`)."""
         rows = np.asarray(rows, dtype=np.int64)
-        if len(self.batches) > 1:
+        if members is not None:
+            self.member[rows] = members
+        elif len(self.batches) > 1:
             self.member[rows] = [rng.choice(len(self.batches), p=self.probabilities) for rng in rngs]
         obs = np.empty((len(rows), layout.OBS_SIZE))
         aux = np.empty((len(rows), layout.AUX_SIZE))

@@ -142,7 +142,9 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
 
         ``seed``: an int ``s`` seeds sub-environment ``i`` with ``s + i``; a list gives each
         its seed (None: keep drawing from its generator). ``options["state"]``: start states,
-        ``(12,)`` for all or ``(num_envs, 12)``.
+        ``(12,)`` for all or ``(num_envs, 12)``. ``options["member"]`` (a mixture only): each
+        sub-environment's member, ``(num_envs,)`` indices into ``config.mixture``; a row given its
+        member draws none, and runs exactly the episode of its member's own environment seeded alike.
         """
         n = self.num_envs
         seeds = [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
@@ -171,13 +173,19 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
                 )
                 for i, s in enumerate(given)
             ]
+        members = self._members(options.pop("member")) if "member" in options else None
         check_reset_options(options, self.config)  # anything left is unknown
         super().reset(seed=seed if isinstance(seed, int) else None)  # after the checks: a refused reset changes nothing
         rows = np.flatnonzero(mask)
         for i in rows:
             if seeds[i] is not None:
                 self._rngs[i], _ = seeding.np_random(seeds[i])
-        obs, aux = self.sim.reset_rows(rows, [self.sub_rng(int(i)) for i in rows], [states[i] for i in rows])
+        rngs = [self.sub_rng(int(i)) for i in rows]
+        if members is None:
+            obs, aux = self.sim.reset_rows(rows, rngs, [states[i] for i in rows])
+        else:
+            assert isinstance(self.sim, MixtureBatch)  # _members refuses the option off a mixture
+            obs, aux = self.sim.reset_rows(rows, rngs, [states[i] for i in rows], members[rows])
         self._obs = self._obs.copy()  # the rows returned before stay as they were: they are the caller's
         self._obs[rows] = obs
         self._autoreset[rows] = False
@@ -222,6 +230,20 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         info = self._info(aux, codes, np.ones(self.num_envs, dtype=np.bool_))
         info.update(extra)
         return self._observation(obs), rewards, terminated, truncated, info
+
+    def _members(self, value: Any) -> np.ndarray:
+        """``options["member"]`` checked: ``(num_envs,)`` member indices of this mixture."""
+        mixture = self.config.mixture
+        if mixture is None:
+            raise ValueError("options['member'] picks each row's member of a mixture; this environment has no mixture")
+        members = np.asarray(value)
+        if members.shape != (self.num_envs,) or not np.issubdtype(members.dtype, np.integer):
+            raise ValueError(
+                f"options['member'] must be {self.num_envs} integer member indices (one per sub-environment), got {value!r:.80}"
+            )
+        if members.min() < 0 or members.max() >= len(mixture):
+            raise ValueError(f"options['member'] indices must be in [0, {len(mixture) - 1}], got {value!r:.80}")
+        return members.astype(np.int64)
 
     def _observation(self, obs: np.ndarray) -> dict[str, np.ndarray] | np.ndarray:
         return make_observation(obs, self.config.observation_keys, self.observation_format)

@@ -43,7 +43,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.control.policy import MissingObservation
-from ffarm.environments.config import MixtureMember
+from ffarm.environments.config import SHARED_KEYS, EnvConfig, MixtureMember
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
@@ -168,8 +168,13 @@ class _Samples:
             self.observed[key][k, rows] = obs[key][rows]
         if self.configuration is not None:
             self.configuration[k, rows] = venv.sim.S[rows, :5]
-            for i in np.arange(venv.num_envs)[rows]:
-                self.robots[i] = venv.sim.params[i].robot
+
+    def finish(self, rows: np.ndarray) -> None:
+        """Rows whose episode ends at their last sample: with ``configuration``, keep their robot now
+        (a finished row is still simulated, and a payload's grasp would change its robot later)."""
+        if self.configuration is not None:
+            for i in rows:
+                self.robots[i] = self.venv.sim.params[i].robot
 
 
 def _batch_action(action: Any, n: int) -> np.ndarray:
@@ -193,6 +198,7 @@ def rollout_batch(
     progress: Progress | None = None,
     timeout: float | None = None,
     configuration: bool = False,
+    members: Sequence[int] | None = None,
 ) -> list[Episode]:
     """Run the episodes of ``seeds`` on ``FreeFloatingArmEnv(**env_kwargs)`` as one batch (module docstring).
 
@@ -204,7 +210,8 @@ def rollout_batch(
     :func:`ffarm.evaluation.rollout.rollout`; so is ``timeout``, here of the whole batch (its rows
     run together), and a policy raising ``SystemExit``: the rows still running fail, with the reason.
     ``configuration``: also record each row's true configuration and final robot
-    (:attr:`Episode.configuration`, :attr:`Episode.robot`).
+    (:attr:`Episode.configuration`, :attr:`Episode.robot`). ``members`` (a mixture only): each
+    row's member, drawn by none (the vector env's ``options["member"]``; :func:`merged_scenarios`).
     """
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -216,17 +223,18 @@ def rollout_batch(
     steps = np.zeros(n, dtype=np.int64)  # periods run per row (whose samples are all written)
     running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
     reasons: list[str | None] = [None] * n
-    members: list[str | None] = [None] * n
+    names: list[str | None] = [None] * n
     state, start, credited, k = None, np.ones(n, dtype=bool), 0.0, 0
     try:
         with time_limit(timeout):
             reset = getattr(policy, "reset", None)
             if callable(reset):
                 reset()
-            obs, info = venv.reset(seed=list[int | None](seeds))
+            options = None if members is None else {"member": np.asarray(members, dtype=np.int64)}
+            obs, info = venv.reset(seed=list[int | None](seeds), options=options)
             if "member" in info:  # each row's member's name on a mixture (rollout's Episode.member)
                 mixture = cast(Sequence[MixtureMember], venv.config.mixture)  # resolved by EnvConfig
-                members = [mixture[j].name for j in info["member"]]
+                names = [mixture[j].name for j in info["member"]]
             seen = obs  # what the policy sees: the rows' observations, a finished row's last one
             samples.sample(0, slice(None), seen)
             while True:
@@ -242,6 +250,7 @@ def rollout_batch(
                 bad = running & (~np.all(np.isfinite(action), axis=1) if invalid is None else True)
                 for i in np.flatnonzero(bad):  # as rollout's recorder: the episode ends unstepped, as a failure
                     terminated[i], reasons[i] = True, invalid or NON_FINITE_ACTION
+                samples.finish(np.flatnonzero(bad))
                 running &= ~bad
                 every = bool(running.all())
                 if not (every or running.any()):
@@ -266,6 +275,7 @@ def rollout_batch(
                 if ended.any():
                     for i in np.flatnonzero(running & term):
                         terminated[i], reasons[i] = True, REASONS[int(info["termination_code"][i])]
+                    samples.finish(np.flatnonzero(running & ended))
                     running &= ~ended
                 if progress is not None and k % PROGRESS_PERIODS == 0:
                     done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
@@ -278,6 +288,7 @@ def rollout_batch(
             raise  # a Ctrl-C or SIGTERM: the run stops
         for i in np.flatnonzero(running):  # as rollout: the rows still running fail here, with the reason
             terminated[i], reasons[i] = True, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
+        samples.finish(np.flatnonzero(running))
     finally:
         venv.close()
     if progress is not None and credited < n:
@@ -294,7 +305,7 @@ def rollout_batch(
             {},
             bool(terminated[i]),
             reasons[i],
-            members[i],
+            names[i],
         )
         for i, m in enumerate(steps)
     ]
@@ -303,6 +314,29 @@ def rollout_batch(
             episode.configuration = samples.configuration[: int(steps[row]) + 1, row].copy()
             episode.robot = samples.robots[row]
     return episodes
+
+
+def batch_key(env_kwargs: Mapping[str, Any]) -> str | None:
+    """What the environments of several scenarios must agree on to run as the rows of one batch
+    (:func:`merged_scenarios`): the settings every member of a mixture shares, and whether the
+    observation holds the true kinematics (the metrics' samples are taken alike); ``None`` for a
+    mixture, which shares its batch with no other scenario."""
+    config = EnvConfig(**env_kwargs)
+    if config.mixture is not None:
+        return None
+    return repr((tuple(getattr(config, key) for key in SHARED_KEYS), config.true_kinematics_observed))
+
+
+def merged_scenarios(scenarios: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """One mixture environment whose members are the environments of ``scenarios`` (their
+    arguments, of one :func:`batch_key`), in order: reset with each row's member named
+    (``rollout_batch(..., members=...)``), row ``i`` runs exactly the episode of its scenario's own
+    environment seeded alike, and ``ffarm score`` runs several scenarios of a policy as one batch."""
+    keys = {batch_key(kwargs) for kwargs in scenarios}
+    if None in keys or len(keys) != 1:
+        raise ValueError("scenarios merged into one batch must be no mixtures, with one batch_key")
+    shared = {key: value for key, value in scenarios[0].items() if key in SHARED_KEYS}
+    return {**shared, "mixture": [{"weight": 1.0, "name": str(k), **kwargs} for k, kwargs in enumerate(scenarios)]}
 
 
 def run_episodes(build: Build, env_kwargs: Mapping[str, Any], seeds: Sequence[int]) -> list[Episode]:
@@ -314,4 +348,12 @@ def run_episodes(build: Build, env_kwargs: Mapping[str, Any], seeds: Sequence[in
     return rollout_batch(policy, env_kwargs, seeds)
 
 
-__all__ = ["batched_policy", "build_batched", "rollout_batch", "run_episodes", "takes_batches"]
+__all__ = [
+    "batch_key",
+    "batched_policy",
+    "build_batched",
+    "merged_scenarios",
+    "rollout_batch",
+    "run_episodes",
+    "takes_batches",
+]

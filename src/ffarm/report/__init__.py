@@ -64,7 +64,8 @@ def build_report(
     """Write the site of ``results_dir`` into ``results_dir/report``; the index's path.
 
     ``replays=False`` skips rerunning episodes (the policy pages then say so); ``workers``:
-    processes rerunning them (default: the number of CPUs; the replays do not depend on it). Raises
+    processes drawing the plots and rerunning the episodes not replayed yet (default: the number
+    of CPUs; nothing drawn or replayed depends on it). Raises
     :class:`ReportError` when ``results.json`` or ``leaderboard.json`` is missing or malformed,
     and :class:`ImportError` without matplotlib or Jinja (the ``report`` extra).
     """
@@ -81,10 +82,11 @@ def build_report(
     palette = styles(data.policy_names)
     pages = Pages(data, palette, out)
     pages.index()
-    for scenario in data.scenario_names:
-        stem = f"plots/{scenario_page(scenario)[:-5]}"
-        figures.pareto_svg(data, scenario, palette, out / f"{stem}-pareto.svg")
-        figures.error_svg(data, scenario, palette, out / f"{stem}-error.svg")
+    stems = {scenario: f"plots/{scenario_page(scenario)[:-5]}" for scenario in data.scenario_names}
+    figures.scenario_plots(
+        data, {s: (out / f"{stem}-pareto.svg", out / f"{stem}-error.svg") for s, stem in stems.items()}, workers
+    )
+    for scenario, stem in stems.items():
         pages.scenario(scenario, f"{stem}-pareto.svg", f"{stem}-error.svg")
     tasks = (
         [

@@ -13,6 +13,7 @@ import numpy as np
 from ffarm.files import Json
 from ffarm.scoring.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
 from ffarm.scoring.records import Cell, EpisodeRecord, RecordError, StoredEpisode
+from ffarm.scoring.replays import chosen_seeds
 from ffarm.scoring.result import ScoreResult
 from ffarm.scoring.store import slug
 
@@ -110,13 +111,8 @@ class Results:
             return None
 
     def chosen_seeds(self, policy: str, scenario: str) -> dict[str, int]:
-        """The episodes a policy page replays: the median and the worst seed by ``p_pos`` (only the median when the worst is as good)."""
-        ranked = sorted(self.episodes(policy, scenario), key=lambda e: (e.number("p_pos"), e.seed))
-        if not ranked:
-            return {}
-        median, worst = ranked[(len(ranked) - 1) // 2], ranked[-1]
-        same = median.metrics["p_pos"] == worst.metrics["p_pos"]  # e.g. a deterministic scenario's seeds
-        return {"median": median.seed} if same else {"median": median.seed, "worst": worst.seed}
+        """The episodes a policy page replays (:func:`ffarm.scoring.replays.chosen_seeds`): the median and the worst seed by ``p_pos``."""
+        return chosen_seeds({e.seed: e.number("p_pos") for e in self.episodes(policy, scenario)})
 
 
 def policy_configuration(description: Json) -> tuple[str, str]:

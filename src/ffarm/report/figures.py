@@ -8,13 +8,16 @@ interactive parts (sorting, replays) are a few lines of the report's own script.
 
 from __future__ import annotations
 
+import functools
 import io
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from ffarm.files import atomic_write
-from ffarm.report.data import Results, Style
+from ffarm.jobs import Done, Job, Runner
+from ffarm.report.data import Results, Style, styles
 
 
 def _pyplot():
@@ -134,3 +137,36 @@ def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path
     ax.grid(True, which="major", alpha=0.3)
     _legend(ax, len(data.policy_names))
     return _save(fig, path)
+
+
+def scenario_plots(data: Results, paths: Mapping[str, tuple[Path, Path]], workers: int = 1) -> None:
+    """Per scenario, its Pareto plot and its error against time at ``paths[scenario]``, serially or
+    in ``workers`` processes of the job runner (:mod:`ffarm.jobs`: a Ctrl-C or a killed parent
+    leaves none behind); each reads the results folder once, and the files are the same either way."""
+    if workers <= 1 or len(paths) <= 1:
+        palette = styles(data.policy_names)
+        for scenario, (pareto, error) in paths.items():
+            pareto_svg(data, scenario, palette, pareto)
+            error_svg(data, scenario, palette, error)
+        return
+
+    def raise_error(done: Done[str]) -> None:
+        if done.error is not None:
+            raise done.error
+
+    jobs = [Job(s, _plot_scenario, (str(data.folder), s, *p)) for s, p in paths.items()]
+    with Runner("processes", min(workers, len(jobs))) as runner:
+        runner.run(jobs, raise_error)
+
+
+@functools.lru_cache(maxsize=1)
+def _results(folder: str) -> Results:
+    return Results.load(folder)
+
+
+def _plot_scenario(folder: str, scenario: str, pareto: Path, error: Path) -> None:
+    """A worker's job: one scenario's two plots."""
+    data = _results(folder)
+    palette = styles(data.policy_names)
+    pareto_svg(data, scenario, palette, pareto)
+    error_svg(data, scenario, palette, error)

@@ -4,9 +4,10 @@
 Every (policy, scenario, seed) triple is one episode: a fresh environment built from the
 scenario's spec, ``env.reset(seed=seed)``, the policy reset, then ``policy.predict`` (with
 ``deterministic=True``) until the episode ends (:func:`ffarm.evaluation.rollout.rollout`). The
-seeds of one (policy, scenario) not done yet run together, as the rows of one native vector
-env, when the policy can (:mod:`ffarm.evaluation.batched`: every shipped policy), with the
-same numbers. The metrics of :mod:`ffarm.evaluation.metrics` are computed from the simulator's
+seeds of one policy not done yet run together, as the rows of one native vector env, when
+the policy can (:mod:`ffarm.evaluation.batched`: every shipped policy), with the same numbers;
+scenarios whose environments share their settings (:func:`batches`) share one batch, each row
+running exactly its own scenario's episode. The metrics of :mod:`ffarm.evaluation.metrics` are computed from the simulator's
 true state (not the possibly noisy observation) and each episode is written as soon as it (or
 its batch) ends (:mod:`ffarm.scoring.store`, which also says how a rerun resumes). The
 policies are those of :mod:`ffarm.policies.sources`, the seeds those of
@@ -31,8 +32,10 @@ progress bar counts whole episodes, a running batch's as the fractions it report
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import socket
+from collections import Counter
 from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import ExitStack
@@ -43,6 +46,7 @@ from ffarm import cluster
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import Scenario, load_scenario, scenario_names
+from ffarm.evaluation.batched import batch_key
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, interrupts, policy_error
@@ -69,7 +73,7 @@ from ffarm.scoring.tracks import reference_of, tracks_of
 DEFAULT_OUT = "results/score"  # results/ is git-ignored
 # what a run writes
 OUT_ENTRIES = ("episodes", "results.json", "results.csv", "leaderboard.md", "leaderboard.json", "report", *PLOTS)
-BATCH_SIZE = 64  # most seeds of one (policy, scenario) run as one batch; more run as several
+BATCH_SIZE = 320  # rows of a batch: the default suite's 301 state-track episodes of a policy run as one
 BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total_fmt} episodes [{elapsed}<{remaining}]"
 
 
@@ -141,11 +145,16 @@ def plan(
 
 
 def batches(tasks: Sequence[EpisodeTask], todo: Sequence[int]) -> list[list[int]]:
-    """The indices ``todo`` of ``tasks`` grouped per (policy, scenario), in order, in pieces of at
-    most :data:`BATCH_SIZE`: the same batches for any number of workers."""
-    groups: dict[tuple[str, str], list[int]] = {}
+    """The indices ``todo`` of ``tasks`` grouped per policy and :func:`~ffarm.evaluation.batched.batch_key`
+    (the scenarios whose environments can share a batch: on the default suite, the state track's
+    seven, so that a deterministic scenario is no one-row batch of its own; a mixture alone), in
+    order, in pieces of at most :data:`BATCH_SIZE`: the same batches for any number of workers."""
+    keys = {task.scenario: batch_key(task.env_kwargs) for task in (tasks[i] for i in todo)}
+    groups: dict[tuple[str, str, int], list[int]] = {}
     for i in todo:
-        groups.setdefault((tasks[i].policy.name, tasks[i].scenario), []).append(i)
+        task = tasks[i]
+        key = keys[task.scenario]
+        groups.setdefault((task.policy.name, key or f"alone: {task.scenario}", task.stride), []).append(i)
     return [group[k : k + BATCH_SIZE] for group in groups.values() for k in range(0, len(group), BATCH_SIZE)]
 
 
@@ -200,11 +209,14 @@ def run_tasks(
     log: Callable[[str], None] = lambda message: None,
     backend: str = "local",
     address: str | None = None,
+    replays: bool = False,
 ) -> list[StoredEpisode]:
     """Run the tasks not done yet (:func:`ffarm.jobs.resume` over :meth:`EpisodeTask.stored`), one job
     of the job runner (:mod:`ffarm.jobs`) per batch (:func:`batches`): ``backend="local"`` serially or
     in ``workers`` spawned processes, ``"ray"`` as Ray tasks (at most ``workers`` at once, ``None``:
-    all; on the cluster at ``address``), computed there and written here; the records of all, in order."""
+    all; on the cluster at ``address``), computed there and written here; the records of all, in order.
+    ``replays``: a batch that holds every seed of its (policy, scenario) also writes the replays a
+    report shows (:mod:`ffarm.scoring.replays`)."""
     check_backend(backend, address)
     records: dict[int, StoredEpisode]
     records, todo, why = resume(range(len(tasks)), lambda i: tasks[i].stored())
@@ -218,7 +230,17 @@ def run_tasks(
     groups = sorted(batches(tasks, todo), key=lambda job: -len(job) * EnvConfig(**tasks[job[0]].env_kwargs).max_steps)
     on_ray = backend == "ray"
     fn = compute_remote if on_ray else _execute
-    jobs = [Job(n, fn, ([tasks[i] for i in group],), size=len(group), reports=True) for n, group in enumerate(groups)]
+    cells = Counter((task.policy.name, task.scenario) for task in tasks)
+
+    def batch(group: list[int]) -> list[EpisodeTask]:  # a cell whose every seed is in the batch writes its replays
+        held = Counter((tasks[i].policy.name, tasks[i].scenario) for i in group)
+        whole = {cell for cell, count in held.items() if replays and count == cells[cell]}
+        return [
+            dataclasses.replace(task, replays=True) if (task.policy.name, task.scenario) in whole else task
+            for task in (tasks[i] for i in group)
+        ]
+
+    jobs = [Job(n, fn, (batch(group),), size=len(group), reports=True) for n, group in enumerate(groups)]
 
     def keep(done: Done[int]) -> None:
         group = groups[done.key]
@@ -268,6 +290,7 @@ def score(
     address: str | None = None,
     overwrite: bool = False,
     episode_timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
+    replays: bool = False,
 ) -> ScoreResult:
     """Run (or resume) the episodes and write ``results.json``, ``results.csv``, ``leaderboard.md`` and the plots to ``out``.
 
@@ -279,8 +302,8 @@ def score(
 
     ``seeds=None`` is the ``auto`` rule of :func:`ffarm.evaluation.seeds.seeds_for`;
     ``duration`` (s) overrides every scenario's horizon; ``episode_timeout`` (s, ``None``: none) is
-    every episode's wall-clock limit (:mod:`ffarm.evaluation.run_control`); ``backend``, ``address`` and
-    ``workers``: as for :func:`run_tasks`. Raises :class:`UsageError` for a bad
+    every episode's wall-clock limit (:mod:`ffarm.evaluation.run_control`); ``backend``, ``address``,
+    ``workers`` and ``replays`` (for a report built after the run): as for :func:`run_tasks`. Raises :class:`UsageError` for a bad
     scenario, a policy that cannot be built or an output folder that cannot be written (before
     any episode runs), :class:`EvaluationError` when an episode raises and
     :class:`ffarm.files.WriteError` when a file cannot be written (e.g. a full disk); the
@@ -324,7 +347,7 @@ def score(
             raise UsageError(str(err)) from None
         except WriteError as err:
             raise UsageError(f"--out {out}: {err}") from None
-        records = run_tasks(tasks, workers, progress, log, backend, address)
+        records = run_tasks(tasks, workers, progress, log, backend, address, replays)
         names = [p.name for p in policies]
         aggregates, _ = aggregate_results(records, names, list(scenario_records), ranking)
         leaderboard = rank_tracks(records, names, tracks, ranking)

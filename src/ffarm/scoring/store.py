@@ -1,7 +1,7 @@
 """The episodes of a scoring run as tasks and files: run them, write their records, resume by hash.
 
 Every (policy, scenario, seed) triple is an :class:`EpisodeTask`. :func:`execute_batch` runs
-tasks of one policy on one scenario together: as one batch of the native vector env
+tasks of one policy together (several scenarios of one batch key as the members of one mixture): as one batch of the native vector env
 (:func:`ffarm.evaluation.batched.rollout_batch`) when the policy can run batched
 (:func:`ffarm.evaluation.batched.batched_policy`), else one by one (:func:`execute`, through
 :func:`ffarm.evaluation.rollout.rollout`); the numbers are the same either way. Every episode is
@@ -47,13 +47,14 @@ import numpy as np
 
 from ffarm.environments.config import EnvConfig
 from ffarm.evaluation import metrics
-from ffarm.evaluation.batched import build_batched, rollout_batch
+from ffarm.evaluation.batched import build_batched, merged_scenarios, rollout_batch
 from ffarm.evaluation.errors import EvaluationError
 from ffarm.evaluation.rollout import Episode, Progress, rollout
 from ffarm.evaluation.run_control import policy_error
 from ffarm.files import Json, Kwargs, atomic_write, json_bytes
 from ffarm.policies.sources import PolicySource
 from ffarm.scoring.records import MetricValue, RecordError, StoredEpisode
+from ffarm.scoring.replays import batch_replays, replay_path, write_replay
 
 MAX_SERIES_SAMPLES = 1000  # time-series samples kept per episode for the plots
 # Subpackages of ffarm that scoring never runs: the command line, the other commands and the HTML report.
@@ -64,7 +65,7 @@ UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 UNHASHED_MODULES = (
     "evaluation/statistics.py",
     "evaluation/seeds.py",
-    *(f"scoring/{name}.py" for name in ("ranking", "records", "result", "report", "plots", "pipeline")),
+    *(f"scoring/{name}.py" for name in ("ranking", "records", "result", "report", "plots", "pipeline", "replays")),
     *(f"jobs/{name}.py" for name in ("__init__", "executors", "signals")),
     "cluster.py",
     "learning/sweep.py",
@@ -114,6 +115,7 @@ class EpisodeOutcome:
     termination_reason: str | None
     series: dict[str, np.ndarray]
     member: str | None = None  # the mixture member drawn (Episode.member)
+    replay: Json | None = None  # its replay's frames, when a report shows it (ffarm.scoring.replays)
 
 
 def run_episode(
@@ -154,7 +156,9 @@ class EpisodeTask:
     """One (policy, scenario, seed) episode to run; picklable for worker processes.
 
     ``code`` is :func:`code_fingerprint` as the main process saw it when planning; ``timeout``:
-    the episode's wall-clock limit (s; :mod:`ffarm.evaluation.run_control`), not in its hash.
+    the episode's wall-clock limit (s; :mod:`ffarm.evaluation.run_control`), not in its hash;
+    ``replays``: its batch holds every seed of its (policy, scenario), so it writes the replays a
+    report shows (:mod:`ffarm.scoring.replays`; not in the hash either: no number depends on it).
     """
 
     policy: PolicySource
@@ -165,6 +169,7 @@ class EpisodeTask:
     episodes_dir: str
     code: str
     timeout: float | None = None
+    replays: bool = False
 
     @property
     def key(self) -> str:
@@ -244,6 +249,12 @@ def _failure(tasks: Sequence[EpisodeTask], err: BaseException) -> EvaluationErro
     if not policy_error(err):
         raise err
     task, where = tasks[0], traceback.format_exc(limit=-3)
+    scenarios = list(dict.fromkeys(t.scenario for t in tasks))
+    if len(scenarios) > 1:  # a merged batch: the seeds of each scenario
+        seeds = "; ".join(
+            f"{name} seeds {', '.join(str(t.seed) for t in tasks if t.scenario == name)}" for name in scenarios
+        )
+        return EvaluationError(f"{task.policy.name}, one batch of {seeds}: {type(err).__name__}: {err}\n{where}")
     seeds = f"seed {task.seed}" if len(tasks) == 1 else f"seeds {', '.join(str(t.seed) for t in tasks)} (one batch)"
     return EvaluationError(f"{task.policy.name} on {task.scenario}, {seeds}: {type(err).__name__}: {err}\n{where}")
 
@@ -264,6 +275,8 @@ def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, b
         wall_time=wall_time,
         batch_size=batch_size,
     )
+    if result.replay is not None:
+        write_replay(replay_path(Path(task.episodes_dir).parent, task.key), task.config_hash, result.replay)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **result.series)  # type: ignore[arg-type]  # numpy's stub maps **kwds onto allow_pickle
     atomic_write(task.series_path, buffer.getvalue())
@@ -293,31 +306,46 @@ def _run_alone(task: EpisodeTask, progress: Progress | None) -> Finished:
 
 
 def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None) -> Iterator[Finished]:
-    """Run tasks of one policy on one scenario (different seeds) as one batch if the policy can
-    run batched, else one by one (module docstring); yield each episode as it is known (all at
-    the end of a batch), as the arguments of :func:`write_episode`. Writes nothing, so that the
-    caller decides where the files go (a Ray worker returns them to the driver).
+    """Run tasks of one policy (different seeds, possibly of several scenarios of one
+    :func:`~ffarm.evaluation.batched.batch_key`) as one batch if the policy can run batched, else
+    one by one (module docstring); yield each episode as it is known (all at the end of a batch),
+    as the arguments of :func:`write_episode`. Writes nothing, so that the caller decides where the
+    files go (a Ray worker returns them to the driver).
 
-    A batch's ``wall_time`` is shared equally among its episodes (``batch_size`` says how many).
-    Raises :class:`EvaluationError` naming the seeds when an episode raises (a batch yields
-    nothing then; one by one, the episodes before have been yielded).
+    Several scenarios run as the members of one mixture environment, each row given its own
+    (:func:`~ffarm.evaluation.batched.merged_scenarios`): each episode is exactly the one of its
+    scenario's environment alone. A batch's ``wall_time`` is shared equally among its episodes
+    (``batch_size`` says how many). Raises :class:`EvaluationError` naming the seeds when an episode
+    raises (a batch yields nothing then; one by one, the episodes before have been yielded).
     """
     if not tasks:
         return
     first = tasks[0]
-    if any(
-        (t.policy, t.scenario, t.env_kwargs, t.stride) != (first.policy, first.scenario, first.env_kwargs, first.stride)
-        for t in tasks
-    ):
-        raise ValueError("tasks of one batch must share the policy, the scenario and its environment arguments")
+    if any((t.policy, t.stride, t.timeout) != (first.policy, first.stride, first.timeout) for t in tasks):
+        raise ValueError("tasks of one batch must share the policy, the series stride and the timeout")
+    kwargs_of: dict[str, Kwargs] = {}
+    for task in tasks:
+        if kwargs_of.setdefault(task.scenario, task.env_kwargs) != task.env_kwargs:
+            raise ValueError(f"tasks of scenario {task.scenario!r} in one batch must share its environment arguments")
+    scenarios = list(kwargs_of)
+    env_kwargs = first.env_kwargs if len(scenarios) == 1 else merged_scenarios(list(kwargs_of.values()))
+    members = None if len(scenarios) == 1 else [scenarios.index(t.scenario) for t in tasks]
+    seeds = [t.seed for t in tasks]
     start = time.perf_counter()
     try:
-        policy = build_batched(first.policy.build, first.env_kwargs, len(tasks))
-        seeds = [t.seed for t in tasks]
+        policy = build_batched(first.policy.build, env_kwargs, len(tasks))
         episodes = (
             None
             if policy is None
-            else rollout_batch(policy, first.env_kwargs, seeds, progress=progress, timeout=first.timeout)
+            else rollout_batch(
+                policy,
+                env_kwargs,
+                seeds,
+                progress=progress,
+                timeout=first.timeout,
+                configuration=any(t.replays for t in tasks),
+                members=members,
+            )
         )
     except EvaluationError:
         raise
@@ -327,9 +355,20 @@ def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None
         for task in tasks:
             yield _run_alone(task, progress)
         return
+    outcomes = [outcome(episode, task.stride) for task, episode in zip(tasks, episodes)]
+    for name in scenarios:
+        mine = [k for k, task in enumerate(tasks) if task.scenario == name]
+        if members is not None:
+            for k in mine:
+                outcomes[k].member = None  # the merged batch's own member, not a mixture scenario's
+        if all(tasks[k].replays for k in mine):
+            p_pos = {tasks[k].seed: float(outcomes[k].metrics["p_pos"]) for k in mine}  # type: ignore[arg-type]
+            shown = batch_replays({tasks[k].seed: episodes[k] for k in mine}, p_pos, first.stride)
+            for k in mine:
+                outcomes[k].replay = shown.get(tasks[k].seed)
     share = (time.perf_counter() - start) / len(tasks)
-    for task, episode in zip(tasks, episodes):
-        yield task, outcome(episode, task.stride), share, len(tasks)
+    for task, result in zip(tasks, outcomes):
+        yield task, result, share, len(tasks)
 
 
 def execute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None) -> list[StoredEpisode]:
