@@ -8,10 +8,13 @@ EXTRAS ?= rl,render,test,zoo,tune,ray,report,data,clients,spatial
 .PHONY: score test lint reproduce bench mutate clean-venv
 
 $(BIN)/.installed: pyproject.toml constraints.txt
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[$(EXTRAS)]"
-	touch $@
+	@echo "building $(VENV) from pyproject.toml and constraints.txt (once: a few minutes)"
+	@start=$$(date +%s) && \
+	$(PYTHON) -m venv $(VENV) && \
+	$(BIN)/python -m pip install --quiet --upgrade pip && \
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[$(EXTRAS)]" && \
+	touch $@ && \
+	echo "built $(VENV) in $$(( $$(date +%s) - start )) s"
 
 score: $(BIN)/.installed  ## score every baseline on the suite, print the leaderboard
 	$(BIN)/ffarm score $(ARGS)

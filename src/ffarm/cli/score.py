@@ -154,6 +154,22 @@ def _command_text(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
+def _compile_kernels() -> float:
+    """Compile (or load from numba's cache) the plant's, the DSC's and the observer's kernels here,
+    before any worker starts, so that the workers load them instead of each compiling them; the seconds taken."""
+    from ffarm.environments.registration import load_scenario
+    from ffarm.evaluation.batched import build_batched, rollout_batch
+    from ffarm.policies.sources import resolve_policy
+
+    start = time.perf_counter()
+    for policy, scenario in (("dsc", "paper"), ("dsc-observer", "no-velocity")):
+        kwargs = {**load_scenario(scenario).kwargs, "duration": 0.05}
+        batched = build_batched(resolve_policy(policy).build, kwargs, 2)
+        if batched is not None:
+            rollout_batch(batched, kwargs, [0, 1])
+    return time.perf_counter() - start
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         if args.list:
@@ -184,6 +200,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--out {out} exists and is not a folder")
         if seeds is not None and split_text(seeds) != "test seeds":
             _warn(f"note: --seeds holds {split_text(seeds)}")
+        compiled = _compile_kernels()
+        if compiled > 2.0:  # a fresh install: numba caches them, later runs load them in about a second
+            _warn(f"compiled the simulator's and the controllers' kernels in {compiled:.0f} s (cached for later runs)")
         start = time.perf_counter()
         result = score(
             policies,

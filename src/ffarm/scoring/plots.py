@@ -131,9 +131,7 @@ def _draw_paths(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> No
 
 def median_energy(result: ScoreResult, policy: str, scenario: str) -> float:
     """A policy's median energy (V^2 s) over its episodes of ``scenario``."""
-    return float(
-        np.median([r.number("energy") for r in result.episodes if r.policy == policy and r.scenario == scenario])
-    )
+    return float(np.median([r.number("energy") for r in result.episodes_of(policy, scenario)]))
 
 
 def pareto_points(result: ScoreResult, scenario: str) -> tuple[list[str], np.ndarray, np.ndarray]:

@@ -33,6 +33,10 @@ class ScoreResult:
     leaderboard: Leaderboard
     ranking: RankingSettings = field(default_factory=RankingSettings)
     files: list[Path] = field(default_factory=list)  # the files written (:func:`write_outputs`); not in results.json
+    _by_cell: dict[tuple[str, str], list[EpisodeRecord]] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+    _indexed: Sequence[EpisodeRecord] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def policy_names(self) -> list[str]:
@@ -53,7 +57,12 @@ class ScoreResult:
         return next((a for a in self.aggregates if a.policy == policy and a.scenario == scenario), None)
 
     def episodes_of(self, policy: str, scenario: str) -> list[EpisodeRecord]:
-        return [e for e in self.episodes if e.policy == policy and e.scenario == scenario]
+        """The episodes of ``policy`` on ``scenario``, in run order (indexed on first use: plots and pages ask per cell)."""
+        if self._by_cell is None or self._indexed is not self.episodes:
+            self._by_cell, self._indexed = {}, self.episodes
+            for e in self.episodes:
+                self._by_cell.setdefault((e.policy, e.scenario), []).append(e)
+        return list(self._by_cell.get((policy, scenario), ()))
 
     def leaderboard_json(self) -> Json:
         """The content of ``leaderboard.json`` (docs/protocol.md)."""
