@@ -33,3 +33,21 @@ def test_the_race_runs_the_faster_function_but_for_warm_up_and_probes():
 def test_a_single_function_is_called_untimed():
     race = FastestOf(abs)
     assert race(-3) == 3 and race.calls == [0]
+
+
+def test_one_thread_gives_the_serial_kernel_alone():
+    """A scoring worker beside others (ffarm.physics.dispatch.one_thread): no race, the serial kernel runs."""
+    import numba
+
+    from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf, kernel_for, one_thread
+
+    serial, parallel = (lambda: "serial"), (lambda: "parallel")
+    before = numba.get_num_threads()
+    try:
+        assert kernel_for(PARALLEL_MIN - 1, serial, parallel) is serial
+        if before > 1:
+            assert isinstance(kernel_for(PARALLEL_MIN, serial, parallel), FastestOf)
+        one_thread()
+        assert numba.get_num_threads() == 1 and kernel_for(4 * PARALLEL_MIN, serial, parallel) is serial
+    finally:
+        numba.set_num_threads(before)

@@ -32,7 +32,7 @@ from ffarm.checks import dataclass_numbers
 from ffarm.control import dsc_kernel
 from ffarm.control.linalg import damped_solve, mtv, mv, spd_solve
 from ffarm.control.policy import Policy, coordinates
-from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
+from ffarm.physics.dispatch import kernel_for
 from ffarm.physics.nominal import NominalModel
 
 Backend = Literal["numba", "numpy"]
@@ -197,9 +197,7 @@ class DSCController(Policy):
         self._theta = np.zeros((n, 3, self.NODES))  # the bases Theta_i of the last step (compiled backend)
         self._no_start = np.zeros(n, dtype=bool)
         # The serial kernel, or the faster of the two lately (a race, not a threshold: ffarm.physics.dispatch).
-        self._kernel = (
-            FastestOf(dsc_kernel.step_serial, dsc_kernel.step_parallel) if n >= PARALLEL_MIN else dsc_kernel.step_serial
-        )
+        self._kernel = kernel_for(n, dsc_kernel.step_serial, dsc_kernel.step_parallel)
 
     def _reset_envs(self, mask: np.ndarray) -> None:
         self.W[:, mask] = 0.0

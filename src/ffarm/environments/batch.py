@@ -29,7 +29,7 @@ import numpy as np
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.sensors import Sensors
 from ffarm.physics import kernels, layout, plant
-from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
+from ffarm.physics.dispatch import PARALLEL_MIN, kernel_for
 from ffarm.physics.payload import Payload, capture
 from ffarm.tasks.trajectories import Trajectory
 
@@ -115,9 +115,7 @@ class ArmBatch:
         self._grasp_step = -1 if spec is None else spec.capture_step(config.dt)
         self._fixed_payload = None if spec is None or spec.random else spec.draw(None)
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
-        self._step_kernel = (
-            FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
-        )
+        self._step_kernel = kernel_for(n, kernels.step_serial, kernels.step_parallel)
         self._tabulate(config.max_steps + 2)
         if share is not None:
             self.P, self.S, self.U, self.steps = share.P, share.S, share.U, share.steps

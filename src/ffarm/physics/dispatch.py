@@ -12,7 +12,8 @@ vector-env step alike (race 2.0, 1.9, 1.5 and 0.68 times serial). In moments whe
 the parallel DSC kernel won from 32-48 rows on (median over 300 calls at n = 64: 43-54 us against 58-62 us),
 and a parallel launch cost 3-5 us. A threshold that picks the parallel kernel is thus several times slower
 on a loaded machine, one that never does twice slower on idle cores. ``NUMBA_NUM_THREADS=1`` (numba's own
-setting) makes the parallel kernel cost what the serial one does.
+setting) makes the parallel kernel cost what the serial one does; with one thread (:func:`one_thread`, as
+``ffarm score`` sets in worker processes that fill every CPU) :func:`kernel_for` gives the serial one alone.
 """
 
 from __future__ import annotations
@@ -61,3 +62,19 @@ class FastestOf:
             self.cost[k] = elapsed if math.isinf(self.cost[k]) else 0.7 * self.cost[k] + 0.3 * elapsed
         self.calls[k] += 1
         return out
+
+
+def kernel_for(n: int, serial: Callable[..., Any], parallel: Callable[..., Any]) -> Callable[..., Any]:
+    """The kernel of a batch of ``n`` rows: ``serial`` below :data:`PARALLEL_MIN` rows or when numba has one
+    thread, else a :class:`FastestOf` the two (they compute the same numbers)."""
+    import numba
+
+    return serial if n < PARALLEL_MIN or numba.get_num_threads() == 1 else FastestOf(serial, parallel)
+
+
+def one_thread() -> None:
+    """Give the kernels of this process one thread (numba's ``set_num_threads``): for a worker process
+    beside others that keep the other CPUs busy, where a parallel step would wait for a descheduled thread."""
+    import numba
+
+    numba.set_num_threads(1)

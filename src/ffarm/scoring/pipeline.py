@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import socket
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -53,6 +54,7 @@ from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, interrupts, po
 from ffarm.evaluation.seeds import seeds_for
 from ffarm.files import FolderError, WriteError, check_writable, claim_folder, data_dir
 from ffarm.jobs import Done, Job, Progress, Report, Runner, resume
+from ffarm.physics.dispatch import one_thread
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
@@ -170,8 +172,12 @@ def _accumulate(report: Report) -> Callable[[float], None]:
     return advance
 
 
-def _execute(tasks: Sequence[EpisodeTask], report: Report) -> list[StoredEpisode]:
-    """A batch's job on this machine: :func:`execute_batch`, writing its episodes (processes share this disk)."""
+def _execute(tasks: Sequence[EpisodeTask], single_threaded: bool, report: Report) -> list[StoredEpisode]:
+    """A batch's job on this machine: :func:`execute_batch`, writing its episodes (processes share this disk).
+    ``single_threaded``: the workers fill the CPUs, so the kernels run on one thread each
+    (:func:`ffarm.physics.dispatch.one_thread`; the same numbers)."""
+    if single_threaded:
+        one_thread()
     return execute_batch(tasks, _accumulate(report))
 
 
@@ -240,7 +246,12 @@ def run_tasks(
             for task in (tasks[i] for i in group)
         ]
 
-    jobs = [Job(n, fn, (batch(group),), size=len(group), reports=True) for n, group in enumerate(groups)]
+    local_workers = 1 if on_ray or workers is None else min(workers, len(groups))
+    single_threaded = local_workers > 1 and local_workers >= (os.cpu_count() or 1)
+    jobs = [
+        Job(n, fn, (batch(group),) if on_ray else (batch(group), single_threaded), size=len(group), reports=True)
+        for n, group in enumerate(groups)
+    ]
 
     def keep(done: Done[int]) -> None:
         group = groups[done.key]
