@@ -4,11 +4,13 @@
 - README.md, ``<!-- leaderboard:start -->`` ... ``<!-- leaderboard:end -->``:
   :func:`ffarm.scoring.leaderboard.readme_block` of ``baselines/leaderboard/leaderboard.json``;
 - docs/tuning.md, ``<!-- tuning:start -->`` ... ``<!-- tuning:end -->``: :func:`ffarm.tuning.report.studies_table`
-  of the shipped tuned controllers' ``baselines/*/tune.json``.
+  of the shipped tuned controllers' ``baselines/*/tune.json``;
+- README.md, ``<!-- speed:start -->`` ... ``<!-- speed:end -->``: ``docs/bench-leaderboard.md``, the output of
+  ``ffarm bench --leaderboard --out docs/bench-leaderboard.md`` (the whole board's time, episodes/s per policy).
 
 With ``--check`` nothing is written: exit 1, naming the stale files, if a file differs
 (``tests/test_readme.py`` runs it). Run it after ``ffarm score --out baselines/leaderboard`` or after
-shipping a tuned folder.
+shipping a tuned folder, or ``ffarm bench --leaderboard --out docs/bench-leaderboard.md``.
 """
 
 import json
@@ -36,10 +38,15 @@ def _tuning() -> str:
     return studies_table(summaries, folders="../baselines")  # linked from docs/
 
 
+def _speed() -> str:
+    return (ROOT / "docs" / "bench-leaderboard.md").read_text().strip()
+
+
 # (file, block name) -> what fills the block
 BLOCKS: dict[tuple[str, str], Callable[[], str]] = {
     ("README.md", "leaderboard"): _leaderboard,
     ("docs/tuning.md", "tuning"): _tuning,
+    ("README.md", "speed"): _speed,
 }
 
 

@@ -48,9 +48,10 @@ from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
 from ffarm.environments.registration import scenario_names, spec_names
 from ffarm.evaluation.errors import EvaluationError, UsageError
-from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, Terminated
+from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
+from ffarm.jobs import Terminated
 from ffarm.policies.sources import registered_policies, resolve_policies
 from ffarm.scoring.leaderboard import headline
 from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, resolve_scenarios, score

@@ -78,9 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ffarm.evaluation.errors import EvaluationError, UsageError
-    from ffarm.evaluation.run_control import Terminated
     from ffarm.evaluation.seeds import parse_seeds
     from ffarm.files import WriteError, claim_folder
+    from ffarm.jobs import Terminated
     from ffarm.learning.seed_report import find_runs, markdown, report
     from ffarm.scoring.pipeline import resolve_scenarios
 

@@ -7,12 +7,12 @@
   run together, so each has run the batch's wall time: the batch has the limit. Without
   ``SIGALRM`` (Windows) or outside a process's main thread there is no limit.
 * **Policy code that exits.** ``SystemExit`` or ``KeyboardInterrupt`` raised by a policy (not
-  by a Ctrl-C: :func:`interrupts` tells them apart; outside it every ``KeyboardInterrupt`` is
+  by a Ctrl-C: :func:`ffarm.jobs.interrupts` tells them apart; outside it every ``KeyboardInterrupt`` is
   taken for a Ctrl-C) fails the episode with :func:`exit_reason` (:func:`policy_error`).
-* **Signals.** :func:`interrupts` makes SIGINT raise ``KeyboardInterrupt`` and SIGTERM
+* **Signals.** :func:`ffarm.jobs.interrupts` makes SIGINT raise ``KeyboardInterrupt`` and SIGTERM
   :class:`Terminated` (one, so that ``ffarm score`` exits 130 or 143 with one line); worker
-  processes ignore SIGINT (:func:`ignore_interrupts`): the parent ends them. Both are the job
-  runner's (:mod:`ffarm.jobs`, the one interrupt rule of score, tune and train), imported here.
+  processes ignore SIGINT (:func:`ffarm.jobs.ignore_interrupts`): the parent ends them. All three are the
+  job runner's (:mod:`ffarm.jobs`, the one interrupt rule of score, tune and train).
 """
 
 from __future__ import annotations
@@ -24,9 +24,6 @@ from contextlib import contextmanager
 from typing import Any
 
 from ffarm.jobs import GUARDED, SIGNALLED
-from ffarm.jobs import Terminated as Terminated  # re-exported: where a scoring run's callers find them
-from ffarm.jobs import ignore_interrupts as ignore_interrupts
-from ffarm.jobs import interrupts as interrupts
 
 TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
 POLICY_EXIT = (

@@ -50,10 +50,10 @@ from ffarm.environments.registration import Scenario, load_scenario, scenario_na
 from ffarm.evaluation.batched import batch_key
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
-from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, interrupts, policy_error
+from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, policy_error
 from ffarm.evaluation.seeds import seeds_for
 from ffarm.files import FolderError, WriteError, check_writable, claim_folder, data_dir
-from ffarm.jobs import Done, Job, Progress, Report, Runner, resume
+from ffarm.jobs import Done, Job, Progress, Report, Runner, interrupts, resume
 from ffarm.physics.dispatch import one_thread
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
