@@ -419,3 +419,30 @@ def test_scenarios_of_one_batch_key_share_a_batch_with_the_numbers_of_their_own(
     ]
     groups = [{planned[i].scenario for i in group} for group in batches(planned, range(len(planned)))]
     assert groups == [{"paper", "uncertain"}, {"no-velocity"}, {"realistic"}]
+
+
+def test_batched_sb3_inference_runs_on_one_torch_thread_and_restores_the_setting():
+    """One thread whatever the process's setting (ffarm.evaluation.inference: workers fill the cores),
+    and the caller's setting back after the call, also when the model raises."""
+    torch = pytest.importorskip("torch")
+    from ffarm.evaluation.inference import BatchedSB3
+
+    class Model:
+        seen: list[int] = []
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            self.seen.append(torch.get_num_threads())
+            if observation is None:
+                raise RuntimeError("no observation")
+            return np.zeros((len(observation), 2)), state
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        batched = BatchedSB3(Model())
+        assert batched.predict(np.zeros((3, 4)))[0].shape == (3, 2)
+        with pytest.raises(RuntimeError, match="no observation"):
+            batched.predict(None)
+        assert Model.seen == [1, 1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

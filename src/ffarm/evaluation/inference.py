@@ -8,6 +8,14 @@ in the last bits of ``float32``. The scoring run takes the batched numbers; the 
 (:data:`ACTION_TOLERANCE`, and what it does to an episode's metrics) is in ``docs/protocol.md``
 and checked by ``tests/test_batched.py``. (ffarm 0.5.0 computed every layer row by row to be
 bit-identical with one-row calls, at about ten times the cost of the whole batched episode.)
+
+The forward runs on one torch thread, whatever the process's setting (restored after each call):
+a scoring batch's layers (a few hundred rows by 256 units) take tens of microseconds on one core,
+while torch's default of a thread per core, in ``ffarm score``'s worker processes that already
+fill every core, made each layer wait for descheduled threads: measured on the 2-core machine
+under load, a 301-row forward of a [256, 256] tanh network took 40 ms on two threads and 2.4 ms on
+one, with bit-identical outputs. One thread also keeps the numbers independent of the number of
+workers and of the machine's cores.
 """
 
 from __future__ import annotations
@@ -50,7 +58,12 @@ class BatchedSB3:
     ) -> tuple[np.ndarray, Any]:
         import torch
 
-        with torch.inference_mode():
-            return self.model.predict(
-                observation, state=state, episode_start=episode_start, deterministic=deterministic
-            )
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # module docstring; restored below (it is the process's setting)
+        try:
+            with torch.inference_mode():
+                return self.model.predict(
+                    observation, state=state, episode_start=episode_start, deterministic=deterministic
+                )
+        finally:
+            torch.set_num_threads(threads)
