@@ -381,3 +381,68 @@ class SingleObservationPD:
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
         return np.clip(-0.5 * np.asarray(obs["joint_vel"]), -1, 1).astype(np.float32), None
+
+
+def test_scenarios_of_one_batch_key_share_a_batch_with_the_numbers_of_their_own(tmp_path):
+    """ffarm score runs a policy's scenarios that share their settings as one batch (rows given their
+    member): every record, metric for metric and series for series, is its scenario's batch alone."""
+    from ffarm.evaluation.batched import batch_key
+    from ffarm.scoring.pipeline import batches
+
+    short = {name: {**load_scenario(name).kwargs, "duration": 0.5} for name in ("paper", "uncertain", "payload")}
+    short["payload"]["payload"] = {**short["payload"]["payload"], "capture_time": 0.2}  # grasped within the batch
+    source = resolve_policy("dsc")
+
+    def tasks(folder, names):
+        return [
+            EpisodeTask(source, name, short[name], seed, 1, str(tmp_path / folder), code_fingerprint())
+            for name in names
+            for seed in ((0,) if name == "paper" else (0, 1, 2))
+        ]
+
+    merged = execute_batch(tasks("merged", short))
+    assert {r.batch_size for r in merged} == {7}
+    alone = [record for name in short for record in execute_batch(tasks(name, [name]))]
+    for m, a in zip(merged, alone):
+        assert (m.scenario, m.seed, m.member, m.config_hash) == (a.scenario, a.seed, None, a.config_hash)
+        assert m.metrics == a.metrics and (m.steps, m.termination_reason) == (a.steps, a.termination_reason)
+        stem = f"dsc__{m.scenario}__{m.seed}.npz"
+        with np.load(tmp_path / "merged" / stem) as x, np.load(tmp_path / m.scenario / stem) as y:
+            assert all(np.array_equal(x[key], y[key]) for key in y.files)
+    # which scenarios share a batch: the state track's; another observation or drive runs alone
+    assert batch_key(short["paper"]) == batch_key(short["payload"])
+    suite = {name: load_scenario(name).kwargs for name in ("paper", "uncertain", "no-velocity", "realistic")}
+    planned = [
+        EpisodeTask(source, name, kwargs, seed, 3, str(tmp_path), "code")
+        for name, kwargs in suite.items()
+        for seed in (0, 1)
+    ]
+    groups = [{planned[i].scenario for i in group} for group in batches(planned, range(len(planned)))]
+    assert groups == [{"paper", "uncertain"}, {"no-velocity"}, {"realistic"}]
+
+
+def test_batched_sb3_inference_runs_on_one_torch_thread_and_restores_the_setting():
+    """One thread whatever the process's setting (ffarm.evaluation.inference: workers fill the cores),
+    and the caller's setting back after the call, also when the model raises."""
+    torch = pytest.importorskip("torch")
+    from ffarm.evaluation.inference import BatchedSB3
+
+    class Model:
+        seen: list[int] = []
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            self.seen.append(torch.get_num_threads())
+            if observation is None:
+                raise RuntimeError("no observation")
+            return np.zeros((len(observation), 2)), state
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        batched = BatchedSB3(Model())
+        assert batched.predict(np.zeros((3, 4)))[0].shape == (3, 2)
+        with pytest.raises(RuntimeError, match="no observation"):
+            batched.predict(None)
+        assert Model.seen == [1, 1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

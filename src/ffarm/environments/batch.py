@@ -29,7 +29,7 @@ import numpy as np
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.sensors import Sensors
 from ffarm.physics import kernels, layout, plant
-from ffarm.physics.dispatch import PARALLEL_MIN, FastestOf
+from ffarm.physics.dispatch import PARALLEL_MIN, kernel_for
 from ffarm.physics.payload import Payload, capture
 from ffarm.tasks.trajectories import Trajectory
 
@@ -115,9 +115,7 @@ class ArmBatch:
         self._grasp_step = -1 if spec is None else spec.capture_step(config.dt)
         self._fixed_payload = None if spec is None or spec.random else spec.draw(None)
         self._threads = numba.get_num_threads() if n >= PARALLEL_MIN else 1
-        self._step_kernel = (
-            FastestOf(kernels.step_serial, kernels.step_parallel) if n >= PARALLEL_MIN else kernels.step_serial
-        )
+        self._step_kernel = kernel_for(n, kernels.step_serial, kernels.step_parallel)
         self._tabulate(config.max_steps + 2)
         if share is not None:
             self.P, self.S, self.U, self.steps = share.P, share.S, share.U, share.steps
@@ -240,7 +238,10 @@ class ArmBatch:
         self, rows: np.ndarray, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray
     ) -> int:
         """The step kernel on ``rows`` only, gathered into a compact batch and scattered back (each
-        row's numbers are those of a whole-batch step: the kernel computes every row alike)."""
+        row's numbers are those of a whole-batch step: the kernel computes every row alike); on a
+        contiguous range of rows (a merged batch's scenario), in place on views of it, with no copy."""
+        if len(rows) and rows[-1] - rows[0] + 1 == len(rows):
+            return self._step_range(slice(int(rows[0]), int(rows[-1]) + 1), actions, obs, aux, codes)
         P, S, U, steps, m = self.P[rows], self.S[rows], self.U[rows], self.steps[rows], len(rows)
         o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
         kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
@@ -267,6 +268,29 @@ class ArmBatch:
             codes[:] = layout.NOT_DONE
             codes[rows] = c
         return status
+
+    def _step_range(self, rows: slice, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray) -> int:
+        """:meth:`_step_rows` on the rows of a slice: the kernel writes the views (it checks the actions
+        and tables before it writes anything, so a refused step changes nothing)."""
+        m = rows.stop - rows.start
+        kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
+        codes[:] = layout.NOT_DONE
+        return kernel(
+            self.P[rows],
+            self.S[rows],
+            self.U[rows],
+            self.steps[rows],
+            actions[rows],
+            np.ones(m, dtype=np.bool_),
+            self.targets,
+            self.disturbances,
+            self.cfg,
+            self.noise[rows] if self.config.obs_noise else self.noise[:m],
+            obs[rows],
+            aux[rows],
+            codes[rows],
+            self._threads,
+        )
 
     def step(
         self,
