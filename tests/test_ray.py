@@ -93,11 +93,11 @@ def test_an_interrupted_ray_run_resumes_recomputing_and_duplicating_nothing(
 
     monkeypatch.setattr(jobs.Progress, "finish", interrupt_after_the_first)
     assert score(tmp_path, "--seeds", "0-2", "--backend", "ray") == 130
-    kept = episode_files(tmp_path)
-    assert len(kept) == 6 and records(tmp_path) == {name: records(local_scores)[name] for name in records(tmp_path)}
+    kept = episode_files(tmp_path)  # the first batch: one policy's 6 episodes (its two scenarios share a batch)
+    assert len(kept) == 12 and records(tmp_path) == {name: records(local_scores)[name] for name in records(tmp_path)}
     monkeypatch.setattr(jobs.Progress, "finish", finish)
     assert score(tmp_path, "--seeds", "0-2", "--backend", "ray") == 0
-    assert "resuming: 3 of 12 episodes already done" in capsys.readouterr().err
+    assert "resuming: 6 of 12 episodes already done" in capsys.readouterr().err
     after = episode_files(tmp_path)
     assert {name: after[name] for name in kept} == kept  # not one file of the interrupted run rewritten
     assert len(after) == 24 and not list((tmp_path / "episodes").glob(".*"))  # no duplicate, no temporary file

@@ -74,13 +74,13 @@ def records(out: Path, policy: str) -> list[dict]:
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_a_stuck_policy_fails_its_episodes_at_the_time_limit(folder, target, workers):
     start = time.monotonic()
-    assert cli.main([*SCORE, "--policies", target, "--episode-timeout", "1.5", "--workers", workers, "--out", "o"]) == 0
+    assert cli.main([*SCORE, "--policies", target, "--episode-timeout", "4", "--workers", workers, "--out", "o"]) == 0
     assert time.monotonic() - start < 60
     episodes = records(folder / "o", target)
     assert [e["seed"] for e in episodes] == [0, 1]
     for episode in episodes:
         assert episode["metrics"]["failed"]
-        assert episode["termination_reason"] == "timed out: over the --episode-timeout of 1.5 s of wall time"
+        assert episode["termination_reason"] == "timed out: over the --episode-timeout of 4 s of wall time"
     assert all(not e["metrics"]["failed"] for e in records(folder / "o", "dsc"))  # the reference ran as ever
 
 

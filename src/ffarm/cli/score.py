@@ -133,8 +133,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=DEFAULT_EPISODE_TIMEOUT,
         metavar="SECONDS",
-        help="wall-clock limit of an episode (of a batch of seeds run together), after which it fails "
-        "with the reason 'timed out'; 0: no limit (default: %(default)g)",
+        help="wall-clock limit of an episode (of a batch run together: a policy's seeds, on its scenarios "
+        "that share a batch), after which it fails with the reason 'timed out'; 0: no limit (default: %(default)g)",
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots and the HTML report")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
