@@ -36,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="64,256,1024",
         help="with --training: the n_envs of the ppo-scratch rows, comma-separated (default 64,256,1024)",
     )
+    parser.add_argument(
+        "--train-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --training: override a hyperparameter of the ppo-scratch rows, as ffarm train --set; repeatable",
+    )
     parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
 
 
@@ -61,9 +68,15 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
+        from ffarm.learning.hyperparams import TrainConfig, TrainingError, make_plan
         from ffarm.speed.train_bench import training_report
 
-        text = training_report(train_envs)
+        try:  # the overrides' errors now, not after minutes of measurement
+            make_plan(TrainConfig(algo="ppo", base=None, overrides=args.train_set, progress=False))
+        except TrainingError as err:
+            print(f"ffarm bench: error: --train-set: {err}", file=sys.stderr)
+            return 2
+        text = training_report(train_envs, overrides=args.train_set)
     else:
         from ffarm.speed.bench import run_bench
 

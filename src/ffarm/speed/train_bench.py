@@ -4,81 +4,126 @@
 
     ffarm bench --training                    # this section only (a few minutes)
     ffarm bench --training --train-envs 64,256,1024
+    ffarm bench --training --train-envs 256 --train-set n_epochs=5   # another recipe (ffarm train --set)
 
-What is measured, each in environment steps (control periods) per second of wall time over
-whole PPO iterations (a rollout, then ``train()``: SB3's ``learn`` loop), the first row after
-one iteration of warm-up (torch's first calls, the kernels' cache):
+What is measured, each in environment steps (control periods) and agent steps (policy
+decisions) per second of wall time over whole PPO iterations (a rollout, then ``train()``:
+SB3's ``learn`` loop), the first row after one iteration of warm-up (torch's first calls, the
+kernels' cache), each row over at least :data:`MIN_AGENT_STEPS` agent steps:
 
 * ``ppo-scratch``'s configuration: the ``[scratch.ppo]`` table of ``baselines/hyperparams.toml``
   built as ``ffarm train --algo ppo --base none`` builds it (native vector env, its action
-  repeat and reward normalization, its PPO settings), at each ``--train-envs`` ``N``; an agent
-  step is ``action_repeat`` environment steps;
+  repeat and reward normalization, its PPO settings), at each ``--train-envs`` ``N``, with
+  ``--train-set`` overrides if given; an agent step is ``action_repeat`` environment steps;
 * SB3's ``PPO("MlpPolicy", DummyVecEnv(N x Pendulum-v1))`` with SB3's default settings
   (``n_steps = 2048``, ``batch_size = 64``, 10 epochs) at the ``N`` of :data:`PENDULUM_ENVS`
   (a rollout of 2048 N steps and 320 N gradient steps: above 64 environments one iteration
   takes minutes, which is why the defaults are not meant for them).
 
-Each row also says where the time goes: the rollouts (environment steps and the policy's
-forward passes) against ``train()`` (the gradient steps), measured by timing ``model.train``.
+The ratio table divides each ppo-scratch row's agent steps/s by those of the Pendulum row
+with :data:`PEER_ENVS` environments, measured in the same run, so that the machine's load
+(2 cores shared with other work) cancels out as far as it can. Each row also says where the
+time goes (:data:`CAUSES`), timed by wrapping the calls SB3's ``learn`` makes.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 PENDULUM_ENVS = (1, 8, 64)
+PEER_ENVS = 8  # the Pendulum row every ppo-scratch row is compared with (issue 25)
 TRAIN_ENVS = (64, 256, 1024)
+MIN_AGENT_STEPS = 2**17  # per ppo-scratch row: enough whole iterations for some seconds of wall time
+
+# Where an iteration's wall time goes, in the order of the table: name -> what is timed.
+CAUSES = {
+    "env": "the VecEnv's step_wait (kernel, action repeat, reward normalization)",
+    "policy": "the policy's forward pass in the rollout (policy.forward)",
+    "rollout rest": "the rest of the rollout (tensors, SB3's buffer, GAE)",
+    "train forward": "train()'s forward passes (policy.evaluate_actions)",
+    "optimizer": "train()'s Adam steps (optimizer.step)",
+    "train rest": "the rest of train(): losses, backward, gradient clipping, minibatch indexing",
+}
 
 
 @dataclass
 class TrainRow:
-    """One training throughput: env steps over whole iterations, and the share of ``train()``."""
+    """One training throughput: env and agent steps per second over whole iterations, and where the time went."""
 
     name: str
     n_envs: int
     env_steps_per_s: float
     agent_steps_per_s: float
-    train_fraction: float  # of the wall time, in model.train()
+    shares: dict[str, float] = field(default_factory=dict)  # cause (CAUSES) -> fraction of the wall time
     note: str = ""
+
+    @property
+    def train_fraction(self) -> float:
+        """The fraction of the wall time in ``model.train()``."""
+        return sum(self.shares.get(k, 0.0) for k in ("train forward", "optimizer", "train rest"))
+
+
+def _time_calls(owner: Any, attribute: str, spent: dict[str, float], key: str) -> None:
+    """Replace ``owner.attribute`` (a method) by one that adds its wall time to ``spent[key]``."""
+    inner = getattr(owner, attribute)
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            spent[key] += time.perf_counter() - start
+
+    setattr(owner, attribute, timed)
 
 
 def _timed_iterations(model: Any, iterations: int, repeat: int, name: str, note: str, warmup: bool) -> TrainRow:
-    """Run ``iterations`` PPO iterations of ``model`` (after one more if ``warmup``); time ``train()`` apart."""
-    spent = [0.0]
-    train = model.train
-
-    def timed_train() -> None:  # SB3's learn calls self.train() after each rollout
-        start = time.perf_counter()
-        train()
-        spent[0] += time.perf_counter() - start
-
-    model.train = timed_train
+    """Run ``iterations`` PPO iterations of ``model`` (after one more if ``warmup``); time each cause apart."""
+    spent = dict.fromkeys(("env", "policy", "train", "train forward", "optimizer"), 0.0)
+    _time_calls(model, "train", spent, "train")  # SB3's learn calls self.train() after each rollout
+    _time_calls(model.env, "step_wait", spent, "env")  # the outermost VecEnv: step() calls it
+    _time_calls(model.policy, "forward", spent, "policy")  # rollouts call the policy, train() does not
+    _time_calls(model.policy, "evaluate_actions", spent, "train forward")
+    _time_calls(model.policy.optimizer, "step", spent, "optimizer")
     per_iteration = model.n_steps * model.n_envs
     if warmup:
         model.learn(per_iteration)
-        spent[0] = 0.0
+    spent.update(dict.fromkeys(spent, 0.0))
     start = time.perf_counter()
     model.learn(per_iteration * iterations, reset_num_timesteps=False)
     wall = time.perf_counter() - start
     steps = per_iteration * iterations
-    return TrainRow(name, model.n_envs, steps * repeat / wall, steps / wall, spent[0] / wall, note)
+    seconds = {
+        "env": spent["env"],
+        "policy": spent["policy"],
+        "rollout rest": wall - spent["train"] - spent["env"] - spent["policy"],
+        "train forward": spent["train forward"],
+        "optimizer": spent["optimizer"],
+        "train rest": spent["train"] - spent["train forward"] - spent["optimizer"],
+    }
+    return TrainRow(
+        name, model.n_envs, steps * repeat / wall, steps / wall, {k: s / wall for k, s in seconds.items()}, note
+    )
 
 
-def ppo_scratch_row(n_envs: int, iterations: int = 3, warmup: bool = False) -> TrainRow:
-    """``[scratch.ppo]`` as ``ffarm train`` builds it, with ``n_envs`` environments."""
+def ppo_scratch_row(n_envs: int, overrides: Sequence[str] = (), warmup: bool = False) -> TrainRow:
+    """``[scratch.ppo]`` as ``ffarm train`` builds it (``overrides`` as its ``--set``), with ``n_envs`` environments."""
     from ffarm.learning.algorithms import build_model
     from ffarm.learning.envs import training_vec
     from ffarm.learning.hyperparams import TrainConfig, make_plan
 
-    plan = make_plan(TrainConfig(algo="ppo", base=None, overrides=[f"n_envs={n_envs}"], progress=False))
+    plan = make_plan(TrainConfig(algo="ppo", base=None, overrides=[*overrides, f"n_envs={n_envs}"], progress=False))
     model = build_model(plan, training_vec(plan))
     kwargs = plan.algo_kwargs
     note = (
         f"action_repeat {plan.action_repeat}, n_steps {kwargs['n_steps']}, batch {kwargs['batch_size']}, "
         f"{kwargs['n_epochs']} epochs, net {kwargs['policy_kwargs']['net_arch']}"
     )
+    iterations = max(3, math.ceil(MIN_AGENT_STEPS / (model.n_steps * n_envs)))
     try:
         return _timed_iterations(
             model, iterations, plan.action_repeat, f"ppo-scratch, native VecEnv, N={n_envs}", note, warmup
@@ -108,28 +153,47 @@ def pendulum_row(n_envs: int, iterations: int = 1) -> TrainRow:
         model.env.close()
 
 
-def training_report(train_envs: tuple[int, ...] = TRAIN_ENVS, threads: int = 1) -> str:
-    """Measure every row (``threads`` torch threads, as ``ffarm train --threads``) and return the Markdown section."""
-    import torch
-
-    torch.set_num_threads(threads)
-    rows = [ppo_scratch_row(n, warmup=k == 0) for k, n in enumerate(train_envs)] + [
-        pendulum_row(n) for n in PENDULUM_ENVS
-    ]
+def report_lines(rows: Sequence[TrainRow], pendulum: Sequence[TrainRow], header: str) -> list[str]:
+    """The Markdown tables of measured ``rows`` (ppo-scratch) and ``pendulum`` rows: throughput, where the
+    time went, and each ppo-scratch row's agent steps/s over the Pendulum row of :data:`PEER_ENVS`."""
+    peer = next((r for r in pendulum if r.n_envs == PEER_ENVS), None)
+    if peer is None:
+        raise ValueError(
+            f"pendulum must hold the row of N={PEER_ENVS} (the ratio's peer), got N={[r.n_envs for r in pendulum]}"
+        )
     lines = [
-        f"Training throughput (PPO, updates included; {threads} torch thread(s); whole iterations):",
+        header,
         "",
-        "| Run | Env-steps/s | Agent steps/s | Time in train() | Settings |",
-        "|---|---:|---:|---:|---|",
+        "| Run | Env-steps/s | Agent steps/s | " + " | ".join(CAUSES) + " | Settings |",
+        "|---|---:|---:|" + "---:|" * len(CAUSES) + "---|",
     ]
     lines += [
-        f"| {r.name} | {r.env_steps_per_s:,.0f} | {r.agent_steps_per_s:,.0f} | {100 * r.train_fraction:.0f}% | "
-        f"{r.note} |"
-        for r in rows
+        f"| {r.name} | {r.env_steps_per_s:,.0f} | {r.agent_steps_per_s:,.0f} | "
+        + " | ".join(f"{100 * r.shares[k]:.0f}%" for k in CAUSES)
+        + f" | {r.note} |"
+        for r in (*rows, *pendulum)
     ]
-    pendulum = {r.n_envs: r for r in rows[len(train_envs) :]}
-    lines += ["", "| ffarm | Peer (same run) | Env-steps/s ratio |", "|---|---|---:|"]
-    for row in rows[: len(train_envs)]:
-        peer = pendulum.get(row.n_envs) or pendulum[max(pendulum)]
-        lines.append(f"| {row.name} | {peer.name} | {row.env_steps_per_s / peer.env_steps_per_s:.1f}x |")
-    return "\n".join(lines) + "\n"
+    lines += ["", "Causes: " + "; ".join(f"{k}: {v}" for k, v in CAUSES.items()) + "."]
+    lines += ["", "| ffarm | Peer (same run) | Agent steps/s ratio |", "|---|---|---:|"]
+    lines += [f"| {r.name} | {peer.name} | {r.agent_steps_per_s / peer.agent_steps_per_s:.1f}x |" for r in rows]
+    return lines
+
+
+def training_report(train_envs: tuple[int, ...] = TRAIN_ENVS, threads: int = 1, overrides: Sequence[str] = ()) -> str:
+    """Measure every row (``threads`` torch threads, as ``ffarm train --threads``; ``overrides`` of
+    ``[scratch.ppo]`` as its ``--set``) and return the Markdown section."""
+    import numba
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        rows = [ppo_scratch_row(n, overrides, warmup=k == 0) for k, n in enumerate(train_envs)]
+        pendulum = [pendulum_row(n) for n in sorted({*PENDULUM_ENVS, PEER_ENVS})]
+    finally:
+        torch.set_num_threads(before)
+    header = (
+        f"Training throughput (PPO, updates included; {threads} torch thread(s), {numba.get_num_threads()} numba "
+        f"thread(s); whole iterations{'; --train-set ' + ' '.join(overrides) if overrides else ''}):"
+    )
+    return "\n".join(report_lines(rows, pendulum, header)) + "\n"

@@ -1,0 +1,75 @@
+"""``ffarm bench --training`` (:mod:`ffarm.speed.train_bench`): where the time goes is measured, not
+assumed, and the ratio row divides two rates measured in the same run. No timed assertion: only
+properties of the accounting that hold on any machine load."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ffarm.speed import train_bench
+
+
+def _tiny_pendulum(n_envs: int = 2):
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")] * n_envs)
+    return PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=2, seed=0, device="cpu")
+
+
+def test_the_causes_account_for_the_whole_wall_time_of_real_iterations():
+    model = _tiny_pendulum()
+    updates = []
+    inner = model.policy.optimizer.step
+    model.policy.optimizer.step = lambda *a, **k: updates.append(1) or inner(*a, **k)
+    row = train_bench._timed_iterations(model, 3, 5, "tiny", "", warmup=True)
+    assert set(row.shares) == set(train_bench.CAUSES)
+    assert sum(row.shares.values()) == pytest.approx(1.0)
+    # every cause was timed (none is the remainder of another gone negative), train() included
+    assert all(share > 0 for share in row.shares.values()), row.shares
+    assert 0 < row.train_fraction < 1
+    assert row.env_steps_per_s == pytest.approx(5 * row.agent_steps_per_s)
+    # the timed optimizer still ran: 2 epochs of 2 minibatches per iteration, warm-up iteration included
+    assert len(updates) == 4 * 4
+    model.env.close()
+
+
+def test_the_ratio_row_divides_the_ppo_rows_by_the_pendulum_row_of_peer_envs():
+    shares = dict.fromkeys(train_bench.CAUSES, 1 / len(train_bench.CAUSES))
+    rows = [train_bench.TrainRow("ffarm", 256, 5e4, 1e4, shares)]
+    pendulum = [
+        train_bench.TrainRow("pendulum-1", 1, 600.0, 600.0, shares),
+        train_bench.TrainRow("pendulum-8", train_bench.PEER_ENVS, 1600.0, 1600.0, shares),
+    ]
+    lines = train_bench.report_lines(rows, pendulum, "header")
+    assert lines[-1] == f"| ffarm | pendulum-8 | {1e4 / 1600:.1f}x |"
+    with pytest.raises(ValueError, match=f"must hold the row of N={train_bench.PEER_ENVS}"):
+        train_bench.report_lines(rows, pendulum[:1], "header")
+
+
+def test_the_report_sets_torch_threads_while_it_measures_and_restores_them(monkeypatch):
+    seen = []
+    row = train_bench.TrainRow("r", train_bench.PEER_ENVS, 1.0, 1.0, dict.fromkeys(train_bench.CAUSES, 0.0))
+
+    def measured(n_envs, *args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return row
+
+    monkeypatch.setattr(train_bench, "ppo_scratch_row", measured)
+    monkeypatch.setattr(train_bench, "pendulum_row", measured)
+    before = torch.get_num_threads()
+    target = 2 if before == 1 else 1
+    train_bench.training_report((4,), threads=target)
+    assert seen and set(seen) == {target}
+    assert torch.get_num_threads() == before
+
+
+def test_bench_training_refuses_bad_overrides_before_measuring(capsys):
+    from ffarm import cli
+
+    for value, message in (("n_epochs", "--set takes KEY=VALUE"), ("n_epochs=0", "n_epochs must be an integer >= 1")):
+        assert cli.main(["bench", "--training", "--train-envs", "4", "--train-set", value]) == 2
+        err = capsys.readouterr().err
+        assert "--train-set" in err and message in err
