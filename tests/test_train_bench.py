@@ -73,3 +73,11 @@ def test_bench_training_refuses_bad_overrides_before_measuring(capsys):
         assert cli.main(["bench", "--training", "--train-envs", "4", "--train-set", value]) == 2
         err = capsys.readouterr().err
         assert "--train-set" in err and message in err
+
+
+def test_bench_refuses_zero_threads(capsys):
+    from ffarm import cli
+
+    assert cli.main(["bench", "--training", "--threads", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--threads must be >= 1" in err

@@ -43,12 +43,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="with --training: override a hyperparameter of the ppo-scratch rows, as ffarm train --set; repeatable",
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="with --training: torch threads, as ffarm train --threads (numba's: NUMBA_NUM_THREADS; default 1)",
+    )
     parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
-        print("ffarm bench: error: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
+    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1 or args.threads < 1:
+        print("ffarm bench: error: --num-envs, --repeats, --threads must be >= 1 and --seconds > 0", file=sys.stderr)
         return 2
     if args.leaderboard and args.training:
         print("ffarm bench: error: --leaderboard and --training measure different things: give one", file=sys.stderr)
@@ -76,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         except TrainingError as err:
             print(f"ffarm bench: error: --train-set: {err}", file=sys.stderr)
             return 2
-        text = training_report(train_envs, overrides=args.train_set)
+        text = training_report(train_envs, args.threads, args.train_set)
     else:
         from ffarm.speed.bench import run_bench
 

@@ -34,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-PENDULUM_ENVS = (1, 8, 64)
+PENDULUM_ENVS = (1, 8)  # at 64, one iteration of the defaults is 20 480 gradient steps: many minutes
 PEER_ENVS = 8  # the Pendulum row every ppo-scratch row is compared with (issue 25)
 TRAIN_ENVS = (64, 256, 1024)
 MIN_AGENT_STEPS = 2**17  # per ppo-scratch row: enough whole iterations for some seconds of wall time
