@@ -49,21 +49,41 @@ def test_the_ratio_row_divides_the_ppo_rows_by_the_pendulum_row_of_peer_envs():
         train_bench.report_lines(rows, pendulum[:1], "header")
 
 
-def test_the_report_sets_torch_threads_while_it_measures_and_restores_them(monkeypatch):
+def _fake_rows(monkeypatch, rates):
+    """Replace the measurements by rows of the next of ``rates`` (agent steps/s), recording torch's threads."""
     seen = []
-    row = train_bench.TrainRow("r", train_bench.PEER_ENVS, 1.0, 1.0, dict.fromkeys(train_bench.CAUSES, 0.0))
+    rates = iter(rates)
 
     def measured(n_envs, *args, **kwargs):
         seen.append(torch.get_num_threads())
-        return row
+        rate = next(rates)
+        return train_bench.TrainRow(f"row {n_envs}", n_envs, rate, rate, dict.fromkeys(train_bench.CAUSES, 0.0))
 
     monkeypatch.setattr(train_bench, "ppo_scratch_row", measured)
     monkeypatch.setattr(train_bench, "pendulum_row", measured)
+    return seen
+
+
+def test_the_report_sets_torch_threads_while_it_measures_and_restores_them(monkeypatch):
+    seen = _fake_rows(monkeypatch, [1.0] * 100)
     before = torch.get_num_threads()
     target = 2 if before == 1 else 1
-    train_bench.training_report((4,), threads=target)
-    assert seen and set(seen) == {target}
+    train_bench.training_report((4,), threads=target, rounds=2)
+    assert len(seen) == 2 * (1 + len({*train_bench.PENDULUM_ENVS, train_bench.PEER_ENVS}))
+    assert set(seen) == {target}
     assert torch.get_num_threads() == before
+
+
+def test_the_report_keeps_each_rows_fastest_round(monkeypatch):
+    # round 1: ffarm 100, Pendulum rows 10 and 20; round 2: ffarm 300, Pendulum 5 and 40 (N=1, then N=8)
+    assert sorted({*train_bench.PENDULUM_ENVS, train_bench.PEER_ENVS}) == [1, train_bench.PEER_ENVS]
+    _fake_rows(monkeypatch, [100.0, 10.0, 20.0, 300.0, 5.0, 40.0, 1.0, 1.0, 1.0])
+    text = train_bench.training_report((256, 256), rounds=2)
+    assert "best of 2 round(s)" in text
+    assert text.count("| row 256 |") == 2  # one table row, one ratio row: N=256 given twice is one row
+    assert f"| {300 / 40:.1f}x |" in text
+    with pytest.raises(ValueError, match="rounds must be >= 1"):
+        train_bench.training_report((256,), rounds=0)
 
 
 def test_bench_training_refuses_bad_overrides_before_measuring(capsys):

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         except TrainingError as err:
             print(f"ffarm bench: error: --train-set: {err}", file=sys.stderr)
             return 2
-        text = training_report(train_envs, args.threads, args.train_set)
+        text = training_report(train_envs, args.threads, args.train_set, args.repeats)
     else:
         from ffarm.speed.bench import run_bench
 

@@ -179,21 +179,36 @@ def report_lines(rows: Sequence[TrainRow], pendulum: Sequence[TrainRow], header:
     return lines
 
 
-def training_report(train_envs: tuple[int, ...] = TRAIN_ENVS, threads: int = 1, overrides: Sequence[str] = ()) -> str:
-    """Measure every row (``threads`` torch threads, as ``ffarm train --threads``; ``overrides`` of
-    ``[scratch.ppo]`` as its ``--set``) and return the Markdown section."""
+def training_report(
+    train_envs: tuple[int, ...] = TRAIN_ENVS, threads: int = 1, overrides: Sequence[str] = (), rounds: int = 3
+) -> str:
+    """Measure every row ``rounds`` times, the rows in turn in each round, and keep each row's fastest
+    (``threads`` torch threads, as ``ffarm train --threads``; ``overrides`` of ``[scratch.ppo]`` as its
+    ``--set``); return the Markdown section. Best of rounds, as ``ffarm bench``'s other rates: on a
+    shared machine a slow round says how busy the other work was, the fastest what the code does."""
     import numba
     import torch
 
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds!r}")
+    train_envs = tuple(dict.fromkeys(train_envs))  # one row per N
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
+    best: dict[tuple[str, int], TrainRow] = {}
     try:
-        rows = [ppo_scratch_row(n, overrides, warmup=k == 0) for k, n in enumerate(train_envs)]
-        pendulum = [pendulum_row(n) for n in sorted({*PENDULUM_ENVS, PEER_ENVS})]
+        for r in range(rounds):
+            measured = [ppo_scratch_row(n, overrides, warmup=r == k == 0) for k, n in enumerate(train_envs)]
+            measured += [pendulum_row(n) for n in sorted({*PENDULUM_ENVS, PEER_ENVS})]
+            for row in measured:
+                key = (row.name, row.n_envs)
+                if key not in best or row.agent_steps_per_s > best[key].agent_steps_per_s:
+                    best[key] = row
     finally:
         torch.set_num_threads(before)
+    rows = list(best.values())
     header = (
         f"Training throughput (PPO, updates included; {threads} torch thread(s), {numba.get_num_threads()} numba "
-        f"thread(s); whole iterations{'; --train-set ' + ' '.join(overrides) if overrides else ''}):"
+        f"thread(s); whole iterations, best of {rounds} round(s)"
+        f"{'; --train-set ' + ' '.join(overrides) if overrides else ''}):"
     )
-    return "\n".join(report_lines(rows, pendulum, header)) + "\n"
+    return "\n".join(report_lines(rows[: len(train_envs)], rows[len(train_envs) :], header)) + "\n"
