@@ -36,6 +36,18 @@ def test_the_causes_account_for_the_whole_wall_time_of_real_iterations():
     model.env.close()
 
 
+def test_a_ppo_scratch_row_trains_the_table_with_the_overrides():
+    overrides = ["n_steps=2", "batch_size=8", "n_epochs=1", "policy_kwargs.net_arch=[8,8]", "env.duration=0.5"]
+    from ffarm.learning.hyperparams import TrainConfig, make_plan
+
+    repeat = make_plan(TrainConfig(algo="ppo", base=None, overrides=overrides, progress=False)).action_repeat
+    row = train_bench.ppo_scratch_row(4, overrides, min_steps=0)
+    assert row.n_envs == 4 and row.name.endswith("N=4")
+    assert f"action_repeat {repeat}, n_steps 2, batch 8, 1 epochs, net [8, 8]" in row.note
+    assert repeat > 1 and row.env_steps_per_s == pytest.approx(repeat * row.agent_steps_per_s)
+    assert sum(row.shares.values()) == pytest.approx(1.0)
+
+
 def test_the_ratio_row_divides_the_ppo_rows_by_the_pendulum_row_of_peer_envs():
     shares = dict.fromkeys(train_bench.CAUSES, 1 / len(train_bench.CAUSES))
     rows = [train_bench.TrainRow("ffarm", 256, 5e4, 1e4, shares)]

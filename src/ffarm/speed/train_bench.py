@@ -110,8 +110,11 @@ def _timed_iterations(model: Any, iterations: int, repeat: int, name: str, note:
     )
 
 
-def ppo_scratch_row(n_envs: int, overrides: Sequence[str] = (), warmup: bool = False) -> TrainRow:
-    """``[scratch.ppo]`` as ``ffarm train`` builds it (``overrides`` as its ``--set``), with ``n_envs`` environments."""
+def ppo_scratch_row(
+    n_envs: int, overrides: Sequence[str] = (), warmup: bool = False, min_steps: int = MIN_AGENT_STEPS
+) -> TrainRow:
+    """``[scratch.ppo]`` as ``ffarm train`` builds it (``overrides`` as its ``--set``), with ``n_envs``
+    environments, over at least 3 iterations and ``min_steps`` agent steps."""
     from ffarm.learning.algorithms import build_model
     from ffarm.learning.envs import training_vec
     from ffarm.learning.hyperparams import TrainConfig, make_plan
@@ -123,7 +126,7 @@ def ppo_scratch_row(n_envs: int, overrides: Sequence[str] = (), warmup: bool = F
         f"action_repeat {plan.action_repeat}, n_steps {kwargs['n_steps']}, batch {kwargs['batch_size']}, "
         f"{kwargs['n_epochs']} epochs, net {kwargs['policy_kwargs']['net_arch']}"
     )
-    iterations = max(3, math.ceil(MIN_AGENT_STEPS / (model.n_steps * n_envs)))
+    iterations = max(3, math.ceil(min_steps / (model.n_steps * n_envs)))
     try:
         return _timed_iterations(
             model, iterations, plan.action_repeat, f"ppo-scratch, native VecEnv, N={n_envs}", note, warmup
