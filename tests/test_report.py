@@ -151,6 +151,8 @@ def test_the_policy_page_shows_its_configuration_and_skips_what_cannot_run(site)
     html = (site / "report" / "policy-dsc.html").read_text()
     assert "dsc.toml" in html and "[" in html.split("<pre>")[1]  # the TOML it came from
     assert "cannot run" in html  # dsc on no-velocity: no frames, the reason shown
+    assert "before its first control period: nothing to replay" in html  # and no rerun of what never stepped
+    assert not (site / "report" / "replays" / "dsc__no-velocity__0.json").exists()
 
 
 def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):

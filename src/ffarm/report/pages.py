@@ -253,7 +253,11 @@ class Pages:
             "json": "{}",
         }
         if frames is None:
-            context["reason"] = "this policy could not be rebuilt here to rerun the episode"
+            context["reason"] = (
+                f"{reason or 'the episode ended'} before its first control period: nothing to replay"
+                if episode.steps == 0
+                else "this policy could not be rebuilt here to rerun the episode"
+            )
             return context
         duration = frames["t"][-1] if frames["t"] else 0.0
         payload = {**frames, "colour": self.styles[policy].colour, "speed": max(duration / REPLAY_SECONDS, 0.1)}

@@ -96,7 +96,7 @@ document.querySelectorAll(".replay").forEach((box) => {
   const data = JSON.parse(box.querySelector("script[type='application/json']").textContent);
   const robot = box.querySelector("canvas.robot"), traces = box.querySelector("canvas.traces");
   const slider = box.querySelector("input[type=range]"), button = box.querySelector("button"), clock = box.querySelector(".clock");
-  const frames = data.base.length;
+  const frames = (data.base || []).length; // none: the episode never stepped, or its policy could not be rebuilt
   if (!frames) return;
   const view = bounds([...data.target, ...data.joints.flat(), ...data.base.map((b) => [b[0], b[1]])]);
   const margin = 0.08 * Math.max(view.x1 - view.x0, view.y1 - view.y0) + data.base_size;
