@@ -36,12 +36,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="64,256,1024",
         help="with --training: the n_envs of the ppo-scratch rows, comma-separated (default 64,256,1024)",
     )
+    parser.add_argument(
+        "--train-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --training: override a hyperparameter of the ppo-scratch rows, as ffarm train --set; repeatable",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="with --training: torch threads, as ffarm train --threads (numba's: NUMBA_NUM_THREADS; default 1)",
+    )
     parser.add_argument("--out", type=Path, help="also write the report as Markdown to this file")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1:
-        print("ffarm bench: error: --num-envs and --repeats must be >= 1 and --seconds > 0", file=sys.stderr)
+    if args.num_envs < 1 or args.seconds <= 0 or args.repeats < 1 or args.threads < 1:
+        print("ffarm bench: error: --num-envs, --repeats, --threads must be >= 1 and --seconds > 0", file=sys.stderr)
         return 2
     if args.leaderboard and args.training:
         print("ffarm bench: error: --leaderboard and --training measure different things: give one", file=sys.stderr)
@@ -61,9 +74,15 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
+        from ffarm.learning.hyperparams import TrainConfig, TrainingError, make_plan
         from ffarm.speed.train_bench import training_report
 
-        text = training_report(train_envs)
+        try:  # the overrides' errors now, not after minutes of measurement
+            make_plan(TrainConfig(algo="ppo", base=None, overrides=args.train_set, progress=False))
+        except TrainingError as err:
+            print(f"ffarm bench: error: --train-set: {err}", file=sys.stderr)
+            return 2
+        text = training_report(train_envs, args.threads, args.train_set, args.repeats)
     else:
         from ffarm.speed.bench import run_bench
 
