@@ -322,11 +322,10 @@ def _check_algo_kwargs(algo: str, algo_kwargs: Kwargs) -> None:
 def _base_kwargs(base: str, scenario: Scenario, value: Any) -> Kwargs:
     """The ``base_kwargs`` table, checked by building the base with it."""
     from ffarm.control import make_baseline
+    from ffarm.environments.arm import FreeFloatingArmEnv
 
     if not isinstance(value, dict):
         raise TrainingError(f"hyperparameter base_kwargs must be a table of {base!r}'s gains or options, got {value!r}")
-    from ffarm.environments.arm import FreeFloatingArmEnv
-
     env = scenario.make()
     core = env.unwrapped
     assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
