@@ -221,7 +221,7 @@ def test_baselines_needing_velocities_fail_at_build_time_naming_the_keys_and_the
         make_baseline("dsc", env.nominal_model).predict(env.reset(seed=20000)[0])
 
 
-@pytest.mark.parametrize("name", ["residual-mix", "ppo-scratch"])
+@pytest.mark.parametrize("name", ["residual-mix", "residual-ct", "ppo-scratch"])
 def test_learned_policies_trained_on_the_full_observation_cannot_run_on_positions(name):
     pytest.importorskip("stable_baselines3")
     with pytest.raises(MissingObservation):
