@@ -4,6 +4,7 @@ properties of the accounting that hold on any machine load."""
 
 from __future__ import annotations
 
+import numba
 import pytest
 import torch
 
@@ -78,6 +79,7 @@ def _fake_rows(monkeypatch, rates):
 
 def test_the_report_sets_torch_threads_while_it_measures_and_restores_them(monkeypatch):
     seen = _fake_rows(monkeypatch, [1.0] * 100)
+    numba.get_num_threads()  # numba's first call may start its OpenMP layer, which sets torch's thread count too
     before = torch.get_num_threads()
     target = 2 if before == 1 else 1
     train_bench.training_report((4,), threads=target, rounds=2)

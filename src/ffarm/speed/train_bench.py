@@ -195,6 +195,9 @@ def training_report(
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds!r}")
     train_envs = tuple(dict.fromkeys(train_envs))  # one row per N
+    # Before torch's setting is read: the first numba call may start numba's OpenMP layer, which sets
+    # OpenMP's thread count (torch's too, with the same runtime) and would undo the restore below.
+    numba_threads = numba.get_num_threads()
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     best: dict[tuple[str, int], TrainRow] = {}
@@ -210,7 +213,7 @@ def training_report(
         torch.set_num_threads(before)
     rows = list(best.values())
     header = (
-        f"Training throughput (PPO, updates included; {threads} torch thread(s), {numba.get_num_threads()} numba "
+        f"Training throughput (PPO, updates included; {threads} torch thread(s), {numba_threads} numba "
         f"thread(s); whole iterations, best of {rounds} round(s)"
         f"{'; --train-set ' + ' '.join(overrides) if overrides else ''}):"
     )
