@@ -7,8 +7,8 @@ scenario's spec, ``env.reset(seed=seed)``, the policy reset, then ``policy.predi
 seeds of one policy not done yet run together, as the rows of one native vector env, when
 the policy can (:mod:`ffarm.evaluation.batched`: every shipped policy), with the same numbers;
 scenarios whose environments share their settings (:func:`batches`) share one batch, each row
-running exactly its own scenario's episode. The metrics of :mod:`ffarm.evaluation.metrics` are computed from the simulator's
-true state (not the possibly noisy observation) and each episode is written as soon as it (or
+running exactly its own scenario's episode. The metrics of :mod:`ffarm.evaluation.metrics` are
+computed from the simulator's true state (not the possibly noisy observation) and each episode is written as soon as it (or
 its batch) ends (:mod:`ffarm.scoring.store`, which also says how a rerun resumes). The
 policies are those of :mod:`ffarm.policies.sources`, the seeds those of
 :mod:`ffarm.evaluation.seeds`, the ranking that of :mod:`ffarm.scoring.ranking`, whose
