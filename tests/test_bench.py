@@ -1,5 +1,7 @@
 """``ffarm bench`` runs and reports every row (a smoke test: no speed is asserted here)."""
 
+import importlib.util
+
 from ffarm import cli
 from ffarm.speed.bench import PREVIOUS, Row, report
 
@@ -41,6 +43,8 @@ def test_bench_writes_its_table(tmp_path, capsys):
         assert row in text
     assert "| FreeFloatingArm-v0 vector, N=8 | CartPoleVectorEnv, N=8 |" in text
     assert "| SB3 residual VecEnv (env and DSC batched), N=8 | SB3 DummyVecEnv of ResidualWrapper envs, N=8 |" in text
+    if importlib.util.find_spec("mujoco") is not None:  # the spatial robot and its peer (the spatial extra)
+        assert "| FreeFloatingArm3D-v0 (single, 7 joints) | Pusher-v5 (MuJoCo, single) |" in text
     assert "CPU:" in text and "Load average" in text
     # The previous release's figure of the single-env DSC loop (any N) is printed beside today's, with the ratio;
     # its N = 4096 figures are not, at N = 8.

@@ -13,7 +13,9 @@ so that a noisy neighbour on the machine slows all rows alike rather than one):
   actions drawn beforehand from the action space (the sampler is not timed), resetting when
   an episode ends: ``FreeFloatingArm-v0`` at its default accuracy (4 RK4 substeps) against
   Gymnasium's ``Pendulum-v1`` and MuJoCo's ``Reacher-v5`` (needs ``mujoco``: ``pip install
-  ffarm[bench]``). Also ``substeps=8``, the former default, more accurate.
+  ffarm[bench]``). Also ``substeps=8``, the former default, more accurate. And the spatial
+  robot, ``FreeFloatingArm3D-v0`` (7 joints; the ``spatial`` extra), against MuJoCo's 7-joint
+  ``Pusher-v5``.
 * The native vector environment (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
   at ``N = --num-envs`` against Gymnasium's ``CartPoleVectorEnv`` at the same ``N``, in
   environment steps per second, with autoreset; at the default substeps and at 8.
@@ -61,6 +63,8 @@ import gymnasium as gym
 import numpy as np
 
 DEFAULT_ID = "FreeFloatingArm-v0"
+SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
+PUSHER = "Pusher-v5 (MuJoCo, single)"
 SB3_ENVS = 64  # environments of the SB3 rows: a typical n_envs for training
 PREVIOUS_N = 4096  # the N of the previous release's batched figures
 # The previous release's figures (docs/bench.md of ffarm 0.1.0, numpy DSC), by row name; rows naming "{n}"
@@ -263,6 +267,8 @@ def build_rows(n: int) -> list[Row]:
 
     has_mujoco = importlib.util.find_spec("mujoco") is not None
     reacher = _single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
+    pusher = _single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
+    spatial = _single_env_rate(lambda: gym.make(SPATIAL_ID)) if has_mujoco else None  # the spatial extra's plant
     n_sb3 = min(n, SB3_ENVS)
     sb3_rows = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -329,6 +335,23 @@ def build_rows(n: int) -> list[Row]:
             "steps/s",
             reacher,
             note="" if reacher else "mujoco not installed: pip install ffarm[bench]",
+        ),
+        Row(
+            f"{SPATIAL_ID} (single, 7 joints)",
+            "steps/s",
+            spatial,
+            peers=(PUSHER,),
+            note="dt 0.01 s, 4 RK4 substeps around MuJoCo's mj_forward"
+            if spatial
+            else "mujoco not installed: pip install ffarm[spatial]",
+        ),
+        Row(
+            PUSHER,
+            "steps/s",
+            pusher,
+            note="a 7-joint arm; dt 0.05 s, 5 MuJoCo steps"
+            if pusher
+            else "mujoco not installed: pip install ffarm[bench]",
         ),
         Row(
             f"{DEFAULT_ID} vector, N={n}",
