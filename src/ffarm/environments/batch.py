@@ -239,19 +239,25 @@ class ArmBatch:
     ) -> int:
         """The step kernel on ``rows`` only, gathered into a compact batch and scattered back (each
         row's numbers are those of a whole-batch step: the kernel computes every row alike); on a
-        contiguous range of rows (a merged batch's scenario), in place on views of it, with no copy."""
-        if len(rows) and rows[-1] - rows[0] + 1 == len(rows):
-            return self._step_range(slice(int(rows[0]), int(rows[-1]) + 1), actions, obs, aux, codes)
-        P, S, U, steps, m = self.P[rows], self.S[rows], self.U[rows], self.steps[rows], len(rows)
-        o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
+        contiguous range of rows (a merged batch's scenario), in place on views of it, with no copy
+        (the kernel checks the actions and tables before it writes anything: a refused step changes nothing)."""
+        m = len(rows)
+        contiguous = m > 0 and rows[-1] - rows[0] + 1 == m
+        index = slice(int(rows[0]), int(rows[-1]) + 1) if contiguous else rows
+        P, S, U, steps = self.P[index], self.S[index], self.U[index], self.steps[index]  # views, or copies
+        if contiguous:
+            o, a, c = obs[index], aux[index], codes[index]
+        else:
+            o, a, c = np.empty((m, layout.OBS_SIZE)), np.empty((m, layout.AUX_SIZE)), np.empty(m, dtype=np.int8)
         kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
-        noise = self.noise[rows] if self.config.obs_noise else self.noise[:m]  # read only with noise
+        noise = self.noise[index] if self.config.obs_noise else self.noise[:m]  # read only with noise
+        codes[:] = layout.NOT_DONE  # the rows not stepped; the kernel writes the stepped rows' codes
         status = kernel(
             P,
             S,
             U,
             steps,
-            actions[rows],
+            actions[index],
             np.ones(m, dtype=np.bool_),
             self.targets,
             self.disturbances,
@@ -262,35 +268,10 @@ class ArmBatch:
             c,
             self._threads,
         )
-        if status == kernels.STEP_OK:
+        if status == kernels.STEP_OK and not contiguous:
             self.S[rows], self.U[rows], self.steps[rows] = S, U, steps
-            obs[rows], aux[rows] = o, a
-            codes[:] = layout.NOT_DONE
-            codes[rows] = c
+            obs[rows], aux[rows], codes[rows] = o, a, c
         return status
-
-    def _step_range(self, rows: slice, actions: np.ndarray, obs: np.ndarray, aux: np.ndarray, codes: np.ndarray) -> int:
-        """:meth:`_step_rows` on the rows of a slice: the kernel writes the views (it checks the actions
-        and tables before it writes anything, so a refused step changes nothing)."""
-        m = rows.stop - rows.start
-        kernel = self._step_kernel if m >= PARALLEL_MIN else kernels.step_serial
-        codes[:] = layout.NOT_DONE
-        return kernel(
-            self.P[rows],
-            self.S[rows],
-            self.U[rows],
-            self.steps[rows],
-            actions[rows],
-            np.ones(m, dtype=np.bool_),
-            self.targets,
-            self.disturbances,
-            self.cfg,
-            self.noise[rows] if self.config.obs_noise else self.noise[:m],
-            obs[rows],
-            aux[rows],
-            codes[rows],
-            self._threads,
-        )
 
     def step(
         self,

@@ -38,10 +38,6 @@ def _key(policy: str, scenario: str, seed: int) -> str:
     return f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.scoring.store)
 
 
-def _stepped(data: Results, policy: str, scenario: str, seed: int) -> bool:
-    return any(e.seed == seed and e.steps > 0 for e in data.episodes(policy, scenario))
-
-
 def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayTask:
     """The replay of one stored episode: its policy rebuilt from ``results.json``'s description."""
     description = next(p for p in data.results.policies if p["name"] == policy)
@@ -98,7 +94,8 @@ def build_report(
             for policy in data.policy_names
             for scenario in data.scenario_names
             for seed in data.chosen_seeds(policy, scenario).values()
-            if _stepped(data, policy, scenario, seed)  # an episode that ended before its first period shows no replay
+            if (episode := data.episode(policy, scenario, seed)) is not None
+            and episode.steps > 0  # an episode that ended before its first period shows no replay
         ]
         if replays
         else []

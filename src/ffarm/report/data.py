@@ -90,6 +90,10 @@ class Results:
     def episodes(self, policy: str, scenario: str) -> list[EpisodeRecord]:
         return self.results.episodes_of(policy, scenario)
 
+    def episode(self, policy: str, scenario: str, seed: int) -> EpisodeRecord | None:
+        """The record of one episode of ``results.json``, ``None`` if the run has none."""
+        return next((e for e in self.episodes(policy, scenario) if e.seed == seed), None)
+
     def series_path(self, policy: str, scenario: str, seed: int) -> Path:
         """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.scoring.store.EpisodeTask.series_path`)."""
         return self.folder / "episodes" / f"{slug(policy)}__{slug(scenario)}__{seed}.npz"

@@ -144,10 +144,8 @@ def scenario_plots(data: Results, paths: Mapping[str, tuple[Path, Path]], worker
     in ``workers`` processes of the job runner (:mod:`ffarm.jobs`: a Ctrl-C or a killed parent
     leaves none behind); each reads the results folder once, and the files are the same either way."""
     if workers <= 1 or len(paths) <= 1:
-        palette = styles(data.policy_names)
         for scenario, (pareto, error) in paths.items():
-            pareto_svg(data, scenario, palette, pareto)
-            error_svg(data, scenario, palette, error)
+            _draw_scenario(data, scenario, pareto, error)
         return
 
     def raise_error(done: Done[str]) -> None:
@@ -164,9 +162,13 @@ def _results(folder: str) -> Results:
     return Results.load(folder)
 
 
-def _plot_scenario(folder: str, scenario: str, pareto: Path, error: Path) -> None:
-    """A worker's job: one scenario's two plots."""
-    data = _results(folder)
+def _draw_scenario(data: Results, scenario: str, pareto: Path, error: Path) -> None:
+    """One scenario's two plots."""
     palette = styles(data.policy_names)
     pareto_svg(data, scenario, palette, pareto)
     error_svg(data, scenario, palette, error)
+
+
+def _plot_scenario(folder: str, scenario: str, pareto: Path, error: Path) -> None:
+    """A worker's job: :func:`_draw_scenario` on the results folder it has read once."""
+    _draw_scenario(_results(folder), scenario, pareto, error)

@@ -239,7 +239,8 @@ class Pages:
     def replay_context(
         self, policy: str, scenario: str, which: str, seed: int, frames: dict[str, Any] | None
     ) -> dict[str, Any]:
-        episode = next(e for e in self.data.episodes(policy, scenario) if e.seed == seed)
+        episode = self.data.episode(policy, scenario, seed)
+        assert episode is not None  # a chosen seed's episode (Results.chosen_seeds)
         reason = episode.termination_reason
         context = {
             "scenario": scenario,

@@ -6,6 +6,7 @@ reads it back (the HTML report, :mod:`ffarm.report`), checking every record (:mo
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,10 +34,6 @@ class ScoreResult:
     leaderboard: Leaderboard
     ranking: RankingSettings = field(default_factory=RankingSettings)
     files: list[Path] = field(default_factory=list)  # the files written (:func:`write_outputs`); not in results.json
-    _by_cell: dict[tuple[str, str], list[EpisodeRecord]] | None = field(
-        default=None, init=False, repr=False, compare=False
-    )
-    _indexed: Sequence[EpisodeRecord] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def policy_names(self) -> list[str]:
@@ -56,12 +53,15 @@ class ScoreResult:
         """The aggregate of ``policy`` on ``scenario``, ``None`` when it has no episode there."""
         return next((a for a in self.aggregates if a.policy == policy and a.scenario == scenario), None)
 
+    @functools.cached_property
+    def _by_cell(self) -> dict[tuple[str, str], list[EpisodeRecord]]:
+        """The episodes per (policy, scenario), in run order: plots and pages ask per cell."""
+        cells: dict[tuple[str, str], list[EpisodeRecord]] = {}
+        for e in self.episodes:
+            cells.setdefault((e.policy, e.scenario), []).append(e)
+        return cells
+
     def episodes_of(self, policy: str, scenario: str) -> list[EpisodeRecord]:
-        """The episodes of ``policy`` on ``scenario``, in run order (indexed on first use: plots and pages ask per cell)."""
-        if self._by_cell is None or self._indexed is not self.episodes:
-            self._by_cell, self._indexed = {}, self.episodes
-            for e in self.episodes:
-                self._by_cell.setdefault((e.policy, e.scenario), []).append(e)
         return list(self._by_cell.get((policy, scenario), ()))
 
     def leaderboard_json(self) -> Json:
