@@ -77,9 +77,10 @@ def test_the_leaderboard_line_gives_wall_time_episode_rate_and_the_ratio_to_the_
 def test_the_leaderboard_bench_times_a_score_run_per_policy_with_its_memory():
     import os
 
-    from ffarm.speed.leaderboard import measure, tree_rss
+    from ffarm.speed.leaderboard import measure, tree_memory
 
-    assert tree_rss(os.getpid()) > 10 * 2**20  # this Python process alone holds more than 10 MB
+    rss, pss = tree_memory(os.getpid())
+    assert rss > 10 * 2**20 and 0 < pss <= rss  # this Python process alone holds more than 10 MB, some of it shared
     args = ("--policies", "zero", "--scenarios", "paper,uncertain", "--seeds", "0-2", "--duration", "1", "--no-plots")
     run = measure(args)
     # zero and its reference dsc, on paper (deterministic: one seed) and uncertain (three seeds)
@@ -87,5 +88,6 @@ def test_the_leaderboard_bench_times_a_score_run_per_policy_with_its_memory():
     assert 0 < sum(seconds for _, seconds in run.per_policy.values()) < run.wall
     assert run.cpu > 0 and run.report is None  # --no-plots: no report
     assert run.peak_rss is not None and 50 * 2**20 < run.peak_rss < 1.5 * 2**30
+    assert run.peak_pss is not None and 0 < run.peak_pss <= run.peak_rss
     text = "\n".join(run.lines())
     assert "8 episodes in" in text and "| zero | 4 |" in text and "| dsc | 4 |" in text

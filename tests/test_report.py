@@ -14,6 +14,7 @@ import pytest
 from ffarm import cli
 from ffarm.report import ReportError, build_report, replay_task
 from ffarm.report.data import Results, styles
+from ffarm.scoring.plots import PLOTS, error_band
 
 pytest.importorskip("jinja2")
 pytest.importorskip("matplotlib")
@@ -176,10 +177,35 @@ def test_score_writes_the_report_unless_told_not_to(site, tmp_path, capsys):
         "1",
     ]
     assert cli.main([*args, "--no-report"]) == 0  # every episode resumed: nothing reruns
+    pngs = {name: (out / name).read_bytes() for name in PLOTS}  # drawn by ffarm score itself
     assert cli.main([*args, "--no-plots"]) == 0 and not (out / "report").exists()  # no plots, no report
     assert not (out / "report").exists()
+    for name in PLOTS:
+        (out / name).unlink()
+    capsys.readouterr()
     assert cli.main(args) == 0
     assert (out / "report" / "index.html").is_file()
+    # with the report, its worker processes draw the PNGs too: the same files
+    assert f"wrote {', '.join(PLOTS)}" in capsys.readouterr().out
+    assert {name: (out / name).read_bytes() for name in PLOTS} == pngs
+
+
+def test_the_error_band_is_the_median_min_and_max_of_the_stepped_episodes(tmp_path):
+    def series(name: str, errors: list[float]) -> Path:
+        path = tmp_path / f"{name}.npz"
+        n = len(errors)
+        np.savez(path, time=np.arange(n) * 0.1, position_error=np.array(errors), ee_pos=np.zeros((n, 2)))
+        return path
+
+    paths = [series("a", [1.0, 2.0, 3.0]), series("b", [3.0, 4.0]), series("c", [5.0, 6.0, 9.0, 10.0])]
+    unstepped, missing = series("d", [100.0]), tmp_path / "absent.npz"
+    band = error_band([*paths, unstepped, missing])
+    assert band is not None and band.runs == 3
+    np.testing.assert_allclose(band.time, [0.0, 0.1, 0.2, 0.3])  # the longest run's axis
+    np.testing.assert_allclose(band.median, [3.0, 4.0, 6.0, 10.0])  # a run counts until it ends
+    np.testing.assert_allclose(band.low, [1.0, 2.0, 3.0, 10.0])
+    np.testing.assert_allclose(band.high, [5.0, 6.0, 9.0, 10.0])
+    assert error_band([unstepped, missing]) is None
 
 
 # -- in a real browser ------------------------------------------------------------------------

@@ -39,19 +39,23 @@ def _warn(message: str) -> None:
     print(f"ffarm report: {message}", file=sys.stderr)
 
 
-def write_report(results_dir: str, replays: bool = True, workers: int | None = None) -> int:
-    """Build the report; 0, or 2 with a message (shared by ``ffarm score``'s hook)."""
+def write_report(results_dir: str, replays: bool = True, workers: int | None = None, pngs: bool = False) -> int:
+    """Build the report (with ``pngs``, ``ffarm score``'s PNG plots too: :func:`ffarm.report.build_report`);
+    0, or 2 with a message (shared by ``ffarm score``'s hook)."""
     from ffarm.files import WriteError
     from ffarm.report import ReportError, build_report  # matplotlib and Jinja are imported when used
+    from ffarm.scoring.plots import PLOTS
 
     try:
-        index = build_report(results_dir, _warn, replays, workers)
+        index = build_report(results_dir, _warn, replays, workers, pngs)
     except (ReportError, WriteError) as err:
         _warn(f"error: {err}")
         return 2
     except ImportError as err:
         _warn(f"error: the report needs matplotlib and Jinja ({err}); install them with {REPORT_EXTRA}")
         return 2
+    if pngs:
+        print(f"wrote {', '.join(PLOTS)}")
     print(f"wrote {index} (open it in a browser)")
     return 0
 

@@ -35,6 +35,7 @@ probability of improvement, energy, failures) with the per-scenario columns left
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
 import shutil
@@ -155,6 +156,13 @@ def _command_text(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ImportError:  # a finder that refuses it
+        return False
+
+
 def _compile_kernels() -> float:
     """Compile (or load from numba's cache) the plant's, the DSC's and the observer's kernels here,
     before any worker starts, so that the workers load them instead of each compiling them; the seconds taken."""
@@ -201,6 +209,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--out {out} exists and is not a folder")
         if seeds is not None and split_text(seeds) != "test seeds":
             _warn(f"note: --seeds holds {split_text(seeds)}")
+        report = not (args.no_report or args.no_plots)
+        # With the report, its processes draw the PNG plots beside the report's own (one pool, both at once).
+        report_pngs = report and all(map(_installed, ("matplotlib", "jinja2")))
         compiled = _compile_kernels()
         if compiled > 2.0:  # a fresh install: numba caches them, later runs load them in about a second
             _warn(f"compiled the simulator's and the controllers' kernels in {compiled:.0f} s (cached for later runs)")
@@ -213,14 +224,14 @@ def run(args: argparse.Namespace) -> int:
             workers=workers,
             duration=args.duration,
             progress=not args.no_progress,
-            plots=not args.no_plots,
+            plots=not (args.no_plots or report_pngs),
             command=_command_text(args),
             log=_warn,
             backend=args.backend,
             address=args.address,
             overwrite=args.overwrite,
             episode_timeout=args.episode_timeout or None,
-            replays=not (args.no_report or args.no_plots),  # the report's replays, from the run itself
+            replays=report,  # the report's replays, from the run itself
         )
     except UsageError as err:
         _warn(f"error: {err}")
@@ -266,8 +277,8 @@ def run(args: argparse.Namespace) -> int:
         print(fill(f"\n{scenario} (unranked): mean {RANKING_METRIC} (m s) {cells}"))
     names = [str(path) if i == 0 else path.name for i, path in enumerate(result.files)]
     print("\n" + fill(f"wrote {', '.join(names)}"))
-    if not (args.no_report or args.no_plots):
+    if report:
         from ffarm.cli.report import write_report
 
-        write_report(args.out)  # a report that cannot be built says why; the scores stand (exit 0)
+        write_report(args.out, pngs=report_pngs)  # a report that cannot be built says why; the scores stand (exit 0)
     return 0

@@ -70,7 +70,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import integrate, stats
 
 METRIC_KEYS = (
     "rms_error",
@@ -199,7 +198,7 @@ class EpisodeSignals:
 def integral(samples: np.ndarray, dt: float) -> float:
     """The trapezoid rule over samples equally spaced by ``dt`` (s), ``t_0 .. t_N``; 0.0 for fewer than 2 samples."""
     samples = np.asarray(samples, dtype=float)
-    return float(integrate.trapezoid(samples, dx=dt)) if samples.size >= 2 else 0.0
+    return float(np.trapezoid(samples, dx=dt)) if samples.size >= 2 else 0.0  # scipy's trapezoid, the same sums
 
 
 def window(samples: np.ndarray, dt: float, t0: float, tf: float) -> np.ndarray:
@@ -266,6 +265,8 @@ def confidence_half_width(values: Sequence[float], confidence: float = CONFIDENC
     spread = float(np.std(x, ddof=1))
     if spread == 0.0:
         return 0.0
+    from scipy import stats  # here, not at the top: the workers that run episodes never need it (60 MB each)
+
     return float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * spread / math.sqrt(x.size))
 
 

@@ -29,13 +29,10 @@ from typing import Any
 from ffarm.policies.sources import PolicySource
 from ffarm.report.data import ReportError, Results, styles
 from ffarm.report.replay import ReplayTask, run_replays
-from ffarm.scoring.store import slug
+from ffarm.scoring.plots import PLOTS
+from ffarm.scoring.store import episode_key
 
 __all__ = ["ReportError", "build_report"]
-
-
-def _key(policy: str, scenario: str, seed: int) -> str:
-    return f"{slug(policy)}__{slug(scenario)}__{seed}"  # the episode's own file name (ffarm.scoring.store)
 
 
 def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayTask:
@@ -46,7 +43,7 @@ def replay_task(data: Results, policy: str, scenario: str, seed: int) -> ReplayT
     )
     stored = data.series(policy, scenario, seed)
     return ReplayTask(
-        _key(policy, scenario, seed),
+        episode_key(policy, scenario, seed),
         None if (record := data.record(policy, scenario, seed)) is None else record.config_hash,
         source,
         data.results.scenarios[scenario]["env"],
@@ -60,12 +57,15 @@ def build_report(
     log: Callable[[str], None] = lambda message: None,
     replays: bool = True,
     workers: int | None = None,
+    pngs: bool = False,
 ) -> Path:
     """Write the site of ``results_dir`` into ``results_dir/report``; the index's path.
 
     ``replays=False`` skips rerunning episodes (the policy pages then say so); ``workers``:
     processes drawing the plots and rerunning the episodes not replayed yet (default: the number
-    of CPUs; nothing drawn or replayed depends on it). Raises
+    of CPUs; nothing drawn or replayed depends on it); ``pngs``: also draw ``ffarm score``'s PNG
+    plots (:data:`ffarm.scoring.plots.PLOTS`) into ``results_dir``, in the processes that draw the
+    report's (how ``ffarm score`` builds both at once). Raises
     :class:`ReportError` when ``results.json`` or ``leaderboard.json`` is missing or malformed,
     and :class:`ImportError` without matplotlib or Jinja (the ``report`` extra).
     """
@@ -84,7 +84,10 @@ def build_report(
     pages.index()
     stems = {scenario: f"plots/{scenario_page(scenario)[:-5]}" for scenario in data.scenario_names}
     figures.scenario_plots(
-        data, {s: (out / f"{stem}-pareto.svg", out / f"{stem}-error.svg") for s, stem in stems.items()}, workers
+        data,
+        {s: (out / f"{stem}-pareto.svg", out / f"{stem}-error.svg") for s, stem in stems.items()},
+        workers,
+        PLOTS if pngs else (),
     )
     for scenario, stem in stems.items():
         pages.scenario(scenario, f"{stem}-pareto.svg", f"{stem}-error.svg")
@@ -103,7 +106,7 @@ def build_report(
     done = run_replays(tasks, out / "replays", workers, log)
 
     def replay(policy: str, scenario: str, seed: int) -> dict[str, Any] | None:
-        return done.get(_key(policy, scenario, seed))
+        return done.get(episode_key(policy, scenario, seed))
 
     for policy in data.policy_names:
         pages.policy(policy, replay, "" if replays else "Replays were not built (--no-replays).")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import io
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +18,7 @@ import numpy as np
 from ffarm.files import atomic_write
 from ffarm.jobs import Done, Job, Runner
 from ffarm.report.data import Results, Style, styles
+from ffarm.scoring.plots import error_band, write_plot
 
 
 def _pyplot():
@@ -103,34 +104,27 @@ def pareto_svg(data: Results, scenario: str, styles: dict[str, Style], path: Pat
 
 
 def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path) -> Path:
-    """The position error against time of every policy on ``scenario``: the median over seeds, the min-max band."""
+    """The position error against time of every policy on ``scenario``: the median over seeds, the min-max band
+    (:func:`ffarm.scoring.plots.error_band`, as ``ffarm score``'s ``error_vs_time.png``)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     for policy in data.policy_names:
-        runs = [s for e in data.episodes(policy, scenario) if (s := data.series(policy, scenario, e.seed)) is not None]
-        runs = [r for r in runs if len(r["time"]) > 1]  # an unstepped episode (a policy that cannot run) has no curve
-        if not runs:
+        band = error_band(data.series_path(policy, scenario, e.seed) for e in data.episodes(policy, scenario))
+        if band is None:  # no stepped episode (a policy that cannot run there): no curve
             continue
-        length = max(len(r["time"]) for r in runs)
-        time = next(r["time"] for r in runs if len(r["time"]) == length)
-        errors = np.full((len(runs), length), np.nan)
-        for i, r in enumerate(runs):
-            errors[i, : len(r["position_error"])] = r["position_error"]
         style = styles[policy]
         ax.semilogy(
-            time,
-            np.nanmedian(errors, axis=0),
+            band.time,
+            band.median,
             color=style.colour,
             marker=style.marker,
-            markevery=max(1, length // 8),
+            markevery=max(1, len(band.time) // 8),
             ms=5,
             lw=1.2,
             label=policy,
         )
-        if len(runs) > 1:
-            ax.fill_between(
-                time, np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), color=style.colour, alpha=0.15, lw=0
-            )
+        if band.runs > 1:
+            ax.fill_between(band.time, band.low, band.high, color=style.colour, alpha=0.15, lw=0)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("‖x − x_d‖ (m)")
     ax.set_title(f"{scenario}: position error (median over seeds, min-max band)")
@@ -139,22 +133,29 @@ def error_svg(data: Results, scenario: str, styles: dict[str, Style], path: Path
     return _save(fig, path)
 
 
-def scenario_plots(data: Results, paths: Mapping[str, tuple[Path, Path]], workers: int = 1) -> None:
-    """Per scenario, its Pareto plot and its error against time at ``paths[scenario]``, serially or
+def scenario_plots(
+    data: Results, paths: Mapping[str, tuple[Path, Path]], workers: int = 1, pngs: Sequence[str] = ()
+) -> None:
+    """Per scenario, its Pareto plot and its error against time at ``paths[scenario]``, and the PNG plots
+    ``pngs`` of ``ffarm score`` (names of :data:`ffarm.scoring.plots.PLOTS`, into the results folder), serially or
     in ``workers`` processes of the job runner (:mod:`ffarm.jobs`: a Ctrl-C or a killed parent
     leaves none behind); each reads the results folder once, and the files are the same either way."""
-    if workers <= 1 or len(paths) <= 1:
+    if workers <= 1 or len(paths) + len(pngs) <= 1:
         for scenario, (pareto, error) in paths.items():
             _draw_scenario(data, scenario, pareto, error)
+        for name in pngs:
+            write_plot(name, data.results, data.folder)
         return
+    jobs = [Job(s, _plot_scenario, (str(data.folder), s, *p)) for s, p in paths.items()]
+    jobs += [Job(name, _plot_png, (str(data.folder), name)) for name in pngs]
 
     def raise_error(done: Done[str]) -> None:
         if done.error is not None:
             raise done.error
 
-    jobs = [Job(s, _plot_scenario, (str(data.folder), s, *p)) for s, p in paths.items()]
+    # the PNGs first: each is a grid of every scenario, the longest jobs
     with Runner("processes", min(workers, len(jobs))) as runner:
-        runner.run(jobs, raise_error)
+        runner.run(jobs[len(paths) :] + jobs[: len(paths)], raise_error)
 
 
 @functools.lru_cache(maxsize=1)
@@ -170,5 +171,11 @@ def _draw_scenario(data: Results, scenario: str, pareto: Path, error: Path) -> N
 
 
 def _plot_scenario(folder: str, scenario: str, pareto: Path, error: Path) -> None:
-    """A worker's job: :func:`_draw_scenario` on the results folder it has read once."""
+    """A job: :func:`_draw_scenario` on the results folder, read once per process."""
     _draw_scenario(_results(folder), scenario, pareto, error)
+
+
+def _plot_png(folder: str, name: str) -> None:
+    """A job: one PNG plot of ``ffarm score`` (:func:`ffarm.scoring.plots.write_plot`) into the results folder."""
+    data = _results(folder)
+    write_plot(name, data.results, data.folder)

@@ -57,9 +57,10 @@ from ffarm.jobs import Done, Job, Progress, Report, Runner, interrupts, resume
 from ffarm.physics.dispatch import one_thread
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.scoring.leaderboard import rank_tracks
+from ffarm.scoring.plots import PLOTS
 from ffarm.scoring.ranking import DEFAULT_REFERENCE, RankingSettings, aggregate_results
 from ffarm.scoring.records import StoredEpisode
-from ffarm.scoring.report import PLOTS, ScoreResult, write_outputs
+from ffarm.scoring.report import ScoreResult, write_outputs
 from ffarm.scoring.store import (
     EpisodeTask,
     Finished,
@@ -373,7 +374,7 @@ def score(
             leaderboard,
             ranking,
         )
-        result.files = write_outputs(result, out, tasks, plots, log)
+        result.files = write_outputs(result, out, plots, log)
     return result
 
 

@@ -13,7 +13,7 @@ zero policy's 0 V^2 s shows beside the others), ``p_pos`` on a log axis.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +22,7 @@ import numpy as np
 from ffarm.evaluation.statistics import pareto_front
 from ffarm.files import atomic_write
 from ffarm.scoring.result import ScoreResult
-from ffarm.scoring.store import EpisodeTask
+from ffarm.scoring.store import episode_key
 
 # 20 colours: matplotlib's tab10 then tab20's light shade of each; with a marker of MARKERS each policy gets its own pair.
 COLOURS = (
@@ -80,50 +80,101 @@ def _save(fig, plt, path: Path, handles, labels) -> Path:
     return path
 
 
-def write_plots(result: ScoreResult, out: Path, tasks: Sequence[EpisodeTask]) -> list[Path]:
-    """``error_vs_time.png`` (median over seeds, min-max band), ``trajectories.png`` (first seed) and ``pareto.png``."""
+PLOTS = ("error_vs_time.png", "trajectories.png", "pareto.png")
+
+
+def series_file(out: Path, policy: str, scenario: str, seed: int) -> Path:
+    """Where a scoring run in ``out`` keeps an episode's series (:attr:`ffarm.scoring.store.EpisodeTask.series_path`)."""
+    return Path(out) / "episodes" / f"{episode_key(policy, scenario, seed)}.npz"
+
+
+@dataclass(frozen=True)
+class ErrorBand:
+    """The position error ``||x - x_d||`` (m) of a cell's episodes against time (s): per sample the median,
+    min and max over the ``runs`` episodes, on the longest one's time axis (a run that ended early counts until it ends)."""
+
+    time: np.ndarray
+    median: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    runs: int
+
+
+def error_band(paths: Iterable[Path]) -> ErrorBand | None:
+    """The :class:`ErrorBand` of the stored series at ``paths``, reading only their ``position_error``
+    (and the longest one's ``time``); a series that is missing, unreadable or of one sample (an
+    episode that never stepped: a policy that cannot act there) is left out; ``None`` when none is left.
+    The PNG plots and the HTML report's error plots both draw it."""
+    runs: list[np.ndarray] = []
+    longest: Path | None = None
+    for path in paths:
+        try:
+            with np.load(path) as data:
+                error = data["position_error"]
+        except (OSError, ValueError, KeyError):
+            continue
+        if len(error) > 1:
+            if not runs or len(error) > max(map(len, runs)):
+                longest = path
+            runs.append(error)
+    if longest is None:
+        return None
+    with np.load(longest) as data:
+        time = data["time"]
+    errors = np.full((len(runs), len(time)), np.nan)
+    for i, error in enumerate(runs):
+        errors[i, : len(error)] = error
+    return ErrorBand(
+        time, np.nanmedian(errors, axis=0), np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), len(runs)
+    )
+
+
+def write_plot(name: str, result: ScoreResult, out: Path) -> Path:
+    """One of :data:`PLOTS` of the run in ``out`` (its ``episodes`` folder holds the series): ``error_vs_time.png``
+    (median over seeds, min-max band), ``trajectories.png`` (each cell's first episode) or ``pareto.png``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    series: dict[tuple[str, str], list[dict[str, np.ndarray]]] = {}
-    for task in tasks:
-        with np.load(task.series_path) as data:
-            series.setdefault((task.policy.name, task.scenario), []).append({k: data[k] for k in data.files})
+    if name not in PLOTS:
+        raise ValueError(f"name must be one of {PLOTS}, got {name!r}")
     palette = styles(result.policy_names)
-    colors = {p: s.colour for p, s in palette.items()}
-    written = []
-    for name, draw in (("error_vs_time.png", _draw_errors), ("trajectories.png", _draw_paths)):
-        fig, axes = _grid(plt, len(result.scenario_names))
-        for ax, scenario in zip(axes.flat, result.scenario_names):
-            for policy in result.policy_names:
-                if (policy, scenario) in series:
-                    draw(ax, series[policy, scenario], policy, colors[policy])
-            ax.set_title(scenario)
-        written.append(_save(fig, plt, out / name, *axes.flat[0].get_legend_handles_labels()))
-    written.append(write_pareto(result, out / "pareto.png", palette))
-    return written
+    if name == "pareto.png":
+        return write_pareto(result, out / name, palette)
+    fig, axes = _grid(plt, len(result.scenario_names))
+    for ax, scenario in zip(axes.flat, result.scenario_names):
+        for policy in result.policy_names:
+            episodes = result.episodes_of(policy, scenario)
+            paths = [series_file(out, policy, scenario, e.seed) for e in episodes]
+            if name == "error_vs_time.png":
+                if (band := error_band(paths)) is not None:
+                    _draw_errors(ax, band, policy, palette[policy].colour)
+            elif paths:
+                _draw_path(ax, paths[0], policy, palette[policy].colour)
+        ax.set_title(scenario)
+    return _save(fig, plt, out / name, *axes.flat[0].get_legend_handles_labels())
 
 
-def _draw_errors(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> None:
-    length = max(len(r["position_error"]) for r in runs)
-    time_axis = next(r["time"] for r in runs if len(r["time"]) == length)
-    errors = np.full((len(runs), length), np.nan)
-    for i, r in enumerate(runs):
-        errors[i, : len(r["position_error"])] = r["position_error"]
-    ax.semilogy(time_axis, np.nanmedian(errors, axis=0), color=color, label=policy, lw=1.2)
-    if len(runs) > 1:
-        ax.fill_between(time_axis, np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), color=color, alpha=0.2, lw=0)
+def write_plots(result: ScoreResult, out: Path) -> list[Path]:
+    """Every plot of :data:`PLOTS` (:func:`write_plot`)."""
+    return [write_plot(name, result, out) for name in PLOTS]
+
+
+def _draw_errors(ax, band: ErrorBand, policy: str, color) -> None:
+    ax.semilogy(band.time, band.median, color=color, label=policy, lw=1.2)
+    if band.runs > 1:
+        ax.fill_between(band.time, band.low, band.high, color=color, alpha=0.2, lw=0)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("‖x − x_d‖ (m)")
 
 
-def _draw_paths(ax, runs: list[dict[str, np.ndarray]], policy: str, color) -> None:
-    run = runs[0]
+def _draw_path(ax, path: Path, policy: str, color) -> None:
+    with np.load(path) as data:
+        ee, target = data["ee_pos"], data["target_pos"]
     if not ax.lines:
-        ax.plot(*run["target_pos"].T, "k--", lw=1, label="desired", zorder=5)
-    ax.plot(*run["ee_pos"].T, color=color, lw=1, label=policy)
+        ax.plot(*target.T, "k--", lw=1, label="desired", zorder=5)
+    ax.plot(*ee.T, color=color, lw=1, label=policy)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

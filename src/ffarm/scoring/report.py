@@ -52,9 +52,6 @@ from ffarm.scoring.plots import write_plots
 from ffarm.scoring.ranking import RANKING_METRIC
 from ffarm.scoring.records import Cell, EpisodeRecord, Estimate, Stat
 from ffarm.scoring.result import ScoreResult
-from ffarm.scoring.store import EpisodeTask
-
-PLOTS = ("error_vs_time.png", "trajectories.png", "pareto.png")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -345,11 +342,7 @@ def write_csv(path: Path, records: Sequence[EpisodeRecord]) -> None:
 
 
 def write_outputs(
-    result: ScoreResult,
-    out: Path,
-    tasks: Sequence[EpisodeTask],
-    plots: bool = True,
-    log: Callable[[str], None] = lambda message: None,
+    result: ScoreResult, out: Path, plots: bool = True, log: Callable[[str], None] = lambda message: None
 ) -> list[Path]:
     """Write ``results.json``, ``results.csv``, ``leaderboard.md`` and (with ``plots``) the PNG
     plots of :data:`PLOTS` to ``out``; the files written (without matplotlib, no plots, and ``log`` says so)."""
@@ -360,7 +353,7 @@ def write_outputs(
     atomic_write(written[3], json_bytes(result.leaderboard_json()))
     if plots:
         try:
-            written += write_plots(result, out, tasks)
+            written += write_plots(result, out)
         except ImportError as err:
             log(f"warning: no plots ({err}); install matplotlib (pip install 'ffarm[render]')")
     return written

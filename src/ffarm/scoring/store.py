@@ -78,6 +78,11 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "_"
 
 
+def episode_key(policy: str, scenario: str, seed: int) -> str:
+    """An episode's file name without its suffix (``.json`` record, ``.npz`` series) in a run's ``episodes`` folder."""
+    return f"{slug(policy)}__{slug(scenario)}__{seed}"
+
+
 def fingerprint_files() -> list[Path]:
     """The source files :func:`code_fingerprint` hashes: every module of ffarm outside
     :data:`UNHASHED_PACKAGES` and :data:`UNHASHED_MODULES`."""
@@ -173,7 +178,7 @@ class EpisodeTask:
 
     @property
     def key(self) -> str:
-        return f"{slug(self.policy.name)}__{slug(self.scenario)}__{self.seed}"
+        return episode_key(self.policy.name, self.scenario, self.seed)
 
     @property
     def config(self) -> Json:
@@ -278,7 +283,8 @@ def write_episode(task: EpisodeTask, result: EpisodeOutcome, wall_time: float, b
     if result.replay is not None:
         write_replay(replay_path(Path(task.episodes_dir).parent, task.key), task.config_hash, result.replay)
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, **result.series)  # type: ignore[arg-type]  # numpy's stub maps **kwds onto allow_pickle
+    # Not compressed: float32 series shrink by 15% only, and deflating them took most of an episode's writing time.
+    np.savez(buffer, **result.series)  # type: ignore[arg-type]  # numpy's stub maps **kwds onto allow_pickle
     atomic_write(task.series_path, buffer.getvalue())
     data = json_bytes(record.to_json())
     atomic_write(task.record_path, data)

@@ -4,12 +4,16 @@ One ``ffarm score`` (the default suite, every shipped policy, its plots and the 
 its replays: what ``make score`` runs) in a fresh folder, as a child process. Measured:
 
 * wall time, and CPU time (user + system, of the process and every worker it waited for), from
-  the start of the process to its end, and the part of it that the HTML report took (from the
-  line saying the scores are written to the line saying the report is);
+  the start of the process to its end, and the part of it that the PNG plots and the HTML report took
+  (from the line saying the scores are written to the line saying the report is: ``ffarm score``
+  draws both at once, in the report's processes);
 * episodes per second per policy: its episodes over the wall time its batches took in the
   workers (each record's ``wall_time``, a batch's time shared among its episodes);
-* peak resident memory: the largest sum of ``VmRSS`` over the process and its descendants
-  (workers), sampled every :data:`SAMPLE_PERIOD` s from ``/proc`` (Linux; elsewhere not measured).
+* peak resident memory, two ways, sampled every :data:`SAMPLE_PERIOD` s from ``/proc`` (Linux;
+  elsewhere not measured): the largest sum of ``VmRSS`` over the process and its descendants
+  (workers), which counts a page shared by several processes (the libraries they all load: torch,
+  numpy, numba's code) once per process, and the largest sum of ``Pss`` (``smaps_rollup``: a
+  shared page divided among the processes sharing it), what the run takes from the machine.
 """
 
 from __future__ import annotations
@@ -37,25 +41,27 @@ def _children(pid: int) -> list[int]:
         return []
 
 
-def _rss(pid: int) -> int:
-    """``VmRSS`` of ``pid`` in bytes (0 once it is gone)."""
+def _field(pid: int, file: str, name: str) -> int:
+    """The ``name:`` line of ``/proc/PID/file`` in bytes (it is in kB there); 0 once the process is gone."""
     try:
-        for line in (PROC / str(pid) / "status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+        for line in (PROC / str(pid) / file).read_text().splitlines():
+            if line.startswith(name + ":"):
                 return int(line.split()[1]) * 1024
     except OSError:
         pass
     return 0
 
 
-def tree_rss(pid: int) -> int:
-    """Resident bytes of ``pid`` and all its descendants now."""
-    total, todo = 0, [pid]
+def tree_memory(pid: int) -> tuple[int, int]:
+    """``(resident, proportional)`` bytes of ``pid`` and all its descendants now: the sums of their
+    ``VmRSS`` and of their ``Pss`` (module docstring)."""
+    rss, pss, todo = 0, 0, [pid]
     while todo:
         current = todo.pop()
-        total += _rss(current)
+        rss += _field(current, "status", "VmRSS")
+        pss += _field(current, "smaps_rollup", "Pss")
         todo += _children(current)
-    return total
+    return rss, pss
 
 
 @dataclass
@@ -66,12 +72,18 @@ class LeaderboardRun:
     cpu: float  # s, user + system of the run and its workers
     episodes: int
     peak_rss: int | None  # bytes, None where /proc is missing
+    peak_pss: int | None  # bytes, None where /proc is missing
     per_policy: dict[str, tuple[int, float]] = field(default_factory=dict)  # name -> (episodes, s in batches)
-    report: float | None = None  # s of the wall time spent on the HTML report
+    report: float | None = None  # s of the wall time spent on the PNG plots and the HTML report
 
     def lines(self) -> list[str]:
-        memory = "not measured" if self.peak_rss is None else f"{self.peak_rss / 2**30:.2f} GB"
-        report = "" if self.report is None else f" (of which the HTML report and its replays {self.report:.1f} s)"
+        memory = (
+            "not measured"
+            if self.peak_rss is None or self.peak_pss is None
+            else f"{self.peak_rss / 2**30:.2f} GB summed over the processes, {self.peak_pss / 2**30:.2f} GB "
+            "proportional (a page that processes share counted once)"
+        )
+        report = "" if self.report is None else f" (of which the PNG plots and the HTML report {self.report:.1f} s)"
         rows = ["| Policy | Episodes | Batch time (s) | Episodes/s |", "|---|---:|---:|---:|"]
         rows += [
             f"| {name} | {n} | {seconds:.1f} | {n / seconds if seconds else float('inf'):,.1f} |"
@@ -80,7 +92,7 @@ class LeaderboardRun:
         return [
             f"Leaderboard (`ffarm score` on the default suite, plots and HTML report, {os.cpu_count()} CPUs): "
             f"{self.episodes} episodes in {self.wall:.1f} s wall{report}, {self.cpu:.1f} s CPU (user + system), "
-            f"{self.episodes / self.wall:.1f} episodes/s; peak resident memory {memory} (all processes).",
+            f"{self.episodes / self.wall:.1f} episodes/s; peak resident memory {memory}.",
             "",
             *rows,
         ]
@@ -95,11 +107,11 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         start = time.perf_counter()
         child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        peak, stop = [0], threading.Event()
+        peak, stop = [0, 0], threading.Event()
 
         def sample() -> None:
             while not stop.wait(SAMPLE_PERIOD):
-                peak[0] = max(peak[0], tree_rss(child.pid))
+                peak[:] = map(max, peak, tree_memory(child.pid))
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()
@@ -126,6 +138,7 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
         cpu,
         episodes,
         peak[0] if PROC.is_dir() else None,
+        peak[1] if PROC.is_dir() else None,
         times,
         written["report"] - written["scores"] if {"report", "scores"} <= set(written) else None,
     )
