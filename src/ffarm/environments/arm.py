@@ -219,6 +219,8 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Version History
 
+    * ffarm 0.8: ``FreeFloatingArmTrainHardware-v0`` (``envs/train-hardware.toml``), a training
+      distribution: ``train-mix``'s tasks on ``realistic``'s drive and sensors. No id changed.
     * ffarm 0.5: ``FreeFloatingArmDisturbed-v1``, ``FreeFloatingArmTumbling-v1`` and
       ``FreeFloatingArmFigure8-v1`` replace their ``-v0``: every episode draws every true
       parameter x U(0.95, 1.05) and the initial joint angles +- 0.1 rad (``param_spread = 0.05``,
