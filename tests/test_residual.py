@@ -293,3 +293,40 @@ def test_velocity_residual_arguments() -> None:
     with pytest.raises(ValueError, match=r"scale must be a positive finite number \(m/s\)"):
         make(target="velocity", scale=-0.1)
     assert make(target="velocity").scale == 0.5 and make().scale == 20.0
+
+
+def test_on_positions_only_a_velocity_residual_rides_on_dsc_observer_and_a_zero_one_is_it_exactly() -> None:
+    """Output feedback: the agent sees the flat view of what the env observes (no rates), the base
+    estimates the rates itself; with a zero residual the episode is dsc-observer's, bit for bit."""
+    from gymnasium import spaces
+
+    from ffarm.environments.wrappers import flat_size
+
+    seed, periods = 20000, 100
+    direct = load_scenario("no-velocity").make(duration=1.0)
+    observer = make_baseline("dsc-observer", direct.unwrapped.nominal_model)
+    obs, _ = direct.reset(seed=seed)
+    expected = []
+    for _ in range(periods):
+        obs, *_, info = direct.step(observer.predict(obs)[0])
+        expected.append(info["voltage"].copy())
+    env = ResidualWrapper(
+        load_scenario("no-velocity").make(duration=1.0), base="dsc-observer", target="velocity", include_time=True
+    )
+    assert isinstance(direct.observation_space, spaces.Dict)
+    assert (
+        env.observation_space.shape == (flat_size(direct.observation_space) + 1,)
+        and flat_size(direct.observation_space) < FLAT_SIZE
+    )
+    first, _ = env.reset(seed=seed)
+    assert first.shape == env.observation_space.shape and np.all(np.isfinite(first))
+    got = [env.step(np.zeros(2))[4]["voltage"].copy() for _ in range(periods)]
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_a_base_that_needs_rates_is_refused_on_positions_only_with_the_way_out() -> None:
+    from ffarm.control.policy import MissingObservation
+
+    for base in ("dsc", "computed-torque"):
+        with pytest.raises(MissingObservation, match="'dsc-observer'"):
+            ResidualWrapper(load_scenario("no-velocity").make(), base=base, target="velocity")

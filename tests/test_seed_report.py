@@ -256,3 +256,41 @@ def test_a_selection_scenario_the_runs_cannot_run_on_is_refused(sweep, tmp_path,
         == 2
     )
     assert "cannot run on every selection scenario" in capsys.readouterr().err
+
+
+def test_the_report_names_the_reference_each_cell_is_normalised_by():
+    from ffarm.learning.seed_report import markdown
+
+    def content(scenarios: dict[str, str]) -> dict:
+        cell = {"normalized_p_pos": 0.8, "n_failed": 0, "n_episodes": 2, "energy_ratio": 1.1}
+        summary = {"iqm": 0.8, "ci95": [0.8, 0.8], "values": [0.8]}
+        return {
+            "sweep": "runs/x",
+            "training_seeds": [0],
+            "selected_seed": 0,
+            "selection": {
+                "scenarios": list(scenarios),
+                "seeds": {s: [20000] for s in scenarios},
+                "max_energy": 2.0,
+                "energy_ratios": {"0": 1.1},
+                "eligible": [0],
+                "scores": {"0": 0.8},
+            },
+            "test": {
+                "seeds": {s: [0] for s in scenarios},
+                "reference": "dsc",
+                "scenario_references": {s: r for s, r in scenarios.items() if r != "dsc"},
+                "per_seed": {"0": {s: cell for s in scenarios}},
+                "scenarios": {s: summary for s in scenarios},
+                "tracks": {},
+            },
+            "interval": "95%",
+        }
+
+    output_feedback = markdown(content({"no-velocity": "dsc-observer"}))
+    assert (
+        "lowest p_pos / dsc-observer of the runs whose median energy is within 2.0x dsc-observer's" in output_feedback
+    )
+    assert "the leaderboard's p_pos / dsc-observer (IQM" in output_feedback and "/ dsc " not in output_feedback
+    both = markdown(content({"uncertain": "dsc", "no-velocity": "dsc-observer"}))
+    assert "p_pos / dsc or dsc-observer" in both

@@ -276,7 +276,10 @@ def test_shipped_policies_load_and_run(name: str) -> None:
     meta = json.loads((folder / "metadata.json").read_text())
     assert meta["status"] == "finished" and min(meta["seeds"]["training_envs"]) >= 10_000  # trained on training seeds
     source = policies.resolve_policy(str(folder))
-    outcome = scoring.run_episode(source, {**load_scenario("uncertain").kwargs, "duration": 0.5}, seed=0)
+    # uncertain's task, observed as the policy was trained to observe it (no-velocity is uncertain on positions only)
+    observed = meta.get("eval_env_kwargs", {}).get("observation", "full")
+    scenario = {"full": "uncertain", "positions": "no-velocity"}[observed]
+    outcome = scoring.run_episode(source, {**load_scenario(scenario).kwargs, "duration": 0.5}, seed=0)
     if name == "archive/sac-scratch":  # its README: every episode runs past the error bound early
         assert outcome.termination_reason in (None, "tracking error bound")
     else:
@@ -502,3 +505,15 @@ def test_tensorboard_logs_sb3_scalars_and_the_evaluations_ratios(short_scenario:
     assert events.Scalars("eval/energy_ratio")[-1].value == pytest.approx(
         np.median(last["energy"]) / np.median(reference["energy"]), rel=1e-6
     )
+
+
+def test_the_evaluations_observe_what_training_observes_and_keep_the_scenarios_horizon(tmp_path: Path) -> None:
+    """``--set env.observation=positions`` trains and evaluates a positions-only agent (its network's
+    input); a training horizon (``env.duration``) stays the training env's."""
+    sets = ("env.observation=positions", "env.duration=5.0", "env.voltage_weight=4")
+    config = hyperparams.TrainConfig(
+        scenario="envs/train-mix.toml", base="dsc-observer", out=str(tmp_path), overrides=sets
+    )
+    plan = hyperparams.make_plan(config)
+    assert plan.train_env_kwargs["observation"] == plan.eval_env_kwargs["observation"] == "positions"
+    assert plan.eval_env_kwargs["voltage_weight"] == 4 and "duration" not in plan.eval_env_kwargs

@@ -66,7 +66,10 @@ SEED_STRIDE = 100  # a seed's block of environment seeds: the smallest multiple 
 MAX_ENV_SEED = 2**32 - 1  # numpy.random.seed (SB3's set_random_seed) takes seeds below 2^32
 EVAL_SEED = 20_000  # evaluation episode j is reset with seed EVAL_SEED + j
 RESUME_SEED_FLOOR = 100_000  # a resumed run's seeds are drawn at or above this
-REWARD_KEYS = ("error_weight", "voltage_weight")  # training env arguments the evaluation env shares
+# Training env arguments the evaluation env shares: the reward's weights, and what the agent observes
+# (its network's input: a positions-only agent cannot be evaluated on the full observation). The
+# others (the horizon, the spreads) are the scenario's own in evaluation.
+SHARED_WITH_EVALUATION = ("error_weight", "voltage_weight", "observation")
 DEFAULT_SCENARIO = "uncertain"
 HYPERPARAMS_FILE = "hyperparams.toml"
 SEARCH_TABLE = "search"  # [<mode>.<algo>.search]: ffarm tune's ranges, not a hyperparameter
@@ -411,7 +414,7 @@ def make_plan(config: TrainConfig) -> Plan:
     if not isinstance(env_table, dict):
         raise TrainingError("hyperparameter env must be a table of environment arguments")
     train_env_kwargs = dict(env_table)
-    eval_env_kwargs = {k: v for k, v in env_table.items() if k in REWARD_KEYS}
+    eval_env_kwargs = {k: v for k, v in env_table.items() if k in SHARED_WITH_EVALUATION}
     for what, kwargs in (("training", train_env_kwargs), ("evaluation", eval_env_kwargs)):
         try:
             scenario.make(**kwargs).close()  # validates the arguments now, with the env's own message

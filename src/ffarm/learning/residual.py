@@ -22,7 +22,8 @@ With ``a = 0`` the environment sees exactly the actions the base policy would ha
 own, so its episode is the base controller's, bit for bit.
 
 The agent's observation is the RL-friendly flat view of
-:func:`ffarm.environments.wrappers.flatten_observation` (25 numbers), optionally followed by the base's
+:func:`ffarm.environments.wrappers.flatten_observation` (25 numbers of the full observation; on a
+positions-only one, ``observation="positions"``, the features it gives), optionally followed by the base's
 normalized voltage ``clip(u_base / max_voltage, -1, 1)`` (2 numbers; voltage residual only,
 since a velocity residual changes the base's command) and by the time feature ``exp(-t / 1 s)``
 (1 number).
@@ -66,9 +67,8 @@ import numpy as np
 from gymnasium import spaces
 
 from ffarm.control.policy import MissingObservation, missing_keys_message
-from ffarm.environments.wrappers import FLAT_SIZE, BatchedAgent, action_shape, flatten_observation, starts
+from ffarm.environments.wrappers import BatchedAgent, action_shape, flat_size, flatten_observation, starts
 from ffarm.files import Kwargs
-from ffarm.physics.layout import OBSERVATION_KEYS
 
 BASE_ACTION_SIZE = 2
 TARGETS = ("voltage", "velocity")
@@ -188,7 +188,11 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         log_error_scale: the error (m) where the logarithmic term bends (default 0.01 m).
 
     Spaces: actions ``Box(-1, 1, (2,), float32)`` (clipped; NaN or infinite raise
-    ``ValueError``); observations ``Box(-inf, inf, (25 + 2 include_base_action + include_time,), float32)``.
+    ``ValueError``); observations ``Box(-inf, inf, (F + 2 include_base_action + include_time,), float32)``
+    with ``F`` the flat view's size (:func:`ffarm.environments.wrappers.flat_size`: 25 for the full
+    observation). The base must act on the env's observation: :class:`MissingObservation` (the
+    base's message) for one that reads keys the env does not observe, e.g. the DSC on a
+    positions-only observation, where ``base="dsc-observer"`` runs.
     """
 
     def __init__(
@@ -225,11 +229,12 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "env must be a FreeFloatingArm environment with its Dict observation (not FlatObservation-wrapped), "
                 f"got {env!r} with observation space {env.observation_space}"
             )
-        missing = [key for key in OBSERVATION_KEYS if key not in env.observation_space.spaces]
-        if missing:  # the agent's features and the named bases need the full observation
-            raise MissingObservation(missing_keys_message("ResidualWrapper", missing))
         if target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+        needed = ("time", "target_vel") if target == "velocity" else ("time",)  # the fade, the shifted reference
+        missing = [key for key in needed if key not in env.observation_space.spaces]
+        if missing:
+            raise MissingObservation(missing_keys_message("ResidualWrapper", missing))
         self.target = target
         if include_base_action is None:
             include_base_action = target == "voltage"
@@ -263,7 +268,12 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self.base_name = type(base).__name__
         else:
             raise ValueError(f"base must be a baseline name or an object with predict(), got {base!r}")
-        size = FLAT_SIZE + (BASE_ACTION_SIZE if self.include_base_action else 0) + self.include_time
+        check = getattr(self.base, "check_observation_space", None)
+        if callable(check):  # a base that needs rates the env does not observe (the DSC on positions only)
+            check(env.observation_space)
+        size = (
+            flat_size(env.observation_space) + (BASE_ACTION_SIZE if self.include_base_action else 0) + self.include_time
+        )
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self._obs: dict[str, np.ndarray] = {}  # the current Dict observation

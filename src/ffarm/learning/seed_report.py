@@ -257,18 +257,25 @@ def _interval(estimate: Json) -> str:
     return f"{estimate['iqm']:.3g} [{low:.3g}, {high:.3g}]"
 
 
+def _reference(test: Json, scenarios: list[str]) -> str:
+    """The policy (or policies) the cells of ``scenarios`` are normalised by: the DSC, or a scenario's own."""
+    refs = test.get("scenario_references", {})
+    return " or ".join(sorted({refs.get(s, test["reference"]) for s in scenarios}))
+
+
 def markdown(content: Json) -> str:
     """The report as Markdown: the selection, then one row per training seed and the IQM row."""
     test = content["test"]
     scenarios = list(test["scenarios"])  # the scenarios every run can run on
     selection = content["selection"]
+    chosen, reported = _reference(test, selection["scenarios"]), _reference(test, scenarios)
     lines = [
         f"# Training seeds of {content['sweep']}",
         "",
         f"Selected on validation seeds ({', '.join(selection['scenarios'])}; seeds {_seed_span(selection['seeds'])}): "
-        f"**seed {content['selected_seed']}** (lowest p_pos / dsc"
+        f"**seed {content['selected_seed']}** (lowest p_pos / {chosen}"
         + (
-            f" of the runs whose median energy is within {selection['max_energy']}x the DSC's on each"
+            f" of the runs whose median energy is within {selection['max_energy']}x {chosen}'s on each"
             if selection["max_energy"]
             else ""
         )
@@ -278,8 +285,8 @@ def markdown(content: Json) -> str:
         )
         + ").",
         "",
-        f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / dsc (IQM over the test seeds); "
-        "in brackets the failed episodes and the median energy over dsc's. Last row: the IQM over training seeds "
+        f"Test seeds: {_seed_span(test['seeds'])}. Cells: the leaderboard's p_pos / {reported} (IQM over the test seeds); "
+        f"in brackets the failed episodes and the median energy over {reported}'s. Last row: the IQM over training seeds "
         f"[{content['interval']}].",
         "",
     ]
