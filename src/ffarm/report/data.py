@@ -11,11 +11,10 @@ from typing import Any
 import numpy as np
 
 from ffarm.files import Json
-from ffarm.scoring.plots import COLOURS, MARKERS, Style, styles  # noqa: F401 - one palette for the PNGs and the report
+from ffarm.scoring.plots import COLOURS, MARKERS, Style, series_file, styles  # noqa: F401 - one palette for the PNGs and the report
 from ffarm.scoring.records import Cell, EpisodeRecord, RecordError, StoredEpisode
 from ffarm.scoring.replays import chosen_seeds
 from ffarm.scoring.result import ScoreResult
-from ffarm.scoring.store import episode_key
 
 TRACKS = ("state", "output-feedback", "hardware")  # leaderboard.json's tracks, in the order the index shows them
 
@@ -96,7 +95,7 @@ class Results:
 
     def series_path(self, policy: str, scenario: str, seed: int) -> Path:
         """Where ``ffarm score`` keeps the episode's series (:attr:`ffarm.scoring.store.EpisodeTask.series_path`)."""
-        return self.folder / "episodes" / f"{episode_key(policy, scenario, seed)}.npz"
+        return series_file(self.folder, policy, scenario, seed)
 
     def series(self, policy: str, scenario: str, seed: int) -> dict[str, np.ndarray] | None:
         """The stored series of one episode (``time``, ``position_error``, ``ee_pos``, ``target_pos``), ``None`` if absent."""
