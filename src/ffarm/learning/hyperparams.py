@@ -58,6 +58,7 @@ from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.seeds import TRAINING_FROM, TRAINING_SEEDS, check_split, parse_seeds
 from ffarm.files import Json, Kwargs, data_dir
 from ffarm.learning.domains import DomainError, check_domains
+from ffarm.physics.nominal import NominalModel
 
 ALGORITHMS = ("sac", "td3", "ppo")
 OFF_POLICY = ("sac", "td3")
@@ -322,28 +323,23 @@ def _check_algo_kwargs(algo: str, algo_kwargs: Kwargs) -> None:
         )
 
 
-def _base_kwargs(base: str, scenario: Scenario, value: Any) -> Kwargs:
-    """The ``base_kwargs`` table, checked by building the base with it."""
+def _base_kwargs(base: str, nominal: NominalModel, value: Any) -> Kwargs:
+    """The ``base_kwargs`` table, checked by building the base with it on the scenario's ``nominal`` model."""
     from ffarm.control import make_baseline
-    from ffarm.environments.arm import FreeFloatingArmEnv
 
     if not isinstance(value, dict):
         raise TrainingError(f"hyperparameter base_kwargs must be a table of {base!r}'s gains or options, got {value!r}")
-    env = scenario.make()
-    core = env.unwrapped
-    assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
     try:
-        make_baseline(base, core.nominal_model, **value)
+        make_baseline(base, nominal, **value)
     except (TypeError, ValueError) as err:
         raise TrainingError(f"hyperparameter base_kwargs: {err}") from None
-    finally:
-        env.close()
     return dict(value)
 
 
 def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwargs:
     """The ResidualWrapper's arguments (besides the base and the reward terms), checked and
     completed with its defaults by building one."""
+    from ffarm.environments.arm import FreeFloatingArmEnv
     from ffarm.learning.residual import ResidualWrapper
 
     given = {
@@ -368,9 +364,13 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwarg
     }
     if probe.fade_out is not None:
         kwargs["fade_out"] = list(probe.fade_out)
-    probe.close()
-    if ffarm_keys.get("base_kwargs"):
-        kwargs["base_kwargs"] = _base_kwargs(base, scenario, ffarm_keys["base_kwargs"])
+    core = probe.unwrapped
+    try:
+        assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
+        if ffarm_keys.get("base_kwargs"):
+            kwargs["base_kwargs"] = _base_kwargs(base, core.nominal_model, ffarm_keys["base_kwargs"])
+    finally:
+        probe.close()
     return kwargs
 
 

@@ -105,8 +105,7 @@ def error_band(paths: Iterable[Path]) -> ErrorBand | None:
     (and the longest one's ``time``); a series that is missing, unreadable or of one sample (an
     episode that never stepped: a policy that cannot act there) is left out; ``None`` when none is left.
     The PNG plots and the HTML report's error plots both draw it."""
-    runs: list[np.ndarray] = []
-    longest: Path | None = None
+    runs: list[tuple[Path, np.ndarray]] = []
     for path in paths:
         try:
             with np.load(path) as data:
@@ -114,15 +113,13 @@ def error_band(paths: Iterable[Path]) -> ErrorBand | None:
         except (OSError, ValueError, KeyError):
             continue
         if len(error) > 1:
-            if not runs or len(error) > max(map(len, runs)):
-                longest = path
-            runs.append(error)
-    if longest is None:
+            runs.append((path, error))
+    if not runs:
         return None
-    with np.load(longest) as data:
+    with np.load(max(runs, key=lambda run: len(run[1]))[0]) as data:  # the first of the longest
         time = data["time"]
     errors = np.full((len(runs), len(time)), np.nan)
-    for i, error in enumerate(runs):
+    for i, (_, error) in enumerate(runs):
         errors[i, : len(error)] = error
     return ErrorBand(
         time, np.nanmedian(errors, axis=0), np.nanmin(errors, axis=0), np.nanmax(errors, axis=0), len(runs)
