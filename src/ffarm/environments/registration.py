@@ -14,6 +14,17 @@ scenario is placed by what it observes and drives, :mod:`ffarm.scoring.tracks`),
 ``ranked = false`` (scored and shown, in no aggregate: the paper's exact case) and
 ``reference`` (the policy its scores are normalised by, when not its track's).
 
+## Spatial scenarios
+
+A spec with ``track = "spatial"`` is one of ``FreeFloatingArm3D-v0``
+(:class:`ffarm.environments.spatial.FreeFloatingArm3DEnv`, the ``spatial`` extra): its ``[env]``
+holds that environment's arguments (:data:`SPATIAL_ARGUMENTS`; ``trajectory`` a table with
+``kind`` = ``circle``, ``figure8`` or ``rotating``, :func:`ffarm.tasks.spatial.make_spatial_trajectory`),
+checked as the file is read without MuJoCo (the keys, the trajectory, the payload and the
+horizon; the rest when the environment is made), registered with its own id and entry point and
+no mixture. They are outside :func:`scenario_names` (the planar suite that ``ffarm score`` runs
+by default) until the scoring pipeline runs the spatial environment: :func:`spatial_scenario_names`.
+
 ## Mixtures
 
 A spec with a ``[mixture]`` table is a distribution of tasks (the environment's ``mixture``
@@ -49,10 +60,11 @@ from typing import Any
 
 import gymnasium as gym
 
-from ffarm.checks import known_keys
-from ffarm.environments.config import CONFIG_ARGUMENTS, SHARED_KEYS, EnvConfig
+from ffarm.checks import known_keys, number
+from ffarm.environments.config import CONFIG_ARGUMENTS, MAX_STEPS, SHARED_KEYS, EnvConfig
 from ffarm.files import data_dir
-from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION
+from ffarm.physics.payload import PayloadSpec
+from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, make_spatial_trajectory
 
 # Through ffarm.environments.registered: an argument given over a mixture's reaches every member.
 # By name, as Gymnasium's entry points are: registering loads neither numba nor the kernels.
@@ -62,13 +74,56 @@ SPATIAL_ID = "FreeFloatingArm3D-v0"
 SPATIAL_ENTRY_POINT = "ffarm.environments.spatial:FreeFloatingArm3DEnv"  # made with the spatial extra (MuJoCo)
 TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
 # The leaderboard's tracks (ffarm.scoring.tracks): a spec may name its own; else its observation and drive place it.
-TRACKS = ("state", "output-feedback", "hardware")
+TRACKS = ("state", "output-feedback", "hardware", "spatial")
+SPATIAL_TRACK = "spatial"
+# FreeFloatingArm3DEnv's arguments but render_mode (tests/test_spatial_suite.py keeps them the constructor's).
+SPATIAL_ARGUMENTS = (
+    "n_joints",
+    "true_params",
+    "nominal_params",
+    "trajectory",
+    "initial_joint_pos",
+    "joint_angle_noise",
+    "base_spin",
+    "param_spread",
+    "payload",
+    "dt",
+    "substeps",
+    "max_voltage",
+    "duration",
+    "error_weight",
+    "voltage_weight",
+    "max_tracking_error",
+    "max_rate",
+    "max_current",
+)
 MEMBER_KEYS = ("scenario", "weight", "name", "env")
 
 
 def env_config(kwargs: dict[str, Any]) -> EnvConfig:
     """The :class:`ffarm.environments.config.EnvConfig` of environment arguments (``render_mode`` aside)."""
     return EnvConfig(**{k: v for k, v in kwargs.items() if k != "render_mode"})
+
+
+def spatial_steps(kwargs: dict[str, Any]) -> int:
+    """Control periods of a spatial episode, ``round(duration / dt)`` of the arguments (the env's defaults)."""
+    return round(kwargs.get("duration", SPATIAL_DURATION) / kwargs.get("dt", SPATIAL_DT))
+
+
+def check_spatial_kwargs(env: dict[str, Any]) -> None:
+    """The checks of a spatial spec's ``[env]`` that need no MuJoCo: known keys, the trajectory, the payload,
+    the spread and the horizon (``ValueError`` naming the key)."""
+    known_keys("[env]", env, SPATIAL_ARGUMENTS)
+    if "trajectory" in env:
+        make_spatial_trajectory(env["trajectory"])
+    PayloadSpec.of(env.get("payload"))
+    number("param_spread", env.get("param_spread", 0.0), low=0.0, high=0.5)
+    for key in ("dt", "duration"):
+        if key in env:
+            number(key, env[key], low=0.0, low_open=True)
+    steps = spatial_steps(env)
+    if not 1 <= steps <= MAX_STEPS:
+        raise ValueError(f"duration / dt must give 1 to {MAX_STEPS} control periods, got {steps}")
 
 
 @dataclass(frozen=True)
@@ -92,9 +147,18 @@ class Scenario:
     ranked: bool = True
 
     @property
+    def spatial(self) -> bool:
+        """Whether this is a ``FreeFloatingArm3D-v0`` scenario (``track = "spatial"``)."""
+        return self.track == SPATIAL_TRACK
+
+    @property
     def max_episode_steps(self) -> int:
         """Control periods of an episode, ``round(duration / dt)`` of the spec's arguments."""
-        return env_config(self.kwargs).max_steps
+        return spatial_steps(self.kwargs) if self.spatial else env_config(self.kwargs).max_steps
+
+    def _steps(self, overrides: dict[str, Any]) -> int:
+        kwargs = {**self.kwargs, **overrides}
+        return spatial_steps(kwargs) if self.spatial else env_config(kwargs).max_steps
 
     def make(self, max_episode_steps: int | None = None, **overrides: Any) -> gym.Env:
         """``gym.make`` this scenario (with Gymnasium's default wrappers); ``overrides`` replace
@@ -103,7 +167,7 @@ class Scenario:
         ``max_episode_steps`` is given, so it truncates at the step the env does and
         ``TimeAwareObservation`` sees the right horizon."""
         if max_episode_steps is None:
-            max_episode_steps = env_config({**self.kwargs, **overrides}).max_steps
+            max_episode_steps = self._steps(overrides)
         return gym.make(self.env_spec(), max_episode_steps=max_episode_steps, **overrides)
 
     def members(self) -> list[Scenario]:
@@ -126,7 +190,7 @@ class Scenario:
     def env_spec(self) -> gym.envs.registration.EnvSpec:
         return gym.envs.registration.EnvSpec(
             id=self.id or f"ffarm-{self.name}-v0",
-            entry_point=ENTRY_POINT,
+            entry_point=SPATIAL_ENTRY_POINT if self.spatial else ENTRY_POINT,
             kwargs=self.kwargs,
             max_episode_steps=self.max_episode_steps,
         )
@@ -182,6 +246,24 @@ def _parse_text(path: Path) -> Scenario:
     for key, value in (("training", training), ("ranked", ranked)):
         if not isinstance(value, bool):
             raise ValueError(f"scenario spec {path}: {key} must be true or false, got {value!r}")
+    if track == SPATIAL_TRACK:
+        if "mixture" in data:
+            raise ValueError(f"scenario spec {path}: a spatial scenario (track = 'spatial') has no [mixture]")
+        try:
+            check_spatial_kwargs(env)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"scenario spec {path}: {err}") from None
+        return Scenario(
+            path.stem,
+            data.get("id", ""),
+            data.get("description", ""),
+            env,
+            path,
+            data.get("reference") or None,
+            training,
+            track,
+            ranked,
+        )
     known_keys(f"scenario spec {path}: [env]", env, CONFIG_ARGUMENTS)
     try:
         EnvConfig(**env)  # the environment's own checks and limits, before anything is allocated
@@ -251,16 +333,26 @@ def spec_names() -> list[str]:
 
 
 def scenario_names() -> list[str]:
-    """Names of the shipped scenarios, the default suite (the specs without ``training = true``)."""
-    return [name for name in spec_names() if not _is_training(data_dir("envs") / f"{name}.toml")]
+    """Names of the shipped planar scenarios, the default suite (the specs without ``training = true``
+    and not spatial: module docstring)."""
+    return [name for name in spec_names() if _top(name).get("training") is not True and not _is_spatial(name)]
 
 
-def _is_training(path: Path) -> bool:
-    """Whether a spec says ``training = true`` (an unreadable spec is not: loading it reports why)."""
+def spatial_scenario_names() -> list[str]:
+    """Names of the shipped spatial scenarios (``track = "spatial"``)."""
+    return [name for name in spec_names() if _is_spatial(name)]
+
+
+def _is_spatial(name: str) -> bool:
+    return _top(name).get("track") == SPATIAL_TRACK
+
+
+def _top(name: str) -> dict[str, Any]:
+    """A shipped spec's TOML (empty if unreadable: loading it reports why)."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8")).get("training") is True
+        return tomllib.loads((data_dir("envs") / f"{name}.toml").read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False
+        return {}
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -293,8 +385,8 @@ def register_all() -> None:
         if scenario.id and scenario.id not in gym.registry:
             gym.register(
                 id=scenario.id,
-                entry_point=ENTRY_POINT,
-                vector_entry_point=VECTOR_ENTRY_POINT,
+                entry_point=SPATIAL_ENTRY_POINT if scenario.spatial else ENTRY_POINT,
+                vector_entry_point=None if scenario.spatial else VECTOR_ENTRY_POINT,
                 max_episode_steps=scenario.max_episode_steps,
                 kwargs=scenario.kwargs,
             )

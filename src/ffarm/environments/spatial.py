@@ -8,11 +8,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ffarm.checks import number
 from ffarm.environments.batch import actions_array
 from ffarm.physics.layout import NON_FINITE, NOT_DONE, REASONS, RUNAWAY, TRACKING_BOUND
+from ffarm.physics.payload import Payload, PayloadSpec
+from ffarm.physics.spatial.episode import capture, perturbed, with_payload
 from ffarm.physics.spatial.params import N_JOINT_VARIANTS, SpatialPlantParams, spatial_preset
 from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
-from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, Circle3D
+from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, SpatialTrajectory, make_spatial_trajectory
 
 # The start pose: the iiwa's elbow bent, the flange in front of the arm, 0.25-0.3 m from the circle's start.
 HOME_7 = (0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0)
@@ -98,9 +101,24 @@ class FreeFloatingArm3DEnv(gym.Env):
 
     ## Starting State
 
-    The base at the origin, unrotated, at rest; joint angles ``initial_joint_pos`` (by default
-    ``HOME_7``, its first 6 for 6 joints) plus a uniform offset of half width
-    ``joint_angle_noise`` (rad) drawn from the seed; zero rates and currents.
+    The base at the origin, unrotated; joint angles ``initial_joint_pos`` (by default ``HOME_7``,
+    its first 6 for 6 joints) plus a uniform offset of half width ``joint_angle_noise`` (rad);
+    zero joint rates and currents. The base at rest, or turning at ``base_spin`` (rad/s, base
+    frame) with the velocity that makes the linear momentum zero (a tumbling spacecraft: the
+    angular momentum is not zero, so the zero-momentum ``J*`` is wrong throughout). Drawn from the
+    seed (``self.np_random``), in this order: with ``param_spread`` every true parameter times
+    ``U(1 - s, 1 + s)`` (:func:`ffarm.physics.spatial.episode.perturbed`; ``env.unwrapped.plant.params``),
+    a random ``payload`` (from a generator spawned from the episode's, so that it changes no other
+    draw), the joint offsets.
+
+    ## Payload
+
+    ``payload`` (a :class:`ffarm.physics.payload.PayloadSpec` or its table: ``capture_time`` s,
+    ``mass`` kg, ``offset`` m, ``radius`` m, each a number or ``[low, high]``): at the start of the
+    first control period at or after ``capture_time`` the last link grasps a solid sphere at rest,
+    centred ``offset`` beyond the flange; the true plant becomes robot + payload and the velocities
+    jump so that the momentum is conserved (:mod:`ffarm.physics.spatial.episode`); the nominal
+    model is not told. ``env.unwrapped.payload`` is the episode's payload.
 
     ## Episode End
 
@@ -125,9 +143,12 @@ class FreeFloatingArm3DEnv(gym.Env):
     | n_joints | 7 | 7, or 6 (joint 7 locked) |
     | true_params | "true" | simulated plant: SpatialPlantParams or preset name |
     | nominal_params | "nominal" | model given to controllers: SpatialPlantParams or preset name |
-    | trajectory | None | a Circle3D (None: its default) |
+    | trajectory | None | a Circle3D, Figure8_3D, Rotating3D or its table with kind (None: Circle3D()) |
     | initial_joint_pos | HOME_7 | start joint angles (rad) |
     | joint_angle_noise | 0.0 | half width of the uniform start offsets (rad) |
+    | base_spin | None | initial base angular velocity (rad/s, base frame, 3 numbers, zero linear momentum) |
+    | param_spread | 0.0 | per-episode factor U(1 - s, 1 + s) on every true parameter, s in [0, 0.5] |
+    | payload | None | a payload grasped mid-episode: PayloadSpec or table (section Payload) |
     | dt | 0.01 | control period (s) |
     | substeps | 4 | RK4 steps per control period |
     | max_voltage | 48.0 | voltage of a unit action (V): the maxon RE 30 supply of the planar "realistic" scenario |
@@ -140,7 +161,8 @@ class FreeFloatingArm3DEnv(gym.Env):
 
     ## Version History
 
-    * v0, ffarm 0.6: initial version.
+    * v0, ffarm 0.6: initial version; ffarm 0.8: the figure-eight and rotating targets, ``base_spin``,
+      ``param_spread`` and ``payload`` (defaults unchanged).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -151,9 +173,12 @@ class FreeFloatingArm3DEnv(gym.Env):
         n_joints: int = 7,
         true_params: SpatialPlantParams | str = "true",
         nominal_params: SpatialPlantParams | str = "nominal",
-        trajectory: Circle3D | None = None,
+        trajectory: SpatialTrajectory | str | dict | None = None,
         initial_joint_pos: tuple[float, ...] | None = None,
         joint_angle_noise: float = 0.0,
+        base_spin: tuple[float, float, float] | None = None,
+        param_spread: float = 0.0,
+        payload: PayloadSpec | dict | None = None,
         dt: float = SPATIAL_DT,
         substeps: int = 4,
         max_voltage: float = 48.0,
@@ -168,8 +193,6 @@ class FreeFloatingArm3DEnv(gym.Env):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if n_joints not in N_JOINT_VARIANTS:
             raise ValueError(f"n_joints must be one of {N_JOINT_VARIANTS}, got {n_joints!r}")
-        if trajectory is not None and not isinstance(trajectory, Circle3D):
-            raise TypeError(f"trajectory must be a Circle3D or None, got {type(trajectory).__name__}")
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         if isinstance(joint_angle_noise, bool) or not (0.0 <= joint_angle_noise <= np.pi):
@@ -178,7 +201,12 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.n = n_joints
         self.true_params = _params(true_params, n_joints, "true_params")
         self.nominal_params = _params(nominal_params, n_joints, "nominal_params")
-        self.trajectory = Circle3D() if trajectory is None else trajectory
+        self.trajectory = make_spatial_trajectory("circle" if trajectory is None else trajectory)
+        self.base_spin = np.zeros(3) if base_spin is None else np.asarray(base_spin, dtype=float)
+        if self.base_spin.shape != (3,) or not np.all(np.abs(self.base_spin) <= 10.0):
+            raise ValueError(f"base_spin must be 3 angular rates in [-10, 10] rad/s (base frame), got {base_spin!r}")
+        self.param_spread = float(number("param_spread", param_spread, low=0.0, high=0.5))
+        self.payload_spec = PayloadSpec.of(payload)
         start = HOME_7[:n_joints] if initial_joint_pos is None else initial_joint_pos
         self.initial_joint_pos = np.asarray(start, dtype=float)
         if self.initial_joint_pos.shape != (n_joints,) or not np.all(np.isfinite(self.initial_joint_pos)):
@@ -191,7 +219,11 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.max_tracking_error = _positive("max_tracking_error", max_tracking_error)
         self.max_rate, self.max_current = _positive("max_rate", max_rate), _positive("max_current", max_current)
         self.max_steps = round(self.duration / self.dt)
-        self.plant = SpatialPlant(self.true_params)
+        self._true_plant = SpatialPlant(self.true_params)
+        self.plant = self._true_plant  # this episode's true plant: drawn (param_spread), then with the payload
+        self.payload: Payload | None = None
+        self._capture_step = -1 if self.payload_spec is None else self.payload_spec.capture_step(self.dt)
+        self._grasped = True
         self.action_space = spaces.Box(-1.0, 1.0, (n_joints,), np.float32)
         bounds = {"base_quat": 1.0}
         self.observation_space = spaces.Dict(
@@ -226,17 +258,45 @@ class FreeFloatingArm3DEnv(gym.Env):
         if options:
             raise ValueError(f"reset takes no options, got {sorted(options)}")
         super().reset(seed=seed)
-        offset = self.np_random.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
-        self.state = self.plant.state(self.initial_joint_pos + offset)
+        rng = self.np_random
+        self.plant = self._true_plant
+        if self.param_spread:
+            self.plant = SpatialPlant(perturbed(self.true_params, self.param_spread, rng))
+        spec = self.payload_spec
+        if spec is not None:  # a random payload from a child generator: every other draw is as without one
+            self.payload = spec.draw(rng.spawn(1)[0] if spec.random else None)
+        self._grasped = self.payload is None or self.payload.mass == 0.0
+        offset = rng.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
+        self.state = self._start(self.initial_joint_pos + offset)
         self.steps = 0
         self._code = NOT_DONE
         obs, error = self._observe()
         return obs, self._info(np.zeros(self.n), False, error, 0.0, 0.0, 0.0)
 
+    def _start(self, joint_pos: np.ndarray) -> np.ndarray:
+        """The start state at ``joint_pos``: at rest, or the base turning at ``base_spin`` with zero linear momentum."""
+        state = self.plant.state(joint_pos)
+        if np.any(self.base_spin):
+            qpos, qvel, _ = self.plant.split(state)
+            qvel[3:BASE_QVEL] = self.base_spin
+            m = self.plant.mass_matrix(qpos)  # the linear rows: m v0 + M_vw w0 = p = 0 (the joints at rest)
+            qvel[:3] = -np.linalg.solve(m[:3, :3], m[:3, 3:BASE_QVEL] @ self.base_spin)
+        return state
+
+    def _grasp(self) -> None:
+        """The payload's capture, once, at the start of its control period (``Payload`` in the class docstring)."""
+        if self._grasped or self.steps < self._capture_step:
+            return
+        assert self.payload is not None
+        after = SpatialPlant(with_payload(self.plant.params, self.payload))
+        self.state = capture(self.plant, after, self.state)
+        self.plant, self._grasped = after, True
+
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         action = actions_array(action, (self.n,), "action")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite normalized voltages, got {action!r}")
+        self._grasp()
         clipped = np.clip(action, -1.0, 1.0)
         voltage = clipped * self.max_voltage
         new = self.plant.step(self.state, voltage, self.dt, self.substeps)
@@ -305,7 +365,7 @@ class FreeFloatingArm3DEnv(gym.Env):
         if self._renderer is None:
             self._renderer = SpatialRenderer(self.plant)
         qpos, qvel, _ = self.plant.split(self.state)
-        path = self.trajectory(np.linspace(0.0, 2 * np.pi / abs(self.trajectory.omega or 1.0), 60))[0]
+        path = self.trajectory(np.linspace(0.0, self.duration, 200))[0]
         return self._renderer.draw(qpos, qvel, path, self.trajectory(self.time)[0])
 
     def close(self) -> None:

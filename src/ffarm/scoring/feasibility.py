@@ -9,6 +9,14 @@ observation (the DSC on positions only), :data:`OUTPUT_FEEDBACK` runs in its pla
 :func:`ffarm.evaluation.rollout.rollout` (the loop of every number of ffarm), whose episode holds
 the target; a wrapper samples the true state. A mixture is feasible when every member is: each
 member is checked as a scenario of its own (:meth:`ffarm.environments.registration.Scenario.members`).
+
+A spatial scenario (``track = "spatial"``) is checked along the runs of the spatial controllers of
+the same names (:data:`ffarm.control.spatial.SPATIAL_CONTROLLERS`: ``dsc``, ``computed-torque``,
+``transpose-jacobian``), each :func:`ffarm.evaluation.spatial.spatial_rollout`, with the spatial
+reach (:func:`ffarm.tasks.feasibility.spatial_reach_margin`) and, for the motors, the joint rates:
+a run is feasible only if every joint rate stays within :data:`RATE_FRACTION` of the true motors'
+no-load rate at the full voltage, ``max_voltage / (N k_e)`` (beyond it the motor cannot drive
+the joint, only brake it). The share of control periods whose voltage was clipped is reported.
 """
 
 from __future__ import annotations
@@ -26,10 +34,12 @@ from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.registration import Scenario
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
+from ffarm.evaluation.spatial import is_spatial_stochastic
 from ffarm.policies.sources import PolicySource, resolve_policy
-from ffarm.tasks.feasibility import Feasibility, reach_margin
+from ffarm.tasks.feasibility import Feasibility, reach_margin, spatial_reach_margin
 
 CHECK_POLICIES = ("dsc", "computed-torque")
+RATE_FRACTION = 0.95  # a spatial run's joint rates must stay within this fraction of the no-load rate
 CHECK_SEEDS = 5  # seeds 0 .. 4 of a randomized scenario
 OUTPUT_FEEDBACK = "dsc-observer"  # runs instead of a policy that needs what the observation lacks (velocities)
 
@@ -63,16 +73,37 @@ class RunCheck:
     failed: bool
     horizon: float  # s
     member: str = ""
+    rate_ratio: float | None = None  # spatial: the peak joint rate over the no-load rate
+    clipped: float | None = None  # spatial: the share of control periods whose voltage was clipped
 
     def describe(self) -> str:
         ran = "" if not self.failed else f" (episode failed at t = {self.result.time[-1]:.2f} of {self.horizon:.2f} s)"
+        motor = ""
+        if self.rate_ratio is not None:
+            motor = f"; peak joint rate {self.rate_ratio:.0%} of no-load, voltage clipped {self.clipped:.1%} of periods"
         return (
-            f"{self.member + ': ' if self.member else ''}{self.policy}, seed {self.seed}: {self.result.summary()}{ran}"
+            f"{self.member + ': ' if self.member else ''}{self.policy}, seed {self.seed}: "
+            f"{self.result.summary()}{motor}{ran}"
         )
 
     @property
     def feasible(self) -> bool:
-        return self.result.feasible and not self.failed
+        rates = self.rate_ratio is None or self.rate_ratio <= RATE_FRACTION
+        return self.result.feasible and not self.failed and rates
+
+
+def check_spatial_run(policy: str, env_kwargs: Mapping[str, Any], seed: int) -> RunCheck:
+    """Run the spatial controller ``policy`` on ``FreeFloatingArm3DEnv(**env_kwargs)`` from ``reset(seed=seed)``
+    and check the reach and the joint rates (module docstring)."""
+    from ffarm.evaluation.spatial import spatial_rollout
+
+    episode = spatial_rollout(policy, env_kwargs, seed)
+    result = spatial_reach_margin(episode.params.robot, episode.qpos, episode.target, episode.time)
+    motor = episode.params.motor
+    no_load = episode.max_voltage / (motor.gear * motor.k_e)  # rad/s at the joint
+    rates = float(np.max(np.abs(episode.qvel[:, 6:]))) / no_load
+    clipped = float(np.mean(episode.clipped)) if episode.clipped.size else 0.0
+    return RunCheck(policy, seed, result, episode.failed, episode.horizon, rate_ratio=rates, clipped=clipped)
 
 
 def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) -> RunCheck:
@@ -92,11 +123,12 @@ def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) ->
     )
 
 
-def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = None) -> list[int]:
+def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = None, spatial: bool = False) -> list[int]:
     """``seeds``, or seed 0 of a deterministic scenario and 0 .. :data:`CHECK_SEEDS` - 1 of a randomized one."""
     if seeds is not None:
         return list(seeds)
-    return list(range(CHECK_SEEDS)) if is_stochastic(dict(env_kwargs)) else [0]
+    stochastic = is_spatial_stochastic(env_kwargs) if spatial else is_stochastic(dict(env_kwargs))
+    return list(range(CHECK_SEEDS)) if stochastic else [0]
 
 
 def check_scenario(
@@ -104,7 +136,20 @@ def check_scenario(
 ) -> list[RunCheck]:
     """The reach check of every (policy, seed) run on ``scenario`` (:func:`check_seeds`), of every
     member of a mixture; a policy that cannot act on the scenario's observation is replaced by
-    :data:`OUTPUT_FEEDBACK`."""
+    :data:`OUTPUT_FEEDBACK`; a spatial scenario's runs are the spatial controllers' (module docstring)."""
+    if scenario.spatial:
+        from ffarm.control.spatial import SPATIAL_CONTROLLERS
+
+        unknown = [name for name in policies if name not in SPATIAL_CONTROLLERS]
+        if unknown:
+            raise ValueError(
+                f"policies {unknown} have no spatial controller; a spatial scenario takes {', '.join(SPATIAL_CONTROLLERS)}"
+            )
+        return [
+            check_spatial_run(name, scenario.kwargs, seed)
+            for name in dict.fromkeys(policies)
+            for seed in check_seeds(scenario.kwargs, seeds, spatial=True)
+        ]
     members = scenario.members()
     checks = []
     for part in members or [scenario]:

@@ -8,8 +8,9 @@ the suite is split into tracks, each with its own aggregate, reference and energ
 | ``state`` | paper-spread, paper-disturbed, uncertain, tumbling, figure8, payload | everything the paper's controller measures (Remark 2), the 250-V ideal drive | ``dsc`` |
 | ``output-feedback`` | no-velocity | positions, torques, the target and time | ``dsc-observer`` |
 | ``hardware`` | realistic | a drive or sensor model: voltage and current limits, encoders, delay, noise | ``dsc`` |
+| ``spatial`` | spatial-circle, spatial-figure8, spatial-uncertain, spatial-tumbling, spatial-payload | ``FreeFloatingArm3D-v0``: a 6-DoF base and a 7-joint arm, its full Dict observation, 48-V ideal drive | ``dsc`` (the spatial DSC, :class:`ffarm.control.spatial.SpatialDSC`) |
 
-A spec names its track (``track = "state"``); a spec without one is placed by
+A spec names its track (``track = "state"``; a spatial one must: ``track = "spatial"``); a spec without one is placed by
 :func:`track_of`: an observation other than the full one -> ``output-feedback``; else a drive
 or sensor model (a current limit, encoders, a measurement delay, sensor noise, a voltage limit
 other than the default 250 V) -> ``hardware``; else ``state``. A scenario's reference is the
@@ -45,11 +46,12 @@ from ffarm.scoring.records import EpisodeRecord
 
 ENERGY_BUDGET = 2.0  # a policy's median energy per scenario, at most this times its track reference's
 DEFAULT_VOLTAGE = EnvConfig().max_voltage  # V: the ideal drive of the state track
-TRACK_REFERENCES = {"state": "dsc", "output-feedback": "dsc-observer", "hardware": "dsc"}
+TRACK_REFERENCES = {"state": "dsc", "output-feedback": "dsc-observer", "hardware": "dsc", "spatial": "dsc"}
 TRACK_DESCRIPTIONS = {
     "state": "full state, 250-V ideal drive",
     "output-feedback": "positions, torques, target and time only",
     "hardware": "48-V current-limited drive, encoders, delay, noise",
+    "spatial": "6-DoF base and 7-joint arm (FreeFloatingArm3D-v0), full state, 48-V ideal drive",
 }
 assert set(TRACK_REFERENCES) == set(TRACKS) == set(TRACK_DESCRIPTIONS)
 
@@ -119,6 +121,8 @@ def tracks_of(scenarios: Sequence[Scenario]) -> list[Track]:
 
 
 def _observation(scenario: Scenario) -> tuple[str, ...]:
+    if scenario.spatial:  # FreeFloatingArm3D-v0 has one observation
+        return ("spatial",)
     return EnvConfig(**scenario.kwargs).observation_keys
 
 

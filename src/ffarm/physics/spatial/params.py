@@ -218,6 +218,23 @@ def iiwa14_robot() -> SpatialRobotParams:
     return SpatialRobotParams(BASE_MASS, (side, side, side), tuple(links), IIWA14_TIP, BASE_SIZE)
 
 
+def merged(link: SpatialLink, mass: float, com: np.ndarray, inertia: np.ndarray) -> SpatialLink:
+    """``link`` with a body rigidly added: ``mass`` (kg) centred at ``com`` (m, link frame) with the
+    tensor ``inertia`` (kg m^2, about its centre, link-frame axes). The combined centre of mass and
+    the combined inertia about it (parallel-axis theorem); the link frame is unchanged."""
+    c_link, c_body = np.asarray(link.com), np.asarray(com, dtype=float)
+    total = link.mass + mass
+    centre = (link.mass * c_link + mass * c_body) / total
+
+    def about_centre(m: float, tensor: np.ndarray, c: np.ndarray) -> np.ndarray:
+        d = c - centre
+        return tensor + m * (d @ d * np.eye(3) - np.outer(d, d))  # parallel-axis theorem
+
+    tensor = about_centre(link.mass, inertia_matrix(link.inertia), c_link) + about_centre(mass, inertia, c_body)
+    packed = (tensor[0, 0], tensor[1, 1], tensor[2, 2], tensor[0, 1], tensor[0, 2], tensor[1, 2])
+    return SpatialLink(link.pos, link.quat, total, tuple(centre), packed)  # type: ignore[arg-type]
+
+
 def lock_last_joint(robot: SpatialRobotParams) -> SpatialRobotParams:
     """The robot with its last joint locked at zero: the last link welded to the one before
     (combined mass, centre of mass and inertia by the parallel-axis theorem), the tip carried along."""
@@ -225,19 +242,7 @@ def lock_last_joint(robot: SpatialRobotParams) -> SpatialRobotParams:
         raise ValueError(f"lock_last_joint needs at least 2 joints, got {robot.n_joints}")
     inner, outer = robot.links[-2], robot.links[-1]
     rot, pos = quat_to_matrix(outer.quat), np.asarray(outer.pos)
-    c_in, c_out = np.asarray(inner.com), pos + rot @ np.asarray(outer.com)
-    mass = inner.mass + outer.mass
-    com = (inner.mass * c_in + outer.mass * c_out) / mass
-
-    def about_com(m: float, tensor: np.ndarray, c: np.ndarray) -> np.ndarray:
-        d = c - com
-        return tensor + m * (d @ d * np.eye(3) - np.outer(d, d))  # parallel-axis theorem
-
-    tensor = about_com(inner.mass, inertia_matrix(inner.inertia), c_in) + about_com(
-        outer.mass, rot @ inertia_matrix(outer.inertia) @ rot.T, c_out
-    )
-    packed = (tensor[0, 0], tensor[1, 1], tensor[2, 2], tensor[0, 1], tensor[0, 2], tensor[1, 2])
-    welded = SpatialLink(inner.pos, inner.quat, mass, tuple(com), packed)  # type: ignore[arg-type]
+    welded = merged(inner, outer.mass, pos + rot @ np.asarray(outer.com), rot @ inertia_matrix(outer.inertia) @ rot.T)
     tip = pos + rot @ np.asarray(robot.tip)
     return dataclasses.replace(robot, links=(*robot.links[:-2], welded), tip=tuple(tip))  # type: ignore[arg-type]
 
