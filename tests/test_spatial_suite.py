@@ -283,6 +283,21 @@ def test_an_unreachable_target_fails_check_task(tmp_path, capsys) -> None:
     assert "have no spatial controller; a spatial scenario takes" in capsys.readouterr().err
 
 
+def test_score_refuses_a_spatial_scenario_clearly(capsys) -> None:
+    assert main(["score", "--scenarios", "spatial-circle", "--policies", "dsc", "--seeds", "0"]) == 2
+    assert "scenario 'spatial-circle' is spatial (track 'spatial', FreeFloatingArm3D-v0)" in capsys.readouterr().err
+
+
+def test_a_fixed_target_leaves_the_reach_of_a_robot_turning_away_from_it() -> None:
+    """Why spatial-tumbling's target turns with the robot: its spin reversed, with the circle fixed, takes the
+    shoulder away from the target (the reach check fails within 10 s); the shipped scenario passes (above)."""
+    from ffarm.scoring.feasibility import check_spatial_run
+
+    kwargs = {**load_scenario("spatial-circle").kwargs, "base_spin": (0.0, -0.05, -0.02), "duration": 10.0}
+    check = check_spatial_run("computed-torque", kwargs, 0)
+    assert not check.result.feasible and check.result.worst_time > 5.0 and check.result.outside_span is not None
+
+
 def test_the_payload_spec_is_the_planar_convention() -> None:
     scenario = load_scenario("spatial-payload")
     env = FreeFloatingArm3DEnv(**scenario.kwargs)

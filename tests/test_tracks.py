@@ -69,7 +69,7 @@ def test_a_spec_without_a_track_is_placed_by_what_it_observes_and_drives(tmp_pat
 
 def test_an_unknown_track_and_a_track_that_mixes_observations_are_refused(tmp_path):
     with pytest.raises(
-        ValueError, match=r"bad\.toml: track must be one of state, output-feedback, hardware, got 'fast'"
+        ValueError, match=r"bad\.toml: track must be one of state, output-feedback, hardware, spatial, got 'fast'"
     ):
         load_scenario(spec(tmp_path, "bad", 'track = "fast"\n[env]\nparam_spread = 0.1\n'))
     with pytest.raises(ValueError, match="ranked must be true or false"):

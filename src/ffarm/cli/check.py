@@ -10,6 +10,10 @@ scenario, seed 0 of a deterministic one and seeds 0-4 of a randomized one unless
 says otherwise, and prints, per run, the worst reach margin (:mod:`ffarm.tasks.feasibility`:
 the target within 95% of the reach a1 + b1 + a2 + b2 from the shoulder, and 5% of it beyond
 the inner radius |a1 + b1 - a2 - b2|), when it occurs and how long the target is out of bounds.
+On a spatial scenario (``track = "spatial"``, e.g. ``ffarm check-task spatial-tumbling``) the runs
+are the spatial controllers' of those names, the reach the spatial arm's
+(:func:`ffarm.tasks.feasibility.spatial_reach_limits`) and the joint rates must stay within 95% of
+the motors' no-load rate (:mod:`ffarm.scoring.feasibility`).
 
 ## Exit status
 

@@ -85,9 +85,15 @@ def resolve_scenarios(names: Sequence[str] | None) -> list[Scenario]:
     scenarios = []
     for name in names or scenario_names():
         try:
-            scenarios.append(load_scenario(name))
+            scenario = load_scenario(name)
         except (ValueError, FileNotFoundError) as err:
             raise UsageError(str(err)) from None
+        if scenario.spatial:
+            raise UsageError(
+                f"scenario {scenario.name!r} is spatial (track 'spatial', FreeFloatingArm3D-v0), which ffarm score "
+                "does not run yet; ffarm check-task checks it, scripts/spatial_suite.py measures the spatial controllers"
+            )
+        scenarios.append(scenario)
     check_unique("scenario", [s.name for s in scenarios])
     return scenarios
 
