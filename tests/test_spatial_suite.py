@@ -233,6 +233,9 @@ def test_bad_spatial_specs_are_refused_naming_the_key(tmp_path) -> None:
     spec.write_text('track = "spatial"\n[env]\ntrajectory = { kind = "circle", radius = "big" }\n', encoding="utf-8")
     with pytest.raises(ValueError, match=r"bad.toml: Circle3D.radius must be a finite number"):
         load_scenario(spec)
+    spec.write_text('[[mixture.member]]\nweight = 1.0\nscenario = "spatial-circle"\n', encoding="utf-8")
+    with pytest.raises(ValueError, match=r"scenario 'spatial-circle' is spatial; a mixture's members are planar"):
+        load_scenario(spec)
     spec.write_text('track = "spatial"\n[[mixture.member]]\nweight = 1.0\n', encoding="utf-8")
     with pytest.raises(ValueError, match=r"a spatial scenario \(track = 'spatial'\) has no \[mixture\]"):
         load_scenario(spec)

@@ -313,6 +313,8 @@ def _mixture_kwargs(path: Path, table: Any, env: dict[str, Any]) -> dict[str, An
                 raise ValueError(f"{where}: {err}") from None
             if "mixture" in scenario.kwargs:
                 raise ValueError(f"{where}: scenario {ref!r} is a mixture itself; nested mixtures are refused")
+            if scenario.spatial:
+                raise ValueError(f"{where}: scenario {ref!r} is spatial; a mixture's members are planar scenarios")
             base, name = scenario.kwargs, name or scenario.name
         members.append({"weight": member["weight"], "name": str(k) if name is None else name, **base, **env, **own})
     try:  # before the shared settings are hoisted: the error names the member that disagrees

@@ -362,6 +362,8 @@ class FreeFloatingArm3DEnv(gym.Env):
             return None
         from ffarm.environments.spatial_render import SpatialRenderer
 
+        if self._renderer is not None and self._renderer.plant is not self.plant:  # a drawn or grasping plant
+            self.close()
         if self._renderer is None:
             self._renderer = SpatialRenderer(self.plant)
         qpos, qvel, _ = self.plant.split(self.state)
