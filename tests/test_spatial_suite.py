@@ -225,19 +225,31 @@ def test_suite_files_load_register_and_step() -> None:
     assert track.name == "spatial" and track.scenarios == SUITE and track.reference == "dsc"
 
 
-def test_bad_spatial_specs_are_refused_naming_the_key(tmp_path) -> None:
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        (
+            'track = "spatial"\n[env]\ninitial_config = [0.0]\n',
+            r"bad.toml: \[env\].*initial_config.*allowed.*base_spin",
+        ),
+        (
+            'track = "spatial"\n[env]\ntrajectory = { kind = "circle", radius = "big" }\n',
+            r"bad.toml: Circle3D.radius must be a finite number",
+        ),
+        (
+            '[[mixture.member]]\nweight = 1.0\nscenario = "spatial-circle"\n',
+            r"scenario 'spatial-circle' is spatial; a mixture's members are planar",
+        ),
+        (
+            'track = "spatial"\n[[mixture.member]]\nweight = 1.0\n',
+            r"a spatial scenario \(track = 'spatial'\) has no \[mixture\]",
+        ),
+    ],
+)
+def test_bad_spatial_specs_are_refused_naming_the_key(tmp_path, body: str, message: str) -> None:
     spec = tmp_path / "bad.toml"
-    spec.write_text('track = "spatial"\n[env]\ninitial_config = [0.0]\n', encoding="utf-8")
-    with pytest.raises(ValueError, match=r"bad.toml: \[env\].*initial_config.*allowed.*base_spin"):
-        load_scenario(spec)
-    spec.write_text('track = "spatial"\n[env]\ntrajectory = { kind = "circle", radius = "big" }\n', encoding="utf-8")
-    with pytest.raises(ValueError, match=r"bad.toml: Circle3D.radius must be a finite number"):
-        load_scenario(spec)
-    spec.write_text('[[mixture.member]]\nweight = 1.0\nscenario = "spatial-circle"\n', encoding="utf-8")
-    with pytest.raises(ValueError, match=r"scenario 'spatial-circle' is spatial; a mixture's members are planar"):
-        load_scenario(spec)
-    spec.write_text('track = "spatial"\n[[mixture.member]]\nweight = 1.0\n', encoding="utf-8")
-    with pytest.raises(ValueError, match=r"a spatial scenario \(track = 'spatial'\) has no \[mixture\]"):
+    spec.write_text(body, encoding="utf-8")
+    with pytest.raises(ValueError, match=message):
         load_scenario(spec)
 
 

@@ -253,24 +253,14 @@ def _parse_text(path: Path) -> Scenario:
             check_spatial_kwargs(env)
         except (TypeError, ValueError) as err:
             raise ValueError(f"scenario spec {path}: {err}") from None
-        return Scenario(
-            path.stem,
-            data.get("id", ""),
-            data.get("description", ""),
-            env,
-            path,
-            data.get("reference") or None,
-            training,
-            track,
-            ranked,
-        )
-    known_keys(f"scenario spec {path}: [env]", env, CONFIG_ARGUMENTS)
-    try:
-        EnvConfig(**env)  # the environment's own checks and limits, before anything is allocated
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"scenario spec {path}: [env] {err}") from None
-    if "mixture" in data:
-        env = _mixture_kwargs(path, data["mixture"], env)
+    else:
+        known_keys(f"scenario spec {path}: [env]", env, CONFIG_ARGUMENTS)
+        try:
+            EnvConfig(**env)  # the environment's own checks and limits, before anything is allocated
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"scenario spec {path}: [env] {err}") from None
+        if "mixture" in data:
+            env = _mixture_kwargs(path, data["mixture"], env)
     return Scenario(
         path.stem,
         data.get("id", ""),
