@@ -298,6 +298,14 @@ def test_an_unreachable_target_fails_check_task(tmp_path, capsys) -> None:
     assert "have no spatial controller; a spatial scenario takes" in capsys.readouterr().err
 
 
+def test_check_task_without_the_spatial_extra_is_a_usage_error(monkeypatch, capsys) -> None:
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ffarm.environments.spatial", None)  # as if MuJoCo were missing
+    assert main(["check-task", "spatial-circle", "--seeds", "0"]) == 2
+    assert "ffarm check-task: error:" in capsys.readouterr().err
+
+
 def test_score_refuses_a_spatial_scenario_clearly(capsys) -> None:
     assert main(["score", "--scenarios", "spatial-circle", "--policies", "dsc", "--seeds", "0"]) == 2
     assert "scenario 'spatial-circle' is spatial (track 'spatial', FreeFloatingArm3D-v0)" in capsys.readouterr().err

@@ -19,7 +19,7 @@ the motors' no-load rate (:mod:`ffarm.scoring.feasibility`).
 
 0 when every run keeps the target within the margin over the whole horizon; 1 when a run does
 not (or its episode failed before the horizon); 2 on a bad argument (unknown scenario, bad
-spec file, bad seeds or policy).
+spec file, bad seeds or policy) or a spatial scenario without the ``spatial`` extra.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         if not policies:
             raise UsageError("--policies: give at least one policy")
         checks = check_scenario(scenario, policies, seeds)
-    except (UsageError, ValueError, FileNotFoundError) as err:
+    except (UsageError, ValueError, FileNotFoundError, ImportError) as err:  # ImportError: the spatial extra
         print(f"ffarm check-task: error: {err}", file=sys.stderr)
         return 2
     print(
