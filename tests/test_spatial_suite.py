@@ -22,6 +22,7 @@ from ffarm.environments.registration import (
     spatial_scenario_names,
 )
 from ffarm.environments.spatial import FreeFloatingArm3DEnv
+from ffarm.evaluation.spatial import spatial_rollout
 from ffarm.physics.payload import Payload
 from ffarm.physics.spatial.episode import capture, perturbed, with_payload
 from ffarm.physics.spatial.params import inertia_matrix, spatial_preset
@@ -306,9 +307,41 @@ def test_check_task_without_the_spatial_extra_is_a_usage_error(monkeypatch, caps
     assert "ffarm check-task: error:" in capsys.readouterr().err
 
 
-def test_score_refuses_a_spatial_scenario_clearly(capsys) -> None:
-    assert main(["score", "--scenarios", "spatial-circle", "--policies", "dsc", "--seeds", "0"]) == 2
-    assert "scenario 'spatial-circle' is spatial (track 'spatial', FreeFloatingArm3D-v0)" in capsys.readouterr().err
+def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
+    """``ffarm score`` on a spatial scenario (1-s episodes): the spatial track ranked against the spatial
+    DSC, and each stored number the metrics of the episode :func:`spatial_rollout` gives alone."""
+    import csv
+    import json
+
+    from ffarm.evaluation.metrics import episode_metrics
+
+    out = tmp_path / "score"
+    argv = ["score", "--scenarios", "spatial-circle", "--policies", "dsc,computed-torque", "--seeds", "0-2"]
+    assert main([*argv, "--duration", "1", "--out", str(out)]) == 0
+    assert "spatial track (1 scenario" in capsys.readouterr().out
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert sorted((r["policy"], int(r["seed"])) for r in rows) == [
+        (p, s) for p in ("computed-torque", "dsc") for s in range(3)
+    ]
+    board = json.loads((out / "leaderboard.json").read_text())
+    assert set(board["tracks"]) == {"spatial"}
+    kwargs = {**load_scenario("spatial-circle").kwargs, "duration": 1.0}
+    alone = episode_metrics(spatial_rollout("computed-torque", kwargs, 1).episode().signals)
+    (row,) = [r for r in rows if r["policy"] == "computed-torque" and r["seed"] == "1"]
+    for key in ("p_pos", "energy", "final_error"):
+        assert float(row[key]) == pytest.approx(alone[key], rel=1e-9), key
+    assert alone["energy"] > 0 and alone["p_pos"] > 0
+
+
+def test_a_failed_spatial_episode_is_scored_at_every_motor_s_bound() -> None:
+    from ffarm.evaluation.metrics import episode_metrics
+
+    kwargs = {"duration": 1.0, "max_tracking_error": 0.05}  # the start is 0.1-0.5 m away: it fails at once
+    run = spatial_rollout("dsc", kwargs, 0)
+    metrics = episode_metrics(run.episode().signals)
+    assert run.failed and run.reason == "tracking error bound" and metrics["failed"]
+    assert metrics["energy"] == pytest.approx(7 * 48.0**2 * 1.0)  # 7 motors at full voltage for the horizon
+    assert metrics["p_pos"] == pytest.approx(0.05 * 1.0) and metrics["saturation_fraction"] == 1.0
 
 
 def test_a_fixed_target_leaves_the_reach_of_a_robot_turning_away_from_it() -> None:

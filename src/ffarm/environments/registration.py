@@ -22,8 +22,10 @@ holds that environment's arguments (:data:`SPATIAL_ARGUMENTS`; ``trajectory`` a 
 ``kind`` = ``circle``, ``figure8`` or ``rotating``, :func:`ffarm.tasks.spatial.make_spatial_trajectory`),
 checked as the file is read without MuJoCo (the keys, the trajectory, the payload and the
 horizon; the rest when the environment is made), registered with its own id and entry point and
-no mixture. They are outside :func:`scenario_names` (the planar suite that ``ffarm score`` runs
-by default) until the scoring pipeline runs the spatial environment: :func:`spatial_scenario_names`.
+no mixture. Its arguments always hold ``n_joints`` (the loader adds the default, 7): that is how
+the evaluation tells spatial arguments from planar ones (:func:`is_spatial_kwargs`). They are
+outside :func:`scenario_names` (the planar suite that ``ffarm score`` runs by default; ``ffarm
+score --scenarios spatial-circle`` runs one): :func:`spatial_scenario_names`.
 
 ## Mixtures
 
@@ -54,6 +56,7 @@ scenarios); it is still registered (``FreeFloatingArmTrainMix-v0``) and runs whe
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -105,9 +108,20 @@ def env_config(kwargs: dict[str, Any]) -> EnvConfig:
     return EnvConfig(**{k: v for k, v in kwargs.items() if k != "render_mode"})
 
 
-def spatial_steps(kwargs: dict[str, Any]) -> int:
+def spatial_steps(kwargs: Mapping[str, Any]) -> int:
     """Control periods of a spatial episode, ``round(duration / dt)`` of the arguments (the env's defaults)."""
     return round(kwargs.get("duration", SPATIAL_DURATION) / kwargs.get("dt", SPATIAL_DT))
+
+
+def is_spatial_kwargs(kwargs: Mapping[str, Any]) -> bool:
+    """Whether environment arguments are a spatial scenario's: they hold ``n_joints`` (the loader adds it;
+    the planar environment has no such argument)."""
+    return "n_joints" in kwargs
+
+
+def episode_steps(kwargs: Mapping[str, Any]) -> int:
+    """Control periods of an episode of either environment's arguments."""
+    return spatial_steps(kwargs) if is_spatial_kwargs(kwargs) else env_config(dict(kwargs)).max_steps
 
 
 def check_spatial_kwargs(env: dict[str, Any]) -> None:
@@ -253,6 +267,7 @@ def _parse_text(path: Path) -> Scenario:
             check_spatial_kwargs(env)
         except (TypeError, ValueError) as err:
             raise ValueError(f"scenario spec {path}: {err}") from None
+        env = {"n_joints": 7, **env}  # what tells the evaluation it is spatial (is_spatial_kwargs)
     else:
         known_keys(f"scenario spec {path}: [env]", env, CONFIG_ARGUMENTS)
         try:

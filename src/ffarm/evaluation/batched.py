@@ -44,6 +44,7 @@ import numpy as np
 
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.config import SHARED_KEYS, EnvConfig, MixtureMember
+from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
@@ -107,7 +108,10 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
 def build_batched(build: Build, env_kwargs: Mapping[str, Any], num_envs: int) -> SupportsPredict | None:
     """The batched form (:func:`batched_policy`) of the policy that ``build`` makes on a fresh
     ``FreeFloatingArmEnv(**env_kwargs)`` (``build`` as for :func:`ffarm.evaluation.rollout.rollout`), or ``None``
-    (also when the policy cannot act on that observation: ``rollout`` then records the failures)."""
+    (also when the policy cannot act on that observation: ``rollout`` then records the failures; and on
+    spatial arguments: ``FreeFloatingArm3D-v0`` has no vector env yet, its episodes run one by one)."""
+    if is_spatial_kwargs(env_kwargs):
+        return None
     base = make_env(env_kwargs)
     try:
         policy, env = build(base)
@@ -320,7 +324,9 @@ def batch_key(env_kwargs: Mapping[str, Any]) -> str | None:
     """What the environments of several scenarios must agree on to run as the rows of one batch
     (:func:`merged_scenarios`): the settings every member of a mixture shares, and whether the
     observation holds the true kinematics (the metrics' samples are taken alike); ``None`` for a
-    mixture, which shares its batch with no other scenario."""
+    mixture, which shares its batch with no other scenario, or a spatial scenario (run one by one)."""
+    if is_spatial_kwargs(env_kwargs):
+        return None
     config = EnvConfig(**env_kwargs)
     if config.mixture is not None:
         return None

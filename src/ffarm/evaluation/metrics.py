@@ -28,8 +28,8 @@ hold), so its integral ``energy`` is exact: ``dt * sum_k ||u_k||^2``. A window `
 | p_velo_last5 | m | ``p_velo`` over the last 5 s |
 | final_error | m | ``||x - x_d||`` at ``t = T`` |
 | settling_time | s | first ``t_k`` from which the error stays below 1 cm up to ``T``; ``None`` if the error is not below 1 cm at ``T`` or the episode failed |
-| max_voltage | V | largest ``|u|`` over both motors and the horizon |
-| energy | V^2 s | ``int ||u||^2 dt`` (both motors) |
+| max_voltage | V | largest ``|u|`` over the motors and the horizon |
+| energy | V^2 s | ``int ||u||^2 dt`` (every motor: 2 planar, n spatial) |
 | saturation_fraction | - | fraction of control periods in which at least one motor is at its voltage limit |
 | failed | - | the episode terminated early (diverged, ran away, lost the target, non-finite action) |
 | failure_time | s | ``t_N`` of a failed episode; ``None`` for a survivor |
@@ -43,7 +43,7 @@ bound ``error_bound`` (the environment's ``max_tracking_error``, 3 m by default)
 motors at ``voltage_bound`` (full voltage, saturated). Every sample of a survivor's error is
 at most ``error_bound`` (a larger one ends the episode), so these are the worst values a
 survivor can reach: ``p_pos = error_bound T``, ``rms_error = final_error = error_bound``,
-``energy = 2 voltage_bound^2 T``, ``max_voltage = voltage_bound``, ``saturation_fraction = 1``,
+``energy = m voltage_bound^2 T`` (``m`` motors), ``max_voltage = voltage_bound``, ``saturation_fraction = 1``,
 ``settling_time = None``, and **a failure never scores better than a survivor**, whenever it
 fails. The velocity error has no bound; a failure's velocity metrics take the largest
 velocity error the episode reached, over the whole horizon. When it failed is kept as
@@ -112,8 +112,9 @@ class EpisodeSignals:
 
     ``position_error`` and ``velocity_error``: ``||x - x_d||`` (m) and ``||dx - dx_d||`` (m/s)
     of the true state at ``t_k = k dt``, ``k = 0 .. N``, shape ``(N + 1,)``. ``voltage``:
-    applied voltages (V), ``u_k`` held over ``[t_k, t_{k+1})``, shape ``(N, 2)``. ``saturated``:
-    per motor, whether ``u_k`` is at its limit, ``(N, 2)``. ``rewards``: ``(N,)``. ``dt``:
+    applied voltages (V), ``u_k`` held over ``[t_k, t_{k+1})``, shape ``(N, m)`` for ``m`` motors (2 on
+    the planar robot, ``n`` joints on the spatial one). ``saturated``:
+    per motor, whether ``u_k`` is at its limit, ``(N, m)``. ``rewards``: ``(N,)``. ``dt``:
     control period (s). ``failed``: the episode terminated early; ``termination_reason``: why
     (``None`` when it was not terminated). ``horizon_steps``: the configured episode length in
     control periods (``duration / dt``; at least ``N``), ``None`` if unknown. ``error_bound``
@@ -140,8 +141,8 @@ class EpisodeSignals:
         expected = {
             "position_error": (n + 1,),
             "velocity_error": (n + 1,),
-            "voltage": (n, 2),
-            "saturated": (n, 2),
+            "voltage": (n, self.motors),
+            "saturated": (n, self.motors),
             "rewards": (n,),
         }
         for name, shape in expected.items():
@@ -162,6 +163,11 @@ class EpisodeSignals:
     @property
     def steps(self) -> int:
         return len(self.voltage)
+
+    @property
+    def motors(self) -> int:
+        """The number of motors ``m``: the columns of ``voltage`` (2 if it has none: its shape check then fails)."""
+        return int(np.shape(self.voltage)[1]) if np.ndim(self.voltage) == 2 else 2
 
     @property
     def duration(self) -> float:
@@ -189,8 +195,8 @@ class EpisodeSignals:
             self,
             position_error=np.full(h + 1, self.error_bound),
             velocity_error=np.full(h + 1, float(np.max(self.velocity_error))),
-            voltage=np.full((h, 2), self.voltage_bound),
-            saturated=np.ones((h, 2), dtype=bool),
+            voltage=np.full((h, self.motors), self.voltage_bound),
+            saturated=np.ones((h, self.motors), dtype=bool),
             rewards=np.zeros(h),
         )
 

@@ -23,6 +23,7 @@ from ffarm.control.policy import MissingObservation
 from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
 from ffarm.physics import plant
@@ -289,7 +290,12 @@ def make_episode(
 
 def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
     """The scenario's environment, built from exactly its spec arguments (not from the registry,
-    where a user's spec may share a shipped scenario's id, and without Gymnasium's default wrappers)."""
+    where a user's spec may share a shipped scenario's id, and without Gymnasium's default wrappers):
+    ``FreeFloatingArm3DEnv`` on spatial arguments (:func:`ffarm.environments.registration.is_spatial_kwargs`)."""
+    if is_spatial_kwargs(env_kwargs):
+        from ffarm.environments.spatial import FreeFloatingArm3DEnv
+
+        return FreeFloatingArm3DEnv(**env_kwargs)
     return FreeFloatingArmEnv(**env_kwargs)
 
 
@@ -322,7 +328,18 @@ def rollout(
     failure at ``t = 0`` (the whole horizon at the bounds), never above a policy that runs there.
     An episode over ``timeout`` s of wall time, or whose policy raises ``SystemExit`` or
     ``KeyboardInterrupt``, fails there with the reason (:mod:`ffarm.evaluation.run_control`).
+
+    Spatial arguments (:func:`ffarm.environments.registration.is_spatial_kwargs`) run on
+    ``FreeFloatingArm3DEnv`` through :func:`ffarm.evaluation.spatial.spatial_rollout` (no ``record``
+    or ``probe`` there; ``progress`` is told once, at the end).
     """
+    if is_spatial_kwargs(env_kwargs):
+        if record or probe is not None:
+            raise ValueError("record and probe are for the planar environment; a spatial episode takes neither")
+        from ffarm.evaluation.spatial import spatial_rollout
+
+        run = spatial_rollout(build, env_kwargs, seed, deterministic=deterministic, progress=progress, timeout=timeout)
+        return run.episode()
     recorder = _Recorder(make_env(env_kwargs), record)
     try:
         policy, env = build(recorder)

@@ -30,6 +30,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.errors import UsageError
 
 AUTO_SEEDS = 50  # seeds of a randomized scenario in the default run (deterministic ones run seed 0)
@@ -89,7 +90,11 @@ def parse_seeds(text: str, option: str = "--seeds") -> list[int] | None:
 
 def is_stochastic(env_kwargs: Mapping[str, Any]) -> bool:
     """Whether ``reset(seed)`` changes anything (:attr:`ffarm.environments.config.EnvConfig.stochastic`:
-    parameter spread, initial-angle or sensor noise)."""
+    parameter spread, initial-angle or sensor noise; on spatial arguments, :func:`ffarm.evaluation.spatial.is_spatial_stochastic`)."""
+    if is_spatial_kwargs(env_kwargs):
+        from ffarm.evaluation.spatial import is_spatial_stochastic
+
+        return is_spatial_stochastic(env_kwargs)
     return EnvConfig(**env_kwargs).stochastic
 
 

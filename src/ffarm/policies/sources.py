@@ -312,6 +312,8 @@ class PolicySource:
             from ffarm import control as controllers
 
             core = env.unwrapped
+            if hasattr(core, "nominal_plant"):  # FreeFloatingArm3D-v0: the spatial controller of that name
+                return _spatial_baseline(self.target, core), env
             assert isinstance(core, FreeFloatingArmEnv), f"policy {self.name!r} runs on ffarm's environments"
             policy = controllers.make_baseline(self.target, core.nominal_model)
             policy.check_observation_space(env.observation_space)  # MissingObservation: scored as failures
@@ -336,6 +338,18 @@ class PolicySource:
             env = env if spec.wrappers is not None else _observation_adapter(env, model.observation_space, self.name)
             return model, _fitting(model, env, self.name)
         return import_object(spec.loader)(env, directory=spec.directory, **spec.options), env
+
+
+def _spatial_baseline(name: str, env: gym.Env) -> SupportsPredict:
+    """The spatial controller ``name`` (:data:`ffarm.control.spatial.SPATIAL_CONTROLLERS`, default gains) on
+    ``env``'s nominal plant; a baseline without a spatial version is a :class:`UsageError` naming those there are."""
+    from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
+
+    if name not in SPATIAL_CONTROLLERS:
+        raise UsageError(
+            f"baseline {name!r} has no spatial version; on FreeFloatingArm3D-v0: {', '.join(SPATIAL_CONTROLLERS)}"
+        )
+    return make_spatial_baseline(name, env)
 
 
 RL_EXTRA = "pip install 'ffarm[rl]'"  # what brings stable-baselines3 and torch

@@ -27,6 +27,7 @@ import gymnasium as gym
 import numpy as np
 
 from ffarm.environments.arm import FreeFloatingArmEnv
+from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.batched import build_batched, rollout_batch
 from ffarm.evaluation.rollout import rollout
 from ffarm.jobs import Done, Job, Runner
@@ -115,9 +116,13 @@ def run_replays(
 ) -> dict[str, dict[str, Any] | None]:
     """Each task's replay by ``key``: from ``cache`` when it holds one for the same episode, else
     rerun (in ``workers`` spawned processes when more than one) and cached; ``None`` for the
-    episodes of a policy that cannot be rebuilt here (a missing model file or extra: ``log`` says why, once)."""
+    episodes of a policy that cannot be rebuilt here (a missing model file or extra: ``log`` says why, once)
+    and for spatial episodes (the replay draws the planar robot)."""
     results = {task.key: read_replay(cache / f"{task.key}.json", task.config_hash) for task in tasks}
-    todo = [task for task in tasks if results[task.key] is None]
+    spatial = [task for task in tasks if is_spatial_kwargs(task.env_kwargs)]
+    if spatial:
+        log(f"no replays of {len(spatial)} spatial episode(s): the replay draws the planar robot")
+    todo = [task for task in tasks if results[task.key] is None and task not in spatial]
     if not todo:
         return results
     groups: dict[tuple[str, str], list[ReplayTask]] = {}  # per policy and scenario: one batch each

@@ -45,8 +45,7 @@ from typing import Any
 
 from ffarm import cluster
 from ffarm.control.policy import MissingObservation
-from ffarm.environments.config import EnvConfig
-from ffarm.environments.registration import Scenario, load_scenario, scenario_names
+from ffarm.environments.registration import Scenario, episode_steps, load_scenario, scenario_names
 from ffarm.evaluation.batched import batch_key
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
@@ -88,11 +87,6 @@ def resolve_scenarios(names: Sequence[str] | None) -> list[Scenario]:
             scenario = load_scenario(name)
         except (ValueError, FileNotFoundError) as err:
             raise UsageError(str(err)) from None
-        if scenario.spatial:
-            raise UsageError(
-                f"scenario {scenario.name!r} is spatial (track 'spatial', FreeFloatingArm3D-v0), which ffarm score "
-                "does not run yet; ffarm check-task checks it, scripts/spatial_suite.py measures the spatial controllers"
-            )
         scenarios.append(scenario)
     check_unique("scenario", [s.name for s in scenarios])
     return scenarios
@@ -134,7 +128,7 @@ def plan(
             strides[scenario.name] = series_stride(env_kwargs)
         except (TypeError, ValueError) as err:
             try:  # the scenario's own horizon works: it is --duration's fault
-                EnvConfig(**scenario.kwargs)
+                episode_steps(scenario.kwargs)
             except (TypeError, ValueError):
                 raise UsageError(f"scenario {scenario.name!r}: {err}") from None
             raise UsageError(
@@ -240,7 +234,7 @@ def run_tasks(
     if why.get("unreadable"):
         log(f"recomputing {why['unreadable']} episode(s) whose files are unreadable or incomplete")
     # Longest first (rows x periods), so that the last batch to start is a short one.
-    groups = sorted(batches(tasks, todo), key=lambda job: -len(job) * EnvConfig(**tasks[job[0]].env_kwargs).max_steps)
+    groups = sorted(batches(tasks, todo), key=lambda job: -len(job) * episode_steps(tasks[job[0]].env_kwargs))
     on_ray = backend == "ray"
     fn = compute_remote if on_ray else _execute
     cells = Counter((task.policy.name, task.scenario) for task in tasks)

@@ -169,12 +169,14 @@ def _draw_errors(ax, band: ErrorBand, policy: str, color) -> None:
 def _draw_path(ax, path: Path, policy: str, color) -> None:
     with np.load(path) as data:
         ee, target = data["ee_pos"], data["target_pos"]
+    # A spatial path (3 columns) is drawn on the two inertial axes along which its target moves most.
+    shown = [0, 1] if ee.shape[1] == 2 else sorted(int(k) for k in np.argsort(np.ptp(target, axis=0))[-2:])
     if not ax.lines:
-        ax.plot(*target.T, "k--", lw=1, label="desired", zorder=5)
-    ax.plot(*ee.T, color=color, lw=1, label=policy)
+        ax.plot(*target[:, shown].T, "k--", lw=1, label="desired", zorder=5)
+    ax.plot(*ee[:, shown].T, color=color, lw=1, label=policy)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_xlabel(f"{'xyz'[shown[0]]} (m)")
+    ax.set_ylabel(f"{'xyz'[shown[1]]} (m)")
 
 
 def median_energy(result: ScoreResult, policy: str, scenario: str) -> float:

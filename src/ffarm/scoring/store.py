@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import episode_steps
 from ffarm.evaluation import metrics
 from ffarm.evaluation.batched import build_batched, merged_scenarios, rollout_batch
 from ffarm.evaluation.errors import EvaluationError
@@ -107,7 +107,7 @@ def code_fingerprint() -> str:
 
 def series_stride(env_kwargs: Mapping[str, Any]) -> int:
     """Keep every ``stride``-th sample for the plots: at most :data:`MAX_SERIES_SAMPLES`."""
-    return max(1, math.ceil((EnvConfig(**env_kwargs).max_steps + 1) / MAX_SERIES_SAMPLES))
+    return max(1, math.ceil((episode_steps(env_kwargs) + 1) / MAX_SERIES_SAMPLES))
 
 
 @dataclass
