@@ -117,7 +117,9 @@ def test_return_and_failed():
 def test_shapes_are_checked():
     with pytest.raises(ValueError, match="velocity_error"):
         EpisodeSignals(DT, np.ones(11), np.ones(10), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10))
-    with pytest.raises(ValueError, match="voltage"):
+    with pytest.raises(ValueError, match=r"voltage must have shape \(10, 2\)"):
+        EpisodeSignals(DT, np.ones(11), np.ones(11), np.zeros(10), np.zeros((10, 2)), np.zeros(10))
+    with pytest.raises(ValueError, match=r"saturated must have shape \(10, 3\)"):  # m motors: voltage's columns
         EpisodeSignals(DT, np.ones(11), np.ones(11), np.zeros((10, 3)), np.zeros((10, 2)), np.zeros(10))
     with pytest.raises(ValueError, match="dt"):
         EpisodeSignals(0.0, np.ones(11), np.ones(11), np.zeros((10, 2)), np.zeros((10, 2)), np.zeros(10))
