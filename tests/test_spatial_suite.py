@@ -331,6 +331,8 @@ def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
     for key in ("p_pos", "energy", "final_error"):
         assert float(row[key]) == pytest.approx(alone[key], rel=1e-9), key
     assert alone["energy"] > 0 and alone["p_pos"] > 0
+    assert main([*argv[:3], "--policies", "zero", "--seeds", "0", "--out", str(tmp_path / "zero")]) == 2
+    assert "baseline 'zero' has no spatial version; on FreeFloatingArm3D-v0: computed-torque" in capsys.readouterr().err
 
 
 def test_a_failed_spatial_episode_is_scored_at_every_motor_s_bound() -> None:

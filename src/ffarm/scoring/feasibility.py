@@ -34,7 +34,6 @@ from ffarm.environments.arm import FreeFloatingArmEnv
 from ffarm.environments.registration import Scenario
 from ffarm.evaluation.rollout import SupportsPredict, make_env, rollout
 from ffarm.evaluation.seeds import is_stochastic
-from ffarm.evaluation.spatial import is_spatial_stochastic
 from ffarm.policies.sources import PolicySource, resolve_policy
 from ffarm.tasks.feasibility import Feasibility, reach_margin, spatial_reach_margin
 
@@ -123,12 +122,11 @@ def check_run(source: PolicySource, env_kwargs: Mapping[str, Any], seed: int) ->
     )
 
 
-def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = None, spatial: bool = False) -> list[int]:
+def check_seeds(env_kwargs: Mapping[str, Any], seeds: Sequence[int] | None = None) -> list[int]:
     """``seeds``, or seed 0 of a deterministic scenario and 0 .. :data:`CHECK_SEEDS` - 1 of a randomized one."""
     if seeds is not None:
         return list(seeds)
-    stochastic = is_spatial_stochastic(env_kwargs) if spatial else is_stochastic(dict(env_kwargs))
-    return list(range(CHECK_SEEDS)) if stochastic else [0]
+    return list(range(CHECK_SEEDS)) if is_stochastic(dict(env_kwargs)) else [0]
 
 
 def check_scenario(
@@ -148,7 +146,7 @@ def check_scenario(
         return [
             check_spatial_run(name, scenario.kwargs, seed)
             for name in dict.fromkeys(policies)
-            for seed in check_seeds(scenario.kwargs, seeds, spatial=True)
+            for seed in check_seeds(scenario.kwargs, seeds)
         ]
     members = scenario.members()
     checks = []
