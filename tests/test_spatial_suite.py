@@ -326,7 +326,7 @@ def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
     board = json.loads((out / "leaderboard.json").read_text())
     assert set(board["tracks"]) == {"spatial"}
     kwargs = {**load_scenario("spatial-circle").kwargs, "duration": 1.0}
-    alone = episode_metrics(spatial_rollout("computed-torque", kwargs, 1).episode().signals)
+    alone = episode_metrics(spatial_rollout("computed-torque", kwargs, 1).signals())
     (row,) = [r for r in rows if r["policy"] == "computed-torque" and r["seed"] == "1"]
     for key in ("p_pos", "energy", "final_error"):
         assert float(row[key]) == pytest.approx(alone[key], rel=1e-9), key
@@ -340,7 +340,7 @@ def test_a_failed_spatial_episode_is_scored_at_every_motor_s_bound() -> None:
 
     kwargs = {"duration": 1.0, "max_tracking_error": 0.05}  # the start is 0.1-0.5 m away: it fails at once
     run = spatial_rollout("dsc", kwargs, 0)
-    metrics = episode_metrics(run.episode().signals)
+    metrics = episode_metrics(run.signals())
     assert run.failed and run.reason == "tracking error bound" and metrics["failed"]
     assert metrics["energy"] == pytest.approx(7 * 48.0**2 * 1.0)  # 7 motors at full voltage for the horizon
     assert metrics["p_pos"] == pytest.approx(0.05 * 1.0) and metrics["saturation_fraction"] == 1.0

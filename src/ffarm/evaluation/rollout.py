@@ -26,6 +26,7 @@ from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.spatial import spatial_rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
 
@@ -336,10 +337,8 @@ def rollout(
     if is_spatial_kwargs(env_kwargs):
         if record or probe is not None:
             raise ValueError("record and probe are for the planar environment; a spatial episode takes neither")
-        from ffarm.evaluation.spatial import spatial_rollout
-
         run = spatial_rollout(build, env_kwargs, seed, deterministic=deterministic, progress=progress, timeout=timeout)
-        return run.episode()
+        return Episode(run.signals(), {}, {}, ee_pos=run.ee_pos, target_pos=run.target)
     recorder = _Recorder(make_env(env_kwargs), record)
     try:
         policy, env = build(recorder)

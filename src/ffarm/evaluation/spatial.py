@@ -7,7 +7,7 @@ env)`` makes (what :func:`ffarm.evaluation.rollout.rollout` hands over for spati
 :func:`ffarm.environments.registration.is_spatial_kwargs`). It samples the true state, the
 end-effector and the target at every control period (the environment keeps the state finite; its
 observation holds the true kinematics: it has no sensor model), and the applied voltages;
-:meth:`SpatialEpisode.episode` gives the metrics' :class:`ffarm.evaluation.rollout.Episode`.
+:meth:`SpatialEpisode.signals` gives the metrics' samples.
 """
 
 from __future__ import annotations
@@ -73,12 +73,9 @@ class SpatialEpisode:
         """The configured episode length (s)."""
         return self.horizon_steps * self.dt
 
-    def episode(self) -> Any:
-        """The :class:`ffarm.evaluation.rollout.Episode` the metrics take (``ee_pos`` and ``target_pos`` 3-D;
-        a motor is saturated in a period when its voltage is at ``max_voltage``)."""
-        from ffarm.evaluation.rollout import Episode
-
-        signals = EpisodeSignals(
+    def signals(self) -> EpisodeSignals:
+        """The metrics' samples (a motor is saturated in a period when its voltage is at ``max_voltage``)."""
+        return EpisodeSignals(
             dt=self.dt,
             position_error=self.error,
             velocity_error=np.linalg.norm(self.ee_vel - self.target_vel, axis=1),
@@ -91,7 +88,6 @@ class SpatialEpisode:
             error_bound=self.max_tracking_error,
             voltage_bound=self.max_voltage,
         )
-        return Episode(signals, {}, {}, ee_pos=self.ee_pos, target_pos=self.target)
 
 
 def is_spatial_stochastic(env_kwargs: Mapping[str, Any]) -> bool:
