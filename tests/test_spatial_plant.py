@@ -133,8 +133,8 @@ def test_ten_second_trajectory_matches_pinocchio() -> None:
 
     s_mj, s_projected = s0.copy(), s0.copy()
     for k in range(1000):
-        s_mj = plant.step(s_mj, open_loop(k * 0.01, 7), 0.01, 4, project=False)
-        s_projected = plant.step(s_projected, open_loop(k * 0.01, 7), 0.01, 4)
+        s_mj = plant.step(s_mj, open_loop(k * 0.01, 7), 0.01, 4, project=False, engine="mujoco")
+        s_projected = plant.step(s_projected, open_loop(k * 0.01, 7), 0.01, 4, engine="mujoco")
     s_pin = rk4_run(pin_derivative, s0.copy(), 7, 10.0, 0.01, 4)
     moved = np.abs(plant.split(s_mj)[0][7:] - s0[7:14]).max()
     assert moved > 0.5  # the arm really moved
@@ -150,7 +150,7 @@ def test_ten_second_trajectory_matches_pinocchio() -> None:
     assert np.linalg.norm(p) < 1e-12 and np.linalg.norm(angular) < 1e-12
     s_fine = s0.copy()
     for k in range(1000):
-        s_fine = plant.step(s_fine, open_loop(k * 0.01, 7), 0.01, 16)
+        s_fine = plant.step(s_fine, open_loop(k * 0.01, 7), 0.01, 16, engine="mujoco")
     assert np.linalg.norm(plant.tip(s_projected)[0] - plant.tip(s_fine)[0]) < 1e-7
 
 

@@ -9,9 +9,18 @@ import numpy as np
 from gymnasium import spaces
 
 from ffarm.environments.batch import actions_array
-from ffarm.physics.layout import NON_FINITE, NOT_DONE, REASONS, RUNAWAY, TRACKING_BOUND
+from ffarm.environments.spatial_batch import (
+    AUX_CLIPPED,
+    AUX_END,
+    AUX_ERROR,
+    AUX_TRACK,
+    AUX_VOLT,
+    AUX_VOLTAGE,
+    SpatialBatch,
+)
+from ffarm.physics.layout import NOT_DONE, REASONS
 from ffarm.physics.spatial.params import N_JOINT_VARIANTS, SpatialPlantParams, spatial_preset
-from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
+from ffarm.physics.spatial.plant import SpatialPlant
 from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, Circle3D
 
 # The start pose: the iiwa's elbow bent, the flange in front of the arm, 0.25-0.3 m from the circle's start.
@@ -37,6 +46,32 @@ def observation_sizes(n: int) -> dict[str, int]:
     }
 
 
+def observation(
+    S: np.ndarray, measured: np.ndarray, aux: np.ndarray, targets: np.ndarray, steps: np.ndarray | int, dt: float
+) -> dict[str, np.ndarray]:
+    """The Dict observation of one row (1-D arguments) or of rows (2-D, a leading batch axis) of a
+    :class:`~ffarm.environments.spatial_batch.SpatialBatch`: each entry a new array."""
+    n = (S.shape[-1] - 13) // 3
+    nq = 7 + n
+    values = {
+        "ee_pos": measured[..., 0:3],
+        "ee_vel": measured[..., 3:6],
+        "target_pos": targets[..., 0:3],
+        "target_vel": targets[..., 3:6],
+        "target_acc": targets[..., 6:9],
+        "base_pos": S[..., 0:3],
+        "base_quat": S[..., 3:7],
+        "base_vel": S[..., nq : nq + 3],
+        "base_ang_vel": S[..., nq + 3 : nq + 6],
+        "joint_pos": S[..., 7:nq],
+        "joint_vel": S[..., nq + 6 : nq + 6 + n],
+        "torque": aux[..., AUX_VOLTAGE + n : AUX_VOLTAGE + 2 * n],
+    }
+    obs = {key: np.array(value, dtype=np.float64) for key, value in values.items()}
+    obs["time"] = np.asarray(np.asarray(steps)[..., None] * dt, dtype=np.float64)
+    return obs
+
+
 def _params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
     if isinstance(value, str):
         return spatial_preset(value, n_joints)
@@ -60,8 +95,9 @@ class FreeFloatingArm3DEnv(gym.Env):
     joints (7, or 6 with the iiwa's joint 7 locked). Actions are armature voltages. The simulated
     plant is the *true* parameter set; ``nominal_params`` (``env.unwrapped.nominal_params``, and
     its dynamics ``env.unwrapped.nominal_plant``) is all a controller may know. Model and conventions: docs/model.md, section 9. Each control
-    period integrates the mechanics (MuJoCo) and the motors (3) with ``substeps`` RK4 steps under
-    the held voltage (:class:`ffarm.physics.spatial.plant.SpatialPlant`).
+    period integrates the mechanics (1) and the motors (3) with ``substeps`` RK4 steps under the held
+    voltage, in one compiled call (:mod:`ffarm.physics.spatial.kernels`, checked against MuJoCo's
+    :class:`ffarm.physics.spatial.plant.SpatialPlant`); MuJoCo renders.
 
     ## Action Space
 
@@ -191,7 +227,8 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.max_tracking_error = _positive("max_tracking_error", max_tracking_error)
         self.max_rate, self.max_current = _positive("max_rate", max_rate), _positive("max_current", max_current)
         self.max_steps = round(self.duration / self.dt)
-        self.plant = SpatialPlant(self.true_params)
+        self.plant = SpatialPlant(self.true_params)  # MuJoCo: rendering, and M, c, J for whoever asks
+        self.batch = SpatialBatch(self.true_params, 1, self.trajectory, self.settings())
         self.action_space = spaces.Box(-1.0, 1.0, (n_joints,), np.float32)
         bounds = {"base_quat": 1.0}
         self.observation_space = spaces.Dict(
@@ -200,11 +237,36 @@ class FreeFloatingArm3DEnv(gym.Env):
                 for key, size in observation_sizes(n_joints).items()
             }
         )
-        self.state = self.plant.state(self.initial_joint_pos)
-        self.steps = 0
-        self._code = NOT_DONE
+        self.batch.reset_rows(np.array([0]), self.plant.state(self.initial_joint_pos)[None])
         self._renderer: Any = None
         self._nominal_plant: SpatialPlant | None = None
+
+    def settings(self) -> dict[str, float]:
+        """The settings a :class:`~ffarm.environments.spatial_batch.SpatialBatch` of this environment needs."""
+        keys = ("max_voltage", "dt", "substeps", "max_rate", "max_current", "max_tracking_error") + (
+            "error_weight",
+            "voltage_weight",
+            "max_steps",
+        )
+        return {key: float(getattr(self, key)) for key in keys}
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant's state ``(qpos, qvel, i)`` (a view: writing it sets the state)."""
+        return self.batch.S[0]
+
+    @state.setter
+    def state(self, value: np.ndarray) -> None:
+        self.batch.S[0] = value
+
+    @property
+    def steps(self) -> int:
+        """Control periods since the reset."""
+        return int(self.batch.steps[0])
+
+    @property
+    def _code(self) -> int:
+        return int(self.batch.codes[0])
 
     @property
     def time(self) -> float:
@@ -227,68 +289,34 @@ class FreeFloatingArm3DEnv(gym.Env):
             raise ValueError(f"reset takes no options, got {sorted(options)}")
         super().reset(seed=seed)
         offset = self.np_random.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
-        self.state = self.plant.state(self.initial_joint_pos + offset)
-        self.steps = 0
-        self._code = NOT_DONE
-        obs, error = self._observe()
-        return obs, self._info(np.zeros(self.n), False, error, 0.0, 0.0, 0.0)
+        self.batch.reset_rows(np.array([0]), self.plant.state(self.initial_joint_pos + offset)[None])
+        target = self.batch.targets(np.zeros(1, dtype=np.int64))[0]
+        obs = self._observe(target)
+        error = float(np.linalg.norm(obs["ee_pos"] - obs["target_pos"]))
+        return obs, self._info(False, error, 0.0, 0.0, 0.0)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         action = actions_array(action, (self.n,), "action")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite normalized voltages, got {action!r}")
-        clipped = np.clip(action, -1.0, 1.0)
-        voltage = clipped * self.max_voltage
-        new = self.plant.step(self.state, voltage, self.dt, self.substeps)
-        self.steps += 1
-        if not np.all(np.isfinite(new)):
-            self._code = NON_FINITE
-        else:
-            self.state = new
-            _, qvel, current = self.plant.split(new)
-            runaway = np.max(np.abs(qvel[3:])) > self.max_rate or np.max(np.abs(current)) > self.max_current
-            self._code = RUNAWAY if runaway else NOT_DONE
-        obs, error = self._observe()
-        if self._code == NOT_DONE and error > self.max_tracking_error:
-            self._code = TRACKING_BOUND
+        target = self.batch.step(action[None])[0]
+        aux = self.batch.aux[0]
         terminated = self._code != NOT_DONE
         truncated = not terminated and self.steps >= self.max_steps
-        r_track = -self.error_weight * min(error, self.max_tracking_error)
-        r_volt = -self.voltage_weight * float(clipped @ clipped)
-        worst = self.error_weight * self.max_tracking_error + self.n * self.voltage_weight
-        r_end = -worst * max(self.max_steps - self.steps, 0) if terminated else 0.0
-        info = self._info(voltage, bool(np.any(np.abs(action) > 1.0)), error, r_track, r_volt, r_end)
-        return obs, r_track + r_volt + r_end, terminated, truncated, info
+        r_track, r_volt, r_end = float(aux[AUX_TRACK]), float(aux[AUX_VOLT]), float(aux[AUX_END])
+        info = self._info(bool(aux[AUX_CLIPPED]), float(aux[AUX_ERROR]), r_track, r_volt, r_end)
+        return self._observe(target), r_track + r_volt + r_end, terminated, truncated, info
 
-    def _observe(self) -> tuple[dict[str, np.ndarray], float]:
-        qpos, qvel, current = self.plant.split(self.state)
-        ee_pos, ee_vel = self.plant.tip(self.state)
-        pos, vel, acc = self.trajectory(self.time)
-        values = {
-            "ee_pos": ee_pos,
-            "ee_vel": ee_vel,
-            "target_pos": pos,
-            "target_vel": vel,
-            "target_acc": acc,
-            "base_pos": qpos[:3],
-            "base_quat": qpos[3:7],
-            "base_vel": qvel[:3],
-            "base_ang_vel": qvel[3:BASE_QVEL],
-            "joint_pos": qpos[7:],
-            "joint_vel": qvel[BASE_QVEL:],
-            "torque": self.plant.torque(current),
-            "time": np.array([self.time]),
-        }
-        obs = {key: np.array(value, dtype=np.float64) for key, value in values.items()}
-        return obs, float(np.linalg.norm(ee_pos - pos))
+    def _observe(self, target: np.ndarray) -> dict[str, np.ndarray]:
+        b = self.batch
+        return observation(b.S[0], b.measured[0], b.aux[0], target, self.steps, self.dt)
 
-    def _info(self, voltage: np.ndarray, clipped: bool, error: float, track: float, volt: float, end: float) -> dict:
-        p, angular = self.plant.momentum(self.state)
+    def _info(self, clipped: bool, error: float, track: float, volt: float, end: float) -> dict:
         return {
-            "voltage": np.array(voltage, dtype=np.float64),
+            "voltage": self.batch.aux[0, AUX_VOLTAGE : AUX_VOLTAGE + self.n].copy(),
             "action_clipped": clipped,
             "tracking_error": error,
-            "momentum": np.concatenate((p, angular)),
+            "momentum": self.batch.measured[0, 6:12].copy(),
             "reward_tracking": track,
             "reward_voltage": volt,
             "reward_termination": end,

@@ -33,6 +33,7 @@ try:
 except ImportError as err:
     raise ImportError(f"the spatial plant needs MuJoCo: pip install 'ffarm[spatial]' ({err})") from err
 
+from ffarm.physics.spatial import kernels
 from ffarm.physics.spatial.mjcf import mjcf
 from ffarm.physics.spatial.params import SpatialPlantParams, quat_to_matrix
 
@@ -69,6 +70,7 @@ class SpatialPlant:
         self.data = mujoco.MjData(self.model)
         self.tip_site = self.model.site("tip").id
         self.total_mass = float(mujoco.mj_getTotalmass(self.model))
+        self.P = kernels.pack_params(params)  # the compiled kernels' parameters
         self._jacp = np.zeros((3, self.nv))
         self._jacr = np.zeros((3, self.nv))
 
@@ -128,12 +130,24 @@ class SpatialPlant:
         return ds
 
     def step(
-        self, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int = 4, project: bool = True
+        self,
+        s: np.ndarray,
+        voltage: np.ndarray,
+        dt: float,
+        substeps: int = 4,
+        project: bool = True,
+        engine: str = "kernel",
     ) -> np.ndarray:
         """The state after ``dt`` s under the held ``voltage``: ``substeps`` RK4 steps, then
-        (``project``) the projection onto the momentum and the centre of mass's motion."""
-        h = dt / substeps
+        (``project``) the projection onto the momentum and the centre of mass's motion.
+        ``engine``: ``"kernel"`` (one compiled call, :mod:`ffarm.physics.spatial.kernels`) or
+        ``"mujoco"`` (the reference: each derivative one ``mj_forward``); they agree to rounding."""
         voltage = np.asarray(voltage, dtype=float)
+        if engine == "kernel":
+            return kernels.advance(self.P, np.asarray(s, dtype=float), voltage, float(dt), int(substeps), project)
+        if engine != "mujoco":
+            raise ValueError(f"engine must be 'kernel' or 'mujoco', got {engine!r}")
+        h = dt / substeps
         p, angular, com = self._invariants(s)
         for _ in range(substeps):
             k1 = self.derivative(s, voltage)
