@@ -179,7 +179,7 @@ def test_controllers_get_the_nominal_model_only() -> None:
 
 
 def test_gymnasium_vectorizes_it() -> None:
-    """Gymnasium's synchronous vector env runs it (the native batched one is not built yet)."""
+    """Gymnasium's synchronous vector env runs it (the native one: tests/test_spatial_vector_env.py)."""
     envs = gym.make_vec(SPATIAL_ID, num_envs=2, vectorization_mode="sync", n_joints=6)
     obs, _ = envs.reset(seed=[20_007, 20_008])
     assert obs["joint_pos"].shape == (2, 6)

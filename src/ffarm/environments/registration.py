@@ -60,6 +60,7 @@ ENTRY_POINT = "ffarm.environments.registered:make_env"
 VECTOR_ENTRY_POINT = "ffarm.environments.registered:make_vector_env"
 SPATIAL_ID = "FreeFloatingArm3D-v0"
 SPATIAL_ENTRY_POINT = "ffarm.environments.spatial:FreeFloatingArm3DEnv"  # made with the spatial extra (MuJoCo)
+SPATIAL_VECTOR_ENTRY_POINT = "ffarm.environments.spatial_vector:FreeFloatingArm3DVectorEnv"
 TOP_KEYS = ("id", "description", "track", "ranked", "reference", "training", "env", "mixture")
 # The leaderboard's tracks (ffarm.scoring.tracks): a spec may name its own; else its observation and drive place it.
 TRACKS = ("state", "output-feedback", "hardware")
@@ -304,5 +305,8 @@ def register_spatial() -> None:
     """Register ``FreeFloatingArm3D-v0`` (idempotent). Making it needs the ``spatial`` extra (MuJoCo)."""
     if SPATIAL_ID not in gym.registry:
         gym.register(
-            id=SPATIAL_ID, entry_point=SPATIAL_ENTRY_POINT, max_episode_steps=round(SPATIAL_DURATION / SPATIAL_DT)
+            id=SPATIAL_ID,
+            entry_point=SPATIAL_ENTRY_POINT,
+            vector_entry_point=SPATIAL_VECTOR_ENTRY_POINT,
+            max_episode_steps=round(SPATIAL_DURATION / SPATIAL_DT),
         )

@@ -291,9 +291,7 @@ class FreeFloatingArm3DEnv(gym.Env):
         offset = self.np_random.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
         self.batch.reset_rows(np.array([0]), self.plant.state(self.initial_joint_pos + offset)[None])
         target = self.batch.targets(np.zeros(1, dtype=np.int64))[0]
-        obs = self._observe(target)
-        error = float(np.linalg.norm(obs["ee_pos"] - obs["target_pos"]))
-        return obs, self._info(False, error, 0.0, 0.0, 0.0)
+        return self._observe(target), self._info(False, float(self.batch.aux[0, AUX_ERROR]), 0.0, 0.0, 0.0)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         action = actions_array(action, (self.n,), "action")

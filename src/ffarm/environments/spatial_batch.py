@@ -71,8 +71,7 @@ def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes,
         steps[i] += 1
         kernels._invariants(P[i], S[i], n, work, measured[i])
         _torques(P[i], S[i], n, aux[i])
-        e0, e1, e2 = measured[i, 0] - targets[i, 0], measured[i, 1] - targets[i, 1], measured[i, 2] - targets[i, 2]
-        error = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        error = _error(measured[i], targets[i])
         if code == NOT_DONE and error > max_error:
             code = TRACKING_BOUND
         codes[i] = code
@@ -126,8 +125,9 @@ def step_parallel(P, S, steps, actions, active, targets, cfg, measured, aux, cod
 
 
 @njit(cache=True)
-def measure_rows(P, S, rows, measured, aux):
-    """``measured`` and the torques in ``aux`` of the given rows (after a reset); the other aux entries zeroed."""
+def measure_rows(P, S, rows, target, measured, aux):
+    """``measured``, the torques and the tracking error to ``target`` (3) in ``aux`` of the given rows (after a
+    reset); their other aux entries zeroed."""
     n = (S.shape[1] - 13) // 3
     work = kernels._work(n)
     for i in rows:
@@ -135,6 +135,14 @@ def measure_rows(P, S, rows, measured, aux):
         for r in range(aux.shape[1]):
             aux[i, r] = 0.0
         _torques(P[i], S[i], n, aux[i])
+        aux[i, AUX_ERROR] = _error(measured[i], target)
+
+
+@njit(cache=True)
+def _error(measured, target):
+    """``||x - x_d||`` (m) of the end-effector ``measured[:3]``."""
+    e0, e1, e2 = measured[0] - target[0], measured[1] - target[1], measured[2] - target[2]
+    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
 
 
 class SpatialBatch:
@@ -188,7 +196,7 @@ class SpatialBatch:
         self.S[rows] = states
         self.steps[rows] = 0
         self.codes[rows] = NOT_DONE
-        measure_rows(self.P, self.S, np.asarray(rows, dtype=np.int64), self.measured, self.aux)
+        measure_rows(self.P, self.S, np.asarray(rows, dtype=np.int64), self.table[0], self.measured, self.aux)
 
     def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """One period of the rows where ``active`` (all by default) under normalized ``actions`` (num, n);
