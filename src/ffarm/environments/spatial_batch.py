@@ -29,7 +29,7 @@ CFG_MAX_ERROR, CFG_ERROR_WEIGHT, CFG_VOLTAGE_WEIGHT, CFG_MAX_STEPS = 5, 6, 7, 8
 AUX_ERROR, AUX_TRACK, AUX_VOLT, AUX_END, AUX_CLIPPED, AUX_VOLTAGE = 0, 1, 2, 3, 4, 5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes, first, last):
     n = actions.shape[1]
     nq, nv = 7 + n, 6 + n
@@ -84,7 +84,7 @@ def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes,
         aux[i, AUX_END] = -worst * max(cfg[CFG_MAX_STEPS] - steps[i], 0.0) if code != NOT_DONE else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _torques(P, s, n, row):
     """``tau = N k_tau i`` into the aux row's last ``n`` entries."""
     t = kernels.BODY * (n + 1)
@@ -93,13 +93,13 @@ def _torques(P, s, n, row):
         row[AUX_VOLTAGE + n + k] = torque * s[7 + n + 6 + n + k]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_serial(P, S, steps, actions, active, targets, cfg, measured, aux, codes, n_threads=1):
     """One control period of the active rows, in this thread (see :func:`step_parallel`)."""
     _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes, 0, S.shape[0])
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, error_model="numpy", parallel=True)
 def step_parallel(P, S, steps, actions, active, targets, cfg, measured, aux, codes, n_threads):
     """One control period of the rows where ``active``: ``S`` (N, 13 + 3n) and ``steps`` (N,) in place, their
     ``measured`` (N, 15: :func:`ffarm.physics.spatial.kernels.measure_state`), ``aux`` (N, 5 + 2n) and ``codes``
@@ -124,7 +124,7 @@ def step_parallel(P, S, steps, actions, active, targets, cfg, measured, aux, cod
         )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_rows(P, S, rows, target, measured, aux):
     """``measured``, the torques and the tracking error to ``target`` (3) in ``aux`` of the given rows (after a
     reset); their other aux entries zeroed."""
@@ -138,7 +138,7 @@ def measure_rows(P, S, rows, target, measured, aux):
         aux[i, AUX_ERROR] = _error(measured[i], target)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _error(measured, target):
     """``||x - x_d||`` (m) of the end-effector ``measured[:3]``."""
     e0, e1, e2 = measured[0] - target[0], measured[1] - target[1], measured[2] - target[2]

@@ -15,7 +15,8 @@ so that a noisy neighbour on the machine slows all rows alike rather than one):
   Gymnasium's ``Pendulum-v1`` and MuJoCo's ``Reacher-v5`` (needs ``mujoco``: ``pip install
   ffarm[bench]``). Also ``substeps=8``, the former default, more accurate. And the spatial
   robot, ``FreeFloatingArm3D-v0`` (7 joints; the ``spatial`` extra), against MuJoCo's 7-joint
-  ``Pusher-v5``.
+  ``Pusher-v5``, and its native vector env at ``N = min(--num-envs, 1024)``; their notes say which share
+  of a step is the compiled kernel (:mod:`ffarm.physics.spatial.kernels`) and which the Python around it.
 * The native vector environment (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
   at ``N = --num-envs`` against Gymnasium's ``CartPoleVectorEnv`` at the same ``N``, in
   environment steps per second, with autoreset; at the default substeps and at 8.
@@ -65,6 +66,8 @@ import numpy as np
 DEFAULT_ID = "FreeFloatingArm-v0"
 SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
 PUSHER = "Pusher-v5 (MuJoCo, single)"
+SPATIAL_SINGLE = f"{SPATIAL_ID} (single, 7 joints)"
+SPATIAL_VECTOR_N = 1024  # the spatial vector env's N (a step costs about 100 times the planar one's)
 SB3_ENVS = 64  # environments of the SB3 rows: a typical n_envs for training
 PREVIOUS_N = 4096  # the N of the previous release's batched figures
 # The previous release's figures (docs/bench.md of ffarm 0.1.0, numpy DSC), by row name; rows naming "{n}"
@@ -123,6 +126,55 @@ def _single_env_rate(make: Callable[[], gym.Env]) -> Callable[[float], float]:
                 return steps / elapsed
 
     return measure
+
+
+def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> None:
+    """Time ``step`` for about 0.3 s with the spatial env's compiled step timed apart; write the kernel's share
+    into ``row.note`` (the rest is the Python around it: checks, observation and info dicts, wrappers)."""
+    batch = env.unwrapped.batch
+    kernel, spent = batch._kernel, [0.0]
+
+    def timed(*args: Any) -> Any:
+        start = time.perf_counter()
+        out = kernel(*args)
+        spent[0] += time.perf_counter() - start
+        return out
+
+    batch._kernel = timed
+    start = time.perf_counter()
+    while time.perf_counter() - start < 0.3:
+        step()
+    total = time.perf_counter() - start
+    batch._kernel = kernel
+    row.note = f"{what}; {spent[0] / total:.0%} of the step time in the compiled kernel, the rest Python around it"
+
+
+def _spatial_rates(n: int) -> tuple[Row, Row]:
+    """The spatial robot's single env and vector env (``n`` rows) rows, each noting where its time goes."""
+    single_row = Row(SPATIAL_SINGLE, "steps/s", None, peers=(PUSHER,))
+    vector_row = Row(f"{SPATIAL_ID} vector, N={n}", "env-steps/s", None, peers=(SPATIAL_SINGLE,))
+    single_measure = _single_env_rate(lambda: gym.make(SPATIAL_ID))
+    vector = gym.make_vec(SPATIAL_ID, num_envs=n, vectorization_mode="vector_entry_point")
+    vector_measure = _vector_env_rate(lambda: vector)
+    env = gym.make(SPATIAL_ID)
+    env.reset(seed=0)
+    zeros, vector_zeros = np.zeros(7), np.zeros((n, 7))
+    what = "dt 0.01 s, 4 RK4 substeps, one compiled call per step"
+
+    def single_step() -> None:
+        if any(env.step(zeros)[2:4]):
+            env.reset()
+
+    def single(seconds: float) -> float:
+        _kernel_share(single_row, env, single_step, what)
+        return single_measure(seconds)
+
+    def batched(seconds: float) -> float:
+        _kernel_share(vector_row, vector, lambda: vector.step(vector_zeros), "one compiled call for all rows")
+        return vector_measure(seconds)
+
+    single_row.measure, vector_row.measure = single, batched
+    return single_row, vector_row
 
 
 def _batched_rate(step: Callable[[Any], Any], actions: list[Any], num_envs: int) -> Callable[[float], float]:
@@ -268,7 +320,7 @@ def build_rows(n: int) -> list[Row]:
     has_mujoco = importlib.util.find_spec("mujoco") is not None
     reacher = _single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
     pusher = _single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
-    spatial = _single_env_rate(lambda: gym.make(SPATIAL_ID)) if has_mujoco else None  # the spatial extra's plant
+    spatial = _spatial_rates(min(n, SPATIAL_VECTOR_N)) if has_mujoco else None  # the spatial extra's plant
     n_sb3 = min(n, SB3_ENVS)
     sb3_rows = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -336,15 +388,7 @@ def build_rows(n: int) -> list[Row]:
             reacher,
             note="" if reacher else "mujoco not installed: pip install ffarm[bench]",
         ),
-        Row(
-            f"{SPATIAL_ID} (single, 7 joints)",
-            "steps/s",
-            spatial,
-            peers=(PUSHER,),
-            note="dt 0.01 s, 4 RK4 substeps around MuJoCo's mj_forward"
-            if spatial
-            else "mujoco not installed: pip install ffarm[spatial]",
-        ),
+        *(spatial or [Row(SPATIAL_SINGLE, "steps/s", None, note="mujoco not installed: pip install ffarm[spatial]")]),
         Row(
             PUSHER,
             "steps/s",

@@ -91,10 +91,11 @@ def joints_of(P: np.ndarray) -> int:
 # Kinematics and inertias of every body at qpos.
 
 
-@njit(cache=True)
-def _kinematics(P, qpos, n, R, p, S, inert):
+@njit(cache=True, error_model="numpy")
+def _kinematics(P, qpos, n, R, p, S, inert, A):
     """Body rotations ``R`` (n+1, 3, 3) and origins ``p`` (n+1, 3), motion subspaces ``S`` (6+n, 6)
-    and world inertias ``inert`` (n+1, 10): ``(m, h, Ixx, Iyy, Izz, Ixy, Ixz, Iyz)`` about the origin."""
+    and world inertias ``inert`` (n+1, 10): ``(m, h, Ixx, Iyy, Izz, Ixy, Ixz, Iyz)`` about the origin;
+    ``A`` (3, 3) is scratch."""
     w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
     norm = math.sqrt(w * w + x * x + y * y + z * z)  # MuJoCo normalizes the quaternion it is given
     w, x, y, z = w / norm, x / norm, y / norm, z / norm
@@ -109,7 +110,6 @@ def _kinematics(P, qpos, n, R, p, S, inert):
             S[j, r] = 0.0
         S[j, 3 + j] = 1.0  # the base's linear velocity, inertial frame
         _axis(S[3 + j], R0[0, j], R0[1, j], R0[2, j], p[0])  # its angular velocity, base frame
-    A = np.empty((3, 3))
     for b in range(n + 1):
         o = b * BODY
         if b > 0:
@@ -150,7 +150,7 @@ def _kinematics(P, qpos, n, R, p, S, inert):
         Ib[9] = A[1, 0] * Rb[2, 0] + A[1, 1] * Rb[2, 1] + A[1, 2] * Rb[2, 2] - m * c1 * c2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _axis(out, z0, z1, z2, at):
     """The motion subspace ``(z; at x z)`` of a rotation about axis ``z`` through the point ``at``."""
     out[0], out[1], out[2] = z0, z1, z2
@@ -159,7 +159,7 @@ def _axis(out, z0, z1, z2, at):
     out[5] = at[0] * z1 - at[1] * z0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _inertia_times(inert, v, out):
     """``out = inert v`` for a spatial inertia ``inert`` (10 numbers) and motion ``v = (w; v)``: ``(I_o w + h x v; m v - h x w)``."""
     m, h0, h1, h2 = inert[0], inert[1], inert[2], inert[3]
@@ -172,21 +172,20 @@ def _inertia_times(inert, v, out):
     out[5] = m * v2 - (h0 * w1 - h1 * w0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _dot6(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5]
 
 
-@njit(cache=True)
-def _mass_matrix(P, n, S, inert, Ic, M):
-    """``M`` (6+n, 6+n) by composite rigid bodies, from the kinematics' ``S`` and ``inert``; ``Ic`` is scratch."""
+@njit(cache=True, error_model="numpy")
+def _mass_matrix(P, n, S, inert, Ic, M, F):
+    """``M`` (6+n, 6+n) by composite rigid bodies, from the kinematics' ``S`` and ``inert``; ``Ic``, ``F`` scratch."""
     nv = 6 + n
     for r in range(10):
         Ic[n, r] = inert[n, r]
     for b in range(n - 1, -1, -1):
         for r in range(10):
             Ic[b, r] = inert[b, r] + Ic[b + 1, r]
-    F = np.empty(6)
     armature = P[BODY * (n + 1) + ARMATURE]
     for col in range(nv):
         _inertia_times(Ic[0 if col < 6 else col - 5], S[col], F)
@@ -197,12 +196,13 @@ def _mass_matrix(P, n, S, inert, Ic, M):
             M[col, col] += armature
 
 
-@njit(cache=True)
-def _bias(n, qvel, S, inert, c, V):
-    """``c(qpos, qvel)`` (6+n) by Newton-Euler at zero acceleration; leaves the last body's velocity in ``V``."""
-    f = np.empty((n + 1, 6))
-    a = np.zeros(6)
-    Iv = np.empty(6)
+@njit(cache=True, error_model="numpy")
+def _bias(n, qvel, S, inert, c, V, f, six):
+    """``c(qpos, qvel)`` (6+n) by Newton-Euler at zero acceleration; leaves the last body's velocity in ``V``;
+    ``f`` (n+1, 6) and ``six`` (5, 6) are scratch."""
+    a, Iv, sdq = six[0], six[1], six[2]
+    for r in range(6):
+        a[r] = 0.0
     for r in range(6):
         V[r] = 0.0
         for j in range(6):
@@ -211,7 +211,6 @@ def _bias(n, qvel, S, inert, c, V):
     a[3] = qvel[1] * V[2] - qvel[2] * V[1]
     a[4] = qvel[2] * V[0] - qvel[0] * V[2]
     a[5] = qvel[0] * V[1] - qvel[1] * V[0]
-    sdq = np.empty(6)
     for b in range(n + 1):
         if b > 0:
             for r in range(6):
@@ -243,7 +242,7 @@ def _bias(n, qvel, S, inert, c, V):
         c[5 + k] = _dot6(S[5 + k], f[k])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cholesky_solve(A, x, m):
     """Solve ``A[:m, :m] y = x[:m]`` in place of ``x`` (``A`` symmetric positive definite, overwritten by its factor)."""
     for j in range(m):
@@ -273,30 +272,36 @@ def _cholesky_solve(A, x, m):
 # The state's derivative, one period, and the measurements.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _work(n):
+    """The scratch arrays of an ``n``-joint plant, allocated once per call of an entry point."""
     return (
-        np.empty((n + 1, 3, 3)),
-        np.empty((n + 1, 3)),
-        np.empty((6 + n, 6)),
-        np.empty((n + 1, 10)),
-        np.empty((n + 1, 10)),
-        np.empty((6 + n, 6 + n)),
-        np.empty(6 + n),
-        np.empty(6),
+        np.empty((n + 1, 3, 3)),  # R
+        np.empty((n + 1, 3)),  # p
+        np.empty((6 + n, 6)),  # S
+        np.empty((n + 1, 10)),  # inert
+        np.empty((n + 1, 10)),  # Ic
+        np.empty((6 + n, 6 + n)),  # M
+        np.empty(6 + n),  # c
+        np.empty(6),  # V
+        np.empty((n + 1, 6)),  # f
+        np.empty((5, 6)),  # six
+        np.empty((3, 3)),  # A
+        np.empty((5, 13 + 3 * n)),  # RK4's stages
+        np.empty((3, MEASURE)),  # measurements
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _derivative(P, s, u, n, ds, work):
     """``ds/dt`` of state ``s`` under voltages ``u`` (V)."""
-    R, p, S, inert, Ic, M, c, V = work
+    R, p, S, inert, Ic, M, c, V, f, six, A, stages, meas = work
     nq, nv = 7 + n, 6 + n
     t = BODY * (n + 1)
     qvel = s[nq : nq + nv]
-    _kinematics(P, s[:nq], n, R, p, S, inert)
-    _mass_matrix(P, n, S, inert, Ic, M)
-    _bias(n, qvel, S, inert, c, V)
+    _kinematics(P, s[:nq], n, R, p, S, inert, A)
+    _mass_matrix(P, n, S, inert, Ic, M, six[3])
+    _bias(n, qvel, S, inert, c, V, f, six)
     acc = ds[nq : nq + nv]
     torque = P[t + GEAR] * P[t + K_TAU]
     for j in range(nv):
@@ -316,15 +321,16 @@ def _derivative(P, s, u, n, ds, work):
         ds[nq + nv + k] = (u[k] - P[t + RES] * s[nq + nv + k] - back_emf * qvel[6 + k]) / P[t + IND]  # (3)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _invariants(P, s, n, work, out):
     """Into ``out`` (15): tip position, tip velocity, linear momentum, angular momentum about the origin, com."""
-    R, p, S, inert, Ic, M, c, V = work
+    R, p, S, inert, Ic, M, c, V, f, six, A, stages, meas = work
     nq, nv = 7 + n, 6 + n
     qvel = s[nq : nq + nv]
-    _kinematics(P, s[:nq], n, R, p, S, inert)
-    h = np.zeros(6)
-    Iv = np.empty(6)
+    _kinematics(P, s[:nq], n, R, p, S, inert, A)
+    h, Iv = six[4], six[1]
+    for r in range(6):
+        h[r] = 0.0
     m_tot = 0.0
     for r in range(3):
         out[12 + r] = 0.0
@@ -356,18 +362,18 @@ def _invariants(P, s, n, work, out):
     return m_tot
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _project(P, s, n, momentum, com, work):
     """``s`` in place: the base shifted so that the centre of mass is at ``com`` and its twist re-solved so that
     the momentum is ``momentum`` (p, L about the origin): :meth:`SpatialPlant.project`."""
-    R, p, S, inert, Ic, M, c, V = work
+    R, p, S, inert, Ic, M, c, V, f, six, A, stages, meas = work
     nq, nv = 7 + n, 6 + n
-    now = np.empty(MEASURE)
+    now = meas[1]
     _invariants(P, s, n, work, now)
     for r in range(3):
         s[r] += com[r] - now[12 + r]
-    _kinematics(P, s[:nq], n, R, p, S, inert)
-    _mass_matrix(P, n, S, inert, Ic, M)
+    _kinematics(P, s[:nq], n, R, p, S, inert, A)
+    _mass_matrix(P, n, S, inert, Ic, M, six[3])
     R0 = R[0]
     r0 = s[:3]
     lp0 = momentum[3] - (r0[1] * momentum[2] - r0[2] * momentum[1])  # L - r0 x p
@@ -385,15 +391,16 @@ def _project(P, s, n, momentum, com, work):
         s[nq + r] = rows[r]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _advance(P, s, u, n, dt, substeps, project, work, out):
     """``out``: the state ``s`` after ``dt`` (s) under the held ``u``: ``substeps`` RK4 steps (the quaternion
     renormalized after each), then (``project``) the projection onto the start's invariants."""
     m = s.shape[0]
-    start = np.empty(MEASURE)
+    stages, meas = work[11], work[12]
+    start = meas[0]
     m_tot = _invariants(P, s, n, work, start)
     h = dt / substeps
-    k1, k2, k3, k4, tmp = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    k1, k2, k3, k4, tmp = stages[0], stages[1], stages[2], stages[3], stages[4]
     for r in range(m):
         out[r] = s[r]
     for _ in range(substeps):
@@ -413,7 +420,7 @@ def _advance(P, s, u, n, dt, substeps, project, work, out):
         for r in range(3, 7):
             out[r] /= norm
     if project:
-        com = np.empty(3)
+        com = meas[2]
         for r in range(3):
             com[r] = start[12 + r] + dt * start[6 + r] / m_tot
         _project(P, out, n, start[6:12], com, work)
@@ -423,25 +430,25 @@ def _advance(P, s, u, n, dt, substeps, project, work, out):
 # Entry points on plain arrays (one state, or rows of states each with its own parameters).
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dynamics(P, qpos, qvel):
     """``(M, c)`` at ``(qpos, qvel)``: the mass matrix (with the armature) and the bias forces, MuJoCo's ``qM``, ``qfrc_bias``."""
     n = qpos.shape[0] - 7
     work = _work(n)
-    R, p, S, inert, Ic, M, c, V = work
-    _kinematics(P, qpos, n, R, p, S, inert)
-    _mass_matrix(P, n, S, inert, Ic, M)
-    _bias(n, qvel, S, inert, c, V)
+    R, p, S, inert, Ic, M, c, V, f, six, A, stages, meas = work
+    _kinematics(P, qpos, n, R, p, S, inert, A)
+    _mass_matrix(P, n, S, inert, Ic, M, six[3])
+    _bias(n, qvel, S, inert, c, V, f, six)
     return M.copy(), c.copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tip_jacobian(P, qpos):
     """``J`` (3, 6+n) with ``dx/dt = J qvel`` for the end-effector position ``x``."""
     n = qpos.shape[0] - 7
     work = _work(n)
-    R, p, S, inert, Ic, M, c, V = work
-    _kinematics(P, qpos, n, R, p, S, inert)
+    R, p, S, inert, Ic, M, c, V, f, six, A, stages, meas = work
+    _kinematics(P, qpos, n, R, p, S, inert, A)
     t = BODY * (n + 1)
     x = np.empty(3)
     for r in range(3):
@@ -454,7 +461,7 @@ def tip_jacobian(P, qpos):
     return J
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def derivative(P, s, u):
     """``ds/dt`` (the state's length) of state ``s`` under voltages ``u`` (V): :meth:`SpatialPlant.derivative`."""
     n = (s.shape[0] - 13) // 3
@@ -463,7 +470,7 @@ def derivative(P, s, u):
     return ds
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure_state(P, s):
     """Tip position (m), tip velocity (m/s), linear momentum, angular momentum about the origin, centre of mass (m)."""
     n = (s.shape[0] - 13) // 3
@@ -472,7 +479,7 @@ def measure_state(P, s):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(P, s, u, dt, substeps, project):
     """The state after ``dt`` (s) under the held voltages ``u`` (V): :meth:`SpatialPlant.step`."""
     n = (s.shape[0] - 13) // 3
