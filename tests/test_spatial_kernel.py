@@ -1,12 +1,15 @@
 """The compiled spatial dynamics (:mod:`ffarm.physics.spatial.kernels`) against MuJoCo, the reference.
 
-Tolerances (both sides are exact recursive algorithms, so only rounding separates them): the mass
-matrix, the bias forces and the accelerations agree to 1e-10 relative to their size at random
-states (measured: about 1e-14); the end-effector, its Jacobian, the momentum and the centre of mass
-to 1e-12; one period of the kernel and of the MuJoCo RK4 path (:meth:`SpatialPlant.step` with
-``engine="mujoco"``) to 1e-12; a 10-s open-loop trajectory to 1e-9 m at the end-effector and
-1e-8 in the state (rounding grows along it; measured about 1e-12); momentum is conserved to 1e-10
-relative over 10 s; the integrator converges at fourth order (error ratio at halved step about 16,
+Tolerances (both sides are exact recursive algorithms, so only rounding separates them), with what
+was measured (50 random states per variant, joint and base rates up to about 6 rad/s): the mass
+matrix agrees to 1e-10 relative to its largest entry (measured 1.3e-15), the bias forces to 1e-10
+(7e-14), the state derivative, accelerations included, to 1e-10 (5e-13: the light wrist makes ``M``
+ill-conditioned); the end-effector, its Jacobian, the momentum and the centre of mass to 1e-11 or
+1e-12 absolute; one period of the kernel and of the MuJoCo RK4 path (:meth:`SpatialPlant.step` with
+``engine="mujoco"``) to 1e-12 relative; a 10-s open-loop trajectory to 1e-9 m at the end-effector
+(1.4e-13 m) and 1e-8 in the state (6e-13); the environment over a 20-s closed-loop episode to
+1e-12 (states 1e-14, end-effector 1.4e-14 m, rewards 1.1e-14); momentum is conserved to 1e-10
+relative over 10 s; the integrator converges at fourth order (error ratio at halved step 20-22,
 required > 12). For the 7- and the 6-joint robot, true and nominal parameters.
 """
 
@@ -198,7 +201,7 @@ def test_bad_parameters_raise_clear_errors() -> None:
 def test_the_env_steps_as_the_mujoco_plant_did(n: int) -> None:
     """A 20-s closed-loop episode of the env (the spatial DSC), its actions replayed through the MuJoCo RK4
     path, the end-effector and momentum from MuJoCo: the env's states, observations and rewards are the old
-    env's to rounding (measured: states 1e-14, end-effector 2e-14 m, rewards 1e-15)."""
+    env's to rounding (measured: states 1e-14, end-effector 1.4e-14 m, rewards 1.1e-14, momentum 5e-14)."""
     from ffarm.control.spatial import make_spatial_baseline
     from ffarm.environments.spatial import FreeFloatingArm3DEnv
 

@@ -12,11 +12,17 @@ No gravity and no external force: ``M(qpos) dqvel + c(qpos, qvel) = (0, 0, 0, 0,
 ``tau = gear k_tau i`` and ``L di/dt + R i + k_e gear dq = u`` (3). MuJoCo (``mj_forward``) gives
 the accelerations; the motors' ODE is integrated with the mechanics by classical RK4 over the
 whole state, the quaternion's derivative being ``dquat = quat * (0, w0) / 2``; the quaternion is
-renormalized after each RK4 step. As in the planar plant (docs/model.md, section 7), each control
-period ends with a projection onto the invariants: the centre of mass moved by ``dt p / m`` and
-the base twist re-solved so that the linear and angular momentum are those at its start
-(:meth:`SpatialPlant.project`). Neither projection lowers RK4's fourth order. The check against
-Pinocchio, the momentum and the convergence order are in tests/test_spatial_plant.py.
+renormalized after each RK4 step (:meth:`SpatialPlant.step`: by default one compiled call of
+:mod:`ffarm.physics.spatial.kernels`, which computes all of it without MuJoCo; ``engine="mujoco"``
+runs this module's own MuJoCo path, the reference it is checked against). As in the planar
+plant (docs/model.md, section 7), each control period ends with a projection onto the
+invariants: the centre of mass moved by ``dt p / m`` and the base twist re-solved so that the
+linear and angular momentum are those at its start (:meth:`SpatialPlant.project`). Neither projection lowers RK4's fourth order. The check against
+Pinocchio, the momentum and the convergence order are in tests/test_spatial_plant.py, the
+kernel's against this MuJoCo path in tests/test_spatial_kernel.py. ``mass_matrix``, ``bias`` and
+``tip_jacobian`` stay MuJoCo's (the controllers' :func:`~ffarm.physics.spatial.generalized.generalized`
+uses them); :func:`ffarm.physics.spatial.kernels.dynamics` and ``tip_jacobian`` compute the same
+compiled, from ``self.P``.
 """
 
 from __future__ import annotations
