@@ -16,6 +16,7 @@ from ffarm.environments.spatial_batch import (
     AUX_TRACK,
     AUX_VOLT,
     AUX_VOLTAGE,
+    CFG_KEYS,
     SpatialBatch,
 )
 from ffarm.physics.layout import NOT_DONE, REASONS
@@ -243,12 +244,7 @@ class FreeFloatingArm3DEnv(gym.Env):
 
     def settings(self) -> dict[str, float]:
         """The settings a :class:`~ffarm.environments.spatial_batch.SpatialBatch` of this environment needs."""
-        keys = ("max_voltage", "dt", "substeps", "max_rate", "max_current", "max_tracking_error") + (
-            "error_weight",
-            "voltage_weight",
-            "max_steps",
-        )
-        return {key: float(getattr(self, key)) for key in keys}
+        return {key: float(getattr(self, key)) for key in CFG_KEYS.split()}
 
     @property
     def state(self) -> np.ndarray:

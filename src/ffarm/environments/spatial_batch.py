@@ -25,6 +25,7 @@ from ffarm.tasks.spatial import Circle3D
 # cfg: the settings every row shares.
 CFG_MAX_VOLTAGE, CFG_DT, CFG_SUBSTEPS, CFG_MAX_RATE, CFG_MAX_CURRENT = 0, 1, 2, 3, 4
 CFG_MAX_ERROR, CFG_ERROR_WEIGHT, CFG_VOLTAGE_WEIGHT, CFG_MAX_STEPS = 5, 6, 7, 8
+CFG_KEYS = "max_voltage dt substeps max_rate max_current max_tracking_error error_weight voltage_weight max_steps"
 # aux row: the step's numbers, then the voltages (n) and the torques (n).
 AUX_ERROR, AUX_TRACK, AUX_VOLT, AUX_END, AUX_CLIPPED, AUX_VOLTAGE = 0, 1, 2, 3, 4, 5
 
@@ -170,10 +171,7 @@ class SpatialBatch:
         self.steps = np.zeros(num, dtype=np.int64)
         self.trajectory, self.dt = trajectory, cfg["dt"]
         self.cfg = np.zeros(9)
-        for index, key in enumerate(
-            ("max_voltage", "dt", "substeps", "max_rate", "max_current", "max_tracking_error")
-            + ("error_weight", "voltage_weight", "max_steps")
-        ):
+        for index, key in enumerate(CFG_KEYS.split()):
             self.cfg[index] = cfg[key]
         self.table = np.concatenate(trajectory(np.arange(int(cfg["max_steps"]) + 2) * self.dt), axis=-1)
         self.measured = np.zeros((num, kernels.MEASURE))

@@ -56,18 +56,16 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from ffarm.speed.rates import Row, batched_rate, single_env_rate, vector_env_rate
+from ffarm.speed.spatial_bench import PUSHER, SPATIAL_SINGLE, SPATIAL_VECTOR_N, spatial_rows
+
 DEFAULT_ID = "FreeFloatingArm-v0"
-SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
-PUSHER = "Pusher-v5 (MuJoCo, single)"
-SPATIAL_SINGLE = f"{SPATIAL_ID} (single, 7 joints)"
-SPATIAL_VECTOR_N = 1024  # the spatial vector env's N (a step costs about 100 times the planar one's)
 SB3_ENVS = 64  # environments of the SB3 rows: a typical n_envs for training
 PREVIOUS_N = 4096  # the N of the previous release's batched figures
 # The previous release's figures (docs/bench.md of ffarm 0.1.0, numpy DSC), by row name; rows naming "{n}"
@@ -87,120 +85,8 @@ PREVIOUS: dict[str, float] = {
 }
 
 
-@dataclass
-class Row:
-    """One measurement: ``rate`` (``unit``), the best over rounds; ``peers`` name the rows it is compared with."""
-
-    name: str
-    unit: str
-    measure: Callable[[float], float] | None
-    peers: tuple[str, ...] = ()
-    note: str = ""
-    rate: float = 0.0
-    previous: float | None = None  # the previous release's figure for this row (PREVIOUS), if any
-
-
 # ----------------------------------------------------------------------------------------------
 # Measurements: each takes the seconds it may run and returns a rate.
-
-
-def _single_env_rate(make: Callable[[], gym.Env]) -> Callable[[float], float]:
-    env = make()
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(256)]
-    for k in range(100):  # warm up: first-call costs (compilation, checker wrappers)
-        if any(env.step(actions[k])[2:4]):
-            env.reset()
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                _, _, terminated, truncated, _ = env.step(a)
-                if terminated or truncated:
-                    env.reset()
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps / elapsed
-
-    return measure
-
-
-def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> None:
-    """Time ``step`` for about 0.3 s with the spatial env's compiled step timed apart; write the kernel's share
-    into ``row.note`` (the rest is the Python around it: checks, observation and info dicts, wrappers)."""
-    batch = env.unwrapped.batch
-    kernel, spent = batch._kernel, [0.0]
-
-    def timed(*args: Any) -> Any:
-        start = time.perf_counter()
-        out = kernel(*args)
-        spent[0] += time.perf_counter() - start
-        return out
-
-    batch._kernel = timed
-    start = time.perf_counter()
-    while time.perf_counter() - start < 0.3:
-        step()
-    total = time.perf_counter() - start
-    batch._kernel = kernel
-    row.note = f"{what}; {spent[0] / total:.0%} of the step time in the compiled kernel, the rest Python around it"
-
-
-def _spatial_rates(n: int) -> tuple[Row, Row]:
-    """The spatial robot's single env and vector env (``n`` rows) rows, each noting where its time goes."""
-    single_row = Row(SPATIAL_SINGLE, "steps/s", None, peers=(PUSHER,))
-    vector_row = Row(f"{SPATIAL_ID} vector, N={n}", "env-steps/s", None, peers=(SPATIAL_SINGLE,))
-    single_measure = _single_env_rate(lambda: gym.make(SPATIAL_ID))
-    vector = gym.make_vec(SPATIAL_ID, num_envs=n, vectorization_mode="vector_entry_point")
-    vector_measure = _vector_env_rate(lambda: vector)
-    env = gym.make(SPATIAL_ID)
-    env.reset(seed=0)
-    zeros, vector_zeros = np.zeros(7), np.zeros((n, 7))
-    what = "dt 0.01 s, 4 RK4 substeps, one compiled call per step"
-
-    def single_step() -> None:
-        if any(env.step(zeros)[2:4]):
-            env.reset()
-
-    def single(seconds: float) -> float:
-        _kernel_share(single_row, env, single_step, what)
-        return single_measure(seconds)
-
-    def batched(seconds: float) -> float:
-        _kernel_share(vector_row, vector, lambda: vector.step(vector_zeros), "one compiled call for all rows")
-        return vector_measure(seconds)
-
-    single_row.measure, vector_row.measure = single, batched
-    return single_row, vector_row
-
-
-def _batched_rate(step: Callable[[Any], Any], actions: list[Any], num_envs: int) -> Callable[[float], float]:
-    """A measurement of env-steps per second: ``step`` cycles through ``actions`` for ``seconds``."""
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                step(a)
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps * num_envs / elapsed
-
-    return measure
-
-
-def _vector_env_rate(make: Callable[[], Any]) -> Callable[[float], float]:
-    env = make()
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(8)]
-    for a in actions[:3]:
-        env.step(a)
-    return _batched_rate(env.step, actions, env.num_envs)
 
 
 def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
@@ -210,7 +96,7 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
     venv.reset()
     rng = np.random.default_rng(0)
     actions = [rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32) for _ in range(8)]
-    return _batched_rate(venv.step, actions, venv.num_envs)
+    return batched_rate(venv.step, actions, venv.num_envs)
 
 
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
@@ -318,9 +204,9 @@ def build_rows(n: int) -> list[Row]:
         return lambda: gym.make_vec(DEFAULT_ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
 
     has_mujoco = importlib.util.find_spec("mujoco") is not None
-    reacher = _single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
-    pusher = _single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
-    spatial = _spatial_rates(min(n, SPATIAL_VECTOR_N)) if has_mujoco else None  # the spatial extra's plant
+    reacher = single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
+    pusher = single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
+    spatial = spatial_rows(min(n, SPATIAL_VECTOR_N)) if has_mujoco else None  # the spatial extra's plant
     n_sb3 = min(n, SB3_ENVS)
     sb3_rows = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -370,18 +256,18 @@ def build_rows(n: int) -> list[Row]:
         Row(
             f"{DEFAULT_ID} (single, default accuracy)",
             "steps/s",
-            _single_env_rate(lambda: gym.make(DEFAULT_ID)),
+            single_env_rate(lambda: gym.make(DEFAULT_ID)),
             peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
             note="substeps=4",
         ),
         Row(
             f"{DEFAULT_ID} (single, substeps=8)",
             "steps/s",
-            _single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
+            single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
             peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
             note="more accurate (the former default)",
         ),
-        Row("Pendulum-v1 (single)", "steps/s", _single_env_rate(lambda: gym.make("Pendulum-v1"))),
+        Row("Pendulum-v1 (single)", "steps/s", single_env_rate(lambda: gym.make("Pendulum-v1"))),
         Row(
             "Reacher-v5 (MuJoCo, single)",
             "steps/s",
@@ -400,21 +286,21 @@ def build_rows(n: int) -> list[Row]:
         Row(
             f"{DEFAULT_ID} vector, N={n}",
             "env-steps/s",
-            _vector_env_rate(make_vec()),
+            vector_env_rate(make_vec()),
             peers=(f"CartPoleVectorEnv, N={n}",),
             note="default substeps=4",
         ),
         Row(
             f"{DEFAULT_ID} vector, N={n}, substeps=8",
             "env-steps/s",
-            _vector_env_rate(make_vec(substeps=8)),
+            vector_env_rate(make_vec(substeps=8)),
             peers=(f"CartPoleVectorEnv, N={n}",),
             note="more accurate (the former default)",
         ),
         Row(
             f"CartPoleVectorEnv, N={n}",
             "env-steps/s",
-            _vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")),
+            vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")),
         ),
         *sb3_rows,
         Row(
