@@ -146,7 +146,14 @@ def test_parameters_are_data_and_rows_hold_their_own() -> None:
     )
     plants = [SpatialPlant(params), SpatialPlant(heavy)]
     rng = np.random.default_rng(11_100)
-    from ffarm.environments.spatial_batch import SpatialBatch, step_parallel, step_serial
+    from ffarm.environments.spatial_batch import (
+        AUX_MOMENTUM,
+        STEP_BAD_ACTION,
+        STEP_OK,
+        SpatialBatch,
+        step_parallel,
+        step_serial,
+    )
     from ffarm.tasks.spatial import Circle3D
 
     settings = dict(max_voltage=40.0, dt=0.01, substeps=4, max_rate=1e3, max_current=1e3, max_steps=10.0)
@@ -156,35 +163,28 @@ def test_parameters_are_data_and_rows_hold_their_own() -> None:
     batch.reset_rows(np.arange(3), S)
     actions = rng.uniform(-1.0, 1.0, (3, 7))
     active = np.array([True, True, False])
-    batch.step(actions, active)
+    assert batch.step(actions, active) == STEP_OK
     for i in range(2):
         alone = kernels.advance(plants[i].P, S[i], actions[i] * 40.0, 0.01, 4, True)
-        assert np.array_equal(batch.S[i], alone) and np.array_equal(
-            batch.measured[i], kernels.measure_state(plants[i].P, alone)
-        )
+        measured = kernels.measure_state(plants[i].P, alone)
+        assert np.array_equal(batch.S[i], alone) and np.array_equal(batch.obs[i, :6], measured[:6])
+        assert np.array_equal(batch.aux[i, AUX_MOMENTUM : AUX_MOMENTUM + 6], measured[6:12])
         mj = plants[i].step(S[i], actions[i] * 40.0, 0.01, 4, engine="mujoco")
         assert np.abs(batch.S[i] - mj).max() < 1e-12 * np.abs(mj).max()
     assert np.array_equal(batch.S[2], S[2]) and list(batch.steps) == [1, 1, 0]  # an inactive row is not stepped
     assert np.abs(batch.S[0] - batch.S[1]).max() > 1e-3  # the payload matters
-    copies = [
-        (batch.S.copy(), batch.steps.copy(), np.zeros_like(batch.measured), np.zeros_like(batch.aux)) for _ in range(2)
-    ]
-    targets = batch.targets(batch.steps + 1)
-    for kernel, (S2, steps, measured, aux), threads in zip((step_serial, step_parallel), copies, (1, 2)):
-        kernel(
-            batch.P,
-            S2,
-            steps,
-            actions,
-            np.ones(3, bool),
-            targets,
-            batch.cfg,
-            measured,
-            aux,
-            np.zeros(3, np.int8),
-            threads,
-        )
+    copies = [(batch.S.copy(), batch.steps.copy(), batch.obs.copy(), batch.aux.copy()) for _ in range(2)]
+    for kernel, (S2, steps, obs, aux), threads in zip((step_serial, step_parallel), copies, (1, 2)):
+        codes = np.zeros(3, np.int8)
+        kernel(batch.P, S2, steps, actions, np.ones(3, bool), batch.table, batch.cfg, obs, aux, codes, threads)
     assert all(np.array_equal(a, b) for a, b in zip(copies[0], copies[1]))  # serial and threaded: the same numbers
+    for _ in range(12):  # past the 10-step horizon's table: it is extended
+        assert batch.step(actions * 0.0) == STEP_OK
+    assert list(batch.steps) == [13, 13, 12] and len(batch.table) > 14
+    assert np.array_equal(batch.obs[2, 6:9], Circle3D()(12 * 0.01)[0])  # the target at step 12
+    nan = actions.copy()
+    nan[2, 0] = np.nan
+    assert batch.step(nan) == STEP_BAD_ACTION and list(batch.steps) == [13, 13, 12]  # refused, nothing done
 
 
 def test_bad_parameters_raise_clear_errors() -> None:

@@ -13,11 +13,15 @@ from ffarm.environments.spatial_batch import (
     AUX_CLIPPED,
     AUX_END,
     AUX_ERROR,
+    AUX_MOMENTUM,
     AUX_TRACK,
     AUX_VOLT,
     AUX_VOLTAGE,
     CFG_KEYS,
+    STEP_BAD_ACTION,
     SpatialBatch,
+    observation_sizes,
+    observation_slices,
 )
 from ffarm.physics.layout import NOT_DONE, REASONS
 from ffarm.physics.spatial.params import N_JOINT_VARIANTS, SpatialPlantParams, spatial_preset
@@ -28,49 +32,13 @@ from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, Circle3D
 HOME_7 = (0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0)
 
 
-def observation_sizes(n: int) -> dict[str, int]:
-    """The keys of the Dict observation and their sizes, for ``n`` joints (the docstring table's order)."""
-    return {
-        "ee_pos": 3,
-        "ee_vel": 3,
-        "target_pos": 3,
-        "target_vel": 3,
-        "target_acc": 3,
-        "base_pos": 3,
-        "base_quat": 4,
-        "base_vel": 3,
-        "base_ang_vel": 3,
-        "joint_pos": n,
-        "joint_vel": n,
-        "torque": n,
-        "time": 1,
-    }
-
-
-def observation(
-    S: np.ndarray, measured: np.ndarray, aux: np.ndarray, targets: np.ndarray, steps: np.ndarray | int, dt: float
-) -> dict[str, np.ndarray]:
-    """The Dict observation of one row (1-D arguments) or of rows (2-D, a leading batch axis) of a
-    :class:`~ffarm.environments.spatial_batch.SpatialBatch`: each entry a new array."""
-    n = (S.shape[-1] - 13) // 3
-    nq = 7 + n
-    values = {
-        "ee_pos": measured[..., 0:3],
-        "ee_vel": measured[..., 3:6],
-        "target_pos": targets[..., 0:3],
-        "target_vel": targets[..., 3:6],
-        "target_acc": targets[..., 6:9],
-        "base_pos": S[..., 0:3],
-        "base_quat": S[..., 3:7],
-        "base_vel": S[..., nq : nq + 3],
-        "base_ang_vel": S[..., nq + 3 : nq + 6],
-        "joint_pos": S[..., 7:nq],
-        "joint_vel": S[..., nq + 6 : nq + 6 + n],
-        "torque": aux[..., AUX_VOLTAGE + n : AUX_VOLTAGE + 2 * n],
-    }
-    obs = {key: np.array(value, dtype=np.float64) for key, value in values.items()}
-    obs["time"] = np.asarray(np.asarray(steps)[..., None] * dt, dtype=np.float64)
-    return obs
+def observation(row: np.ndarray, slices: list[tuple[str, slice]]) -> dict[str, np.ndarray]:
+    """The Dict observation of a batch's observation row (1-D) or rows (2-D: a leading batch axis), each entry
+    a new array (``slices``: :func:`~ffarm.environments.spatial_batch.observation_slices`)."""
+    if row.ndim == 1:
+        row = row.copy()  # one copy; the entries are its parts
+        return {key: row[columns] for key, columns in slices}
+    return {key: np.ascontiguousarray(row[:, columns]) for key, columns in slices}
 
 
 def _params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
@@ -230,6 +198,7 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.max_steps = round(self.duration / self.dt)
         self.plant = SpatialPlant(self.true_params)  # MuJoCo: rendering, and M, c, J for whoever asks
         self.batch = SpatialBatch(self.true_params, 1, self.trajectory, self.settings())
+        self._slices = observation_slices(n_joints)
         self.action_space = spaces.Box(-1.0, 1.0, (n_joints,), np.float32)
         bounds = {"base_quat": 1.0}
         self.observation_space = spaces.Dict(
@@ -286,34 +255,28 @@ class FreeFloatingArm3DEnv(gym.Env):
         super().reset(seed=seed)
         offset = self.np_random.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
         self.batch.reset_rows(np.array([0]), self.plant.state(self.initial_joint_pos + offset)[None])
-        target = self.batch.targets(np.zeros(1, dtype=np.int64))[0]
-        return self._observe(target), self._info(False, float(self.batch.aux[0, AUX_ERROR]), 0.0, 0.0, 0.0)
+        return observation(self.batch.obs[0], self._slices), self._info()
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         action = actions_array(action, (self.n,), "action")
-        if not np.all(np.isfinite(action)):
+        if self.batch.step(action[None]) == STEP_BAD_ACTION:
             raise ValueError(f"action must be finite normalized voltages, got {action!r}")
-        target = self.batch.step(action[None])[0]
-        aux = self.batch.aux[0]
         terminated = self._code != NOT_DONE
         truncated = not terminated and self.steps >= self.max_steps
-        r_track, r_volt, r_end = float(aux[AUX_TRACK]), float(aux[AUX_VOLT]), float(aux[AUX_END])
-        info = self._info(bool(aux[AUX_CLIPPED]), float(aux[AUX_ERROR]), r_track, r_volt, r_end)
-        return self._observe(target), r_track + r_volt + r_end, terminated, truncated, info
+        info = self._info()
+        reward = info["reward_tracking"] + info["reward_voltage"] + info["reward_termination"]
+        return observation(self.batch.obs[0], self._slices), reward, terminated, truncated, info
 
-    def _observe(self, target: np.ndarray) -> dict[str, np.ndarray]:
-        b = self.batch
-        return observation(b.S[0], b.measured[0], b.aux[0], target, self.steps, self.dt)
-
-    def _info(self, clipped: bool, error: float, track: float, volt: float, end: float) -> dict:
+    def _info(self) -> dict:
+        aux = self.batch.aux[0].copy()  # after a reset: zero voltages, clip flag and rewards
         return {
-            "voltage": self.batch.aux[0, AUX_VOLTAGE : AUX_VOLTAGE + self.n].copy(),
-            "action_clipped": clipped,
-            "tracking_error": error,
-            "momentum": self.batch.measured[0, 6:12].copy(),
-            "reward_tracking": track,
-            "reward_voltage": volt,
-            "reward_termination": end,
+            "voltage": aux[AUX_VOLTAGE : AUX_VOLTAGE + self.n],
+            "action_clipped": bool(aux[AUX_CLIPPED]),
+            "tracking_error": float(aux[AUX_ERROR]),
+            "momentum": aux[AUX_MOMENTUM : AUX_MOMENTUM + 6],
+            "reward_tracking": float(aux[AUX_TRACK]),
+            "reward_voltage": float(aux[AUX_VOLT]),
+            "reward_termination": float(aux[AUX_END]),
             "time": self.time,
             "termination_code": self._code,
         }

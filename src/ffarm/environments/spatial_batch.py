@@ -4,14 +4,16 @@ bit for bit.
 
 The step kernel (:func:`step_serial`, :func:`step_parallel`) clips each active row's action, advances its state one
 control period (:mod:`ffarm.physics.spatial.kernels`: RK4 and the projection), keeps the state before the period if
-the new one is not finite, measures the end-effector and the momentum, and writes the termination code and the
-reward terms of the environment's rule (:class:`ffarm.environments.spatial.FreeFloatingArm3DEnv`, Rewards).
+the new one is not finite, measures the end-effector and the momentum, and writes the row's observation (the Dict's
+entries in :func:`observation_sizes`' order), its termination code and the reward terms of the environment's rule
+(:class:`ffarm.environments.spatial.FreeFloatingArm3DEnv`, Rewards).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -26,24 +28,78 @@ from ffarm.tasks.spatial import Circle3D
 CFG_MAX_VOLTAGE, CFG_DT, CFG_SUBSTEPS, CFG_MAX_RATE, CFG_MAX_CURRENT = 0, 1, 2, 3, 4
 CFG_MAX_ERROR, CFG_ERROR_WEIGHT, CFG_VOLTAGE_WEIGHT, CFG_MAX_STEPS = 5, 6, 7, 8
 CFG_KEYS = "max_voltage dt substeps max_rate max_current max_tracking_error error_weight voltage_weight max_steps"
-# aux row: the step's numbers, then the voltages (n) and the torques (n).
-AUX_ERROR, AUX_TRACK, AUX_VOLT, AUX_END, AUX_CLIPPED, AUX_VOLTAGE = 0, 1, 2, 3, 4, 5
+# aux row: the step's numbers, the momentum (p, L about the origin), then the voltages (n).
+AUX_ERROR, AUX_TRACK, AUX_VOLT, AUX_END, AUX_CLIPPED, AUX_MOMENTUM, AUX_VOLTAGE = 0, 1, 2, 3, 4, 5, 11
+# The step's return values.
+STEP_OK, STEP_BAD_ACTION, STEP_SHORT_TABLE = 0, 1, 2
+
+
+def observation_sizes(n: int) -> dict[str, int]:
+    """The keys of the Dict observation and their sizes, for ``n`` joints (the docstring table's order,
+    and the order of an observation row)."""
+    return {
+        "ee_pos": 3,
+        "ee_vel": 3,
+        "target_pos": 3,
+        "target_vel": 3,
+        "target_acc": 3,
+        "base_pos": 3,
+        "base_quat": 4,
+        "base_vel": 3,
+        "base_ang_vel": 3,
+        "joint_pos": n,
+        "joint_vel": n,
+        "torque": n,
+        "time": 1,
+    }
+
+
+def observation_slices(n: int) -> list[tuple[str, slice]]:
+    """Each key's columns in an observation row."""
+    out, start = [], 0
+    for key, size in observation_sizes(n).items():
+        out.append((key, slice(start, start + size)))
+        start += size
+    return out
 
 
 @njit(cache=True, error_model="numpy")
-def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes, first, last):
+def _observe(P, s, n, k, table, dt, work, measured, obs, aux):
+    """Row ``obs`` (29 + 3n, :func:`observation_sizes`' order) of state ``s`` at step ``k``, and the tracking
+    error and the momentum into ``aux``; returns the error (m)."""
+    nq = 7 + n
+    kernels._invariants(P, s, n, work, measured)
+    for r in range(6):
+        obs[r] = measured[r]  # ee_pos, ee_vel
+        aux[AUX_MOMENTUM + r] = measured[6 + r]
+    for r in range(9):
+        obs[6 + r] = table[k, r]  # target_pos, target_vel, target_acc
+    for r in range(7):
+        obs[15 + r] = s[r]  # base_pos, base_quat
+    for r in range(6):
+        obs[22 + r] = s[nq + r]  # base_vel, base_ang_vel
+    t = kernels.BODY * (n + 1)
+    torque = P[t + kernels.GEAR] * P[t + kernels.K_TAU]
+    for j in range(n):
+        obs[28 + j] = s[7 + j]
+        obs[28 + n + j] = s[nq + 6 + j]
+        obs[28 + 2 * n + j] = torque * s[nq + 6 + n + j]  # tau = N k_tau i
+    obs[28 + 3 * n] = k * dt
+    e0, e1, e2 = measured[0] - table[k, 0], measured[1] - table[k, 1], measured[2] - table[k, 2]
+    error = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    aux[AUX_ERROR] = error
+    return error
+
+
+@njit(cache=True, error_model="numpy")
+def _step_rows(P, S, steps, actions, active, table, cfg, obs, aux, codes, first, last):
     n = actions.shape[1]
     nq, nv = 7 + n, 6 + n
     m = S.shape[1]
     work = kernels._work(n)
-    new = np.empty(m)
-    u = np.empty(n)
-    v_max, max_rate, max_current, max_error = (
-        cfg[CFG_MAX_VOLTAGE],
-        cfg[CFG_MAX_RATE],
-        cfg[CFG_MAX_CURRENT],
-        cfg[CFG_MAX_ERROR],
-    )
+    new, u, measured = np.empty(m), np.empty(n), np.empty(kernels.MEASURE)
+    v_max, max_rate, max_current = cfg[CFG_MAX_VOLTAGE], cfg[CFG_MAX_RATE], cfg[CFG_MAX_CURRENT]
+    max_error = cfg[CFG_MAX_ERROR]
     for i in range(first, last):
         if not active[i]:
             continue
@@ -70,13 +126,10 @@ def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes,
                 if abs(S[i, r]) > max_current:
                     code = RUNAWAY
         steps[i] += 1
-        kernels._invariants(P[i], S[i], n, work, measured[i])
-        _torques(P[i], S[i], n, aux[i])
-        error = _error(measured[i], targets[i])
+        error = _observe(P[i], S[i], n, steps[i], table, cfg[CFG_DT], work, measured, obs[i], aux[i])
         if code == NOT_DONE and error > max_error:
             code = TRACKING_BOUND
         codes[i] = code
-        aux[i, AUX_ERROR] = error
         aux[i, AUX_CLIPPED] = clipped
         aux[i, AUX_TRACK] = -cfg[CFG_ERROR_WEIGHT] * min(error, max_error)
         aux[i, AUX_VOLT] = -cfg[CFG_VOLTAGE_WEIGHT] * squares
@@ -86,73 +139,64 @@ def _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes,
 
 
 @njit(cache=True, error_model="numpy")
-def _torques(P, s, n, row):
-    """``tau = N k_tau i`` into the aux row's last ``n`` entries."""
-    t = kernels.BODY * (n + 1)
-    torque = P[t + kernels.GEAR] * P[t + kernels.K_TAU]
-    for k in range(n):
-        row[AUX_VOLTAGE + n + k] = torque * s[7 + n + 6 + n + k]
+def _check(steps, actions, active, n_table):
+    """The status of a step before any work: a non-finite action, or a table too short for ``k + 1``."""
+    for i in range(steps.shape[0]):
+        if active[i]:
+            for k in range(actions.shape[1]):
+                if not math.isfinite(actions[i, k]):
+                    return STEP_BAD_ACTION
+            if steps[i] + 1 >= n_table:
+                return STEP_SHORT_TABLE
+    return STEP_OK
 
 
 @njit(cache=True, error_model="numpy")
-def step_serial(P, S, steps, actions, active, targets, cfg, measured, aux, codes, n_threads=1):
+def step_serial(P, S, steps, actions, active, table, cfg, obs, aux, codes, n_threads=1):
     """One control period of the active rows, in this thread (see :func:`step_parallel`)."""
-    _step_rows(P, S, steps, actions, active, targets, cfg, measured, aux, codes, 0, S.shape[0])
+    status = _check(steps, actions, active, table.shape[0])
+    if status == STEP_OK:
+        _step_rows(P, S, steps, actions, active, table, cfg, obs, aux, codes, 0, S.shape[0])
+    return status
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def step_parallel(P, S, steps, actions, active, targets, cfg, measured, aux, codes, n_threads):
+def step_parallel(P, S, steps, actions, active, table, cfg, obs, aux, codes, n_threads):
     """One control period of the rows where ``active``: ``S`` (N, 13 + 3n) and ``steps`` (N,) in place, their
-    ``measured`` (N, 15: :func:`ffarm.physics.spatial.kernels.measure_state`), ``aux`` (N, 5 + 2n) and ``codes``
-    rows written; ``actions`` (N, n) normalized, ``targets`` (N, 3) each row's target after the period, ``P``
-    (N, .) each row's packed parameters. The rows are split into ``n_threads`` chunks, one per numba thread."""
-    rows = S.shape[0]
-    chunks = max(1, min(n_threads, rows))
-    for c in prange(chunks):
-        _step_rows(
-            P,
-            S,
-            steps,
-            actions,
-            active,
-            targets,
-            cfg,
-            measured,
-            aux,
-            codes,
-            rows * c // chunks,
-            rows * (c + 1) // chunks,
-        )
+    ``obs`` (N, 29 + 3n), ``aux`` (N, 11 + n) and ``codes`` rows written; ``actions`` (N, n) normalized, ``table``
+    (T, 9) the target ``(x_d, dx_d, ddx_d)`` at ``k dt``, ``P`` (N, .) each row's packed parameters. Returns
+    :data:`STEP_OK`, or, touching nothing, :data:`STEP_BAD_ACTION` or :data:`STEP_SHORT_TABLE`. The rows are
+    split into ``n_threads`` chunks, one per numba thread."""
+    status = _check(steps, actions, active, table.shape[0])
+    if status == STEP_OK:
+        rows = S.shape[0]
+        chunks = max(1, min(n_threads, rows))
+        for c in prange(chunks):
+            first, last = rows * c // chunks, rows * (c + 1) // chunks
+            _step_rows(P, S, steps, actions, active, table, cfg, obs, aux, codes, first, last)
+    return status
 
 
 @njit(cache=True, error_model="numpy")
-def measure_rows(P, S, rows, target, measured, aux):
-    """``measured``, the torques and the tracking error to ``target`` (3) in ``aux`` of the given rows (after a
-    reset); their other aux entries zeroed."""
+def observe_rows(P, S, steps, rows, table, dt, obs, aux):
+    """The observation, tracking error and momentum of the given rows at their steps (after a reset); their
+    other aux entries zeroed."""
     n = (S.shape[1] - 13) // 3
     work = kernels._work(n)
+    measured = np.empty(kernels.MEASURE)
     for i in rows:
-        kernels._invariants(P[i], S[i], n, work, measured[i])
         for r in range(aux.shape[1]):
             aux[i, r] = 0.0
-        _torques(P[i], S[i], n, aux[i])
-        aux[i, AUX_ERROR] = _error(measured[i], target)
-
-
-@njit(cache=True, error_model="numpy")
-def _error(measured, target):
-    """``||x - x_d||`` (m) of the end-effector ``measured[:3]``."""
-    e0, e1, e2 = measured[0] - target[0], measured[1] - target[1], measured[2] - target[2]
-    return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        _observe(P[i], S[i], n, steps[i], table, dt, work, measured, obs[i], aux[i])
 
 
 class SpatialBatch:
     """``num`` rows of one spatial environment's settings, each with its own parameters.
 
     ``P`` (num, .) packed parameters (:func:`ffarm.physics.spatial.kernels.pack_params`), ``S`` (num, 13 + 3n)
-    states, ``steps`` (num,) periods since each row's reset; after a step or reset ``measured`` (tip position and
-    velocity, momentum, centre of mass), ``aux`` (error, rewards, clipped flag, voltages, torques) and ``codes``
-    hold each row's outputs. ``targets[k]`` is ``(x_d, dx_d, ddx_d)`` at ``k dt``, a table over the horizon.
+    states, ``steps`` (num,) periods since each row's reset; after a step or reset ``obs`` (each row's
+    observation, :func:`observation_slices`), ``aux`` (error, rewards, clipped flag, momentum, voltages) and
+    ``codes`` hold each row's outputs. ``table[k]`` is ``(x_d, dx_d, ddx_d)`` at ``k dt``, extended as rows pass its end.
     """
 
     def __init__(
@@ -170,12 +214,10 @@ class SpatialBatch:
         self.S = np.zeros((num, 13 + 3 * self.n))
         self.steps = np.zeros(num, dtype=np.int64)
         self.trajectory, self.dt = trajectory, cfg["dt"]
-        self.cfg = np.zeros(9)
-        for index, key in enumerate(CFG_KEYS.split()):
-            self.cfg[index] = cfg[key]
-        self.table = np.concatenate(trajectory(np.arange(int(cfg["max_steps"]) + 2) * self.dt), axis=-1)
-        self.measured = np.zeros((num, kernels.MEASURE))
-        self.aux = np.zeros((num, AUX_VOLTAGE + 2 * self.n))
+        self.cfg = np.array([cfg[key] for key in CFG_KEYS.split()], dtype=float)
+        self.table = self._targets(int(cfg["max_steps"]) + 2)
+        self.obs = np.zeros((num, 29 + 3 * self.n))
+        self.aux = np.zeros((num, AUX_VOLTAGE + self.n))
         self.codes = np.zeros(num, dtype=np.int8)
         self._active = np.ones(num, dtype=np.bool_)
         self._kernel = kernel_for(num, step_serial, step_parallel)
@@ -183,35 +225,24 @@ class SpatialBatch:
 
         self._threads = numba.get_num_threads()
 
-    def targets(self, k: np.ndarray) -> np.ndarray:
-        """``(x_d, dx_d, ddx_d)`` (len(k), 9) at steps ``k``: the table, or the trajectory past its end."""
-        if k.size and k.max() < len(self.table):
-            return self.table[k]
-        return np.concatenate(self.trajectory(k * self.dt), axis=-1)
+    def _targets(self, length: int) -> np.ndarray:
+        return np.concatenate(self.trajectory(np.arange(length) * self.dt), axis=-1)
 
     def reset_rows(self, rows: np.ndarray, states: np.ndarray) -> None:
-        """Rows ``rows`` at ``states`` (len(rows), 13 + 3n), step 0, measured."""
+        """Rows ``rows`` at ``states`` (len(rows), 13 + 3n), step 0, observed."""
         self.S[rows] = states
         self.steps[rows] = 0
         self.codes[rows] = NOT_DONE
-        measure_rows(self.P, self.S, np.asarray(rows, dtype=np.int64), self.table[0], self.measured, self.aux)
-
-    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
-        """One period of the rows where ``active`` (all by default) under normalized ``actions`` (num, n);
-        returns each row's target after it (num, 9)."""
-        active = self._active if active is None else active
-        targets = self.targets(self.steps + active)
-        self._kernel(
-            self.P,
-            self.S,
-            self.steps,
-            actions,
-            active,
-            targets,
-            self.cfg,
-            self.measured,
-            self.aux,
-            self.codes,
-            self._threads,
+        observe_rows(
+            self.P, self.S, self.steps, np.asarray(rows, dtype=np.int64), self.table, self.dt, self.obs, self.aux
         )
-        return targets
+
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> int:
+        """One period of the rows where ``active`` (all by default) under normalized ``actions`` (num, n):
+        :data:`STEP_OK`, or :data:`STEP_BAD_ACTION` (a non-finite action of an active row; nothing done)."""
+        args: tuple[Any, ...] = (self.P, self.S, self.steps, actions, self._active if active is None else active)
+        status = self._kernel(*args, self.table, self.cfg, self.obs, self.aux, self.codes, self._threads)
+        if status == STEP_SHORT_TABLE:  # a row without a time limit ran past the horizon
+            self.table = self._targets(2 * len(self.table))
+            return self.step(actions, active)
+        return int(status)

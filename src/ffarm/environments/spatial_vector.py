@@ -37,10 +37,13 @@ from ffarm.environments.spatial_batch import (
     AUX_CLIPPED,
     AUX_END,
     AUX_ERROR,
+    AUX_MOMENTUM,
     AUX_TRACK,
     AUX_VOLT,
     AUX_VOLTAGE,
+    STEP_BAD_ACTION,
     SpatialBatch,
+    observation_slices,
 )
 from ffarm.environments.vector import _autoreset_mode
 from ffarm.physics.layout import NOT_DONE
@@ -92,6 +95,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.batch = SpatialBatch(params, self.num_envs, t.trajectory, t.settings())
+        self._slices = observation_slices(self.n)
         self.true_params: list[SpatialPlantParams] = params
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
@@ -148,11 +152,10 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
     def step(self, actions: np.ndarray):
         """Advance every sub-environment by one control period (see the module's autoreset notes)."""
         actions = actions_array(actions, (self.num_envs, self.n), "actions")
-        if not np.all(np.isfinite(actions)):
-            raise ValueError("actions must be finite normalized voltages")
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         b = self.batch
-        b.step(actions, ~resetting)
+        if b.step(actions, ~resetting) == STEP_BAD_ACTION:
+            raise ValueError("actions must be finite normalized voltages (every row stepped)")
         codes = np.where(resetting, NOT_DONE, b.codes)
         terminated = codes != NOT_DONE
         truncated = ~resetting & ~terminated & (b.steps >= self.max_steps)
@@ -179,8 +182,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         return self._observation(), rewards, terminated, truncated, info
 
     def _observation(self) -> dict[str, np.ndarray]:
-        b = self.batch
-        return observation(b.S, b.measured, b.aux, b.targets(b.steps), b.steps, self.dt)
+        return observation(self.batch.obs, self._slices)
 
     def _info(self, mask: np.ndarray, codes: np.ndarray | None = None) -> dict[str, Any]:
         """Gymnasium's vector info of the batch's rows, every key masked by ``mask`` (other rows zero)."""
@@ -191,7 +193,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
             "voltage": aux[:, AUX_VOLTAGE : AUX_VOLTAGE + n],
             "action_clipped": aux[:, AUX_CLIPPED] != 0.0,
             "tracking_error": aux[:, AUX_ERROR],
-            "momentum": np.where(mask[:, None], b.measured[:, 6:12], 0.0),
+            "momentum": aux[:, AUX_MOMENTUM : AUX_MOMENTUM + 6],
             "reward_tracking": aux[:, AUX_TRACK],
             "reward_voltage": aux[:, AUX_VOLT],
             "reward_termination": aux[:, AUX_END],
