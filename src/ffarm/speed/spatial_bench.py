@@ -19,24 +19,26 @@ SPATIAL_VECTOR_N = 1024  # the spatial vector env's N (a step costs about 100 ti
 
 
 def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> None:
-    """Time ``step`` for about 0.3 s with the spatial env's compiled step timed apart; write the kernel's share
-    into ``row.note`` (the rest is the Python around it: checks, observation and info dicts, wrappers)."""
+    """Run ``step`` for about 0.3 s of CPU time with the spatial env's compiled step timed apart; write the kernel's
+    share into ``row.note`` (the rest is the Python around it: checks, observation and info dicts, wrappers).
+    CPU time (every thread of the process), not wall time: on a shared machine a descheduled process would
+    otherwise charge its waits to whatever it was running."""
     batch = env.unwrapped.batch
     kernel, spent = batch._kernel, [0.0]
 
     def timed(*args: Any) -> Any:
-        start = time.perf_counter()
+        start = time.process_time()
         out = kernel(*args)
-        spent[0] += time.perf_counter() - start
+        spent[0] += time.process_time() - start
         return out
 
     batch._kernel = timed
-    start = time.perf_counter()
-    while time.perf_counter() - start < 0.3:
+    start = time.process_time()
+    while time.process_time() - start < 0.3:
         step()
-    total = time.perf_counter() - start
+    total = time.process_time() - start
     batch._kernel = kernel
-    row.note = f"{what}; {spent[0] / total:.0%} of the step time in the compiled kernel, the rest Python around it"
+    row.note = f"{what}; {spent[0] / total:.0%} of the CPU time in the compiled kernel, the rest Python around it"
 
 
 def spatial_rows(n: int) -> tuple[Row, Row]:
