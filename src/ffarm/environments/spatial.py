@@ -10,16 +10,10 @@ from gymnasium import spaces
 
 from ffarm.environments.batch import actions_array
 from ffarm.environments.spatial_batch import (
-    AUX_CLIPPED,
-    AUX_END,
-    AUX_ERROR,
-    AUX_MOMENTUM,
-    AUX_TRACK,
-    AUX_VOLT,
-    AUX_VOLTAGE,
     CFG_KEYS,
     STEP_BAD_ACTION,
     SpatialBatch,
+    info_values,
     observation_sizes,
     observation_slices,
 )
@@ -268,18 +262,10 @@ class FreeFloatingArm3DEnv(gym.Env):
         return observation(self.batch.obs[0], self._slices), reward, terminated, truncated, info
 
     def _info(self) -> dict:
-        aux = self.batch.aux[0].copy()  # after a reset: zero voltages, clip flag and rewards
-        return {
-            "voltage": aux[AUX_VOLTAGE : AUX_VOLTAGE + self.n],
-            "action_clipped": bool(aux[AUX_CLIPPED]),
-            "tracking_error": float(aux[AUX_ERROR]),
-            "momentum": aux[AUX_MOMENTUM : AUX_MOMENTUM + 6],
-            "reward_tracking": float(aux[AUX_TRACK]),
-            "reward_voltage": float(aux[AUX_VOLT]),
-            "reward_termination": float(aux[AUX_END]),
-            "time": self.time,
-            "termination_code": self._code,
-        }
+        values = info_values(self.batch.aux[0].copy(), self.n)  # after a reset: zero voltages, clip flag, rewards
+        info: dict[str, Any] = {key: value.item() if value.ndim == 0 else value for key, value in values.items()}
+        info["time"], info["termination_code"] = self.time, self._code
+        return info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -54,6 +54,20 @@ def observation_sizes(n: int) -> dict[str, int]:
     }
 
 
+def info_values(aux: np.ndarray, n: int) -> dict[str, np.ndarray]:
+    """The info entries of an aux row (1-D) or rows (2-D), as views of it, but ``time`` and
+    ``termination_code``: ``voltage``, ``action_clipped``, ``tracking_error``, ``momentum``, ``reward_*``."""
+    return {
+        "voltage": aux[..., AUX_VOLTAGE : AUX_VOLTAGE + n],
+        "action_clipped": aux[..., AUX_CLIPPED] != 0.0,
+        "tracking_error": aux[..., AUX_ERROR],
+        "momentum": aux[..., AUX_MOMENTUM : AUX_MOMENTUM + 6],
+        "reward_tracking": aux[..., AUX_TRACK],
+        "reward_voltage": aux[..., AUX_VOLT],
+        "reward_termination": aux[..., AUX_END],
+    }
+
+
 def observation_slices(n: int) -> list[tuple[str, slice]]:
     """Each key's columns in an observation row."""
     out, start = [], 0

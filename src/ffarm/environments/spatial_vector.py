@@ -33,19 +33,8 @@ from gymnasium.vector.utils import batch_space
 from ffarm.checks import number
 from ffarm.environments.batch import actions_array
 from ffarm.environments.spatial import FreeFloatingArm3DEnv, observation
-from ffarm.environments.spatial_batch import (
-    AUX_CLIPPED,
-    AUX_END,
-    AUX_ERROR,
-    AUX_MOMENTUM,
-    AUX_TRACK,
-    AUX_VOLT,
-    AUX_VOLTAGE,
-    STEP_BAD_ACTION,
-    SpatialBatch,
-    observation_slices,
-)
-from ffarm.environments.vector import _autoreset_mode
+from ffarm.environments.spatial_batch import STEP_BAD_ACTION, SpatialBatch, info_values, observation_slices
+from ffarm.environments.vector import _autoreset_mode, reset_mask, reset_seeds, sub_generator
 from ffarm.physics.layout import NOT_DONE
 from ffarm.physics.spatial.params import SpatialPlantParams
 
@@ -111,25 +100,14 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
 
     def sub_rng(self, i: int) -> np.random.Generator:
         """Sub-environment ``i``'s generator (created unseeded on first use, as ``gym.Env.np_random``)."""
-        rng = self._rngs[i]
-        if rng is None:
-            rng, _ = seeding.np_random()
-            self._rngs[i] = rng
-        return rng
+        return sub_generator(self._rngs, i)
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset all sub-environments, or those of ``options["reset_mask"]``; an int ``seed`` seeds row ``i``
         with ``seed + i``, a list gives each row its own (None: keep drawing from its generator)."""
-        n = self.num_envs
-        seeds = [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
-        if len(seeds) != n:
-            raise ValueError(f"reset takes {n} seeds (one per sub-environment), got {len(seeds)}")
+        seeds = reset_seeds(seed, self.num_envs)
         options = {} if options is None else dict(options)
-        mask = options.pop("reset_mask", None)
-        if mask is None:
-            mask = np.ones(n, dtype=np.bool_)
-        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
-            raise ValueError(f"options['reset_mask'] must be a boolean array of shape ({n},) with a True, got {mask!r}")
+        mask = reset_mask(options, self.num_envs)
         if options:
             raise ValueError(f"reset takes no options but reset_mask, got {sorted(options)}")
         super().reset(seed=seed if isinstance(seed, int) else None)
@@ -160,7 +138,8 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         terminated = codes != NOT_DONE
         truncated = ~resetting & ~terminated & (b.steps >= self.max_steps)
         done = terminated | truncated
-        rewards = b.aux[:, AUX_TRACK] + b.aux[:, AUX_VOLT] + b.aux[:, AUX_END]
+        step_info = info_values(b.aux, self.n)
+        rewards = step_info["reward_tracking"] + step_info["reward_voltage"] + step_info["reward_termination"]
         rewards[resetting] = 0.0
         extra: dict[str, Any] = {}
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
@@ -186,20 +165,10 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
 
     def _info(self, mask: np.ndarray, codes: np.ndarray | None = None) -> dict[str, Any]:
         """Gymnasium's vector info of the batch's rows, every key masked by ``mask`` (other rows zero)."""
-        b, n = self.batch, self.n
-        aux = np.where(mask[:, None], b.aux, 0.0)
-        codes = b.codes if codes is None else codes
-        values = {
-            "voltage": aux[:, AUX_VOLTAGE : AUX_VOLTAGE + n],
-            "action_clipped": aux[:, AUX_CLIPPED] != 0.0,
-            "tracking_error": aux[:, AUX_ERROR],
-            "momentum": aux[:, AUX_MOMENTUM : AUX_MOMENTUM + 6],
-            "reward_tracking": aux[:, AUX_TRACK],
-            "reward_voltage": aux[:, AUX_VOLT],
-            "reward_termination": aux[:, AUX_END],
-            "time": np.where(mask, b.steps * self.dt, 0.0),
-            "termination_code": np.where(mask, codes, NOT_DONE).astype(np.int64),
-        }
+        values: dict[str, np.ndarray] = info_values(np.where(mask[:, None], self.batch.aux, 0.0), self.n)
+        values["time"] = np.where(mask, self.batch.steps * self.dt, 0.0)
+        codes = self.batch.codes if codes is None else codes
+        values["termination_code"] = np.where(mask, codes, NOT_DONE).astype(np.int64)
         info: dict[str, Any] = {}
         for key, value in values.items():
             info[key], info[f"_{key}"] = value, mask

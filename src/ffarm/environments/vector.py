@@ -71,6 +71,35 @@ def _autoreset_mode(value: AutoresetMode | str) -> AutoresetMode:
     raise ValueError(f"autoreset_mode must be one of {[m.name.lower() for m in AutoresetMode]}, got {value!r}")
 
 
+def reset_seeds(seed: int | list[int | None] | None, n: int) -> list[int | None]:
+    """Each of ``n`` sub-environments' seed: an int ``s`` gives row ``i`` ``s + i``, a list its own, None none."""
+    seeds: list[int | None] = (
+        [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
+    )
+    if len(seeds) != n:
+        raise ValueError(f"reset takes {n} seeds (one per sub-environment), got {len(seeds)}")
+    return seeds
+
+
+def reset_mask(options: dict, n: int) -> np.ndarray:
+    """``options["reset_mask"]`` (popped) checked, or all ``n`` rows."""
+    mask = options.pop("reset_mask", None)
+    if mask is None:
+        return np.ones(n, dtype=np.bool_)
+    if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
+        raise ValueError(f"options['reset_mask'] must be a boolean array of shape ({n},) with a True, got {mask!r}")
+    return mask
+
+
+def sub_generator(rngs: list[np.random.Generator | None], i: int) -> np.random.Generator:
+    """Row ``i``'s generator in ``rngs``, created unseeded on first use (as ``gym.Env.np_random``)."""
+    rng = rngs[i]
+    if rng is None:
+        rng, _ = seeding.np_random()
+        rngs[i] = rng
+    return rng
+
+
 class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` sub-environments configured by the keyword arguments of
     :class:`~ffarm.environments.arm.FreeFloatingArmEnv` (an :class:`EnvConfig`, ``self.config``).
@@ -130,11 +159,7 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
 
     def sub_rng(self, i: int) -> np.random.Generator:
         """Sub-environment ``i``'s generator (created unseeded on first use, as ``gym.Env.np_random``)."""
-        rng = self._rngs[i]
-        if rng is None:
-            rng, _ = seeding.np_random()
-            self._rngs[i] = rng
-        return rng
+        return sub_generator(self._rngs, i)
 
     # ------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
@@ -147,15 +172,9 @@ class FreeFloatingArmVectorEnv(gym.vector.VectorEnv):
         member draws none, and runs exactly the episode of its member's own environment seeded alike.
         """
         n = self.num_envs
-        seeds = [None] * n if seed is None else [seed + i for i in range(n)] if isinstance(seed, int) else list(seed)
-        if len(seeds) != n:
-            raise ValueError(f"reset takes {n} seeds (one per sub-environment), got {len(seeds)}")
+        seeds = reset_seeds(seed, n)
         options = {} if options is None else dict(options)
-        mask = options.pop("reset_mask", None)
-        if mask is None:
-            mask = np.ones(n, dtype=np.bool_)
-        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,) and mask.any()):
-            raise ValueError(f"options['reset_mask'] must be a boolean array of shape ({n},) with a True, got {mask!r}")
+        mask = reset_mask(options, n)
         states: list[np.ndarray | None] = [None] * n
         if "state" in options:
             value = options.pop("state")
