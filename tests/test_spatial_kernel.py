@@ -222,3 +222,27 @@ def test_the_env_steps_as_the_mujoco_plant_did(n: int) -> None:
         assert abs(reward - (-min(error, 1.5) - 0.01 * float(clipped @ clipped))) < 1e-12
         assert not terminated
     assert truncated and info["tracking_error"] < 2e-3  # the DSC tracked the circle: a real closed loop
+
+
+def test_the_envs_step_without_mujoco(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Stepping and resetting the single and the vector env call no MuJoCo function: the kernel does it all."""
+    import gymnasium as gym
+    import mujoco
+
+    import ffarm  # noqa: F401  (registers the ids)
+
+    single = gym.make("FreeFloatingArm3D-v0")
+    vector = gym.make_vec("FreeFloatingArm3D-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    single.reset(seed=20_070)
+    vector.reset(seed=20_070)
+
+    def refuse(*args: object) -> None:
+        raise AssertionError("MuJoCo called on the step path")
+
+    for name in ("mj_forward", "mj_step", "mj_fullM", "mj_jacSite", "mj_subtreeVel"):
+        monkeypatch.setattr(mujoco, name, refuse)
+    for _ in range(5):
+        single.step(np.full(7, 0.3))
+        vector.step(np.full((3, 7), 0.3))
+    single.reset(seed=20_071)
+    vector.reset(seed=20_071)
