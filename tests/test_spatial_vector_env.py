@@ -123,3 +123,13 @@ def test_many_rows_use_the_threaded_kernel_with_the_same_numbers() -> None:
         obs, *_ = many.step(a)
         few_obs, *_ = few.step(a[:4])
     assert all(np.array_equal(obs[key][:4], few_obs[key]) for key in obs)
+
+
+def test_make_vec_truncates_at_the_registered_horizon_or_sooner() -> None:
+    def horizon(**kwargs) -> int:
+        return gym.make_vec(SPATIAL_ID, 2, vectorization_mode="vector_entry_point", **kwargs).unwrapped.max_steps
+
+    assert horizon() == 2000 and horizon(duration=1.0) == 100 and horizon(duration=1.0, max_episode_steps=50) == 50
+    assert horizon(duration=30.0) == 2000 and horizon(duration=30.0, max_episode_steps=-1) == 3000
+    with pytest.raises(ValueError, match=r"max_episode_steps must be in \[1, inf\], got 0"):
+        horizon(max_episode_steps=0)
