@@ -92,6 +92,10 @@ def test_disabled_autoreset_and_masked_resets() -> None:
         FreeFloatingArm3DVectorEnv(0)
     with pytest.raises(ValueError, match=r"true_params must be one parameter set or 3, got 2"):
         FreeFloatingArm3DVectorEnv(3, true_params=["true", "nominal"])
+    from ffarm.physics.spatial.params import spatial_preset
+
+    with pytest.raises(ValueError, match=r"true_params\[1\] has 6 joints but n_joints is 7"):
+        FreeFloatingArm3DVectorEnv(2, true_params=["true", spatial_preset("true", 6)])
     with pytest.raises(ValueError, match=r"does not render"):
         FreeFloatingArm3DVectorEnv(2, render_mode="rgb_array")
 

@@ -35,7 +35,9 @@ def observation(row: np.ndarray, slices: list[tuple[str, slice]]) -> dict[str, n
     return {key: np.ascontiguousarray(row[:, columns]) for key, columns in slices}
 
 
-def _params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
+def check_params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
+    """``value`` (a parameter set or a preset's name) as a :class:`SpatialPlantParams` of ``n_joints``, or an
+    error naming ``name`` and what is allowed."""
     if isinstance(value, str):
         return spatial_preset(value, n_joints)
     if not isinstance(value, SpatialPlantParams):
@@ -175,8 +177,8 @@ class FreeFloatingArm3DEnv(gym.Env):
             raise ValueError(f"joint_angle_noise must be in [0, pi] rad, got {joint_angle_noise!r}")
         self.render_mode = render_mode
         self.n = n_joints
-        self.true_params = _params(true_params, n_joints, "true_params")
-        self.nominal_params = _params(nominal_params, n_joints, "nominal_params")
+        self.true_params = check_params(true_params, n_joints, "true_params")
+        self.nominal_params = check_params(nominal_params, n_joints, "nominal_params")
         self.trajectory = Circle3D() if trajectory is None else trajectory
         start = HOME_7[:n_joints] if initial_joint_pos is None else initial_joint_pos
         self.initial_joint_pos = np.asarray(start, dtype=float)

@@ -32,7 +32,7 @@ from gymnasium.vector.utils import batch_space
 
 from ffarm.checks import number
 from ffarm.environments.batch import actions_array
-from ffarm.environments.spatial import FreeFloatingArm3DEnv, observation
+from ffarm.environments.spatial import FreeFloatingArm3DEnv, check_params, observation
 from ffarm.environments.spatial_batch import STEP_BAD_ACTION, SpatialBatch, info_values, observation_slices
 from ffarm.environments.vector import _autoreset_mode, reset_mask, reset_seeds, sub_generator
 from ffarm.physics.layout import NOT_DONE
@@ -69,7 +69,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
             if len(rows) != self.num_envs:
                 raise ValueError(f"true_params must be one parameter set or {self.num_envs}, got {len(rows)}")
             self.template = FreeFloatingArm3DEnv(true_params=rows[0], **kwargs)
-            params = [FreeFloatingArm3DEnv(true_params=p, **kwargs).true_params for p in rows]  # each checked
+            params = [check_params(p, self.template.n, f"true_params[{i}]") for i, p in enumerate(rows)]
         else:
             self.template = FreeFloatingArm3DEnv(true_params=rows, **kwargs)
             params = [self.template.true_params] * self.num_envs
@@ -133,7 +133,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         b = self.batch
         if b.step(actions, ~resetting) == STEP_BAD_ACTION:
-            raise ValueError("actions must be finite normalized voltages (every row stepped)")
+            raise ValueError("actions must be finite normalized voltages in every row stepped")
         codes = np.where(resetting, NOT_DONE, b.codes)
         terminated = codes != NOT_DONE
         truncated = ~resetting & ~terminated & (b.steps >= self.max_steps)
