@@ -220,6 +220,12 @@ def test_the_env_steps_as_the_mujoco_plant_did(n: int) -> None:
         assert np.abs(obs["ee_pos"] - tip[0]).max() < 1e-12 and np.abs(obs["ee_vel"] - tip[1]).max() < 1e-11
         assert np.abs(info["momentum"] - np.concatenate(plant.momentum(s))).max() < 1e-11
         assert abs(reward - (-min(error, 1.5) - 0.01 * float(clipped @ clipped))) < 1e-12
+        qpos, qvel, current = plant.split(s)
+        target = env.trajectory((k + 1) * env.dt)
+        expected = {"base_pos": qpos[:3], "base_quat": qpos[3:7], "base_vel": qvel[:3], "base_ang_vel": qvel[3:6]}
+        expected.update(joint_pos=qpos[7:], joint_vel=qvel[6:], torque=plant.torque(current))
+        expected.update(target_pos=target[0], target_vel=target[1], target_acc=target[2], time=[(k + 1) * env.dt])
+        assert all(np.abs(obs[key] - value).max() < 1e-11 for key, value in expected.items())
         assert not terminated
     assert truncated and info["tracking_error"] < 2e-3  # the DSC tracked the circle: a real closed loop
 
