@@ -190,11 +190,11 @@ def test_parameters_are_data_and_rows_hold_their_own() -> None:
 def test_bad_parameters_raise_clear_errors() -> None:
     with pytest.raises(TypeError, match=r"params must be a SpatialPlantParams"):
         kernels.pack_params("true")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"P must have 22 \(n \+ 1\) \+ 9 entries"):
-        kernels.joints_of(np.zeros(40))
     with pytest.raises(ValueError, match=r"engine must be 'kernel' or 'mujoco'"):
         plant = SpatialPlant(spatial_preset("true", 6))
         plant.step(plant.state(np.zeros(6)), np.zeros(6), 0.01, engine="numpy")
+    with pytest.raises(ValueError, match=r"s and voltage must have 31 and 6 entries, got \(34,\), \(6,\)"):
+        plant.step(np.zeros(34), np.zeros(6), 0.01)  # the compiled kernel reads what it is given: checked before
 
 
 @pytest.mark.parametrize("n", [7, 6])

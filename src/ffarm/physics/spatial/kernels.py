@@ -27,7 +27,9 @@ columns map MuJoCo's ``(v0, w0)`` (inertial linear velocity, base-frame angular 
 
 The parameters are an array (:func:`pack_params` of a :class:`SpatialPlantParams`), not
 compile-time constants, so that one compiled function serves every parameter set and a batch
-may hold a different one per row. tests/test_spatial_kernel.py checks ``M``, ``c``, ``qacc``, the
+may hold a different one per row. The entry points do not check shapes (compiled code reads what it is given):
+:meth:`SpatialPlant.step` and :class:`ffarm.environments.spatial_batch.SpatialBatch` pass consistent arrays.
+tests/test_spatial_kernel.py checks ``M``, ``c``, ``qacc``, the
 end-effector and the momentum against MuJoCo (``mj_forward``, ``mj_fullM``, ``mj_jacSite``) at
 random states, a 10-s open-loop trajectory against the MuJoCo RK4 path, momentum conservation and
 fourth-order convergence, for 7 and 6 joints; the tolerances are in its docstring.
@@ -77,14 +79,6 @@ def pack_params(params: SpatialPlantParams) -> np.ndarray:
     P[t + K_TAU], P[t + IND], P[t + RES], P[t + K_E] = motor.k_tau, motor.L, motor.R, motor.k_e
     P[t + GEAR], P[t + ARMATURE] = motor.gear, motor.armature
     return P
-
-
-def joints_of(P: np.ndarray) -> int:
-    """The joint count of a packed parameter vector, or a ValueError naming what is allowed."""
-    n, rest = divmod(P.shape[-1] - TAIL - BODY, BODY)
-    if rest or n < 1:
-        raise ValueError(f"P must have 22 (n + 1) + 9 entries for n joints (pack_params), got {P.shape[-1]}")
-    return n
 
 
 # ----------------------------------------------------------------------------------------------

@@ -148,9 +148,13 @@ class SpatialPlant:
         (``project``) the projection onto the momentum and the centre of mass's motion.
         ``engine``: ``"kernel"`` (one compiled call, :mod:`ffarm.physics.spatial.kernels`) or
         ``"mujoco"`` (the reference: each derivative one ``mj_forward``); they agree to rounding."""
-        voltage = np.asarray(voltage, dtype=float)
+        voltage, s = np.asarray(voltage, dtype=float), np.asarray(s, dtype=float)
+        if s.shape != (self.state_size,) or voltage.shape != (self.n,):
+            raise ValueError(
+                f"s and voltage must have {self.state_size} and {self.n} entries, got {s.shape}, {voltage.shape}"
+            )
         if engine == "kernel":
-            return kernels.advance(self.P, np.asarray(s, dtype=float), voltage, float(dt), int(substeps), project)
+            return kernels.advance(self.P, s, voltage, float(dt), int(substeps), project)
         if engine != "mujoco":
             raise ValueError(f"engine must be 'kernel' or 'mujoco', got {engine!r}")
         h = dt / substeps
