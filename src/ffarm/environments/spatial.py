@@ -10,9 +10,18 @@ from gymnasium import spaces
 
 from ffarm.checks import number
 from ffarm.environments.batch import actions_array
-from ffarm.physics.layout import NON_FINITE, NOT_DONE, REASONS, RUNAWAY, TRACKING_BOUND
+from ffarm.environments.spatial_batch import (
+    CFG_KEYS,
+    STEP_BAD_ACTION,
+    SpatialBatch,
+    info_values,
+    observation_sizes,
+    observation_slices,
+)
+from ffarm.physics.layout import NOT_DONE, REASONS
 from ffarm.physics.payload import Payload, PayloadSpec
 from ffarm.physics.spatial.episode import capture, perturbed, with_payload
+from ffarm.physics.spatial.kernels import pack_params
 from ffarm.physics.spatial.params import N_JOINT_VARIANTS, SpatialPlantParams, spatial_preset
 from ffarm.physics.spatial.plant import BASE_QVEL, SpatialPlant
 from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, SpatialTrajectory, make_spatial_trajectory
@@ -21,26 +30,18 @@ from ffarm.tasks.spatial import SPATIAL_DT, SPATIAL_DURATION, SpatialTrajectory,
 HOME_7 = (0.0, 0.6, 0.0, -1.5, 0.0, 0.6, 0.0)
 
 
-def observation_sizes(n: int) -> dict[str, int]:
-    """The keys of the Dict observation and their sizes, for ``n`` joints (the docstring table's order)."""
-    return {
-        "ee_pos": 3,
-        "ee_vel": 3,
-        "target_pos": 3,
-        "target_vel": 3,
-        "target_acc": 3,
-        "base_pos": 3,
-        "base_quat": 4,
-        "base_vel": 3,
-        "base_ang_vel": 3,
-        "joint_pos": n,
-        "joint_vel": n,
-        "torque": n,
-        "time": 1,
-    }
+def observation(row: np.ndarray, slices: list[tuple[str, slice]]) -> dict[str, np.ndarray]:
+    """The Dict observation of a batch's observation row (1-D) or rows (2-D: a leading batch axis), each entry
+    a new array (``slices``: :func:`~ffarm.environments.spatial_batch.observation_slices`)."""
+    if row.ndim == 1:
+        row = row.copy()  # one copy; the entries are its parts
+        return {key: row[columns] for key, columns in slices}
+    return {key: np.ascontiguousarray(row[:, columns]) for key, columns in slices}
 
 
-def _params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
+def check_params(value: SpatialPlantParams | str, n_joints: int, name: str) -> SpatialPlantParams:
+    """``value`` (a parameter set or a preset's name) as a :class:`SpatialPlantParams` of ``n_joints``, or an
+    error naming ``name`` and what is allowed."""
     if isinstance(value, str):
         return spatial_preset(value, n_joints)
     if not isinstance(value, SpatialPlantParams):
@@ -63,8 +64,9 @@ class FreeFloatingArm3DEnv(gym.Env):
     joints (7, or 6 with the iiwa's joint 7 locked). Actions are armature voltages. The simulated
     plant is the *true* parameter set; ``nominal_params`` (``env.unwrapped.nominal_params``, and
     its dynamics ``env.unwrapped.nominal_plant``) is all a controller may know. Model and conventions: docs/model.md, section 9. Each control
-    period integrates the mechanics (MuJoCo) and the motors (3) with ``substeps`` RK4 steps under
-    the held voltage (:class:`ffarm.physics.spatial.plant.SpatialPlant`).
+    period integrates the mechanics (1) and the motors (3) with ``substeps`` RK4 steps under the held
+    voltage, in one compiled call (:mod:`ffarm.physics.spatial.kernels`, checked against MuJoCo's
+    :class:`ffarm.physics.spatial.plant.SpatialPlant`); MuJoCo renders.
 
     ## Action Space
 
@@ -199,8 +201,8 @@ class FreeFloatingArm3DEnv(gym.Env):
             raise ValueError(f"joint_angle_noise must be in [0, pi] rad, got {joint_angle_noise!r}")
         self.render_mode = render_mode
         self.n = n_joints
-        self.true_params = _params(true_params, n_joints, "true_params")
-        self.nominal_params = _params(nominal_params, n_joints, "nominal_params")
+        self.true_params = check_params(true_params, n_joints, "true_params")
+        self.nominal_params = check_params(nominal_params, n_joints, "nominal_params")
         self.trajectory = make_spatial_trajectory("circle" if trajectory is None else trajectory)
         self.base_spin = np.zeros(3) if base_spin is None else np.asarray(base_spin, dtype=float)
         if self.base_spin.shape != (3,) or not np.all(np.abs(self.base_spin) <= 10.0):
@@ -220,10 +222,13 @@ class FreeFloatingArm3DEnv(gym.Env):
         self.max_rate, self.max_current = _positive("max_rate", max_rate), _positive("max_current", max_current)
         self.max_steps = round(self.duration / self.dt)
         self._true_plant = SpatialPlant(self.true_params)
-        self.plant = self._true_plant  # this episode's true plant: drawn (param_spread), then with the payload
+        # MuJoCo: rendering, and M, c, J for whoever asks; this episode's true plant (drawn, then with the payload)
+        self.plant = self._true_plant
         self.payload: Payload | None = None
         self._capture_step = -1 if self.payload_spec is None else self.payload_spec.capture_step(self.dt)
         self._grasped = True
+        self.batch = SpatialBatch(self.true_params, 1, self.trajectory, self.settings())
+        self._slices = observation_slices(n_joints)
         self.action_space = spaces.Box(-1.0, 1.0, (n_joints,), np.float32)
         bounds = {"base_quat": 1.0}
         self.observation_space = spaces.Dict(
@@ -232,11 +237,31 @@ class FreeFloatingArm3DEnv(gym.Env):
                 for key, size in observation_sizes(n_joints).items()
             }
         )
-        self.state = self.plant.state(self.initial_joint_pos)
-        self.steps = 0
-        self._code = NOT_DONE
+        self.batch.reset_rows(np.array([0]), self.plant.state(self.initial_joint_pos)[None])
         self._renderer: Any = None
         self._nominal_plant: SpatialPlant | None = None
+
+    def settings(self) -> dict[str, float]:
+        """The settings a :class:`~ffarm.environments.spatial_batch.SpatialBatch` of this environment needs."""
+        return {key: float(getattr(self, key)) for key in CFG_KEYS.split()}
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant's state ``(qpos, qvel, i)`` (a view: writing it sets the state)."""
+        return self.batch.S[0]
+
+    @state.setter
+    def state(self, value: np.ndarray) -> None:
+        self.batch.S[0] = value
+
+    @property
+    def steps(self) -> int:
+        """Control periods since the reset."""
+        return int(self.batch.steps[0])
+
+    @property
+    def _code(self) -> int:
+        return int(self.batch.codes[0])
 
     @property
     def time(self) -> float:
@@ -259,19 +284,17 @@ class FreeFloatingArm3DEnv(gym.Env):
             raise ValueError(f"reset takes no options, got {sorted(options)}")
         super().reset(seed=seed)
         rng = self.np_random
-        self.plant = self._true_plant
+        plant = self._true_plant
         if self.param_spread:
-            self.plant = SpatialPlant(perturbed(self.true_params, self.param_spread, rng))
+            plant = SpatialPlant(perturbed(self.true_params, self.param_spread, rng))
+        self._use(plant)
         spec = self.payload_spec
         if spec is not None:  # a random payload from a child generator: every other draw is as without one
             self.payload = spec.draw(rng.spawn(1)[0] if spec.random else None)
         self._grasped = self.payload is None or self.payload.mass == 0.0
         offset = rng.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
-        self.state = self._start(self.initial_joint_pos + offset)
-        self.steps = 0
-        self._code = NOT_DONE
-        obs, error = self._observe()
-        return obs, self._info(np.zeros(self.n), False, error, 0.0, 0.0, 0.0)
+        self.batch.reset_rows(np.array([0]), self._start(self.initial_joint_pos + offset)[None])
+        return observation(self.batch.obs[0], self._slices), self._info()
 
     def _start(self, joint_pos: np.ndarray) -> np.ndarray:
         """The start state at ``joint_pos``: at rest, or the base turning at ``base_spin`` with zero linear momentum."""
@@ -290,71 +313,32 @@ class FreeFloatingArm3DEnv(gym.Env):
         assert self.payload is not None
         after = SpatialPlant(with_payload(self.plant.params, self.payload))
         self.state = capture(self.plant, after, self.state)
-        self.plant, self._grasped = after, True
+        self._use(after)
+        self._grasped = True
+
+    def _use(self, plant: SpatialPlant) -> None:
+        """Simulate ``plant`` from now on: the batch's packed parameters and the MuJoCo plant."""
+        if plant is not self.plant:
+            self.plant = plant
+            self.batch.P[0] = pack_params(plant.params)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
         action = actions_array(action, (self.n,), "action")
-        if not np.all(np.isfinite(action)):
+        if np.all(np.isfinite(action)):  # a refused step changes nothing
+            self._grasp()
+        if self.batch.step(action[None]) == STEP_BAD_ACTION:
             raise ValueError(f"action must be finite normalized voltages, got {action!r}")
-        self._grasp()
-        clipped = np.clip(action, -1.0, 1.0)
-        voltage = clipped * self.max_voltage
-        new = self.plant.step(self.state, voltage, self.dt, self.substeps)
-        self.steps += 1
-        if not np.all(np.isfinite(new)):
-            self._code = NON_FINITE
-        else:
-            self.state = new
-            _, qvel, current = self.plant.split(new)
-            runaway = np.max(np.abs(qvel[3:])) > self.max_rate or np.max(np.abs(current)) > self.max_current
-            self._code = RUNAWAY if runaway else NOT_DONE
-        obs, error = self._observe()
-        if self._code == NOT_DONE and error > self.max_tracking_error:
-            self._code = TRACKING_BOUND
         terminated = self._code != NOT_DONE
         truncated = not terminated and self.steps >= self.max_steps
-        r_track = -self.error_weight * min(error, self.max_tracking_error)
-        r_volt = -self.voltage_weight * float(clipped @ clipped)
-        worst = self.error_weight * self.max_tracking_error + self.n * self.voltage_weight
-        r_end = -worst * max(self.max_steps - self.steps, 0) if terminated else 0.0
-        info = self._info(voltage, bool(np.any(np.abs(action) > 1.0)), error, r_track, r_volt, r_end)
-        return obs, r_track + r_volt + r_end, terminated, truncated, info
+        info = self._info()
+        reward = info["reward_tracking"] + info["reward_voltage"] + info["reward_termination"]
+        return observation(self.batch.obs[0], self._slices), reward, terminated, truncated, info
 
-    def _observe(self) -> tuple[dict[str, np.ndarray], float]:
-        qpos, qvel, current = self.plant.split(self.state)
-        ee_pos, ee_vel = self.plant.tip(self.state)
-        pos, vel, acc = self.trajectory(self.time)
-        values = {
-            "ee_pos": ee_pos,
-            "ee_vel": ee_vel,
-            "target_pos": pos,
-            "target_vel": vel,
-            "target_acc": acc,
-            "base_pos": qpos[:3],
-            "base_quat": qpos[3:7],
-            "base_vel": qvel[:3],
-            "base_ang_vel": qvel[3:BASE_QVEL],
-            "joint_pos": qpos[7:],
-            "joint_vel": qvel[BASE_QVEL:],
-            "torque": self.plant.torque(current),
-            "time": np.array([self.time]),
-        }
-        obs = {key: np.array(value, dtype=np.float64) for key, value in values.items()}
-        return obs, float(np.linalg.norm(ee_pos - pos))
-
-    def _info(self, voltage: np.ndarray, clipped: bool, error: float, track: float, volt: float, end: float) -> dict:
-        p, angular = self.plant.momentum(self.state)
-        return {
-            "voltage": np.array(voltage, dtype=np.float64),
-            "action_clipped": clipped,
-            "tracking_error": error,
-            "momentum": np.concatenate((p, angular)),
-            "reward_tracking": track,
-            "reward_voltage": volt,
-            "reward_termination": end,
-            "time": self.time,
-            "termination_code": self._code,
-        }
+    def _info(self) -> dict:
+        values = info_values(self.batch.aux[0].copy(), self.n)  # after a reset: zero voltages, clip flag, rewards
+        info: dict[str, Any] = {key: value.item() if value.ndim == 0 else value for key, value in values.items()}
+        info["time"], info["termination_code"] = self.time, self._code
+        return info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -15,7 +15,8 @@ so that a noisy neighbour on the machine slows all rows alike rather than one):
   Gymnasium's ``Pendulum-v1`` and MuJoCo's ``Reacher-v5`` (needs ``mujoco``: ``pip install
   ffarm[bench]``). Also ``substeps=8``, the former default, more accurate. And the spatial
   robot, ``FreeFloatingArm3D-v0`` (7 joints; the ``spatial`` extra), against MuJoCo's 7-joint
-  ``Pusher-v5``.
+  ``Pusher-v5``, and its native vector env at ``N = min(--num-envs, 1024)``; their notes say which share
+  of a step is the compiled kernel (:mod:`ffarm.physics.spatial.kernels`) and which the Python around it.
 * The native vector environment (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
   at ``N = --num-envs`` against Gymnasium's ``CartPoleVectorEnv`` at the same ``N``, in
   environment steps per second, with autoreset; at the default substeps and at 8.
@@ -55,16 +56,16 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from ffarm.speed.rates import Row, batched_rate, single_env_rate, vector_env_rate
+from ffarm.speed.spatial_bench import PUSHER, SPATIAL_SINGLE, SPATIAL_VECTOR_N, spatial_rows
+
 DEFAULT_ID = "FreeFloatingArm-v0"
-SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
-PUSHER = "Pusher-v5 (MuJoCo, single)"
 SB3_ENVS = 64  # environments of the SB3 rows: a typical n_envs for training
 PREVIOUS_N = 4096  # the N of the previous release's batched figures
 # The previous release's figures (docs/bench.md of ffarm 0.1.0, numpy DSC), by row name; rows naming "{n}"
@@ -84,71 +85,8 @@ PREVIOUS: dict[str, float] = {
 }
 
 
-@dataclass
-class Row:
-    """One measurement: ``rate`` (``unit``), the best over rounds; ``peers`` name the rows it is compared with."""
-
-    name: str
-    unit: str
-    measure: Callable[[float], float] | None
-    peers: tuple[str, ...] = ()
-    note: str = ""
-    rate: float = 0.0
-    previous: float | None = None  # the previous release's figure for this row (PREVIOUS), if any
-
-
 # ----------------------------------------------------------------------------------------------
 # Measurements: each takes the seconds it may run and returns a rate.
-
-
-def _single_env_rate(make: Callable[[], gym.Env]) -> Callable[[float], float]:
-    env = make()
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(256)]
-    for k in range(100):  # warm up: first-call costs (compilation, checker wrappers)
-        if any(env.step(actions[k])[2:4]):
-            env.reset()
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                _, _, terminated, truncated, _ = env.step(a)
-                if terminated or truncated:
-                    env.reset()
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps / elapsed
-
-    return measure
-
-
-def _batched_rate(step: Callable[[Any], Any], actions: list[Any], num_envs: int) -> Callable[[float], float]:
-    """A measurement of env-steps per second: ``step`` cycles through ``actions`` for ``seconds``."""
-
-    def measure(seconds: float) -> float:
-        steps, start = 0, time.perf_counter()
-        while True:
-            for a in actions:
-                step(a)
-            steps += len(actions)
-            elapsed = time.perf_counter() - start
-            if elapsed >= seconds:
-                return steps * num_envs / elapsed
-
-    return measure
-
-
-def _vector_env_rate(make: Callable[[], Any]) -> Callable[[float], float]:
-    env = make()
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(8)]
-    for a in actions[:3]:
-        env.step(a)
-    return _batched_rate(env.step, actions, env.num_envs)
 
 
 def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
@@ -158,7 +96,7 @@ def _sb3_rate(make: Callable[[], Any]) -> Callable[[float], float]:
     venv.reset()
     rng = np.random.default_rng(0)
     actions = [rng.uniform(-1, 1, (venv.num_envs, 2)).astype(np.float32) for _ in range(8)]
-    return _batched_rate(venv.step, actions, venv.num_envs)
+    return batched_rate(venv.step, actions, venv.num_envs)
 
 
 def _closed_loop_rate(env_id: str, n: int) -> Callable[[float], float]:
@@ -266,9 +204,9 @@ def build_rows(n: int) -> list[Row]:
         return lambda: gym.make_vec(DEFAULT_ID, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
 
     has_mujoco = importlib.util.find_spec("mujoco") is not None
-    reacher = _single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
-    pusher = _single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
-    spatial = _single_env_rate(lambda: gym.make(SPATIAL_ID)) if has_mujoco else None  # the spatial extra's plant
+    reacher = single_env_rate(lambda: gym.make("Reacher-v5")) if has_mujoco else None
+    pusher = single_env_rate(lambda: gym.make("Pusher-v5")) if has_mujoco else None
+    spatial = spatial_rows(min(n, SPATIAL_VECTOR_N)) if has_mujoco else None  # the spatial extra's plant
     n_sb3 = min(n, SB3_ENVS)
     sb3_rows = []
     if importlib.util.find_spec("stable_baselines3") is not None:
@@ -318,33 +256,25 @@ def build_rows(n: int) -> list[Row]:
         Row(
             f"{DEFAULT_ID} (single, default accuracy)",
             "steps/s",
-            _single_env_rate(lambda: gym.make(DEFAULT_ID)),
+            single_env_rate(lambda: gym.make(DEFAULT_ID)),
             peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
             note="substeps=4",
         ),
         Row(
             f"{DEFAULT_ID} (single, substeps=8)",
             "steps/s",
-            _single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
+            single_env_rate(lambda: gym.make(DEFAULT_ID, substeps=8)),
             peers=("Pendulum-v1 (single)", "Reacher-v5 (MuJoCo, single)"),
             note="more accurate (the former default)",
         ),
-        Row("Pendulum-v1 (single)", "steps/s", _single_env_rate(lambda: gym.make("Pendulum-v1"))),
+        Row("Pendulum-v1 (single)", "steps/s", single_env_rate(lambda: gym.make("Pendulum-v1"))),
         Row(
             "Reacher-v5 (MuJoCo, single)",
             "steps/s",
             reacher,
             note="" if reacher else "mujoco not installed: pip install ffarm[bench]",
         ),
-        Row(
-            f"{SPATIAL_ID} (single, 7 joints)",
-            "steps/s",
-            spatial,
-            peers=(PUSHER,),
-            note="dt 0.01 s, 4 RK4 substeps around MuJoCo's mj_forward"
-            if spatial
-            else "mujoco not installed: pip install ffarm[spatial]",
-        ),
+        *(spatial or [Row(SPATIAL_SINGLE, "steps/s", None, note="mujoco not installed: pip install ffarm[spatial]")]),
         Row(
             PUSHER,
             "steps/s",
@@ -356,21 +286,21 @@ def build_rows(n: int) -> list[Row]:
         Row(
             f"{DEFAULT_ID} vector, N={n}",
             "env-steps/s",
-            _vector_env_rate(make_vec()),
+            vector_env_rate(make_vec()),
             peers=(f"CartPoleVectorEnv, N={n}",),
             note="default substeps=4",
         ),
         Row(
             f"{DEFAULT_ID} vector, N={n}, substeps=8",
             "env-steps/s",
-            _vector_env_rate(make_vec(substeps=8)),
+            vector_env_rate(make_vec(substeps=8)),
             peers=(f"CartPoleVectorEnv, N={n}",),
             note="more accurate (the former default)",
         ),
         Row(
             f"CartPoleVectorEnv, N={n}",
             "env-steps/s",
-            _vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")),
+            vector_env_rate(lambda: gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")),
         ),
         *sb3_rows,
         Row(

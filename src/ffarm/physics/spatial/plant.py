@@ -12,11 +12,17 @@ No gravity and no external force: ``M(qpos) dqvel + c(qpos, qvel) = (0, 0, 0, 0,
 ``tau = gear k_tau i`` and ``L di/dt + R i + k_e gear dq = u`` (3). MuJoCo (``mj_forward``) gives
 the accelerations; the motors' ODE is integrated with the mechanics by classical RK4 over the
 whole state, the quaternion's derivative being ``dquat = quat * (0, w0) / 2``; the quaternion is
-renormalized after each RK4 step. As in the planar plant (docs/model.md, section 7), each control
-period ends with a projection onto the invariants: the centre of mass moved by ``dt p / m`` and
-the base twist re-solved so that the linear and angular momentum are those at its start
-(:meth:`SpatialPlant.project`). Neither projection lowers RK4's fourth order. The check against
-Pinocchio, the momentum and the convergence order are in tests/test_spatial_plant.py.
+renormalized after each RK4 step (:meth:`SpatialPlant.step`: by default one compiled call of
+:mod:`ffarm.physics.spatial.kernels`, which computes all of it without MuJoCo; ``engine="mujoco"``
+runs this module's own MuJoCo path, the reference it is checked against). As in the planar
+plant (docs/model.md, section 7), each control period ends with a projection onto the
+invariants: the centre of mass moved by ``dt p / m`` and the base twist re-solved so that the
+linear and angular momentum are those at its start (:meth:`SpatialPlant.project`). Neither projection lowers RK4's fourth order. The check against
+Pinocchio, the momentum and the convergence order are in tests/test_spatial_plant.py, the
+kernel's against this MuJoCo path in tests/test_spatial_kernel.py. ``mass_matrix``, ``bias`` and
+``tip_jacobian`` stay MuJoCo's (the controllers' :func:`~ffarm.physics.spatial.generalized.generalized`
+uses them); :func:`ffarm.physics.spatial.kernels.dynamics` and ``tip_jacobian`` compute the same
+compiled, from ``self.P``.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ try:
 except ImportError as err:
     raise ImportError(f"the spatial plant needs MuJoCo: pip install 'ffarm[spatial]' ({err})") from err
 
+from ffarm.physics.spatial import kernels
 from ffarm.physics.spatial.mjcf import mjcf
 from ffarm.physics.spatial.params import SpatialPlantParams, quat_to_matrix
 
@@ -69,6 +76,7 @@ class SpatialPlant:
         self.data = mujoco.MjData(self.model)
         self.tip_site = self.model.site("tip").id
         self.total_mass = float(mujoco.mj_getTotalmass(self.model))
+        self.P = kernels.pack_params(params)  # the compiled kernels' parameters
         self._jacp = np.zeros((3, self.nv))
         self._jacr = np.zeros((3, self.nv))
 
@@ -128,12 +136,28 @@ class SpatialPlant:
         return ds
 
     def step(
-        self, s: np.ndarray, voltage: np.ndarray, dt: float, substeps: int = 4, project: bool = True
+        self,
+        s: np.ndarray,
+        voltage: np.ndarray,
+        dt: float,
+        substeps: int = 4,
+        project: bool = True,
+        engine: str = "kernel",
     ) -> np.ndarray:
         """The state after ``dt`` s under the held ``voltage``: ``substeps`` RK4 steps, then
-        (``project``) the projection onto the momentum and the centre of mass's motion."""
+        (``project``) the projection onto the momentum and the centre of mass's motion.
+        ``engine``: ``"kernel"`` (one compiled call, :mod:`ffarm.physics.spatial.kernels`) or
+        ``"mujoco"`` (the reference: each derivative one ``mj_forward``); they agree to rounding."""
+        voltage, s = np.asarray(voltage, dtype=float), np.asarray(s, dtype=float)
+        if s.shape != (self.state_size,) or voltage.shape != (self.n,):
+            raise ValueError(
+                f"s and voltage must have {self.state_size} and {self.n} entries, got {s.shape}, {voltage.shape}"
+            )
+        if engine == "kernel":
+            return kernels.advance(self.P, s, voltage, float(dt), int(substeps), project)
+        if engine != "mujoco":
+            raise ValueError(f"engine must be 'kernel' or 'mujoco', got {engine!r}")
         h = dt / substeps
-        voltage = np.asarray(voltage, dtype=float)
         p, angular, com = self._invariants(s)
         for _ in range(substeps):
             k1 = self.derivative(s, voltage)
