@@ -25,6 +25,7 @@ from ffarm.environments.spatial import FreeFloatingArm3DEnv
 from ffarm.evaluation.spatial import spatial_rollout
 from ffarm.physics.payload import Payload
 from ffarm.physics.spatial.episode import capture, perturbed, with_payload
+from ffarm.physics.spatial.kernels import pack_params
 from ffarm.physics.spatial.params import inertia_matrix, spatial_preset
 from ffarm.physics.spatial.plant import SpatialPlant
 from ffarm.scoring.tracks import tracks_of
@@ -126,6 +127,7 @@ def test_env_draws_its_true_plant_per_episode_from_the_seed() -> None:
     assert env.plant.params == plant and np.array_equal(first["joint_pos"], again["joint_pos"])
     env.reset(seed=10_003)
     assert env.plant.params != plant and env.nominal_params == spatial_preset("nominal")
+    np.testing.assert_array_equal(env.batch.P[0], pack_params(env.plant.params))  # what the kernel steps
     assert FreeFloatingArm3DEnv(param_spread=0.0).reset(seed=1) and env.true_params == spatial_preset("true")
 
 
@@ -184,6 +186,7 @@ def test_env_grasps_the_payload_at_its_time_unknown_to_the_nominal_model() -> No
         before.robot.total_mass + env.payload.mass
     )
     assert env.nominal_plant.params == spatial_preset("nominal")
+    np.testing.assert_array_equal(env.batch.P[0], pack_params(env.plant.params))  # the kernel steps the payload
     np.testing.assert_allclose(np.array(momentum), 0.0, atol=1e-9)  # at rest before, conserved through the capture
     drawn = env.payload
     env.reset(seed=10_006)
