@@ -1,9 +1,13 @@
 """Controllers of the spatial free-floating arm (``FreeFloatingArm3D-v0``), on the nominal model only.
 
-Each sees the observation and ``env.unwrapped.nominal_plant`` (the nominal parameters' MuJoCo
-model), from which :func:`ffarm.physics.spatial.generalized.generalized` gives the generalized
-Jacobian ``J*`` (3 x n), inertia ``H*`` and bias ``c*`` at the measured base pose, joint angles
-and velocities. With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
+Each sees the observation and ``env.unwrapped.nominal_plant`` (the nominal model), from which
+:func:`ffarm.physics.spatial.generalized.generalized_rows` gives the generalized Jacobian ``J*``
+(3 x n), inertia ``H*``, bias ``c*`` and drift ``a0`` at the measured base pose, joint angles and
+velocities: one compiled call for every row of a batched observation (``engine="kernel"``, the
+default), or, with ``engine="mujoco"``, the reference
+:func:`~ffarm.physics.spatial.generalized.generalized` from MuJoCo row by row (the same numbers to
+rounding, ``a0`` to its finite difference's error: tests/test_spatial_generalized.py). The laws are
+numpy over the rows. With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
 
 * :class:`SpatialComputedTorque` (``computed-torque``): ``ddq_d = J#(ddx_d - kd de - kp e - a0)``,
   ``tau_d = H* ddq_d + c* - d_null N dq``;
@@ -37,14 +41,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 
 from ffarm.checks import dataclass_numbers
 from ffarm.control.motor import torque_voltage
 from ffarm.physics.plant import MotorParams
-from ffarm.physics.spatial.generalized import Generalized, generalized
+from ffarm.physics.spatial.generalized import Generalized, generalized, generalized_rows
 from ffarm.physics.spatial.plant import SpatialPlant
 
 SPATIAL_KEYS = (
@@ -65,13 +69,24 @@ SPATIAL_KEYS = (
 
 
 def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
-    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j``, damped near singularities (module docstring).
+    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j`` (or a stack of them, ``(rows, 3, n)``),
+    damped near singularities (module docstring).
 
     Through the SVD ``J = U S V^T``, ``J# = V S (S^2 + lambda^2)^-1 U^T``: the same matrix, and the
     Moore-Penrose inverse when ``lambda = 0`` even if ``J`` has fewer columns than rows."""
     u, sigma, vt = np.linalg.svd(j, full_matrices=False)
-    lam2 = max_damping**2 * float(np.clip(1.0 - (sigma[-1] / threshold) ** 2, 0.0, 1.0))
-    return (vt.T * (sigma / (sigma**2 + lam2))) @ u.T
+    lam2 = max_damping**2 * np.clip(1.0 - (sigma[..., -1:] / threshold) ** 2, 0.0, 1.0)
+    return (np.swapaxes(vt, -1, -2) * (sigma / (sigma**2 + lam2))[..., None, :]) @ np.swapaxes(u, -1, -2)
+
+
+def times(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a x`` row by row: ``a`` (rows, k, m), ``x`` (rows, m)."""
+    return (a @ x[..., None])[..., 0]
+
+
+def transposed(a: np.ndarray) -> np.ndarray:
+    """Each row's ``a^T``."""
+    return np.swapaxes(a, -1, -2)
 
 
 @dataclass(frozen=True)
@@ -90,8 +105,8 @@ class NullSpaceGains:
 
 
 def null_space_motion(pinv: np.ndarray, j: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """``N dq = dq - J# J dq``: the self-motion the task does not see."""
-    return dq - pinv @ (j @ dq)
+    """``N dq = dq - J# J dq`` of each row: the self-motion the task does not see."""
+    return dq - times(pinv, times(j, dq))
 
 
 G = TypeVar("G", bound=NullSpaceGains)  # the gains dataclass of a controller
@@ -104,16 +119,26 @@ class SpatialPolicy(Generic[G]):
     takes the environment's Dict observation, unbatched (each value ``(k,)``) or batched
     (``(n_envs, k)``), and returns the normalized voltages ``u / max_voltage`` (``float32``, not
     clipped). An episode (re)starts at the first call, where ``episode_start`` says so, or when
-    the observed time goes back. Subclasses implement ``_voltage(obs, env, start) -> volts (n,)``
-    for one environment's observation.
+    the observed time goes back. Subclasses implement ``_voltage(obs, start) -> volts (rows, n)``
+    for the batched observation (each value ``(rows, k)``) and which rows start an episode.
+    ``engine``: ``"kernel"`` (compiled) or ``"mujoco"`` (the reference) computes the model (module docstring).
     """
 
     gains_class: type[G]
     observation_keys = SPATIAL_KEYS
 
     def __init__(
-        self, plant: SpatialPlant, max_voltage: float, dt: float, n_envs: int = 1, gains: G | None = None
+        self,
+        plant: SpatialPlant,
+        max_voltage: float,
+        dt: float,
+        n_envs: int = 1,
+        gains: G | None = None,
+        engine: Literal["kernel", "mujoco"] = "kernel",
     ) -> None:
+        if engine not in ("kernel", "mujoco"):
+            raise ValueError(f"engine must be 'kernel' or 'mujoco', got {engine!r}")
+        self.engine = engine
         if not isinstance(plant, SpatialPlant):
             raise TypeError(f"plant must be a SpatialPlant (env.unwrapped.nominal_plant), got {type(plant).__name__}")
         for name, value in (("max_voltage", max_voltage), ("dt", dt)):
@@ -161,27 +186,26 @@ class SpatialPolicy(Generic[G]):
         starts = np.zeros(rows, dtype=bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
         if starts.shape != (rows,):
             raise ValueError(f"episode_start must have {rows} entries, got shape {starts.shape}")
-        action = np.empty((rows, self.n), dtype=np.float32)
-        for env in range(rows):
-            one = {k: v[env] for k, v in obs.items()}
-            t = float(one["time"][0])
-            start = bool(starts[env] or not (t >= self._last_time[env]))
-            volts = self._voltage(one, env, start)
-            if volts.shape != (self.n,):
-                raise ValueError(f"observation's joint_pos must have {self.n} entries, got {one['joint_pos'].shape}")
-            self._last_time[env] = t
-            action[env] = volts / self.max_voltage
+        t = obs["time"][:, 0]
+        starts = starts | ~(t >= self._last_time)
+        volts = self._voltage(obs, starts)
+        self._last_time[:] = t
+        action = (volts / self.max_voltage).astype(np.float32)
         return (action if batched else action[0]), None
 
     def _generalized(self, obs: dict[str, np.ndarray], drift: bool = False) -> Generalized:
-        """``J*, H*, c*`` (and ``a0``) of the nominal model at the measured state."""
-        qpos = np.concatenate((obs["base_pos"], obs["base_quat"], obs["joint_pos"]))
-        qvel = np.concatenate((obs["base_vel"], obs["base_ang_vel"], obs["joint_vel"]))
-        if qpos.shape != (self.plant.nq,) or qvel.shape != (self.plant.nv,):
+        """``J*, H*, c*`` (and ``a0``; the kernel computes it always) of the nominal model at every row's measured
+        state, stacked (:func:`~ffarm.physics.spatial.generalized.generalized_rows`)."""
+        qpos = np.concatenate((obs["base_pos"], obs["base_quat"], obs["joint_pos"]), axis=1)
+        qvel = np.concatenate((obs["base_vel"], obs["base_ang_vel"], obs["joint_vel"]), axis=1)
+        if qpos.shape[1:] != (self.plant.nq,) or qvel.shape[1:] != (self.plant.nv,):
             raise ValueError(f"observation's joint_pos and joint_vel must have {self.n} entries (the nominal model's)")
-        return generalized(self.plant, qpos, qvel, drift)
+        if self.engine == "kernel":
+            return generalized_rows(self.plant.P, qpos, qvel)
+        each = [generalized(self.plant, a, b, drift) for a, b in zip(qpos, qvel, strict=True)]
+        return Generalized(*(np.stack([getattr(g, f.name) for g in each]) for f in dataclasses.fields(Generalized)))
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
 
@@ -206,15 +230,15 @@ class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
 
     gains_class = SpatialComputedTorqueGains
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         g = self._generalized(obs, drift=True)
         pinv = damped_pinv(g.jacobian, k.singular_threshold, k.max_damping)
         e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
         null = null_space_motion(pinv, g.jacobian, dq)
-        ddq_d = pinv @ (obs["target_acc"] - k.kd * de - k.kp * e - g.drift)
-        tau_d = g.inertia @ ddq_d + g.bias - k.d_null * null
+        ddq_d = times(pinv, obs["target_acc"] - k.kd * de - k.kp * e - g.drift)
+        tau_d = times(g.inertia, ddq_d) + g.bias - k.d_null * null
         return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
 
 
@@ -238,13 +262,13 @@ class SpatialTransposeJacobian(SpatialPolicy[SpatialTransposeJacobianGains]):
 
     gains_class = SpatialTransposeJacobianGains
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         j = self._generalized(obs).jacobian
         dq = obs["joint_vel"]
         null = null_space_motion(damped_pinv(j, k.singular_threshold, k.max_damping), j, dq)
         force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kd * (obs["ee_vel"] - obs["target_vel"])
-        return torque_voltage(self.motor, -j.T @ force - k.d_null * null, obs["torque"], dq, k.k_torque)
+        return torque_voltage(self.motor, -times(transposed(j), force) - k.d_null * null, obs["torque"], dq, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -295,38 +319,36 @@ class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
         self.qf = np.zeros((n_envs, self.n))  # filter state dq_f of (5) (rad/s)
         self.tauf = np.zeros((n_envs, self.n))  # filter state tau_f of (8) (N m)
 
-    def filter_gains(self, t: float) -> tuple[float, float]:
-        """``eps_2(t), eps_3(t)`` (s) of (15) with ``delta = e^{-decay t}``, floored by ``eps_floor``."""
-        k, delta = self.gains, float(np.exp(-self.gains.decay * t))
-        return max(k.rho2 * delta, k.eps_floor), max(k.rho3 * delta, k.eps_floor)
+    def filter_gains(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``eps_2(t), eps_3(t)`` (s) of (15) with ``delta = e^{-decay t}``, floored by ``eps_floor``, at each time ``t``."""
+        k, delta = self.gains, np.exp(-self.gains.decay * np.asarray(t, dtype=np.float64))
+        return np.maximum(k.rho2 * delta, k.eps_floor), np.maximum(k.rho3 * delta, k.eps_floor)
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k, m, dt = self.gains, self.motor, self.dt
         g = self._generalized(obs)
         j, h = g.jacobian, g.inertia
+        jt = transposed(j)
         pinv = damped_pinv(j, k.singular_threshold, k.max_damping)
         dq, tau = obs["joint_vel"], obs["torque"]
-        eps2, eps3 = self.filter_gains(float(obs["time"][0]))
+        eps2, eps3 = self.filter_gains(obs["time"])  # (rows, 1) each
         a2, a3 = -np.expm1(-dt / eps2), -np.expm1(-dt / eps3)
         z1 = obs["ee_pos"] - obs["target_pos"]
-        qbar = pinv @ (obs["target_vel"] - k.k1 * z1)  # (4)
-        if start:
-            self.qf[env] = qbar  # dq_f(0) = qbar(0)  (5)
-        qf = self.qf[env]
+        qbar = times(pinv, obs["target_vel"] - k.k1 * z1)  # (4)
+        self.qf[start] = qbar[start]  # dq_f(0) = qbar(0)  (5)
+        qf = self.qf
         ddqf, y2, z2 = (qbar - qf) * (a2 / dt), qf - qbar, dq - qf
-        s_hat = j @ dq - obs["target_vel"] + k.k1 * z1  # (7)
+        s_hat = times(j, dq) - obs["target_vel"] + k.k1 * z1  # (7)
         null = null_space_motion(pinv, j, dq)
-        inner = -k.k2 * z2 - j.T @ z1 + k.rho1 * j.T @ (j @ y2) - k.rho1 * j.T @ s_hat + ddqf
-        taubar = g.bias + h @ inner - k.d_null * null  # (6), plus the null-space damping
-        if start:
-            self.tauf[env] = taubar  # tau_f(0) = taubar(0)  (8)
-        tauf = self.tauf[env]
+        inner = -k.k2 * z2 + times(jt, -z1 + k.rho1 * times(j, y2) - k.rho1 * s_hat) + ddqf
+        taubar = g.bias + times(h, inner) - k.d_null * null  # (6), plus the null-space damping
+        self.tauf[start] = taubar[start]  # tau_f(0) = taubar(0)  (8)
+        tauf = self.tauf
         dtauf, z3 = (taubar - tauf) * (a3 / dt), tau - tauf
-        u = (
-            m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-k.k3 * z3 - np.linalg.solve(h, z2) / k.gamma3 + dtauf)
-        )  # (9)
-        self.qf[env] = qf + a2 * (qbar - qf)
-        self.tauf[env] = tauf + a3 * (taubar - tauf)
+        coupling = np.linalg.solve(h, z2[..., None])[..., 0] / k.gamma3  # H^-1 z2 / gamma3
+        u = m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-k.k3 * z3 - coupling + dtauf)  # (9)
+        self.qf = qf + a2 * (qbar - qf)
+        self.tauf = tauf + a3 * (taubar - tauf)
         return u
 
 
@@ -337,10 +359,12 @@ SPATIAL_CONTROLLERS: dict[str, type[SpatialPolicy[Any]]] = {
 }
 
 
-def make_spatial_baseline(name: str, env: Any, n_envs: int = 1, **gains: float) -> SpatialPolicy[Any]:
+def make_spatial_baseline(
+    name: str, env: Any, n_envs: int = 1, engine: Literal["kernel", "mujoco"] = "kernel", **gains: float
+) -> SpatialPolicy[Any]:
     """The spatial controller ``name`` (one of :data:`SPATIAL_CONTROLLERS`) for ``env`` (a
-    ``FreeFloatingArm3D-v0``, wrapped or not), built on its nominal plant only; ``gains``
-    override the defaults of the controller's gains dataclass."""
+    ``FreeFloatingArm3D-v0``, wrapped or not, or its vector env), built on its nominal plant only; ``gains``
+    override the defaults of the controller's gains dataclass; ``engine`` computes the model (module docstring)."""
     if name not in SPATIAL_CONTROLLERS:
         raise ValueError(f"spatial controller must be one of {sorted(SPATIAL_CONTROLLERS)}, got {name!r}")
     base = getattr(env, "unwrapped", env)
@@ -354,4 +378,4 @@ def make_spatial_baseline(name: str, env: Any, n_envs: int = 1, **gains: float) 
     unknown = sorted(set(gains) - fields)
     if unknown:
         raise ValueError(f"unknown gain(s) {unknown} for {name!r}; allowed: {sorted(fields)}")
-    return cls(plant, base.max_voltage, base.dt, n_envs, cls.gains_class(**gains))
+    return cls(plant, base.max_voltage, base.dt, n_envs, cls.gains_class(**gains), engine)

@@ -74,7 +74,7 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
             self.template = FreeFloatingArm3DEnv(true_params=rows, **kwargs)
             params = [self.template.true_params] * self.num_envs
         t = self.template
-        self.n, self.dt = t.n, t.dt
+        self.n, self.dt, self.max_voltage = t.n, t.dt, t.max_voltage  # the controllers' (make_spatial_baseline)
         self.max_steps = t.max_steps
         if max_episode_steps is not None and max_episode_steps != -1:
             limit = int(number("max_episode_steps", max_episode_steps, low=1, integer=True))
