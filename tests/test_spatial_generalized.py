@@ -20,7 +20,7 @@ import pytest
 pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
 
 import ffarm  # noqa: F401  (registers the ids)
-from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
+from ffarm.control.spatial import SPATIAL_CONTROLLERS, damped_pinv, make_spatial_baseline
 from ffarm.environments.registration import SPATIAL_ID
 from ffarm.environments.spatial import FreeFloatingArm3DEnv
 from ffarm.physics.spatial.generalized import generalized, generalized_rows
@@ -120,3 +120,23 @@ def test_vector_rows_are_single_envs_each_with_its_controller(name: str) -> None
             worst = max(worst, float(np.abs(obs["ee_pos"][i] - single_obs[i]["ee_pos"]).max()))
     assert spread > 1e-2  # the rows differ (each its own initial joint angles): not one episode three times
     assert worst < 1e-9
+
+
+@pytest.mark.parametrize("n", [7, 3, 2])
+def test_damped_pinv_is_the_svd_formula(n: int) -> None:
+    """``J# = V S (S^2 + lambda^2)^-1 U^T`` (the SVD form of the rule) for a stack of well-conditioned, nearly
+    singular (damped) and rank-deficient Jacobians: to 1e-9 relative (measured 7e-15)."""
+    rng = np.random.default_rng(11_400 + n)
+    j = rng.normal(scale=0.3, size=(12, 3, n))
+    k = min(3, n)
+    for row, sigma_min in ((1, 0.01), (2, 0.0)):  # nearly singular (damped), then rank-deficient
+        u, _, vt = np.linalg.svd(j[row], full_matrices=False)
+        j[row] = (u * np.r_[np.linspace(1.0, 0.5, k - 1), sigma_min]) @ vt
+    threshold, max_damping = 0.05, 0.05
+    u, sigma, vt = np.linalg.svd(j, full_matrices=False)
+    lam2 = max_damping**2 * np.clip(1.0 - (sigma[:, -1:] / threshold) ** 2, 0.0, 1.0)
+    expected = (np.swapaxes(vt, 1, 2) * (sigma / (sigma**2 + lam2))[:, None, :]) @ np.swapaxes(u, 1, 2)
+    assert lam2[1, 0] > 0 and lam2[2, 0] == pytest.approx(max_damping**2)
+    got = damped_pinv(j, threshold, max_damping)
+    assert np.abs(got - expected).max() < 1e-9 * np.abs(expected).max()
+    assert np.allclose(damped_pinv(j[0], threshold, max_damping), got[0], rtol=1e-12, atol=0)  # one J alone

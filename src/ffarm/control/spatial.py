@@ -68,17 +68,6 @@ SPATIAL_KEYS = (
 )
 
 
-def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
-    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j`` (or a stack of them, ``(rows, 3, n)``),
-    damped near singularities (module docstring).
-
-    Through the SVD ``J = U S V^T``, ``J# = V S (S^2 + lambda^2)^-1 U^T``: the same matrix, and the
-    Moore-Penrose inverse when ``lambda = 0`` even if ``J`` has fewer columns than rows."""
-    u, sigma, vt = np.linalg.svd(j, full_matrices=False)
-    lam2 = max_damping**2 * np.clip(1.0 - (sigma[..., -1:] / threshold) ** 2, 0.0, 1.0)
-    return (np.swapaxes(vt, -1, -2) * (sigma / (sigma**2 + lam2))[..., None, :]) @ np.swapaxes(u, -1, -2)
-
-
 def times(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``a x`` row by row: ``a`` (rows, k, m), ``x`` (rows, m)."""
     return (a @ x[..., None])[..., 0]
@@ -87,6 +76,24 @@ def times(a: np.ndarray, x: np.ndarray) -> np.ndarray:
 def transposed(a: np.ndarray) -> np.ndarray:
     """Each row's ``a^T``."""
     return np.swapaxes(a, -1, -2)
+
+
+def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
+    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j`` (or a stack of them, ``(rows, 3, n)``),
+    damped near singularities (module docstring).
+
+    Through the smaller Gram matrix, not an SVD of ``J`` (in less than half the time for a stack): ``G = J J^T``
+    (3 x 3) when ``n >= 3``, ``J# = J^T (G + lambda^2 I)^-1``, else ``G = J^T J``, ``J# = (G + lambda^2 I)^-1 J^T``
+    (the same matrix); ``sigma_min^2`` is ``G``'s smallest eigenvalue, so ``lambda = 0`` gives the Moore-Penrose
+    inverse of a full-rank ``J`` either way, and ``G + lambda^2 I`` is invertible whenever ``J`` has full rank
+    or ``lambda > 0``, which the rule gives when ``sigma_min = 0``. (``sigma_min`` from ``G`` is resolved to
+    about 1e-8 ``sigma_max``: it only matters that close to ``singular_threshold``.)"""
+    wide = j.shape[-1] >= j.shape[-2]
+    gram = j @ transposed(j) if wide else transposed(j) @ j
+    sigma_min = np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[..., :1], 0.0))
+    lam2 = max_damping**2 * np.clip(1.0 - (sigma_min / threshold) ** 2, 0.0, 1.0)
+    damped = gram + lam2[..., None] * np.eye(gram.shape[-1])  # symmetric: (damped^-1 J)^T = J^T damped^-1
+    return transposed(np.linalg.solve(damped, j)) if wide else np.linalg.solve(damped, transposed(j))
 
 
 @dataclass(frozen=True)
