@@ -45,6 +45,8 @@ def test_bench_writes_its_table(tmp_path, capsys):
     assert "| SB3 residual VecEnv (env and DSC batched), N=8 | SB3 DummyVecEnv of ResidualWrapper envs, N=8 |" in text
     if importlib.util.find_spec("mujoco") is not None:  # the spatial robot and its peer (the spatial extra)
         assert "| FreeFloatingArm3D-v0 (single, 7 joints) | Pusher-v5 (MuJoCo, single) |" in text
+        assert "Closed loop: spatial DSC + FreeFloatingArm3D-v0, 1 env" in text
+        assert "Closed loop: batched spatial DSC + FreeFloatingArm3D-v0 vector, N=8" in text
     assert "CPU:" in text and "Load average" in text
     # The previous release's figure of the single-env DSC loop (any N) is printed beside today's, with the ratio;
     # its N = 4096 figures are not, at N = 8.

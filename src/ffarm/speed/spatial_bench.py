@@ -1,5 +1,6 @@
 """The spatial robot's rows of ``ffarm bench`` (:mod:`ffarm.speed.bench`): ``FreeFloatingArm3D-v0`` single, against
-MuJoCo's 7-joint ``Pusher-v5`` in the same run, and its native vector env, each noting where its step time goes."""
+MuJoCo's 7-joint ``Pusher-v5`` in the same run, and its native vector env, each noting where its step time goes;
+and the spatial DSC (:mod:`ffarm.control.spatial`) in the loop, on the single env and batched on the vector env."""
 
 from __future__ import annotations
 
@@ -10,12 +11,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.speed.rates import Row, single_env_rate, vector_env_rate
+from ffarm.control.spatial import make_spatial_baseline
+from ffarm.speed.rates import Row, batched_rate, single_env_rate, vector_env_rate
 
 SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
 PUSHER = "Pusher-v5 (MuJoCo, single)"
 SPATIAL_SINGLE = f"{SPATIAL_ID} (single, 7 joints)"
 SPATIAL_VECTOR_N = 1024  # the spatial vector env's N (a step costs about 100 times the planar one's)
+SPATIAL_LOOP_N = 50  # the batched closed loop's N: a score run's seeds of one scenario
 
 
 def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> None:
@@ -41,8 +44,28 @@ def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> Non
     row.note = f"{what}; {spent[0] / total:.0%} of the CPU time in the compiled kernel, the rest Python around it"
 
 
-def spatial_rows(n: int) -> tuple[Row, Row]:
-    """The spatial robot's single env and vector env (``n`` rows) rows, each noting where its time goes."""
+def closed_loop(n: int | None) -> Callable[[float], float]:
+    """Env-steps per second of the spatial DSC driving ``FreeFloatingArm3D-v0``: the single env (``n`` None), or
+    the vector env of ``n`` rows with one batched DSC (autoresets: the DSC restarts the rows whose time went back)."""
+    if n is None:
+        env: Any = gym.make(SPATIAL_ID)
+    else:
+        env = gym.make_vec(SPATIAL_ID, num_envs=n, vectorization_mode="vector_entry_point")
+    policy = make_spatial_baseline("dsc", env.unwrapped, n_envs=n or 1)
+    obs = [env.reset(seed=20_000)[0]]
+
+    def step(_: Any) -> None:
+        out = env.step(policy.predict(obs[0])[0])
+        obs[0] = env.reset()[0] if n is None and any(out[2:4]) else out[0]
+
+    for _ in range(3):  # warm up: compilation, first calls
+        step(None)
+    return batched_rate(step, [None] * 50, n or 1)
+
+
+def spatial_rows(n: int) -> tuple[Row, ...]:
+    """The spatial robot's single env and vector env (``n`` rows) rows, each noting where its time goes, and the
+    spatial DSC's closed loops (single, and batched at ``min(n, SPATIAL_LOOP_N)`` rows)."""
     single_row = Row(SPATIAL_SINGLE, "steps/s", None, peers=(PUSHER,))
     vector_row = Row(f"{SPATIAL_ID} vector, N={n}", "env-steps/s", None, peers=(SPATIAL_SINGLE,))
     single_measure = single_env_rate(lambda: gym.make(SPATIAL_ID))
@@ -66,4 +89,15 @@ def spatial_rows(n: int) -> tuple[Row, Row]:
         return vector_measure(seconds)
 
     single_row.measure, vector_row.measure = single, batched
-    return single_row, vector_row
+    loop_n = min(n, SPATIAL_LOOP_N)
+    note = "a decision and a step per period; the DSC's model in one compiled call (generalized_rows)"
+    loops = (
+        Row("Closed loop: spatial DSC + FreeFloatingArm3D-v0, 1 env", "steps/s", closed_loop(None), note=note),
+        Row(
+            f"Closed loop: batched spatial DSC + FreeFloatingArm3D-v0 vector, N={loop_n}",
+            "env-steps/s",
+            closed_loop(loop_n),
+            note=note,
+        ),
+    )
+    return single_row, vector_row, *loops
