@@ -7,7 +7,7 @@ velocities: one compiled call for every row of a batched observation (``engine="
 default), or, with ``engine="mujoco"``, the reference
 :func:`~ffarm.physics.spatial.generalized.generalized` from MuJoCo row by row (the same numbers to
 rounding, ``a0`` to its finite difference's error: tests/test_spatial_generalized.py). The laws are
-numpy over the rows. With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
+compiled loops over the rows (:mod:`ffarm.control.spatial_laws`). With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
 
 * :class:`SpatialComputedTorque` (``computed-torque``): ``ddq_d = J#(ddx_d - kd de - kp e - a0)``,
   ``tau_d = H* ddq_d + c* - d_null N dq``;
@@ -46,6 +46,7 @@ from typing import Any, ClassVar, Generic, Literal, TypeVar
 import numpy as np
 
 from ffarm.checks import dataclass_numbers
+from ffarm.control import spatial_laws as laws
 from ffarm.control.motor import torque_voltage
 from ffarm.physics.plant import MotorParams
 from ffarm.physics.spatial.generalized import Generalized, generalized, generalized_rows
@@ -68,32 +69,18 @@ SPATIAL_KEYS = (
 )
 
 
-def times(a: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``a x`` row by row: ``a`` (rows, k, m), ``x`` (rows, m)."""
-    return (a @ x[..., None])[..., 0]
-
-
-def transposed(a: np.ndarray) -> np.ndarray:
-    """Each row's ``a^T``."""
-    return np.swapaxes(a, -1, -2)
-
-
 def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
     """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j`` (or a stack of them, ``(rows, 3, n)``),
     damped near singularities (module docstring).
 
-    Through the smaller Gram matrix, not an SVD of ``J`` (in less than half the time for a stack): ``G = J J^T``
+    Compiled (:func:`ffarm.control.spatial_laws.pinv`), through the smaller Gram matrix, not an SVD: ``G = J J^T``
     (3 x 3) when ``n >= 3``, ``J# = J^T (G + lambda^2 I)^-1``, else ``G = J^T J``, ``J# = (G + lambda^2 I)^-1 J^T``
     (the same matrix); ``sigma_min^2`` is ``G``'s smallest eigenvalue, so ``lambda = 0`` gives the Moore-Penrose
     inverse of a full-rank ``J`` either way, and ``G + lambda^2 I`` is invertible whenever ``J`` has full rank
     or ``lambda > 0``, which the rule gives when ``sigma_min = 0``. (``sigma_min`` from ``G`` is resolved to
     about 1e-8 ``sigma_max``: it only matters that close to ``singular_threshold``.)"""
-    wide = j.shape[-1] >= j.shape[-2]
-    gram = j @ transposed(j) if wide else transposed(j) @ j
-    sigma_min = np.sqrt(np.maximum(np.linalg.eigvalsh(gram)[..., :1], 0.0))
-    lam2 = max_damping**2 * np.clip(1.0 - (sigma_min / threshold) ** 2, 0.0, 1.0)
-    damped = gram + lam2[..., None] * np.eye(gram.shape[-1])  # symmetric: (damped^-1 J)^T = J^T damped^-1
-    return transposed(np.linalg.solve(damped, j)) if wide else np.linalg.solve(damped, transposed(j))
+    j = np.ascontiguousarray(j, dtype=np.float64)
+    return laws.pinv(j, threshold, max_damping) if j.ndim == 2 else laws.pinv_rows(j, threshold, max_damping)
 
 
 @dataclass(frozen=True)
@@ -109,11 +96,6 @@ class NullSpaceGains:
     def __post_init__(self) -> None:
         names = [f.name for f in dataclasses.fields(self)]
         dataclass_numbers(self, positive=[n for n in names if n not in self.nonnegative], nonnegative=self.nonnegative)
-
-
-def null_space_motion(pinv: np.ndarray, j: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """``N dq = dq - J# J dq`` of each row: the self-motion the task does not see."""
-    return dq - times(pinv, times(j, dq))
 
 
 G = TypeVar("G", bound=NullSpaceGains)  # the gains dataclass of a controller
@@ -186,7 +168,7 @@ class SpatialPolicy(Generic[G]):
                 f"{type(self).__name__} reads the observation key(s) {missing}, absent from this observation"
             )
         batched = np.ndim(observation["time"]) == 2
-        obs = {k: np.atleast_2d(np.asarray(observation[k], dtype=np.float64)) for k in self.observation_keys}
+        obs = {k: np.ascontiguousarray(np.atleast_2d(observation[k]), dtype=np.float64) for k in self.observation_keys}
         rows = obs["time"].shape[0]
         if rows != self.n_envs:
             self._allocate(rows)
@@ -240,12 +222,23 @@ class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
     def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         g = self._generalized(obs, drift=True)
-        pinv = damped_pinv(g.jacobian, k.singular_threshold, k.max_damping)
         e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
-        null = null_space_motion(pinv, g.jacobian, dq)
-        ddq_d = times(pinv, obs["target_acc"] - k.kd * de - k.kp * e - g.drift)
-        tau_d = times(g.inertia, ddq_d) + g.bias - k.d_null * null
+        tau_d = laws.computed_torque(
+            g.jacobian,
+            g.inertia,
+            g.bias,
+            g.drift,
+            e,
+            de,
+            obs["target_acc"],
+            dq,
+            k.kp,
+            k.kd,
+            k.d_null,
+            k.singular_threshold,
+            k.max_damping,
+        )
         return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
 
 
@@ -272,10 +265,10 @@ class SpatialTransposeJacobian(SpatialPolicy[SpatialTransposeJacobianGains]):
     def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         j = self._generalized(obs).jacobian
+        e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
-        null = null_space_motion(damped_pinv(j, k.singular_threshold, k.max_damping), j, dq)
-        force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kd * (obs["ee_vel"] - obs["target_vel"])
-        return torque_voltage(self.motor, -times(transposed(j), force) - k.d_null * null, obs["torque"], dq, k.k_torque)
+        tau_d = laws.transpose_jacobian(j, e, de, dq, k.kp, k.kd, k.d_null, k.singular_threshold, k.max_damping)
+        return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -334,29 +327,27 @@ class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
     def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k, m, dt = self.gains, self.motor, self.dt
         g = self._generalized(obs)
-        j, h = g.jacobian, g.inertia
-        jt = transposed(j)
-        pinv = damped_pinv(j, k.singular_threshold, k.max_damping)
-        dq, tau = obs["joint_vel"], obs["torque"]
-        eps2, eps3 = self.filter_gains(obs["time"])  # (rows, 1) each
+        eps2, eps3 = self.filter_gains(obs["time"][:, 0])
         a2, a3 = -np.expm1(-dt / eps2), -np.expm1(-dt / eps3)
+        gains = (k.k1, k.k2, k.k3, k.gamma3, k.rho1, k.d_null, k.singular_threshold, k.max_damping)
         z1 = obs["ee_pos"] - obs["target_pos"]
-        qbar = times(pinv, obs["target_vel"] - k.k1 * z1)  # (4)
-        self.qf[start] = qbar[start]  # dq_f(0) = qbar(0)  (5)
-        qf = self.qf
-        ddqf, y2, z2 = (qbar - qf) * (a2 / dt), qf - qbar, dq - qf
-        s_hat = times(j, dq) - obs["target_vel"] + k.k1 * z1  # (7)
-        null = null_space_motion(pinv, j, dq)
-        inner = -k.k2 * z2 + times(jt, -z1 + k.rho1 * times(j, y2) - k.rho1 * s_hat) + ddqf
-        taubar = g.bias + times(h, inner) - k.d_null * null  # (6), plus the null-space damping
-        self.tauf[start] = taubar[start]  # tau_f(0) = taubar(0)  (8)
-        tauf = self.tauf
-        dtauf, z3 = (taubar - tauf) * (a3 / dt), tau - tauf
-        coupling = np.linalg.solve(h, z2[..., None])[..., 0] / k.gamma3  # H^-1 z2 / gamma3
-        u = m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-k.k3 * z3 - coupling + dtauf)  # (9)
-        self.qf = qf + a2 * (qbar - qf)
-        self.tauf = tauf + a3 * (taubar - tauf)
-        return u
+        return laws.dsc(
+            g.jacobian,
+            g.inertia,
+            g.bias,
+            z1,
+            obs["target_vel"],
+            obs["joint_vel"],
+            obs["torque"],
+            a2,
+            a3,
+            start,
+            self.qf,
+            self.tauf,
+            gains,
+            (m.R / m.k_tau, m.k_e, m.L / m.k_tau),
+            dt,
+        )
 
 
 SPATIAL_CONTROLLERS: dict[str, type[SpatialPolicy[Any]]] = {
