@@ -20,9 +20,10 @@ invariants: the centre of mass moved by ``dt p / m`` and the base twist re-solve
 linear and angular momentum are those at its start (:meth:`SpatialPlant.project`). Neither projection lowers RK4's fourth order. The check against
 Pinocchio, the momentum and the convergence order are in tests/test_spatial_plant.py, the
 kernel's against this MuJoCo path in tests/test_spatial_kernel.py. ``mass_matrix``, ``bias`` and
-``tip_jacobian`` stay MuJoCo's (the controllers' :func:`~ffarm.physics.spatial.generalized.generalized`
+``tip_jacobian`` stay MuJoCo's (the reference :func:`~ffarm.physics.spatial.generalized.generalized`
 uses them); :func:`ffarm.physics.spatial.kernels.dynamics` and ``tip_jacobian`` compute the same
-compiled, from ``self.P``.
+compiled, from ``self.P``, and the controllers' :func:`~ffarm.physics.spatial.generalized.generalized_rows`
+from ``self.P`` too.
 """
 
 from __future__ import annotations
