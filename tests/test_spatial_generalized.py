@@ -140,3 +140,14 @@ def test_damped_pinv_is_the_svd_formula(n: int) -> None:
     got = damped_pinv(j, threshold, max_damping)
     assert np.abs(got - expected).max() < 1e-9 * np.abs(expected).max()
     assert np.allclose(damped_pinv(j[0], threshold, max_damping), got[0], rtol=1e-12, atol=0)  # one J alone
+
+
+def test_observations_of_the_wrong_shape_raise_before_the_compiled_laws() -> None:
+    env = FreeFloatingArm3DEnv()
+    obs, _ = env.reset(seed=20_300)
+    for name in ("dsc", "computed-torque", "transpose-jacobian"):
+        policy = make_spatial_baseline(name, env)
+        with pytest.raises(ValueError, match=r"observation's target_acc must have 3 entries \(per row\)"):
+            policy.predict({**obs, "target_acc": obs["target_acc"][:2]})
+        with pytest.raises(ValueError, match="observation's torque must have 7 entries"):
+            policy.predict({k: np.stack([v, v]) if k != "torque" else np.zeros((2, 6)) for k, v in obs.items()})

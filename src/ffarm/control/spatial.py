@@ -67,6 +67,7 @@ SPATIAL_KEYS = (
     "torque",
     "time",
 )
+_JOINTS = ("joint_pos", "joint_vel", "torque")  # n entries each; "time" 1, "base_quat" 4, the others 3
 
 
 def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
@@ -168,13 +169,19 @@ class SpatialPolicy(Generic[G]):
                 f"{type(self).__name__} reads the observation key(s) {missing}, absent from this observation"
             )
         batched = np.ndim(observation["time"]) == 2
-        obs = {k: np.ascontiguousarray(np.atleast_2d(observation[k]), dtype=np.float64) for k in self.observation_keys}
+        obs = {k: np.ascontiguousarray(observation[k], dtype=np.float64) for k in self.observation_keys}
+        if not batched:
+            obs = {k: v[None] for k, v in obs.items()}
         rows = obs["time"].shape[0]
         if rows != self.n_envs:
             self._allocate(rows)
         starts = np.zeros(rows, dtype=bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
         if starts.shape != (rows,):
             raise ValueError(f"episode_start must have {rows} entries, got shape {starts.shape}")
+        for k, v in obs.items():  # the compiled laws read what they are given: check first
+            size = self.n if k in _JOINTS else {"time": 1, "base_quat": 4}.get(k, 3)
+            if v.shape != (rows, size):
+                raise ValueError(f"observation's {k} must have {size} entries (per row), got shape {v.shape}")
         t = obs["time"][:, 0]
         starts = starts | ~(t >= self._last_time)
         volts = self._voltage(obs, starts)
@@ -187,8 +194,6 @@ class SpatialPolicy(Generic[G]):
         state, stacked (:func:`~ffarm.physics.spatial.generalized.generalized_rows`)."""
         qpos = np.concatenate((obs["base_pos"], obs["base_quat"], obs["joint_pos"]), axis=1)
         qvel = np.concatenate((obs["base_vel"], obs["base_ang_vel"], obs["joint_vel"]), axis=1)
-        if qpos.shape[1:] != (self.plant.nq,) or qvel.shape[1:] != (self.plant.nv,):
-            raise ValueError(f"observation's joint_pos and joint_vel must have {self.n} entries (the nominal model's)")
         if self.engine == "kernel":
             return generalized_rows(self.plant.P, qpos, qvel)
         each = [generalized(self.plant, a, b, drift) for a, b in zip(qpos, qvel, strict=True)]
