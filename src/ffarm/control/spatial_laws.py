@@ -20,18 +20,74 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy")
+def cholesky(a):
+    """``a``'s lower Cholesky factor in place (its upper part left as it was); False if ``a`` is not positive
+    definite (a pivot <= 0), with ``a`` then partly overwritten."""
+    m = a.shape[0]
+    for j in range(m):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        a[j, j] = d
+        for i in range(j + 1, m):
+            t = a[i, j]
+            for k in range(j):
+                t -= a[i, k] * a[j, k]
+            a[i, j] = t / d
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def cholesky_solve(factor, x):
+    """``x`` in place of the solution of ``A y = x`` given ``A``'s lower factor (:func:`cholesky`)."""
+    m = factor.shape[0]
+    for i in range(m):
+        t = x[i]
+        for k in range(i):
+            t -= factor[i, k] * x[k]
+        x[i] = t / factor[i, i]
+    for i in range(m - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, m):
+            t -= factor[k, i] * x[k]
+        x[i] = t / factor[i, i]
+
+
+@njit(cache=True, error_model="numpy")
+def solve_spd(a, b):
+    """``a^-1 b`` for a symmetric positive definite ``a`` (the inertia ``H*``), by Cholesky."""
+    factor, x = a.copy(), b.copy()
+    cholesky(factor)
+    cholesky_solve(factor, x)
+    return x
+
+
+@njit(cache=True, error_model="numpy")
 def pinv(j, threshold, max_damping):
-    """``J# = J^T (J J^T + lambda^2 I)^-1`` of one ``j`` (3 x n) through its smaller Gram matrix
-    (:func:`ffarm.control.spatial.damped_pinv`)."""
+    """``J# = J^T (J J^T + lambda^2 I)^-1`` of one ``j`` (3 x n) through its smaller Gram matrix ``G``
+    (:func:`ffarm.control.spatial.damped_pinv`). ``lambda = 0`` exactly when ``sigma_min >= threshold``, that is
+    when ``G - threshold^2 I`` is positive definite: a Cholesky attempt decides it, and only below the threshold is
+    ``sigma_min^2`` computed (``G``'s smallest eigenvalue)."""
     wide = j.shape[1] >= j.shape[0]
     gram = j @ j.T if wide else j.T @ j
-    sigma_min = math.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0))
-    lam2 = max_damping**2 * min(max(1.0 - (sigma_min / threshold) ** 2, 0.0), 1.0)
-    for k in range(gram.shape[0]):
-        gram[k, k] += lam2
-    if wide:
-        return np.ascontiguousarray(np.linalg.solve(gram, j).T)  # gram symmetric: (gram^-1 J)^T = J^T gram^-1
-    return np.ascontiguousarray(np.linalg.solve(gram, np.ascontiguousarray(j.T)))
+    k = gram.shape[0]
+    trial = gram.copy()
+    for i in range(k):
+        trial[i, i] -= threshold**2
+    lam2 = 0.0
+    if not cholesky(trial):
+        sigma_min = math.sqrt(max(np.linalg.eigvalsh(gram)[0], 0.0))
+        lam2 = max_damping**2 * min(max(1.0 - (sigma_min / threshold) ** 2, 0.0), 1.0)
+    for i in range(k):
+        gram[i, i] += lam2
+    cholesky(gram)  # positive definite: sigma_min >= threshold > 0, or lambda > 0
+    rhs = np.ascontiguousarray(j.T) if wide else j.copy()  # a column of J (wide) or of J^T per row of rhs
+    for col in range(rhs.shape[0]):
+        cholesky_solve(gram, rhs[col])
+    return rhs if wide else np.ascontiguousarray(rhs.T)  # G symmetric: (G^-1 J)^T = J^T G^-1
 
 
 @njit(cache=True, error_model="numpy")
@@ -88,7 +144,7 @@ def dsc(J, H, c, z1, vd, dq, tau, a2, a3, start, qf, tauf, gains, motor, dt):
         if start[r]:
             tauf[r] = taubar  # tau_f(0) = taubar(0)  (8)
         dtauf, z3 = (taubar - tauf[r]) * (a3[r] / dt), tau[r] - tauf[r]
-        u[r] = r_k * tau[r] + k_e * w + l_k * (-k3 * z3 - np.linalg.solve(h, z2) / gamma3 + dtauf)  # (9)
+        u[r] = r_k * tau[r] + k_e * w + l_k * (-k3 * z3 - solve_spd(h, z2) / gamma3 + dtauf)  # (9)
         qf[r] += a2[r] * (qbar - qf[r])
         tauf[r] += a3[r] * (taubar - tauf[r])
     return u
