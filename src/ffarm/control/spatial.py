@@ -7,7 +7,8 @@ velocities: one compiled call for every row of a batched observation (``engine="
 default), or, with ``engine="mujoco"``, the reference
 :func:`~ffarm.physics.spatial.generalized.generalized` from MuJoCo row by row (the same numbers to
 rounding, ``a0`` to its finite difference's error: tests/test_spatial_generalized.py). The laws are
-compiled loops over the rows (:mod:`ffarm.control.spatial_laws`). With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
+compiled loops over the rows (:mod:`ffarm.control.spatial_laws`). With ``e = x - x_d`` the
+end-effector error (measured ``x``, ``dx``):
 
 * :class:`SpatialComputedTorque` (``computed-torque``): ``ddq_d = J#(ddx_d - kd de - kp e - a0)``,
   ``tau_d = H* ddq_d + c* - d_null N dq``;
@@ -78,8 +79,9 @@ def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarr
     (3 x 3) when ``n >= 3``, ``J# = J^T (G + lambda^2 I)^-1``, else ``G = J^T J``, ``J# = (G + lambda^2 I)^-1 J^T``
     (the same matrix); ``sigma_min^2`` is ``G``'s smallest eigenvalue, so ``lambda = 0`` gives the Moore-Penrose
     inverse of a full-rank ``J`` either way, and ``G + lambda^2 I`` is invertible whenever ``J`` has full rank
-    or ``lambda > 0``, which the rule gives when ``sigma_min = 0``. (``sigma_min`` from ``G`` is resolved to
-    about 1e-8 ``sigma_max``: it only matters that close to ``singular_threshold``.)"""
+    or ``lambda > 0``, which the rule gives when ``sigma_min = 0``. Whether ``sigma_min >= singular_threshold``
+    (``lambda = 0``) a Cholesky attempt on ``G - threshold^2 I`` decides; below it, ``sigma_min`` from ``G``'s
+    eigenvalue is resolved to about 1e-8 ``sigma_max``."""
     j = np.ascontiguousarray(j, dtype=np.float64)
     return laws.pinv(j, threshold, max_damping) if j.ndim == 2 else laws.pinv_rows(j, threshold, max_damping)
 
