@@ -11,7 +11,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ffarm.control.spatial import make_spatial_baseline
 from ffarm.speed.rates import Row, batched_rate, single_env_rate, vector_env_rate
 
 SPATIAL_ID = "FreeFloatingArm3D-v0"  # the spatial robot (docs/model.md, section 9), against Gymnasium's 7-joint Pusher
@@ -47,6 +46,8 @@ def _kernel_share(row: Row, env: Any, step: Callable[[], Any], what: str) -> Non
 def closed_loop(n: int | None) -> Callable[[float], float]:
     """Env-steps per second of the spatial DSC driving ``FreeFloatingArm3D-v0``: the single env (``n`` None), or
     the vector env of ``n`` rows with one batched DSC (autoresets: the DSC restarts the rows whose time went back)."""
+    from ffarm.control.spatial import make_spatial_baseline  # here: it needs MuJoCo (the spatial extra)
+
     if n is None:
         env: Any = gym.make(SPATIAL_ID)
     else:
