@@ -2,7 +2,7 @@
 
 Why compiled: a law is some forty small linear-algebra operations per row; as numpy over the rows, their
 per-call overhead cost about 200 us per decision of one environment (four times its step) and 18 us per row at 50
-rows (measured; compiled: 90 us, most of it the Python of ``predict``, and 11 us). Each function here takes the stacked generalized quantities (``J*``, ``H*``, ``c*``, ``a0`` of
+rows (measured; compiled: 60 to 100 us, most of it the Python of ``predict``, and 8 us). Each function here takes the stacked generalized quantities (``J*``, ``H*``, ``c*``, ``a0`` of
 :func:`ffarm.physics.spatial.generalized.generalized_rows`, or of the MuJoCo reference row by row) and the
 measured rows, and returns every row's torque (or, for the DSC, voltage). The equations are the module
 docstring's of :mod:`ffarm.control.spatial`; the arrays must be C-contiguous float64 (the caller's job).
