@@ -1,9 +1,14 @@
 """Controllers of the spatial free-floating arm (``FreeFloatingArm3D-v0``), on the nominal model only.
 
-Each sees the observation and ``env.unwrapped.nominal_plant`` (the nominal parameters' MuJoCo
-model), from which :func:`ffarm.physics.spatial.generalized.generalized` gives the generalized
-Jacobian ``J*`` (3 x n), inertia ``H*`` and bias ``c*`` at the measured base pose, joint angles
-and velocities. With ``e = x - x_d`` the end-effector error (measured ``x``, ``dx``):
+Each sees the observation and ``env.unwrapped.nominal_plant`` (the nominal model), from which
+:func:`ffarm.physics.spatial.generalized.generalized_rows` gives the generalized Jacobian ``J*``
+(3 x n), inertia ``H*``, bias ``c*`` and drift ``a0`` at the measured base pose, joint angles and
+velocities: one compiled call for every row of a batched observation (``engine="kernel"``, the
+default), or, with ``engine="mujoco"``, the reference
+:func:`~ffarm.physics.spatial.generalized.generalized` from MuJoCo row by row (the same numbers to
+rounding, ``a0`` to its finite difference's error: tests/test_spatial_generalized.py). The laws are
+compiled loops over the rows (:mod:`ffarm.control.spatial_laws`). With ``e = x - x_d`` the
+end-effector error (measured ``x``, ``dx``):
 
 * :class:`SpatialComputedTorque` (``computed-torque``): ``ddq_d = J#(ddx_d - kd de - kp e - a0)``,
   ``tau_d = H* ddq_d + c* - d_null N dq``;
@@ -37,14 +42,15 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 
 from ffarm.checks import dataclass_numbers
+from ffarm.control import spatial_laws as laws
 from ffarm.control.motor import torque_voltage
 from ffarm.physics.plant import MotorParams
-from ffarm.physics.spatial.generalized import Generalized, generalized
+from ffarm.physics.spatial.generalized import Generalized, generalized, generalized_rows
 from ffarm.physics.spatial.plant import SpatialPlant
 
 SPATIAL_KEYS = (
@@ -62,16 +68,22 @@ SPATIAL_KEYS = (
     "torque",
     "time",
 )
+_JOINTS = ("joint_pos", "joint_vel", "torque")  # n entries each; "time" 1, "base_quat" 4, the others 3
 
 
 def damped_pinv(j: np.ndarray, threshold: float, max_damping: float) -> np.ndarray:
-    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j``, damped near singularities (module docstring).
+    """``J# = J^T (J J^T + lambda^2 I)^-1`` of a 3 x n ``j`` (or a stack of them, ``(rows, 3, n)``),
+    damped near singularities (module docstring).
 
-    Through the SVD ``J = U S V^T``, ``J# = V S (S^2 + lambda^2)^-1 U^T``: the same matrix, and the
-    Moore-Penrose inverse when ``lambda = 0`` even if ``J`` has fewer columns than rows."""
-    u, sigma, vt = np.linalg.svd(j, full_matrices=False)
-    lam2 = max_damping**2 * float(np.clip(1.0 - (sigma[-1] / threshold) ** 2, 0.0, 1.0))
-    return (vt.T * (sigma / (sigma**2 + lam2))) @ u.T
+    Compiled (:func:`ffarm.control.spatial_laws.pinv`), through the smaller Gram matrix, not an SVD: ``G = J J^T``
+    (3 x 3) when ``n >= 3``, ``J# = J^T (G + lambda^2 I)^-1``, else ``G = J^T J``, ``J# = (G + lambda^2 I)^-1 J^T``
+    (the same matrix); ``sigma_min^2`` is ``G``'s smallest eigenvalue, so ``lambda = 0`` gives the Moore-Penrose
+    inverse of a full-rank ``J`` either way, and ``G + lambda^2 I`` is invertible whenever ``J`` has full rank
+    or ``lambda > 0``, which the rule gives when ``sigma_min = 0``. Whether ``sigma_min >= singular_threshold``
+    (``lambda = 0``) a Cholesky attempt on ``G - threshold^2 I`` decides; below it, ``sigma_min`` from ``G``'s
+    eigenvalue is resolved to about 1e-8 ``sigma_max``."""
+    j = np.ascontiguousarray(j, dtype=np.float64)
+    return laws.pinv(j, threshold, max_damping) if j.ndim == 2 else laws.pinv_rows(j, threshold, max_damping)
 
 
 @dataclass(frozen=True)
@@ -89,11 +101,6 @@ class NullSpaceGains:
         dataclass_numbers(self, positive=[n for n in names if n not in self.nonnegative], nonnegative=self.nonnegative)
 
 
-def null_space_motion(pinv: np.ndarray, j: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    """``N dq = dq - J# J dq``: the self-motion the task does not see."""
-    return dq - pinv @ (j @ dq)
-
-
 G = TypeVar("G", bound=NullSpaceGains)  # the gains dataclass of a controller
 
 
@@ -104,16 +111,26 @@ class SpatialPolicy(Generic[G]):
     takes the environment's Dict observation, unbatched (each value ``(k,)``) or batched
     (``(n_envs, k)``), and returns the normalized voltages ``u / max_voltage`` (``float32``, not
     clipped). An episode (re)starts at the first call, where ``episode_start`` says so, or when
-    the observed time goes back. Subclasses implement ``_voltage(obs, env, start) -> volts (n,)``
-    for one environment's observation.
+    the observed time goes back. Subclasses implement ``_voltage(obs, start) -> volts (rows, n)``
+    for the batched observation (each value ``(rows, k)``) and which rows start an episode.
+    ``engine``: ``"kernel"`` (compiled) or ``"mujoco"`` (the reference) computes the model (module docstring).
     """
 
     gains_class: type[G]
     observation_keys = SPATIAL_KEYS
 
     def __init__(
-        self, plant: SpatialPlant, max_voltage: float, dt: float, n_envs: int = 1, gains: G | None = None
+        self,
+        plant: SpatialPlant,
+        max_voltage: float,
+        dt: float,
+        n_envs: int = 1,
+        gains: G | None = None,
+        engine: Literal["kernel", "mujoco"] = "kernel",
     ) -> None:
+        if engine not in ("kernel", "mujoco"):
+            raise ValueError(f"engine must be 'kernel' or 'mujoco', got {engine!r}")
+        self.engine = engine
         if not isinstance(plant, SpatialPlant):
             raise TypeError(f"plant must be a SpatialPlant (env.unwrapped.nominal_plant), got {type(plant).__name__}")
         for name, value in (("max_voltage", max_voltage), ("dt", dt)):
@@ -154,34 +171,37 @@ class SpatialPolicy(Generic[G]):
                 f"{type(self).__name__} reads the observation key(s) {missing}, absent from this observation"
             )
         batched = np.ndim(observation["time"]) == 2
-        obs = {k: np.atleast_2d(np.asarray(observation[k], dtype=np.float64)) for k in self.observation_keys}
+        obs = {k: np.ascontiguousarray(observation[k], dtype=np.float64) for k in self.observation_keys}
+        if not batched:
+            obs = {k: v[None] for k, v in obs.items()}
         rows = obs["time"].shape[0]
         if rows != self.n_envs:
             self._allocate(rows)
         starts = np.zeros(rows, dtype=bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
         if starts.shape != (rows,):
             raise ValueError(f"episode_start must have {rows} entries, got shape {starts.shape}")
-        action = np.empty((rows, self.n), dtype=np.float32)
-        for env in range(rows):
-            one = {k: v[env] for k, v in obs.items()}
-            t = float(one["time"][0])
-            start = bool(starts[env] or not (t >= self._last_time[env]))
-            volts = self._voltage(one, env, start)
-            if volts.shape != (self.n,):
-                raise ValueError(f"observation's joint_pos must have {self.n} entries, got {one['joint_pos'].shape}")
-            self._last_time[env] = t
-            action[env] = volts / self.max_voltage
+        for k, v in obs.items():  # the compiled laws read what they are given: check first
+            size = self.n if k in _JOINTS else {"time": 1, "base_quat": 4}.get(k, 3)
+            if v.shape != (rows, size):
+                raise ValueError(f"observation's {k} must have {size} entries (per row), got shape {v.shape}")
+        t = obs["time"][:, 0]
+        starts = starts | ~(t >= self._last_time)
+        volts = self._voltage(obs, starts)
+        self._last_time[:] = t
+        action = (volts / self.max_voltage).astype(np.float32)
         return (action if batched else action[0]), None
 
     def _generalized(self, obs: dict[str, np.ndarray], drift: bool = False) -> Generalized:
-        """``J*, H*, c*`` (and ``a0``) of the nominal model at the measured state."""
-        qpos = np.concatenate((obs["base_pos"], obs["base_quat"], obs["joint_pos"]))
-        qvel = np.concatenate((obs["base_vel"], obs["base_ang_vel"], obs["joint_vel"]))
-        if qpos.shape != (self.plant.nq,) or qvel.shape != (self.plant.nv,):
-            raise ValueError(f"observation's joint_pos and joint_vel must have {self.n} entries (the nominal model's)")
-        return generalized(self.plant, qpos, qvel, drift)
+        """``J*, H*, c*`` (and ``a0``; the kernel computes it always) of the nominal model at every row's measured
+        state, stacked (:func:`~ffarm.physics.spatial.generalized.generalized_rows`)."""
+        qpos = np.concatenate((obs["base_pos"], obs["base_quat"], obs["joint_pos"]), axis=1)
+        qvel = np.concatenate((obs["base_vel"], obs["base_ang_vel"], obs["joint_vel"]), axis=1)
+        if self.engine == "kernel":
+            return generalized_rows(self.plant.P, qpos, qvel)
+        each = [generalized(self.plant, a, b, drift) for a, b in zip(qpos, qvel, strict=True)]
+        return Generalized(*(np.stack([getattr(g, f.name) for g in each]) for f in dataclasses.fields(Generalized)))
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
 
@@ -206,15 +226,26 @@ class SpatialComputedTorque(SpatialPolicy[SpatialComputedTorqueGains]):
 
     gains_class = SpatialComputedTorqueGains
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         g = self._generalized(obs, drift=True)
-        pinv = damped_pinv(g.jacobian, k.singular_threshold, k.max_damping)
         e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
-        null = null_space_motion(pinv, g.jacobian, dq)
-        ddq_d = pinv @ (obs["target_acc"] - k.kd * de - k.kp * e - g.drift)
-        tau_d = g.inertia @ ddq_d + g.bias - k.d_null * null
+        tau_d = laws.computed_torque(
+            g.jacobian,
+            g.inertia,
+            g.bias,
+            g.drift,
+            e,
+            de,
+            obs["target_acc"],
+            dq,
+            k.kp,
+            k.kd,
+            k.d_null,
+            k.singular_threshold,
+            k.max_damping,
+        )
         return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
 
 
@@ -238,13 +269,13 @@ class SpatialTransposeJacobian(SpatialPolicy[SpatialTransposeJacobianGains]):
 
     gains_class = SpatialTransposeJacobianGains
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k = self.gains
         j = self._generalized(obs).jacobian
+        e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
         dq = obs["joint_vel"]
-        null = null_space_motion(damped_pinv(j, k.singular_threshold, k.max_damping), j, dq)
-        force = k.kp * (obs["ee_pos"] - obs["target_pos"]) + k.kd * (obs["ee_vel"] - obs["target_vel"])
-        return torque_voltage(self.motor, -j.T @ force - k.d_null * null, obs["torque"], dq, k.k_torque)
+        tau_d = laws.transpose_jacobian(j, e, de, dq, k.kp, k.kd, k.d_null, k.singular_threshold, k.max_damping)
+        return torque_voltage(self.motor, tau_d, obs["torque"], dq, k.k_torque)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -295,39 +326,35 @@ class SpatialDSC(SpatialPolicy[SpatialDSCGains]):
         self.qf = np.zeros((n_envs, self.n))  # filter state dq_f of (5) (rad/s)
         self.tauf = np.zeros((n_envs, self.n))  # filter state tau_f of (8) (N m)
 
-    def filter_gains(self, t: float) -> tuple[float, float]:
-        """``eps_2(t), eps_3(t)`` (s) of (15) with ``delta = e^{-decay t}``, floored by ``eps_floor``."""
-        k, delta = self.gains, float(np.exp(-self.gains.decay * t))
-        return max(k.rho2 * delta, k.eps_floor), max(k.rho3 * delta, k.eps_floor)
+    def filter_gains(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``eps_2(t), eps_3(t)`` (s) of (15) with ``delta = e^{-decay t}``, floored by ``eps_floor``, at each time ``t``."""
+        k, delta = self.gains, np.exp(-self.gains.decay * np.asarray(t, dtype=np.float64))
+        return np.maximum(k.rho2 * delta, k.eps_floor), np.maximum(k.rho3 * delta, k.eps_floor)
 
-    def _voltage(self, obs: dict[str, np.ndarray], env: int, start: bool) -> np.ndarray:
+    def _voltage(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         k, m, dt = self.gains, self.motor, self.dt
         g = self._generalized(obs)
-        j, h = g.jacobian, g.inertia
-        pinv = damped_pinv(j, k.singular_threshold, k.max_damping)
-        dq, tau = obs["joint_vel"], obs["torque"]
-        eps2, eps3 = self.filter_gains(float(obs["time"][0]))
+        eps2, eps3 = self.filter_gains(obs["time"][:, 0])
         a2, a3 = -np.expm1(-dt / eps2), -np.expm1(-dt / eps3)
+        gains = (k.k1, k.k2, k.k3, k.gamma3, k.rho1, k.d_null, k.singular_threshold, k.max_damping)
         z1 = obs["ee_pos"] - obs["target_pos"]
-        qbar = pinv @ (obs["target_vel"] - k.k1 * z1)  # (4)
-        if start:
-            self.qf[env] = qbar  # dq_f(0) = qbar(0)  (5)
-        qf = self.qf[env]
-        ddqf, y2, z2 = (qbar - qf) * (a2 / dt), qf - qbar, dq - qf
-        s_hat = j @ dq - obs["target_vel"] + k.k1 * z1  # (7)
-        null = null_space_motion(pinv, j, dq)
-        inner = -k.k2 * z2 - j.T @ z1 + k.rho1 * j.T @ (j @ y2) - k.rho1 * j.T @ s_hat + ddqf
-        taubar = g.bias + h @ inner - k.d_null * null  # (6), plus the null-space damping
-        if start:
-            self.tauf[env] = taubar  # tau_f(0) = taubar(0)  (8)
-        tauf = self.tauf[env]
-        dtauf, z3 = (taubar - tauf) * (a3 / dt), tau - tauf
-        u = (
-            m.R / m.k_tau * tau + m.k_e * dq + m.L / m.k_tau * (-k.k3 * z3 - np.linalg.solve(h, z2) / k.gamma3 + dtauf)
-        )  # (9)
-        self.qf[env] = qf + a2 * (qbar - qf)
-        self.tauf[env] = tauf + a3 * (taubar - tauf)
-        return u
+        return laws.dsc(
+            g.jacobian,
+            g.inertia,
+            g.bias,
+            z1,
+            obs["target_vel"],
+            obs["joint_vel"],
+            obs["torque"],
+            a2,
+            a3,
+            start,
+            self.qf,
+            self.tauf,
+            gains,
+            (m.R / m.k_tau, m.k_e, m.L / m.k_tau),
+            dt,
+        )
 
 
 SPATIAL_CONTROLLERS: dict[str, type[SpatialPolicy[Any]]] = {
@@ -337,10 +364,12 @@ SPATIAL_CONTROLLERS: dict[str, type[SpatialPolicy[Any]]] = {
 }
 
 
-def make_spatial_baseline(name: str, env: Any, n_envs: int = 1, **gains: float) -> SpatialPolicy[Any]:
+def make_spatial_baseline(
+    name: str, env: Any, n_envs: int = 1, engine: Literal["kernel", "mujoco"] = "kernel", **gains: float
+) -> SpatialPolicy[Any]:
     """The spatial controller ``name`` (one of :data:`SPATIAL_CONTROLLERS`) for ``env`` (a
-    ``FreeFloatingArm3D-v0``, wrapped or not), built on its nominal plant only; ``gains``
-    override the defaults of the controller's gains dataclass."""
+    ``FreeFloatingArm3D-v0``, wrapped or not, or its vector env), built on its nominal plant only; ``gains``
+    override the defaults of the controller's gains dataclass; ``engine`` computes the model (module docstring)."""
     if name not in SPATIAL_CONTROLLERS:
         raise ValueError(f"spatial controller must be one of {sorted(SPATIAL_CONTROLLERS)}, got {name!r}")
     base = getattr(env, "unwrapped", env)
@@ -354,4 +383,4 @@ def make_spatial_baseline(name: str, env: Any, n_envs: int = 1, **gains: float) 
     unknown = sorted(set(gains) - fields)
     if unknown:
         raise ValueError(f"unknown gain(s) {unknown} for {name!r}; allowed: {sorted(fields)}")
-    return cls(plant, base.max_voltage, base.dt, n_envs, cls.gains_class(**gains))
+    return cls(plant, base.max_voltage, base.dt, n_envs, cls.gains_class(**gains), engine)
