@@ -204,15 +204,6 @@ def test_bad_scenario_arguments_raise_clear_errors() -> None:
         FreeFloatingArm3DEnv(trajectory=3)
 
 
-def test_the_vector_env_refuses_what_it_does_not_draw_yet() -> None:
-    from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
-
-    for extra in ({"base_spin": (0.0, 0.05, 0.0)}, {"param_spread": 0.05}, {"payload": {"capture_time": 1, "mass": 1}}):
-        with pytest.raises(ValueError, match=rf"the vector environment does not take {next(iter(extra))} yet"):
-            FreeFloatingArm3DVectorEnv(2, **extra)
-    FreeFloatingArm3DVectorEnv(2, base_spin=(0.0, 0.0, 0.0), param_spread=0.0).close()  # the defaults are fine
-
-
 def test_spatial_arguments_are_the_constructor_s() -> None:
     signature = inspect.signature(FreeFloatingArm3DEnv.__init__).parameters
     assert set(SPATIAL_ARGUMENTS) == set(signature) - {"self", "render_mode"}

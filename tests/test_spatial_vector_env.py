@@ -137,3 +137,34 @@ def test_make_vec_truncates_at_the_registered_horizon_or_sooner() -> None:
     assert horizon(duration=30.0) == 2000 and horizon(duration=30.0, max_episode_steps=-1) == 3000
     with pytest.raises(ValueError, match=r"max_episode_steps must be in \[1, inf\], got 0"):
         horizon(max_episode_steps=0)
+
+
+@pytest.mark.parametrize(
+    "name", ["spatial-circle", "spatial-figure8", "spatial-uncertain", "spatial-tumbling", "spatial-payload"]
+)
+def test_rows_draw_each_scenario_s_episodes_as_single_envs(name: str) -> None:
+    """Spread, base spin, rotating target and a payload grasped mid-episode (at 0.15 s of 0.3-s episodes, so
+    also after each autoreset): each row is the single environment seeded alike, bit for bit."""
+    from ffarm.environments.registration import load_scenario, spatial_scenario_names
+
+    assert name in spatial_scenario_names()
+    kwargs = {**load_scenario(name).kwargs, "duration": 0.3}
+    if "payload" in kwargs:
+        kwargs["payload"] = {**kwargs["payload"], "capture_time": 0.15}
+    n = 3
+    ours = FreeFloatingArm3DVectorEnv(n, **kwargs)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make(SPATIAL_ID, **kwargs) for _ in range(n)])
+    assert_equal(ours.reset(seed=20_100), sync.reset(seed=20_100), "reset")
+    rng = np.random.default_rng(11_300)
+    for k in range(80):  # two autoresets, the third episode past its grasp
+        a = rng.uniform(-0.05, 0.05, (n, ours.n))
+        assert_equal(ours.step(a), sync.step(a), f"step {k}")
+    for i, env in enumerate(sync.envs):
+        assert ours.plants[i].params == env.unwrapped.plant.params  # the drawn plant, with the payload if grasped
+    if "payload" in kwargs:
+        assert all(p is not None and p.mass > 0 for p in ours.payloads) and ours._grasped.all()
+        assert ours.plants[0].params != ours._true_plants[0].params
+    if kwargs.get("param_spread"):
+        assert ours.plants[0].params != ours.plants[1].params  # rows drew their own plants
+    ours.close()
+    sync.close()

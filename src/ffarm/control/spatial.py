@@ -118,6 +118,7 @@ class SpatialPolicy(Generic[G]):
 
     gains_class: type[G]
     observation_keys = SPATIAL_KEYS
+    batched = True  # rows independent: ffarm score runs a scenario's seeds as one batch (ffarm.evaluation.batched)
 
     def __init__(
         self,

@@ -51,6 +51,13 @@ def check_params(value: SpatialPlantParams | str, n_joints: int, name: str) -> S
     return value
 
 
+def grasped(plant: SpatialPlant, payload: Payload, state: np.ndarray) -> tuple[SpatialPlant, np.ndarray]:
+    """The plant robot + ``payload`` and the state just after ``plant`` grasps it in ``state``
+    (:func:`ffarm.physics.spatial.episode.capture`)."""
+    after = SpatialPlant(with_payload(plant.params, payload))
+    return after, capture(plant, after, state)
+
+
 def _positive(name: str, value: float) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (np.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
@@ -283,26 +290,34 @@ class FreeFloatingArm3DEnv(gym.Env):
         if options:
             raise ValueError(f"reset takes no options, got {sorted(options)}")
         super().reset(seed=seed)
-        rng = self.np_random
-        plant = self._true_plant
-        if self.param_spread:
-            plant = SpatialPlant(perturbed(self.true_params, self.param_spread, rng))
+        plant, self.payload, start = self.draw_episode(self.np_random)
         self._use(plant)
-        spec = self.payload_spec
-        if spec is not None:  # a random payload from a child generator: every other draw is as without one
-            self.payload = spec.draw(rng.spawn(1)[0] if spec.random else None)
         self._grasped = self.payload is None or self.payload.mass == 0.0
-        offset = rng.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
-        self.batch.reset_rows(np.array([0]), self._start(self.initial_joint_pos + offset)[None])
+        self.batch.reset_rows(np.array([0]), start[None])
         return observation(self.batch.obs[0], self._slices), self._info()
 
-    def _start(self, joint_pos: np.ndarray) -> np.ndarray:
+    def draw_episode(
+        self, rng: np.random.Generator, true_plant: SpatialPlant | None = None
+    ) -> tuple[SpatialPlant, Payload | None, np.ndarray]:
+        """An episode's true plant, payload and start state drawn from ``rng`` (Starting State in the class
+        docstring; ``true_plant``: the plant before the spread, by default ``true_params``'). The vector
+        environment draws each row's with this code from the row's generator."""
+        plant = self._true_plant if true_plant is None else true_plant
+        if self.param_spread:
+            plant = SpatialPlant(perturbed(plant.params, self.param_spread, rng))
+        payload, spec = None, self.payload_spec
+        if spec is not None:  # a random payload from a child generator: every other draw is as without one
+            payload = spec.draw(rng.spawn(1)[0] if spec.random else None)
+        offset = rng.uniform(-self.joint_angle_noise, self.joint_angle_noise, self.n)
+        return plant, payload, self._start(plant, self.initial_joint_pos + offset)
+
+    def _start(self, plant: SpatialPlant, joint_pos: np.ndarray) -> np.ndarray:
         """The start state at ``joint_pos``: at rest, or the base turning at ``base_spin`` with zero linear momentum."""
-        state = self.plant.state(joint_pos)
+        state = plant.state(joint_pos)
         if np.any(self.base_spin):
-            qpos, qvel, _ = self.plant.split(state)
+            qpos, qvel, _ = plant.split(state)
             qvel[3:BASE_QVEL] = self.base_spin
-            m = self.plant.mass_matrix(qpos)  # the linear rows: m v0 + M_vw w0 = p = 0 (the joints at rest)
+            m = plant.mass_matrix(qpos)  # the linear rows: m v0 + M_vw w0 = p = 0 (the joints at rest)
             qvel[:3] = -np.linalg.solve(m[:3, :3], m[:3, 3:BASE_QVEL] @ self.base_spin)
         return state
 
@@ -311,8 +326,7 @@ class FreeFloatingArm3DEnv(gym.Env):
         if self._grasped or self.steps < self._capture_step:
             return
         assert self.payload is not None
-        after = SpatialPlant(with_payload(self.plant.params, self.payload))
-        self.state = capture(self.plant, after, self.state)
+        after, self.state = grasped(self.plant, self.payload, self.state)
         self._use(after)
         self._grasped = True
 

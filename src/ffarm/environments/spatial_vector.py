@@ -32,11 +32,14 @@ from gymnasium.vector.utils import batch_space
 
 from ffarm.checks import number
 from ffarm.environments.batch import actions_array
-from ffarm.environments.spatial import FreeFloatingArm3DEnv, check_params, observation
+from ffarm.environments.spatial import FreeFloatingArm3DEnv, check_params, grasped, observation
 from ffarm.environments.spatial_batch import STEP_BAD_ACTION, SpatialBatch, info_values, observation_slices
 from ffarm.environments.vector import _autoreset_mode, reset_mask, reset_seeds, sub_generator
 from ffarm.physics.layout import NOT_DONE
+from ffarm.physics.payload import Payload
+from ffarm.physics.spatial.kernels import pack_params
 from ffarm.physics.spatial.params import SpatialPlantParams
+from ffarm.physics.spatial.plant import SpatialPlant
 
 
 class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
@@ -45,8 +48,10 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
     nominal model: ``nominal_params``, ``nominal_plant``). Observations are the single environment's Dict with a
     leading batch axis; actions ``(num_envs, n_joints)``. ``max_episode_steps`` truncates earlier than
     ``duration`` (``gym.make_vec`` passes the id's registered 2000; None or -1: ``duration`` only); a termination
-    is charged to ``duration``'s horizon, as in the single environment. The single environment's per-episode
-    draws of the plant and start, ``base_spin``, ``param_spread`` and ``payload``, are refused (not batched yet)."""
+    is charged to ``duration``'s horizon, as in the single environment. Each row draws its episode's plant
+    (``param_spread``), ``payload`` and start (``base_spin``, ``joint_angle_noise``) from its own generator with the
+    single environment's code (:meth:`FreeFloatingArm3DEnv.draw_episode`) and grasps its payload in the same
+    period: ``self.plants[i]`` and ``self.payloads[i]`` are row ``i``'s now."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
@@ -62,12 +67,6 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector environment does not render; make a single environment to render")
         kwargs.pop("render_mode", None)
-        drawn = [key for key in ("base_spin", "param_spread", "payload") if np.any(kwargs.get(key) or 0.0)]
-        if drawn:  # the single environment's per-episode plant and start are not batched yet
-            raise ValueError(
-                f"the vector environment does not take {', '.join(drawn)} yet; use "
-                "gym.make_vec(..., vectorization_mode='sync') of single environments"
-            )
         self.num_envs = int(num_envs)
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
@@ -80,6 +79,13 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         else:
             self.template = FreeFloatingArm3DEnv(true_params=rows, **kwargs)
             params = [self.template.true_params] * self.num_envs
+        base = self.template.plant
+        self._true_plants = [base if p is base.params else SpatialPlant(p) for p in params]  # before a spread
+        self.plants: list[SpatialPlant] = list(self._true_plants)
+        self.payloads: list[Payload | None] = [None] * self.num_envs
+        self._grasped = np.ones(self.num_envs, dtype=np.bool_)
+        spec = self.template.payload_spec
+        self._capture_step = -1 if spec is None else spec.capture_step(self.template.dt)
         t = self.template
         self.n, self.dt, self.max_voltage = t.n, t.dt, t.max_voltage  # the controllers' (make_spatial_baseline)
         self.max_steps = t.max_steps
@@ -127,18 +133,36 @@ class FreeFloatingArm3DVectorEnv(gym.vector.VectorEnv):
         return self._observation(), self._info(mask.copy())
 
     def _reset_rows(self, rows: np.ndarray) -> None:
-        t = self.template
-        noise = t.joint_angle_noise
-        states = [
-            t.plant.state(t.initial_joint_pos + self.sub_rng(int(i)).uniform(-noise, noise, self.n)) for i in rows
-        ]
+        states = []
+        for i in (int(r) for r in rows):
+            plant, payload, start = self.template.draw_episode(self.sub_rng(i), self._true_plants[i])
+            self._use(i, plant)
+            self.payloads[i] = payload
+            self._grasped[i] = payload is None or payload.mass == 0.0
+            states.append(start)
         self.batch.reset_rows(rows, np.array(states).reshape(len(rows), -1))
+
+    def _use(self, i: int, plant: SpatialPlant) -> None:
+        if plant is not self.plants[i]:
+            self.plants[i] = plant
+            self.batch.P[i] = pack_params(plant.params)
+
+    def _grasp(self, stepped: np.ndarray) -> None:
+        """The rows ``stepped`` whose payload's capture period starts now grasp it (the single environment's ``_grasp``)."""
+        for i in np.flatnonzero(stepped & ~self._grasped & (self.batch.steps >= self._capture_step)):
+            payload = self.payloads[i]
+            assert payload is not None
+            after, self.batch.S[i] = grasped(self.plants[i], payload, self.batch.S[i])
+            self._use(int(i), after)
+            self._grasped[i] = True
 
     def step(self, actions: np.ndarray):
         """Advance every sub-environment by one control period (see the module's autoreset notes)."""
         actions = actions_array(actions, (self.num_envs, self.n), "actions")
         resetting = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else np.zeros(self.num_envs, bool)
         b = self.batch
+        if np.all(np.isfinite(actions[~resetting])):  # a refused step changes nothing
+            self._grasp(~resetting)
         if b.step(actions, ~resetting) == STEP_BAD_ACTION:
             raise ValueError("actions must be finite normalized voltages in every row stepped")
         codes = np.where(resetting, NOT_DONE, b.codes)

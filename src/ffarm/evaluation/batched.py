@@ -59,10 +59,12 @@ from ffarm.evaluation.rollout import (
     make_env,
     make_episode,
     rollout,
+    spatial_episode,
     target_rows,
     true_kinematics,
 )
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.spatial import spatial_rollout_batch
 from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
 
@@ -108,11 +110,13 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
 def build_batched(build: Build, env_kwargs: Mapping[str, Any], num_envs: int) -> SupportsPredict | None:
     """The batched form (:func:`batched_policy`) of the policy that ``build`` makes on a fresh
     ``FreeFloatingArmEnv(**env_kwargs)`` (``build`` as for :func:`ffarm.evaluation.rollout.rollout`), or ``None``
-    (also when the policy cannot act on that observation: ``rollout`` then records the failures; and on
-    spatial arguments: ``FreeFloatingArm3D-v0`` has no vector env yet, its episodes run one by one)."""
-    if is_spatial_kwargs(env_kwargs):
-        return None
+    (also when the policy cannot act on that observation: ``rollout`` then records the failures). On spatial
+    arguments, a policy that takes batches acting on ``FreeFloatingArm3DEnv`` itself (the spatial controllers); an
+    SB3 model or a policy behind wrappers runs one by one there."""
     base = make_env(env_kwargs)
+    if is_spatial_kwargs(env_kwargs):
+        policy, env = build(base)
+        return policy if env is base and not is_sb3(policy) and takes_batches(policy) else None
     try:
         policy, env = build(base)
     except MissingObservation:
@@ -213,6 +217,8 @@ def rollout_batch(
     seed, in order) and ``progress`` (fractions of episodes, in total ``len(seeds)``) are as for
     :func:`ffarm.evaluation.rollout.rollout`; so is ``timeout``, here of the whole batch (its rows
     run together), and a policy raising ``SystemExit``: the rows still running fail, with the reason.
+    Spatial arguments run on the spatial vector env (:func:`ffarm.evaluation.spatial.spatial_rollout_batch`;
+    no ``record``, ``members`` or ``configuration`` there).
     ``configuration``: also record each row's true configuration and final robot
     (:attr:`Episode.configuration`, :attr:`Episode.robot`). ``members`` (a mixture only): each
     row's member, drawn by none (the vector env's ``options["member"]``; :func:`merged_scenarios`).
@@ -220,6 +226,13 @@ def rollout_batch(
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
+    if is_spatial_kwargs(env_kwargs):  # a spatial episode has no replay: configuration is not sampled
+        if record or members is not None:
+            raise ValueError("record and members are for the planar environment; a spatial batch takes neither")
+        runs = spatial_rollout_batch(
+            policy, env_kwargs, seeds, deterministic=deterministic, progress=progress, timeout=timeout
+        )
+        return [spatial_episode(run) for run in runs]
     n = len(seeds)
     venv = FreeFloatingArmVectorEnv(num_envs=n, autoreset_mode="disabled", **env_kwargs)
     horizon = venv.max_steps
@@ -324,7 +337,7 @@ def batch_key(env_kwargs: Mapping[str, Any]) -> str | None:
     """What the environments of several scenarios must agree on to run as the rows of one batch
     (:func:`merged_scenarios`): the settings every member of a mixture shares, and whether the
     observation holds the true kinematics (the metrics' samples are taken alike); ``None`` for a
-    mixture, which shares its batch with no other scenario, or a spatial scenario (run one by one)."""
+    mixture, which shares its batch with no other scenario, or a spatial scenario (a batch of its own seeds)."""
     if is_spatial_kwargs(env_kwargs):
         return None
     config = EnvConfig(**env_kwargs)

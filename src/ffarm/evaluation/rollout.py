@@ -26,7 +26,7 @@ from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
-from ffarm.evaluation.spatial import spatial_rollout
+from ffarm.evaluation.spatial import SpatialEpisode, spatial_rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
 
@@ -289,6 +289,11 @@ def make_episode(
     return Episode(signals, stack(observed), stack(probed), ee_pos=k[:, 0:2], target_pos=k[:, 4:6], member=member)
 
 
+def spatial_episode(run: SpatialEpisode) -> Episode:
+    """A spatial episode as the scoring's :class:`Episode` (no observed or probed series)."""
+    return Episode(run.signals(), {}, {}, ee_pos=run.ee_pos, target_pos=run.target)
+
+
 def make_env(env_kwargs: Mapping[str, Any]) -> gym.Env:
     """The scenario's environment, built from exactly its spec arguments (not from the registry,
     where a user's spec may share a shipped scenario's id, and without Gymnasium's default wrappers):
@@ -338,7 +343,7 @@ def rollout(
         if record or probe is not None:
             raise ValueError("record and probe are for the planar environment; a spatial episode takes neither")
         run = spatial_rollout(build, env_kwargs, seed, deterministic=deterministic, progress=progress, timeout=timeout)
-        return Episode(run.signals(), {}, {}, ee_pos=run.ee_pos, target_pos=run.target)
+        return spatial_episode(run)
     recorder = _Recorder(make_env(env_kwargs), record)
     try:
         policy, env = build(recorder)

@@ -8,20 +8,33 @@ env)`` makes (what :func:`ffarm.evaluation.rollout.rollout` hands over for spati
 end-effector and the target at every control period (the environment keeps the state finite; its
 observation holds the true kinematics: it has no sensor model), and the applied voltages;
 :meth:`SpatialEpisode.signals` gives the metrics' samples.
+
+:func:`spatial_rollout_batch` runs the episodes of many seeds as the rows of one
+:class:`~ffarm.environments.spatial_vector.FreeFloatingArm3DVectorEnv` (autoreset disabled, row ``i`` seeded
+``seeds[i]``: the single environment's episode bit for bit, its draws included) under a policy that takes batches
+(the spatial controllers, one compiled call for every row): the same samples, taken from the same observation row
+of the same kernel, so each episode equals :func:`spatial_rollout`'s of its seed bit for bit
+(tests/test_spatial_batched.py). A finished row gets a zero action until every row has finished; its samples stop
+where its episode ended.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ffarm.environments.spatial_batch import observation_slices
 from ffarm.evaluation.metrics import EpisodeSignals
 from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.physics.layout import REASONS
 from ffarm.physics.spatial.params import SpatialPlantParams
 
+# The observation's entries sampled (end-effector, target, qpos, qvel), in the order SpatialEpisode splits them.
+SAMPLED: tuple[str, ...] = ("ee_pos", "ee_vel", "target_pos", "target_vel", "base_pos", "base_quat", "joint_pos")
+SAMPLED += ("base_vel", "base_ang_vel", "joint_vel")
 # Arguments of a spatial environment that make reset(seed) draw something (the others are deterministic).
 SPATIAL_DRAWS = ("param_spread", "joint_angle_noise")
 
@@ -122,15 +135,11 @@ def spatial_rollout(
     reset = getattr(controller, "reset", None)
     if callable(reset):
         reset()
-    samples: list[list[np.ndarray]] = [[] for _ in range(6)]
-    voltage, clipped, rewards = [], [], []
+    columns = sampled_columns(core.n)
+    samples, voltage, clipped, rewards = [], [], [], []
 
     def sample() -> None:
-        q, v, _ = core.plant.split(core.state)
-        ee_pos, ee_vel = core.plant.tip(core.state)
-        target_pos, target_vel, _ = core.trajectory(core.time)
-        for rows, value in zip(samples, (q, v, ee_pos, ee_vel, target_pos, target_vel), strict=True):
-            rows.append(np.array(value))
+        samples.append(core.batch.obs[0, columns])  # the true state and kinematics, as the kernel observed them
 
     obs, _ = env.reset(seed=seed)
     params = core.plant.params
@@ -156,22 +165,127 @@ def spatial_rollout(
         env.close()
     if progress is not None:
         progress(1.0)
-    qpos, qvel, ee_pos, ee_vel, target, target_vel = (np.array(rows) for rows in samples)
-    return SpatialEpisode(
-        qpos=qpos,
-        qvel=qvel,
-        ee_pos=ee_pos,
-        ee_vel=ee_vel,
-        target=target,
-        target_vel=target_vel,
-        voltage=np.array(voltage, dtype=float).reshape(-1, core.n),
-        clipped=np.array(clipped, dtype=bool),
-        rewards=np.array(rewards, dtype=float),
-        params=params,
-        failed=bool(terminated),
-        reason=(reason or core.termination_reason) if terminated else None,
-        horizon_steps=core.max_steps,
-        dt=core.dt,
-        max_voltage=core.max_voltage,
-        max_tracking_error=core.max_tracking_error,
+    return make_spatial_episode(
+        core,
+        np.array(samples),
+        np.array(voltage, dtype=float).reshape(-1, core.n),
+        np.array(clipped, dtype=bool),
+        np.array(rewards, dtype=float),
+        params,
+        bool(terminated),
+        (reason or core.termination_reason) if terminated else None,
     )
+
+
+def sampled_columns(n: int) -> np.ndarray:
+    """The columns of an observation row that a :class:`SpatialEpisode` samples (:data:`SAMPLED`), for ``n`` joints."""
+    where = dict(observation_slices(n))
+    return np.concatenate([np.arange(where[key].start, where[key].stop) for key in SAMPLED])
+
+
+def make_spatial_episode(
+    env: Any,
+    samples: np.ndarray,
+    voltage: np.ndarray,
+    clipped: np.ndarray,
+    rewards: np.ndarray,
+    params: SpatialPlantParams,
+    failed: bool,
+    reason: str | None,
+) -> SpatialEpisode:
+    """The episode of ``samples`` (its observation rows' :func:`sampled_columns`, ``(N + 1, .)``) on ``env``
+    (a ``FreeFloatingArm3DEnv``: its ``n``, ``dt``, ``max_steps`` and bounds)."""
+    n = env.n
+    part = lambda first, last: np.ascontiguousarray(samples[:, first:last])  # noqa: E731
+    return SpatialEpisode(
+        qpos=part(12, 19 + n),
+        qvel=part(19 + n, 25 + 2 * n),
+        ee_pos=part(0, 3),
+        ee_vel=part(3, 6),
+        target=part(6, 9),
+        target_vel=part(9, 12),
+        voltage=voltage,
+        clipped=clipped,
+        rewards=rewards,
+        params=params,
+        failed=failed,
+        reason=reason,
+        horizon_steps=env.max_steps,
+        dt=env.dt,
+        max_voltage=env.max_voltage,
+        max_tracking_error=env.max_tracking_error,
+    )
+
+
+def spatial_rollout_batch(
+    policy: Any,
+    env_kwargs: Mapping[str, Any],
+    seeds: Sequence[int],
+    *,
+    deterministic: bool = True,
+    progress: Callable[[float], None] | None = None,
+    timeout: float | None = None,
+) -> list[SpatialEpisode]:
+    """The episodes of ``seeds`` on ``FreeFloatingArm3DVectorEnv(len(seeds), **env_kwargs)`` as one batch under
+    ``policy`` (its ``predict`` takes the batched Dict observation; module docstring), one per seed, in order.
+    ``progress`` is told the episodes' fractions (in total ``len(seeds)``); ``timeout`` (s of wall time) is the
+    whole batch's, and a timeout or a policy's exit fails the rows still running with the reason, as
+    :func:`spatial_rollout` does."""
+    from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
+    from ffarm.evaluation.rollout import PROGRESS_PERIODS
+
+    rows = len(seeds)
+    venv = FreeFloatingArm3DVectorEnv(rows, autoreset_mode="disabled", **dict(env_kwargs))
+    n, horizon, columns = venv.n, venv.max_steps, sampled_columns(venv.n)
+    reset = getattr(policy, "reset", None)
+    if callable(reset):
+        reset()
+    obs, _ = venv.reset(seed=[int(seed) for seed in seeds])
+    params = [plant.params for plant in venv.plants]
+    samples = np.empty((horizon + 1, rows, len(columns)))
+    samples[0] = venv.batch.obs[:, columns]
+    voltage, rewards = np.zeros((horizon, rows, n)), np.zeros((horizon, rows))
+    clipped = np.zeros((horizon, rows), dtype=bool)
+    steps, running = np.zeros(rows, dtype=np.int64), np.ones(rows, dtype=bool)
+    reasons: list[str | None] = [None] * rows
+    credited = 0.0
+    try:
+        with time_limit(timeout):
+            for k in range(horizon):
+                action, _ = policy.predict(obs, episode_start=np.full(rows, k == 0), deterministic=deterministic)
+                obs, reward, terminated, truncated, info = venv.step(np.where(running[:, None], action, 0.0))
+                live = np.flatnonzero(running)
+                voltage[k, live], clipped[k, live] = info["voltage"][live], info["action_clipped"][live]
+                rewards[k, live], samples[k + 1, live] = reward[live], venv.batch.obs[live][:, columns]
+                steps[live] += 1
+                for i in np.flatnonzero(running & terminated):
+                    reasons[i] = REASONS[int(info["termination_code"][i])]
+                running &= ~(terminated | truncated)
+                if progress is not None and (k + 1) % PROGRESS_PERIODS == 0:
+                    done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
+                    progress(done - credited)
+                    credited = done
+                if not running.any():
+                    break
+    except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
+        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
+            raise
+        for i in np.flatnonzero(running):
+            reasons[i] = str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
+    finally:
+        venv.close()
+    if progress is not None and credited < rows:
+        progress(rows - credited)
+    return [
+        make_spatial_episode(
+            venv.template,
+            samples[: m + 1, i],
+            voltage[:m, i],
+            clipped[:m, i],
+            rewards[:m, i],
+            params[i],
+            reasons[i] is not None,
+            reasons[i],
+        )
+        for i, m in enumerate(steps)
+    ]

@@ -367,7 +367,7 @@ def compute_batch(tasks: Sequence[EpisodeTask], progress: Progress | None = None
         if members is not None:
             for k in mine:
                 outcomes[k].member = None  # the merged batch's own member, not a mixture scenario's
-        if all(tasks[k].replays for k in mine):
+        if all(tasks[k].replays and episodes[k].configuration is not None for k in mine):  # none: spatial
             p_pos = {tasks[k].seed: float(outcomes[k].metrics["p_pos"]) for k in mine}  # type: ignore[arg-type]
             shown = batch_replays({tasks[k].seed: episodes[k] for k in mine}, p_pos, first.stride)
             for k in mine:
