@@ -312,7 +312,7 @@ def test_check_task_without_the_spatial_extra_is_a_usage_error(monkeypatch, caps
 
 def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
     """``ffarm score`` on a spatial scenario (1-s episodes): the spatial track ranked against the spatial
-    DSC, and each stored number the metrics of the episode :func:`spatial_rollout` gives alone."""
+    DSC, its seeds one batch, and each stored number the metrics of the episode :func:`spatial_rollout` gives alone."""
     import csv
     import json
 
@@ -334,6 +334,8 @@ def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
     for key in ("p_pos", "energy", "final_error"):
         assert float(row[key]) == pytest.approx(alone[key], rel=1e-9), key
     assert alone["energy"] > 0 and alone["p_pos"] > 0
+    stored = json.loads((out / "episodes" / "computed-torque__spatial-circle__1.json").read_text())
+    assert stored["batch_size"] == 3  # the scenario's seeds ran as one batch on the vector env
     assert main([*argv[:3], "--policies", "zero", "--seeds", "0", "--out", str(tmp_path / "zero")]) == 2
     assert "baseline 'zero' has no spatial version; on FreeFloatingArm3D-v0: computed-torque" in capsys.readouterr().err
 
