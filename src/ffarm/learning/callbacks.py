@@ -79,6 +79,10 @@ def base_build(base: str, base_kwargs: Kwargs | None = None) -> Build:
 
     def build(env: gym.Env) -> tuple[SupportsPredict, gym.Env]:
         core = env.unwrapped
+        if hasattr(core, "nominal_plant"):  # FreeFloatingArm3D-v0: the spatial controller of that name
+            from ffarm.control.spatial import make_spatial_baseline
+
+            return make_spatial_baseline(base, core, **(base_kwargs or {})), env
         assert isinstance(core, FreeFloatingArmEnv)  # the scenario's environment
         return make_baseline(base, core.nominal_model, **(base_kwargs or {})), env
 

@@ -21,20 +21,23 @@ import gymnasium as gym
 
 from ffarm.environments.registration import Scenario
 from ffarm.files import Kwargs
-from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, Plan
+from ffarm.learning.hyperparams import RESIDUAL_WRAPPER, SPATIAL_RESIDUAL_WRAPPER, Plan
 from ffarm.policies import apply_wrappers
 
 ACTION_REPEAT = "ffarm.environments.wrappers:ActionRepeat"
 FLAT_OBSERVATION = "ffarm.environments.wrappers:FlatObservation"
+RESIDUAL_WRAPPERS = (RESIDUAL_WRAPPER, SPATIAL_RESIDUAL_WRAPPER)  # the wrappers that take the reward terms
 Chain = list[tuple[str, Kwargs]]  # (module:attribute, kwargs) pairs, innermost first
 
 
-def wrapper_chain(base: str | None, residual_kwargs: Kwargs | None, action_repeat: int = 1) -> Chain:
+def wrapper_chain(
+    base: str | None, residual_kwargs: Kwargs | None, action_repeat: int = 1, spatial: bool = False
+) -> Chain:
     """The wrappers, innermost first, between the scenario's env and the agent: the residual
-    wrapper on ``base`` (or, from scratch, the flat view), then the action repeat if > 1."""
-    chain = (
-        [(FLAT_OBSERVATION, {})] if base is None else [(RESIDUAL_WRAPPER, {"base": base, **(residual_kwargs or {})})]
-    )
+    wrapper on ``base`` (the spatial one on a ``spatial`` scenario; or, from scratch, the flat
+    view), then the action repeat if > 1."""
+    residual = SPATIAL_RESIDUAL_WRAPPER if spatial else RESIDUAL_WRAPPER
+    chain = [(FLAT_OBSERVATION, {})] if base is None else [(residual, {"base": base, **(residual_kwargs or {})})]
     if action_repeat > 1:
         chain.append((ACTION_REPEAT, {"repeat": action_repeat}))
     return chain
@@ -42,7 +45,7 @@ def wrapper_chain(base: str | None, residual_kwargs: Kwargs | None, action_repea
 
 def policy_wrappers(plan: Plan) -> Chain:
     """The plan's :func:`wrapper_chain`: ``policy.toml``'s ``[[wrappers]]`` and the evaluations' wrappers."""
-    return wrapper_chain(plan.config.base, plan.residual_kwargs, plan.action_repeat)
+    return wrapper_chain(plan.config.base, plan.residual_kwargs, plan.action_repeat, plan.scenario.spatial)
 
 
 def build_env(
@@ -54,7 +57,7 @@ def build_env(
     """One training environment: the scenario's env inside ``chain``; ``reward_terms`` are the
     residual wrapper's training-only reward terms."""
     chain = [
-        (target, {**kwargs, **(reward_terms or {})} if target == RESIDUAL_WRAPPER else kwargs)
+        (target, {**kwargs, **(reward_terms or {})} if target in RESIDUAL_WRAPPERS else kwargs)
         for target, kwargs in chain
     ]
     return apply_wrappers(scenario.make(**env_kwargs), chain)
@@ -76,6 +79,13 @@ def make_vec(
 
     if monitor_dir is not None:
         monitor_dir.mkdir(parents=True, exist_ok=True)
+    if vec_env == "native" and scenario.spatial:  # the spatial batch (ffarm.learning.spatial)
+        from ffarm.learning.spatial import SpatialResidualSB3VecEnv, make_spatial_vector
+
+        rows = make_spatial_vector(n_envs, **{**scenario.kwargs, **env_kwargs})
+        residual: Kwargs = {**dict(chain)[SPATIAL_RESIDUAL_WRAPPER], **(reward_terms or {})}  # no action repeat
+        spatial = SpatialResidualSB3VecEnv(rows, **residual)
+        return VecMonitor(spatial, None if monitor_dir is None else str(monitor_dir / "native"))
     if vec_env == "native":  # all training envs as rows of one batch, the base controller batched too
         from ffarm.environments.registered import make_vector_env
         from ffarm.learning.sb3 import FreeFloatingArmSB3VecEnv, ResidualSB3VecEnv

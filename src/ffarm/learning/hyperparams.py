@@ -75,6 +75,7 @@ DEFAULT_SCENARIO = "uncertain"
 HYPERPARAMS_FILE = "hyperparams.toml"
 SEARCH_TABLE = "search"  # [<mode>.<algo>.search]: ffarm tune's ranges, not a hyperparameter
 RESIDUAL_WRAPPER = "ffarm.learning.residual:ResidualWrapper"  # the policy.toml target of the residual wrapper
+SPATIAL_RESIDUAL_WRAPPER = "ffarm.learning.spatial:SpatialResidualWrapper"  # and of the spatial one
 # Keys of a hyperparameter table that ffarm reads (the others go to the SB3 constructor).
 FFARM_KEYS = {
     "n_timesteps": "default --timesteps (agent steps, all environments together; with action_repeat k, k control periods each)",
@@ -138,10 +139,12 @@ def check_algorithm(algo: Any) -> str:
     return algo.lower()
 
 
-def load_hyperparams(algo: str, residual: bool, path: str | Path | None = None, overrides: Sequence[str] = ()) -> Json:
-    """The table ``[residual.<algo>]`` (or ``[scratch.<algo>]``) of the hyperparameter file, with
-    ``overrides``, without its ``search`` sub-table."""
-    table = _read_table(algo, residual, path)
+def load_hyperparams(
+    algo: str, residual: bool, path: str | Path | None = None, overrides: Sequence[str] = (), spatial: bool = False
+) -> Json:
+    """The table ``[residual.<algo>]`` (or ``[scratch.<algo>]``; ``[residual_spatial.<algo>]`` on a
+    spatial scenario) of the hyperparameter file, with ``overrides``, without its ``search`` sub-table."""
+    table = _read_table(algo, residual, path, spatial)
     return apply_overrides({key: value for key, value in table.items() if key != SEARCH_TABLE}, overrides)
 
 
@@ -150,7 +153,7 @@ def load_search(algo: str, residual: bool, path: str | Path | None = None) -> Js
     return dict(_read_table(algo, residual, path).get(SEARCH_TABLE, {}))
 
 
-def _read_table(algo: str, residual: bool, path: str | Path | None) -> Json:
+def _read_table(algo: str, residual: bool, path: str | Path | None, spatial: bool = False) -> Json:
     algo = check_algorithm(algo)
     path = Path(path) if path is not None else data_dir("baselines") / HYPERPARAMS_FILE
     try:
@@ -159,10 +162,12 @@ def _read_table(algo: str, residual: bool, path: str | Path | None) -> Json:
         raise TrainingError(f"--hyperparams: cannot read {path}: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise TrainingError(f"--hyperparams: {path} is not valid TOML: {err}") from None
-    mode = "residual" if residual else "scratch"
+    mode = "residual_spatial" if spatial else "residual" if residual else "scratch"  # no spatial scratch yet
     table = data.get(mode, {}).get(algo)
     if not isinstance(table, dict):
-        raise TrainingError(f"--hyperparams: {path} has no table [{mode}.{algo}]")
+        offered = sorted(data.get(mode, {})) if spatial else []
+        hint = f" (on a spatial scenario: --algo {' or '.join(offered)})" if offered else ""
+        raise TrainingError(f"--hyperparams: {path} has no table [{mode}.{algo}]{hint}")
     return table
 
 
@@ -338,7 +343,7 @@ def _base_kwargs(base: str, nominal: NominalModel, value: Any) -> Kwargs:
 
 def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwargs:
     """The ResidualWrapper's arguments (besides the base and the reward terms), checked and
-    completed with its defaults by building one."""
+    completed with its defaults by building one (the spatial wrapper on a spatial scenario)."""
     from ffarm.environments.arm import FreeFloatingArmEnv
     from ffarm.learning.residual import ResidualWrapper
 
@@ -351,7 +356,16 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwarg
     }  # wrapper argument: hyperparameter
     present = {arg: key for arg, key in given.items() if key in ffarm_keys}
     try:  # the wrapper's own checks and defaults (None has no TOML spelling: a key is given or absent)
-        probe = ResidualWrapper(scenario.make(), base="zero", **{arg: ffarm_keys[key] for arg, key in present.items()})
+        given_kwargs = {arg: ffarm_keys[key] for arg, key in present.items()}
+        probe: Any
+        if scenario.spatial:  # built with the base's gains: they are checked too
+            from ffarm.learning.spatial import SpatialResidualWrapper
+
+            probe = SpatialResidualWrapper(
+                scenario.make(), base, base_kwargs=ffarm_keys.get("base_kwargs"), **given_kwargs
+            )
+        else:
+            probe = ResidualWrapper(scenario.make(), base="zero", **given_kwargs)
     except (TypeError, ValueError) as err:
         # The wrapper's messages start with its argument's name: say which hyperparameter that is.
         key = next((key for arg, key in present.items() if str(err).startswith(arg)), "of the residual wrapper")
@@ -365,6 +379,11 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwarg
     if probe.fade_out is not None:
         kwargs["fade_out"] = list(probe.fade_out)
     core = probe.unwrapped
+    if scenario.spatial:
+        if ffarm_keys.get("base_kwargs"):
+            kwargs["base_kwargs"] = dict(ffarm_keys["base_kwargs"])
+        probe.close()
+        return kwargs
     try:
         assert isinstance(core, FreeFloatingArmEnv)  # a scenario's environment
         if ffarm_keys.get("base_kwargs"):
@@ -376,11 +395,11 @@ def _residual_kwargs(scenario: Scenario, ffarm_keys: Kwargs, base: str) -> Kwarg
 
 def make_plan(config: TrainConfig) -> Plan:
     """Resolve ``config`` against the hyperparameter file and the scenario; every error names its argument."""
-    table = load_hyperparams(config.algo, config.residual, config.hyperparams, config.overrides)
     try:
         scenario = load_scenario(config.scenario)
     except (ValueError, FileNotFoundError) as err:
         raise TrainingError(f"--scenario: {err}") from None
+    table = load_hyperparams(config.algo, config.residual, config.hyperparams, config.overrides, scenario.spatial)
     ffarm_keys = {k: table[k] for k in table if k in FFARM_KEYS}
     algo_kwargs = {k: v for k, v in table.items() if k not in FFARM_KEYS}
     _check_algo_kwargs(config.algo, algo_kwargs)
@@ -398,8 +417,15 @@ def make_plan(config: TrainConfig) -> Plan:
     warmup = ffarm_keys.get("warmup", "policy" if config.residual else "uniform")
     if warmup not in ("policy", "uniform"):
         raise TrainingError(f"hyperparameter warmup must be 'policy' or 'uniform', got {warmup!r}")
-    residual_kwargs = _residual_kwargs(scenario, ffarm_keys, config.base) if config.base is not None else None
     action_repeat = _positive_int(ffarm_keys, "action_repeat", 1)
+    if scenario.spatial:  # what the spatial residual cannot train, before a wrapper is built
+        from ffarm.learning.spatial import check_spatial_run
+
+        try:
+            check_spatial_run(config.base, scenario.kwargs, vec_env, action_repeat)
+        except ValueError as err:
+            raise TrainingError(str(err)) from None
+    residual_kwargs = _residual_kwargs(scenario, ffarm_keys, config.base) if config.base is not None else None
     if not config.residual and vec_env != "native" and ffarm_keys.get("log_error_weight"):
         raise TrainingError(
             "hyperparameter log_error_weight needs a base controller or vec_env 'native' with --base none"

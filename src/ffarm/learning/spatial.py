@@ -1,0 +1,322 @@
+"""Residual RL on the spatial robot (``FreeFloatingArm3D-v0``): a voltage residual on a spatial controller.
+
+:class:`SpatialResidualWrapper` is the planar :class:`ffarm.learning.residual.ResidualWrapper`'s voltage
+residual on ``n`` joints: a base controller of :data:`ffarm.control.spatial.SPATIAL_CONTROLLERS` (by default
+the spatial DSC, on the nominal plant only) and an agent's action ``a`` in ``[-1, 1]^n``::
+
+    u = clip(u_base(obs) + scale * fade(t) * a, -max_voltage, max_voltage)      (V)
+
+(the environment applies the clip). With ``a = 0`` the environment receives the base's own actions, bit for bit.
+The agent sees the flat view of the Dict observation (:func:`spatial_flat`: every entry in the observation
+space's key order, ``float32``; 50 numbers for 7 joints), then optionally the base's clipped normalized voltage
+(``n`` numbers) and the time feature ``exp(-t / 1 s)``. The velocity residual of the planar wrapper is not
+offered. Training-only reward terms, ``fade_out`` and ``info`` keys are the planar wrapper's.
+
+:class:`SpatialResidualSB3VecEnv` is the same residual on ``N`` rows of one compiled batch, the base batched too:
+the native SB3 ``VecEnv`` of ``ffarm train`` on spatial scenarios, over :class:`SpreadSpatialVectorEnv`
+(:class:`~ffarm.environments.spatial_vector.FreeFloatingArm3DVectorEnv` with the per-episode ``param_spread``
+of the single environment; ``base_spin`` and ``payload`` are refused, train on those with ``vec_env = "dummy"``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from ffarm.checks import number
+from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
+from ffarm.files import Kwargs
+from ffarm.learning.residual import (
+    TIME_FEATURE_SCALE,
+    _check_fade_out,
+    _check_scale,
+    _check_weight,
+    fade,
+    shaping_terms,
+)
+
+SPATIAL_DEFAULT_SCALE = 20.0  # V
+
+
+def check_spatial_run(base: str | None, scenario_kwargs: Kwargs, vec_env: str, action_repeat: int) -> None:
+    """A ``ValueError`` for what ``ffarm train`` cannot train on a spatial scenario: a base without a spatial
+    controller (or none: no training from scratch yet), and on the native batch an action repeat or the draws
+    it does not take (``base_spin``, ``payload``)."""
+    from ffarm.control.spatial import SPATIAL_CONTROLLERS
+
+    if base not in SPATIAL_CONTROLLERS:
+        raise ValueError(
+            f"--base {'none' if base is None else repr(base)} cannot train on a spatial scenario; "
+            f"the spatial residual runs on: {', '.join(SPATIAL_CONTROLLERS)}"
+        )
+    if vec_env != "native":
+        return
+    spin, payload = scenario_kwargs.get("base_spin"), scenario_kwargs.get("payload")
+    drawn = [key for key, on in (("base_spin", spin is not None and np.any(spin)), ("payload", payload)) if on]
+    if drawn:
+        raise ValueError(
+            f"the scenario draws {', '.join(drawn)}, which the native spatial batch does not take yet; "
+            "train on single environments with --set vec_env=dummy"
+        )
+    if action_repeat != 1:
+        raise ValueError(f"hyperparameter action_repeat must be 1 on the native spatial batch, got {action_repeat}")
+
+
+def spatial_flat(obs: dict[str, np.ndarray], keys: tuple[str, ...]) -> np.ndarray:
+    """The flat ``float32`` view of a spatial Dict observation, single or batched (a leading axis): the
+    entries of ``keys`` concatenated (Gymnasium's ``spaces.flatten`` order for the space's own keys)."""
+    return np.concatenate([np.asarray(obs[key], dtype=np.float64) for key in keys], axis=-1).astype(np.float32)
+
+
+def spatial_agent_observation(
+    obs: dict[str, np.ndarray], keys: tuple[str, ...], base_action: np.ndarray, include_base: bool, include_time: bool
+) -> np.ndarray:
+    """The agent's observation (module docstring), single or batched."""
+    parts = [spatial_flat(obs, keys)]
+    if include_base:
+        parts.append(np.clip(base_action, -1.0, 1.0).astype(np.float32))
+    if include_time:
+        parts.append(np.exp(-np.asarray(obs["time"], dtype=float) / TIME_FEATURE_SCALE).astype(np.float32))
+    return np.concatenate(parts, axis=-1)
+
+
+class SpatialResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """A voltage residual on a spatial controller (module docstring).
+
+    Arguments: ``env`` a ``FreeFloatingArm3D-v0`` environment with its Dict observation; ``base`` a name of
+    :data:`ffarm.control.spatial.SPATIAL_CONTROLLERS` (default ``"dsc"``) built on ``env.unwrapped``'s nominal
+    plant with ``base_kwargs`` over its gains; ``target`` only ``"voltage"``; ``scale`` (V, default 20) what a
+    unit action adds; ``include_base_action`` (default True), ``include_time``, ``fade_out``,
+    ``residual_penalty``, ``log_error_weight``, ``log_error_scale`` as in
+    :class:`ffarm.learning.residual.ResidualWrapper`."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        base: str = "dsc",
+        target: str = "voltage",
+        scale: float | None = None,
+        include_base_action: bool | None = None,
+        include_time: bool = False,
+        fade_out: tuple[float, float] | None = None,
+        base_kwargs: Kwargs | None = None,
+        residual_penalty: float = 0.0,
+        log_error_weight: float = 0.0,
+        log_error_scale: float = 0.01,
+    ) -> None:
+        from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
+
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            base=base,
+            target=target,
+            scale=scale,
+            include_base_action=include_base_action,
+            include_time=include_time,
+            fade_out=fade_out,
+            base_kwargs=base_kwargs,
+            residual_penalty=residual_penalty,
+            log_error_weight=log_error_weight,
+            log_error_scale=log_error_scale,
+        )
+        gym.Wrapper.__init__(self, env)
+        core: Any = env.unwrapped
+        if not isinstance(env.observation_space, spaces.Dict) or not hasattr(core, "nominal_plant"):
+            raise TypeError(f"env must be a FreeFloatingArm3D-v0 environment with its Dict observation, got {env!r}")
+        if target != "voltage":
+            raise ValueError(
+                f"target must be 'voltage' on the spatial robot (no velocity residual yet), got {target!r}"
+            )
+        if not isinstance(base, str) or base not in SPATIAL_CONTROLLERS:
+            raise ValueError(f"base must be one of the spatial controllers {sorted(SPATIAL_CONTROLLERS)}, got {base!r}")
+        include_base_action = True if include_base_action is None else include_base_action
+        for name, flag in (("include_base_action", include_base_action), ("include_time", include_time)):
+            if not isinstance(flag, (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {flag!r}")
+        self.target, self.base_name = target, base
+        self.scale = _check_scale(SPATIAL_DEFAULT_SCALE if scale is None else scale, "V")
+        self.fade_out = _check_fade_out(fade_out)
+        self.residual_penalty = _check_weight("residual_penalty", residual_penalty)
+        self.log_error_weight = _check_weight("log_error_weight", log_error_weight)
+        self.log_error_scale = _check_weight("log_error_scale", log_error_scale)
+        if self.log_error_scale == 0.0:
+            raise ValueError("log_error_scale must be a positive length (m), got 0")
+        self.include_base_action, self.include_time = bool(include_base_action), bool(include_time)
+        self.max_voltage, self.n = float(core.max_voltage), int(core.n)
+        self.base = make_spatial_baseline(base, core, **(base_kwargs or {}))  # ValueError naming unknown gains
+        self.keys = tuple(env.observation_space.spaces)
+        size = spaces.flatdim(env.observation_space) + self.n * self.include_base_action + self.include_time
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self.n,), dtype=np.float32)
+        self._obs: dict[str, np.ndarray] = {}
+        self._start = True
+        self._base_action = np.zeros(self.n)
+
+    def _observe(self, obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
+        """Keep ``obs`` and query the base on it (once per observation)."""
+        self._obs, self._start = obs, start
+        action, _ = self.base.predict(obs, episode_start=np.array([start]), deterministic=True)
+        self._base_action = np.asarray(action, dtype=np.float64).reshape(self.n)  # the env gets exactly this
+        return spatial_agent_observation(obs, self.keys, self._base_action, self.include_base_action, self.include_time)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.base.reset()
+        return self._observe(obs, start=True), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.n,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be {self.n} finite numbers, got {action!r}")
+        a = np.clip(a, -1.0, 1.0)
+        residual = self.scale * fade(float(self._obs["time"][0]), self.fade_out) * a  # V
+        base_voltage = self._base_action * self.max_voltage
+        obs, reward, terminated, truncated, info = self.env.step(self._base_action + residual / self.max_voltage)
+        penalty, log_error = (
+            float(v)
+            for v in shaping_terms(
+                a, info["tracking_error"], self.residual_penalty, self.log_error_weight, self.log_error_scale
+            )
+        )
+        info = {
+            **info,
+            "base_voltage": base_voltage,
+            "residual_voltage": residual,
+            "reward_residual": -penalty,
+            "reward_log_error": -log_error,
+        }
+        return self._observe(obs, start=False), float(reward) - penalty - log_error, terminated, truncated, info
+
+
+class SpreadSpatialVectorEnv(FreeFloatingArm3DVectorEnv):
+    """:class:`FreeFloatingArm3DVectorEnv` with the single environment's ``param_spread``: at each reset of row
+    ``i`` its true parameters are drawn as ``FreeFloatingArm3DEnv.reset`` draws them, from the row's generator and
+    before the joint offsets (:func:`ffarm.physics.spatial.episode.perturbed`), so that row ``i`` reset with seed
+    ``s`` is the single environment reset with ``s``."""
+
+    def __init__(self, num_envs: int = 1, param_spread: float = 0.0, **kwargs: Any) -> None:
+        super().__init__(num_envs, **kwargs)
+        self.param_spread = float(number("param_spread", param_spread, low=0.0, high=0.5))
+        self.nominal_rows = list(self.true_params)  # the parameters the spread multiplies
+
+    def _reset_rows(self, rows: np.ndarray) -> None:
+        if self.param_spread:
+            from ffarm.physics.spatial.episode import perturbed
+            from ffarm.physics.spatial.kernels import pack_params
+
+            for i in rows:
+                params = perturbed(self.nominal_rows[i], self.param_spread, self.sub_rng(int(i)))
+                self.true_params[i] = params
+                self.batch.P[i] = pack_params(params)
+        super()._reset_rows(rows)
+
+
+def make_spatial_vector(n_envs: int, **kwargs: Any) -> SpreadSpatialVectorEnv:
+    """The ``SAME_STEP`` batch of ``n_envs`` spatial environments of ``kwargs`` (a scenario's and overrides)."""
+    return SpreadSpatialVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+
+
+class SpatialResidualSB3VecEnv(VecEnv):
+    """SB3 ``VecEnv`` of :class:`SpatialResidualWrapper` agents on one batch (``venv``, a
+    :class:`FreeFloatingArm3DVectorEnv` in ``SAME_STEP`` mode), the base one batched controller: the rows are a
+    ``DummyVecEnv`` of ``SpatialResidualWrapper(FreeFloatingArm3DEnv)``'s (``tests/test_spatial_training.py``)
+    but for ``terminal_observation``, which carries the base's command of the period before the last (the
+    batched base cannot be queried for one row without advancing the others). Seeds given to ``seed(s)``
+    apply at the next ``reset()``, row ``i`` getting ``s + i``, as for ``DummyVecEnv``."""
+
+    def __init__(self, venv: FreeFloatingArm3DVectorEnv, base: str = "dsc", **wrapper_kwargs: Any) -> None:
+        from ffarm.control.spatial import make_spatial_baseline
+
+        if not isinstance(venv, FreeFloatingArm3DVectorEnv) or venv.autoreset_mode is not AutoresetMode.SAME_STEP:
+            raise TypeError(f"venv must be a FreeFloatingArm3DVectorEnv in SAME_STEP autoreset mode, got {venv!r}")
+        self.venv = venv
+        self.wrapper = SpatialResidualWrapper(venv.template, base=base, **wrapper_kwargs)  # checks; never stepped
+        super().__init__(venv.num_envs, self.wrapper.observation_space, self.wrapper.action_space)
+        self.base = make_spatial_baseline(base, venv, n_envs=venv.num_envs, **(wrapper_kwargs.get("base_kwargs") or {}))
+        self._actions = np.zeros((venv.num_envs, venv.n))
+        self._obs: dict[str, np.ndarray] = {}
+        self._base_action = np.zeros((venv.num_envs, venv.n))
+
+    def _observe(self, obs: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
+        w = self.wrapper
+        self._obs = obs
+        action, _ = self.base.predict(obs, episode_start=start, deterministic=True)
+        self._base_action = np.asarray(action, dtype=np.float64)
+        return spatial_agent_observation(obs, w.keys, self._base_action, w.include_base_action, w.include_time)
+
+    def reset(self) -> np.ndarray:
+        if any(self._options):
+            raise ValueError(f"{type(self).__name__} does not take reset options")
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.venv.reset(seed=seeds)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        self.base.reset()
+        return self._observe(obs, np.ones(self.num_envs, dtype=bool))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        w, n = self.wrapper, self.num_envs
+        actions = np.asarray(self._actions, dtype=np.float64)
+        if actions.shape != (n, w.n) or not np.all(np.isfinite(actions)):
+            raise ValueError(f"actions must be finite, of shape ({n}, {w.n}), got {actions!r}")
+        a = np.clip(actions, -1.0, 1.0)
+        residual = w.scale * fade(self._obs["time"][:, 0], w.fade_out)[:, None] * a
+        last_base = self._base_action
+        obs, reward, terminated, truncated, info = self.venv.step(last_base + residual / w.max_voltage)
+        done = terminated | truncated
+        # A finished row's info holds its next episode's reset values; its last step's are in final_info.
+        error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() else None
+        penalty, log_error = shaping_terms(
+            a, info["tracking_error"] if error is None else error, w.residual_penalty, w.log_error_weight,
+            w.log_error_scale,
+        )  # fmt: skip
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        for i in np.flatnonzero(done):
+            final = {key: value[None] for key, value in info["final_obs"][i].items()}
+            infos[i]["terminal_observation"] = spatial_agent_observation(
+                final, w.keys, last_base[i : i + 1], w.include_base_action, w.include_time
+            )[0]
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+        observation = self._observe(obs, done)
+        return observation, (reward - penalty - log_error).astype(np.float32), done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def _count(self, indices: VecEnvIndices) -> int:
+        return len(list(self._get_indices(indices)))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.wrapper, attr_name)] * self._count(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * self._count(indices)
+
+
+__all__ = [
+    "check_spatial_run",
+    "SpatialResidualSB3VecEnv",
+    "SpatialResidualWrapper",
+    "SpreadSpatialVectorEnv",
+    "make_spatial_vector",
+    "spatial_flat",
+]
