@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -92,18 +93,20 @@ def test_the_flat_view_is_gymnasiums_flatten() -> None:
     assert np.array_equal(spatial_flat(obs, keys), flatten(env.observation_space, obs).astype(np.float32))
 
 
-@pytest.fixture(scope="module")
-def short_circle(tmp_path_factory) -> str:
-    """spatial-circle with a 0.3-s horizon (its evaluations and scores use the scenario's)."""
+def shortened(name: str, folder: Path) -> str:
+    """The spatial scenario ``name`` with a 0.3-s horizon (evaluations and scores use the scenario's)."""
     from ffarm.files import data_dir
 
-    text = (data_dir("envs") / "spatial-circle.toml").read_text()
-    assert "duration = 20.0" in text
-    path = tmp_path_factory.mktemp("scenario") / "spatial-circle-short.toml"
-    path.write_text(
-        text.replace("duration = 20.0", "duration = 0.3").replace('id = "FreeFloatingArm3DCircle-v0"', 'id = ""')
-    )
+    text = (data_dir("envs") / f"{name}.toml").read_text()
+    assert "duration = 20.0" in text and 'id = "' in text
+    path = folder / f"{name}-short.toml"
+    path.write_text(re.sub(r'^id = ".*"$', 'id = ""', text.replace("duration = 20.0", "duration = 0.3"), flags=re.M))
     return str(path)
+
+
+@pytest.fixture(scope="module")
+def short_circle(tmp_path_factory) -> str:
+    return shortened("spatial-circle", tmp_path_factory.mktemp("scenario"))
 
 
 TINY = ["n_envs=4", "n_steps=32", "batch_size=64", "eval_freq=100000", "n_eval_episodes=2", "checkpoint_freq=100000",
@@ -126,6 +129,17 @@ def test_ffarm_train_writes_a_folder_ffarm_score_loads(short_circle: str, tmp_pa
     assert outcome.steps == 30 and np.isfinite(outcome.metrics["p_pos"])
     dsc = scoring.run_episode(policies.resolve_policy("dsc"), load_scenario(short_circle).kwargs, seed=20_000)
     assert dsc.steps == 30 and dsc.metrics["p_pos"] == pytest.approx(outcome.metrics["p_pos"], rel=0.5)
+
+
+def test_a_scenario_the_batch_refuses_trains_on_single_envs(tmp_path: Path) -> None:
+    """spatial-tumbling's base_spin: the native batch refuses it (below); vec_env = "dummy" trains on wrapped envs."""
+    scenario = shortened("spatial-tumbling", tmp_path)
+    out = tmp_path / "run"
+    argv = ["train", "--algo", "ppo", "--scenario", scenario, "--timesteps", "128", "--out", str(out)]
+    argv += ["--eval-seeds", "20000", "--no-progress", "--set", "vec_env=dummy"]
+    assert cli.main([*argv, *(x for o in TINY for x in ("--set", o))]) == 0
+    outcome = scoring.run_episode(policies.resolve_policy(str(out)), load_scenario(scenario).kwargs, seed=20_000)
+    assert outcome.steps == 30 and np.isfinite(outcome.metrics["p_pos"])
 
 
 @pytest.mark.parametrize(
