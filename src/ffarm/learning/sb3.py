@@ -64,7 +64,51 @@ def _check_batch(venv: Any) -> FreeFloatingArmVectorEnv:
     return venv
 
 
-class FreeFloatingArmSB3VecEnv(VecEnv):
+class BatchVecEnv(VecEnv):
+    """What the SB3 ``VecEnv``'s over one batch (``self.venv``, a Gymnasium vector env) share: the seeds of
+    ``seed()`` applied at the next reset, the held actions, and attribute access (one configuration)."""
+
+    venv: Any
+    _actions: np.ndarray
+
+    def _reset_venv(self) -> dict[str, np.ndarray]:
+        """Reset the vector env with the seeds given to ``seed()``; its Dict observation."""
+        if any(self._options):
+            raise ValueError(f"{type(self).__name__} does not take reset options")
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        obs, _ = self.venv.reset(seed=seeds)
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # ------------------------------------------------------------------------------------------
+    # Attribute access: every sub-environment shares the vector environment's configuration.
+    def _count(self, indices: VecEnvIndices) -> int:
+        return len(list(self._get_indices(indices)))  # SB3 types the indices Iterable
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self.venv, attr_name)] * self._count(indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * self._count(indices)
+
+
+class FreeFloatingArmSB3VecEnv(BatchVecEnv):
     """An SB3 ``VecEnv`` over ``venv``, a :class:`FreeFloatingArmVectorEnv` in ``SAME_STEP`` autoreset mode.
 
     ``info_keys``: keys of the single environment's step info to copy into each
@@ -99,22 +143,8 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
         self._actions = np.zeros((venv.num_envs, 2))
 
     # ------------------------------------------------------------------------------------------
-    def _reset_venv(self) -> dict[str, np.ndarray]:
-        """Reset the vector env with the seeds given to ``seed()``; its Dict observation."""
-        if any(self._options):
-            raise ValueError(f"{type(self).__name__} does not take reset options")
-        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
-        self.reset_infos = [{} for _ in range(self.num_envs)]
-        self._reset_seeds()
-        self._reset_options()
-        return obs
-
     def reset(self) -> np.ndarray:
         return flatten_observation(self._reset_venv())
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
         actions = np.asarray(self._actions, dtype=np.float64)
@@ -160,28 +190,6 @@ class FreeFloatingArmSB3VecEnv(VecEnv):
             for key in self.info_keys:  # the finished episode's last step, not the new one's reset
                 infos[i][key] = info["final_info"][key][i]
         return infos
-
-    def close(self) -> None:
-        self.venv.close()
-
-    # ------------------------------------------------------------------------------------------
-    # Attribute access: every sub-environment shares the vector environment's configuration.
-    def _count(self, indices: VecEnvIndices) -> int:
-        return len(list(self._get_indices(indices)))  # SB3 types the indices Iterable
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(self.venv, attr_name)] * self._count(indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
-    ) -> list[Any]:
-        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * self._count(indices)
 
 
 def make_sb3_vec_env(
@@ -302,4 +310,4 @@ class ResidualSB3VecEnv(FreeFloatingArmSB3VecEnv):
         return [getattr(self.wrapper, attr_name)] * self._count(indices)
 
 
-__all__ = ["FreeFloatingArmSB3VecEnv", "ResidualSB3VecEnv", "make_sb3_vec_env"]
+__all__ = ["BatchVecEnv", "FreeFloatingArmSB3VecEnv", "ResidualSB3VecEnv", "make_sb3_vec_env"]

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from ffarm.checks import number
 from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
@@ -39,6 +39,7 @@ from ffarm.learning.residual import (
     fade,
     shaping_terms,
 )
+from ffarm.learning.sb3 import BatchVecEnv
 
 SPATIAL_DEFAULT_SCALE = 20.0  # V
 
@@ -223,7 +224,7 @@ def make_spatial_vector(n_envs: int, **kwargs: Any) -> SpreadSpatialVectorEnv:
     return SpreadSpatialVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
 
 
-class SpatialResidualSB3VecEnv(VecEnv):
+class SpatialResidualSB3VecEnv(BatchVecEnv):
     """SB3 ``VecEnv`` of :class:`SpatialResidualWrapper` agents on one batch (``venv``, a
     :class:`FreeFloatingArm3DVectorEnv` in ``SAME_STEP`` mode), the base one batched controller: the rows are a
     ``DummyVecEnv`` of ``SpatialResidualWrapper(FreeFloatingArm3DEnv)``'s (``tests/test_spatial_training.py``)
@@ -252,18 +253,9 @@ class SpatialResidualSB3VecEnv(VecEnv):
         return spatial_agent_observation(obs, w.keys, self._base_action, w.include_base_action, w.include_time)
 
     def reset(self) -> np.ndarray:
-        if any(self._options):
-            raise ValueError(f"{type(self).__name__} does not take reset options")
-        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
-        obs, _ = self.venv.reset(seed=seeds)
-        self.reset_infos = [{} for _ in range(self.num_envs)]
-        self._reset_seeds()
-        self._reset_options()
+        obs = self._reset_venv()
         self.base.reset()
         return self._observe(obs, np.ones(self.num_envs, dtype=bool))
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
         w, n = self.wrapper, self.num_envs
@@ -276,11 +268,10 @@ class SpatialResidualSB3VecEnv(VecEnv):
         obs, reward, terminated, truncated, info = self.venv.step(last_base + residual / w.max_voltage)
         done = terminated | truncated
         # A finished row's info holds its next episode's reset values; its last step's are in final_info.
-        error = np.where(done, info["final_info"]["tracking_error"], info["tracking_error"]) if done.any() else None
-        penalty, log_error = shaping_terms(
-            a, info["tracking_error"] if error is None else error, w.residual_penalty, w.log_error_weight,
-            w.log_error_scale,
-        )  # fmt: skip
+        error = info["tracking_error"]
+        if done.any():
+            error = np.where(done, info["final_info"]["tracking_error"], error)
+        penalty, log_error = shaping_terms(a, error, w.residual_penalty, w.log_error_weight, w.log_error_scale)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
         for i in np.flatnonzero(done):
             final = {key: value[None] for key, value in info["final_obs"][i].items()}
@@ -291,25 +282,8 @@ class SpatialResidualSB3VecEnv(VecEnv):
         observation = self._observe(obs, done)
         return observation, (reward - penalty - log_error).astype(np.float32), done, infos
 
-    def close(self) -> None:
-        self.venv.close()
-
-    def _count(self, indices: VecEnvIndices) -> int:
-        return len(list(self._get_indices(indices)))
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         return [getattr(self.wrapper, attr_name)] * self._count(indices)
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        raise NotImplementedError("the sub-environments share one configuration; build a new vector env to change it")
-
-    def env_method(
-        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
-    ) -> list[Any]:
-        raise NotImplementedError("the sub-environments are rows of one batch, not objects with methods")
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
-        return [False] * self._count(indices)
 
 
 __all__ = [
