@@ -8,7 +8,9 @@ scenario's environment (:func:`ffarm.policies.sources.apply_wrappers`).
 ``vec_env = "native"`` trains on one compiled batch (:mod:`ffarm.learning.sb3`): the vector
 environment and, for a residual agent, the base controller batched as well
 (:class:`ffarm.learning.sb3.ResidualSB3VecEnv`), which steps about 39x faster than SB3's
-``DummyVecEnv`` of residual wrappers at 64 environments (``ffarm bench``).
+``DummyVecEnv`` of residual wrappers at 64 environments (``ffarm bench``). On a spatial scenario the
+chain holds :class:`ffarm.learning.spatial.SpatialResidualWrapper` and the native batch is
+:class:`ffarm.learning.spatial.SpatialResidualSB3VecEnv`.
 """
 
 from __future__ import annotations
