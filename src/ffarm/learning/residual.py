@@ -106,6 +106,18 @@ def _check_scale(scale: Any, unit: str) -> float:
     return float(scale)
 
 
+def reward_weights(residual_penalty: Any, log_error_weight: Any, log_error_scale: Any) -> tuple[float, float, float]:
+    """The training-only reward terms' weights and scale (m), checked (:func:`shaping_terms`)."""
+    scale = _check_weight("log_error_scale", log_error_scale)
+    if scale == 0.0:
+        raise ValueError("log_error_scale must be a positive length (m), got 0")
+    return (
+        _check_weight("residual_penalty", residual_penalty),
+        _check_weight("log_error_weight", log_error_weight),
+        scale,
+    )
+
+
 def _check_fade_out(fade_out: Any) -> tuple[float, float] | None:
     if fade_out is None:
         return None
@@ -248,11 +260,9 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self.scale = _check_scale(DEFAULT_SCALE[target] if scale is None else scale, UNITS[target])
         self.fade_out = _check_fade_out(fade_out)
-        self.residual_penalty = _check_weight("residual_penalty", residual_penalty)
-        self.log_error_weight = _check_weight("log_error_weight", log_error_weight)
-        self.log_error_scale = _check_weight("log_error_scale", log_error_scale)
-        if self.log_error_scale == 0.0:
-            raise ValueError("log_error_scale must be a positive length (m), got 0")
+        self.residual_penalty, self.log_error_weight, self.log_error_scale = reward_weights(
+            residual_penalty, log_error_weight, log_error_scale
+        )
         self.max_voltage = float(core.max_voltage)
         self.include_base_action = bool(include_base_action)
         self.include_time = bool(include_time)

@@ -35,8 +35,8 @@ from ffarm.learning.residual import (
     TIME_FEATURE_SCALE,
     _check_fade_out,
     _check_scale,
-    _check_weight,
     fade,
+    reward_weights,
     shaping_terms,
 )
 from ffarm.learning.sb3 import BatchVecEnv
@@ -142,11 +142,9 @@ class SpatialResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.target, self.base_name = target, base
         self.scale = _check_scale(SPATIAL_DEFAULT_SCALE if scale is None else scale, "V")
         self.fade_out = _check_fade_out(fade_out)
-        self.residual_penalty = _check_weight("residual_penalty", residual_penalty)
-        self.log_error_weight = _check_weight("log_error_weight", log_error_weight)
-        self.log_error_scale = _check_weight("log_error_scale", log_error_scale)
-        if self.log_error_scale == 0.0:
-            raise ValueError("log_error_scale must be a positive length (m), got 0")
+        self.residual_penalty, self.log_error_weight, self.log_error_scale = reward_weights(
+            residual_penalty, log_error_weight, log_error_scale
+        )
         self.include_base_action, self.include_time = bool(include_base_action), bool(include_time)
         self.max_voltage, self.n = float(core.max_voltage), int(core.n)
         self.base = make_spatial_baseline(base, core, **(base_kwargs or {}))  # ValueError naming unknown gains
