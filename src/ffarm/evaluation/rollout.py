@@ -25,7 +25,7 @@ from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, exit_reason, policy_exit, time_limit
 from ffarm.evaluation.spatial import SpatialEpisode, spatial_rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
@@ -68,7 +68,6 @@ class SupportsPredict(Protocol):
 Build = Callable[[gym.Env], tuple[SupportsPredict, gym.Env]]
 Probe = Callable[[Any], Mapping[str, Any]]
 Progress = Callable[[float], None]  # told fractions of episodes as they run
-PROGRESS_PERIODS = 100  # control periods between two progress reports
 
 
 @dataclass

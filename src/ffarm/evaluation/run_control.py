@@ -25,6 +25,8 @@ from typing import Any
 
 from ffarm.jobs import GUARDED, SIGNALLED
 
+PROGRESS_PERIODS = 100  # control periods between two progress reports of an episode or a batch
+
 TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
 POLICY_EXIT = (
     "policy raised"  # the start of the termination reason of a policy that raised SystemExit or KeyboardInterrupt

@@ -28,7 +28,7 @@ import numpy as np
 
 from ffarm.environments.spatial_batch import observation_slices
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, exit_reason, policy_exit, time_limit
 from ffarm.physics.layout import REASONS
 from ffarm.physics.spatial.params import SpatialPlantParams
 
@@ -232,7 +232,6 @@ def spatial_rollout_batch(
     whole batch's, and a timeout or a policy's exit fails the rows still running with the reason, as
     :func:`spatial_rollout` does."""
     from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
-    from ffarm.evaluation.rollout import PROGRESS_PERIODS
 
     rows = len(seeds)
     venv = FreeFloatingArm3DVectorEnv(rows, autoreset_mode="disabled", **dict(env_kwargs))
