@@ -80,8 +80,8 @@ def test_the_native_vec_env_rows_are_the_wrapped_single_envs() -> None:
             assert info_n[i]["TimeLimit.truncated"] == info_d[i]["TimeLimit.truncated"]
             ends += 1
     assert ends == 6  # two episodes of 15 periods per row, with a new plant drawn at each reset
-    rows = native.venv.true_params
-    assert rows[0] is not rows[1] and rows[0].robot.base_mass != rows[1].robot.base_mass
+    rows = [plant.params for plant in native.venv.plants]  # each row's drawn plant
+    assert rows[0].robot.base_mass != rows[1].robot.base_mass != native.venv.true_params[0].robot.base_mass
 
 
 def test_the_flat_view_is_gymnasiums_flatten() -> None:
@@ -94,13 +94,15 @@ def test_the_flat_view_is_gymnasiums_flatten() -> None:
 
 
 def shortened(name: str, folder: Path) -> str:
-    """The spatial scenario ``name`` with a 0.3-s horizon (evaluations and scores use the scenario's)."""
+    """The spatial scenario ``name`` with a 0.3-s horizon (evaluations and scores use the scenario's) and a
+    payload, if any, grasped at 0.15 s."""
     from ffarm.files import data_dir
 
     text = (data_dir("envs") / f"{name}.toml").read_text()
     assert "duration = 20.0" in text and 'id = "' in text
     path = folder / f"{name}-short.toml"
-    path.write_text(re.sub(r'^id = ".*"$', 'id = ""', text.replace("duration = 20.0", "duration = 0.3"), flags=re.M))
+    text = text.replace("duration = 20.0", "duration = 0.3").replace("capture_time = 10.0", "capture_time = 0.15")
+    path.write_text(re.sub(r'^id = ".*"$', 'id = ""', text, flags=re.M))
     return str(path)
 
 
@@ -131,15 +133,18 @@ def test_ffarm_train_writes_a_folder_ffarm_score_loads(short_circle: str, tmp_pa
     assert dsc.steps == 30 and dsc.metrics["p_pos"] == pytest.approx(outcome.metrics["p_pos"], rel=0.5)
 
 
-def test_a_scenario_the_batch_refuses_trains_on_single_envs(tmp_path: Path) -> None:
-    """spatial-tumbling's base_spin: the native batch refuses it (below); vec_env = "dummy" trains on wrapped envs."""
-    scenario = shortened("spatial-tumbling", tmp_path)
-    out = tmp_path / "run"
-    argv = ["train", "--algo", "ppo", "--scenario", scenario, "--timesteps", "128", "--out", str(out)]
-    argv += ["--eval-seeds", "20000", "--no-progress", "--set", "vec_env=dummy"]
-    assert cli.main([*argv, *(x for o in TINY for x in ("--set", o))]) == 0
-    outcome = scoring.run_episode(policies.resolve_policy(str(out)), load_scenario(scenario).kwargs, seed=20_000)
-    assert outcome.steps == 30 and np.isfinite(outcome.metrics["p_pos"])
+@pytest.mark.parametrize("vec_env", ["native", "dummy"])
+def test_spin_and_payload_scenarios_train_natively_and_on_single_envs(vec_env: str, tmp_path: Path) -> None:
+    """spatial-tumbling's base_spin and spatial-payload's capture: the native batch draws them per row, and
+    vec_env = "dummy" trains on wrapped single envs; both write a policy that scores."""
+    for name in ("spatial-tumbling", "spatial-payload"):
+        scenario = shortened(name, tmp_path)
+        out = tmp_path / f"{name}-{vec_env}"
+        argv = ["train", "--algo", "ppo", "--scenario", scenario, "--timesteps", "128", "--out", str(out)]
+        argv += ["--eval-seeds", "20000", "--no-progress", "--set", f"vec_env={vec_env}"]
+        assert cli.main([*argv, *(x for o in TINY for x in ("--set", o))]) == 0
+        outcome = scoring.run_episode(policies.resolve_policy(str(out)), load_scenario(scenario).kwargs, seed=20_000)
+        assert outcome.steps == 30 and np.isfinite(outcome.metrics["p_pos"])
 
 
 @pytest.mark.parametrize(
@@ -150,7 +155,6 @@ def test_a_scenario_the_batch_refuses_trains_on_single_envs(tmp_path: Path) -> N
         (["--algo", "sac"], "no table [residual_spatial.sac] (on a spatial scenario: --algo ppo)"),
         (["--set", "action_repeat=2"], "action_repeat must be 1 on the native spatial batch"),
         (["--set", "residual_target=velocity"], "target must be 'voltage' on the spatial robot"),
-        (["--scenario", "spatial-tumbling"], "draws base_spin, which the native spatial batch does not take"),
     ],
 )
 def test_unsupported_spatial_runs_are_clear_errors(argv: list[str], message: str, tmp_path: Path, capsys) -> None:

@@ -170,8 +170,9 @@ class FreeFloatingArm3DEnv(gym.Env):
 
     ## Version History
 
-    * v0, ffarm 0.6: initial version; ffarm 0.8: the figure-eight and rotating targets, ``base_spin``,
-      ``param_spread`` and ``payload`` (defaults unchanged).
+    * v0, ffarm 0.6: initial version; ffarm 0.9: the figure-eight and rotating targets, ``base_spin``,
+      ``param_spread`` and ``payload`` (defaults unchanged), stepped by a compiled kernel (the same
+      trajectories to rounding, 1e-12) and a native vector env.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}

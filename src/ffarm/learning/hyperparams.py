@@ -422,7 +422,7 @@ def make_plan(config: TrainConfig) -> Plan:
         from ffarm.learning.spatial import check_spatial_run
 
         try:
-            check_spatial_run(config.base, scenario.kwargs, vec_env, action_repeat)
+            check_spatial_run(config.base, vec_env, action_repeat)
         except ValueError as err:
             raise TrainingError(str(err)) from None
     residual_kwargs = _residual_kwargs(scenario, ffarm_keys, config.base) if config.base is not None else None

@@ -13,9 +13,9 @@ space's key order, ``float32``; 50 numbers for 7 joints), then optionally the ba
 offered. Training-only reward terms, ``fade_out`` and ``info`` keys are the planar wrapper's.
 
 :class:`SpatialResidualSB3VecEnv` is the same residual on ``N`` rows of one compiled batch, the base batched too:
-the native SB3 ``VecEnv`` of ``ffarm train`` on spatial scenarios, over :class:`SpreadSpatialVectorEnv`
-(:class:`~ffarm.environments.spatial_vector.FreeFloatingArm3DVectorEnv` with the per-episode ``param_spread``
-of the single environment; ``base_spin`` and ``payload`` are refused, train on those with ``vec_env = "dummy"``).
+the native SB3 ``VecEnv`` of ``ffarm train`` on spatial scenarios, over
+:class:`~ffarm.environments.spatial_vector.FreeFloatingArm3DVectorEnv` (whose rows draw ``param_spread``,
+``base_spin`` and ``payload`` per episode as the single environment does).
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from ffarm.checks import number
 from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
 from ffarm.files import Kwargs
 from ffarm.learning.residual import (
@@ -44,10 +43,9 @@ from ffarm.learning.sb3 import BatchVecEnv
 SPATIAL_DEFAULT_SCALE = 20.0  # V
 
 
-def check_spatial_run(base: str | None, scenario_kwargs: Kwargs, vec_env: str, action_repeat: int) -> None:
+def check_spatial_run(base: str | None, vec_env: str, action_repeat: int) -> None:
     """A ``ValueError`` for what ``ffarm train`` cannot train on a spatial scenario: a base without a spatial
-    controller (or none: no training from scratch yet), and on the native batch an action repeat or the draws
-    it does not take (``base_spin``, ``payload``)."""
+    controller (or none: no training from scratch yet), and on the native batch an action repeat."""
     from ffarm.control.spatial import SPATIAL_CONTROLLERS
 
     if base not in SPATIAL_CONTROLLERS:
@@ -55,16 +53,7 @@ def check_spatial_run(base: str | None, scenario_kwargs: Kwargs, vec_env: str, a
             f"--base {'none' if base is None else repr(base)} cannot train on a spatial scenario; "
             f"the spatial residual runs on: {', '.join(SPATIAL_CONTROLLERS)}"
         )
-    if vec_env != "native":
-        return
-    spin, payload = scenario_kwargs.get("base_spin"), scenario_kwargs.get("payload")
-    drawn = [key for key, on in (("base_spin", spin is not None and np.any(spin)), ("payload", payload)) if on]
-    if drawn:
-        raise ValueError(
-            f"the scenario draws {', '.join(drawn)}, which the native spatial batch does not take yet; "
-            "train on single environments with --set vec_env=dummy"
-        )
-    if action_repeat != 1:
+    if vec_env == "native" and action_repeat != 1:
         raise ValueError(f"hyperparameter action_repeat must be 1 on the native spatial batch, got {action_repeat}")
 
 
@@ -194,32 +183,9 @@ class SpatialResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._observe(obs, start=False), float(reward) - penalty - log_error, terminated, truncated, info
 
 
-class SpreadSpatialVectorEnv(FreeFloatingArm3DVectorEnv):
-    """:class:`FreeFloatingArm3DVectorEnv` with the single environment's ``param_spread``: at each reset of row
-    ``i`` its true parameters are drawn as ``FreeFloatingArm3DEnv.reset`` draws them, from the row's generator and
-    before the joint offsets (:func:`ffarm.physics.spatial.episode.perturbed`), so that row ``i`` reset with seed
-    ``s`` is the single environment reset with ``s``."""
-
-    def __init__(self, num_envs: int = 1, param_spread: float = 0.0, **kwargs: Any) -> None:
-        super().__init__(num_envs, **kwargs)
-        self.param_spread = float(number("param_spread", param_spread, low=0.0, high=0.5))
-        self.nominal_rows = list(self.true_params)  # the parameters the spread multiplies
-
-    def _reset_rows(self, rows: np.ndarray) -> None:
-        if self.param_spread:
-            from ffarm.physics.spatial.episode import perturbed
-            from ffarm.physics.spatial.kernels import pack_params
-
-            for i in rows:
-                params = perturbed(self.nominal_rows[i], self.param_spread, self.sub_rng(int(i)))
-                self.true_params[i] = params
-                self.batch.P[i] = pack_params(params)
-        super()._reset_rows(rows)
-
-
-def make_spatial_vector(n_envs: int, **kwargs: Any) -> SpreadSpatialVectorEnv:
+def make_spatial_vector(n_envs: int, **kwargs: Any) -> FreeFloatingArm3DVectorEnv:
     """The ``SAME_STEP`` batch of ``n_envs`` spatial environments of ``kwargs`` (a scenario's and overrides)."""
-    return SpreadSpatialVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
+    return FreeFloatingArm3DVectorEnv(n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **kwargs)
 
 
 class SpatialResidualSB3VecEnv(BatchVecEnv):
@@ -288,7 +254,6 @@ __all__ = [
     "check_spatial_run",
     "SpatialResidualSB3VecEnv",
     "SpatialResidualWrapper",
-    "SpreadSpatialVectorEnv",
     "make_spatial_vector",
     "spatial_flat",
 ]
