@@ -63,7 +63,7 @@ from ffarm.evaluation.rollout import (
     target_rows,
     true_kinematics,
 )
-from ffarm.evaluation.run_control import EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.run_control import EpisodeTimeout, cut_reason, time_limit
 from ffarm.evaluation.spatial import spatial_rollout_batch
 from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
@@ -301,10 +301,10 @@ def rollout_batch(
                 if not running.any():
                     break
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
-        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
+        if (reason := cut_reason(err)) is None:
             raise  # a Ctrl-C or SIGTERM: the run stops
         for i in np.flatnonzero(running):  # as rollout: the rows still running fail here, with the reason
-            terminated[i], reasons[i] = True, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
+            terminated[i], reasons[i] = True, reason
         samples.finish(np.flatnonzero(running))
     finally:
         venv.close()

@@ -25,7 +25,7 @@ from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, cut_reason, time_limit
 from ffarm.evaluation.spatial import SpatialEpisode, spatial_rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
@@ -392,9 +392,9 @@ def rollout(
                 obs, _, terminated, truncated, _ = env.step(action)
                 first = False
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
-        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
+        if (reason := cut_reason(err)) is None:
             raise  # a Ctrl-C or SIGTERM: the run stops
-        recorder.cut(seed, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err))
+        recorder.cut(seed, reason)
         terminated = True
     finally:
         env.close()

@@ -78,3 +78,12 @@ def policy_error(err: BaseException) -> bool:
 def exit_reason(err: BaseException) -> str:
     """The termination reason of an episode whose policy raised ``err`` (:func:`policy_exit`)."""
     return f"{POLICY_EXIT} {type(err).__name__}({', '.join(map(repr, err.args))})"
+
+
+def cut_reason(err: BaseException) -> str | None:
+    """Why an episode (or a batch's running rows) stops at ``err``: its time limit (:class:`EpisodeTimeout`) or a
+    policy's exit (:func:`policy_exit`, :func:`exit_reason`); ``None`` for a Ctrl-C or SIGTERM, which stops the run
+    (the caller re-raises)."""
+    if isinstance(err, EpisodeTimeout):
+        return str(err)
+    return exit_reason(err) if policy_exit(err) else None

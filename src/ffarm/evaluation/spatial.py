@@ -28,7 +28,7 @@ import numpy as np
 
 from ffarm.environments.spatial_batch import observation_slices
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, exit_reason, policy_exit, time_limit
+from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, cut_reason, time_limit
 from ffarm.physics.layout import REASONS
 from ffarm.physics.spatial.params import SpatialPlantParams
 
@@ -158,9 +158,9 @@ def spatial_rollout(
                 rewards.append(float(reward))
                 sample()
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
-        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
-            raise
-        terminated, reason = True, str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
+        if (cut := cut_reason(err)) is None:
+            raise  # a Ctrl-C or SIGTERM: the run stops
+        terminated, reason = True, cut
     finally:
         env.close()
     if progress is not None:
@@ -267,10 +267,10 @@ def spatial_rollout_batch(
                 if not running.any():
                     break
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
-        if not (isinstance(err, EpisodeTimeout) or policy_exit(err)):
-            raise
+        if (cut := cut_reason(err)) is None:
+            raise  # a Ctrl-C or SIGTERM: the run stops
         for i in np.flatnonzero(running):
-            reasons[i] = str(err) if isinstance(err, EpisodeTimeout) else exit_reason(err)
+            reasons[i] = cut
     finally:
         venv.close()
     if progress is not None and credited < rows:
