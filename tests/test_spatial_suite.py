@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -336,8 +337,14 @@ def test_ffarm_score_runs_the_spatial_track(tmp_path, capsys) -> None:
     assert alone["energy"] > 0 and alone["p_pos"] > 0
     stored = json.loads((out / "episodes" / "computed-torque__spatial-circle__1.json").read_text())
     assert stored["batch_size"] == 3  # the scenario's seeds ran as one batch on the vector env
-    assert main([*argv[:3], "--policies", "zero", "--seeds", "0", "--out", str(tmp_path / "zero")]) == 2
-    assert "baseline 'zero' has no spatial version; on FreeFloatingArm3D-v0: computed-torque" in capsys.readouterr().err
+    # A planar-only baseline runs nowhere here: listed as "cannot run", its episode failed unstepped with the reason.
+    assert main([*argv[:3], "--policies", "zero", "--seeds", "0", "--out", str(tmp_path / "zero")]) == 0
+    assert re.search(r"cannot run +zero ", capsys.readouterr().out)
+    stored = json.loads((tmp_path / "zero" / "episodes" / "zero__spatial-circle__0.json").read_text())
+    assert stored["steps"] == 0 and stored["termination_reason"] == (
+        "cannot run: baseline 'zero' has no spatial version; on FreeFloatingArm3D-v0: computed-torque, "
+        "transpose-jacobian, dsc"
+    )
 
 
 def test_a_failed_spatial_episode_is_scored_at_every_motor_s_bound() -> None:

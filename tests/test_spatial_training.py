@@ -45,6 +45,31 @@ def test_a_zero_residual_is_the_spatial_dsc_bit_for_bit() -> None:
     assert steps == 15 and np.any(info["voltage"] != 0.0)
 
 
+def test_a_velocity_residual_shifts_the_reference_the_base_sees() -> None:
+    """A zero velocity residual is the spatial DSC bit for bit; a unit one is the DSC on a reference velocity moved
+    by ``scale`` m/s (a base of its own, fed the shifted observations, gives the same voltages)."""
+    from ffarm.learning.residual import shifted_reference
+
+    for shift in (0.0, 1.0):
+        env = SpatialResidualWrapper(FreeFloatingArm3DEnv(**KWARGS), base="dsc", target="velocity", scale=0.2)
+        assert env.action_space.shape == (3,) and env.observation_space.shape == (50,)
+        twin_env = FreeFloatingArm3DEnv(**KWARGS)
+        twin = make_spatial_baseline("dsc", twin_env)
+        env.reset(seed=20_003)
+        obs, _ = twin_env.reset(seed=20_003)
+        first, done = True, False
+        while not done:
+            seen = shifted_reference(obs, np.full(3, 0.2 * shift))
+            action, _ = twin.predict(seen, episode_start=np.array([first]))
+            obs, _, terminated, truncated, info = twin_env.step(action)
+            _, _, _, _, info_r = env.step(np.full(3, shift))
+            assert np.array_equal(info_r["voltage"], info["voltage"])
+            assert np.array_equal(info_r["residual_velocity"], np.full(3, 0.2 * shift))
+            first, done = False, terminated or truncated
+    with pytest.raises(ValueError, match="include_base_action needs target='voltage'"):
+        SpatialResidualWrapper(FreeFloatingArm3DEnv(**KWARGS), target="velocity", include_base_action=True)
+
+
 def test_a_unit_residual_adds_scale_volts() -> None:
     env = SpatialResidualWrapper(FreeFloatingArm3DEnv(**KWARGS), base="dsc", scale=2.0)
     env.reset(seed=20_001)
@@ -53,11 +78,16 @@ def test_a_unit_residual_adds_scale_volts() -> None:
     assert np.array_equal(info["residual_voltage"], np.full(7, 2.0))
 
 
-def test_the_native_vec_env_rows_are_the_wrapped_single_envs() -> None:
+@pytest.mark.parametrize(
+    "target",
+    [{"target": "voltage", "scale": 5.0}, {"target": "velocity", "scale": 0.2, "fade_out": (0.05, 0.1)}],
+    ids=["voltage", "velocity"],
+)
+def test_the_native_vec_env_rows_are_the_wrapped_single_envs(target: dict) -> None:
     """Rows over episodes that end and reset (drawing a new spread plant) equal ``DummyVecEnv`` of wrapped envs."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    wrapper_kwargs = {"scale": 5.0, "include_time": True, "residual_penalty": 0.1, "log_error_weight": 0.5}
+    wrapper_kwargs = {**target, "include_time": True, "residual_penalty": 0.1, "log_error_weight": 0.5}
     native = SpatialResidualSB3VecEnv(make_spatial_vector(3, **KWARGS), base="dsc", **wrapper_kwargs)
     dummy = DummyVecEnv(
         [lambda: SpatialResidualWrapper(FreeFloatingArm3DEnv(**KWARGS), base="dsc", **wrapper_kwargs)] * 3
@@ -70,8 +100,10 @@ def test_the_native_vec_env_rows_are_the_wrapped_single_envs() -> None:
     rng = np.random.default_rng(0)
     flat = 50  # the flat view; the terminal observation's base command is the period before's
     ends = 0
+    size = native.action_space.shape[0]
+    assert size == (7 if target["target"] == "voltage" else 3)
     for _ in range(40):
-        actions = rng.uniform(-1.2, 1.2, (3, 7)).astype(np.float32)
+        actions = rng.uniform(-1.2, 1.2, (3, size)).astype(np.float32)
         obs_n, rew_n, done_n, info_n = native.step(actions)
         obs_d, rew_d, done_d, info_d = dummy.step(actions)
         assert np.array_equal(obs_n, obs_d) and np.array_equal(rew_n, rew_d) and np.array_equal(done_n, done_d)
@@ -154,7 +186,7 @@ def test_spin_and_payload_scenarios_train_natively_and_on_single_envs(vec_env: s
         (["--base", "none"], "--base none cannot train on a spatial scenario"),
         (["--algo", "sac"], "no table [residual_spatial.sac] (on a spatial scenario: --algo ppo)"),
         (["--set", "action_repeat=2"], "action_repeat must be 1 on the native spatial batch"),
-        (["--set", "residual_target=velocity"], "target must be 'voltage' on the spatial robot"),
+        (["--set", "residual_target=torque"], "target must be one of ('voltage', 'velocity')"),
     ],
 )
 def test_unsupported_spatial_runs_are_clear_errors(argv: list[str], message: str, tmp_path: Path, capsys) -> None:

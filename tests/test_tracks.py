@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ffarm import cli
-from ffarm.environments.registration import load_scenario, scenario_names
+from ffarm.environments.registration import load_scenario, spatial_installed, spatial_scenario_names, suite_names
 from ffarm.evaluation.errors import UsageError
 from ffarm.evaluation.rollout import CANNOT_RUN as CANNOT_RUN_REASON
 from ffarm.evaluation.seeds import check_selectable
@@ -33,9 +33,12 @@ def spec(tmp_path: Path, name: str, text: str) -> Path:
     return path
 
 
-def test_the_suite_has_three_tracks_with_their_references_and_the_paper_case_unranked():
+def test_the_suite_has_its_tracks_with_their_references_and_the_paper_case_unranked():
     tracks = {t.name: t for t in tracks_of(resolve_scenarios(None))}
-    assert list(tracks) == ["state", "output-feedback", "hardware"]
+    spatial = ["spatial"] if spatial_installed() else []  # the spatial track needs the spatial extra
+    assert list(tracks) == ["state", "output-feedback", "hardware", *spatial]
+    if spatial:
+        assert tracks["spatial"].scenarios == tuple(spatial_scenario_names()) and tracks["spatial"].reference == "dsc"
     assert sorted(tracks["state"].scenarios) == sorted(STATE) and tracks["state"].unranked == ("paper",)
     assert (
         tracks["output-feedback"].scenarios == ("no-velocity",)
@@ -44,7 +47,7 @@ def test_the_suite_has_three_tracks_with_their_references_and_the_paper_case_unr
     assert tracks["hardware"].scenarios == ("realistic",) and tracks["hardware"].reference == "dsc"
     assert {t.energy_budget for t in tracks.values()} == {ENERGY_BUDGET} == {2.0}
     # Every ranked scenario of the suite is a distribution: a deterministic one would be ranked on one episode.
-    for name in scenario_names():
+    for name in suite_names():
         scenario = load_scenario(name)
         if scenario.ranked:
             check_selectable(scenario, "ranked scenario")

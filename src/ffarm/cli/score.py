@@ -47,7 +47,7 @@ from pathlib import Path
 from ffarm.cli import comma_list
 from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
-from ffarm.environments.registration import scenario_names, spec_names
+from ffarm.environments.registration import spatial_installed, spatial_scenario_names, spec_names, suite_names
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
@@ -163,15 +163,17 @@ def _installed(module: str) -> bool:
         return False
 
 
-def _compile_kernels() -> float:
-    """Compile (or load from numba's cache) the plant's, the DSC's and the observer's kernels here,
-    before any worker starts, so that the workers load them instead of each compiling them; the seconds taken."""
+def _compile_kernels(spatial: bool) -> float:
+    """Compile (or load from numba's cache) the plant's, the DSC's and the observer's kernels here (with
+    ``spatial``, the spatial robot's and its DSC's too), before any worker starts, so that the workers load them
+    instead of each compiling them; the seconds taken."""
     from ffarm.environments.registration import load_scenario
     from ffarm.evaluation.batched import build_batched, rollout_batch
     from ffarm.policies.sources import resolve_policy
 
     start = time.perf_counter()
-    for policy, scenario in (("dsc", "paper"), ("dsc-observer", "no-velocity")):
+    runs = [("dsc", "paper"), ("dsc-observer", "no-velocity")] + [("dsc", "spatial-circle")] * spatial
+    for policy, scenario in runs:
         kwargs = {**load_scenario(scenario).kwargs, "duration": 0.05}
         batched = build_batched(resolve_policy(policy).build, kwargs, 2)
         if batched is not None:
@@ -184,10 +186,12 @@ def run(args: argparse.Namespace) -> int:
         if args.list:
             print("baselines:", ", ".join(BASELINE_NAMES))
             print("registered:", ", ".join(f"{n} ({p})" for n, p in registered_policies().items()) or "none")
-            print("scenarios:", ", ".join(scenario_names()))
+            print("scenarios:", ", ".join(suite_names()))
+            if not spatial_installed():
+                print("spatial scenarios (need pip install 'ffarm[spatial]'):", ", ".join(spatial_scenario_names()))
             print(
                 "training distributions (not in the default suite):",
-                ", ".join(sorted(set(spec_names()) - set(scenario_names()))) or "none",
+                ", ".join(sorted(set(spec_names()) - set(suite_names()) - set(spatial_scenario_names()))) or "none",
             )
             return 0
         seeds = parse_seeds(args.seeds)
@@ -203,6 +207,10 @@ def run(args: argparse.Namespace) -> int:
                 f"--episode-timeout must be a number of seconds >= 0 (0: no limit), got {args.episode_timeout}"
             )
         scenarios = resolve_scenarios(comma_list(args.scenarios))
+        if args.scenarios is None and not spatial_installed():
+            _warn(
+                "note: the spatial track is left out: FreeFloatingArm3D-v0 needs MuJoCo (pip install 'ffarm[spatial]')"
+            )
         policies = resolve_policies(comma_list(args.policies), _warn, args.trust)
         out = Path(args.out)
         if out.exists() and not out.is_dir():
@@ -212,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         report = not (args.no_report or args.no_plots)
         # With the report, its processes draw the PNG plots beside the report's own (one pool, both at once).
         report_pngs = report and all(map(_installed, ("matplotlib", "jinja2")))
-        compiled = _compile_kernels()
+        compiled = _compile_kernels(any(s.spatial for s in scenarios))
         if compiled > 2.0:  # a fresh install: numba caches them, later runs load them in about a second
             _warn(f"compiled the simulator's and the controllers' kernels in {compiled:.0f} s (cached for later runs)")
         start = time.perf_counter()

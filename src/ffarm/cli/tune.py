@@ -192,14 +192,26 @@ def _seeds(text: str, option: str) -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def _baseline(args: argparse.Namespace) -> BaselineConfig:
+def _baseline(args: argparse.Namespace, scenarios: list[Scenario]) -> BaselineConfig:
+    """The controller config to tune: the planar one, or on spatial scenarios its ``[spatial]`` table."""
     given = [f"--{name.replace('_', '-')}" for name in RL_OPTIONS if getattr(args, name) is not None]
     if given:
         raise UsageError(f"{', '.join(given)}: for {RL_PREFIX}<algo> only; {args.baseline} is a controller baseline")
     try:
-        return load_baseline_config(args.baseline)
+        return load_baseline_config(args.baseline, robot=_robot(scenarios))
     except (ValueError, FileNotFoundError) as err:
         raise UsageError(str(err)) from None
+
+
+def _robot(scenarios: list[Scenario]) -> str:
+    """``"spatial"`` when every scenario is spatial, ``"planar"`` when none is; a mix is a :class:`UsageError`."""
+    spatial = [s.name for s in scenarios if s.spatial]
+    if spatial and len(spatial) < len(scenarios):
+        raise UsageError(
+            f"--scenario: one study tunes one robot's controller; spatial {', '.join(spatial)} with planar "
+            + ", ".join(s.name for s in scenarios if not s.spatial)
+        )
+    return "spatial" if spatial else "planar"
 
 
 def _rl_subject(args: argparse.Namespace, scenarios: list[Scenario]) -> RLSubject:
@@ -247,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as err:
             raise UsageError(str(err)) from None
         scenarios = resolve_scenarios(comma_list(args.scenario))
-        subject = _rl_subject(args, scenarios) if rl else _baseline(args)
+        subject = _rl_subject(args, scenarios) if rl else _baseline(args, scenarios)
         args.out = args.out or f"{DEFAULT_OUT}/{subject.name}"
         out = Path(args.out)
         if out.exists() and not out.is_dir():

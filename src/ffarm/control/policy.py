@@ -30,6 +30,14 @@ class MissingObservation(ValueError):
     """
 
 
+def other_robot(what: str, spatial: bool) -> MissingObservation:
+    """The error of ``what``, made for the spatial robot (``spatial``) or the planar one, built on the other's
+    environment: it cannot act there, and ``ffarm score`` scores the pair as "cannot run"."""
+    robots = ("FreeFloatingArm3D-v0", "FreeFloatingArm-v0")
+    mine, other = robots if spatial else robots[::-1]
+    return MissingObservation(f"{what} acts on {mine}, not on the observation of {other}")
+
+
 def missing_keys_message(what: str, missing: list[str]) -> str:
     """The error of ``what`` (a policy) reading the absent observation keys ``missing``, with the way out for velocities."""
     text = f"{what} reads the observation key(s) {missing}, which this environment does not observe"

@@ -24,8 +24,8 @@ checked as the file is read without MuJoCo (the keys, the trajectory, the payloa
 horizon; the rest when the environment is made), registered with its own id and entry point and
 no mixture. Its arguments always hold ``n_joints`` (the loader adds the default, 7): that is how
 the evaluation tells spatial arguments from planar ones (:func:`is_spatial_kwargs`). They are
-outside :func:`scenario_names` (the planar suite that ``ffarm score`` runs by default; ``ffarm
-score --scenarios spatial-circle`` runs one): :func:`spatial_scenario_names`.
+outside :func:`scenario_names` (the planar suite): :func:`spatial_scenario_names`. ``ffarm score`` runs
+both by default (:func:`suite_names`; the spatial ones only with the ``spatial`` extra installed).
 
 ## Mixtures
 
@@ -123,6 +123,11 @@ def is_spatial_kwargs(kwargs: Mapping[str, Any]) -> bool:
 def episode_steps(kwargs: Mapping[str, Any]) -> int:
     """Control periods of an episode of either environment's arguments."""
     return spatial_steps(kwargs) if is_spatial_kwargs(kwargs) else env_config(dict(kwargs)).max_steps
+
+
+def control_period(kwargs: Mapping[str, Any]) -> float:
+    """The control period (s) of either environment's arguments."""
+    return float(kwargs.get("dt", SPATIAL_DT)) if is_spatial_kwargs(kwargs) else env_config(dict(kwargs)).dt
 
 
 def check_spatial_kwargs(env: dict[str, Any]) -> None:
@@ -349,6 +354,19 @@ def scenario_names() -> list[str]:
 def spatial_scenario_names() -> list[str]:
     """Names of the shipped spatial scenarios (``track = "spatial"``)."""
     return [name for name in spec_names() if _is_spatial(name)]
+
+
+def spatial_installed() -> bool:
+    """Whether the ``spatial`` extra (MuJoCo) is installed: what ``FreeFloatingArm3D-v0`` needs."""
+    import importlib.util
+
+    return importlib.util.find_spec("mujoco") is not None
+
+
+def suite_names() -> list[str]:
+    """The default suite of ``ffarm score``: the planar scenarios (:func:`scenario_names`), then the spatial ones
+    (:func:`spatial_scenario_names`) when the ``spatial`` extra is installed (:func:`spatial_installed`)."""
+    return scenario_names() + (spatial_scenario_names() if spatial_installed() else [])
 
 
 def _is_spatial(name: str) -> bool:

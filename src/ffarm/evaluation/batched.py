@@ -63,7 +63,7 @@ from ffarm.evaluation.rollout import (
     target_rows,
     true_kinematics,
 )
-from ffarm.evaluation.run_control import EpisodeTimeout, cut_reason, time_limit
+from ffarm.evaluation.run_control import CANNOT_RUN, CannotRun, EpisodeTimeout, cut_reason, time_limit
 from ffarm.evaluation.spatial import spatial_rollout_batch
 from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
@@ -110,17 +110,14 @@ def batched_policy(policy: SupportsPredict, env: gym.Env, base: gym.Env, num_env
 def build_batched(build: Build, env_kwargs: Mapping[str, Any], num_envs: int) -> SupportsPredict | None:
     """The batched form (:func:`batched_policy`) of the policy that ``build`` makes on a fresh
     ``FreeFloatingArmEnv(**env_kwargs)`` (``build`` as for :func:`ffarm.evaluation.rollout.rollout`), or ``None``
-    (also when the policy cannot act on that observation: ``rollout`` then records the failures). On spatial
-    arguments, a policy that takes batches acting on ``FreeFloatingArm3DEnv`` itself (the spatial controllers); an
-    SB3 model or a policy behind wrappers runs one by one there."""
+    (:class:`CannotRun` when the policy cannot act on that observation). On spatial arguments the same on
+    ``FreeFloatingArm3DEnv``: the spatial controllers, or an SB3 model behind
+    :class:`ffarm.learning.spatial.SpatialResidualWrapper` (which offers ``batched_policy``)."""
     base = make_env(env_kwargs)
-    if is_spatial_kwargs(env_kwargs):
-        policy, env = build(base)
-        return policy if env is base and not is_sb3(policy) and takes_batches(policy) else None
     try:
         policy, env = build(base)
-    except MissingObservation:
-        return None
+    except MissingObservation as err:
+        return CannotRun(f"{CANNOT_RUN}: {err}")
     return batched_policy(policy, env, base, num_envs)
 
 
@@ -254,7 +251,10 @@ def rollout_batch(
                 names = [mixture[j].name for j in info["member"]]
             seen = obs  # what the policy sees: the rows' observations, a finished row's last one
             samples.sample(0, slice(None), seen)
-            while True:
+            if isinstance(policy, CannotRun):  # every row ends unstepped, as rollout's episode of such a policy
+                terminated[:], reasons, running[:] = True, [policy.reason] * n, False
+                samples.finish(np.arange(n))
+            while running.any():
                 action, state = policy.predict(seen, state=state, episode_start=start, deterministic=deterministic)
                 start = np.zeros(n, dtype=bool)
                 invalid: str | None

@@ -25,7 +25,7 @@ from ffarm.environments.batch import real_array
 from ffarm.environments.config import EnvConfig
 from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, cut_reason, time_limit
+from ffarm.evaluation.run_control import CANNOT_RUN, PROGRESS_PERIODS, EpisodeTimeout, cut_reason, time_limit
 from ffarm.evaluation.spatial import SpatialEpisode, spatial_rollout
 from ffarm.physics import plant
 from ffarm.physics.layout import REASONS
@@ -33,9 +33,6 @@ from ffarm.physics.layout import REASONS
 NON_FINITE_ACTION = "non-finite action"  # the termination reason of an episode whose action had a NaN or infinity
 INVALID_ACTION = (
     "invalid action"  # the start of the termination reason of an episode whose action is not numbers of the right shape
-)
-CANNOT_RUN = (
-    "cannot run"  # the start of the termination reason of a policy that cannot act on the scenario's observation
 )
 
 

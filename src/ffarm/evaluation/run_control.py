@@ -27,6 +27,9 @@ from ffarm.jobs import GUARDED, SIGNALLED
 
 PROGRESS_PERIODS = 100  # control periods between two progress reports of an episode or a batch
 
+CANNOT_RUN = (
+    "cannot run"  # the start of the termination reason of a policy that cannot act on the scenario's observation
+)
 TIMED_OUT = "timed out"  # the start of the termination reason of an episode over its wall-clock limit
 POLICY_EXIT = (
     "policy raised"  # the start of the termination reason of a policy that raised SystemExit or KeyboardInterrupt
@@ -87,3 +90,20 @@ def cut_reason(err: BaseException) -> str | None:
     if isinstance(err, EpisodeTimeout):
         return str(err)
     return exit_reason(err) if policy_exit(err) else None
+
+
+class CannotRun:
+    """The batched form of a policy that cannot act on the environment (its ``build`` raised
+    :class:`~ffarm.control.policy.MissingObservation`): the batched loops (:mod:`ffarm.evaluation.batched`, the
+    spatial one) end every row unstepped, a failure with ``reason`` (:data:`CANNOT_RUN` and the error), in one
+    reset of the batch: what :func:`~ffarm.evaluation.rollout.rollout` records for each episode alone."""
+
+    batched = True
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> Any:
+        raise TypeError(f"this policy cannot act here ({self.reason}); rollout_batch runs no step of it")

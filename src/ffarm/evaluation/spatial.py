@@ -26,9 +26,10 @@ from typing import Any
 
 import numpy as np
 
+from ffarm.control.policy import MissingObservation
 from ffarm.environments.spatial_batch import observation_slices
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import PROGRESS_PERIODS, EpisodeTimeout, cut_reason, time_limit
+from ffarm.evaluation.run_control import CANNOT_RUN, PROGRESS_PERIODS, CannotRun, EpisodeTimeout, cut_reason, time_limit
 from ffarm.physics.layout import REASONS
 from ffarm.physics.spatial.params import SpatialPlantParams
 
@@ -123,24 +124,35 @@ def spatial_rollout(
     """Run ``policy`` on ``FreeFloatingArm3DEnv(**env_kwargs)`` from ``reset(seed=seed)`` to the end of the
     episode: a spatial controller's name (default gains) or a ``build(env) -> (policy, env)``. ``progress`` is
     told the episode's fraction once, at its end; an episode over ``timeout`` s of wall time, or whose policy
-    exits, fails there (:mod:`ffarm.evaluation.run_control`)."""
+    exits, fails there (:mod:`ffarm.evaluation.run_control`). A ``build`` that raises
+    :class:`~ffarm.control.policy.MissingObservation` (a planar policy: it cannot act here) gives an episode that
+    fails unstepped, its reason :data:`~ffarm.evaluation.run_control.CANNOT_RUN` and the error, as on the planar robot."""
     from ffarm.control.spatial import make_spatial_baseline
     from ffarm.environments.spatial import FreeFloatingArm3DEnv
 
     core = FreeFloatingArm3DEnv(**dict(env_kwargs))
-    if isinstance(policy, str):
-        controller, env = make_spatial_baseline(policy, core), core
-    else:
-        controller, env = policy(core)
-    reset = getattr(controller, "reset", None)
-    if callable(reset):
-        reset()
     columns = sampled_columns(core.n)
     samples, voltage, clipped, rewards = [], [], [], []
 
     def sample() -> None:
         samples.append(core.batch.obs[0, columns])  # the true state and kinematics, as the kernel observed them
 
+    try:
+        controller, env = (make_spatial_baseline(policy, core), core) if isinstance(policy, str) else policy(core)
+    except MissingObservation as err:
+        core.reset(seed=seed)
+        sample()
+        core.close()
+        if progress is not None:
+            progress(1.0)
+        empty = np.zeros((0, core.n))
+        return make_spatial_episode(
+            core, np.array(samples), empty, np.zeros(0, dtype=bool), np.zeros(0), core.plant.params, True,
+            f"{CANNOT_RUN}: {err}",
+        )  # fmt: skip
+    reset = getattr(controller, "reset", None)
+    if callable(reset):
+        reset()
     obs, _ = env.reset(seed=seed)
     params = core.plant.params
     sample()
@@ -248,9 +260,11 @@ def spatial_rollout_batch(
     steps, running = np.zeros(rows, dtype=np.int64), np.ones(rows, dtype=bool)
     reasons: list[str | None] = [None] * rows
     credited = 0.0
+    if isinstance(policy, CannotRun):  # every row ends unstepped, as spatial_rollout's episode of such a policy
+        running[:], reasons = False, [policy.reason] * rows
     try:
         with time_limit(timeout):
-            for k in range(horizon):
+            for k in range(horizon if running.any() else 0):
                 action, _ = policy.predict(obs, episode_start=np.full(rows, k == 0), deterministic=deterministic)
                 obs, reward, terminated, truncated, info = venv.step(np.where(running[:, None], action, 0.0))
                 live = np.flatnonzero(running)

@@ -148,9 +148,15 @@ def load_hyperparams(
     return apply_overrides({key: value for key, value in table.items() if key != SEARCH_TABLE}, overrides)
 
 
-def load_search(algo: str, residual: bool, path: str | Path | None = None) -> Json:
-    """The ``search`` sub-table of ``[residual.<algo>]`` (or ``[scratch.<algo>]``): ``ffarm tune``'s ranges, or ``{}``."""
-    return dict(_read_table(algo, residual, path).get(SEARCH_TABLE, {}))
+def load_search(algo: str, residual: bool, path: str | Path | None = None, spatial: bool = False) -> Json:
+    """The ``search`` sub-table of ``[residual.<algo>]`` (or ``[scratch.<algo>]``, ``[residual_spatial.<algo>]``):
+    ``ffarm tune``'s ranges, or ``{}``."""
+    return dict(_read_table(algo, residual, path, spatial).get(SEARCH_TABLE, {}))
+
+
+def table_name(algo: str, residual: bool, spatial: bool = False) -> str:
+    """The name of the table :func:`load_hyperparams` reads, e.g. ``residual.ppo`` (``residual_spatial.ppo``)."""
+    return f"{'residual_spatial' if spatial else 'residual' if residual else 'scratch'}.{algo}"
 
 
 def _read_table(algo: str, residual: bool, path: str | Path | None, spatial: bool = False) -> Json:
@@ -162,7 +168,7 @@ def _read_table(algo: str, residual: bool, path: str | Path | None, spatial: boo
         raise TrainingError(f"--hyperparams: cannot read {path}: {err}") from None
     except tomllib.TOMLDecodeError as err:
         raise TrainingError(f"--hyperparams: {path} is not valid TOML: {err}") from None
-    mode = "residual_spatial" if spatial else "residual" if residual else "scratch"  # no spatial scratch yet
+    mode = table_name(algo, residual, spatial).partition(".")[0]  # no spatial scratch yet
     table = data.get(mode, {}).get(algo)
     if not isinstance(table, dict):
         offered = sorted(data.get(mode, {})) if spatial else []

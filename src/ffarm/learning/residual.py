@@ -66,7 +66,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ffarm.control.policy import MissingObservation, missing_keys_message
+from ffarm.control.policy import MissingObservation, missing_keys_message, other_robot
 from ffarm.environments.wrappers import BatchedAgent, action_shape, flat_size, flatten_observation, starts
 from ffarm.files import Kwargs
 
@@ -236,6 +236,8 @@ class ResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         gym.Wrapper.__init__(self, env)
         core: Any = env.unwrapped  # any env offering nominal_model and max_voltage (class docstring)
+        if hasattr(core, "nominal_plant"):  # FreeFloatingArm3D-v0: ffarm.learning.spatial's wrapper runs there
+            raise other_robot("ResidualWrapper", spatial=False)
         if not isinstance(env.observation_space, spaces.Dict) or not hasattr(core, "nominal_model"):
             raise TypeError(
                 "env must be a FreeFloatingArm environment with its Dict observation (not FlatObservation-wrapped), "

@@ -342,11 +342,12 @@ class PolicySource:
 
 def _spatial_baseline(name: str, env: gym.Env) -> SupportsPredict:
     """The spatial controller ``name`` (:data:`ffarm.control.spatial.SPATIAL_CONTROLLERS`, default gains) on
-    ``env``'s nominal plant; a baseline without a spatial version is a :class:`UsageError` naming those there are."""
+    ``env``'s nominal plant; a baseline without a spatial version cannot run there (:class:`MissingObservation`,
+    naming those there are: ``ffarm score`` scores it as "cannot run" on the spatial track)."""
     from ffarm.control.spatial import SPATIAL_CONTROLLERS, make_spatial_baseline
 
     if name not in SPATIAL_CONTROLLERS:
-        raise UsageError(
+        raise MissingObservation(
             f"baseline {name!r} has no spatial version; on FreeFloatingArm3D-v0: {', '.join(SPATIAL_CONTROLLERS)}"
         )
     return make_spatial_baseline(name, env)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ffarm.environments.registration import is_spatial_kwargs
 from ffarm.report.data import Results, Style, policy_configuration
 from ffarm.scoring.records import Estimate
 from ffarm.scoring.store import slug
@@ -257,6 +258,8 @@ class Pages:
             context["reason"] = (
                 f"{reason or 'the episode ended'} before its first control period: nothing to replay"
                 if episode.steps == 0
+                else "a spatial episode: the replay draws the planar robot only"
+                if is_spatial_kwargs(self.data.results.scenarios[scenario]["env"])
                 else "this policy could not be rebuilt here to rerun the episode"
             )
             return context

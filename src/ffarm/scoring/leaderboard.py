@@ -198,12 +198,16 @@ def _score_text(score: Estimate | None) -> str:
     return f"{score.value:#.3g}" + ("" if score.ci95 is None else f" [{score.ci95[0]:#.3g}, {score.ci95[1]:#.3g}]")
 
 
+README_TRACKS = ("state", "spatial")  # the tracks whose ranking the README shows (the others: docs/leaderboard.md)
+
+
 def readme_block(leaderboard: Leaderboard) -> str:
     """The README's headline (Markdown): one sentence per track on who is best within its budget and by how
-    much, then the state track's ranking (``tests/test_readme.py`` checks the README holds it for the
-    shipped ``leaderboard.json``; ``scripts/readme.py`` writes it)."""
+    much, then the rankings of the :data:`README_TRACKS` (on the spatial track only the policies that run there,
+    the others named in one line) (``tests/test_readme.py`` checks the README holds it for the shipped
+    ``leaderboard.json``; ``scripts/readme.py`` writes it)."""
     lines = [f"- {headline(board)}." for board in leaderboard.boards]
-    for board in leaderboard.boards[:1]:
+    for board in (b for b in leaderboard.boards if b.track.name in README_TRACKS):
         ref = board.track.reference
         lines += [
             "",
@@ -212,13 +216,16 @@ def readme_block(leaderboard: Leaderboard) -> str:
             f"| Rank | Policy | p_pos / {ref} [95% CI] | P(better than {ref}) | Energy / {ref}, largest | Failed episodes |",
             "|---|---|---|---|---|---|",
         ]
-        for row in board.rows:
+        blocked = [r.policy for r in board.rows if r.status == CANNOT_RUN] if board.track.name == "spatial" else []
+        for row in (r for r in board.rows if r.policy not in blocked):
             energy = f"{max(row.energy_ratio.values()):.2f}x" if row.energy_ratio else "-"
             better = "-" if row.improvement is None else f"{row.improvement.value:.2f}"
             lines.append(
                 f"| {row.rank if row.rank is not None else row.status} | {row.policy} | {_score_text(row.score)} | "
                 f"{better} | {energy} | {row.n_failed}/{row.n_episodes} |"
             )
+        if blocked:
+            lines += ["", f"Cannot run there (planar policies): {', '.join(blocked)}."]
     return "\n".join(lines)
 
 

@@ -45,7 +45,7 @@ from typing import Any
 
 from ffarm import cluster
 from ffarm.control.policy import MissingObservation
-from ffarm.environments.registration import Scenario, episode_steps, load_scenario, scenario_names
+from ffarm.environments.registration import Scenario, episode_steps, load_scenario, suite_names
 from ffarm.evaluation.batched import batch_key
 from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
@@ -80,9 +80,9 @@ BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n}/{total_fmt} episodes [{elaps
 
 
 def resolve_scenarios(names: Sequence[str] | None) -> list[Scenario]:
-    """Scenarios by name or ``.toml`` path (default: the whole shipped suite)."""
+    """Scenarios by name or ``.toml`` path (default: the whole shipped suite, :func:`suite_names`)."""
     scenarios = []
-    for name in names or scenario_names():
+    for name in names or suite_names():
         try:
             scenario = load_scenario(name)
         except (ValueError, FileNotFoundError) as err:

@@ -62,6 +62,7 @@ from ffarm.learning.hyperparams import (
     load_hyperparams,
     load_search,
     make_plan,
+    table_name,
     training_seed,
 )
 from ffarm.policies.sources import POLICY_FILE
@@ -239,15 +240,16 @@ class RLSubject(Subject):
         hyperparams = str(Path(hyperparams).resolve()) if hyperparams else None
         try:
             spec = RLSpec(algo, _scenario_arg(scenarios[0]), timesteps, seed, base, hyperparams, tuple(overrides))
-            self.table = load_hyperparams(algo, base is not None, hyperparams, overrides)
-            self.search = load_search(algo, base is not None, hyperparams)
+            spatial = scenarios[0].spatial  # [residual_spatial.<algo>], as ffarm train reads it there
+            self.table = load_hyperparams(algo, base is not None, hyperparams, overrides, spatial)
+            self.search = load_search(algo, base is not None, hyperparams, spatial)
             plan = make_plan(spec.config({}, "unused"))  # the untuned run, checked (and the table's defaults)
         except (TrainingError, UsageError) as err:
             raise UsageError(f"rl:{algo}: {err}") from None
         self.spec = dataclasses.replace(spec, algo=plan.config.algo, timesteps=plan.timesteps)
         self.action_repeat, self.n_envs, self.name = plan.action_repeat, plan.n_envs, rl_name(self.spec.algo, base)
         self.file = hyperparams or "baselines/hyperparams.toml"
-        self.table_name = f"[{'residual' if base else 'scratch'}.{self.spec.algo}.search]"
+        self.table_name = f"[{table_name(self.spec.algo, base is not None, spatial)}.search]"
         self.where = f"{self.file}: {self.table_name}"
         fixed = sorted({item.partition("=")[0].strip() for item in overrides} & set(self.search))
         if fixed:

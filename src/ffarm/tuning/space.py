@@ -45,7 +45,7 @@ from optuna.distributions import (
 )
 
 from ffarm.checks import known_keys
-from ffarm.control import CONTROLLERS, BaselineConfig
+from ffarm.control import BaselineConfig
 from ffarm.files import Json
 
 RANGE_KEYS = ("low", "high", "log")
@@ -65,7 +65,7 @@ def _check_accepted(config: BaselineConfig, name: str, value: float, where: str)
     """Build the parameter dataclass holding ``name`` with ``value`` (the config's other values), so
     that its own check (e.g. "must be positive") speaks now rather than in a trial."""
     merged = config.parameters()
-    for cls in CONTROLLERS[config.controller].parameters:
+    for cls in config.kind.parameters:
         fields = {f.name for f in dataclasses.fields(cls)}
         if name in fields:
             try:
@@ -76,7 +76,7 @@ def _check_accepted(config: BaselineConfig, name: str, value: float, where: str)
 
 def parse_range(config: BaselineConfig, name: str, table: Any) -> FloatDistribution:
     """One ``[search]`` entry of ``config`` as a distribution (module docstring for the checks)."""
-    where = f"baseline config {config.path or config.name}: [search] {name}"
+    where = f"baseline config {config.path or config.name}: {config.search_table} {name}"
     default = config.parameters()[name]
     if not _real(default):
         raise SearchSpaceError(
@@ -163,14 +163,14 @@ def search_space(config: BaselineConfig) -> dict[str, FloatDistribution]:
     """The distributions of ``config.search``, in the table's order; :class:`SearchSpaceError` if it is empty or bad."""
     if not config.search:
         raise SearchSpaceError(
-            f"baseline {config.name!r} has no [search] table: nothing to tune "
+            f"baseline {config.name!r} has no {config.search_table} table: nothing to tune "
             f"(add one to {config.path or 'its config'}, see ffarm.tuning.space)"
         )
-    known = CONTROLLERS[config.controller].names()
+    known = config.kind.names()
     unknown = sorted(set(config.search) - known)
     if unknown:  # load_baseline_config checks this too; a config built in code may not have been loaded
         raise SearchSpaceError(
-            f"baseline {config.name!r} ({config.controller}): [search] has no parameter(s) {unknown}; "
+            f"baseline {config.name!r} ({config.controller}): {config.search_table} has no parameter(s) {unknown}; "
             f"allowed: {', '.join(sorted(known))}"
         )
     return {name: parse_range(config, name, table) for name, table in config.search.items()}

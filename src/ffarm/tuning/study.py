@@ -63,8 +63,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from ffarm.control import BaselineConfig
-from ffarm.environments.config import EnvConfig
-from ffarm.environments.registration import Scenario
+from ffarm.environments.registration import Scenario, control_period, episode_steps
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.seeds import check_selectable, check_split
 from ffarm.files import FolderError, Json, atomic_write, claim_folder, json_bytes
@@ -330,7 +329,7 @@ def run_trials(
 
 def _budget(study: optuna.Study, subject: Subject, task: EvalTask, validation: EvalTask) -> Json:
     trials = complete_trials(study)
-    seconds = {name: (env := EnvConfig(**kwargs)).max_steps * env.dt for name, kwargs in task.scenarios.items()}
+    seconds = {name: episode_steps(kwargs) * control_period(kwargs) for name, kwargs in task.scenarios.items()}
     per_trial = sum(seconds.values()) * len(task.seeds)
     return {
         "trials": len(trials),

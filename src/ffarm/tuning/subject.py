@@ -23,7 +23,7 @@ from optuna.distributions import BaseDistribution
 from optuna.trial import FrozenTrial
 
 from ffarm.control import BaselineConfig
-from ffarm.environments.config import EnvConfig
+from ffarm.environments.registration import episode_steps
 from ffarm.files import Json
 from ffarm.policies.sources import POLICY_FILE
 from ffarm.tuning import report
@@ -36,7 +36,7 @@ Report = Callable[[float], None]  # told the fraction of a trial done (local bac
 
 def objective_steps(task: EvalTask) -> int:
     """Environment steps (control periods) of ``task``'s episodes, each over its whole horizon."""
-    return sum(EnvConfig(**kwargs).max_steps for kwargs in task.scenarios.values()) * len(task.seeds)
+    return sum(episode_steps(kwargs) for kwargs in task.scenarios.values()) * len(task.seeds)
 
 
 class Subject:
@@ -118,7 +118,7 @@ class ControllerSubject(Subject):
             "name": config.name,
             "controller": config.controller,
             "path": config.path,
-            "search_table": f"the `[search]` table of `{config.name}`",
+            "search_table": f"the `{config.search_table}` table of `{config.name}`",
             "trial": f"{task.episodes} episodes ({objective_steps(task):,} environment steps)",
         }
 
