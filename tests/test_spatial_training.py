@@ -153,7 +153,7 @@ def test_ffarm_train_writes_a_folder_ffarm_score_loads(short_circle: str, tmp_pa
     argv += ["--out", str(out), "--eval-seeds", "20000-20001", "--no-progress"]
     assert cli.main([*argv, *(x for o in TINY for x in ("--set", o))]) == 0
     text = (out / "policy.toml").read_text()
-    assert 'target = "ffarm.learning.spatial:SpatialResidualWrapper"' in text and "scale = 5.0" in text
+    assert 'target = "ffarm.learning.spatial:SpatialResidualWrapper"' in text and "scale = 0.2" in text
     history = json.loads((out / "evaluations.json").read_text())
     # The zero-initialized residual is the spatial DSC alone on the same episodes.
     assert history["evaluations"][0]["p_pos"] == history["reference"]["p_pos"]
@@ -199,8 +199,12 @@ def test_unsupported_spatial_runs_are_clear_errors(argv: list[str], message: str
 def test_the_shipped_spatial_table_plans() -> None:
     plan = hyperparams.make_plan(hyperparams.TrainConfig(algo="ppo", scenario="spatial-circle", out="unused"))
     assert plan.vec_env == "native" and plan.residual_kwargs == {
-        "target": "voltage",
-        "scale": 5.0,
-        "include_base_action": True,
+        "target": "velocity",
+        "scale": 0.2,
+        "include_base_action": False,
         "include_time": True,
+        "fade_out": [3.0, 5.0],
     }
+    shipped = (data_dir("baselines") / "residual-spatial" / "policy.toml").read_text()
+    assert str(plan.residual_kwargs["fade_out"]).replace(" ", "") in shipped.replace(" ", "")  # the shipped recipe
+    assert 'target = "velocity", scale = 0.2, include_base_action = false, include_time = true' in shipped
