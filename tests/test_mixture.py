@@ -428,9 +428,12 @@ def test_train_on_the_mixture(tmp_path):
 
 def test_rows_given_their_member_run_exactly_their_members_own_episodes():
     """options["member"]: no member is drawn, so each row is its member's own environment seeded alike,
-    interleaved rows (copied, gathered) and contiguous ones (stepped in place) alike."""
+    interleaved rows (each member's step on its rows) and rows sorted by member (one kernel call for all:
+    ``MixtureBatch._ranges``) alike, a member with sensor noise and encoders among them, and past the horizon
+    (the tables grow)."""
     names = ("uncertain", "payload", "tumbling")
     kwargs = {name: {**load_scenario(name).kwargs, "duration": 0.6} for name in names}
+    kwargs["tumbling"] |= {"obs_noise": 0.01, "encoder_resolution": 4096}
     kwargs["payload"]["payload"] = {
         "capture_time": 0.2,
         "mass": [0.5, 1.5],
@@ -439,11 +442,12 @@ def test_rows_given_their_member_run_exactly_their_members_own_episodes():
     }
     mixed = {"mixture": [{"weight": 1.0, "name": name, **kwargs[name]} for name in names]}
     seeds = [10_000, 10_001, 10_002, 10_003, 10_004, 10_005]
-    actions = np.random.default_rng(5).uniform(-0.2, 0.2, size=(60, len(seeds), 2))
+    actions = np.random.default_rng(5).uniform(-0.2, 0.2, size=(64, len(seeds), 2))  # 60 periods, then 4 more
     for members in ([0, 0, 1, 1, 2, 2], [2, 0, 1, 0, 2, 1]):
         vec = FreeFloatingArmVectorEnv(len(seeds), autoreset_mode="disabled", **mixed)
         obs, info = vec.reset(seed=seeds, options={"member": np.array(members)})
         assert list(info["member"]) == members
+        assert (vec.sim._ranges is not None) == (members == sorted(members))
         alone = [FreeFloatingArmVectorEnv(1, autoreset_mode="disabled", **kwargs[names[m]]) for m in members]
         rows = [env.reset(seed=[seed])[0] for env, seed in zip(alone, seeds)]
         assert all(np.array_equal(obs[key][i], rows[i][key][0]) for i in range(len(seeds)) for key in obs)

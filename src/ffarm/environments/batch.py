@@ -89,7 +89,7 @@ class ArmBatch:
     combined plant once the payload is grasped), ``payloads`` that of its payloads (None: none).
 
     ``share``: another batch of ``n`` rows whose row arrays (``P``, ``S``, ``U``, ``steps``,
-    ``params``, ``payloads``) this one uses instead of its own: the members of a mixture
+    ``params``, ``payloads``, ``noise``) this one uses instead of its own: the members of a mixture
     (:class:`ffarm.environments.mixture.MixtureBatch`) each write only the rows they run, so
     the shared arrays always hold every row's values.
     """
@@ -119,7 +119,7 @@ class ArmBatch:
         self._tabulate(config.max_steps + 2)
         if share is not None:
             self.P, self.S, self.U, self.steps = share.P, share.S, share.U, share.steps
-            self.params, self.payloads = share.params, share.payloads
+            self.params, self.payloads, self.noise = share.params, share.payloads, share.noise
             self._step_kernel = share._step_kernel  # one timing of the two kernels for all
 
     def config_of(self, i: int) -> EnvConfig:
@@ -273,6 +273,22 @@ class ArmBatch:
             obs[rows], aux[rows], codes[rows] = o, a, c
         return status
 
+    def before_kernel(self, actions: np.ndarray, rngs: Sequence[np.random.Generator], active: np.ndarray) -> None:
+        """What a step does to the ``active`` rows before the kernel: the observation noise's draws, a
+        payload's grasp (``actions`` checked finite first: a refused step changes nothing)."""
+        if self.config.obs_noise:
+            if not np.all(np.isfinite(actions[active])):  # before drawing: a refused step changes nothing
+                self._refuse(actions)
+            rows = np.flatnonzero(active)
+            self._draw_noise(rows, [rngs[int(i)] for i in rows])
+        if self._grasp_step >= 0 and self._grasp.any():
+            self._capture(actions, active)
+
+    def after_kernel(self, obs: np.ndarray, active: np.ndarray) -> None:
+        """What a step does to the ``active`` rows' observations after the kernel: the sensor stage."""
+        if self.sensors is not None:
+            self.sensors.observe(obs, np.flatnonzero(active), self.steps)
+
     def step(
         self,
         actions: np.ndarray,
@@ -292,13 +308,7 @@ class ArmBatch:
         """
         actions = actions_array(actions, (self.n, 2), "actions")
         active = self._all if active is None else active
-        if self.config.obs_noise:
-            if not np.all(np.isfinite(actions[active])):  # before drawing: a refused step changes nothing
-                self._refuse(actions)
-            rows = np.flatnonzero(active)
-            self._draw_noise(rows, [rngs[int(i)] for i in rows])
-        if self._grasp_step >= 0 and self._grasp.any():
-            self._capture(actions, active)
+        self.before_kernel(actions, rngs, active)
         obs, aux = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE))) if out is None else out
         codes = np.empty(self.n, dtype=np.int8)
         # The kernel computes every row and keeps the active ones; when most rows rest (a mixture's
@@ -325,8 +335,7 @@ class ArmBatch:
             else:
                 status = self._step_rows(few, actions, obs, aux, codes)
             if status == kernels.STEP_OK:
-                if self.sensors is not None:
-                    self.sensors.observe(obs, np.flatnonzero(active), self.steps)
+                self.after_kernel(obs, active)
                 return obs, aux, codes
             if status == kernels.STEP_BAD_ACTION:
                 self._refuse(actions)

@@ -23,7 +23,10 @@ none either: row ``i`` then runs exactly the episode of its member's own environ
 alike (how ``ffarm score`` runs several scenarios of one policy as one batch).
 
 A step runs each member's batch on its own rows (``active & (member == k)``) and merges the
-observations, auxiliary rows and termination codes: one kernel call per member present.
+observations, auxiliary rows and termination codes: one kernel call per member present. When the
+rows run their members in contiguous ranges, ordered by member (how ``ffarm score`` resets a
+merged batch), one call of :func:`ffarm.physics.kernels.step_members` steps them all, each row with
+its member's tables and settings: the same numbers, without a Python round per member.
 
 ## Overrides
 
@@ -48,7 +51,7 @@ import numpy as np
 
 from ffarm.environments.batch import ArmBatch, actions_array
 from ffarm.environments.config import SHARED_KEYS, EnvConfig, MixtureMember
-from ffarm.physics import layout
+from ffarm.physics import kernels, layout
 
 
 class MixtureBatch:
@@ -72,6 +75,8 @@ class MixtureBatch:
         self.names = tuple(m.name for m in mixture)
         weights = np.array([m.weight for m in mixture])
         self.probabilities = weights / weights.sum()
+        self._ranges: tuple[np.ndarray, np.ndarray] | None = None  # each member's rows first..last-1, when sorted
+        self._tables: tuple[tuple[int, ...], np.ndarray, np.ndarray] | None = None  # the members' tables, stacked
 
     def config_of(self, i: int) -> EnvConfig:
         """The configuration of row ``i``'s member this episode."""
@@ -97,6 +102,12 @@ class MixtureBatch:
             self.member[rows] = members
         elif len(self.batches) > 1:
             self.member[rows] = [rng.choice(len(self.batches), p=self.probabilities) for rng in rngs]
+        member = self.member
+        if len(self.batches) > 1 and np.all(member[1:] >= member[:-1]):
+            every = np.arange(len(self.batches))
+            self._ranges = np.searchsorted(member, every, "left"), np.searchsorted(member, every, "right")
+        else:
+            self._ranges = None
         obs = np.empty((len(rows), layout.OBS_SIZE))
         aux = np.empty((len(rows), layout.AUX_SIZE))
         for k, batch in enumerate(self.batches):
@@ -116,12 +127,50 @@ class MixtureBatch:
         if not np.all(np.isfinite(actions[active])):  # before any member steps: a refused step changes nothing
             self.batches[0]._refuse(actions)  # ArmBatch's own message
         out = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE)))  # each member writes its rows
+        if self._ranges is not None and (fused := self._step_ranges(actions, rngs, active, out)) is not None:
+            return *out, fused
         codes = np.full(self.n, layout.NOT_DONE, dtype=np.int8)  # as ArmBatch leaves rows not stepped
         for k, batch in enumerate(self.batches):
             mine = active & (self.member == k)
             if mine.any():
                 codes[mine] = batch.step(actions, rngs, mine, out)[2][mine]
         return *out, codes
+
+    def _step_ranges(
+        self,
+        actions: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+        active: np.ndarray,
+        out: tuple[np.ndarray, np.ndarray],
+    ) -> np.ndarray | None:
+        """The step of rows sorted by member: one :func:`~ffarm.physics.kernels.step_members` call (module
+        docstring); the codes, or ``None`` (nothing done) when a member's tables must grow first (the per-member
+        step grows them)."""
+        assert self._ranges is not None
+        first, last = self._ranges
+        key = tuple(id(batch.targets) for batch in self.batches)
+        if self._tables is None or self._tables[0] != key:
+            if len({batch.targets.shape for batch in self.batches}) != 1:
+                return None
+            targets = np.stack([batch.targets for batch in self.batches])
+            self._tables = key, targets, np.stack([batch.disturbances for batch in self.batches])
+        _, targets, disturbances = self._tables
+        if np.any(self.steps[active] + 1 >= targets.shape[1]):  # before any draw: the per-member step does it all
+            return None
+        mine = [np.zeros(self.n, dtype=np.bool_) for _ in self.batches]
+        for k, batch in enumerate(self.batches):
+            mine[k][first[k] : last[k]] = active[first[k] : last[k]]
+            batch.before_kernel(actions, rngs, mine[k])
+        codes = np.empty(self.n, dtype=np.int8)
+        cfg = np.stack([batch.cfg for batch in self.batches])  # read each step: set_max_steps may change one
+        status = kernels.step_members(
+            self.P, self.S, self.U, self.steps, actions, active, targets, disturbances, cfg, self.batches[0].noise,
+            *out, codes, first, last,
+        )  # fmt: skip
+        assert status == kernels.STEP_OK  # the actions were checked finite and the tables long enough
+        for k, batch in enumerate(self.batches):
+            batch.after_kernel(out[0], mine[k])
+        return codes
 
 
 def make_batch(config: EnvConfig, n: int) -> ArmBatch | MixtureBatch:

@@ -351,6 +351,29 @@ def step_parallel(
 
 
 @njit(cache=True, error_model="numpy")
+def step_members(
+    P, S, U, steps, actions, active, targets, disturbances, cfg, noise, obs, aux, codes, first, last
+) -> int:
+    """:func:`step_serial` of a batch whose rows run several configurations (a mixture's members) in
+    contiguous ranges: rows ``first[k] .. last[k] - 1`` with member ``k``'s tables ``targets[k]`` (M, T, 6),
+    ``disturbances[k]`` (M, T, 2) and settings ``cfg[k]`` (M, N_CONFIG); each row computed as
+    :func:`step_serial` computes it alone. The status of the first range that refuses, touching nothing."""
+    for k in range(first.shape[0]):
+        a, z = first[k], last[k]
+        status = _check(steps[a:z], actions[a:z], active[a:z], targets.shape[1])
+        if status != STEP_OK:
+            return status
+    b = np.empty(_BUFFER)
+    for k in range(first.shape[0]):
+        if first[k] < last[k]:
+            _step_lanes(
+                P, S, U, steps, actions, active, targets[k], disturbances[k], cfg[k], noise, obs, aux, codes,
+                first[k], last[k], b,
+            )  # fmt: skip
+    return STEP_OK
+
+
+@njit(cache=True, error_model="numpy")
 def observe(P, S, U, steps, rows, targets, cfg, noise, obs, aux) -> None:
     """The observations of environments ``rows`` at their step counters, into ``obs[r]`` and ``aux[r]``
     (``r``-th of ``rows``; ``aux``'s error, momentum and time) (``obs`` and ``aux`` are ``(len(rows), .)``)."""
