@@ -76,7 +76,11 @@ class MixtureBatch:
         weights = np.array([m.weight for m in mixture])
         self.probabilities = weights / weights.sum()
         self._ranges: tuple[np.ndarray, np.ndarray] | None = None  # each member's rows first..last-1, when sorted
-        self._tables: tuple[tuple[int, ...], np.ndarray, np.ndarray] | None = None  # the members' tables, stacked
+        self._tables: tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray] | None = None  # stacked, per member
+        # the members whose step does more than the kernel: noise draws, a payload's grasp, the sensor stage
+        self._staged = [
+            k for k, b in enumerate(self.batches) if b.config.obs_noise or b._grasp_step >= 0 or b.sensors is not None
+        ]
 
     def config_of(self, i: int) -> EnvConfig:
         """The configuration of row ``i``'s member this episode."""
@@ -86,6 +90,7 @@ class MixtureBatch:
         """Charge a termination up to ``max_steps`` periods, in every member."""
         for batch in self.batches:
             batch.set_max_steps(max_steps)
+        self._tables = None  # the stacked settings hold the members' cfg
 
     def reset_rows(
         self,
@@ -152,24 +157,23 @@ class MixtureBatch:
         if self._tables is None or self._tables[0] != key:
             if len({batch.targets.shape for batch in self.batches}) != 1:
                 return None
-            targets = np.stack([batch.targets for batch in self.batches])
-            self._tables = key, targets, np.stack([batch.disturbances for batch in self.batches])
-        _, targets, disturbances = self._tables
+            stack = lambda name: np.stack([getattr(batch, name) for batch in self.batches])  # noqa: E731
+            self._tables = key, stack("targets"), stack("disturbances"), stack("cfg")
+        _, targets, disturbances, cfg = self._tables
         if np.any(self.steps[active] + 1 >= targets.shape[1]):  # before any draw: the per-member step does it all
             return None
-        mine = [np.zeros(self.n, dtype=np.bool_) for _ in self.batches]
-        for k, batch in enumerate(self.batches):
-            mine[k][first[k] : last[k]] = active[first[k] : last[k]]
-            batch.before_kernel(actions, rngs, mine[k])
+        mine = {k: np.zeros(self.n, dtype=np.bool_) for k in self._staged}
+        for k, rows in mine.items():
+            rows[first[k] : last[k]] = active[first[k] : last[k]]
+            self.batches[k].before_kernel(actions, rngs, rows)
         codes = np.empty(self.n, dtype=np.int8)
-        cfg = np.stack([batch.cfg for batch in self.batches])  # read each step: set_max_steps may change one
         status = kernels.step_members(
             self.P, self.S, self.U, self.steps, actions, active, targets, disturbances, cfg, self.batches[0].noise,
             *out, codes, first, last,
         )  # fmt: skip
         assert status == kernels.STEP_OK  # the actions were checked finite and the tables long enough
-        for k, batch in enumerate(self.batches):
-            batch.after_kernel(out[0], mine[k])
+        for k, rows in mine.items():
+            self.batches[k].after_kernel(out[0], rows)
         return codes
 
 
