@@ -23,7 +23,10 @@ none either: row ``i`` then runs exactly the episode of its member's own environ
 alike (how ``ffarm score`` runs several scenarios of one policy as one batch).
 
 A step runs each member's batch on its own rows (``active & (member == k)``) and merges the
-observations, auxiliary rows and termination codes: one kernel call per member present.
+observations, auxiliary rows and termination codes: one kernel call per member present. When the
+rows run their members in contiguous ranges, ordered by member (how ``ffarm score`` resets a
+merged batch), one call of :func:`ffarm.physics.kernels.step_members` steps them all, each row with
+its member's tables and settings: the same numbers, without a Python round per member.
 
 ## Overrides
 
@@ -48,7 +51,7 @@ import numpy as np
 
 from ffarm.environments.batch import ArmBatch, actions_array
 from ffarm.environments.config import SHARED_KEYS, EnvConfig, MixtureMember
-from ffarm.physics import layout
+from ffarm.physics import kernels, layout
 
 
 class MixtureBatch:
@@ -72,6 +75,12 @@ class MixtureBatch:
         self.names = tuple(m.name for m in mixture)
         weights = np.array([m.weight for m in mixture])
         self.probabilities = weights / weights.sum()
+        self._ranges: tuple[np.ndarray, np.ndarray] | None = None  # each member's rows first..last-1, when sorted
+        self._tables: tuple[tuple[int, ...], np.ndarray, np.ndarray, np.ndarray] | None = None  # stacked, per member
+        # the members whose step does more than the kernel: noise draws, a payload's grasp, the sensor stage
+        self._staged = [
+            k for k, b in enumerate(self.batches) if b.config.obs_noise or b._grasp_step >= 0 or b.sensors is not None
+        ]
 
     def config_of(self, i: int) -> EnvConfig:
         """The configuration of row ``i``'s member this episode."""
@@ -81,6 +90,7 @@ class MixtureBatch:
         """Charge a termination up to ``max_steps`` periods, in every member."""
         for batch in self.batches:
             batch.set_max_steps(max_steps)
+        self._tables = None  # the stacked settings hold the members' cfg
 
     def reset_rows(
         self,
@@ -97,6 +107,12 @@ class MixtureBatch:
             self.member[rows] = members
         elif len(self.batches) > 1:
             self.member[rows] = [rng.choice(len(self.batches), p=self.probabilities) for rng in rngs]
+        member = self.member
+        if len(self.batches) > 1 and np.all(member[1:] >= member[:-1]):
+            every = np.arange(len(self.batches))
+            self._ranges = np.searchsorted(member, every, "left"), np.searchsorted(member, every, "right")
+        else:
+            self._ranges = None
         obs = np.empty((len(rows), layout.OBS_SIZE))
         aux = np.empty((len(rows), layout.AUX_SIZE))
         for k, batch in enumerate(self.batches):
@@ -116,12 +132,49 @@ class MixtureBatch:
         if not np.all(np.isfinite(actions[active])):  # before any member steps: a refused step changes nothing
             self.batches[0]._refuse(actions)  # ArmBatch's own message
         out = (np.empty((self.n, layout.OBS_SIZE)), np.empty((self.n, layout.AUX_SIZE)))  # each member writes its rows
+        if self._ranges is not None and (fused := self._step_ranges(actions, rngs, active, out)) is not None:
+            return *out, fused
         codes = np.full(self.n, layout.NOT_DONE, dtype=np.int8)  # as ArmBatch leaves rows not stepped
         for k, batch in enumerate(self.batches):
             mine = active & (self.member == k)
             if mine.any():
                 codes[mine] = batch.step(actions, rngs, mine, out)[2][mine]
         return *out, codes
+
+    def _step_ranges(
+        self,
+        actions: np.ndarray,
+        rngs: Sequence[np.random.Generator],
+        active: np.ndarray,
+        out: tuple[np.ndarray, np.ndarray],
+    ) -> np.ndarray | None:
+        """The step of rows sorted by member: one :func:`~ffarm.physics.kernels.step_members` call (module
+        docstring); the codes, or ``None`` (nothing done) when a member's tables must grow first (the per-member
+        step grows them)."""
+        assert self._ranges is not None
+        first, last = self._ranges
+        key = tuple(id(batch.targets) for batch in self.batches)
+        if self._tables is None or self._tables[0] != key:
+            if len({batch.targets.shape for batch in self.batches}) != 1:
+                return None
+            stack = lambda name: np.stack([getattr(batch, name) for batch in self.batches])  # noqa: E731
+            self._tables = key, stack("targets"), stack("disturbances"), stack("cfg")
+        _, targets, disturbances, cfg = self._tables
+        if np.any(self.steps[active] + 1 >= targets.shape[1]):  # before any draw: the per-member step does it all
+            return None
+        mine = {k: np.zeros(self.n, dtype=np.bool_) for k in self._staged}
+        for k, rows in mine.items():
+            rows[first[k] : last[k]] = active[first[k] : last[k]]
+            self.batches[k].before_kernel(actions, rngs, rows)
+        codes = np.empty(self.n, dtype=np.int8)
+        status = kernels.step_members(
+            self.P, self.S, self.U, self.steps, actions, active, targets, disturbances, cfg, self.batches[0].noise,
+            *out, codes, first, last,
+        )  # fmt: skip
+        assert status == kernels.STEP_OK  # the actions were checked finite and the tables long enough
+        for k, rows in mine.items():
+            self.batches[k].after_kernel(out[0], rows)
+        return codes
 
 
 def make_batch(config: EnvConfig, n: int) -> ArmBatch | MixtureBatch:
