@@ -16,6 +16,7 @@ from ffarm import cli, policies, scoring
 from ffarm.control.spatial import make_spatial_baseline
 from ffarm.environments.registration import load_scenario
 from ffarm.environments.spatial import FreeFloatingArm3DEnv
+from ffarm.files import data_dir
 from ffarm.learning import hyperparams
 from ffarm.learning.spatial import SpatialResidualSB3VecEnv, SpatialResidualWrapper, make_spatial_vector, spatial_flat
 

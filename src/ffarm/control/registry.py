@@ -156,9 +156,8 @@ def load_baseline_config(name_or_path: str | Path, robot: str = "planar") -> Bas
         table = data.get("spatial", {})
         if controller not in SPATIAL_CONTROLLERS or not isinstance(table, dict) or not table:
             raise ValueError(
-                f"baseline {path.stem!r} has no spatial version (a [spatial] table of a spatial controller: "
-                f"{', '.join(SPATIAL_CONTROLLERS)}); the spatial ones: "
-                + ", ".join(sorted(n for n in SPATIAL_CONTROLLERS if n in BASELINE_NAMES))
+                f"baseline {path.stem!r} has no spatial version (a [spatial] table, for a controller of "
+                f"FreeFloatingArm3D-v0); the baselines with one: {', '.join(sorted(SPATIAL_CONTROLLERS))}"
             )
         known_keys(f"baseline config {path}: [spatial]", table, ("gains", "search"))
     config = BaselineConfig(
