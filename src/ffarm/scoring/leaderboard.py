@@ -203,9 +203,9 @@ README_TRACKS = ("state", "spatial")  # the tracks whose ranking the README show
 
 def readme_block(leaderboard: Leaderboard) -> str:
     """The README's headline (Markdown): one sentence per track on who is best within its budget and by how
-    much, then the rankings of the :data:`README_TRACKS` (on the spatial track only the policies that run there,
-    the others named in one line) (``tests/test_readme.py`` checks the README holds it for the shipped
-    ``leaderboard.json``; ``scripts/readme.py`` writes it)."""
+    much, then the rankings of the :data:`README_TRACKS`, the policies that cannot run on a track named in one line
+    under its table (``tests/test_readme.py`` checks the README holds it for the shipped ``leaderboard.json``;
+    ``scripts/readme.py`` writes it)."""
     lines = [f"- {headline(board)}." for board in leaderboard.boards]
     for board in (b for b in leaderboard.boards if b.track.name in README_TRACKS):
         ref = board.track.reference
@@ -216,7 +216,7 @@ def readme_block(leaderboard: Leaderboard) -> str:
             f"| Rank | Policy | p_pos / {ref} [95% CI] | P(better than {ref}) | Energy / {ref}, largest | Failed episodes |",
             "|---|---|---|---|---|---|",
         ]
-        blocked = [r.policy for r in board.rows if r.status == CANNOT_RUN] if board.track.name == "spatial" else []
+        blocked = [r.policy for r in board.rows if r.status == CANNOT_RUN]
         for row in (r for r in board.rows if r.policy not in blocked):
             energy = f"{max(row.energy_ratio.values()):.2f}x" if row.energy_ratio else "-"
             better = "-" if row.improvement is None else f"{row.improvement.value:.2f}"
@@ -225,7 +225,7 @@ def readme_block(leaderboard: Leaderboard) -> str:
                 f"{better} | {energy} | {row.n_failed}/{row.n_episodes} |"
             )
         if blocked:
-            lines += ["", f"Cannot run there (planar policies): {', '.join(blocked)}."]
+            lines += ["", f"Cannot run there: {', '.join(blocked)}."]
     return "\n".join(lines)
 
 
