@@ -202,7 +202,7 @@ def test_the_shipped_leaderboard_keeps_its_budget_recomputed_from_its_episodes()
     energy: dict[tuple[str, str], dict[int, float]] = {}
     for r in results["episodes"]:
         energy.setdefault((r["policy"], r["scenario"]), {})[r["seed"]] = r["metrics"]["energy"]
-    assert set(board["tracks"]) == {"state", "output-feedback", "hardware"}
+    assert set(board["tracks"]) == {"state", "output-feedback", "hardware", "spatial"}
     for name, track in board["tracks"].items():
         ref = track["reference"]
         for row in track["ranking"]:

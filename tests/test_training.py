@@ -279,6 +279,8 @@ def test_shipped_policies_load_and_run(name: str) -> None:
     # uncertain's task, observed as the policy was trained to observe it (no-velocity is uncertain on positions only)
     observed = meta.get("eval_env_kwargs", {}).get("observation", "full")
     scenario = {"full": "uncertain", "positions": "no-velocity"}[observed]
+    if load_scenario(meta["scenario"]).spatial:  # a spatial policy runs on the spatial robot only
+        scenario = meta["scenario"]
     outcome = scoring.run_episode(source, {**load_scenario(scenario).kwargs, "duration": 0.5}, seed=0)
     if name == "archive/sac-scratch":  # its README: every episode runs past the error bound early
         assert outcome.termination_reason in (None, "tracking error bound")
