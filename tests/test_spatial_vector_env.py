@@ -168,3 +168,19 @@ def test_rows_draw_each_scenario_s_episodes_as_single_envs(name: str) -> None:
         assert ours.plants[0].params != ours.plants[1].params  # rows drew their own plants
     ours.close()
     sync.close()
+
+
+@pytest.mark.parametrize("name", ["spatial-uncertain", "spatial-payload"])
+def test_a_spatial_scenarios_id_has_the_native_vector_env(name: str) -> None:
+    """``gym.make_vec(<scenario id>, vectorization_mode="vector_entry_point")``: the native vector env of the
+    scenario's arguments, its rows Gymnasium's ``SyncVectorEnv`` of the scenario's single envs."""
+    from ffarm.environments.registration import load_scenario
+
+    scenario = load_scenario(name)
+    ours = gym.make_vec(scenario.id, 3, vectorization_mode="vector_entry_point")
+    theirs = gym.make_vec(scenario.id, 3, vectorization_mode="sync")
+    assert isinstance(ours.unwrapped, FreeFloatingArm3DVectorEnv) and ours.unwrapped.max_steps == 2000
+    assert_equal(ours.reset(seed=7), theirs.reset(seed=7), "reset")
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (4, 3, 7)).astype(np.float32)
+    for action in actions:
+        assert_equal(ours.step(action), theirs.step(action), "step")

@@ -21,7 +21,7 @@ A spec with ``track = "spatial"`` is one of ``FreeFloatingArm3D-v0``
 holds that environment's arguments (:data:`SPATIAL_ARGUMENTS`; ``trajectory`` a table with
 ``kind`` = ``circle``, ``figure8`` or ``rotating``, :func:`ffarm.tasks.spatial.make_spatial_trajectory`),
 checked as the file is read without MuJoCo (the keys, the trajectory, the payload and the
-horizon; the rest when the environment is made), registered with its own id and entry point and
+horizon; the rest when the environment is made), registered with its own id, entry point and vector entry point and
 no mixture. Its arguments always hold ``n_joints`` (the loader adds the default, 7): that is how
 the evaluation tells spatial arguments from planar ones (:func:`is_spatial_kwargs`). They are
 outside :func:`scenario_names` (the planar suite): :func:`spatial_scenario_names`. ``ffarm score`` runs
@@ -412,7 +412,7 @@ def register_all() -> None:
             gym.register(
                 id=scenario.id,
                 entry_point=SPATIAL_ENTRY_POINT if scenario.spatial else ENTRY_POINT,
-                vector_entry_point=None if scenario.spatial else VECTOR_ENTRY_POINT,
+                vector_entry_point=SPATIAL_VECTOR_ENTRY_POINT if scenario.spatial else VECTOR_ENTRY_POINT,
                 max_episode_steps=scenario.max_episode_steps,
                 kwargs=scenario.kwargs,
             )
