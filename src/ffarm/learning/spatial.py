@@ -165,6 +165,19 @@ class SpatialResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         action, _ = self.base.predict(obs, episode_start=np.array([self._start]), deterministic=True)
         return np.asarray(action, dtype=np.float64).reshape(self.n)  # the env gets exactly this
 
+    def command(
+        self, obs: dict[str, np.ndarray], a: np.ndarray, base_action: np.ndarray, query: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(command, base action, residual)`` for the clipped agent action ``a`` on ``obs``, single or batched:
+        ``base_action`` (the base's on ``obs``) plus the voltage residual, or the base (``query``) on the shifted
+        reference; the one rule of this wrapper, :class:`SpatialResidualSB3VecEnv` and :class:`SpatialResidualAgent`."""
+        t = np.asarray(obs["time"], dtype=float)[..., 0]
+        residual = self.scale * np.asarray(fade(t, self.fade_out))[..., None] * a  # V or m/s
+        if self.target == "voltage":
+            return base_action + residual / self.max_voltage, base_action, residual
+        base = query(shifted_reference(obs, residual))
+        return base, base, residual
+
     def _observe(self, obs: dict[str, np.ndarray], start: bool) -> np.ndarray:
         """Keep ``obs``; a voltage residual queries the base on it now (once per observation)."""
         self._obs, self._start = obs, start
@@ -184,12 +197,7 @@ class SpatialResidualWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if a.shape != (self.action_size,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {self.action_size} finite numbers, got {action!r}")
         a = np.clip(a, -1.0, 1.0)
-        residual = self.scale * fade(float(self._obs["time"][0]), self.fade_out) * a  # V or m/s
-        if self.target == "voltage":
-            command = self._base_action + residual / self.max_voltage
-        else:
-            self._base_action = self._query_base(shifted_reference(self._obs, residual))
-            command = self._base_action
+        command, self._base_action, residual = self.command(self._obs, a, self._base_action, self._query_base)
         base_voltage = self._base_action * self.max_voltage
         obs, reward, terminated, truncated, info = self.env.step(command)
         penalty, log_error = (
@@ -245,10 +253,8 @@ class SpatialResidualAgent(BatchedAgent):
         if not np.all(np.isfinite(a)):
             rows = np.flatnonzero(~np.all(np.isfinite(a), axis=1)).tolist()
             raise ValueError(f"action must be finite, got {a[rows].tolist()} in row(s) {rows}")
-        residual = w.scale * fade(observation["time"][:, 0], w.fade_out)[:, None] * np.clip(a, -1.0, 1.0)  # V or m/s
-        if w.target == "voltage":
-            return base_action + residual / w.max_voltage, None
-        return self._query_base(shifted_reference(observation, residual), start), None
+        command, _, _ = w.command(observation, np.clip(a, -1.0, 1.0), base_action, lambda o: self._query_base(o, start))
+        return command, None
 
     def _query_base(self, observation: dict[str, np.ndarray], start: np.ndarray) -> np.ndarray:
         action, _ = self.base.predict(observation, episode_start=start, deterministic=True)
@@ -304,12 +310,7 @@ class SpatialResidualSB3VecEnv(BatchVecEnv):
         if actions.shape != (n, w.action_size) or not np.all(np.isfinite(actions)):
             raise ValueError(f"actions must be finite, of shape ({n}, {w.action_size}), got {actions!r}")
         a = np.clip(actions, -1.0, 1.0)
-        residual = w.scale * fade(self._obs["time"][:, 0], w.fade_out)[:, None] * a  # V or m/s
-        if w.target == "voltage":
-            command = self._base_action + residual / w.max_voltage
-        else:
-            self._base_action = self._query_base(shifted_reference(self._obs, residual))
-            command = self._base_action
+        command, self._base_action, _ = w.command(self._obs, a, self._base_action, self._query_base)
         last_base = self._base_action
         obs, reward, terminated, truncated, info = self.venv.step(command)
         done = terminated | truncated
