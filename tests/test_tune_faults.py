@@ -114,3 +114,26 @@ def test_a_sweep_killed_at_random_points_then_resumed_finishes_every_run(tmp_pat
         ]:  # trained in one go (the kills missed it): the same model
             same = lambda e: {k: v for k, v in e.items() if k not in ("wall_time", "elapsed")}  # noqa: E731
             assert same(killed["final_evaluation"]) == same(whole["final_evaluation"])
+
+
+def test_a_trial_killed_while_it_was_asked_is_asked_again_as_the_uninterrupted_study(tmp_path):
+    """A run killed inside ``study.ask`` leaves a RUNNING trial with only some of its parameters: the next run
+    fails it and lets its slot's seeded sampler ask all of them again (enqueuing the part would fix those and
+    sample the rest otherwise), so the study goes on as the uninterrupted one."""
+    optuna = pytest.importorskip("optuna")
+    from ffarm import cli
+
+    args = ["tune", "computed-torque", "--seeds", "10000-10001", "--validation-seeds", "20000", "--duration", "0.3"]
+    args += ["--no-progress", "--no-plots"]
+    assert cli.main([*args, "--trials", "4", "--out", str(tmp_path / "whole")]) == 0
+    assert cli.main([*args, "--trials", "2", "--out", str(tmp_path / "killed")]) == 0
+    storage = f"sqlite:///{tmp_path / 'killed' / 'study.db'}"
+    study = optuna.load_study(study_name="ffarm-tune", storage=storage)
+    study.ask().suggest_float("kp", 1.6, 160.0, log=True)  # the kill: one parameter of three sampled
+    assert cli.main([*args, "--trials", "4", "--out", str(tmp_path / "killed")]) == 0
+
+    def complete(folder: str) -> list[tuple[dict, float]]:
+        study = optuna.load_study(study_name="ffarm-tune", storage=f"sqlite:///{tmp_path / folder / 'study.db'}")
+        return [(t.params, t.value) for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+
+    assert len(complete("whole")) == 4 and complete("killed") == complete("whole")

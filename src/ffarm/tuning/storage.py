@@ -72,7 +72,11 @@ def open_study(out: Path, subject: Subject, ident: Json, log: Callable[[str], No
         study.enqueue_trial(subject.defaults(), user_attrs={"untuned": True})
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         study.tell(trial.number, state=TrialState.FAIL)  # left by a killed or interrupted run
-        study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number, **_untuned(trial)})
+        # An enqueued trial's parameters are its fixed ones. A sampled trial killed while it was being asked holds
+        # only some of them: it is not enqueued, and its slot's seeded sampler asks the same parameters again.
+        params = trial.system_attrs.get("fixed_params", trial.params)
+        if set(params) >= set(subject.space):
+            study.enqueue_trial(params, user_attrs={"retry_of": trial.number, **_untuned(trial)})
         log(f"trial {trial.number} did not finish in an earlier run; asking its parameters again")
     subject.opened(out, study)
     return study
