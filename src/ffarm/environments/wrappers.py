@@ -173,6 +173,15 @@ class BatchedAgent:
         )
         return np.asarray(action, dtype=np.float64).reshape(len(episode_start), *self.action_shape)
 
+    def ask_finite(self, observation: Any, episode_start: np.ndarray, deterministic: bool) -> np.ndarray:
+        """:meth:`ask`, a ``ValueError`` naming the rows whose action is NaN or infinite (a residual adds the
+        action to its base's: such a row is the agent's fault, which the episode loop could not tell)."""
+        a = self.ask(observation, episode_start, deterministic)
+        if not np.all(np.isfinite(a)):
+            rows = np.flatnonzero(~np.all(np.isfinite(a), axis=1)).tolist()
+            raise ValueError(f"action must be finite, got {a[rows].tolist()} in row(s) {rows}")
+        return a
+
 
 def starts(observation: Any, episode_start: Any) -> np.ndarray:
     """``episode_start`` as an ``(n,)`` boolean mask (all false when not given)."""

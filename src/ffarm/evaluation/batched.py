@@ -49,7 +49,6 @@ from ffarm.environments.vector import FreeFloatingArmVectorEnv
 from ffarm.evaluation.inference import BatchedSB3, is_sb3
 from ffarm.evaluation.rollout import (
     NON_FINITE_ACTION,
-    PROGRESS_PERIODS,
     Build,
     Episode,
     InvalidAction,
@@ -63,7 +62,7 @@ from ffarm.evaluation.rollout import (
     target_rows,
     true_kinematics,
 )
-from ffarm.evaluation.run_control import CANNOT_RUN, CannotRun, EpisodeTimeout, cut_reason, time_limit
+from ffarm.evaluation.run_control import CANNOT_RUN, BatchProgress, CannotRun, EpisodeTimeout, cut_reason, time_limit
 from ffarm.evaluation.spatial import spatial_rollout_batch
 from ffarm.physics.kernels import PARAM_NAMES
 from ffarm.physics.layout import REASONS
@@ -238,7 +237,8 @@ def rollout_batch(
     running, terminated = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
     reasons: list[str | None] = [None] * n
     names: list[str | None] = [None] * n
-    state, start, credited, k = None, np.ones(n, dtype=bool), 0.0, 0
+    state, start, k = None, np.ones(n, dtype=bool), 0
+    bar = BatchProgress(progress, n, horizon)
     try:
         with time_limit(timeout):
             reset = getattr(policy, "reset", None)
@@ -294,10 +294,7 @@ def rollout_batch(
                         terminated[i], reasons[i] = True, REASONS[int(info["termination_code"][i])]
                     samples.finish(np.flatnonzero(running & ended))
                     running &= ~ended
-                if progress is not None and k % PROGRESS_PERIODS == 0:
-                    done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
-                    progress(done - credited)
-                    credited = done
+                bar.update(k, running, steps)
                 if not running.any():
                     break
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
@@ -308,8 +305,7 @@ def rollout_batch(
         samples.finish(np.flatnonzero(running))
     finally:
         venv.close()
-    if progress is not None and credited < n:
-        progress(n - credited)
+    bar.finish()
     episodes = [
         make_episode(
             venv.config,

@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
+
+import numpy as np
 
 from ffarm.jobs import GUARDED, SIGNALLED
 
@@ -107,3 +109,23 @@ class CannotRun:
         self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
     ) -> Any:
         raise TypeError(f"this policy cannot act here ({self.reason}); rollout_batch runs no step of it")
+
+
+class BatchProgress:
+    """A batch's progress told to ``progress`` (``None``: nothing told) in episodes, ``rows`` in total: every
+    :data:`PROGRESS_PERIODS` periods the rows' periods run since the last report, a finished row counting whole
+    (:meth:`update`), and at the end whatever is left (:meth:`finish`); the batched loops' one rule."""
+
+    def __init__(self, progress: Callable[[float], None] | None, rows: int, horizon: int) -> None:
+        self.progress, self.rows, self.horizon, self.credited = progress, rows, horizon, 0.0
+
+    def update(self, k: int, running: np.ndarray, steps: np.ndarray) -> None:
+        """After period ``k`` (1-based), ``running`` the rows still running and ``steps`` each row's periods run."""
+        if self.progress is not None and k % PROGRESS_PERIODS == 0:
+            done = float(np.sum(np.where(running, steps, self.horizon))) / self.horizon
+            self.progress(done - self.credited)
+            self.credited = done
+
+    def finish(self) -> None:
+        if self.progress is not None and self.credited < self.rows:
+            self.progress(self.rows - self.credited)

@@ -29,7 +29,7 @@ import numpy as np
 from ffarm.control.policy import MissingObservation
 from ffarm.environments.spatial_batch import observation_slices
 from ffarm.evaluation.metrics import EpisodeSignals
-from ffarm.evaluation.run_control import CANNOT_RUN, PROGRESS_PERIODS, CannotRun, EpisodeTimeout, cut_reason, time_limit
+from ffarm.evaluation.run_control import CANNOT_RUN, BatchProgress, CannotRun, EpisodeTimeout, cut_reason, time_limit
 from ffarm.physics.layout import REASONS
 from ffarm.physics.spatial.params import SpatialPlantParams
 
@@ -259,7 +259,7 @@ def spatial_rollout_batch(
     clipped = np.zeros((horizon, rows), dtype=bool)
     steps, running = np.zeros(rows, dtype=np.int64), np.ones(rows, dtype=bool)
     reasons: list[str | None] = [None] * rows
-    credited = 0.0
+    bar = BatchProgress(progress, rows, horizon)
     if isinstance(policy, CannotRun):  # every row ends unstepped, as spatial_rollout's episode of such a policy
         running[:], reasons = False, [policy.reason] * rows
     try:
@@ -274,10 +274,7 @@ def spatial_rollout_batch(
                 for i in np.flatnonzero(running & terminated):
                     reasons[i] = REASONS[int(info["termination_code"][i])]
                 running &= ~(terminated | truncated)
-                if progress is not None and (k + 1) % PROGRESS_PERIODS == 0:
-                    done = float(np.sum(np.where(running, steps, horizon))) / horizon  # a finished row counts whole
-                    progress(done - credited)
-                    credited = done
+                bar.update(k + 1, running, steps)
                 if not running.any():
                     break
     except (EpisodeTimeout, SystemExit, KeyboardInterrupt) as err:
@@ -287,8 +284,7 @@ def spatial_rollout_batch(
             reasons[i] = cut
     finally:
         venv.close()
-    if progress is not None and credited < rows:
-        progress(rows - credited)
+    bar.finish()
     return [
         make_spatial_episode(
             venv.template,

@@ -407,10 +407,7 @@ class ResidualAgent(BatchedAgent):
         elif self._base_action is None:
             self._base_action = np.zeros((len(start), BASE_ACTION_SIZE))
         agent_obs = agent_observation(observation, self._base_action, w.include_base_action, w.include_time)
-        a = self.ask(agent_obs, start, deterministic)
-        if not np.all(np.isfinite(a)):
-            rows = np.flatnonzero(~np.all(np.isfinite(a), axis=1)).tolist()
-            raise ValueError(f"action must be finite, got {a[rows].tolist()} in row(s) {rows}")
+        a = self.ask_finite(agent_obs, start, deterministic)
         a = np.clip(a, -1.0, 1.0)
         # V or m/s
         residual = w.scale * fade(np.asarray(observation["time"], dtype=float)[:, 0], w.fade_out)[:, None] * a

@@ -249,10 +249,7 @@ class SpatialResidualAgent(BatchedAgent):
         # a velocity residual's agent sees no base action (the wrapper refuses include_base_action there)
         base_action = self._query_base(observation, start) if w.target == "voltage" else np.zeros((len(start), w.n))
         agent_obs = spatial_agent_observation(observation, w.keys, base_action, w.include_base_action, w.include_time)
-        a = self.ask(agent_obs, start, deterministic)
-        if not np.all(np.isfinite(a)):
-            rows = np.flatnonzero(~np.all(np.isfinite(a), axis=1)).tolist()
-            raise ValueError(f"action must be finite, got {a[rows].tolist()} in row(s) {rows}")
+        a = self.ask_finite(agent_obs, start, deterministic)
         command, _, _ = w.command(observation, np.clip(a, -1.0, 1.0), base_action, lambda o: self._query_base(o, start))
         return command, None
 
