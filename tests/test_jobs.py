@@ -10,11 +10,15 @@ from __future__ import annotations
 
 import math
 import os
+import platform
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from processes import assert_all_gone, command_lines, descendants, needs_proc
 
@@ -224,3 +228,39 @@ def _cpus_free(ray, deadline: float = 30.0) -> bool:
             return True
         time.sleep(0.2)
     return False
+
+
+def kept_after_frees() -> float:
+    """MiB still resident after 200 MiB in 2-MiB arrays are freed but the newest, in a process whose first
+    large block (8 MiB) was freed before: left alone, glibc's malloc then takes such arrays from its heap."""
+
+    def resident() -> int:
+        return next(int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmRSS"))
+
+    np.ones(8 << 20, dtype=np.uint8)
+    before = resident()
+    blocks = [np.ones(2 << 20, dtype=np.uint8) for _ in range(100)]
+    newest = blocks[-1]
+    del blocks  # on the heap, the newest block pins what lies below it
+    kept = (resident() - before) / 2**20
+    del newest
+    return kept
+
+
+@needs_proc
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc")
+def test_a_worker_process_gives_freed_arrays_back_to_the_system():
+    """ffarm score's workers (return_freed_arrays in the job runner's worker): of 200 freed MiB, 199 go back,
+    where a process left to glibc's defaults keeps them resident behind the one block still in use."""
+    alone = subprocess.run(
+        [sys.executable, "-c", "import test_jobs; print(test_jobs.kept_after_frees())"],
+        cwd=Path(__file__).parent,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert float(alone.stdout) > 150  # MiB: the premise, glibc's behaviour
+    with Runner("processes", workers=1) as runner:
+        done: list[Done[str]] = []
+        runner.run([Job("frees", kept_after_frees)], done.append)
+    assert done[0].error is None and done[0].value < 20  # MiB: the block in use, and some slack

@@ -4,6 +4,8 @@ properties of the accounting that hold on any machine load."""
 
 from __future__ import annotations
 
+import math
+
 import numba
 import pytest
 import torch
@@ -115,3 +117,26 @@ def test_bench_refuses_zero_threads(capsys):
     assert cli.main(["bench", "--training", "--threads", "0"]) == 2
     err = capsys.readouterr().err
     assert "--threads must be >= 1" in err
+
+
+def test_the_flops_count_every_dense_layer_once_forward_and_three_times_per_epoch():
+    model = _tiny_pendulum()  # SB3's default MlpPolicy on Pendulum: actor and critic [64, 64], obs 3, action 1
+    per_net = 3 * 64 + 64 * 64 + 64 * 1  # in x out of the three layers of the actor (and of the critic)
+    assert train_bench.flops_per_agent_step(model) == 2 * (2 * per_net) * (1 + 3 * model.n_epochs)
+    model.env.close()
+
+
+def test_the_arithmetic_table_gives_each_rows_share_of_the_product_rate_and_its_ceiling():
+    shares = dict.fromkeys(train_bench.CAUSES, 1 / len(train_bench.CAUSES))
+    rows = [train_bench.TrainRow("ffarm", 256, 5e4, 1e4, shares, flops_per_agent_step=4e6)]
+    pendulum = [train_bench.TrainRow("pendulum-8", train_bench.PEER_ENVS, 1600.0, 1600.0, shares)]
+    lines = train_bench.report_lines(rows, pendulum, "header", matmul=1e11)  # 100 GFLOP/s
+    # 4 MFLOP x 1e4 steps/s = 40 GFLOP/s, 40% of the product's rate; the ceiling 1e11 / 4e6 = 25 000 steps/s
+    assert lines[-1] == f"| ffarm | 4.00 | 40.0 | 40% | 25,000 | {25_000 / 1600:.1f}x |"
+    assert "100.0 GFLOP/s" in "\n".join(lines)
+    assert train_bench.report_lines(rows, pendulum, "header")[-1].endswith(f"| {1e4 / 1600:.1f}x |")  # no table
+
+
+def test_the_product_rate_is_a_positive_measured_rate():
+    rate = train_bench.matmul_rate((64, 32, 32), seconds=0.05)
+    assert math.isfinite(rate) and rate > 1e6  # FLOP/s: any machine does more than a million

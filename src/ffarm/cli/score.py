@@ -52,7 +52,7 @@ from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
-from ffarm.jobs import Terminated
+from ffarm.jobs import Done, Job, Runner, Terminated, return_freed_arrays
 from ffarm.policies.sources import registered_policies, resolve_policies
 from ffarm.scoring.leaderboard import headline
 from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, resolve_scenarios, score
@@ -181,7 +181,21 @@ def _compile_kernels(spatial: bool) -> float:
     return time.perf_counter() - start
 
 
+def _warm_kernels(spatial: bool, in_child: bool) -> float:
+    """:func:`_compile_kernels`; ``in_child``, in a spawned process, so that this one, which runs no
+    episode when workers do, does not keep the compiled code (about 80 MB) for the rest of the run."""
+    if not in_child:
+        return _compile_kernels(spatial)
+    done: list[Done[str]] = []
+    with Runner("processes", workers=1) as child:  # the job runner's worker: it ends with this process
+        child.run([Job("kernels", _compile_kernels, (spatial,))], done.append)
+    if done[0].error is not None:
+        raise done[0].error
+    return float(done[0].value)
+
+
 def run(args: argparse.Namespace) -> int:
+    return_freed_arrays()  # this process holds every episode's record: its freed arrays go back too
     try:
         if args.list:
             print("baselines:", ", ".join(BASELINE_NAMES))
@@ -220,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
         report = not (args.no_report or args.no_plots)
         # With the report, its processes draw the PNG plots beside the report's own (one pool, both at once).
         report_pngs = report and all(map(_installed, ("matplotlib", "jinja2")))
-        compiled = _compile_kernels(any(s.spatial for s in scenarios))
+        compiled = _warm_kernels(any(s.spatial for s in scenarios), in_child=workers != 1)
         if compiled > 2.0:  # a fresh install: numba caches them, later runs load them in about a second
             _warn(f"compiled the simulator's and the controllers' kernels in {compiled:.0f} s (cached for later runs)")
         start = time.perf_counter()

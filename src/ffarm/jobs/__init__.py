@@ -81,7 +81,7 @@ from typing import Any, TypeVar
 from tqdm.auto import tqdm
 
 from ffarm.cluster import ray_session
-from ffarm.jobs.executors import Done, Job, Processes, RayExecutor, RayTasks, Report, Serial
+from ffarm.jobs.executors import Done, Job, Processes, RayExecutor, RayTasks, Report, Serial, return_freed_arrays
 from ffarm.jobs.signals import GUARDED, SIGNALLED, Terminated, ignore_interrupts, interrupts
 
 __all__ = [
@@ -97,6 +97,7 @@ __all__ = [
     "Terminated",
     "ignore_interrupts",
     "interrupts",
+    "return_freed_arrays",
     "resume",
 ]
 K = TypeVar("K", bound=Hashable)

@@ -6,6 +6,7 @@ passes the ``(index, done)`` progress reports of the running ones to its ``on_re
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -80,11 +81,32 @@ class Serial:
 
 
 _progress_queue: Any = None  # a worker process's queue to the parent's progress bar
+M_MMAP_THRESHOLD = -3  # glibc's malloc.h
+MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's initial value, kept
+
+
+def return_freed_arrays() -> None:
+    """Have glibc's ``malloc`` serve every block of :data:`MMAP_THRESHOLD` bytes or more from its own
+    mapping, given back to the system when freed (no-op off glibc).
+
+    glibc starts so, but raises the threshold each time such a block is freed (up to 32 MiB): a
+    long-lived process then takes its large numpy arrays from the heap, where what is freed stays
+    resident among blocks still in use. The worker processes of ``ffarm score`` grew from 390 to
+    750 MB over the default suite's batches that way; setting the threshold turns its raising off.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return
+    mallopt = getattr(libc, "mallopt", None)
+    if mallopt is not None:
+        mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)
 
 
 def _init_worker(queue: Any) -> None:
     global _progress_queue
     _progress_queue = queue
+    return_freed_arrays()
     ignore_interrupts()  # a Ctrl-C reaches the process group: the parent stops the run, and ends this worker
     parent = multiprocessing.parent_process()
     if parent is not None:

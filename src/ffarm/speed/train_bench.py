@@ -24,6 +24,12 @@ The ratio table divides each ppo-scratch row's agent steps/s by those of the Pen
 with :data:`PEER_ENVS` environments, measured in the same run, so that the machine's load
 (2 cores shared with other work) cancels out as far as it can. Each row also says where the
 time goes (:data:`CAUSES`), timed by wrapping the calls SB3's ``learn`` makes.
+
+The arithmetic table says how near each ppo-scratch row runs to what the machine's arithmetic
+allows: the floating-point operations of its dense layers per agent step (:func:`flops_per_agent_step`)
+times its agent steps/s, against the rate of one float32 matrix product of :data:`MATMUL_SHAPE`
+measured in the same run with the same torch threads (:func:`matmul_rate`): the products of
+those layers at that rate, with nothing else, would allow ``ceiling`` agent steps/s.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ PENDULUM_ENVS = (1, 8)  # at 64, one iteration of the defaults is 20 480 gradien
 PEER_ENVS = 8  # the Pendulum row every ppo-scratch row is compared with (issue 25)
 TRAIN_ENVS = (64, 256, 1024)
 MIN_AGENT_STEPS = 2**17  # per ppo-scratch row: enough whole iterations for some seconds of wall time
+MATMUL_SHAPE = (2048, 256, 256)  # rows x inner x columns: one minibatch of ppo-scratch through a [256, 256] layer
 
 # Where an iteration's wall time goes, in the order of the table: name -> what is timed.
 CAUSES = {
@@ -60,11 +67,42 @@ class TrainRow:
     agent_steps_per_s: float
     shares: dict[str, float] = field(default_factory=dict)  # cause (CAUSES) -> fraction of the wall time
     note: str = ""
+    flops_per_agent_step: float = 0.0  # of the dense layers (flops_per_agent_step); 0: not counted
 
     @property
     def train_fraction(self) -> float:
         """The fraction of the wall time in ``model.train()``."""
         return sum(self.shares.get(k, 0.0) for k in ("train forward", "optimizer", "train rest"))
+
+
+def flops_per_agent_step(model: Any) -> float:
+    """Floating-point operations of ``model``'s dense layers (every ``nn.Linear`` of its policy: actor,
+    critic and heads) per agent step of PPO: one forward pass in the rollout, and per epoch a forward and
+    a backward pass, the backward counted as two forwards (the products for the weights' and the inputs'
+    gradients). A forward pass of a layer of ``n`` inputs and ``m`` outputs is ``2 n m`` per sample."""
+    from torch import nn
+
+    forward = sum(2 * m.in_features * m.out_features for m in model.policy.modules() if isinstance(m, nn.Linear))
+    return float(forward * (1 + 3 * model.n_epochs))
+
+
+def matmul_rate(shape: tuple[int, int, int] = MATMUL_SHAPE, seconds: float = 0.5) -> float:
+    """FLOP/s of torch's float32 product of a ``(rows, inner)`` by an ``(inner, columns)`` matrix on the
+    current torch threads, the best of 5 spells of ``seconds / 5`` s."""
+    import torch
+
+    rows, inner, columns = shape
+    a, b = torch.randn(rows, inner), torch.randn(inner, columns)
+    for _ in range(10):  # warm-up: threads started, caches filled
+        a @ b
+    best = 0.0
+    for _ in range(5):
+        count, start = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - start) < seconds / 5:
+            a @ b
+            count += 1
+        best = max(best, 2 * rows * inner * columns * count / elapsed)
+    return best
 
 
 def _time_calls(owner: Any, attribute: str, spent: dict[str, float], key: str) -> None:
@@ -106,7 +144,13 @@ def _timed_iterations(model: Any, iterations: int, repeat: int, name: str, note:
         "train rest": spent["train"] - spent["train forward"] - spent["optimizer"],
     }
     return TrainRow(
-        name, model.n_envs, steps * repeat / wall, steps / wall, {k: s / wall for k, s in seconds.items()}, note
+        name,
+        model.n_envs,
+        steps * repeat / wall,
+        steps / wall,
+        {k: s / wall for k, s in seconds.items()},
+        note,
+        flops_per_agent_step(model),
     )
 
 
@@ -156,9 +200,12 @@ def pendulum_row(n_envs: int, iterations: int = 1) -> TrainRow:
         model.env.close()
 
 
-def report_lines(rows: Sequence[TrainRow], pendulum: Sequence[TrainRow], header: str) -> list[str]:
+def report_lines(
+    rows: Sequence[TrainRow], pendulum: Sequence[TrainRow], header: str, matmul: float | None = None
+) -> list[str]:
     """The Markdown tables of measured ``rows`` (ppo-scratch) and ``pendulum`` rows: throughput, where the
-    time went, and each ppo-scratch row's agent steps/s over the Pendulum row of :data:`PEER_ENVS`."""
+    time went, and each ppo-scratch row's agent steps/s over the Pendulum row of :data:`PEER_ENVS`; with
+    ``matmul`` (FLOP/s, :func:`matmul_rate`), the arithmetic table (module docstring)."""
     peer = next((r for r in pendulum if r.n_envs == PEER_ENVS), None)
     if peer is None:
         raise ValueError(
@@ -179,6 +226,24 @@ def report_lines(rows: Sequence[TrainRow], pendulum: Sequence[TrainRow], header:
     lines += ["", "Causes: " + "; ".join(f"{k}: {v}" for k, v in CAUSES.items()) + "."]
     lines += ["", "| ffarm | Peer (same run) | Agent steps/s ratio |", "|---|---|---:|"]
     lines += [f"| {r.name} | {peer.name} | {r.agent_steps_per_s / peer.agent_steps_per_s:.1f}x |" for r in rows]
+    if matmul is None:
+        return lines
+    rows_, inner, columns = MATMUL_SHAPE
+    lines += [
+        "",
+        f"Arithmetic: torch's float32 product of {rows_} x {inner} by {inner} x {columns} ran at "
+        f"{matmul / 1e9:,.1f} GFLOP/s in this run, on the same threads.",
+        "",
+        "| Run | MFLOP per agent step | GFLOP/s | Of the product's rate | Ceiling (agent steps/s) | Ceiling ratio to the peer |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {r.name} | {r.flops_per_agent_step / 1e6:.2f} | {r.flops_per_agent_step * r.agent_steps_per_s / 1e9:.1f} | "
+        f"{100 * r.flops_per_agent_step * r.agent_steps_per_s / matmul:.0f}% | {matmul / r.flops_per_agent_step:,.0f} | "
+        f"{matmul / r.flops_per_agent_step / peer.agent_steps_per_s:.1f}x |"
+        for r in rows
+        if r.flops_per_agent_step > 0
+    ]
     return lines
 
 
@@ -201,8 +266,10 @@ def training_report(
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     best: dict[tuple[str, int], TrainRow] = {}
+    matmul = 0.0
     try:
         for r in range(rounds):
+            matmul = max(matmul, matmul_rate())
             measured = [ppo_scratch_row(n, overrides, warmup=r == k == 0) for k, n in enumerate(train_envs)]
             measured += [pendulum_row(n) for n in sorted({*PENDULUM_ENVS, PEER_ENVS})]
             for row in measured:
@@ -217,4 +284,4 @@ def training_report(
         f"thread(s); whole iterations, best of {rounds} round(s)"
         f"{'; --train-set ' + ' '.join(overrides) if overrides else ''}):"
     )
-    return "\n".join(report_lines(rows[: len(train_envs)], rows[len(train_envs) :], header)) + "\n"
+    return "\n".join(report_lines(rows[: len(train_envs)], rows[len(train_envs) :], header, matmul)) + "\n"
