@@ -420,3 +420,42 @@ def test_a_long_policy_name_is_cut_to_fit():
 
     table = format_table(["Rank", "Policy", "Score"], [["1", "a" * 100, "1.00"]], width=40)
     assert max(map(len, table.splitlines())) <= 40 and "aaa…" in table
+
+
+def test_with_worker_processes_the_driver_loads_no_model_and_no_torch(tmp_path):
+    """The policies are resolved, checked and built once in a child process (ffarm.cli.score._prepare), and their
+    episodes run in the workers: the driver, which holds every record for the report, stays without torch
+    (about 190 MB) and the compiled kernels; a broken policy still fails before any episode runs."""
+    code = (
+        "import sys; from ffarm.cli import main; "
+        f"rc = main(['score', '--out', {str(tmp_path / 'out')!r}, '--no-progress', '--no-plots', '--workers', '2', "
+        "'--policies', 'residual-mix,zero', '--scenarios', 'uncertain', '--seeds', '0-1', '--duration', '0.5']); "
+        "print(rc, 'torch' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert done.stdout.split()[-2:] == ["0", "False"], done.stderr
+    policies = [p["name"] for p in json.loads((tmp_path / "out" / "results.json").read_text())["policies"]]
+    assert {"residual-mix", "zero", "dsc"} <= set(policies)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "policy.toml").write_text('loader = "broken_factory:make"\n')
+    (tmp_path / "broken_factory.py").write_text("def make(env, directory):\n    raise RuntimeError('no gains here')\n")
+    run = subprocess.run(  # from tmp_path, whose broken_factory module the loader imports
+        [
+            *SCORE,
+            "--out",
+            str(tmp_path / "out2"),
+            "--workers",
+            "2",
+            "--policies",
+            str(broken),
+            "--scenarios",
+            "uncertain",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2, run.stderr
+    assert "cannot be built: RuntimeError: no gains here" in run.stderr and "Traceback" not in run.stderr, run.stderr
+    assert not list((tmp_path / "out2").glob("episodes/*"))

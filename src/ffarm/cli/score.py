@@ -42,20 +42,22 @@ import shutil
 import sys
 import textwrap
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ffarm.cli import comma_list
 from ffarm.cluster import BACKENDS
 from ffarm.control import BASELINE_NAMES
-from ffarm.environments.registration import spatial_installed, spatial_scenario_names, spec_names, suite_names
+from ffarm.environments.registration import Scenario, spatial_installed, spatial_scenario_names, spec_names, suite_names
 from ffarm.evaluation.errors import EvaluationError, UsageError
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT
 from ffarm.evaluation.seeds import AUTO_SEEDS, parse_seeds, split_text
 from ffarm.files import WriteError
 from ffarm.jobs import Done, Job, Runner, Terminated, return_freed_arrays
-from ffarm.policies.sources import registered_policies, resolve_policies
+from ffarm.policies.sources import PolicySource, registered_policies, resolve_policies
 from ffarm.scoring.leaderboard import headline
-from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, resolve_scenarios, score
+from ffarm.scoring.pipeline import DEFAULT_OUT, check_backend, check_builds, plan, resolve_scenarios, score
 from ffarm.scoring.ranking import RANKING_METRIC
 from ffarm.scoring.report import format_table, summary_rows, track_rows
 
@@ -181,17 +183,47 @@ def _compile_kernels(spatial: bool) -> float:
     return time.perf_counter() - start
 
 
-def _warm_kernels(spatial: bool, in_child: bool) -> float:
-    """:func:`_compile_kernels`; ``in_child``, in a spawned process, so that this one, which runs no
-    episode when workers do, does not keep the compiled code (about 80 MB) for the rest of the run."""
+@dataclass(frozen=True)
+class Prepared:
+    """What :func:`_prepare` hands back: the resolved policies, the notes resolving them gave, and the
+    seconds the kernels took to compile (or load); or the usage ``error`` it met (as text: a
+    :class:`UsageError` subclass need not survive pickling out of a child process)."""
+
+    policies: list[PolicySource]
+    notes: list[str]
+    compile_seconds: float = 0.0
+    error: str | None = None
+
+
+def _prepare(
+    specs: list[str] | None, trust: bool, scenarios: list[Scenario], seeds: list[int] | None, duration: float | None
+) -> Prepared:
+    """Resolve the policies (an SB3 model file's check imports torch), build each once on the first
+    scenario (:func:`~ffarm.scoring.pipeline.check_builds`: a broken one fails before any episode
+    runs) and compile the kernels (:func:`_compile_kernels`)."""
+    notes: list[str] = []
+    try:
+        policies = resolve_policies(specs, notes.append, trust)
+        _, records, _ = plan(policies, scenarios, seeds, Path(DEFAULT_OUT), duration)  # its usage errors first
+        check_builds(policies, records[scenarios[0].name]["env"])
+    except UsageError as err:
+        return Prepared([], notes, error=str(err))
+    return Prepared(policies, notes, _compile_kernels(any(s.spatial for s in scenarios)))
+
+
+def _prepare_apart(in_child: bool, *args: Any) -> Prepared:
+    """:func:`_prepare` of ``args``; ``in_child``, in a spawned process of the job runner (it ends with
+    this one), so that this process, which runs no episode when workers do, holds neither torch nor
+    the compiled code (about 270 MB together) while they run."""
     if not in_child:
-        return _compile_kernels(spatial)
+        return _prepare(*args)
     done: list[Done[str]] = []
-    with Runner("processes", workers=1) as child:  # the job runner's worker: it ends with this process
-        child.run([Job("kernels", _compile_kernels, (spatial,))], done.append)
+    with Runner("processes", workers=1) as child:
+        child.run([Job("prepare", _prepare, args)], done.append)
     if done[0].error is not None:
         raise done[0].error
-    return float(done[0].value)
+    prepared: Prepared = done[0].value
+    return prepared
 
 
 def run(args: argparse.Namespace) -> int:
@@ -225,7 +257,6 @@ def run(args: argparse.Namespace) -> int:
             _warn(
                 "note: the spatial track is left out: FreeFloatingArm3D-v0 needs MuJoCo (pip install 'ffarm[spatial]')"
             )
-        policies = resolve_policies(comma_list(args.policies), _warn, args.trust)
         out = Path(args.out)
         if out.exists() and not out.is_dir():
             raise UsageError(f"--out {out} exists and is not a folder")
@@ -234,7 +265,12 @@ def run(args: argparse.Namespace) -> int:
         report = not (args.no_report or args.no_plots)
         # With the report, its processes draw the PNG plots beside the report's own (one pool, both at once).
         report_pngs = report and all(map(_installed, ("matplotlib", "jinja2")))
-        compiled = _warm_kernels(any(s.spatial for s in scenarios), in_child=workers != 1)
+        prepared = _prepare_apart(workers != 1, comma_list(args.policies), args.trust, scenarios, seeds, args.duration)
+        for note in prepared.notes:
+            _warn(note)
+        if prepared.error is not None:
+            raise UsageError(prepared.error)
+        policies, compiled = prepared.policies, prepared.compile_seconds
         if compiled > 2.0:  # a fresh install: numba caches them, later runs load them in about a second
             _warn(f"compiled the simulator's and the controllers' kernels in {compiled:.0f} s (cached for later runs)")
         start = time.perf_counter()
@@ -254,6 +290,7 @@ def run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             episode_timeout=args.episode_timeout or None,
             replays=report,  # the report's replays, from the run itself
+            built=[p.name for p in policies],
         )
     except UsageError as err:
         _warn(f"error: {err}")

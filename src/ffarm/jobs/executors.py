@@ -91,8 +91,8 @@ def return_freed_arrays() -> None:
 
     glibc starts so, but raises the threshold each time such a block is freed (up to 32 MiB): a
     long-lived process then takes its large numpy arrays from the heap, where what is freed stays
-    resident among blocks still in use. The worker processes of ``ffarm score`` grew from 390 to
-    750 MB over the default suite's batches that way; setting the threshold turns its raising off.
+    resident among blocks still in use. The worker processes of ``ffarm score`` grew batch after
+    batch to about twice what their imports take that way; setting the threshold turns its raising off.
     """
     try:
         libc = ctypes.CDLL("libc.so.6")

@@ -37,7 +37,7 @@ import json
 import os
 import socket
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import ExitStack
 from pathlib import Path
@@ -51,7 +51,7 @@ from ffarm.evaluation.errors import EvaluationError, UsageError, check_unique
 from ffarm.evaluation.rollout import make_env
 from ffarm.evaluation.run_control import DEFAULT_EPISODE_TIMEOUT, policy_error
 from ffarm.evaluation.seeds import seeds_for
-from ffarm.files import FolderError, WriteError, check_writable, claim_folder, data_dir
+from ffarm.files import FolderError, Kwargs, WriteError, check_writable, claim_folder, data_dir
 from ffarm.jobs import Done, Job, Progress, Report, Runner, interrupts, resume
 from ffarm.physics.dispatch import one_thread
 from ffarm.policies.sources import PolicySource, resolve_policy
@@ -286,6 +286,24 @@ def run_tasks(
     return [records[i] for i in range(len(tasks))]
 
 
+def check_builds(policies: Sequence[PolicySource], env_kwargs: Kwargs) -> None:
+    """Build each policy once on a fresh environment of ``env_kwargs``, so that a broken one fails
+    (:class:`UsageError`) before any episode runs; one that cannot act on that observation passes
+    (its episodes there fail, unstepped, and the run goes on)."""
+    for policy in policies:
+        try:
+            with interrupts():  # a policy's own KeyboardInterrupt is its build error, a Ctrl-C stops the run
+                policy.build(make_env(env_kwargs))
+        except MissingObservation:
+            pass
+        except UsageError:
+            raise
+        except BaseException as err:
+            if not policy_error(err):
+                raise
+            raise UsageError(f"policy {policy.name!r} cannot be built: {type(err).__name__}: {err}") from None
+
+
 def score(
     policies: Sequence[PolicySource],
     scenarios: Sequence[Scenario],
@@ -303,6 +321,7 @@ def score(
     overwrite: bool = False,
     episode_timeout: float | None = DEFAULT_EPISODE_TIMEOUT,
     replays: bool = False,
+    built: Collection[str] = (),
 ) -> ScoreResult:
     """Run (or resume) the episodes and write ``results.json``, ``results.csv``, ``leaderboard.md`` and the plots to ``out``.
 
@@ -315,7 +334,9 @@ def score(
     ``seeds=None`` is the ``auto`` rule of :func:`ffarm.evaluation.seeds.seeds_for`;
     ``duration`` (s) overrides every scenario's horizon; ``episode_timeout`` (s, ``None``: none) is
     every episode's wall-clock limit (:mod:`ffarm.evaluation.run_control`); ``backend``, ``address``,
-    ``workers`` and ``replays`` (for a report built after the run): as for :func:`run_tasks`. Raises :class:`UsageError` for a bad
+    ``workers`` and ``replays`` (for a report built after the run): as for :func:`run_tasks`; ``built``:
+    the names of policies :func:`check_builds` has built already (``ffarm score`` does it in a child
+    process, which keeps torch out of this one). Raises :class:`UsageError` for a bad
     scenario, a policy that cannot be built or an output folder that cannot be written (before
     any episode runs), :class:`EvaluationError` when an episode raises and
     :class:`ffarm.files.WriteError` when a file cannot be written (e.g. a full disk); the
@@ -337,18 +358,7 @@ def score(
     if seeds is not None and len(seeds) > 1:
         for name in (name for name, run in seed_map.items() if len(run) == 1):
             log(f"{name} draws nothing at random: it runs once (seed {seed_map[name][0]}), whatever --seeds says")
-    for policy in policies:  # build each policy once here: a broken one fails before any episode runs
-        try:
-            with interrupts():  # a policy's own KeyboardInterrupt is its build error, a Ctrl-C stops the run
-                policy.build(make_env(scenario_records[scenarios[0].name]["env"]))
-        except MissingObservation:
-            pass  # it cannot act on this scenario's observation: its episodes there fail (rollout), the run goes on
-        except UsageError:
-            raise
-        except BaseException as err:
-            if not policy_error(err):
-                raise
-            raise UsageError(f"policy {policy.name!r} cannot be built: {type(err).__name__}: {err}") from None
+    check_builds([p for p in policies if p.name not in built], scenario_records[scenarios[0].name]["env"])
     with ExitStack() as held:
         try:
             held.enter_context(
