@@ -82,17 +82,19 @@ class Serial:
 
 _progress_queue: Any = None  # a worker process's queue to the parent's progress bar
 M_MMAP_THRESHOLD = -3  # glibc's malloc.h
-MMAP_THRESHOLD = 128 * 1024  # bytes: glibc's initial value, kept
+MMAP_THRESHOLD = 1024 * 1024  # bytes: a batch's arrays (megabytes) above, LLVM's many smaller blocks below
 
 
 def return_freed_arrays() -> None:
     """Have glibc's ``malloc`` serve every block of :data:`MMAP_THRESHOLD` bytes or more from its own
     mapping, given back to the system when freed (no-op off glibc).
 
-    glibc starts so, but raises the threshold each time such a block is freed (up to 32 MiB): a
-    long-lived process then takes its large numpy arrays from the heap, where what is freed stays
-    resident among blocks still in use. The worker processes of ``ffarm score`` grew batch after
-    batch to about twice what their imports take that way; setting the threshold turns its raising off.
+    glibc starts at 128 KiB, but raises the threshold each time such a block is freed (up to
+    32 MiB): a long-lived process then takes its large numpy arrays from the heap, where what is
+    freed stays resident among blocks still in use. The worker processes of ``ffarm score`` grew
+    batch after batch to about twice what their imports take that way; setting the threshold
+    turns its raising off. At 1 MiB rather than 128 KiB, so that the kernels' first compile (LLVM's
+    blocks of a few hundred KiB) does not pay a mapping per block.
     """
     try:
         libc = ctypes.CDLL("libc.so.6")
