@@ -2,6 +2,8 @@
 
 import importlib.util
 
+import pytest
+
 from ffarm import cli
 from ffarm.speed.bench import PREVIOUS, Row, report
 
@@ -93,3 +95,21 @@ def test_the_leaderboard_bench_times_a_score_run_per_policy_with_its_memory():
     assert run.peak_pss is not None and 0 < run.peak_pss <= run.peak_rss
     text = "\n".join(run.lines())
     assert "8 episodes in" in text and "| zero | 4 |" in text and "| dsc | 4 |" in text
+    assert run.spatial_periods == {} and run.floor is None and "Floor" not in text  # no spatial episode
+
+
+def test_the_leaderboard_bench_puts_the_spatial_kernels_floor_under_the_wall_time():
+    import os
+
+    pytest.importorskip("mujoco", reason="the spatial extra is not installed (pip install ffarm[spatial])")
+    from ffarm.speed.leaderboard import measure
+
+    args = ("--policies", "zero,dsc", "--scenarios", "spatial-circle", "--seeds", "0-2", "--duration", "0.5")
+    run = measure((*args, "--no-plots"))
+    # dsc steps its 3 seeds for 50 periods each; zero cannot run on the spatial robot and steps none
+    assert run.spatial_periods == {7: 150}
+    cost = run.period_cost[7]
+    assert 1e-7 < cost < 1e-3  # s per row and period: 16 evaluations of the 13-DoF dynamics
+    assert run.floor == pytest.approx(150 * cost / (os.cpu_count() or 1))
+    assert run.floor < run.wall  # a floor: the kernel is a part of what the run did
+    assert "Floor: the spatial kernel alone" in "\n".join(run.lines())

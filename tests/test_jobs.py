@@ -220,6 +220,25 @@ def test_on_ray_an_interrupt_kills_the_running_tasks_and_keeps_the_finished_resu
     assert _cpus_free(ray_module)  # the sleeping task was killed
 
 
+@pytest.mark.xdist_group("ray")
+def test_on_ray_a_job_that_reports_progress_keeps_its_cpu(ray_module):
+    """A task blocked in ``ray.get`` lends its CPUs to Ray, which starts another task on them: a report that
+    waited for the queue would run more tasks than the CPUs at once (4 sweep runs on 2 CPUs, seen in a sweep)."""
+
+    def reporting_while_busy(size: float, report) -> tuple[float, float]:  # local: Ray ships it by value
+        start = time.time()
+        for step in range(int(size)):
+            report(step)
+            time.sleep(0.002)
+        return start, time.time()
+
+    jobs = [Job(key, reporting_while_busy, (500.0,), reports=True) for key in range(4)]
+    with Runner("ray") as runner:
+        spans = runner.map(jobs)
+    at_once = max(sum(start <= moment < end for start, end in spans) for moment, _ in spans)
+    assert at_once == 2  # the module's Ray has 2 CPUs, each job asks for 1
+
+
 def _cpus_free(ray, deadline: float = 30.0) -> bool:
     """Whether both CPUs come free within ``deadline`` s (a killed task's worker takes a moment to go)."""
     end = time.monotonic() + deadline

@@ -219,6 +219,8 @@ class FreeFloatingArmEnv(gym.Env):
 
     ## Version History
 
+    * ffarm 0.12: ``FreeFloatingArmTrainMixHard-v0`` (``envs/train-mix-hard.toml``), a training
+      distribution: ``train-mix`` with ``tumbling`` and ``figure8`` weighted up. No id changed.
     * ffarm 0.8: ``FreeFloatingArmTrainHardware-v0`` (``envs/train-hardware.toml``), a training
       distribution: ``train-mix``'s tasks on ``realistic``'s drive and sensors. No id changed.
     * ffarm 0.5: ``FreeFloatingArmDisturbed-v1``, ``FreeFloatingArmTumbling-v1`` and

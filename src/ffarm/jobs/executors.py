@@ -188,8 +188,15 @@ class Processes:
 
 
 def _call_in_ray(index: int, fn: Callable[..., Any], reports: bool, queue: Any, *args: Any) -> Any:
-    """The body of a job's Ray task; ``args`` as the task's own, so that Ray resolves ObjectRefs among them."""
-    return fn(*args, lambda done: queue.put_nowait((index, done))) if reports else fn(*args)
+    """The body of a job's Ray task; ``args`` as the task's own, so that Ray resolves ObjectRefs among them.
+
+    A report is sent to the queue's actor without waiting for it (``Queue.put_nowait`` would ``ray.get`` its
+    reply): a task blocked in ``ray.get`` lends its CPUs to Ray, which starts a pending task on them and does
+    not take them back, so every report would let one more task run than there are CPUs. Unwaited calls
+    from one task reach the actor in order; the queue is unbounded, so none is refused."""
+    if not reports:
+        return fn(*args)
+    return fn(*args, lambda done: queue.actor.put_nowait.remote((index, done)))
 
 
 class RayExecutor:

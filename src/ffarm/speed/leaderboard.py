@@ -13,7 +13,12 @@ its replays: what ``make score`` runs) in a fresh folder, as a child process. Me
   elsewhere not measured): the largest sum of ``VmRSS`` over the process and its descendants
   (workers), which counts a page shared by several processes (the libraries they all load: torch,
   numpy, numba's code) once per process, and the largest sum of ``Pss`` (``smaps_rollup``: a
-  shared page divided among the processes sharing it), what the run takes from the machine.
+  shared page divided among the processes sharing it), what the run takes from the machine;
+* a floor under the wall time: the spatial robot's compiled kernel alone, timed in the bench's own process
+  after the run (:func:`spatial_period_cost`, on a batch of :data:`FLOOR_ROWS` rows as a score run's seeds
+  of one scenario are), times the spatial periods the run stepped, over the CPUs. No Python, policy or plot
+  is in it: however the machinery around the kernel is made faster, the board cannot finish sooner than
+  that without a faster kernel or fewer spatial episodes.
 """
 
 from __future__ import annotations
@@ -31,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 SAMPLE_PERIOD = 0.2  # s between two readings of the process tree's memory
+FLOOR_ROWS = 50  # rows of the batch the spatial kernel's floor is timed on: one scenario's 50 test seeds
+FLOOR_ROUNDS, FLOOR_SECONDS = 3, 0.5  # rounds of about this much CPU time each; the floor takes the fastest
 PROC = Path("/proc")
 
 
@@ -75,6 +82,16 @@ class LeaderboardRun:
     peak_pss: int | None  # bytes, None where /proc is missing
     per_policy: dict[str, tuple[int, float]] = field(default_factory=dict)  # name -> (episodes, s in batches)
     report: float | None = None  # s of the wall time spent on the PNG plots and the HTML report
+    spatial_periods: dict[int, int] = field(default_factory=dict)  # joints -> spatial row-periods the run stepped
+    period_cost: dict[int, float] = field(default_factory=dict)  # joints -> CPU s of the kernel per row-period
+
+    @property
+    def floor(self) -> float | None:
+        """s of wall time the spatial kernel alone needs for the run's spatial periods on this machine's CPUs."""
+        if not self.period_cost:
+            return None
+        cpu = sum(periods * self.period_cost[n] for n, periods in self.spatial_periods.items())
+        return cpu / (os.cpu_count() or 1)
 
     def lines(self) -> list[str]:
         memory = (
@@ -89,12 +106,25 @@ class LeaderboardRun:
             f"| {name} | {n} | {seconds:.1f} | {n / seconds if seconds else float('inf'):,.1f} |"
             for name, (n, seconds) in sorted(self.per_policy.items(), key=lambda item: -item[1][1])
         ]
+        floor = []
+        if self.floor is not None:
+            costs = ", ".join(
+                f"{self.spatial_periods[n]:,} row-periods of {n} joints at {self.period_cost[n] * 1e6:.1f} us"
+                for n in sorted(self.spatial_periods)
+            )
+            floor = [
+                "",
+                f"Floor: the spatial kernel alone, timed after the run on a batch of {FLOOR_ROWS} rows ({costs}), "
+                f"needs {self.floor * (os.cpu_count() or 1):.1f} s of CPU, so at least {self.floor:.1f} s of wall "
+                f"time on {os.cpu_count()} CPUs, before any Python, policy or plot.",
+            ]
         return [
             f"Leaderboard (`ffarm score` on the default suite, plots and HTML report, {os.cpu_count()} CPUs): "
             f"{self.episodes} episodes in {self.wall:.1f} s wall{report}, {self.cpu:.1f} s CPU (user + system), "
             f"{self.episodes / self.wall:.1f} episodes/s; peak resident memory {memory}.",
             "",
             *rows,
+            *floor,
         ]
 
 
@@ -133,6 +163,7 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         episodes = len(json.loads((out / "results.json").read_text())["episodes"])
         times = policy_times(out / "episodes")
+        periods = spatial_periods(out / "episodes")
     return LeaderboardRun(
         wall,
         cpu,
@@ -141,15 +172,52 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
         peak[1] if PROC.is_dir() else None,
         times,
         written["report"] - written["scores"] if {"report", "scores"} <= set(written) else None,
+        periods,
+        {n: spatial_period_cost(n) for n in periods},
     )
+
+
+def _records(episodes: Path) -> list[dict]:
+    return [json.loads(path.read_text()) for path in episodes.glob("*.json")]
 
 
 def policy_times(episodes: Path) -> dict[str, tuple[int, float]]:
     """Per policy, its episodes in a score run's ``episodes`` folder and the seconds their batches took (the
     records' ``wall_time``)."""
     totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
-    for path in episodes.glob("*.json"):
-        record = json.loads(path.read_text())
+    for record in _records(episodes):
         totals[record["policy"]][0] += 1
         totals[record["policy"]][1] += record["wall_time"]
     return {name: (int(n), seconds) for name, (n, seconds) in totals.items()}
+
+
+def spatial_periods(episodes: Path) -> dict[int, int]:
+    """Per number of joints, the control periods that a score run's spatial episodes stepped (each record's
+    ``steps``; a policy that cannot run there steps none)."""
+    totals: dict[int, int] = defaultdict(int)
+    for record in _records(episodes):
+        if "n_joints" in record["config"]["env"]:
+            totals[int(record["config"]["env"]["n_joints"])] += int(record["steps"])
+    return {n: periods for n, periods in totals.items() if periods}
+
+
+def spatial_period_cost(n_joints: int) -> float:
+    """CPU seconds per row and control period of the spatial kernel (one ``SpatialBatch.step``: 4 RK4 substeps,
+    the projection and the observation, in one compiled call) on :data:`FLOOR_ROWS` rows of ``n_joints`` joints
+    at the default settings: the fastest of :data:`FLOOR_ROUNDS` rounds."""
+    import numpy as np
+
+    from ffarm.environments.spatial_vector import FreeFloatingArm3DVectorEnv
+
+    venv = FreeFloatingArm3DVectorEnv(FLOOR_ROWS, autoreset_mode="disabled", n_joints=n_joints)
+    zeros, best = np.zeros((FLOOR_ROWS, n_joints)), float("inf")
+    venv.batch.step(zeros)  # compiled before the clock starts
+    for round_ in range(FLOOR_ROUNDS):
+        venv.reset(seed=list(range(round_ * FLOOR_ROWS, (round_ + 1) * FLOOR_ROWS)))
+        periods, start = 0, time.process_time()
+        while (spent := time.process_time() - start) < FLOOR_SECONDS:
+            venv.batch.step(zeros)
+            periods += 1
+        best = min(best, spent / (periods * FLOOR_ROWS))
+    venv.close()
+    return best
