@@ -32,8 +32,11 @@ import tempfile
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from ffarm.files import Json
 
 SAMPLE_PERIOD = 0.2  # s between two readings of the process tree's memory
 FLOOR_ROWS = 50  # rows of the batch the spatial kernel's floor is timed on: one scenario's 50 test seeds
@@ -86,12 +89,16 @@ class LeaderboardRun:
     period_cost: dict[int, float] = field(default_factory=dict)  # joints -> CPU s of the kernel per row-period
 
     @property
-    def floor(self) -> float | None:
-        """s of wall time the spatial kernel alone needs for the run's spatial periods on this machine's CPUs."""
+    def floor_cpu(self) -> float | None:
+        """CPU s the spatial kernel alone needs for the run's spatial periods (None: no spatial episode)."""
         if not self.period_cost:
             return None
-        cpu = sum(periods * self.period_cost[n] for n, periods in self.spatial_periods.items())
-        return cpu / (os.cpu_count() or 1)
+        return sum(periods * self.period_cost[n] for n, periods in self.spatial_periods.items())
+
+    @property
+    def floor(self) -> float | None:
+        """s of wall time that :attr:`floor_cpu` takes at the least, on this machine's CPUs."""
+        return None if self.floor_cpu is None else self.floor_cpu / (os.cpu_count() or 1)
 
     def lines(self) -> list[str]:
         memory = (
@@ -107,7 +114,7 @@ class LeaderboardRun:
             for name, (n, seconds) in sorted(self.per_policy.items(), key=lambda item: -item[1][1])
         ]
         floor = []
-        if self.floor is not None:
+        if self.floor_cpu is not None and self.floor is not None:
             costs = ", ".join(
                 f"{self.spatial_periods[n]:,} row-periods of {n} joints at {self.period_cost[n] * 1e6:.1f} us"
                 for n in sorted(self.spatial_periods)
@@ -115,7 +122,7 @@ class LeaderboardRun:
             floor = [
                 "",
                 f"Floor: the spatial kernel alone, timed after the run on a batch of {FLOOR_ROWS} rows ({costs}), "
-                f"needs {self.floor * (os.cpu_count() or 1):.1f} s of CPU, so at least {self.floor:.1f} s of wall "
+                f"needs {self.floor_cpu:.1f} s of CPU, so at least {self.floor:.1f} s of wall "
                 f"time on {os.cpu_count()} CPUs, before any Python, policy or plot.",
             ]
         return [
@@ -162,8 +169,8 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         episodes = len(json.loads((out / "results.json").read_text())["episodes"])
-        times = policy_times(out / "episodes")
-        periods = spatial_periods(out / "episodes")
+        records = _records(out / "episodes")
+        times, periods = policy_times(records), spatial_periods(records)
     return LeaderboardRun(
         wall,
         cpu,
@@ -177,25 +184,26 @@ def measure(args: tuple[str, ...] = ()) -> LeaderboardRun:
     )
 
 
-def _records(episodes: Path) -> list[dict]:
+def _records(episodes: Path) -> list[Json]:
+    """The episode records in a score run's ``episodes`` folder."""
     return [json.loads(path.read_text()) for path in episodes.glob("*.json")]
 
 
-def policy_times(episodes: Path) -> dict[str, tuple[int, float]]:
-    """Per policy, its episodes in a score run's ``episodes`` folder and the seconds their batches took (the
+def policy_times(records: Sequence[Json]) -> dict[str, tuple[int, float]]:
+    """Per policy, its episodes among a score run's ``records`` and the seconds their batches took (the
     records' ``wall_time``)."""
     totals: dict[str, list[float]] = defaultdict(lambda: [0, 0.0])
-    for record in _records(episodes):
+    for record in records:
         totals[record["policy"]][0] += 1
         totals[record["policy"]][1] += record["wall_time"]
     return {name: (int(n), seconds) for name, (n, seconds) in totals.items()}
 
 
-def spatial_periods(episodes: Path) -> dict[int, int]:
+def spatial_periods(records: Sequence[Json]) -> dict[int, int]:
     """Per number of joints, the control periods that a score run's spatial episodes stepped (each record's
     ``steps``; a policy that cannot run there steps none)."""
     totals: dict[int, int] = defaultdict(int)
-    for record in _records(episodes):
+    for record in records:
         if "n_joints" in record["config"]["env"]:
             totals[int(record["config"]["env"]["n_joints"])] += int(record["steps"])
     return {n: periods for n, periods in totals.items() if periods}
