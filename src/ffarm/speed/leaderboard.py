@@ -113,8 +113,8 @@ class LeaderboardRun:
             f"| {name} | {n} | {seconds:.1f} | {n / seconds if seconds else float('inf'):,.1f} |"
             for name, (n, seconds) in sorted(self.per_policy.items(), key=lambda item: -item[1][1])
         ]
-        floor = []
-        if self.floor_cpu is not None and self.floor is not None:
+        floor, cpu = [], self.floor_cpu
+        if cpu is not None:
             costs = ", ".join(
                 f"{self.spatial_periods[n]:,} row-periods of {n} joints at {self.period_cost[n] * 1e6:.1f} us"
                 for n in sorted(self.spatial_periods)
@@ -122,7 +122,7 @@ class LeaderboardRun:
             floor = [
                 "",
                 f"Floor: the spatial kernel alone, timed after the run on a batch of {FLOOR_ROWS} rows ({costs}), "
-                f"needs {self.floor_cpu:.1f} s of CPU, so at least {self.floor:.1f} s of wall "
+                f"needs {cpu:.1f} s of CPU, so at least {cpu / (os.cpu_count() or 1):.1f} s of wall "
                 f"time on {os.cpu_count()} CPUs, before any Python, policy or plot.",
             ]
         return [
@@ -202,10 +202,12 @@ def policy_times(records: Sequence[Json]) -> dict[str, tuple[int, float]]:
 def spatial_periods(records: Sequence[Json]) -> dict[int, int]:
     """Per number of joints, the control periods that a score run's spatial episodes stepped (each record's
     ``steps``; a policy that cannot run there steps none)."""
+    from ffarm.environments.registration import is_spatial_kwargs  # here, as the kernel below: gymnasium's import
+
     totals: dict[int, int] = defaultdict(int)
     for record in records:
-        if "n_joints" in record["config"]["env"]:
-            totals[int(record["config"]["env"]["n_joints"])] += int(record["steps"])
+        if is_spatial_kwargs(env := record["config"]["env"]):
+            totals[int(env["n_joints"])] += int(record["steps"])
     return {n: periods for n, periods in totals.items() if periods}
 
 
