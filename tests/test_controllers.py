@@ -106,7 +106,7 @@ def test_overrides_replace_gains_and_options_and_unknown_ones_are_named(model):
     assert policy.options.schedule == "power" and policy.options.eps_floor == 1e-3
     with pytest.raises(ValueError, match=r"no parameter\(s\) \['kp'\]"):
         make_baseline("dsc", model, kp=1.0)
-    with pytest.raises(ValueError, match=r"\['k1'\].*allowed: k_torque, kd, kp"):
+    with pytest.raises(ValueError, match=r"\['k1'\].*allowed: k_torque, kd, kd_late_factor, kp, kp_late_factor"):
         make_baseline("computed-torque", model, k1=1.0)
     with pytest.raises(ValueError, match="allowed: none"):
         make_baseline("zero", model, k1=1.0)
@@ -124,6 +124,8 @@ def test_overrides_replace_gains_and_options_and_unknown_ones_are_named(model):
         (DSCOptions, {"eps_floor": -1e-3}, "DSCOptions.eps_floor must be a non-negative"),
         (DSCOptions, {"neural": "yes"}, "DSCOptions.neural must be true or false"),
         (ComputedTorqueGains, {"kd": 0}, "ComputedTorqueGains.kd must be a positive"),
+        (ComputedTorqueGains, {"kp_late_factor": 0.0}, "ComputedTorqueGains.kp_late_factor must be a positive"),
+        (ComputedTorqueGains, {"t_switch": math.inf}, "ComputedTorqueGains.t_switch must be a positive finite"),
     ],
 )
 def test_parameters_are_validated_naming_the_field(cls, kwargs, message):
@@ -399,3 +401,47 @@ def test_computed_torque_reference_tracks_with_a_residual_error():
     tail = np.array(errors[-500:])
     assert tail.max() < 0.02  # measured 1.1 cm: converges near the target...
     assert tail.mean() > 1e-3  # ...but, without adaptation, not onto it (measured 7 mm)
+
+
+def test_computed_torques_schedule_is_each_phases_constant_law():
+    """Before ``t_switch`` the scheduled law acts as the constant gains, from it on as the late gains."""
+    env = FreeFloatingArmEnv(duration=3.0)
+    observations, _ = rollout(env, make_baseline("computed-torque", env.nominal_model), 300)
+    early = ComputedTorqueGains(kp=10.0, kd=5.0, k_torque=40.0)
+    late = ComputedTorqueGains(kp=50.0, kd=10.0, k_torque=40.0)
+    scheduled = ComputedTorqueGains(
+        kp=10.0, kd=5.0, k_torque=40.0, kp_late_factor=5.0, kd_late_factor=2.0, t_switch=1.5
+    )
+    batch = stack(observations)
+    u = {
+        g: ComputedTorqueController(env.nominal_model, len(observations), g).predict(batch)[0]
+        for g in (early, late, scheduled)
+    }
+    before = batch["time"][:, 0] < 1.5
+    assert before.any() and not before.all()
+    np.testing.assert_allclose(u[scheduled][before], u[early][before], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(u[scheduled][~before], u[late][~before], rtol=1e-12, atol=1e-12)
+    assert not np.allclose(u[early][~before], u[late][~before])  # the phases do differ there
+
+
+def test_a_stiffer_late_phase_cuts_the_tail_error_at_little_energy():
+    """Why the schedule exists: the start's transient costs most of the energy; stiffer gains once the
+    error is small cut the remaining error for a few percent more."""
+
+    def episode(gains: ComputedTorqueGains) -> tuple[float, float]:
+        env = FreeFloatingArmEnv(duration=10.0)
+        policy = ComputedTorqueController(env.nominal_model, 1, gains)
+        obs, _ = env.reset(seed=0)
+        errors, energy = [], 0.0
+        for _ in range(1000):
+            action = policy.predict(obs)[0]
+            energy += float(np.sum((env.max_voltage * action) ** 2)) * env.dt
+            obs, _, terminated, _, info = env.step(action)
+            assert not terminated
+            errors.append(info["tracking_error"])
+        return float(np.mean(errors[300:])), energy
+
+    constant_error, constant_energy = episode(ComputedTorqueGains())
+    error, energy = episode(ComputedTorqueGains(kp_late_factor=10.0, kd_late_factor=3.0, t_switch=1.5))
+    assert error < 0.3 * constant_error  # measured 0.11 (0.7 mm against 6.5 mm)
+    assert energy < 1.05 * constant_energy  # measured 1.007

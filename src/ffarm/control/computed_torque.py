@@ -37,6 +37,12 @@ class ComputedTorqueGains:
     ``kp`` (1/s^2) and ``kd`` (1/s): task-space PD on the end-effector error; ``k_torque``
     (1/s): proportional torque loop closed through the motor's inductance.
     ``singular_threshold`` and ``max_damping`` (m/rad): the damped inverse of ``J0``.
+
+    A two-phase gain schedule: from ``t_switch`` (s) of the episode on, the PD gains are
+    ``kp_late_factor kp`` and ``kd_late_factor kd`` (dimensionless factors). The defaults
+    (factors 1) keep the gains constant. Why: from the benchmark's start, about 1.25 m from the
+    target, the transient takes most of the energy, which grows about as ``kp^2``; once the error
+    is small, stiffer gains cut it at little cost. Constant gains must choose between the two.
     """
 
     kp: float = 16.0
@@ -44,15 +50,24 @@ class ComputedTorqueGains:
     k_torque: float = 20.0
     singular_threshold: float = 0.05
     max_damping: float = 0.05
+    kp_late_factor: float = 1.0
+    kd_late_factor: float = 1.0
+    t_switch: float = 1.5
 
     def __post_init__(self) -> None:
         dataclass_numbers(self, positive=[f.name for f in dataclasses.fields(self)])
+
+    @property
+    def scheduled(self) -> bool:
+        """Whether the gains change at ``t_switch``."""
+        return self.kp_late_factor != 1.0 or self.kd_late_factor != 1.0
 
 
 class ComputedTorqueController(Policy):
     """Nominal-model computed torque with a Jacobian inverse, no adaptation (a reference).
 
-    ``ddq_d = J0^-1 (ddx_d - kd (dx - dx_d) - kp (x - x_d) - dJ0 dq)``, ``tau_d = B0 ddq_d +
+    ``ddq_d = J0^-1 (ddx_d - kd (dx - dx_d) - kp (x - x_d) - dJ0 dq)`` (with the gains of the
+    schedule in :class:`ComputedTorqueGains` at the observed ``time``), ``tau_d = B0 ddq_d +
     V0``, and a torque loop through the nominal motor,
     ``u = R0/k_tau0 tau_d + k_e0 dq + L0/k_tau0 k_torque (tau_d - tau)`` (V,
     :func:`ffarm.control.motor.torque_voltage`). ``dJ0 dq`` is a
@@ -80,6 +95,15 @@ class ComputedTorqueController(Policy):
         dq = obs["joint_vel"]
         dj0_dq = mv((j0_ahead - j0) / h, dq)
         e, de = obs["ee_pos"] - obs["target_pos"], obs["ee_vel"] - obs["target_vel"]
-        ddq_d = damped_solve(j0, obs["target_acc"] - k.kd * de - k.kp * e - dj0_dq, k.singular_threshold, k.max_damping)
+        kp, kd = self._pd_gains(obs["time"])
+        ddq_d = damped_solve(j0, obs["target_acc"] - kd * de - kp * e - dj0_dq, k.singular_threshold, k.max_damping)
         tau_d = mv(b0, ddq_d) + v0
         return torque_voltage(self.model.motor, tau_d, obs["torque"], dq, k.k_torque)
+
+    def _pd_gains(self, time: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """``(kp, kd)`` per row at the observed ``time`` (s), ``(n, 1)``: the schedule's phase."""
+        k = self.gains
+        if not k.scheduled:
+            return k.kp, k.kd
+        late = time >= k.t_switch
+        return np.where(late, k.kp_late_factor * k.kp, k.kp), np.where(late, k.kd_late_factor * k.kd, k.kd)
