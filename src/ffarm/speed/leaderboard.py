@@ -113,8 +113,8 @@ class LeaderboardRun:
             f"| {name} | {n} | {seconds:.1f} | {n / seconds if seconds else float('inf'):,.1f} |"
             for name, (n, seconds) in sorted(self.per_policy.items(), key=lambda item: -item[1][1])
         ]
-        floor, cpu = [], self.floor_cpu
-        if cpu is not None:
+        floor, cpu, wall = [], self.floor_cpu, self.floor
+        if cpu is not None and wall is not None:
             costs = ", ".join(
                 f"{self.spatial_periods[n]:,} row-periods of {n} joints at {self.period_cost[n] * 1e6:.1f} us"
                 for n in sorted(self.spatial_periods)
@@ -122,7 +122,7 @@ class LeaderboardRun:
             floor = [
                 "",
                 f"Floor: the spatial kernel alone, timed after the run on a batch of {FLOOR_ROWS} rows ({costs}), "
-                f"needs {cpu:.1f} s of CPU, so at least {cpu / (os.cpu_count() or 1):.1f} s of wall "
+                f"needs {cpu:.1f} s of CPU, so at least {wall:.1f} s of wall "
                 f"time on {os.cpu_count()} CPUs, before any Python, policy or plot.",
             ]
         return [
