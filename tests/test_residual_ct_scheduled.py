@@ -15,9 +15,11 @@ pytest.importorskip("stable_baselines3")
 from ffarm.environments.registration import load_scenario
 from ffarm.evaluation.batched import run_episodes
 from ffarm.evaluation.metrics import episode_metrics
-from ffarm.evaluation.statistics import iqm
 from ffarm.files import data_dir
 from ffarm.policies.sources import resolve_policy
+from ffarm.scoring.compare import compare
+from ffarm.scoring.records import Estimate
+from ffarm.scoring.result import ScoreResult
 
 NAME, BASE, CONSTANT = "residual-ct-scheduled", "computed-torque-scheduled", "computed-torque-tuned"
 SEEDS = range(20000, 20004)  # validation seeds
@@ -49,15 +51,15 @@ def test_it_beats_its_base_by_a_little_and_the_constant_gains_by_much_more() -> 
     assert np.all(to_constant < 0.8), to_constant
 
 
-def _paired_iqms(policy: str, reference: str) -> dict[str, float]:
-    """Per state-track scenario, the IQM over the shipped leaderboard's test seeds of ``p_pos`` over
-    ``reference``'s on the same seed."""
-    episodes = json.loads((data_dir("baselines") / "leaderboard" / "results.json").read_text())["episodes"]
-    p_pos = {(e["policy"], e["scenario"], e["seed"]): e["metrics"]["p_pos"] for e in episodes}
-    return {
-        scenario: iqm([p_pos[policy, scenario, seed] / p_pos[reference, scenario, seed] for seed in range(50)])
-        for scenario in STATE_TRACK
-    }
+@pytest.fixture(scope="module")
+def shipped() -> ScoreResult:
+    return ScoreResult.from_json(json.loads((data_dir("baselines") / "leaderboard" / "results.json").read_text()))
+
+
+def _against(result: ScoreResult, policy: str, reference: str) -> dict[str, Estimate]:
+    """``ffarm compare baselines/leaderboard POLICY REFERENCE --track state``'s ratios, per scenario."""
+    scenarios = result.leaderboard.board("state").track.scenarios
+    return {s.scenario: s.ratio for s in compare(result, policy, reference, scenarios).scenarios}
 
 
 @pytest.mark.parametrize(
@@ -65,8 +67,17 @@ def _paired_iqms(policy: str, reference: str) -> dict[str, float]:
     [(NAME, CONSTANT, 0.654, 0.807), (NAME, BASE, 0.924, 0.992), (BASE, CONSTANT, 0.661, 0.833)],
 )
 def test_the_readmes_paired_ratios_are_the_shipped_leaderboards(
-    policy: str, reference: str, low: float, high: float
+    shipped: ScoreResult, policy: str, reference: str, low: float, high: float
 ) -> None:
     """README.md and the two folders' READMEs quote these ranges (test seeds 0-49): keep them in step."""
-    ratios = _paired_iqms(policy, reference).values()
+    ratios = [r.value for r in _against(shipped, policy, reference).values()]
     assert (round(min(ratios), 3), round(max(ratios), 3)) == (low, high)
+
+
+@pytest.mark.parametrize("reference", [CONSTANT, BASE])
+def test_the_folders_test_seed_table_is_ffarm_compares_output(shipped: ScoreResult, reference: str) -> None:
+    readme = (data_dir("baselines") / NAME / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith(f"| `{reference}` |"))
+    ratios = _against(shipped, NAME, reference)
+    shown = [f"{ratios[s].value:.3f} [{ratios[s].ci95[0]:.3f}, {ratios[s].ci95[1]:.3f}]" for s in STATE_TRACK]
+    assert row == f"| `{reference}` | {' | '.join(shown)} |"

@@ -1,4 +1,4 @@
-"""The ``ffarm`` command (also ``python -m ffarm``): ``ffarm score | reproduce | train | seeds | tune | bench | report | dataset | check-task``.
+"""The ``ffarm`` command (also ``python -m ffarm``): ``ffarm score | compare | reproduce | train | seeds | tune | bench | report | dataset | check-task``.
 
 Each subcommand lives in its own module, which defines ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs.
@@ -13,6 +13,7 @@ import sys
 
 COMMANDS = {
     "score": ("ffarm.cli.score", "evaluate policies on scenarios and print a leaderboard"),
+    "compare": ("ffarm.cli.compare", "compare two policies of a scoring run per scenario, paired by seed"),
     "reproduce": ("ffarm.cli.reproduce", "reproduce the paper's Section 5 (figures and report)"),
     "train": (
         "ffarm.cli.train",

@@ -65,7 +65,10 @@ UNHASHED_PACKAGES = ("cli", "paper", "speed", "tuning", "report", "datasets")
 UNHASHED_MODULES = (
     "evaluation/statistics.py",
     "evaluation/seeds.py",
-    *(f"scoring/{name}.py" for name in ("ranking", "records", "result", "report", "plots", "pipeline", "replays")),
+    *(
+        f"scoring/{name}.py"
+        for name in ("ranking", "records", "result", "report", "plots", "pipeline", "replays", "compare")
+    ),
     *(f"jobs/{name}.py" for name in ("__init__", "executors", "signals")),
     "cluster.py",
     "learning/sweep.py",
