@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from processes import assert_all_gone, descendants, needs_proc
+from processes import assert_all_gone, command_lines, descendants, needs_proc
 
 from ffarm import cli
 from ffarm.scoring import store
@@ -70,13 +70,19 @@ def test_the_workers_of_a_killed_run_die_with_it(tmp_path):
         "--duration",
         "600",
     ]
+
+    def workers() -> int:
+        """Spawned workers running now. The run first prepares its policies in one spawned process
+        (ffarm.cli.score), then scores in a pool of two: two at once are the pool's."""
+        return sum("spawn_main" in line for line in command_lines(descendants(run.pid)))
+
     run = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        while len(descendants(run.pid)) < 2 and time.monotonic() < deadline:  # the workers (and a resource tracker)
+        deadline = time.monotonic() + 120
+        while workers() < 2 and run.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
-        time.sleep(2.0)  # the workers import ffarm and start their batches
-        assert run.poll() is None and len(descendants(run.pid)) >= 2
+        time.sleep(2.0)  # the workers import ffarm and start their batches (600-s episodes: far from done)
+        assert run.poll() is None and workers() == 2
         kill_and_check(run)
     finally:
         if run.poll() is None:

@@ -9,6 +9,8 @@ seeds won, ties counting half), computed by :func:`~ffarm.scoring.ranking.aggreg
 the other row as the reference. Beside them: the ratio of median energies
 (:func:`~ffarm.scoring.tracks.energy_ratio`, the budget's rule) and each one's failures. The mean
 over the compared scenarios, with its interval, is the leaderboard's aggregate against that row.
+A scenario's bootstrap resamples follow its place in the list compared, as on the leaderboard's
+tracks, so another selection can move an interval's last digit.
 """
 
 from __future__ import annotations
