@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 
 import pytest
@@ -19,3 +20,13 @@ def ray_module():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture(scope="session")
+def shipped():
+    """The shipped leaderboard's run, ``baselines/leaderboard/results.json`` (test seeds 0-49), a
+    :class:`~ffarm.scoring.result.ScoreResult` (imported here: ffarm only after MUJOCO_GL is set)."""
+    from ffarm.files import data_dir
+    from ffarm.scoring.result import ScoreResult
+
+    return ScoreResult.from_json(json.loads((data_dir("baselines") / "leaderboard" / "results.json").read_text()))

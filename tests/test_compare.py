@@ -17,15 +17,9 @@ from ffarm import cli
 from ffarm.evaluation.statistics import iqm
 from ffarm.files import data_dir
 from ffarm.scoring.compare import compare
-from ffarm.scoring.result import ScoreResult
 
 LEADERBOARD = data_dir("baselines") / "leaderboard"
 SCORING_DOC = Path(__file__).resolve().parents[1] / "docs" / "scoring.md"
-
-
-@pytest.fixture(scope="module")
-def shipped() -> ScoreResult:
-    return ScoreResult.from_json(json.loads((LEADERBOARD / "results.json").read_text()))
 
 
 @pytest.mark.parametrize("policy", ["residual-ct-scheduled", "computed-torque-tuned", "ppo-scratch"])

@@ -4,7 +4,6 @@ base and far better than the constant-gain ``computed-torque-tuned``: most of it
 
 from __future__ import annotations
 
-import json
 import tomllib
 
 import numpy as np
@@ -49,11 +48,6 @@ def test_it_beats_its_base_by_a_little_and_the_constant_gains_by_much_more() -> 
     to_base, to_constant = np.divide(learned, base), np.divide(learned, constant)
     assert np.all((to_base > 0.85) & (to_base < 1.0)), to_base
     assert np.all(to_constant < 0.8), to_constant
-
-
-@pytest.fixture(scope="module")
-def shipped() -> ScoreResult:
-    return ScoreResult.from_json(json.loads((data_dir("baselines") / "leaderboard" / "results.json").read_text()))
 
 
 def _against(result: ScoreResult, policy: str, reference: str) -> dict[str, Estimate]:
