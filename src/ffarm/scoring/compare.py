@@ -55,7 +55,7 @@ class Comparison:
         """The comparison as a Markdown table, a line for the mean and one for the skipped scenarios."""
 
         def estimate(e: Estimate) -> str:
-            return f"{e.value:.3f}" + ("" if e.ci95 is None else f" [{e.ci95[0]:.3f}, {e.ci95[1]:.3f}]")
+            return e.text(lambda value: f"{value:.3f}")
 
         lines = [
             f"{self.policy} against {self.reference}, paired by seed (95% stratified-bootstrap intervals)",

@@ -193,9 +193,7 @@ def rank_tracks(
 
 
 def _score_text(score: Estimate | None) -> str:
-    if score is None:
-        return "-"
-    return f"{score.value:#.3g}" + ("" if score.ci95 is None else f" [{score.ci95[0]:#.3g}, {score.ci95[1]:#.3g}]")
+    return "-" if score is None else score.text(lambda value: f"{value:#.3g}")
 
 
 README_TRACKS = ("state", "spatial")  # the tracks whose ranking the README shows (the others: docs/leaderboard.md)

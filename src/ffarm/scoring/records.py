@@ -18,7 +18,7 @@ to numbers: the metrics are data (the files list them), not a schema of their ow
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -207,6 +207,12 @@ class Estimate:
 
     def to_json(self) -> Json:
         return {"value": self.value, "ci95": None if self.ci95 is None else list(self.ci95)}
+
+    def text(self, fmt: Callable[[float], str]) -> str:
+        """``value [low, high]``, each number by ``fmt``; just the value without an interval."""
+        if self.ci95 is None:
+            return fmt(self.value)
+        return f"{fmt(self.value)} [{fmt(self.ci95[0])}, {fmt(self.ci95[1])}]"
 
 
 def _estimate_json(estimate: Estimate | None) -> Json | None:

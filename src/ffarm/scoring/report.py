@@ -80,14 +80,6 @@ def _failures(agg: Cell) -> str:
     return f" ({agg.n_failed}/{agg.n_episodes} failed)" if agg.n_failed else ""
 
 
-def _interval(estimate: Estimate, fmt: Callable[[float], str] = _fmt) -> str:
-    """``value [low, high]``, or just the value without an interval."""
-    if estimate.ci95 is None:
-        return fmt(estimate.value)
-    low, high = estimate.ci95
-    return f"{fmt(estimate.value)} [{fmt(low)}, {fmt(high)}]"
-
-
 def _probability(value: float) -> str:
     return f"{value:.2f}"
 
@@ -118,7 +110,7 @@ def _energy(row: TrackRow) -> str:
 
 
 def _estimate(estimate: Estimate | None, fmt: Callable[[float], str] = _fmt) -> str:
-    return "-" if estimate is None else _interval(estimate, fmt)
+    return "-" if estimate is None else estimate.text(fmt)
 
 
 def track_rows(result: ScoreResult, board: TrackBoard) -> tuple[list[str], list[list[str]]]:
@@ -259,7 +251,7 @@ def detail_rows(result: ScoreResult, scenario: str) -> tuple[list[str], list[lis
             if 0 < stats[m].n < a.n_episodes:  # settling time: only the episodes that settled have one
                 text += f" ({stats[m].n}/{a.n_episodes})"
             values.append(text)
-        score = CANNOT_RUN if a.normalized_p_pos is None else _interval(a.normalized_p_pos)
+        score = CANNOT_RUN if a.normalized_p_pos is None else a.normalized_p_pos.text(_fmt)
         rows.append(
             [
                 str(a.rank),
